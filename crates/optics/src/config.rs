@@ -1,0 +1,88 @@
+//! Serde forms of the `[mirror]` and `[camera]` config tables, validated into [`Mirror`],
+//! [`Camera`] and [`Rig`]. Unknown keys are rejected by the deserializer (they name the key).
+
+use crate::camera::Camera;
+use crate::error::Result;
+use crate::mirror::Mirror;
+use crate::rig::Rig;
+
+/// `[mirror]`: the paper's Table 1 parameters, millimetres.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MirrorConfig {
+    /// Semi-axis across the mirror.
+    pub a_mm: f64,
+    /// Semi-axis along the optical axis.
+    pub b_mm: f64,
+    /// Cylinder height above the seam.
+    pub h1_mm: f64,
+    /// Bowl depth below the seam (≤ w/2).
+    pub h2_mm: f64,
+    /// Mirror width.
+    pub w_mm: f64,
+}
+
+/// `[camera]`: pinhole intrinsics (pixels) and the optional lens cone.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    /// Focal length in pixels.
+    pub focal_px: f64,
+    /// Principal point column.
+    pub cx: f64,
+    /// Principal point row.
+    pub cy: f64,
+    /// Sensor width.
+    pub width: u32,
+    /// Sensor height.
+    pub height: u32,
+    /// Lens half-angle (degrees); absent = the lens the mirror needs (half-angle α).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lens_half_fov_deg: Option<f64>,
+}
+
+/// The optics part of a config file: `[mirror]` and `[camera]`.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OpticsConfig {
+    /// The mirror.
+    pub mirror: MirrorConfig,
+    /// The camera.
+    pub camera: CameraConfig,
+}
+
+impl MirrorConfig {
+    /// Validates into a [`Mirror`].
+    pub fn build(&self) -> Result<Mirror> {
+        Mirror::new(self.a_mm, self.b_mm, self.h1_mm, self.h2_mm, self.w_mm)
+    }
+}
+
+impl CameraConfig {
+    /// Validates into a [`Camera`].
+    pub fn build(&self) -> Result<Camera> {
+        Camera::new(self.focal_px, self.cx, self.cy, self.width, self.height, self.lens_half_fov_deg)
+    }
+}
+
+impl OpticsConfig {
+    /// The paper's Table 1 with its 640×480 camera (λ = 497 px, principal point at the centre).
+    pub fn paper_table1() -> Self {
+        OpticsConfig {
+            mirror: MirrorConfig { a_mm: 23.4125, b_mm: 28.0950, h1_mm: 50.0, h2_mm: 30.0, w_mm: 60.0 },
+            camera: CameraConfig {
+                focal_px: 497.0,
+                cx: 319.5,
+                cy: 239.5,
+                width: 640,
+                height: 480,
+                lens_half_fov_deg: None,
+            },
+        }
+    }
+
+    /// Validates both tables into a [`Rig`].
+    pub fn build(&self) -> Result<Rig> {
+        Ok(Rig::new(self.mirror.build()?, self.camera.build()?))
+    }
+}

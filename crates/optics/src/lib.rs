@@ -1,0 +1,38 @@
+//! Exact imaging model of the combined hyperbolic mirror: a hyperbolic-cylinder upper section and
+//! a half hyperboloid-of-revolution "bowl" below, sharing one focus, seen by a pinhole camera at the
+//! other focus (Wide Field-of-View Imaging Using a Combined Hyperbolic Mirror, Table 1: 213.8° ×
+//! 126.9°). Backward (pixel → world ray) and forward (world direction or point → pixel) models,
+//! design figures, and the validated parameter types. Pure `f64`, allocation-free per ray.
+//!
+//! # Conventions
+//! - **Mirror frame**: x across the mirror, y the camera's optical axis from the camera to the
+//!   mirror, z up; millimetres. Mirror = upper branch of `x²/a² − y²/b² = −1`; `c = sqrt(a² + b²)`,
+//!   focus `F = (0, c, 0)`, pinhole `F' = (0, −c, 0)`.
+//! - **Sections**: cylinder for `z ≥ 0` (`|x| ≤ w/2`, `z ≤ h1`), bowl for `z < 0`
+//!   (`sqrt(x² + z²) ≤ w/2`, `−z ≤ h2`). The seam `z = 0` belongs to the cylinder; both sections
+//!   give the same point there, so the image is continuous across it.
+//! - **Directions**: `lon = atan2(x, −y)` (0 looks back toward the camera, +90° is +x),
+//!   `lat = atan2(z, hypot(x, y))`. Radians in code, degrees only in config and CLI (`_deg`).
+//! - **Pixels**: u right (+x), v down (−z), pixel centres at integer coordinates; the sensor covers
+//!   `[−0.5, width − 0.5] × [−0.5, height − 0.5]`.
+//! - **Invalid**: a ray that misses the mirror, leaves a section's bounds, falls outside the lens
+//!   cone or off the sensor is `None` — never NaN.
+//! - **Stable forms**: the paper's `cot ψ` form (eq. 3) is infinite on the centre column and 0/0
+//!   along an asymptote; this crate uses direction vectors and product forms instead (DESIGN.md §3).
+
+mod camera;
+mod compensated;
+mod config;
+mod design;
+mod error;
+mod mirror;
+mod rig;
+mod vec3;
+
+pub use camera::{Camera, MAX_SENSOR_PX};
+pub use config::{CameraConfig, MirrorConfig, OpticsConfig};
+pub use design::{DesignFigures, Footprint};
+pub use error::{Error, Result};
+pub use mirror::{Mirror, Section, MIN_RIM_MARGIN};
+pub use rig::{dir_from_lon_lat, lon_lat, BackwardTrace, ForwardTrace, Rig};
+pub use vec3::Vec3;
