@@ -9,12 +9,12 @@ use crate::compensated::diff_of_squares;
 use crate::error::{Error, Result};
 use crate::vec3::Vec3;
 
-/// Smallest relative margin `(a·d_y − b·r)/(a·d_y + b·r)` allowed for the camera ray to the rim.
-///
-/// The hit distance `t` of a ray is inversely proportional to this margin, and its relative
-/// rounding error is about `ε / margin`; at `1e-9` the rim's hit point still has ~7 correct digits.
+/// Smallest relative margin `(a·d_y − b·r)/(a·d_y + b·r)` allowed for the camera ray to the rim:
+/// 4 ulp. Below it the rim's direction cannot be told apart from the asymptote's in `f64`. (The hit
+/// itself keeps full precision at any margin: the cancelling factor is evaluated exactly, see
+/// [`Mirror::hit_from_pinhole`]; the margin only measures how close to parallel the ray is.)
 /// Real designs sit near 0.3 (the paper's: 0.34).
-pub const MIN_RIM_MARGIN: f64 = 1e-9;
+pub const MIN_RIM_MARGIN: f64 = 4.0 * f64::EPSILON;
 
 /// Which part of the combined mirror a ray meets.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
