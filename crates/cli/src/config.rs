@@ -16,6 +16,9 @@ pub fn load_rig(path: Option<&Path>) -> anyhow::Result<Rig> {
                 .with_context(|| format!("parsing config {}", path.display()))?
         }
     };
-    let what = path.map_or_else(|| "built-in paper Table 1".to_owned(), |p| p.display().to_string());
+    let what = path.map_or_else(
+        || "built-in paper Table 1".to_owned(),
+        |p| p.display().to_string(),
+    );
     cfg.build().with_context(|| format!("config {what}"))
 }

@@ -18,16 +18,36 @@ pub struct TraceArgs {
     #[arg(long)]
     config: Option<PathBuf>,
     /// A camera ray from F' in the mirror frame, `DX,DY,DZ` (any length), or `-` for stdin lines.
-    #[arg(long, group = "input", value_name = "DX,DY,DZ|-", allow_hyphen_values = true)]
+    #[arg(
+        long,
+        group = "input",
+        value_name = "DX,DY,DZ|-",
+        allow_hyphen_values = true
+    )]
     camera_ray: Option<String>,
     /// A pixel `U,V` (pixel centres at integers), or `-`.
-    #[arg(long, group = "input", value_name = "U,V|-", allow_hyphen_values = true)]
+    #[arg(
+        long,
+        group = "input",
+        value_name = "U,V|-",
+        allow_hyphen_values = true
+    )]
     pixel: Option<String>,
     /// A world direction (object at infinity) in the mirror frame, `X,Y,Z`, or `-`.
-    #[arg(long, group = "input", value_name = "X,Y,Z|-", allow_hyphen_values = true)]
+    #[arg(
+        long,
+        group = "input",
+        value_name = "X,Y,Z|-",
+        allow_hyphen_values = true
+    )]
     world_dir: Option<String>,
     /// A world point in mm in the mirror frame, `X,Y,Z`, or `-`.
-    #[arg(long, group = "input", value_name = "X,Y,Z|-", allow_hyphen_values = true)]
+    #[arg(
+        long,
+        group = "input",
+        value_name = "X,Y,Z|-",
+        allow_hyphen_values = true
+    )]
     world_point: Option<String>,
     /// Print JSON (one object per line). Without it, the same fields as `key=value` text.
     #[arg(long)]
@@ -61,7 +81,12 @@ impl Kind {
 
 pub fn run(args: &TraceArgs) -> anyhow::Result<ExitCode> {
     let rig = load_rig(args.config.as_deref())?;
-    let (kind, value) = match (&args.camera_ray, &args.pixel, &args.world_dir, &args.world_point) {
+    let (kind, value) = match (
+        &args.camera_ray,
+        &args.pixel,
+        &args.world_dir,
+        &args.world_point,
+    ) {
         (Some(v), _, _, _) => (Kind::CameraRay, v),
         (_, Some(v), _, _) => (Kind::Pixel, v),
         (_, _, Some(v), _) => (Kind::WorldDir, v),
@@ -115,9 +140,10 @@ fn parse_numbers(text: &str, kind: Kind) -> anyhow::Result<Vec<f64>> {
         .split(',')
         .map(|s| {
             let s = s.trim();
-            s.parse::<f64>().ok().filter(|v| v.is_finite()).with_context(|| {
-                format!("{}: {s:?} is not a finite number", kind.flag())
-            })
+            s.parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .with_context(|| format!("{}: {s:?} is not a finite number", kind.flag()))
         })
         .collect::<anyhow::Result<Vec<f64>>>()?;
     if nums.len() != kind.arity() {
@@ -173,7 +199,9 @@ fn trace_one(rig: &Rig, kind: Kind, n: &[f64]) -> Value {
                     "camera_ray": arr(t.camera_ray),
                     "pixel": t.pixel,
                 }),
-                None => json!({ "section": "none", "hit_mm": null, "camera_ray": null, "pixel": null }),
+                None => {
+                    json!({ "section": "none", "hit_mm": null, "camera_ray": null, "pixel": null })
+                }
             }
         }
     }

@@ -35,4 +35,4 @@ pub use design::{DesignFigures, Footprint};
 pub use error::{Error, Result};
 pub use mirror::{Mirror, Section, MIN_RIM_MARGIN};
 pub use rig::{dir_from_lon_lat, lon_lat, BackwardTrace, ForwardTrace, Rig};
-pub use vec3::Vec3;
+pub use vec3::{norm2, norm3, Vec3};

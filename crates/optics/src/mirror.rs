@@ -7,7 +7,7 @@
 
 use crate::compensated::diff_of_squares;
 use crate::error::{Error, Result};
-use crate::vec3::Vec3;
+use crate::vec3::{norm2, Vec3};
 
 /// Smallest relative margin `(a·d_y − b·r)/(a·d_y + b·r)` allowed for the camera ray to the rim:
 /// 4 ulp. Below it the rim's direction cannot be told apart from the asymptote's in `f64`. (The hit
@@ -64,7 +64,11 @@ fn positive(field: &'static str, value: f64) -> Result<f64> {
     if value.is_finite() && value > 0.0 {
         Ok(value)
     } else {
-        Err(Error::OutOfRange { field, value, allowed: "finite and > 0".into() })
+        Err(Error::OutOfRange {
+            field,
+            value,
+            allowed: "finite and > 0".into(),
+        })
     }
 }
 
@@ -103,7 +107,16 @@ impl Mirror {
                 max_ratio: c_mm / (2.0 * b_mm * MIN_RIM_MARGIN),
             });
         }
-        Ok(Mirror { a_mm, b_mm, h1_mm, h2_mm, w_mm, c_mm, half_w_mm, y_rim_mm })
+        Ok(Mirror {
+            a_mm,
+            b_mm,
+            h1_mm,
+            h2_mm,
+            w_mm,
+            c_mm,
+            half_w_mm,
+            y_rim_mm,
+        })
     }
 
     /// The paper's Table 1: a = 23.4125, b = 28.0950, h1 = 50, h2 = 30, w = 60 mm.
@@ -166,9 +179,7 @@ impl Mirror {
     pub fn in_bounds(&self, section: Section, p: Vec3) -> bool {
         match section {
             Section::Cylinder => p.x.abs() <= self.half_w_mm && p.z >= 0.0 && p.z <= self.h1_mm,
-            Section::Bowl => {
-                p.x.hypot(p.z) <= self.half_w_mm && p.z < 0.0 && -p.z <= self.h2_mm
-            }
+            Section::Bowl => norm2(p.x, p.z) <= self.half_w_mm && p.z < 0.0 && -p.z <= self.h2_mm,
         }
     }
 
@@ -203,7 +214,7 @@ impl Mirror {
         }
         let r2 = d.x * d.x + dz * dz;
         let rho = match section {
-            Section::Cylinder => d.x.hypot(d.y),
+            Section::Cylinder => norm2(d.x, d.y),
             Section::Bowl => d.length(),
         };
         let t = a * a * (c * d.y + b * rho) / den;
@@ -259,7 +270,7 @@ impl Mirror {
     /// `e_z = 0`. Returns `(x_C, y_C)` in mm; `None` when it misses the branch or `|x_C| > w/2`.
     #[inline]
     pub fn cylinder_xy_toward(&self, e_x: f64, e_y: f64) -> Option<(f64, f64)> {
-        let p = self.point_from_focus(Vec3::new(e_x, e_y, 0.0), e_x.hypot(e_y))?;
+        let p = self.point_from_focus(Vec3::new(e_x, e_y, 0.0), norm2(e_x, e_y))?;
         (p.x.abs() <= self.half_w_mm).then_some((p.x, p.y))
     }
 

@@ -3,7 +3,7 @@
 
 use crate::camera::Camera;
 use crate::mirror::{Mirror, Section};
-use crate::vec3::Vec3;
+use crate::vec3::{norm2, Vec3};
 
 /// Relative slack on the default lens cone (the lens the mirror needs, half-angle `α`), so the rim
 /// itself — which lies exactly on that cone — is inside it despite rounding (4 ulp).
@@ -53,10 +53,15 @@ impl Rig {
         let tan_lens = match camera.lens_half_fov() {
             Some(half) => half.tan(),
             None => {
-                0.5 * mirror.w_mm() / (mirror.y_rim_mm() + mirror.c_mm()) * (1.0 + DEFAULT_LENS_SLACK)
+                0.5 * mirror.w_mm() / (mirror.y_rim_mm() + mirror.c_mm())
+                    * (1.0 + DEFAULT_LENS_SLACK)
             }
         };
-        Rig { mirror, camera, tan_lens }
+        Rig {
+            mirror,
+            camera,
+            tan_lens,
+        }
     }
 
     /// The paper's Table 1 system with its 640×480 camera.
@@ -85,7 +90,7 @@ impl Rig {
     /// `hypot(d_x, d_z) ≤ tan(lens)·d_y`.
     #[inline]
     pub fn in_lens(&self, d: Vec3) -> bool {
-        d.y > 0.0 && d.x.hypot(d.z) <= self.tan_lens * d.y
+        d.y > 0.0 && norm2(d.x, d.z) <= self.tan_lens * d.y
     }
 
     /// Traces the camera ray `dir_in_mirror` (from `F'`, any positive length) to the world.
@@ -104,18 +109,29 @@ impl Rig {
         let (section, hit) = self.mirror.hit_from_pinhole(d)?;
         let c = self.mirror.c_mm();
         let (world_dir, world_origin_mm) = match section {
-            Section::Bowl => (Vec3::new(hit.x, hit.y - c, hit.z).normalized()?, self.mirror.focus()),
+            Section::Bowl => (
+                Vec3::new(hit.x, hit.y - c, hit.z).normalized()?,
+                self.mirror.focus(),
+            ),
             Section::Cylinder => {
                 let (ux, uy) = (hit.x, hit.y - c);
-                let n = ux.hypot(uy);
+                let n = norm2(ux, uy);
                 if !(n > 0.0) {
                     return None;
                 }
-                let rho_xy = d.x.hypot(d.y);
-                (Vec3::new(rho_xy * ux / n, rho_xy * uy / n, d.z).normalized()?, hit)
+                let rho_xy = norm2(d.x, d.y);
+                (
+                    Vec3::new(rho_xy * ux / n, rho_xy * uy / n, d.z).normalized()?,
+                    hit,
+                )
             }
         };
-        Some(BackwardTrace { section, hit_mm: hit, world_dir, world_origin_mm })
+        Some(BackwardTrace {
+            section,
+            hit_mm: hit,
+            world_dir,
+            world_origin_mm,
+        })
     }
 
     /// Traces pixel `(u, v)` to the world: [`Camera::ray_from_pixel`], then
@@ -146,12 +162,12 @@ impl Rig {
         if e.z < 0.0 {
             Some((Section::Bowl, self.mirror.bowl_point_toward(e)?))
         } else {
-            let h = e.x.hypot(e.y);
+            let h = norm2(e.x, e.y);
             if !(h > 0.0) {
                 return None;
             }
             let (x, y) = self.mirror.cylinder_xy_toward(e.x, e.y)?;
-            let z = e.z / h * x.hypot(y + self.mirror.c_mm());
+            let z = e.z / h * norm2(x, y + self.mirror.c_mm());
             let p = Vec3::new(x, y, z);
             (p.is_finite() && self.mirror.in_bounds(Section::Cylinder, p))
                 .then_some((Section::Cylinder, p))
@@ -183,7 +199,7 @@ impl Rig {
             let beyond = (o_mm - p).dot(g) > 0.0;
             beyond.then_some((Section::Bowl, p))
         } else {
-            if !(g.x.hypot(g.y) > 0.0) {
+            if !(norm2(g.x, g.y) > 0.0) {
                 return None;
             }
             let (x, y) = self.mirror.cylinder_xy_toward(g.x, g.y)?;
@@ -191,8 +207,8 @@ impl Rig {
             if !(ox * g.x + oy * g.y > 0.0) {
                 return None;
             }
-            let p_len = x.hypot(y + c);
-            let z = o_mm.z * p_len / (p_len + ox.hypot(oy));
+            let p_len = norm2(x, y + c);
+            let z = o_mm.z * p_len / (p_len + norm2(ox, oy));
             let p = Vec3::new(x, y, z);
             (p.is_finite() && self.mirror.in_bounds(Section::Cylinder, p))
                 .then_some((Section::Cylinder, p))
@@ -254,7 +270,7 @@ impl Rig {
 /// `lon = atan2(x, −y)` (0 looks back toward the camera, +90° is +x), `lat = atan2(z, hypot(x, y))`.
 #[inline]
 pub fn lon_lat(dir: Vec3) -> (f64, f64) {
-    (dir.x.atan2(-dir.y), dir.z.atan2(dir.x.hypot(dir.y)))
+    (dir.x.atan2(-dir.y), dir.z.atan2(norm2(dir.x, dir.y)))
 }
 
 /// Unit direction of longitude/latitude (radians), the inverse of [`lon_lat`]:

@@ -39,11 +39,10 @@ impl Vec3 {
         )
     }
 
-    /// Euclidean length, computed without overflow or underflow of the squares
-    /// (`hypot` of the components).
+    /// Euclidean length; see [`norm3`].
     #[inline]
     pub fn length(self) -> f64 {
-        self.x.hypot(self.y).hypot(self.z)
+        norm3(self.x, self.y, self.z)
     }
 
     /// The unit vector along `self`; `None` for the zero vector or a non-finite one.
@@ -72,7 +71,34 @@ impl Vec3 {
     /// Largest absolute component difference (the tolerance metric used in tests).
     #[inline]
     pub fn max_abs_diff(self, o: Vec3) -> f64 {
-        (self.x - o.x).abs().max((self.y - o.y).abs()).max((self.z - o.z).abs())
+        (self.x - o.x)
+            .abs()
+            .max((self.y - o.y).abs())
+            .max((self.z - o.z).abs())
+    }
+}
+
+/// `sqrt(x² + y²)` within 1 ulp: the plain form when the sum of squares is a normal number,
+/// `hypot` (slower, but safe from overflow and underflow) otherwise. libm's `hypot` costs ~20 ns,
+/// which alone would spend half of the per-pixel budget of a map build.
+#[inline]
+pub fn norm2(x: f64, y: f64) -> f64 {
+    let s = x * x + y * y;
+    if s > f64::MIN_POSITIVE && s < f64::MAX {
+        s.sqrt()
+    } else {
+        x.hypot(y)
+    }
+}
+
+/// `sqrt(x² + y² + z²)` within ~1 ulp, with the same overflow/underflow fallback as [`norm2`].
+#[inline]
+pub fn norm3(x: f64, y: f64, z: f64) -> f64 {
+    let s = x * x + y * y + z * z;
+    if s > f64::MIN_POSITIVE && s < f64::MAX {
+        s.sqrt()
+    } else {
+        x.hypot(y).hypot(z)
     }
 }
 

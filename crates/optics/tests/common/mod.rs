@@ -1,7 +1,7 @@
 //! Test-only references: a generic 3-D ray–quadric intersection with `r = d − 2(d·n)n`
 //! (independent of the crate's closed forms), a double-double version of it for truth values
 //! in the hard cases, and a seeded RNG.
-#![allow(dead_code)]
+#![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the report
 
 use mirrorview_optics::{Mirror, Section, Vec3};
 
@@ -67,7 +67,11 @@ pub fn ray_quadric(k: [f64; 3], o: Vec3, d: Vec3) -> Option<f64> {
 /// Reference backward trace: generic intersection from `F'`, bounds, normal from the gradient,
 /// reflection `r = d − 2(d·n)n`. Returns (section, hit, unit world direction).
 pub fn ref_trace(m: &Mirror, d: Vec3) -> Option<(Section, Vec3, Vec3)> {
-    let section = if d.z >= 0.0 { Section::Cylinder } else { Section::Bowl };
+    let section = if d.z >= 0.0 {
+        Section::Cylinder
+    } else {
+        Section::Bowl
+    };
     let k = quadric(m, section);
     let o = Vec3::new(0.0, -(m.a_mm().hypot(m.b_mm())), 0.0);
     let t = ray_quadric(k, o, d)?;
@@ -159,7 +163,11 @@ pub fn ray_quadric_dd(m: &Mirror, section: Section, origin_sign: f64, d: Vec3) -
         return None;
     }
     let root = disc.sqrt();
-    let q = Dd::new(-0.5).mul(if qb.0 >= 0.0 { qb.add(root) } else { qb.sub(root) });
+    let q = Dd::new(-0.5).mul(if qb.0 >= 0.0 {
+        qb.add(root)
+    } else {
+        qb.sub(root)
+    });
     let mut best: Option<Dd> = None;
     for t in [q.div(qa), qc.div(q)] {
         let y = o[1].add(t.mul(dv[1]));
@@ -180,7 +188,10 @@ pub fn rel_err(got: [f64; 3], want: [f64; 3]) -> f64 {
         return f64::INFINITY;
     }
     let scale = want.iter().fold(0.0_f64, |s, v| s.max(v.abs()));
-    let err = got.iter().zip(want).fold(0.0_f64, |e, (g, w)| e.max((g - w).abs()));
+    let err = got
+        .iter()
+        .zip(want)
+        .fold(0.0_f64, |e, (g, w)| e.max((g - w).abs()));
     err / scale
 }
 

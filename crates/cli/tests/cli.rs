@@ -1,0 +1,248 @@
+//! The `mirrorview` binary end to end: `design` and `trace`, JSON shapes, stdin streaming, errors.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the report
+
+use assert_cmd::Command;
+use serde_json::Value;
+
+fn mirrorview() -> Command {
+    Command::cargo_bin("mirrorview").expect("binary built")
+}
+
+fn repo_file(rel: &str) -> String {
+    format!("{}/../../{rel}", env!("CARGO_MANIFEST_DIR"))
+}
+
+fn json_lines(out: &[u8]) -> Vec<Value> {
+    String::from_utf8_lossy(out)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("each line is JSON"))
+        .collect()
+}
+
+#[test]
+fn design_json_has_the_figures() {
+    let out = mirrorview()
+        .args([
+            "design",
+            "--json",
+            "--config",
+            &repo_file("deploy/paper-table1.toml"),
+        ])
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let v: Value = serde_json::from_slice(&out).expect("json");
+    let num = |k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k} missing"));
+    assert!((num("lens_fov_deg") - 40.08).abs() <= 0.01);
+    assert!((num("horizontal_fov_deg") - 213.73).abs() <= 0.02);
+    assert!(num("vertical_up_deg") > 0.0 && num("vertical_down_deg") < 0.0);
+    assert!((num("vertical_fov_deg") - 126.9).abs() <= 0.05);
+}
+
+#[test]
+fn design_table_is_the_default() {
+    let out = mirrorview()
+        .arg("design")
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let text = String::from_utf8_lossy(&out);
+    assert!(
+        text.contains("horizontal FOV (2β)") && text.contains("213.727"),
+        "{text}"
+    );
+}
+
+#[test]
+fn trace_camera_ray_json() {
+    let out = mirrorview()
+        .args(["trace", "--camera-ray", "0.1,1,0.05", "--json"])
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let v = &json_lines(&out)[0];
+    assert_eq!(v["section"], "cylinder");
+    let w: Vec<f64> = v["world_dir"]
+        .as_array()
+        .expect("dir")
+        .iter()
+        .filter_map(Value::as_f64)
+        .collect();
+    let norm = w.iter().map(|x| x * x).sum::<f64>().sqrt();
+    assert!((norm - 1.0).abs() < 1e-12);
+    // lon = atan2(x, −y), lat = atan2(z, hypot(x, y)) of world_dir.
+    let lon = w[0].atan2(-w[1]).to_degrees();
+    let lat = w[2].atan2(w[0].hypot(w[1])).to_degrees();
+    assert!((v["lon_deg"].as_f64().expect("lon") - lon).abs() < 1e-12);
+    assert!((v["lat_deg"].as_f64().expect("lat") - lat).abs() < 1e-12);
+    assert_eq!(v["hit_mm"].as_array().map(Vec::len), Some(3));
+}
+
+#[test]
+fn trace_a_miss_is_section_none_exit_0() {
+    for args in [
+        ["trace", "--camera-ray", "0,-1,0", "--json"],
+        ["trace", "--pixel", "0,0", "--json"],
+        ["trace", "--world-dir", "0,0,1", "--json"],
+    ] {
+        let out = mirrorview()
+            .args(args)
+            .assert()
+            .success()
+            .get_output()
+            .stdout
+            .clone();
+        let v = &json_lines(&out)[0];
+        assert_eq!(v["section"], "none", "{args:?}");
+        assert!(v["hit_mm"].is_null());
+    }
+}
+
+#[test]
+fn trace_round_trip_through_the_cli() {
+    let out = mirrorview()
+        .args(["trace", "--pixel", "250,300", "--json"])
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let v = &json_lines(&out)[0];
+    assert_eq!(v["section"], "bowl");
+    let dir: Vec<String> = v["world_dir"]
+        .as_array()
+        .expect("dir")
+        .iter()
+        .map(|x| format!("{}", x.as_f64().expect("num")))
+        .collect();
+    let out = mirrorview()
+        .args(["trace", "--world-dir", &dir.join(","), "--json"])
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let v = &json_lines(&out)[0];
+    let px: Vec<f64> = v["pixel"]
+        .as_array()
+        .expect("pixel")
+        .iter()
+        .filter_map(Value::as_f64)
+        .collect();
+    assert!(
+        (px[0] - 250.0).abs() < 1e-9 && (px[1] - 300.0).abs() < 1e-9,
+        "{px:?}"
+    );
+    assert!(v["camera_ray"].is_array());
+}
+
+#[test]
+fn trace_world_point() {
+    let out = mirrorview()
+        .args(["trace", "--world-point", "500,-2000,300", "--json"])
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let v = &json_lines(&out)[0];
+    assert_eq!(v["section"], "cylinder");
+    assert!(v["pixel"].is_array());
+}
+
+#[test]
+fn trace_stdin_streams_one_object_per_line() {
+    let mut input = String::new();
+    for i in 0..2000 {
+        input.push_str(&format!(
+            "{},1,{}\n",
+            (i as f64) * 1e-4 - 0.1,
+            0.05 - (i as f64) * 5e-5
+        ));
+    }
+    let out = mirrorview()
+        .args(["trace", "--camera-ray", "-", "--json"])
+        .write_stdin(input)
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let lines = json_lines(&out);
+    assert_eq!(lines.len(), 2000);
+    assert!(lines.iter().any(|v| v["section"] == "cylinder"));
+    assert!(lines.iter().any(|v| v["section"] == "bowl"));
+}
+
+#[test]
+fn trace_stdin_bad_line_is_reported_in_place_and_the_rest_go_on() {
+    let assert = mirrorview()
+        .args(["trace", "--pixel", "-", "--json"])
+        .write_stdin("320,300\nbanana,1\n320,100\n1,2,3\n")
+        .assert()
+        .code(1);
+    let lines = json_lines(&assert.get_output().stdout);
+    assert_eq!(lines.len(), 4);
+    assert_eq!(lines[0]["section"], "bowl");
+    assert!(lines[1]["error"]
+        .as_str()
+        .expect("error")
+        .contains("banana"));
+    assert_eq!(lines[2]["section"], "cylinder");
+    assert!(lines[3]["error"]
+        .as_str()
+        .expect("error")
+        .contains("expected 2"));
+}
+
+#[test]
+fn bad_config_field_is_named() {
+    let dir = std::env::temp_dir().join(format!("mirrorview-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("tmp");
+    let good = std::fs::read_to_string(repo_file("deploy/paper-table1.toml")).expect("config");
+    for (from, to, expect) in [
+        (
+            "a_mm = 23.4125",
+            "a_mm = -23.4125",
+            "mirror.a_mm = -23.4125: must be finite and > 0",
+        ),
+        (
+            "h2_mm = 30.0",
+            "h2_mm = 31.0",
+            "mirror.h2_mm = 31: must be in (0, w_mm/2 = 30]",
+        ),
+        ("focal_px = 497.0", "focal_px = 0.0", "camera.focal_px = 0"),
+        (
+            "width = 640",
+            "width = 640\nzoom = 2",
+            "unknown field `zoom`",
+        ),
+    ] {
+        let path = dir.join("bad.toml");
+        std::fs::write(&path, good.replace(from, to)).expect("write");
+        let out = mirrorview()
+            .args(["design", "--config", path.to_str().expect("utf8")])
+            .assert()
+            .code(2)
+            .get_output()
+            .stderr
+            .clone();
+        let err = String::from_utf8_lossy(&out);
+        assert!(err.contains(expect), "expected {expect:?} in {err}");
+    }
+}
+
+#[test]
+fn trace_rejects_two_inputs_and_none() {
+    mirrorview()
+        .args(["trace", "--pixel", "1,2", "--camera-ray", "0,1,0"])
+        .assert()
+        .failure();
+    mirrorview().args(["trace"]).assert().failure();
+}

@@ -1,0 +1,185 @@
+//! Paper reproduction (Table 1 → Section V figures) and the validation of every config field.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the report
+
+use mirrorview_optics::{Camera, CameraConfig, Error, Mirror, MirrorConfig, OpticsConfig, Rig};
+
+#[test]
+fn table1_design_figures() {
+    let d = Rig::paper_table1().design_figures();
+    // 2α = 40.08° (paper), ±0.01.
+    assert!(
+        (d.lens_fov_deg - 40.08).abs() <= 0.01,
+        "2α = {}",
+        d.lens_fov_deg
+    );
+    // 2β = 213.73° exactly from Table 1 (±0.02). The paper writes 213.8° because it rounds
+    // β = 106.86° to 106.9° before doubling.
+    assert!(
+        (d.horizontal_fov_deg - 213.73).abs() <= 0.02,
+        "2β = {}",
+        d.horizontal_fov_deg
+    );
+    // Vertical 126.9° (±0.05): up = α = 20.04° (lens-limited, γ = α in the paper), down = −β.
+    // The paper's 126.94 is 20.04 + 106.9 with β rounded; the exact sum is 126.906.
+    assert!(
+        (d.vertical_fov_deg - 126.9).abs() <= 0.05,
+        "vertical = {}",
+        d.vertical_fov_deg
+    );
+    assert!((d.vertical_up_deg - 20.04).abs() <= 0.01);
+    assert!((d.vertical_down_deg + 106.86).abs() <= 0.02);
+    // Image circle: 2·497·tan(20.04°) ≈ 362 px across (DESIGN.md §2).
+    assert!((2.0 * d.image_circle_radius_px - 362.6).abs() <= 0.5);
+    assert!(d.lens_circle_on_sensor);
+    // Each section is half the disc: the seam is the centre row.
+    let (cyl, bowl) = (
+        d.cylinder.bounds_px.expect("cyl"),
+        d.bowl.bounds_px.expect("bowl"),
+    );
+    assert_eq!(cyl[3], 239);
+    assert_eq!(bowl[1], 240);
+    let half_disc = std::f64::consts::PI * d.image_circle_radius_px.powi(2) / 2.0;
+    for n in [d.cylinder.pixels, d.bowl.pixels] {
+        assert!(
+            (n as f64 - half_disc).abs() / half_disc < 0.01,
+            "{n} vs {half_disc}"
+        );
+    }
+}
+
+#[test]
+fn table1_constants_pass_validation() {
+    let cfg = OpticsConfig::paper_table1();
+    let m = cfg.mirror.build().expect("table 1 is valid");
+    assert_eq!(m, Mirror::paper_table1());
+    assert_eq!(cfg.camera.build().expect("camera"), Camera::paper_table1());
+}
+
+#[test]
+fn shipped_config_is_table1() {
+    let text = include_str!("../../../deploy/paper-table1.toml");
+    let cfg: OpticsConfig = toml::from_str(text).expect("parses");
+    assert_eq!(cfg, OpticsConfig::paper_table1());
+}
+
+fn field_of(err: Error) -> String {
+    match err {
+        Error::OutOfRange { field, .. } => field.to_owned(),
+        Error::RimBeyondAsymptote { .. } => "mirror.w_mm".to_owned(),
+    }
+}
+
+#[test]
+fn every_invalid_mirror_field_is_named() {
+    let ok = OpticsConfig::paper_table1().mirror;
+    let cases: Vec<(&str, MirrorConfig)> = vec![
+        ("mirror.a_mm", MirrorConfig { a_mm: 0.0, ..ok }),
+        (
+            "mirror.a_mm",
+            MirrorConfig {
+                a_mm: f64::NAN,
+                ..ok
+            },
+        ),
+        ("mirror.b_mm", MirrorConfig { b_mm: -1.0, ..ok }),
+        (
+            "mirror.b_mm",
+            MirrorConfig {
+                b_mm: f64::INFINITY,
+                ..ok
+            },
+        ),
+        ("mirror.h1_mm", MirrorConfig { h1_mm: 0.0, ..ok }),
+        ("mirror.h2_mm", MirrorConfig { h2_mm: -3.0, ..ok }),
+        (
+            "mirror.h2_mm",
+            MirrorConfig {
+                h2_mm: 30.000001,
+                ..ok
+            },
+        ),
+        (
+            "mirror.w_mm",
+            MirrorConfig {
+                w_mm: 0.0,
+                h2_mm: 1.0,
+                ..ok
+            },
+        ),
+        ("mirror.w_mm", MirrorConfig { w_mm: 1e300, ..ok }),
+    ];
+    for (field, cfg) in cases {
+        let err = cfg.build().expect_err(field);
+        let msg = err.to_string();
+        assert_eq!(field_of(err), field, "{msg}");
+        assert!(msg.starts_with(field), "message names the key: {msg}");
+        assert!(msg.contains("must be"), "message gives the range: {msg}");
+    }
+}
+
+#[test]
+fn every_invalid_camera_field_is_named() {
+    let ok = OpticsConfig::paper_table1().camera;
+    let cases: Vec<(&str, CameraConfig)> = vec![
+        (
+            "camera.focal_px",
+            CameraConfig {
+                focal_px: 0.0,
+                ..ok
+            },
+        ),
+        (
+            "camera.focal_px",
+            CameraConfig {
+                focal_px: f64::NAN,
+                ..ok
+            },
+        ),
+        ("camera.width", CameraConfig { width: 0, ..ok }),
+        (
+            "camera.height",
+            CameraConfig {
+                height: 20000,
+                ..ok
+            },
+        ),
+        ("camera.cx", CameraConfig { cx: 640.0, ..ok }),
+        ("camera.cy", CameraConfig { cy: -1.0, ..ok }),
+        (
+            "camera.cy",
+            CameraConfig {
+                cy: f64::INFINITY,
+                ..ok
+            },
+        ),
+        (
+            "camera.lens_half_fov_deg",
+            CameraConfig {
+                lens_half_fov_deg: Some(90.0),
+                ..ok
+            },
+        ),
+        (
+            "camera.lens_half_fov_deg",
+            CameraConfig {
+                lens_half_fov_deg: Some(0.0),
+                ..ok
+            },
+        ),
+    ];
+    for (field, cfg) in cases {
+        let err = cfg.build().expect_err(field);
+        let msg = err.to_string();
+        assert_eq!(field_of(err), field, "{msg}");
+        assert!(msg.starts_with(field) && msg.contains("must be"), "{msg}");
+    }
+}
+
+#[test]
+fn unknown_keys_are_rejected_by_name() {
+    let text = include_str!("../../../deploy/paper-table1.toml").replace("w_mm", "width_mm");
+    let err = toml::from_str::<OpticsConfig>(&text)
+        .expect_err("unknown key")
+        .to_string();
+    assert!(err.contains("width_mm"), "{err}");
+}
