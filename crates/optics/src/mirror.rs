@@ -226,6 +226,14 @@ impl Mirror {
         Some((section, p))
     }
 
+    /// Point where the ray from `F` along `e` (any positive length; `e_z = 0` for the cylinder's
+    /// plan) meets the section's quadric, with no bounds check: [`Self::point_from_focus`]'s
+    /// formula. Millimetres. `None` when the quadric is not met.
+    #[inline]
+    pub fn quadric_point_from_focus(&self, e: Vec3) -> Option<Vec3> {
+        self.point_from_focus(e, e.length())
+    }
+
     /// Point where the ray from the focus `F` along `e = (e_x, e_y, e_z)` (any positive length)
     /// meets the upper branch, in a meridian form shared by both sections: with `e_r² = e_x² + e_z²`
     /// (bowl) or `e_x²` (cylinder, `e_z = 0`) and `n = |e|`,

@@ -155,22 +155,31 @@ impl Rig {
     /// the cylinder's rulings).
     #[inline]
     pub fn hit_for_direction(&self, dir: Vec3) -> Option<(Section, Vec3)> {
+        let (section, p) = self.quadric_hit_for_direction(dir)?;
+        self.mirror.in_bounds(section, p).then_some((section, p))
+    }
+
+    /// As [`Self::hit_for_direction`] but on the section's quadric extended past the mirror's
+    /// bounds (no width, height, rim or depth check): a continuous continuation of the model used
+    /// to interpolate subsampled maps up to the image's edge. `None` only where the quadric itself
+    /// is not met.
+    #[inline]
+    pub fn quadric_hit_for_direction(&self, dir: Vec3) -> Option<(Section, Vec3)> {
         let e = dir;
         if !e.is_finite() {
             return None;
         }
         if e.z < 0.0 {
-            Some((Section::Bowl, self.mirror.bowl_point_toward(e)?))
+            Some((Section::Bowl, self.mirror.quadric_point_from_focus(e)?))
         } else {
             let h = norm2(e.x, e.y);
             if !(h > 0.0) {
                 return None;
             }
-            let (x, y) = self.mirror.cylinder_xy_toward(e.x, e.y)?;
-            let z = e.z / h * norm2(x, y + self.mirror.c_mm());
-            let p = Vec3::new(x, y, z);
-            (p.is_finite() && self.mirror.in_bounds(Section::Cylinder, p))
-                .then_some((Section::Cylinder, p))
+            let p = self.mirror.quadric_point_from_focus(Vec3::new(e.x, e.y, 0.0))?;
+            let z = e.z / h * norm2(p.x, p.y + self.mirror.c_mm());
+            let p = Vec3::new(p.x, p.y, z);
+            p.is_finite().then_some((Section::Cylinder, p))
         }
     }
 
@@ -189,20 +198,29 @@ impl Rig {
     /// is not reflected into the camera.
     #[inline]
     pub fn hit_for_point(&self, o_mm: Vec3) -> Option<(Section, Vec3)> {
+        let (section, p) = self.quadric_hit_for_point(o_mm)?;
+        self.mirror.in_bounds(section, p).then_some((section, p))
+    }
+
+    /// As [`Self::hit_for_point`] on the quadric extended past the mirror's bounds (see
+    /// [`Self::quadric_hit_for_direction`]).
+    #[inline]
+    pub fn quadric_hit_for_point(&self, o_mm: Vec3) -> Option<(Section, Vec3)> {
         if !o_mm.is_finite() {
             return None;
         }
         let c = self.mirror.c_mm();
         let g = Vec3::new(o_mm.x, o_mm.y - c, o_mm.z);
         if o_mm.z < 0.0 {
-            let p = self.mirror.bowl_point_toward(g)?;
+            let p = self.mirror.quadric_point_from_focus(g)?;
             let beyond = (o_mm - p).dot(g) > 0.0;
             beyond.then_some((Section::Bowl, p))
         } else {
             if !(norm2(g.x, g.y) > 0.0) {
                 return None;
             }
-            let (x, y) = self.mirror.cylinder_xy_toward(g.x, g.y)?;
+            let q = self.mirror.quadric_point_from_focus(Vec3::new(g.x, g.y, 0.0))?;
+            let (x, y) = (q.x, q.y);
             let (ox, oy) = (o_mm.x - x, o_mm.y - y);
             if !(ox * g.x + oy * g.y > 0.0) {
                 return None;
@@ -210,9 +228,14 @@ impl Rig {
             let p_len = norm2(x, y + c);
             let z = o_mm.z * p_len / (p_len + norm2(ox, oy));
             let p = Vec3::new(x, y, z);
-            (p.is_finite() && self.mirror.in_bounds(Section::Cylinder, p))
-                .then_some((Section::Cylinder, p))
+            p.is_finite().then_some((Section::Cylinder, p))
         }
+    }
+
+    /// Pixel of a mirror point without the lens and sensor checks (the image plane extended).
+    #[inline]
+    pub fn pixel_of_hit_unchecked(&self, hit_mm: Vec3) -> Option<[f64; 2]> {
+        self.camera.pixel_from_ray(Vec3::new(hit_mm.x, hit_mm.y + self.mirror.c_mm(), hit_mm.z))
     }
 
     /// Pixel of a mirror point `hit_mm`: `u = cx + f·x_C/(y_C + c)`, `v = cy − f·z_C/(y_C + c)`;
