@@ -5,10 +5,10 @@ use std::process::ExitCode;
 
 use mirrorview_optics::Footprint;
 
-use crate::config::load_rig;
+use crate::config::load;
 
 pub fn run(config: Option<&Path>, json: bool) -> anyhow::Result<ExitCode> {
-    let rig = load_rig(config)?;
+    let rig = load(config)?.rig;
     let d = rig.design_figures();
     if json {
         println!("{}", serde_json::to_string_pretty(&d)?);
@@ -38,10 +38,7 @@ pub fn run(config: Option<&Path>, json: bool) -> anyhow::Result<ExitCode> {
     println!("{:<28}{:>12}", "figure", "degrees");
     println!("{:<28}{:>12.3}", "lens FOV needed (2α)", d.lens_fov_deg);
     println!("{:<28}{:>12.3}", "lens FOV in use", d.lens_in_use_fov_deg);
-    println!(
-        "{:<28}{:>12.3}",
-        "horizontal FOV (2β)", d.horizontal_fov_deg
-    );
+    println!("{:<28}{:>12.3}", "horizontal FOV (2β)", d.horizontal_fov_deg);
     println!("{:<28}{:>12.3}", "vertical up", d.vertical_up_deg);
     println!("{:<28}{:>12.3}", "vertical down", d.vertical_down_deg);
     println!("{:<28}{:>12.3}", "vertical FOV", d.vertical_fov_deg);
@@ -50,11 +47,7 @@ pub fn run(config: Option<&Path>, json: bool) -> anyhow::Result<ExitCode> {
         "image circle radius {:.2} px, lens circle {:.2} px ({})",
         d.image_circle_radius_px,
         d.lens_circle_radius_px,
-        if d.lens_circle_on_sensor {
-            "fits the sensor"
-        } else {
-            "cut by the sensor edges"
-        }
+        if d.lens_circle_on_sensor { "fits the sensor" } else { "cut by the sensor edges" }
     );
     for (name, f) in [("cylinder", &d.cylinder), ("bowl", &d.bowl)] {
         println!("{name:<9} {}", footprint_line(f));

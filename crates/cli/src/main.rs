@@ -2,8 +2,11 @@
 //!
 //! Thin by design: it parses arguments, loads the config and calls the library crates.
 
+mod bench;
 mod config;
 mod design;
+mod image_io;
+mod restore_cmd;
 mod trace;
 
 use std::path::PathBuf;
@@ -33,6 +36,13 @@ enum Command {
     },
     /// Trace one ray (or many, one per stdin line with `-`) through the exact imaging model.
     Trace(trace::TraceArgs),
+    /// Restore one view of a camera image (PNG/JPEG in, PNG/JPEG out).
+    Restore(restore_cmd::RestoreArgs),
+    /// Export a view's maps as map_x.npy / map_y.npy (float32, OpenCV's remap convention).
+    Maps(restore_cmd::MapsArgs),
+    /// Benchmarks that run on the target device, printing JSON.
+    #[command(subcommand)]
+    Bench(bench::BenchCmd),
 }
 
 fn main() -> ExitCode {
@@ -40,6 +50,9 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Design { config, json } => design::run(config.as_deref(), json),
         Command::Trace(args) => trace::run(&args),
+        Command::Restore(args) => restore_cmd::run_restore(&args),
+        Command::Maps(args) => restore_cmd::run_maps(&args),
+        Command::Bench(cmd) => bench::run(&cmd),
     };
     match result {
         Ok(code) => code,

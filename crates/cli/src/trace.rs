@@ -9,7 +9,7 @@ use clap::Args;
 use mirrorview_optics::{lon_lat, Rig, Vec3};
 use serde_json::{json, Value};
 
-use crate::config::load_rig;
+use crate::config::load;
 
 #[derive(Args, Debug)]
 #[command(group(clap::ArgGroup::new("input").required(true).multiple(false)))]
@@ -18,36 +18,16 @@ pub struct TraceArgs {
     #[arg(long)]
     config: Option<PathBuf>,
     /// A camera ray from F' in the mirror frame, `DX,DY,DZ` (any length), or `-` for stdin lines.
-    #[arg(
-        long,
-        group = "input",
-        value_name = "DX,DY,DZ|-",
-        allow_hyphen_values = true
-    )]
+    #[arg(long, group = "input", value_name = "DX,DY,DZ|-", allow_hyphen_values = true)]
     camera_ray: Option<String>,
     /// A pixel `U,V` (pixel centres at integers), or `-`.
-    #[arg(
-        long,
-        group = "input",
-        value_name = "U,V|-",
-        allow_hyphen_values = true
-    )]
+    #[arg(long, group = "input", value_name = "U,V|-", allow_hyphen_values = true)]
     pixel: Option<String>,
     /// A world direction (object at infinity) in the mirror frame, `X,Y,Z`, or `-`.
-    #[arg(
-        long,
-        group = "input",
-        value_name = "X,Y,Z|-",
-        allow_hyphen_values = true
-    )]
+    #[arg(long, group = "input", value_name = "X,Y,Z|-", allow_hyphen_values = true)]
     world_dir: Option<String>,
     /// A world point in mm in the mirror frame, `X,Y,Z`, or `-`.
-    #[arg(
-        long,
-        group = "input",
-        value_name = "X,Y,Z|-",
-        allow_hyphen_values = true
-    )]
+    #[arg(long, group = "input", value_name = "X,Y,Z|-", allow_hyphen_values = true)]
     world_point: Option<String>,
     /// Print JSON (one object per line). Without it, the same fields as `key=value` text.
     #[arg(long)]
@@ -80,13 +60,8 @@ impl Kind {
 }
 
 pub fn run(args: &TraceArgs) -> anyhow::Result<ExitCode> {
-    let rig = load_rig(args.config.as_deref())?;
-    let (kind, value) = match (
-        &args.camera_ray,
-        &args.pixel,
-        &args.world_dir,
-        &args.world_point,
-    ) {
+    let rig = load(args.config.as_deref())?.rig;
+    let (kind, value) = match (&args.camera_ray, &args.pixel, &args.world_dir, &args.world_point) {
         (Some(v), _, _, _) => (Kind::CameraRay, v),
         (_, Some(v), _, _) => (Kind::Pixel, v),
         (_, _, Some(v), _) => (Kind::WorldDir, v),

@@ -22,12 +22,7 @@ fn json_lines(out: &[u8]) -> Vec<Value> {
 #[test]
 fn design_json_has_the_figures() {
     let out = mirrorview()
-        .args([
-            "design",
-            "--json",
-            "--config",
-            &repo_file("deploy/paper-table1.toml"),
-        ])
+        .args(["design", "--json", "--config", &repo_file("deploy/paper-table1.toml")])
         .assert()
         .success()
         .get_output()
@@ -43,18 +38,9 @@ fn design_json_has_the_figures() {
 
 #[test]
 fn design_table_is_the_default() {
-    let out = mirrorview()
-        .arg("design")
-        .assert()
-        .success()
-        .get_output()
-        .stdout
-        .clone();
+    let out = mirrorview().arg("design").assert().success().get_output().stdout.clone();
     let text = String::from_utf8_lossy(&out);
-    assert!(
-        text.contains("horizontal FOV (2β)") && text.contains("213.727"),
-        "{text}"
-    );
+    assert!(text.contains("horizontal FOV (2β)") && text.contains("213.727"), "{text}");
 }
 
 #[test]
@@ -68,12 +54,7 @@ fn trace_camera_ray_json() {
         .clone();
     let v = &json_lines(&out)[0];
     assert_eq!(v["section"], "cylinder");
-    let w: Vec<f64> = v["world_dir"]
-        .as_array()
-        .expect("dir")
-        .iter()
-        .filter_map(Value::as_f64)
-        .collect();
+    let w: Vec<f64> = v["world_dir"].as_array().expect("dir").iter().filter_map(Value::as_f64).collect();
     let norm = w.iter().map(|x| x * x).sum::<f64>().sqrt();
     assert!((norm - 1.0).abs() < 1e-12);
     // lon = atan2(x, −y), lat = atan2(z, hypot(x, y)) of world_dir.
@@ -91,13 +72,7 @@ fn trace_a_miss_is_section_none_exit_0() {
         ["trace", "--pixel", "0,0", "--json"],
         ["trace", "--world-dir", "0,0,1", "--json"],
     ] {
-        let out = mirrorview()
-            .args(args)
-            .assert()
-            .success()
-            .get_output()
-            .stdout
-            .clone();
+        let out = mirrorview().args(args).assert().success().get_output().stdout.clone();
         let v = &json_lines(&out)[0];
         assert_eq!(v["section"], "none", "{args:?}");
         assert!(v["hit_mm"].is_null());
@@ -129,16 +104,8 @@ fn trace_round_trip_through_the_cli() {
         .stdout
         .clone();
     let v = &json_lines(&out)[0];
-    let px: Vec<f64> = v["pixel"]
-        .as_array()
-        .expect("pixel")
-        .iter()
-        .filter_map(Value::as_f64)
-        .collect();
-    assert!(
-        (px[0] - 250.0).abs() < 1e-9 && (px[1] - 300.0).abs() < 1e-9,
-        "{px:?}"
-    );
+    let px: Vec<f64> = v["pixel"].as_array().expect("pixel").iter().filter_map(Value::as_f64).collect();
+    assert!((px[0] - 250.0).abs() < 1e-9 && (px[1] - 300.0).abs() < 1e-9, "{px:?}");
     assert!(v["camera_ray"].is_array());
 }
 
@@ -160,11 +127,7 @@ fn trace_world_point() {
 fn trace_stdin_streams_one_object_per_line() {
     let mut input = String::new();
     for i in 0..2000 {
-        input.push_str(&format!(
-            "{},1,{}\n",
-            (i as f64) * 1e-4 - 0.1,
-            0.05 - (i as f64) * 5e-5
-        ));
+        input.push_str(&format!("{},1,{}\n", (i as f64) * 1e-4 - 0.1, 0.05 - (i as f64) * 5e-5));
     }
     let out = mirrorview()
         .args(["trace", "--camera-ray", "-", "--json"])
@@ -190,15 +153,9 @@ fn trace_stdin_bad_line_is_reported_in_place_and_the_rest_go_on() {
     let lines = json_lines(&assert.get_output().stdout);
     assert_eq!(lines.len(), 4);
     assert_eq!(lines[0]["section"], "bowl");
-    assert!(lines[1]["error"]
-        .as_str()
-        .expect("error")
-        .contains("banana"));
+    assert!(lines[1]["error"].as_str().expect("error").contains("banana"));
     assert_eq!(lines[2]["section"], "cylinder");
-    assert!(lines[3]["error"]
-        .as_str()
-        .expect("error")
-        .contains("expected 2"));
+    assert!(lines[3]["error"].as_str().expect("error").contains("expected 2"));
 }
 
 #[test]
@@ -207,22 +164,10 @@ fn bad_config_field_is_named() {
     std::fs::create_dir_all(&dir).expect("tmp");
     let good = std::fs::read_to_string(repo_file("deploy/paper-table1.toml")).expect("config");
     for (from, to, expect) in [
-        (
-            "a_mm = 23.4125",
-            "a_mm = -23.4125",
-            "mirror.a_mm = -23.4125: must be finite and > 0",
-        ),
-        (
-            "h2_mm = 30.0",
-            "h2_mm = 31.0",
-            "mirror.h2_mm = 31: must be in (0, w_mm/2 = 30]",
-        ),
+        ("a_mm = 23.4125", "a_mm = -23.4125", "mirror.a_mm = -23.4125: must be finite and > 0"),
+        ("h2_mm = 30.0", "h2_mm = 31.0", "mirror.h2_mm = 31: must be in (0, w_mm/2 = 30]"),
         ("focal_px = 497.0", "focal_px = 0.0", "camera.focal_px = 0"),
-        (
-            "width = 640",
-            "width = 640\nzoom = 2",
-            "unknown field `zoom`",
-        ),
+        ("width = 640", "width = 640\nzoom = 2", "unknown field `zoom`"),
     ] {
         let path = dir.join("bad.toml");
         std::fs::write(&path, good.replace(from, to)).expect("write");
@@ -240,9 +185,6 @@ fn bad_config_field_is_named() {
 
 #[test]
 fn trace_rejects_two_inputs_and_none() {
-    mirrorview()
-        .args(["trace", "--pixel", "1,2", "--camera-ray", "0,1,0"])
-        .assert()
-        .failure();
+    mirrorview().args(["trace", "--pixel", "1,2", "--camera-ray", "0,1,0"]).assert().failure();
     mirrorview().args(["trace"]).assert().failure();
 }

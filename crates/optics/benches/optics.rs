@@ -26,16 +26,11 @@ fn seeded(n: usize) -> impl Iterator<Item = f64> {
 fn bench(c: &mut Criterion) {
     let rig = Rig::paper_table1();
     let r: Vec<f64> = seeded(2 * N).collect();
-    let pixels: Vec<(f64, f64)> = (0..N)
-        .map(|i| (140.0 + 360.0 * r[2 * i], 60.0 + 360.0 * r[2 * i + 1]))
-        .collect();
-    let dirs: Vec<Vec3> = (0..N)
-        .map(|i| dir_from_lon_lat((r[2 * i] - 0.5) * 3.7, (r[2 * i + 1] - 0.8) * 2.2))
-        .collect();
-    let points: Vec<Vec3> = dirs
-        .iter()
-        .map(|d| rig.mirror().focus() + *d * 2000.0)
-        .collect();
+    let pixels: Vec<(f64, f64)> =
+        (0..N).map(|i| (140.0 + 360.0 * r[2 * i], 60.0 + 360.0 * r[2 * i + 1])).collect();
+    let dirs: Vec<Vec3> =
+        (0..N).map(|i| dir_from_lon_lat((r[2 * i] - 0.5) * 3.7, (r[2 * i + 1] - 0.8) * 2.2)).collect();
+    let points: Vec<Vec3> = dirs.iter().map(|d| rig.mirror().focus() + *d * 2000.0).collect();
 
     let mut g = c.benchmark_group("optics");
     g.throughput(Throughput::Elements(N as u64));

@@ -71,27 +71,13 @@ impl Camera {
                 });
             }
         }
-        Ok(Camera {
-            focal_px,
-            cx,
-            cy,
-            width,
-            height,
-            lens_half_fov: lens_half_fov_deg.map(f64::to_radians),
-        })
+        Ok(Camera { focal_px, cx, cy, width, height, lens_half_fov: lens_half_fov_deg.map(f64::to_radians) })
     }
 
     /// The paper's sensor: 640×480, λ = 497 read as the focal length in pixels, principal point at
     /// the image centre `(319.5, 239.5)`, the lens the mirror needs.
     pub fn paper_table1() -> Self {
-        Camera {
-            focal_px: 497.0,
-            cx: 319.5,
-            cy: 239.5,
-            width: 640,
-            height: 480,
-            lens_half_fov: None,
-        }
+        Camera { focal_px: 497.0, cx: 319.5, cy: 239.5, width: 640, height: 480, lens_half_fov: None }
     }
 
     /// Focal length in pixels.
@@ -128,7 +114,7 @@ impl Camera {
 
     /// Pixel of the camera ray `d` (from `F'`): `u = cx + f·d_x/d_y`, `v = cy − f·d_z/d_y`.
     /// `None` for `d_y ≤ 0` (behind the camera). The pixel may lie outside the sensor.
-    #[inline]
+    #[inline(always)]
     pub fn pixel_from_ray(&self, d: Vec3) -> Option<[f64; 2]> {
         if !(d.y > 0.0) {
             return None;
@@ -139,11 +125,8 @@ impl Camera {
     }
 
     /// `true` when `(u, v)` lies on the sensor, `[−0.5, width − 0.5] × [−0.5, height − 0.5]`.
-    #[inline]
+    #[inline(always)]
     pub fn on_sensor(&self, u: f64, v: f64) -> bool {
-        u >= -0.5
-            && u <= f64::from(self.width) - 0.5
-            && v >= -0.5
-            && v <= f64::from(self.height) - 0.5
+        u >= -0.5 && u <= f64::from(self.width) - 0.5 && v >= -0.5 && v <= f64::from(self.height) - 0.5
     }
 }

@@ -23,7 +23,7 @@ fn two_sum(a: f64, b: f64) -> (f64, f64) {
 /// is returned as is: that is every ray of a practical design, where the margin is large. Below
 /// that, the products and squares are split exactly (two-product) and summed with two-sum, which
 /// makes the result correctly rounded to within a few ulp even as `D → 0`.
-#[inline]
+#[inline(always)]
 pub(crate) fn diff_of_squares(kp: f64, p: f64, kq: f64, q: f64, kr: f64, r: f64) -> f64 {
     let (x, y, z) = (kp * p, kq * q, kr * r);
     let (xx, rest) = (x * x, y * y + z * z);

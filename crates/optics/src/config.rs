@@ -61,14 +61,7 @@ impl MirrorConfig {
 impl CameraConfig {
     /// Validates into a [`Camera`].
     pub fn build(&self) -> Result<Camera> {
-        Camera::new(
-            self.focal_px,
-            self.cx,
-            self.cy,
-            self.width,
-            self.height,
-            self.lens_half_fov_deg,
-        )
+        Camera::new(self.focal_px, self.cx, self.cy, self.width, self.height, self.lens_half_fov_deg)
     }
 }
 
@@ -76,13 +69,7 @@ impl OpticsConfig {
     /// The paper's Table 1 with its 640×480 camera (λ = 497 px, principal point at the centre).
     pub fn paper_table1() -> Self {
         OpticsConfig {
-            mirror: MirrorConfig {
-                a_mm: 23.4125,
-                b_mm: 28.0950,
-                h1_mm: 50.0,
-                h2_mm: 30.0,
-                w_mm: 60.0,
-            },
+            mirror: MirrorConfig { a_mm: 23.4125, b_mm: 28.0950, h1_mm: 50.0, h2_mm: 30.0, w_mm: 60.0 },
             camera: CameraConfig {
                 focal_px: 497.0,
                 cx: 319.5,

@@ -103,10 +103,8 @@ impl Rig {
     fn footprints(&self, lens_r: f64) -> (Footprint, Footprint) {
         let cam = self.camera();
         let clamp = |x: f64, n: u32| x.clamp(0.0, f64::from(n - 1)) as u32;
-        let (u0, u1) = (
-            clamp((cam.cx() - lens_r).floor(), cam.width()),
-            clamp((cam.cx() + lens_r).ceil(), cam.width()),
-        );
+        let (u0, u1) =
+            (clamp((cam.cx() - lens_r).floor(), cam.width()), clamp((cam.cx() + lens_r).ceil(), cam.width()));
         let (v0, v1) = (
             clamp((cam.cy() - lens_r).floor(), cam.height()),
             clamp((cam.cy() + lens_r).ceil(), cam.height()),
@@ -141,11 +139,7 @@ impl Acc {
         });
     }
     fn finish(self, total: f64) -> Footprint {
-        Footprint {
-            pixels: self.n,
-            sensor_fraction: self.n as f64 / total,
-            bounds_px: self.b,
-        }
+        Footprint { pixels: self.n, sensor_fraction: self.n as f64 / total, bounds_px: self.b }
     }
 }
 

@@ -33,6 +33,6 @@ pub use camera::{Camera, MAX_SENSOR_PX};
 pub use config::{CameraConfig, MirrorConfig, OpticsConfig};
 pub use design::{DesignFigures, Footprint};
 pub use error::{Error, Result};
-pub use mirror::{Mirror, Section, MIN_RIM_MARGIN};
+pub use mirror::{Mirror, Section, MAX_LENGTH_MM, MIN_RIM_MARGIN};
 pub use rig::{dir_from_lon_lat, lon_lat, BackwardTrace, ForwardTrace, Rig};
 pub use vec3::{norm2, norm3, Vec3};

@@ -16,6 +16,9 @@ use crate::vec3::{norm2, Vec3};
 /// Real designs sit near 0.3 (the paper's: 0.34).
 pub const MIN_RIM_MARGIN: f64 = 4.0 * f64::EPSILON;
 
+/// Largest accepted mirror width: squares of every coordinate of a mirror point stay finite.
+pub const MAX_LENGTH_MM: f64 = 1e100;
+
 /// Which part of the combined mirror a ray meets.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -64,11 +67,7 @@ fn positive(field: &'static str, value: f64) -> Result<f64> {
     if value.is_finite() && value > 0.0 {
         Ok(value)
     } else {
-        Err(Error::OutOfRange {
-            field,
-            value,
-            allowed: "finite and > 0".into(),
-        })
+        Err(Error::OutOfRange { field, value, allowed: "finite and > 0".into() })
     }
 }
 
@@ -83,6 +82,13 @@ impl Mirror {
         let h1_mm = positive("mirror.h1_mm", h1_mm)?;
         let h2_mm = positive("mirror.h2_mm", h2_mm)?;
         let w_mm = positive("mirror.w_mm", w_mm)?;
+        if w_mm > MAX_LENGTH_MM {
+            return Err(Error::OutOfRange {
+                field: "mirror.w_mm",
+                value: w_mm,
+                allowed: format!("≤ {MAX_LENGTH_MM:e} mm (squares of every length stay finite)"),
+            });
+        }
         let half_w_mm = 0.5 * w_mm;
         if h2_mm > half_w_mm {
             return Err(Error::OutOfRange {
@@ -107,16 +113,7 @@ impl Mirror {
                 max_ratio: c_mm / (2.0 * b_mm * MIN_RIM_MARGIN),
             });
         }
-        Ok(Mirror {
-            a_mm,
-            b_mm,
-            h1_mm,
-            h2_mm,
-            w_mm,
-            c_mm,
-            half_w_mm,
-            y_rim_mm,
-        })
+        Ok(Mirror { a_mm, b_mm, h1_mm, h2_mm, w_mm, c_mm, half_w_mm, y_rim_mm })
     }
 
     /// The paper's Table 1: a = 23.4125, b = 28.0950, h1 = 50, h2 = 30, w = 60 mm.
@@ -175,11 +172,14 @@ impl Mirror {
 
     /// `true` when the point `p` (on the mirror's surface, mm) lies within `section`'s bounds:
     /// cylinder `|x| ≤ w/2, 0 ≤ z ≤ h1`; bowl `sqrt(x² + z²) ≤ w/2, −h2 ≤ z < 0`.
-    #[inline]
+    #[inline(always)]
     pub fn in_bounds(&self, section: Section, p: Vec3) -> bool {
         match section {
             Section::Cylinder => p.x.abs() <= self.half_w_mm && p.z >= 0.0 && p.z <= self.h1_mm,
-            Section::Bowl => norm2(p.x, p.z) <= self.half_w_mm && p.z < 0.0 && -p.z <= self.h2_mm,
+            // Squares: a point too far to square finitely is outside anyway (w is validated ≤ 1e100).
+            Section::Bowl => {
+                p.x * p.x + p.z * p.z <= self.half_w_mm * self.half_w_mm && p.z < 0.0 && -p.z <= self.h2_mm
+            }
         }
     }
 
@@ -229,9 +229,15 @@ impl Mirror {
     /// Point where the ray from `F` along `e` (any positive length; `e_z = 0` for the cylinder's
     /// plan) meets the section's quadric, with no bounds check: [`Self::point_from_focus`]'s
     /// formula. Millimetres. `None` when the quadric is not met.
-    #[inline]
-    pub fn quadric_point_from_focus(&self, e: Vec3) -> Option<Vec3> {
+    #[inline(always)]
+    pub(crate) fn quadric_point_from_focus(&self, e: Vec3) -> Option<Vec3> {
         self.point_from_focus(e, e.length())
+    }
+
+    /// [`Self::quadric_point_from_focus`] when `|e|` is already known (`n = |e|`).
+    #[inline(always)]
+    pub(crate) fn quadric_point_from_focus_norm(&self, e: Vec3, n: f64) -> Option<Vec3> {
+        self.point_from_focus(e, n)
     }
 
     /// Point where the ray from the focus `F` along `e = (e_x, e_y, e_z)` (any positive length)
@@ -246,7 +252,7 @@ impl Mirror {
     ///
     /// so `C = (s·e_x, y_C, s·e_z)` (mm). `D'` is evaluated like `D` in
     /// [`Self::hit_from_pinhole`]. `None` when the ray never meets the branch (`D' ≤ 0`).
-    #[inline]
+    #[inline(always)]
     fn point_from_focus(&self, e: Vec3, n: f64) -> Option<Vec3> {
         let (a, b, c) = (self.a_mm, self.b_mm, self.c_mm);
         let (s, y) = if e.y <= 0.0 {
@@ -267,7 +273,7 @@ impl Mirror {
     /// Bowl point `C` seen from the focus along the direction `e` (mirror frame, any positive
     /// length), as [`Self::point_from_focus`]. Millimetres. `None` when the direction misses the
     /// branch or the point is outside the bowl's bounds.
-    #[inline]
+    #[inline(always)]
     pub fn bowl_point_toward(&self, e: Vec3) -> Option<Vec3> {
         let p = self.point_from_focus(e, e.length())?;
         self.in_bounds(Section::Bowl, p).then_some(p)
@@ -276,7 +282,7 @@ impl Mirror {
     /// Horizontal position `C_xy` where the cylinder is met by the horizontal direction
     /// `(e_x, e_y)` from the focus (any positive length), as [`Self::point_from_focus`] with
     /// `e_z = 0`. Returns `(x_C, y_C)` in mm; `None` when it misses the branch or `|x_C| > w/2`.
-    #[inline]
+    #[inline(always)]
     pub fn cylinder_xy_toward(&self, e_x: f64, e_y: f64) -> Option<(f64, f64)> {
         let p = self.point_from_focus(Vec3::new(e_x, e_y, 0.0), norm2(e_x, e_y))?;
         (p.x.abs() <= self.half_w_mm).then_some((p.x, p.y))

@@ -52,16 +52,9 @@ impl Rig {
     pub fn new(mirror: Mirror, camera: Camera) -> Self {
         let tan_lens = match camera.lens_half_fov() {
             Some(half) => half.tan(),
-            None => {
-                0.5 * mirror.w_mm() / (mirror.y_rim_mm() + mirror.c_mm())
-                    * (1.0 + DEFAULT_LENS_SLACK)
-            }
+            None => 0.5 * mirror.w_mm() / (mirror.y_rim_mm() + mirror.c_mm()) * (1.0 + DEFAULT_LENS_SLACK),
         };
-        Rig {
-            mirror,
-            camera,
-            tan_lens,
-        }
+        Rig { mirror, camera, tan_lens }
     }
 
     /// The paper's Table 1 system with its 640×480 camera.
@@ -88,9 +81,11 @@ impl Rig {
 
     /// `true` when the camera ray `d` (from `F'`) lies inside the lens cone:
     /// `hypot(d_x, d_z) ≤ tan(lens)·d_y`.
-    #[inline]
+    #[inline(always)]
     pub fn in_lens(&self, d: Vec3) -> bool {
-        d.y > 0.0 && norm2(d.x, d.z) <= self.tan_lens * d.y
+        // Squared: no square root on the hot path. Overflow makes a huge ray "outside", correctly.
+        let t = self.tan_lens * d.y;
+        d.y > 0.0 && d.x * d.x + d.z * d.z <= t * t
     }
 
     /// Traces the camera ray `dir_in_mirror` (from `F'`, any positive length) to the world.
@@ -109,10 +104,7 @@ impl Rig {
         let (section, hit) = self.mirror.hit_from_pinhole(d)?;
         let c = self.mirror.c_mm();
         let (world_dir, world_origin_mm) = match section {
-            Section::Bowl => (
-                Vec3::new(hit.x, hit.y - c, hit.z).normalized()?,
-                self.mirror.focus(),
-            ),
+            Section::Bowl => (Vec3::new(hit.x, hit.y - c, hit.z).normalized()?, self.mirror.focus()),
             Section::Cylinder => {
                 let (ux, uy) = (hit.x, hit.y - c);
                 let n = norm2(ux, uy);
@@ -120,18 +112,10 @@ impl Rig {
                     return None;
                 }
                 let rho_xy = norm2(d.x, d.y);
-                (
-                    Vec3::new(rho_xy * ux / n, rho_xy * uy / n, d.z).normalized()?,
-                    hit,
-                )
+                (Vec3::new(rho_xy * ux / n, rho_xy * uy / n, d.z).normalized()?, hit)
             }
         };
-        Some(BackwardTrace {
-            section,
-            hit_mm: hit,
-            world_dir,
-            world_origin_mm,
-        })
+        Some(BackwardTrace { section, hit_mm: hit, world_dir, world_origin_mm })
     }
 
     /// Traces pixel `(u, v)` to the world: [`Camera::ray_from_pixel`], then
@@ -153,18 +137,15 @@ impl Rig {
     /// `z_C = (e_z / hypot(e_x, e_y))·|C_xy − F'_xy|` (the camera ray's elevation equals the world
     /// ray's). `None` when the mirror does not reflect it (straight up included: it is parallel to
     /// the cylinder's rulings).
-    #[inline]
+    #[inline(always)]
     pub fn hit_for_direction(&self, dir: Vec3) -> Option<(Section, Vec3)> {
         let (section, p) = self.quadric_hit_for_direction(dir)?;
         self.mirror.in_bounds(section, p).then_some((section, p))
     }
 
-    /// As [`Self::hit_for_direction`] but on the section's quadric extended past the mirror's
-    /// bounds (no width, height, rim or depth check): a continuous continuation of the model used
-    /// to interpolate subsampled maps up to the image's edge. `None` only where the quadric itself
-    /// is not met.
-    #[inline]
-    pub fn quadric_hit_for_direction(&self, dir: Vec3) -> Option<(Section, Vec3)> {
+    /// As [`Self::hit_for_direction`] on the section's quadric, before the bounds check.
+    #[inline(always)]
+    fn quadric_hit_for_direction(&self, dir: Vec3) -> Option<(Section, Vec3)> {
         let e = dir;
         if !e.is_finite() {
             return None;
@@ -176,7 +157,7 @@ impl Rig {
             if !(h > 0.0) {
                 return None;
             }
-            let p = self.mirror.quadric_point_from_focus(Vec3::new(e.x, e.y, 0.0))?;
+            let p = self.mirror.quadric_point_from_focus_norm(Vec3::new(e.x, e.y, 0.0), h)?;
             let z = e.z / h * norm2(p.x, p.y + self.mirror.c_mm());
             let p = Vec3::new(p.x, p.y, z);
             p.is_finite().then_some((Section::Cylinder, p))
@@ -196,16 +177,15 @@ impl Rig {
     ///
     /// `None` when the point is not beyond the mirror seen from `F` (inside the mirror's body) or
     /// is not reflected into the camera.
-    #[inline]
+    #[inline(always)]
     pub fn hit_for_point(&self, o_mm: Vec3) -> Option<(Section, Vec3)> {
         let (section, p) = self.quadric_hit_for_point(o_mm)?;
         self.mirror.in_bounds(section, p).then_some((section, p))
     }
 
-    /// As [`Self::hit_for_point`] on the quadric extended past the mirror's bounds (see
-    /// [`Self::quadric_hit_for_direction`]).
-    #[inline]
-    pub fn quadric_hit_for_point(&self, o_mm: Vec3) -> Option<(Section, Vec3)> {
+    /// As [`Self::hit_for_point`] on the section's quadric, before the bounds check.
+    #[inline(always)]
+    fn quadric_hit_for_point(&self, o_mm: Vec3) -> Option<(Section, Vec3)> {
         if !o_mm.is_finite() {
             return None;
         }
@@ -232,15 +212,9 @@ impl Rig {
         }
     }
 
-    /// Pixel of a mirror point without the lens and sensor checks (the image plane extended).
-    #[inline]
-    pub fn pixel_of_hit_unchecked(&self, hit_mm: Vec3) -> Option<[f64; 2]> {
-        self.camera.pixel_from_ray(Vec3::new(hit_mm.x, hit_mm.y + self.mirror.c_mm(), hit_mm.z))
-    }
-
     /// Pixel of a mirror point `hit_mm`: `u = cx + f·x_C/(y_C + c)`, `v = cy − f·z_C/(y_C + c)`;
     /// `None` outside the lens circle or off the sensor.
-    #[inline]
+    #[inline(always)]
     pub fn pixel_of_hit(&self, hit_mm: Vec3) -> Option<[f64; 2]> {
         let d = Vec3::new(hit_mm.x, hit_mm.y + self.mirror.c_mm(), hit_mm.z);
         if !self.in_lens(d) {
@@ -251,7 +225,7 @@ impl Rig {
     }
 
     /// Pixel seeing the world direction `dir` (object at infinity): the map builder's hot path.
-    #[inline]
+    #[inline(always)]
     pub fn pixel_for_direction(&self, dir: Vec3) -> Option<[f64; 2]> {
         let (_, hit) = self.hit_for_direction(dir)?;
         self.pixel_of_hit(hit)

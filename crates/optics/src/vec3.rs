@@ -32,11 +32,7 @@ impl Vec3 {
     /// Cross product.
     #[inline]
     pub fn cross(self, o: Vec3) -> Vec3 {
-        Vec3::new(
-            self.y * o.z - self.z * o.y,
-            self.z * o.x - self.x * o.z,
-            self.x * o.y - self.y * o.x,
-        )
+        Vec3::new(self.y * o.z - self.z * o.y, self.z * o.x - self.x * o.z, self.x * o.y - self.y * o.x)
     }
 
     /// Euclidean length; see [`norm3`].
@@ -71,10 +67,7 @@ impl Vec3 {
     /// Largest absolute component difference (the tolerance metric used in tests).
     #[inline]
     pub fn max_abs_diff(self, o: Vec3) -> f64 {
-        (self.x - o.x)
-            .abs()
-            .max((self.y - o.y).abs())
-            .max((self.z - o.z).abs())
+        (self.x - o.x).abs().max((self.y - o.y).abs()).max((self.z - o.z).abs())
     }
 }
 

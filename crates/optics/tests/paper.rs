@@ -7,43 +7,25 @@ use mirrorview_optics::{Camera, CameraConfig, Error, Mirror, MirrorConfig, Optic
 fn table1_design_figures() {
     let d = Rig::paper_table1().design_figures();
     // 2α = 40.08° (paper), ±0.01.
-    assert!(
-        (d.lens_fov_deg - 40.08).abs() <= 0.01,
-        "2α = {}",
-        d.lens_fov_deg
-    );
+    assert!((d.lens_fov_deg - 40.08).abs() <= 0.01, "2α = {}", d.lens_fov_deg);
     // 2β = 213.73° exactly from Table 1 (±0.02). The paper writes 213.8° because it rounds
     // β = 106.86° to 106.9° before doubling.
-    assert!(
-        (d.horizontal_fov_deg - 213.73).abs() <= 0.02,
-        "2β = {}",
-        d.horizontal_fov_deg
-    );
+    assert!((d.horizontal_fov_deg - 213.73).abs() <= 0.02, "2β = {}", d.horizontal_fov_deg);
     // Vertical 126.9° (±0.05): up = α = 20.04° (lens-limited, γ = α in the paper), down = −β.
     // The paper's 126.94 is 20.04 + 106.9 with β rounded; the exact sum is 126.906.
-    assert!(
-        (d.vertical_fov_deg - 126.9).abs() <= 0.05,
-        "vertical = {}",
-        d.vertical_fov_deg
-    );
+    assert!((d.vertical_fov_deg - 126.9).abs() <= 0.05, "vertical = {}", d.vertical_fov_deg);
     assert!((d.vertical_up_deg - 20.04).abs() <= 0.01);
     assert!((d.vertical_down_deg + 106.86).abs() <= 0.02);
     // Image circle: 2·497·tan(20.04°) ≈ 362 px across (DESIGN.md §2).
     assert!((2.0 * d.image_circle_radius_px - 362.6).abs() <= 0.5);
     assert!(d.lens_circle_on_sensor);
     // Each section is half the disc: the seam is the centre row.
-    let (cyl, bowl) = (
-        d.cylinder.bounds_px.expect("cyl"),
-        d.bowl.bounds_px.expect("bowl"),
-    );
+    let (cyl, bowl) = (d.cylinder.bounds_px.expect("cyl"), d.bowl.bounds_px.expect("bowl"));
     assert_eq!(cyl[3], 239);
     assert_eq!(bowl[1], 240);
     let half_disc = std::f64::consts::PI * d.image_circle_radius_px.powi(2) / 2.0;
     for n in [d.cylinder.pixels, d.bowl.pixels] {
-        assert!(
-            (n as f64 - half_disc).abs() / half_disc < 0.01,
-            "{n} vs {half_disc}"
-        );
+        assert!((n as f64 - half_disc).abs() / half_disc < 0.01, "{n} vs {half_disc}");
     }
 }
 
@@ -57,8 +39,13 @@ fn table1_constants_pass_validation() {
 
 #[test]
 fn shipped_config_is_table1() {
+    // The file also holds views (restore's part); take the optics tables.
     let text = include_str!("../../../deploy/paper-table1.toml");
-    let cfg: OpticsConfig = toml::from_str(text).expect("parses");
+    let table: toml::Table = toml::from_str(text).expect("parses");
+    let cfg = OpticsConfig {
+        mirror: table["mirror"].clone().try_into().expect("mirror table"),
+        camera: table["camera"].clone().try_into().expect("camera table"),
+    };
     assert_eq!(cfg, OpticsConfig::paper_table1());
 }
 
@@ -74,38 +61,13 @@ fn every_invalid_mirror_field_is_named() {
     let ok = OpticsConfig::paper_table1().mirror;
     let cases: Vec<(&str, MirrorConfig)> = vec![
         ("mirror.a_mm", MirrorConfig { a_mm: 0.0, ..ok }),
-        (
-            "mirror.a_mm",
-            MirrorConfig {
-                a_mm: f64::NAN,
-                ..ok
-            },
-        ),
+        ("mirror.a_mm", MirrorConfig { a_mm: f64::NAN, ..ok }),
         ("mirror.b_mm", MirrorConfig { b_mm: -1.0, ..ok }),
-        (
-            "mirror.b_mm",
-            MirrorConfig {
-                b_mm: f64::INFINITY,
-                ..ok
-            },
-        ),
+        ("mirror.b_mm", MirrorConfig { b_mm: f64::INFINITY, ..ok }),
         ("mirror.h1_mm", MirrorConfig { h1_mm: 0.0, ..ok }),
         ("mirror.h2_mm", MirrorConfig { h2_mm: -3.0, ..ok }),
-        (
-            "mirror.h2_mm",
-            MirrorConfig {
-                h2_mm: 30.000001,
-                ..ok
-            },
-        ),
-        (
-            "mirror.w_mm",
-            MirrorConfig {
-                w_mm: 0.0,
-                h2_mm: 1.0,
-                ..ok
-            },
-        ),
+        ("mirror.h2_mm", MirrorConfig { h2_mm: 30.000001, ..ok }),
+        ("mirror.w_mm", MirrorConfig { w_mm: 0.0, h2_mm: 1.0, ..ok }),
         ("mirror.w_mm", MirrorConfig { w_mm: 1e300, ..ok }),
     ];
     for (field, cfg) in cases {
@@ -121,51 +83,15 @@ fn every_invalid_mirror_field_is_named() {
 fn every_invalid_camera_field_is_named() {
     let ok = OpticsConfig::paper_table1().camera;
     let cases: Vec<(&str, CameraConfig)> = vec![
-        (
-            "camera.focal_px",
-            CameraConfig {
-                focal_px: 0.0,
-                ..ok
-            },
-        ),
-        (
-            "camera.focal_px",
-            CameraConfig {
-                focal_px: f64::NAN,
-                ..ok
-            },
-        ),
+        ("camera.focal_px", CameraConfig { focal_px: 0.0, ..ok }),
+        ("camera.focal_px", CameraConfig { focal_px: f64::NAN, ..ok }),
         ("camera.width", CameraConfig { width: 0, ..ok }),
-        (
-            "camera.height",
-            CameraConfig {
-                height: 20000,
-                ..ok
-            },
-        ),
+        ("camera.height", CameraConfig { height: 20000, ..ok }),
         ("camera.cx", CameraConfig { cx: 640.0, ..ok }),
         ("camera.cy", CameraConfig { cy: -1.0, ..ok }),
-        (
-            "camera.cy",
-            CameraConfig {
-                cy: f64::INFINITY,
-                ..ok
-            },
-        ),
-        (
-            "camera.lens_half_fov_deg",
-            CameraConfig {
-                lens_half_fov_deg: Some(90.0),
-                ..ok
-            },
-        ),
-        (
-            "camera.lens_half_fov_deg",
-            CameraConfig {
-                lens_half_fov_deg: Some(0.0),
-                ..ok
-            },
-        ),
+        ("camera.cy", CameraConfig { cy: f64::INFINITY, ..ok }),
+        ("camera.lens_half_fov_deg", CameraConfig { lens_half_fov_deg: Some(90.0), ..ok }),
+        ("camera.lens_half_fov_deg", CameraConfig { lens_half_fov_deg: Some(0.0), ..ok }),
     ];
     for (field, cfg) in cases {
         let err = cfg.build().expect_err(field);
@@ -178,8 +104,6 @@ fn every_invalid_camera_field_is_named() {
 #[test]
 fn unknown_keys_are_rejected_by_name() {
     let text = include_str!("../../../deploy/paper-table1.toml").replace("w_mm", "width_mm");
-    let err = toml::from_str::<OpticsConfig>(&text)
-        .expect_err("unknown key")
-        .to_string();
+    let err = toml::from_str::<OpticsConfig>(&text).expect_err("unknown key").to_string();
     assert!(err.contains("width_mm"), "{err}");
 }

@@ -43,19 +43,13 @@ fn check_against_reference(m: Mirror, scale: f64, n: usize, seed: u64) -> usize 
                 assert_eq!(t.section, section, "ray {d:?}");
                 let e_hit = t.hit_mm.max_abs_diff(hit);
                 let e_dir = t.world_dir.max_abs_diff(dir);
-                assert!(
-                    e_hit <= TOL * scale,
-                    "hit differs by {e_hit:e} mm for {d:?}"
-                );
+                assert!(e_hit <= TOL * scale, "hit differs by {e_hit:e} mm for {d:?}");
                 assert!(e_dir <= TOL, "world dir differs by {e_dir:e} for {d:?}");
                 assert!((t.world_dir.length() - 1.0).abs() <= 4.0 * f64::EPSILON);
                 // The reflection keeps the angle: d·n = −r·n for the unit camera ray.
                 let n = m.normal_at(t.section, t.hit_mm).expect("normal");
                 let dn = d.normalized().expect("unit");
-                assert!(
-                    (dn.dot(n) + t.world_dir.dot(n)).abs() <= 1e-12,
-                    "angle not kept for {d:?}"
-                );
+                assert!((dn.dot(n) + t.world_dir.dot(n)).abs() <= 1e-12, "angle not kept for {d:?}");
             }
             (None, None) => {}
             (ours, reference) => {
@@ -92,10 +86,7 @@ fn centre_column_and_row_are_finite_and_exact() {
     let m = *rig.mirror();
     let cam = *rig.camera();
     for i in 0..=480 {
-        for (u, v) in [
-            (cam.cx(), f64::from(i) - 0.5),
-            (f64::from(i) * 640.0 / 480.0 - 0.5, cam.cy()),
-        ] {
+        for (u, v) in [(cam.cx(), f64::from(i) - 0.5), (f64::from(i) * 640.0 / 480.0 - 0.5, cam.cy())] {
             let d = cam.ray_from_pixel(u, v);
             let reference = ref_trace(&m, d).filter(|_| rig.in_lens(d));
             match (rig.trace_pixel(u, v), reference) {
@@ -111,9 +102,7 @@ fn centre_column_and_row_are_finite_and_exact() {
         }
     }
     // The exact centre pixel: the vertex, looking straight back at the camera.
-    let t = rig
-        .trace_camera_ray(Vec3::new(0.0, 1.0, 0.0))
-        .expect("centre");
+    let t = rig.trace_camera_ray(Vec3::new(0.0, 1.0, 0.0)).expect("centre");
     assert_eq!(t.hit_mm, Vec3::new(0.0, m.b_mm(), 0.0));
     assert_eq!(t.world_dir, Vec3::new(0.0, -1.0, 0.0));
 }
@@ -126,11 +115,7 @@ fn seam_is_continuous() {
     for _ in 0..10_000 {
         let dx = rng.range(-0.36, 0.36);
         let at = |dz: f64| rig.trace_camera_ray(Vec3::new(dx, 1.0, dz));
-        let (up, zero, down) = (
-            at(1e-15).expect("up"),
-            at(0.0).expect("0"),
-            at(-1e-15).expect("down"),
-        );
+        let (up, zero, down) = (at(1e-15).expect("up"), at(0.0).expect("0"), at(-1e-15).expect("down"));
         assert_eq!(zero.section, Section::Cylinder);
         assert_eq!(down.section, Section::Bowl);
         for (a, b) in [(up, zero), (zero, down), (up, down)] {
@@ -167,10 +152,7 @@ fn rays_within_1e12_rad_of_rim_and_edges() {
             assert!(t.hit_mm.x.abs() <= m.w_mm() / 2.0 && t.hit_mm.is_finite());
             let (_, hit, dir) = ref_trace(&m, inward).expect("reference inside");
             assert!(t.hit_mm.max_abs_diff(hit) <= TOL && t.world_dir.max_abs_diff(dir) <= TOL);
-            assert!(
-                rig.trace_camera_ray(outward).is_none(),
-                "outside the side edge at z={z}"
-            );
+            assert!(rig.trace_camera_ray(outward).is_none(), "outside the side edge at z={z}");
             checked += 1;
         }
     }
@@ -178,26 +160,13 @@ fn rays_within_1e12_rad_of_rim_and_edges() {
     for x in [-25.0, -10.0, 0.0, 10.0, 25.0] {
         let y = m.b_mm() * (1.0 + (x / m.a_mm()).powi(2)).sqrt();
         let d = Vec3::new(x, y + c, m.h1_mm());
-        let k = d
-            .cross(Vec3::new(0.0, 0.0, 1.0))
-            .normalized()
-            .expect("axis");
+        let k = d.cross(Vec3::new(0.0, 0.0, 1.0)).normalized().expect("axis");
         let (r1, r2) = (rotate(d, k, eps), rotate(d, k, -eps));
         let elev = |r: Vec3| r.z / r.length();
-        let (below, above) = if elev(r1) < elev(r2) {
-            (r1, r2)
-        } else {
-            (r2, r1)
-        };
+        let (below, above) = if elev(r1) < elev(r2) { (r1, r2) } else { (r2, r1) };
         assert!(elev(below) < elev(d) && elev(above) > elev(d));
-        assert!(
-            rig.trace_camera_ray(below).is_some(),
-            "below the top edge at x={x}"
-        );
-        assert!(
-            rig.trace_camera_ray(above).is_none(),
-            "above the top edge at x={x}"
-        );
+        assert!(rig.trace_camera_ray(below).is_some(), "below the top edge at x={x}");
+        assert!(rig.trace_camera_ray(above).is_none(), "above the top edge at x={x}");
         checked += 1;
     }
     // Bowl rim r = w/2, scaled radially by 1 ∓ 1e-12 (within 1e-12 rad of the rim's cone).
@@ -207,15 +176,10 @@ fn rays_within_1e12_rad_of_rim_and_edges() {
         let hw = m.w_mm() / 2.0;
         let d = Vec3::new(hw * co, m.y_rim_mm() + c, -hw * s);
         let tilt = |f: f64| Vec3::new(d.x * f, d.y, d.z * f);
-        let t = rig
-            .trace_camera_ray(tilt(1.0 - eps))
-            .expect("inside the bowl rim");
+        let t = rig.trace_camera_ray(tilt(1.0 - eps)).expect("inside the bowl rim");
         let (_, hit, dir) = ref_trace(&m, tilt(1.0 - eps)).expect("reference inside");
         assert!(t.hit_mm.max_abs_diff(hit) <= TOL && t.world_dir.max_abs_diff(dir) <= TOL);
-        assert!(
-            rig.trace_camera_ray(tilt(1.0 + eps)).is_none(),
-            "outside the bowl rim, phi {phi}"
-        );
+        assert!(rig.trace_camera_ray(tilt(1.0 + eps)).is_none(), "outside the bowl rim, phi {phi}");
         checked += 1;
     }
     assert_eq!(checked, 12 + 5 + 64);
@@ -235,10 +199,7 @@ fn rays_within_1e12_rad_of_the_lens_circle() {
         let t = rig.trace_camera_ray(inside).expect("inside the lens");
         let (_, hit, dir) = ref_trace(&m, inside).expect("reference");
         assert!(t.hit_mm.max_abs_diff(hit) <= TOL && t.world_dir.max_abs_diff(dir) <= TOL);
-        assert!(
-            rig.trace_camera_ray(outside).is_none(),
-            "outside the lens at {i}°"
-        );
+        assert!(rig.trace_camera_ray(outside).is_none(), "outside the lens at {i}°");
     }
 }
 
@@ -256,20 +217,14 @@ fn rays_approaching_an_asymptote_keep_their_digits() {
         let theta = theta_asym - delta;
         for (section, d) in [
             (Section::Cylinder, Vec3::new(theta.sin(), theta.cos(), 0.0)),
-            (
-                Section::Bowl,
-                Vec3::new(theta.sin() * 0.6, theta.cos(), -theta.sin() * 0.8),
-            ),
+            (Section::Bowl, Vec3::new(theta.sin() * 0.6, theta.cos(), -theta.sin() * 0.8)),
         ] {
             let (sec, hit) = m.hit_from_pinhole(d).expect("hits the wide mirror");
             assert_eq!(sec, section);
             let truth = ray_quadric_dd(&m, section, -1.0, d).expect("truth");
             let ours = rel_err(hit.to_array(), truth);
             // A few ulp of the hit point, whatever δ: no lost digits.
-            assert!(
-                ours <= 1e-14,
-                "δ = {delta:e} {section:?}: relative error {ours:e}"
-            );
+            assert!(ours <= 1e-14, "δ = {delta:e} {section:?}: relative error {ours:e}");
             // The textbook form t = a²/(c·d_y − b·ρ) loses ~log10(1/δ) digits here.
             let rho = match section {
                 Section::Cylinder => d.x.hypot(d.y),
@@ -279,10 +234,7 @@ fn rays_approaching_an_asymptote_keep_their_digits() {
             let naive = [t_naive * d.x, t_naive * d.y - c, t_naive * d.z];
             let lost = rel_err(naive, truth);
             if k >= 8 {
-                assert!(
-                    lost > 1e3 * ours.max(f64::EPSILON),
-                    "δ = {delta:e}: naive {lost:e}"
-                );
+                assert!(lost > 1e3 * ours.max(f64::EPSILON), "δ = {delta:e}: naive {lost:e}");
             }
         }
         // And just past the asymptote: no hit, no NaN.
@@ -346,9 +298,7 @@ fn paper_eq3_loses_digits_where_ours_does_not() {
     // Centre column: eq. 3 is ∞/∞.
     assert!(paper_at[0].1.is_infinite(), "eq. 3 at ψ = 0 should be NaN");
     // Within 1e-10 rad of the asymptote's direction eq. 3 has lost at least 5 digits.
-    let near = paper_at
-        .iter()
-        .filter(|(p, _, _)| (p - psi_asym).abs() < 2e-10);
+    let near = paper_at.iter().filter(|(p, _, _)| (p - psi_asym).abs() < 2e-10);
     for (psi, paper, _) in near {
         assert!(*paper > 1e-11, "ψ = {psi}: eq. 3 error only {paper:e}");
     }

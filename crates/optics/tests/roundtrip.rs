@@ -113,25 +113,17 @@ fn degenerate_inputs_are_none_not_nan() {
     }
     // Straight up is parallel to the cylinder's rulings; straight down is the bowl's axis point.
     assert!(rig.project_direction(Vec3::new(0.0, 0.0, 1.0)).is_none());
-    let down = rig
-        .project_direction(Vec3::new(0.0, 0.0, -1.0))
-        .expect("nadir is seen");
+    let down = rig.project_direction(Vec3::new(0.0, 0.0, -1.0)).expect("nadir is seen");
     assert_eq!(down.section, Section::Bowl);
     assert!(rig.project_point(rig.mirror().focus()).is_none());
-    assert!(rig
-        .pixel_for_direction(Vec3::new(f64::NAN, 0.0, 0.0))
-        .is_none());
+    assert!(rig.pixel_for_direction(Vec3::new(f64::NAN, 0.0, 0.0)).is_none());
 }
 
 #[test]
 fn cylinder_finite_point_matches_effective_viewpoint_form() {
     // Paper eq. 6 written with the effective viewpoint E: z_C = O_z·|C−E|/|O−E| in plan.
     let rig = rig();
-    for (x, y, z) in [
-        (300.0, -800.0, 400.0),
-        (-1500.0, 200.0, 100.0),
-        (50.0, -300.0, 10.0),
-    ] {
+    for (x, y, z) in [(300.0, -800.0, 400.0), (-1500.0, 200.0, 100.0), (50.0, -300.0, 10.0)] {
         let o = Vec3::new(x, y, z);
         let t = rig.project_point(o).expect("seen");
         assert_eq!(t.section, Section::Cylinder);

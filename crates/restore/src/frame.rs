@@ -46,13 +46,7 @@ impl Rot3 {
     /// The inverse rotation (the transpose).
     pub fn transpose(&self) -> Rot3 {
         let m = &self.m;
-        Rot3 {
-            m: [
-                [m[0][0], m[1][0], m[2][0]],
-                [m[0][1], m[1][1], m[2][1]],
-                [m[0][2], m[1][2], m[2][2]],
-            ],
-        }
+        Rot3 { m: [[m[0][0], m[1][0], m[2][0]], [m[0][1], m[1][1], m[2][1]], [m[0][2], m[1][2], m[2][2]]] }
     }
 }
 
@@ -95,7 +89,9 @@ pub struct Mount {
 impl MountConfig {
     /// Validates: finite angles within ±360°, a finite position.
     pub fn build(&self) -> Result<Mount> {
-        for (field, v) in [("yaw_deg", self.yaw_deg), ("pitch_deg", self.pitch_deg), ("roll_deg", self.roll_deg)] {
+        for (field, v) in
+            [("yaw_deg", self.yaw_deg), ("pitch_deg", self.pitch_deg), ("roll_deg", self.roll_deg)]
+        {
             if !(v.is_finite() && v.abs() <= 360.0) {
                 return Err(Error::BadMount { field, value: v, allowed: "finite, in [-360, 360]".into() });
             }

@@ -67,11 +67,7 @@ pub fn ray_quadric(k: [f64; 3], o: Vec3, d: Vec3) -> Option<f64> {
 /// Reference backward trace: generic intersection from `F'`, bounds, normal from the gradient,
 /// reflection `r = d − 2(d·n)n`. Returns (section, hit, unit world direction).
 pub fn ref_trace(m: &Mirror, d: Vec3) -> Option<(Section, Vec3, Vec3)> {
-    let section = if d.z >= 0.0 {
-        Section::Cylinder
-    } else {
-        Section::Bowl
-    };
+    let section = if d.z >= 0.0 { Section::Cylinder } else { Section::Bowl };
     let k = quadric(m, section);
     let o = Vec3::new(0.0, -(m.a_mm().hypot(m.b_mm())), 0.0);
     let t = ray_quadric(k, o, d)?;
@@ -163,11 +159,7 @@ pub fn ray_quadric_dd(m: &Mirror, section: Section, origin_sign: f64, d: Vec3) -
         return None;
     }
     let root = disc.sqrt();
-    let q = Dd::new(-0.5).mul(if qb.0 >= 0.0 {
-        qb.add(root)
-    } else {
-        qb.sub(root)
-    });
+    let q = Dd::new(-0.5).mul(if qb.0 >= 0.0 { qb.add(root) } else { qb.sub(root) });
     let mut best: Option<Dd> = None;
     for t in [q.div(qa), qc.div(q)] {
         let y = o[1].add(t.mul(dv[1]));
@@ -188,10 +180,7 @@ pub fn rel_err(got: [f64; 3], want: [f64; 3]) -> f64 {
         return f64::INFINITY;
     }
     let scale = want.iter().fold(0.0_f64, |s, v| s.max(v.abs()));
-    let err = got
-        .iter()
-        .zip(want)
-        .fold(0.0_f64, |e, (g, w)| e.max((g - w).abs()));
+    let err = got.iter().zip(want).fold(0.0_f64, |e, (g, w)| e.max((g - w).abs()));
     err / scale
 }
 

@@ -1,0 +1,181 @@
+//! Image buffers the kernels read and write: 8-bit RGB, 8-bit gray, and YUYV 4:2:2 (the camera's
+//! native format), with a row stride so a V4L2 buffer can be used in place.
+
+use crate::error::{Error, Result};
+
+/// Pixel layouts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PixelFormat {
+    /// 3 bytes per pixel, R G B.
+    Rgb8,
+    /// 1 byte per pixel.
+    Gray8,
+    /// 2 bytes per pixel, pairs `Y0 U Y1 V` share their chroma (the width must be even).
+    Yuyv,
+}
+
+impl PixelFormat {
+    /// Bytes per pixel.
+    pub fn bytes_per_pixel(self) -> usize {
+        match self {
+            PixelFormat::Rgb8 => 3,
+            PixelFormat::Gray8 => 1,
+            PixelFormat::Yuyv => 2,
+        }
+    }
+}
+
+fn check(width: u32, height: u32, stride: usize, format: PixelFormat, len: usize) -> Result<()> {
+    let row = width as usize * format.bytes_per_pixel();
+    if width == 0 || height == 0 {
+        return Err(Error::BadImage { what: format!("size {width}x{height} must be at least 1x1") });
+    }
+    if format == PixelFormat::Yuyv && width % 2 != 0 {
+        return Err(Error::BadImage { what: format!("YUYV width {width} must be even") });
+    }
+    if stride < row {
+        return Err(Error::BadImage { what: format!("stride {stride} < {row} bytes per row") });
+    }
+    let need = stride * (height as usize - 1) + row;
+    if len < need {
+        return Err(Error::BadImage {
+            what: format!(
+                "{len} bytes for a {width}x{height} {format:?} image with stride {stride}; need {need}"
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// A borrowed, read-only image.
+#[derive(Clone, Copy, Debug)]
+pub struct ImageRef<'a> {
+    /// Width (px).
+    pub width: u32,
+    /// Height (px).
+    pub height: u32,
+    /// Bytes from one row to the next.
+    pub stride: usize,
+    /// Layout.
+    pub format: PixelFormat,
+    /// The bytes.
+    pub data: &'a [u8],
+}
+
+impl<'a> ImageRef<'a> {
+    /// Checks sizes against the buffer (stride ≥ row bytes, enough bytes, even YUYV width).
+    pub fn new(width: u32, height: u32, stride: usize, format: PixelFormat, data: &'a [u8]) -> Result<Self> {
+        check(width, height, stride, format, data.len())?;
+        Ok(ImageRef { width, height, stride, format, data })
+    }
+
+    /// A tightly packed image (`stride = width · bytes per pixel`).
+    pub fn packed(width: u32, height: u32, format: PixelFormat, data: &'a [u8]) -> Result<Self> {
+        Self::new(width, height, width as usize * format.bytes_per_pixel(), format, data)
+    }
+}
+
+/// A borrowed, writable image (RGB8 or GRAY8).
+#[derive(Debug)]
+pub struct ImageMut<'a> {
+    /// Width (px).
+    pub width: u32,
+    /// Height (px).
+    pub height: u32,
+    /// Bytes from one row to the next.
+    pub stride: usize,
+    /// Layout.
+    pub format: PixelFormat,
+    /// The bytes.
+    pub data: &'a mut [u8],
+}
+
+impl<'a> ImageMut<'a> {
+    /// Checks sizes against the buffer; YUYV is not an output format.
+    pub fn new(
+        width: u32,
+        height: u32,
+        stride: usize,
+        format: PixelFormat,
+        data: &'a mut [u8],
+    ) -> Result<Self> {
+        if format == PixelFormat::Yuyv {
+            return Err(Error::BadImage { what: "YUYV is an input format; write RGB8 or GRAY8".into() });
+        }
+        check(width, height, stride, format, data.len())?;
+        Ok(ImageMut { width, height, stride, format, data })
+    }
+
+    /// A tightly packed image.
+    pub fn packed(width: u32, height: u32, format: PixelFormat, data: &'a mut [u8]) -> Result<Self> {
+        Self::new(width, height, width as usize * format.bytes_per_pixel(), format, data)
+    }
+}
+
+/// BT.601 limited-range YUV → RGB in 20-bit fixed point, OpenCV's `COLOR_YUV2RGB_YUYV`
+/// coefficients (1.164, 1.596, −0.813, −0.391, 2.018). Inputs scaled by `2^in_bits`.
+#[inline]
+pub fn rgb_from_yuv_scaled(y: i32, u: i32, v: i32, in_bits: u32) -> [u8; 3] {
+    const CY: i64 = 1_220_542;
+    const CVR: i64 = 1_673_527;
+    const CVG: i64 = -852_492;
+    const CUG: i64 = -409_993;
+    const CUB: i64 = 2_116_026;
+    let one = 1i64 << in_bits;
+    let yy = (i64::from(y) - 16 * one).max(0) * CY;
+    let (uu, vv) = (i64::from(u) - 128 * one, i64::from(v) - 128 * one);
+    let shift = 20 + in_bits;
+    let half = 1i64 << (shift - 1);
+    let c = |x: i64| ((x + half) >> shift).clamp(0, 255) as u8;
+    [c(yy + CVR * vv), c(yy + CVG * vv + CUG * uu), c(yy + CUB * uu)]
+}
+
+/// Converts a whole YUYV frame to RGB8 (the reference the fused path is checked against, and
+/// what OpenCV's `cvtColor(COLOR_YUV2RGB_YUYV)` computes).
+pub fn rgb_from_yuyv(src: &ImageRef, dst: &mut ImageMut) -> Result<()> {
+    if src.format != PixelFormat::Yuyv || dst.format != PixelFormat::Rgb8 {
+        return Err(Error::BadImage {
+            what: "rgb_from_yuyv needs a YUYV source and an RGB8 destination".into(),
+        });
+    }
+    if (src.width, src.height) != (dst.width, dst.height) {
+        return Err(Error::BadImage {
+            what: format!("sizes differ: {}x{} → {}x{}", src.width, src.height, dst.width, dst.height),
+        });
+    }
+    let w = src.width as usize;
+    for j in 0..src.height as usize {
+        let s = &src.data[j * src.stride..j * src.stride + 2 * w];
+        let d = &mut dst.data[j * dst.stride..j * dst.stride + 3 * w];
+        for (quad, out) in s.chunks_exact(4).zip(d.chunks_exact_mut(6)) {
+            let (u, v) = (i32::from(quad[1]), i32::from(quad[3]));
+            out[..3].copy_from_slice(&rgb_from_yuv_scaled(i32::from(quad[0]), u, v, 0));
+            out[3..].copy_from_slice(&rgb_from_yuv_scaled(i32::from(quad[2]), u, v, 0));
+        }
+    }
+    Ok(())
+}
+
+/// BT.601 limited-range RGB → YUV (for fill colours of YUYV sources).
+pub fn yuv_from_rgb(rgb: [u8; 3]) -> [u8; 3] {
+    let [r, g, b] = rgb.map(f64::from);
+    let y = 16.0 + 0.256_788 * r + 0.504_129 * g + 0.097_906 * b;
+    let u = 128.0 - 0.148_223 * r - 0.290_993 * g + 0.439_216 * b;
+    let v = 128.0 + 0.439_216 * r - 0.367_788 * g - 0.071_427 * b;
+    [y, u, v].map(|c| c.round().clamp(0.0, 255.0) as u8)
+}
+
+/// Packs RGB8 rows into YUYV (BT.601 limited range; each pair's chroma is the rounded mean of its
+/// two pixels'), e.g. to feed the YUYV paths from an RGB test image. `width` must be even.
+pub fn yuyv_from_rgb(rgb: &[u8], width: usize) -> Vec<u8> {
+    let mut out = Vec::with_capacity(rgb.len() / 3 * 2);
+    for row in rgb.chunks_exact(3 * width) {
+        for pair in row.chunks_exact(6) {
+            let a = yuv_from_rgb([pair[0], pair[1], pair[2]]);
+            let b = yuv_from_rgb([pair[3], pair[4], pair[5]]);
+            let avg = |x: u8, y: u8| (u16::from(x) + u16::from(y)).div_ceil(2) as u8;
+            out.extend_from_slice(&[a[0], avg(a[1], b[1]), b[0], avg(a[2], b[2])]);
+        }
+    }
+    out
+}

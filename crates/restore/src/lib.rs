@@ -1,0 +1,49 @@
+//! Restores the mirror camera's image into natural views: view definitions (Mercator — the
+//! paper's eq. 10 —, equirectangular, cylindrical, perspective blind-spot crops, a ground view for
+//! reversing), remap maps built from the exact forward model, and fast remap kernels (nearest,
+//! bilinear, bicubic; RGB8, GRAY8, and YUYV fused to RGB8).
+//!
+//! # Conventions
+//! - **Frames**: a view is defined in the `mirror` frame (x across, y camera → mirror, z up, mm) or
+//!   the `vehicle` frame (ISO 8855: x forward, y left, z up, metres, ground at z = 0) through the
+//!   config's `[mount]`. Both use *azimuth* (0 forward, +90° left; the mirror frame's forward is −y,
+//!   so azimuth = longitude) and latitude/elevation (up positive). Degrees in config, radians in code.
+//! - **View pixels**: centres at integer coordinates; a range `[min, max]` on `n` pixels puts
+//!   pixel `i` at `min + (i + 0.5)(max − min)/n`, rows from the top (max) down, in the projection's
+//!   own vertical coordinate (Mercator y, latitude, tan latitude). Columns increase with azimuth
+//!   (the mirror's own handedness, like a side mirror) unless `mirror_image = false`.
+//! - **Source pixels**: centres at integer coordinates (OpenCV).
+//! - **Invalid**: an output pixel the mirror does not see is −1 in both `f32` map coordinates
+//!   (OpenCV's convention), flagged in fixed-point maps, and written with the fill colour. No map
+//!   ever holds NaN or infinity.
+
+mod config;
+mod error;
+mod fast;
+mod frame;
+mod image;
+mod kernel;
+mod map;
+mod npy;
+mod remap;
+mod simd;
+mod view;
+
+pub use config::{Config, Restorer};
+pub use error::{Error, Result};
+pub use frame::{Mount, MountConfig, Rot3};
+pub use image::{
+    rgb_from_yuv_scaled, rgb_from_yuyv, yuv_from_rgb, yuyv_from_rgb, ImageMut, ImageRef, PixelFormat,
+};
+pub use kernel::{cubic_weights, Interp};
+pub use map::{
+    exact_coord, fixed_cell, FixedMap, FloatMap, MapBuilder, MapGeometry, SubMap, FRAC_BITS, FRAC_ONE,
+    INTERPOLATED, INVALID,
+};
+pub use npy::write_npy_f32;
+pub use remap::{remap, remap_with, MapRef, Path};
+pub use simd::avx2_available;
+pub use view::{
+    build_views, mercator_lat, mercator_y, Prepared, Projection, Target, View, ViewConfig, ViewFrame,
+    MAX_VIEW_PX,
+};

@@ -1,0 +1,377 @@
+//! Remap tables: for every output pixel the source pixel coordinate, from the exact forward model
+//! in `f64`, stored compactly.
+//!
+//! Conventions: source pixel centres at integer coordinates (OpenCV); an invalid pixel (the mirror
+//! does not see that direction, or it falls outside the lens circle or off the sensor) is `-1` in
+//! both coordinates of a [`FloatMap`], as in OpenCV's `remap` (a sample at −1 takes the fill
+//! colour entirely) and is flagged in a [`FixedMap`]. No NaN or infinity ever reaches a map.
+
+use mirrorview_optics::{Rig, Section};
+use rayon::prelude::*;
+
+use crate::frame::Mount;
+use crate::view::{Prepared, Target, View};
+
+/// Fractional bits of fixed-point coordinates (OpenCV's `INTER_BITS`).
+pub const FRAC_BITS: u32 = 5;
+/// Fractional steps per pixel, `2^FRAC_BITS`.
+pub const FRAC_ONE: i32 = 1 << FRAC_BITS;
+/// Flag in [`FixedMap::frac`] marking an invalid pixel.
+pub const INVALID: u16 = 0x8000;
+/// Rows per parallel task when building maps.
+const ROWS_PER_TASK: usize = 8;
+
+/// Exact source coordinate of output pixel `(i, j)`: the forward model of what it looks at, or
+/// `None` where the mirror does not see it.
+#[inline]
+pub fn exact_coord(rig: &Rig, view: &Prepared, i: u32, j: u32) -> Option<[f64; 2]> {
+    match view.target(i, j) {
+        Target::Direction(d) => rig.pixel_for_direction(d),
+        Target::Point(p) => {
+            let (_, hit) = rig.hit_for_point(p)?;
+            rig.pixel_of_hit(hit)
+        }
+    }
+}
+
+/// Exact source coordinate and the mirror section that reflects it.
+#[inline]
+fn exact_hit(rig: &Rig, view: &Prepared, i: u32, j: u32) -> Option<(Section, [f64; 2])> {
+    let (section, hit) = match view.target(i, j) {
+        Target::Direction(d) => rig.hit_for_direction(d)?,
+        Target::Point(p) => rig.hit_for_point(p)?,
+    };
+    Some((section, rig.pixel_of_hit(hit)?))
+}
+
+/// Output size and the source size a map was built for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct MapGeometry {
+    /// Output width.
+    pub width: u32,
+    /// Output height.
+    pub height: u32,
+    /// Source (camera) width the coordinates refer to.
+    pub src_width: u32,
+    /// Source height.
+    pub src_height: u32,
+}
+
+/// `f32` source coordinates per output pixel, OpenCV's `map_x`/`map_y` layout (row-major).
+#[derive(Clone, Debug, PartialEq)]
+pub struct FloatMap {
+    /// Sizes.
+    pub geometry: MapGeometry,
+    /// Source column per output pixel; −1 where invalid.
+    pub map_x: Vec<f32>,
+    /// Source row per output pixel; −1 where invalid.
+    pub map_y: Vec<f32>,
+}
+
+/// Fixed-point source coordinates: integer part and 5 fractional bits, as OpenCV's
+/// `convertMaps(..., CV_16SC2)`: `xy` holds `(x >> 5, y >> 5)` and `frac` holds
+/// `(y & 31) << 5 | (x & 31)` of `round(32·x)`, `round(32·y)`; [`INVALID`] flags invalid pixels.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FixedMap {
+    /// Sizes.
+    pub geometry: MapGeometry,
+    /// Integer parts (top-left tap) per output pixel.
+    pub xy: Vec<[i16; 2]>,
+    /// Fractional index `fy·32 + fx`, or [`INVALID`].
+    pub frac: Vec<u16>,
+}
+
+/// A subsampled map: exact coordinates at nodes every `step` output pixels, bilinearly
+/// interpolated on the fly inside each `step × step` cell whose four nodes see the world through
+/// the same mirror section. Every other cell — across the seam, where the image's row spacing has a
+/// kink (the cylinder and the bowl image the seam at different scales), or at the edge of what the
+/// mirror sees — is stored exactly, pixel by pixel, so validity is exact and the seam is sharp.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SubMap {
+    /// Sizes.
+    pub geometry: MapGeometry,
+    /// Node spacing in output pixels.
+    pub step: u32,
+    /// Nodes per row, `(width − 1)/step + 2`: always a node right of (and below) every pixel.
+    pub nodes_w: u32,
+    /// Node rows.
+    pub nodes_h: u32,
+    /// Node coordinates `(x, y)`, meaningful in interpolated cells.
+    pub nodes: Vec<[f32; 2]>,
+    /// Per cell (`(nodes_w − 1) × (nodes_h − 1)`): [`INTERPOLATED`] or the offset of its exact
+    /// cells in `exact_xy` / `exact_frac` (`step²` entries, row-major within the cell).
+    pub cells: Vec<u32>,
+    /// Exact fixed-point cells of the stored cells (see [`FixedMap`]).
+    pub exact_xy: Vec<[i16; 2]>,
+    /// Fractions / [`INVALID`] of the stored cells.
+    pub exact_frac: Vec<u16>,
+}
+
+/// Marks an interpolated cell of a [`SubMap`].
+pub const INTERPOLATED: u32 = u32::MAX;
+
+/// Everything needed to build maps for one view.
+#[derive(Clone, Debug)]
+pub struct MapBuilder<'a> {
+    rig: &'a Rig,
+    prepared: Prepared,
+    geometry: MapGeometry,
+}
+
+impl<'a> MapBuilder<'a> {
+    /// Prepares `view` (in its frame, through `mount`) for the camera of `rig`.
+    pub fn new(rig: &'a Rig, view: &View, mount: &Mount) -> Self {
+        let cam = rig.camera();
+        MapBuilder {
+            rig,
+            prepared: view.prepare(mount),
+            geometry: MapGeometry {
+                width: view.width,
+                height: view.height,
+                src_width: cam.width(),
+                src_height: cam.height(),
+            },
+        }
+    }
+
+    /// Output and source sizes.
+    pub fn geometry(&self) -> MapGeometry {
+        self.geometry
+    }
+
+    /// The prepared view (per-pixel targets).
+    pub fn prepared(&self) -> &Prepared {
+        &self.prepared
+    }
+
+    /// Exact coordinate of one output pixel.
+    pub fn exact(&self, i: u32, j: u32) -> Option<[f64; 2]> {
+        exact_coord(self.rig, &self.prepared, i, j)
+    }
+
+    /// Fills two per-pixel arrays row by row in parallel: `f(i, j)` gives both values.
+    fn fill2<A: Send + Copy, B: Send + Copy>(
+        &self,
+        a: A,
+        b: B,
+        f: impl Fn(u32, u32) -> (A, B) + Sync,
+    ) -> (Vec<A>, Vec<B>) {
+        let w = self.geometry.width as usize;
+        let n = w * self.geometry.height as usize;
+        let (mut va, mut vb) = (vec![a; n], vec![b; n]);
+        let per_task = w * ROWS_PER_TASK;
+        va.par_chunks_mut(per_task).zip(vb.par_chunks_mut(per_task)).enumerate().for_each(
+            |(task, (ca, cb))| {
+                for (r, (ra, rb)) in ca.chunks_mut(w).zip(cb.chunks_mut(w)).enumerate() {
+                    let j = (task * ROWS_PER_TASK + r) as u32;
+                    for (i, (pa, pb)) in ra.iter_mut().zip(rb.iter_mut()).enumerate() {
+                        (*pa, *pb) = f(i as u32, j);
+                    }
+                }
+            },
+        );
+        (va, vb)
+    }
+
+    /// Builds the `f32` map (in parallel over rows).
+    pub fn float_map(&self) -> FloatMap {
+        let (map_x, map_y) = self.fill2(0f32, 0f32, |i, j| match self.exact(i, j) {
+            Some([u, v]) => (u as f32, v as f32),
+            None => (-1.0, -1.0),
+        });
+        FloatMap { geometry: self.geometry, map_x, map_y }
+    }
+
+    /// Builds the fixed-point map straight from the `f64` coordinates (in parallel over rows).
+    pub fn fixed_map(&self) -> FixedMap {
+        let (xy, frac) = self.fill2([0i16; 2], INVALID, |i, j| match self.exact(i, j) {
+            Some([u, v]) => fixed_cell(u, v),
+            None => ([0, 0], INVALID),
+        });
+        FixedMap { geometry: self.geometry, xy, frac }
+    }
+
+    /// Builds a subsampled map with nodes every `step` output pixels (`step ≥ 1`).
+    pub fn sub_map(&self, step: u32) -> SubMap {
+        let step = step.max(1);
+        let g = self.geometry;
+        let nodes_w = (g.width - 1) / step + 2;
+        let nodes_h = (g.height - 1) / step + 2;
+        // Nodes past the output's edge are still evaluated on the view's own parametrisation.
+        let mut nodes = vec![None; (nodes_w * nodes_h) as usize];
+        nodes.par_chunks_mut(nodes_w as usize).enumerate().for_each(|(l, row)| {
+            for (k, node) in row.iter_mut().enumerate() {
+                *node = exact_hit(self.rig, &self.prepared, k as u32 * step, l as u32 * step);
+            }
+        });
+        let cells_w = (nodes_w - 1) as usize;
+        let n_cells = cells_w * (nodes_h - 1) as usize;
+        let nw = nodes_w as usize;
+        let uniform = |c: usize| {
+            let (k, l) = (c % cells_w, c / cells_w);
+            let corners = [
+                nodes[l * nw + k],
+                nodes[l * nw + k + 1],
+                nodes[(l + 1) * nw + k],
+                nodes[(l + 1) * nw + k + 1],
+            ];
+            match corners[0] {
+                Some((s0, _)) => corners.iter().all(|n| matches!(n, Some((s, _)) if *s == s0)),
+                None => false,
+            }
+        };
+        let stored: Vec<usize> = (0..n_cells).filter(|&c| !uniform(c)).collect();
+        let per_cell = (step * step) as usize;
+        let mut exact_xy = vec![[0i16; 2]; stored.len() * per_cell];
+        let mut exact_frac = vec![INVALID; stored.len() * per_cell];
+        exact_xy
+            .par_chunks_mut(per_cell)
+            .zip(exact_frac.par_chunks_mut(per_cell))
+            .zip(stored.par_iter())
+            .for_each(|((xy, frac), &c)| {
+                let (k, l) = ((c % cells_w) as u32, (c / cells_w) as u32);
+                for (t, (cxy, cf)) in xy.iter_mut().zip(frac.iter_mut()).enumerate() {
+                    let (i, j) = (k * step + t as u32 % step, l * step + t as u32 / step);
+                    if i < g.width && j < g.height {
+                        (*cxy, *cf) = match self.exact(i, j) {
+                            Some([u, v]) => fixed_cell(u, v),
+                            None => ([0, 0], INVALID),
+                        };
+                    }
+                }
+            });
+        let mut cells = vec![INTERPOLATED; n_cells];
+        for (n, &c) in stored.iter().enumerate() {
+            cells[c] = (n * per_cell) as u32;
+        }
+        let nodes =
+            nodes.into_iter().map(|n| n.map_or([0.0, 0.0], |(_, [u, v])| [u as f32, v as f32])).collect();
+        SubMap { geometry: g, step, nodes_w, nodes_h, nodes, cells, exact_xy, exact_frac }
+    }
+}
+
+/// Fixed-point cell of a coordinate: `X = round(32·u)` (ties to even, as OpenCV's `cvRound`),
+/// integer part `X >> 5`, fraction `X & 31`.
+#[inline]
+pub fn fixed_cell(u: f64, v: f64) -> ([i16; 2], u16) {
+    let xs = round_even(u * f64::from(FRAC_ONE));
+    let ys = round_even(v * f64::from(FRAC_ONE));
+    let (x0, y0) = (xs >> FRAC_BITS, ys >> FRAC_BITS);
+    let (fx, fy) = (xs & (FRAC_ONE - 1), ys & (FRAC_ONE - 1));
+    match (i16::try_from(x0), i16::try_from(y0)) {
+        (Ok(x0), Ok(y0)) => ([x0, y0], ((fy << FRAC_BITS) | fx) as u16),
+        _ => ([0, 0], INVALID),
+    }
+}
+
+/// Round half to even for `|x| < 2^51` by the 1.5·2^52 trick (what `round_ties_even` computes,
+/// without the libm call it becomes on baseline x86-64); values outside give `i32::MIN`.
+#[inline]
+fn round_even(x: f64) -> i32 {
+    const MAGIC: f64 = 6_755_399_441_055_744.0; // 1.5 · 2^52
+    if x.abs() < 1e9 {
+        ((x + MAGIC) - MAGIC) as i32
+    } else {
+        i32::MIN
+    }
+}
+
+impl FloatMap {
+    /// Number of valid output pixels.
+    pub fn valid_count(&self) -> usize {
+        self.map_x.iter().filter(|&&x| x >= 0.0).count()
+    }
+
+    /// Converts to a fixed-point map (`round(32·x)` of the stored `f32`, as `cv2.convertMaps`).
+    pub fn to_fixed(&self) -> FixedMap {
+        let (xy, frac) = self
+            .map_x
+            .iter()
+            .zip(&self.map_y)
+            .map(|(&x, &y)| {
+                if x == -1.0 && y == -1.0 {
+                    ([0, 0], INVALID)
+                } else {
+                    fixed_cell(f64::from(x), f64::from(y))
+                }
+            })
+            .unzip();
+        FixedMap { geometry: self.geometry, xy, frac }
+    }
+
+    /// Bytes held.
+    pub fn bytes(&self) -> usize {
+        8 * self.map_x.len()
+    }
+}
+
+impl FixedMap {
+    /// Bytes held.
+    pub fn bytes(&self) -> usize {
+        6 * self.frac.len()
+    }
+
+    /// The coordinate a cell stands for, `(x0 + fx/32, y0 + fy/32)`; `None` if invalid.
+    pub fn coord(&self, idx: usize) -> Option<[f64; 2]> {
+        let f = self.frac[idx];
+        if f & INVALID != 0 {
+            return None;
+        }
+        let [x0, y0] = self.xy[idx];
+        let one = f64::from(FRAC_ONE);
+        Some([
+            f64::from(x0) + f64::from(f & 31) / one,
+            f64::from(y0) + f64::from((f >> FRAC_BITS) & 31) / one,
+        ])
+    }
+}
+
+impl SubMap {
+    /// Bytes held (nodes, cell table, stored cells).
+    pub fn bytes(&self) -> usize {
+        8 * self.nodes.len() + 4 * self.cells.len() + 6 * self.exact_frac.len()
+    }
+
+    /// Fixed-point cell of output pixel `(i, j)`: interpolated, or stored exactly.
+    #[inline]
+    pub fn cell(&self, i: u32, j: u32) -> ([i16; 2], u16) {
+        let (k, l) = (i / self.step, j / self.step);
+        let cells_w = self.nodes_w as usize - 1;
+        let c = self.cells[l as usize * cells_w + k as usize];
+        let (ti, tj) = (i - k * self.step, j - l * self.step);
+        if c != INTERPOLATED {
+            let t = c as usize + (tj * self.step + ti) as usize;
+            return (self.exact_xy[t], self.exact_frac[t]);
+        }
+        let inv = 1.0 / self.step as f32;
+        let (tx, ty) = (ti as f32 * inv, tj as f32 * inv);
+        let nw = self.nodes_w as usize;
+        let base = l as usize * nw + k as usize;
+        let (a, b, c, d) =
+            (self.nodes[base], self.nodes[base + 1], self.nodes[base + nw], self.nodes[base + nw + 1]);
+        let lerp = |p: f32, q: f32, t: f32| p + (q - p) * t;
+        let x = lerp(lerp(a[0], b[0], tx), lerp(c[0], d[0], tx), ty);
+        let y = lerp(lerp(a[1], b[1], tx), lerp(c[1], d[1], tx), ty);
+        fixed_cell(f64::from(x), f64::from(y))
+    }
+
+    /// The coordinate of output pixel `(i, j)` this map stands for; `None` where invalid.
+    pub fn coord(&self, i: u32, j: u32) -> Option<[f64; 2]> {
+        let (xy, f) = self.cell(i, j);
+        let one = f64::from(FRAC_ONE);
+        (f & INVALID == 0).then(|| {
+            [
+                f64::from(xy[0]) + f64::from(f & 31) / one,
+                f64::from(xy[1]) + f64::from((f >> FRAC_BITS) & 31) / one,
+            ]
+        })
+    }
+
+    /// Fixed-point cells of output pixels `i0..i0 + xy.len()` of row `j` (the per-frame path:
+    /// into the caller's buffers, no allocation).
+    pub fn fixed_row_range(&self, j: u32, i0: u32, xy: &mut [[i16; 2]], frac: &mut [u16]) {
+        for (i, (c, f)) in xy.iter_mut().zip(frac.iter_mut()).enumerate() {
+            (*c, *f) = self.cell(i0 + i as u32, j);
+        }
+    }
+}

@@ -1,0 +1,216 @@
+//! Remapping a source frame through a map into an output view, in parallel over output rows.
+//!
+//! Formats: RGB8 → RGB8, GRAY8 → GRAY8, and YUYV → RGB8 fused (a crop never converts the whole
+//! source frame: only the taps it reads). Kernels: nearest, bilinear, bicubic, from an `f32`, a
+//! fixed-point or a subsampled map. Hot path (bilinear, fixed or subsampled): `simd.rs` / `fast.rs`;
+//! everything else and every fast path's oracle: `kernel.rs`. The per-frame path allocates nothing.
+
+use rayon::prelude::*;
+
+use crate::error::{Error, Result};
+use crate::image::{yuv_from_rgb, ImageMut, ImageRef, PixelFormat};
+use crate::kernel::{row_fixed, row_float, Interp, Taps};
+use crate::map::{FixedMap, FloatMap, MapGeometry, SubMap};
+use crate::{fast, simd};
+
+/// Output rows per parallel task.
+const ROWS_PER_TASK: usize = 4;
+/// Below this many output pixels the work stays on the calling thread.
+const PARALLEL_MIN_PIXELS: usize = 32 * 1024;
+/// Cells interpolated at a time from a subsampled map (stack buffer).
+const SUB_CHUNK: usize = 256;
+
+/// A map of any kind.
+#[derive(Clone, Copy, Debug)]
+pub enum MapRef<'a> {
+    /// `f32` coordinates, sampled with exact `f32` weights.
+    Float(&'a FloatMap),
+    /// Fixed-point coordinates (5 fractional bits).
+    Fixed(&'a FixedMap),
+    /// Subsampled nodes, interpolated per row into fixed-point cells.
+    Sub(&'a SubMap),
+}
+
+impl MapRef<'_> {
+    /// Sizes.
+    pub fn geometry(&self) -> MapGeometry {
+        match self {
+            MapRef::Float(m) => m.geometry,
+            MapRef::Fixed(m) => m.geometry,
+            MapRef::Sub(m) => m.geometry,
+        }
+    }
+}
+
+/// Which row kernel to use; `Scalar` forces the oracle (tests, benchmarks).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Path {
+    /// The fastest available (SIMD where the CPU has it).
+    Best,
+    /// The portable fast path (no SIMD).
+    Portable,
+    /// The scalar oracle.
+    Scalar,
+}
+
+/// Remaps `src` through `map` into `dst` with the fill colour `fill` (RGB; its gray level is the
+/// red channel for GRAY8). Runs on the current rayon pool (install one to limit threads).
+pub fn remap(src: &ImageRef, map: MapRef, interp: Interp, fill: [u8; 3], dst: &mut ImageMut) -> Result<()> {
+    remap_with(src, map, interp, fill, dst, Path::Best)
+}
+
+/// [`remap`] with an explicit kernel choice.
+pub fn remap_with(
+    src: &ImageRef,
+    map: MapRef,
+    interp: Interp,
+    fill: [u8; 3],
+    dst: &mut ImageMut,
+    path: Path,
+) -> Result<()> {
+    let g = map.geometry();
+    if (g.src_width, g.src_height) != (src.width, src.height) {
+        return Err(Error::SourceSize {
+            map_w: g.src_width,
+            map_h: g.src_height,
+            src_w: src.width,
+            src_h: src.height,
+        });
+    }
+    if (g.width, g.height) != (dst.width, dst.height) {
+        return Err(Error::BadImage {
+            what: format!(
+                "output {}x{} does not match the map's {}x{}",
+                dst.width, dst.height, g.width, g.height
+            ),
+        });
+    }
+    match (src.format, dst.format) {
+        (PixelFormat::Rgb8, PixelFormat::Rgb8) => {
+            let taps = Taps::<3> {
+                data: src.data,
+                stride: src.stride,
+                w: src.width as i32,
+                h: src.height as i32,
+                format: src.format,
+                border: fill,
+            };
+            run(&taps, map, interp, &fill, dst, rgb_row_fn(interp, path))
+        }
+        (PixelFormat::Yuyv, PixelFormat::Rgb8) => {
+            let taps = Taps::<3> {
+                data: src.data,
+                stride: src.stride,
+                w: src.width as i32,
+                h: src.height as i32,
+                format: src.format,
+                border: yuv_from_rgb(fill),
+            };
+            run(&taps, map, interp, &fill, dst, yuyv_row_fn(interp, path))
+        }
+        (PixelFormat::Gray8, PixelFormat::Gray8) => {
+            let taps = Taps::<1> {
+                data: src.data,
+                stride: src.stride,
+                w: src.width as i32,
+                h: src.height as i32,
+                format: src.format,
+                border: [fill[0]],
+            };
+            run(&taps, map, interp, &fill[..1], dst, gray_row_fn(interp, path))
+        }
+        (s, d) => Err(Error::BadImage {
+            what: format!("cannot remap {s:?} into {d:?} (RGB8→RGB8, YUYV→RGB8, GRAY8→GRAY8)"),
+        }),
+    }
+}
+
+type RowFn<const C: usize> = fn(&Taps<C>, &[[i16; 2]], &[u16], &[u8], &mut [u8]);
+
+fn oracle<const C: usize, const I: u8>(t: &Taps<C>, xy: &[[i16; 2]], f: &[u16], fill: &[u8], out: &mut [u8]) {
+    let interp = match I {
+        0 => Interp::Nearest,
+        1 => Interp::Bilinear,
+        _ => Interp::Bicubic,
+    };
+    row_fixed(t, interp, xy, f, fill, out);
+}
+
+fn oracle_fn<const C: usize>(interp: Interp) -> RowFn<C> {
+    match interp {
+        Interp::Nearest => oracle::<C, 0>,
+        Interp::Bilinear => oracle::<C, 1>,
+        Interp::Bicubic => oracle::<C, 2>,
+    }
+}
+
+/// Row kernel over fixed-point cells for an RGB8 source.
+fn rgb_row_fn(interp: Interp, path: Path) -> RowFn<3> {
+    match (interp, path) {
+        (Interp::Bilinear, Path::Best) => simd::bilinear_rgb_row,
+        (Interp::Bilinear, Path::Portable) => fast::bilinear_rgb_row,
+        _ => oracle_fn::<3>(interp),
+    }
+}
+
+/// Row kernel over fixed-point cells for a YUYV source (fused to RGB8).
+fn yuyv_row_fn(interp: Interp, path: Path) -> RowFn<3> {
+    match (interp, path) {
+        (Interp::Bilinear, Path::Best | Path::Portable) => fast::bilinear_yuyv_row,
+        _ => oracle_fn::<3>(interp),
+    }
+}
+
+/// Row kernel over fixed-point cells for a GRAY8 source.
+fn gray_row_fn(interp: Interp, path: Path) -> RowFn<1> {
+    match (interp, path) {
+        (Interp::Bilinear, Path::Best | Path::Portable) => fast::bilinear_gray_row,
+        _ => oracle_fn::<1>(interp),
+    }
+}
+
+fn run<const C: usize>(
+    taps: &Taps<C>,
+    map: MapRef,
+    interp: Interp,
+    fill: &[u8],
+    dst: &mut ImageMut,
+    row_fn: RowFn<C>,
+) -> Result<()> {
+    let (w, h) = (dst.width as usize, dst.height as usize);
+    let bpp = dst.format.bytes_per_pixel();
+    let stride = dst.stride;
+    let do_row = |j: usize, out: &mut [u8]| {
+        let out = &mut out[..w * bpp];
+        match map {
+            MapRef::Fixed(m) => {
+                let r = j * w..(j + 1) * w;
+                row_fn(taps, &m.xy[r.clone()], &m.frac[r], fill, out);
+            }
+            MapRef::Float(m) => {
+                let r = j * w..(j + 1) * w;
+                row_float(taps, interp, &m.map_x[r.clone()], &m.map_y[r], fill, out);
+            }
+            MapRef::Sub(m) => {
+                let mut xy = [[0i16; 2]; SUB_CHUNK];
+                let mut frac = [0u16; SUB_CHUNK];
+                for (k, chunk) in out.chunks_mut(SUB_CHUNK * bpp).enumerate() {
+                    let n = chunk.len() / bpp;
+                    m.fixed_row_range(j as u32, (k * SUB_CHUNK) as u32, &mut xy[..n], &mut frac[..n]);
+                    row_fn(taps, &xy[..n], &frac[..n], fill, chunk);
+                }
+            }
+        }
+    };
+    let need = stride * (h - 1) + w * bpp;
+    if w * h < PARALLEL_MIN_PIXELS {
+        dst.data[..need].chunks_mut(stride).enumerate().for_each(|(j, out)| do_row(j, out));
+    } else {
+        dst.data[..need].par_chunks_mut(stride * ROWS_PER_TASK).enumerate().for_each(|(t, block)| {
+            for (r, out) in block.chunks_mut(stride).enumerate() {
+                do_row(t * ROWS_PER_TASK + r, out);
+            }
+        });
+    }
+    Ok(())
+}

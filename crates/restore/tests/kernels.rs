@@ -1,0 +1,190 @@
+//! Remap kernels: every fast path equals the scalar oracle exactly (widths with tails, 1×1,
+//! 8192-wide), border and fill behaviour, the fused YUYV path against convert-then-remap, errors.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the report
+
+use mirrorview_restore::{
+    fixed_cell, remap_with, rgb_from_yuyv, yuyv_from_rgb, Config, FixedMap, FloatMap, ImageMut, ImageRef,
+    Interp, MapGeometry, MapRef, Path, PixelFormat, INVALID,
+};
+
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        self.0
+    }
+    fn unit(&mut self) -> f64 {
+        (self.next() >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// A random map over a `sw × sh` source: mostly interior coordinates, some on and past every
+/// border, some invalid — so SIMD groups mix all cases.
+fn random_maps(w: u32, h: u32, sw: u32, sh: u32, seed: u64) -> (FloatMap, FixedMap) {
+    let mut rng = Rng(seed);
+    let n = (w * h) as usize;
+    let (mut mx, mut my) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    for _ in 0..n {
+        let r = rng.unit();
+        let (x, y) = if r < 0.05 {
+            (-1.0, -1.0)
+        } else if r < 0.15 {
+            // Around the borders, in and out.
+            (
+                rng.unit() * (f64::from(sw) + 3.0) - 2.0,
+                [-1.5, -0.4, f64::from(sh) - 1.2, f64::from(sh) - 0.5][rng.next() as usize % 4],
+            )
+        } else {
+            (rng.unit() * (f64::from(sw) - 1.0), rng.unit() * (f64::from(sh) - 1.0))
+        };
+        mx.push(x as f32);
+        my.push(y as f32);
+    }
+    let geometry = MapGeometry { width: w, height: h, src_width: sw, src_height: sh };
+    let float = FloatMap { geometry, map_x: mx, map_y: my };
+    let fixed = float.to_fixed();
+    (float, fixed)
+}
+
+fn noise(n: usize, seed: u64) -> Vec<u8> {
+    let mut rng = Rng(seed);
+    (0..n).map(|_| (rng.next() >> 40) as u8).collect()
+}
+
+fn run(src: &ImageRef, map: MapRef, interp: Interp, path: Path, w: u32, h: u32, gray: bool) -> Vec<u8> {
+    let fmt = if gray { PixelFormat::Gray8 } else { PixelFormat::Rgb8 };
+    let mut out = vec![0u8; fmt.bytes_per_pixel() * (w * h) as usize];
+    let mut dst = ImageMut::packed(w, h, fmt, &mut out).unwrap();
+    remap_with(src, map, interp, [10, 200, 30], &mut dst, path).unwrap();
+    out
+}
+
+#[test]
+fn fast_paths_equal_the_scalar_oracle() {
+    let (sw, sh) = (64, 48);
+    let rgb = noise(3 * 64 * 48, 1);
+    let gray = noise(64 * 48, 2);
+    let yuyv = noise(2 * 64 * 48, 3);
+    // Widths with tails around the 8-pixel SIMD groups, 1×1, and an 8192-wide row.
+    for (w, h) in [(35, 7), (1, 1), (8, 3), (9, 2), (8192, 2), (640, 33)] {
+        let (float, fixed) = random_maps(w, h, sw, sh, u64::from(w * 31 + h));
+        for (fmt, data) in
+            [(PixelFormat::Rgb8, &rgb), (PixelFormat::Gray8, &gray), (PixelFormat::Yuyv, &yuyv)]
+        {
+            let src = ImageRef::packed(sw, sh, fmt, data).unwrap();
+            let g = fmt == PixelFormat::Gray8;
+            for interp in [Interp::Nearest, Interp::Bilinear, Interp::Bicubic] {
+                for map in [MapRef::Fixed(&fixed), MapRef::Float(&float)] {
+                    let oracle = run(&src, map, interp, Path::Scalar, w, h, g);
+                    for path in [Path::Portable, Path::Best] {
+                        let got = run(&src, map, interp, path, w, h, g);
+                        assert!(
+                            got == oracle,
+                            "{fmt:?} {interp:?} {path:?} {w}x{h}: differs from the oracle"
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn fast_paths_equal_the_oracle_on_real_maps_with_strided_source() {
+    let cfg: Config = toml::from_str(include_str!("../../../deploy/paper-table1.toml")).unwrap();
+    let r = cfg.build().unwrap();
+    let (sw, sh) = (640u32, 480u32);
+    let stride = 3 * 640 + 17; // a padded row, as a V4L2 buffer may have
+    let data = noise(stride * 480, 5);
+    let src = ImageRef::new(sw, sh, stride, PixelFormat::Rgb8, &data).unwrap();
+    for view in ["panorama", "blindspot-left", "blindspot-right", "reverse"] {
+        let b = r.builder(view).unwrap();
+        let g = b.geometry();
+        let fixed = b.fixed_map();
+        let sub = b.sub_map(8);
+        for map in [MapRef::Fixed(&fixed), MapRef::Sub(&sub)] {
+            let oracle = run(&src, map, Interp::Bilinear, Path::Scalar, g.width, g.height, false);
+            let best = run(&src, map, Interp::Bilinear, Path::Best, g.width, g.height, false);
+            assert!(best == oracle, "{view}: SIMD differs from the oracle");
+        }
+    }
+}
+
+#[test]
+fn invalid_pixels_take_the_fill_and_border_taps_blend_it() {
+    let src_data = vec![100u8; 3 * 4 * 4];
+    let src = ImageRef::packed(4, 4, PixelFormat::Rgb8, &src_data).unwrap();
+    let geometry = MapGeometry { width: 3, height: 1, src_width: 4, src_height: 4 };
+    let cells: Vec<_> = [(-1.0, -1.0), (1.0, 1.0), (-0.5, 1.0)]
+        .iter()
+        .map(|&(x, y)| if x == -1.0 { ([0i16, 0], INVALID) } else { fixed_cell(x, y) })
+        .collect();
+    let map = FixedMap {
+        geometry,
+        xy: cells.iter().map(|c| c.0).collect(),
+        frac: cells.iter().map(|c| c.1).collect(),
+    };
+    for path in [Path::Scalar, Path::Best] {
+        let out = run(&src, MapRef::Fixed(&map), Interp::Bilinear, path, 3, 1, false);
+        assert_eq!(&out[0..3], &[10, 200, 30], "invalid → fill");
+        assert_eq!(&out[3..6], &[100, 100, 100], "interior");
+        // Half the weight on the border tap (x = −1): (100 + fill)/2.
+        assert_eq!(&out[6..9], &[55, 150, 65], "half outside blends with the fill");
+    }
+}
+
+#[test]
+fn fused_yuyv_matches_convert_then_remap() {
+    // YUYV → RGB then bilinear, against bilinear in YUV then → RGB: the conversion is affine, so
+    // they differ only by rounding (each path rounds once) and by clamping of out-of-gamut YUV.
+    // Tolerance: ±2 LSB, on ≥ 99.9 % of pixels within ±1.
+    let cfg: Config = toml::from_str(include_str!("../../../deploy/paper-table1.toml")).unwrap();
+    let r = cfg.build().unwrap();
+    // A smooth in-gamut scene (sinusoids in [40, 215]), packed to YUYV.
+    let scene: Vec<u8> = (0..480 * 640 * 3)
+        .map(|k| {
+            let (x, y, c) = ((k / 3) % 640, k / 3 / 640, k % 3);
+            let t = (x as f64 * (0.05 + 0.02 * c as f64)).sin() * (y as f64 * 0.03).cos();
+            (127.5 + 87.5 * t) as u8
+        })
+        .collect();
+    let yuyv = yuyv_from_rgb(&scene, 640);
+    let src = ImageRef::packed(640, 480, PixelFormat::Yuyv, &yuyv).unwrap();
+    let mut rgb = vec![0u8; 3 * 640 * 480];
+    rgb_from_yuyv(&src, &mut ImageMut::packed(640, 480, PixelFormat::Rgb8, &mut rgb).unwrap()).unwrap();
+    let rgb_src = ImageRef::packed(640, 480, PixelFormat::Rgb8, &rgb).unwrap();
+    let b = r.builder("blindspot-right").unwrap();
+    let g = b.geometry();
+    let fixed = b.fixed_map();
+    let fused = run(&src, MapRef::Fixed(&fixed), Interp::Bilinear, Path::Best, g.width, g.height, false);
+    let two_step =
+        run(&rgb_src, MapRef::Fixed(&fixed), Interp::Bilinear, Path::Best, g.width, g.height, false);
+    let mut within1 = 0usize;
+    for (a, c) in fused.iter().zip(&two_step) {
+        let d = (i32::from(*a) - i32::from(*c)).abs();
+        assert!(d <= 2, "fused vs two-step differ by {d}");
+        within1 += usize::from(d <= 1);
+    }
+    assert!(within1 as f64 / fused.len() as f64 >= 0.999, "{within1} of {}", fused.len());
+}
+
+#[test]
+fn wrong_sizes_and_formats_are_errors() {
+    let cfg: Config = toml::from_str(include_str!("../../../deploy/paper-table1.toml")).unwrap();
+    let r = cfg.build().unwrap();
+    let fixed = r.builder("reverse").unwrap().fixed_map();
+    let data = vec![0u8; 3 * 320 * 240];
+    let src = ImageRef::packed(320, 240, PixelFormat::Rgb8, &data).unwrap();
+    let mut out = vec![0u8; 3 * 400 * 400];
+    let mut dst = ImageMut::packed(400, 400, PixelFormat::Rgb8, &mut out).unwrap();
+    let err =
+        remap_with(&src, MapRef::Fixed(&fixed), Interp::Bilinear, [0; 3], &mut dst, Path::Best).unwrap_err();
+    assert!(err.to_string().contains("640x480"), "{err}");
+    assert!(ImageRef::packed(641, 480, PixelFormat::Yuyv, &[0u8; 641 * 480 * 2]).is_err());
+    assert!(ImageRef::packed(10, 10, PixelFormat::Rgb8, &[0u8; 299])
+        .unwrap_err()
+        .to_string()
+        .contains("need 300"));
+}
