@@ -6,7 +6,10 @@ use std::time::Instant;
 
 use anyhow::Context;
 use clap::{Args, Subcommand, ValueEnum};
-use mirrorview_restore::{remap, yuyv_from_rgb, ImageMut, ImageRef, Interp, PixelFormat};
+use mirrorview_restore::{
+    geometric_error, psnr_rgb, reference_bicubic, remap, yuyv_from_rgb, ImageMut, ImageRef, Interp, MapRef,
+    PixelFormat,
+};
 use serde_json::json;
 
 use crate::config::load;
@@ -17,6 +20,26 @@ use crate::restore_cmd::{check_size, BuiltMap, MapKind};
 pub enum BenchCmd {
     /// Time remapping one view: median and minimum per frame over `--iters` runs.
     Remap(RemapArgs),
+    /// What accuracy costs in time: every kernel × map storage (and the exact model per pixel
+    /// with no map) — geometric error vs the exact f64 model, PSNR vs an f64-map bicubic
+    /// restoration, time per frame with 1 and 2 threads, map memory and build time. JSON lines.
+    Accuracy(AccuracyArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct AccuracyArgs {
+    /// Config file.
+    #[arg(long)]
+    config: PathBuf,
+    /// The view's name.
+    #[arg(long)]
+    view: String,
+    /// Camera image (PNG/JPEG) of the config's camera size: the photometric test image.
+    #[arg(long)]
+    input: PathBuf,
+    /// Timed iterations per case (after 2 warm-up runs).
+    #[arg(long, default_value_t = 15)]
+    iters: usize,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -58,7 +81,101 @@ pub struct RemapArgs {
 }
 
 pub fn run(cmd: &BenchCmd) -> anyhow::Result<ExitCode> {
-    let BenchCmd::Remap(a) = cmd;
+    match cmd {
+        BenchCmd::Remap(a) => run_remap(a),
+        BenchCmd::Accuracy(a) => run_accuracy(a),
+    }
+}
+
+fn median_ms(iters: usize, mut f: impl FnMut() -> anyhow::Result<()>) -> anyhow::Result<f64> {
+    let mut times = Vec::with_capacity(iters);
+    for k in 0..iters + 2 {
+        let t = Instant::now();
+        f()?;
+        if k >= 2 {
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    Ok(times[times.len() / 2])
+}
+
+fn run_accuracy(a: &AccuracyArgs) -> anyhow::Result<ExitCode> {
+    let r = load(Some(&a.config))?;
+    let builder = r.builder(&a.view)?;
+    let img = read_rgb(&a.input)?;
+    check_size(&r, img.width, img.height, &a.input)?;
+    let src = ImageRef::packed(img.width, img.height, PixelFormat::Rgb8, &img.data)?;
+    let g = builder.geometry();
+    let fill = [0u8, 0, 0];
+    let (reference, valid) = reference_bicubic(&builder, &src, fill);
+    let pools: Vec<rayon::ThreadPool> = [1, 2]
+        .iter()
+        .map(|&n| rayon::ThreadPoolBuilder::new().num_threads(n).build())
+        .collect::<Result<_, _>>()
+        .context("starting the worker threads")?;
+    let mut out = vec![0u8; 3 * (g.width * g.height) as usize];
+    // None = the exact model per pixel every frame (no stored map).
+    let kinds = [
+        None,
+        Some(MapKind::F32),
+        Some(MapKind::Fixed),
+        Some(MapKind::Sub(4)),
+        Some(MapKind::Sub(8)),
+        Some(MapKind::Sub(16)),
+    ];
+    for kind in kinds {
+        let t = Instant::now();
+        let built = kind.map(|k| pools[1].install(|| BuiltMap::build(&builder, k)));
+        let build_ms = t.elapsed().as_secs_f64() * 1e3;
+        let exact_map;
+        let geo = match &built {
+            Some(m) => geometric_error(&builder, m.as_ref()),
+            None => {
+                exact_map = builder.float_map();
+                geometric_error(&builder, MapRef::Float(&exact_map))
+            }
+        };
+        for interp in [Interp::Nearest, Interp::Bilinear, Interp::Bicubic] {
+            let mut ms = [0f64; 2];
+            for (t, pool) in pools.iter().enumerate() {
+                ms[t] = pool.install(|| {
+                    median_ms(a.iters, || {
+                        let mut dst = ImageMut::packed(g.width, g.height, PixelFormat::Rgb8, &mut out)?;
+                        match &built {
+                            Some(m) => remap(&src, m.as_ref(), interp, fill, &mut dst)?,
+                            None => {
+                                let m = builder.float_map();
+                                remap(&src, MapRef::Float(&m), interp, fill, &mut dst)?;
+                            }
+                        }
+                        Ok(())
+                    })
+                })?;
+            }
+            let psnr = psnr_rgb(&out, &reference, &valid);
+            let name = match kind {
+                None => "exact".to_owned(),
+                Some(k) => format!("{k:?}").to_lowercase().replace(['(', ')'], ""),
+            };
+            let v = json!({
+                "width": g.width, "height": g.height, "view": a.view,
+                "map": name,
+                "interp": format!("{interp:?}").to_lowercase(),
+                "geo_max_px": geo.max_px, "geo_rms_px": geo.rms_px,
+                "validity_mismatch": geo.validity_mismatch, "valid": geo.valid,
+                "psnr_db": if psnr.is_finite() { json!(psnr) } else { json!("inf") },
+                "ms_1thread": ms[0], "ms_2threads": ms[1],
+                "map_bytes": built.as_ref().map_or(0, BuiltMap::bytes),
+                "map_build_ms_2threads": if built.is_some() { json!(build_ms) } else { json!(null) },
+            });
+            println!("{v}");
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run_remap(a: &RemapArgs) -> anyhow::Result<ExitCode> {
     let r = load(Some(&a.config))?;
     let builder = r.builder(&a.view)?;
     let img = read_rgb(&a.input)?;

@@ -17,6 +17,7 @@
 //!   (OpenCV's convention), flagged in fixed-point maps, and written with the fill colour. No map
 //!   ever holds NaN or infinity.
 
+mod accuracy;
 mod config;
 mod error;
 mod fast;
@@ -29,6 +30,7 @@ mod remap;
 mod simd;
 mod view;
 
+pub use accuracy::{geometric_error, psnr_rgb, reference_bicubic, GeometricError};
 pub use config::{Config, Restorer};
 pub use error::{Error, Result};
 pub use frame::{Mount, MountConfig, Rot3};

@@ -254,8 +254,24 @@ impl<'a> MapBuilder<'a> {
 /// integer part `X >> 5`, fraction `X & 31`.
 #[inline]
 pub fn fixed_cell(u: f64, v: f64) -> ([i16; 2], u16) {
-    let xs = round_even(u * f64::from(FRAC_ONE));
-    let ys = round_even(v * f64::from(FRAC_ONE));
+    cell_from_scaled(round_even(u * f64::from(FRAC_ONE)), round_even(v * f64::from(FRAC_ONE)))
+}
+
+/// Round half to even of an `f32` in 1/32 px (`|x| < 2^22`, i.e. within ±131072 px) by the
+/// 1.5·2^23 trick; outside that, `i32::MIN` (an invalid cell).
+#[inline]
+fn round_even_f32(x: f32) -> i32 {
+    const MAGIC: f32 = 12_582_912.0; // 1.5 · 2^23
+    if x.abs() < 4_000_000.0 {
+        ((x + MAGIC) - MAGIC) as i32
+    } else {
+        i32::MIN
+    }
+}
+
+/// Fixed-point cell from coordinates already scaled by 32 and rounded.
+#[inline]
+fn cell_from_scaled(xs: i32, ys: i32) -> ([i16; 2], u16) {
     let (x0, y0) = (xs >> FRAC_BITS, ys >> FRAC_BITS);
     let (fx, fy) = (xs & (FRAC_ONE - 1), ys & (FRAC_ONE - 1));
     match (i16::try_from(x0), i16::try_from(y0)) {
@@ -332,29 +348,31 @@ impl SubMap {
         8 * self.nodes.len() + 4 * self.cells.len() + 6 * self.exact_frac.len()
     }
 
-    /// Fixed-point cell of output pixel `(i, j)`: interpolated, or stored exactly.
+    /// Fixed-point cell of output pixel `(i, j)`: interpolated, or stored exactly. The same
+    /// arithmetic as [`Self::fixed_row_range`], pixel by pixel.
     #[inline]
     pub fn cell(&self, i: u32, j: u32) -> ([i16; 2], u16) {
-        let (k, l) = (i / self.step, j / self.step);
-        let cells_w = self.nodes_w as usize - 1;
-        let c = self.cells[l as usize * cells_w + k as usize];
-        let (ti, tj) = (i - k * self.step, j - l * self.step);
-        if c != INTERPOLATED {
-            let t = c as usize + (tj * self.step + ti) as usize;
-            return (self.exact_xy[t], self.exact_frac[t]);
-        }
-        let inv = 1.0 / self.step as f32;
-        let (tx, ty) = (ti as f32 * inv, tj as f32 * inv);
-        let nw = self.nodes_w as usize;
-        let base = l as usize * nw + k as usize;
-        let (a, b, c, d) =
-            (self.nodes[base], self.nodes[base + 1], self.nodes[base + nw], self.nodes[base + nw + 1]);
-        let lerp = |p: f32, q: f32, t: f32| p + (q - p) * t;
-        let x = lerp(lerp(a[0], b[0], tx), lerp(c[0], d[0], tx), ty);
-        let y = lerp(lerp(a[1], b[1], tx), lerp(c[1], d[1], tx), ty);
-        fixed_cell(f64::from(x), f64::from(y))
+        let mut xy = [[0i16; 2]];
+        let mut frac = [0u16];
+        self.fixed_row_range(j, i, &mut xy, &mut frac);
+        (xy[0], frac[0])
     }
 
+    /// Edges of cell `(k, l)` at row offset `tj`, in 1/32 px: left `(x, y)` and the step per
+    /// output pixel along the row.
+    #[inline]
+    fn cell_edges(&self, k: usize, l: usize, tj: u32) -> ([f32; 2], [f32; 2]) {
+        let nw = self.nodes_w as usize;
+        let base = l * nw + k;
+        let (a, b, c, d) =
+            (self.nodes[base], self.nodes[base + 1], self.nodes[base + nw], self.nodes[base + nw + 1]);
+        let inv = 1.0 / self.step as f32;
+        let ty = tj as f32 * inv;
+        let one = FRAC_ONE as f32;
+        let left = [(a[0] + (c[0] - a[0]) * ty) * one, (a[1] + (c[1] - a[1]) * ty) * one];
+        let right = [(b[0] + (d[0] - b[0]) * ty) * one, (b[1] + (d[1] - b[1]) * ty) * one];
+        (left, [(right[0] - left[0]) * inv, (right[1] - left[1]) * inv])
+    }
     /// The coordinate of output pixel `(i, j)` this map stands for; `None` where invalid.
     pub fn coord(&self, i: u32, j: u32) -> Option<[f64; 2]> {
         let (xy, f) = self.cell(i, j);
@@ -368,10 +386,32 @@ impl SubMap {
     }
 
     /// Fixed-point cells of output pixels `i0..i0 + xy.len()` of row `j` (the per-frame path:
-    /// into the caller's buffers, no allocation).
+    /// into the caller's buffers, no allocation). Interpolated cells: the cell's left and right
+    /// edges at this row, then `x = left + t·step_x` per pixel in 1/32 px, rounded to nearest.
     pub fn fixed_row_range(&self, j: u32, i0: u32, xy: &mut [[i16; 2]], frac: &mut [u16]) {
-        for (i, (c, f)) in xy.iter_mut().zip(frac.iter_mut()).enumerate() {
-            (*c, *f) = self.cell(i0 + i as u32, j);
+        let step = self.step;
+        let (l, tj) = ((j / step) as usize, j % step);
+        let cells_w = self.nodes_w as usize - 1;
+        let n = xy.len().min(frac.len());
+        let mut i = 0usize;
+        while i < n {
+            let col = i0 + i as u32;
+            let (k, ti) = ((col / step) as usize, col % step);
+            let run = ((step - ti) as usize).min(n - i);
+            let c = self.cells[l * cells_w + k];
+            if c != INTERPOLATED {
+                let t = c as usize + (tj * step + ti) as usize;
+                xy[i..i + run].copy_from_slice(&self.exact_xy[t..t + run]);
+                frac[i..i + run].copy_from_slice(&self.exact_frac[t..t + run]);
+            } else {
+                let (left, d) = self.cell_edges(k, l, tj);
+                for (t, (cxy, cf)) in xy[i..i + run].iter_mut().zip(&mut frac[i..i + run]).enumerate() {
+                    let tt = (ti as usize + t) as f32;
+                    let (xs, ys) = (round_even_f32(left[0] + d[0] * tt), round_even_f32(left[1] + d[1] * tt));
+                    (*cxy, *cf) = cell_from_scaled(xs, ys);
+                }
+            }
+            i += run;
         }
     }
 }

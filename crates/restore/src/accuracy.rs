@@ -1,0 +1,162 @@
+//! Measuring what accuracy costs: geometric error of a map against the exact `f64` model, a
+//! reference restoration (exact `f64` coordinates, `f64` bicubic weights), and PSNR on valid
+//! pixels. Used by `mirrorview bench accuracy` and docs/accuracy-vs-time.md.
+
+use rayon::prelude::*;
+
+use crate::image::{ImageRef, PixelFormat};
+use crate::map::{FixedMap, FloatMap, MapBuilder, SubMap};
+use crate::remap::MapRef;
+
+/// Geometric error of a map against the exact model over the pixels valid in both.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct GeometricError {
+    /// Largest coordinate error (px, max over x and y).
+    pub max_px: f64,
+    /// Root mean square of the per-pixel error (px, Euclidean).
+    pub rms_px: f64,
+    /// Pixels valid in the exact model.
+    pub valid: usize,
+    /// Pixels whose validity differs between map and model.
+    pub validity_mismatch: usize,
+}
+
+/// The coordinate a map stands for at output pixel `k = j·width + i`.
+fn map_coord(map: MapRef, k: usize, i: u32, j: u32) -> Option<[f64; 2]> {
+    match map {
+        MapRef::Float(FloatMap { map_x, map_y, .. }) => {
+            (map_x[k] != -1.0 || map_y[k] != -1.0).then(|| [f64::from(map_x[k]), f64::from(map_y[k])])
+        }
+        MapRef::Fixed(m @ FixedMap { .. }) => m.coord(k),
+        MapRef::Sub(m @ SubMap { .. }) => m.coord(i, j),
+    }
+}
+
+/// Compares `map` with the exact coordinates of `builder`'s view.
+pub fn geometric_error(builder: &MapBuilder, map: MapRef) -> GeometricError {
+    let g = builder.geometry();
+    let w = g.width as usize;
+    let (max, sum2, valid, mismatch) = (0..g.height)
+        .into_par_iter()
+        .map(|j| {
+            let mut acc = (0f64, 0f64, 0usize, 0usize);
+            for i in 0..g.width {
+                let k = j as usize * w + i as usize;
+                match (builder.exact(i, j), map_coord(map, k, i, j)) {
+                    (Some(e), Some(c)) => {
+                        let (dx, dy) = ((c[0] - e[0]).abs(), (c[1] - e[1]).abs());
+                        acc.0 = acc.0.max(dx.max(dy));
+                        acc.1 += dx * dx + dy * dy;
+                        acc.2 += 1;
+                    }
+                    (None, None) => {}
+                    (e, _) => {
+                        acc.2 += usize::from(e.is_some());
+                        acc.3 += 1;
+                    }
+                }
+            }
+            acc
+        })
+        .reduce(|| (0.0, 0.0, 0, 0), |a, b| (a.0.max(b.0), a.1 + b.1, a.2 + b.2, a.3 + b.3));
+    GeometricError {
+        max_px: max,
+        rms_px: (sum2 / valid.max(1) as f64).sqrt(),
+        valid,
+        validity_mismatch: mismatch,
+    }
+}
+
+/// The reference restoration: exact `f64` coordinates and `f64` bicubic weights (border = fill),
+/// RGB8 source → RGB8; invalid pixels get `fill`. Also returns the validity mask.
+pub fn reference_bicubic(builder: &MapBuilder, src: &ImageRef, fill: [u8; 3]) -> (Vec<u8>, Vec<bool>) {
+    assert_eq!(src.format, PixelFormat::Rgb8, "the reference restores RGB8");
+    let g = builder.geometry();
+    let (w, h) = (g.width as usize, g.height as usize);
+    let mut out = vec![0u8; 3 * w * h];
+    let mut valid = vec![false; w * h];
+    let tap = |x: i64, y: i64, c: usize| -> f64 {
+        if x < 0 || y < 0 || x >= i64::from(src.width) || y >= i64::from(src.height) {
+            f64::from(fill[c])
+        } else {
+            f64::from(src.data[y as usize * src.stride + 3 * x as usize + c])
+        }
+    };
+    out.par_chunks_mut(3 * w).zip(valid.par_chunks_mut(w)).enumerate().for_each(|(j, (row, vrow))| {
+        for i in 0..w {
+            let px = &mut row[3 * i..3 * i + 3];
+            let Some([x, y]) = builder.exact(i as u32, j as u32) else {
+                px.copy_from_slice(&fill);
+                continue;
+            };
+            vrow[i] = true;
+            let (xf, yf) = (x.floor(), y.floor());
+            let wx = cubic_weights_f64(x - xf);
+            let wy = cubic_weights_f64(y - yf);
+            for (c, p) in px.iter_mut().enumerate() {
+                let mut acc = 0.0;
+                for (jj, wyj) in wy.iter().enumerate() {
+                    for (ii, wxi) in wx.iter().enumerate() {
+                        acc += wyj * wxi * tap(xf as i64 - 1 + ii as i64, yf as i64 - 1 + jj as i64, c);
+                    }
+                }
+                *p = acc.round().clamp(0.0, 255.0) as u8;
+            }
+        }
+    });
+    (out, valid)
+}
+
+/// Keys' weights in `f64` (the same polynomial as [`cubic_weights`]).
+fn cubic_weights_f64(t: f64) -> [f64; 4] {
+    let a = -0.75;
+    let w0 = ((a * (t + 1.0) - 5.0 * a) * (t + 1.0) + 8.0 * a) * (t + 1.0) - 4.0 * a;
+    let w1 = ((a + 2.0) * t - (a + 3.0)) * t * t + 1.0;
+    let w2 = ((a + 2.0) * (1.0 - t) - (a + 3.0)) * (1.0 - t) * (1.0 - t) + 1.0;
+    [w0, w1, w2, 1.0 - w0 - w1 - w2]
+}
+
+/// PSNR (dB) of `a` against `b` (RGB8) over the pixels where `mask` is set; `inf` when equal.
+pub fn psnr_rgb(a: &[u8], b: &[u8], mask: &[bool]) -> f64 {
+    let (mut se, mut n) = (0f64, 0usize);
+    for ((pa, pb), &m) in a.chunks_exact(3).zip(b.chunks_exact(3)).zip(mask) {
+        if m {
+            for c in 0..3 {
+                let d = f64::from(pa[c]) - f64::from(pb[c]);
+                se += d * d;
+            }
+            n += 3;
+        }
+    }
+    if se == 0.0 {
+        return f64::INFINITY;
+    }
+    10.0 * (255.0 * 255.0 / (se / n as f64)).log10()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kernel::cubic_weights;
+
+    #[test]
+    fn f64_weights_match_f32_weights() {
+        for k in 0..32 {
+            let t = f64::from(k) / 32.0;
+            let (a, b) = (cubic_weights_f64(t), cubic_weights(t as f32));
+            for i in 0..4 {
+                assert!((a[i] - f64::from(b[i])).abs() < 1e-6);
+            }
+        }
+    }
+
+    #[test]
+    fn psnr_of_equal_images_is_infinite() {
+        let a = [10u8, 20, 30, 40, 50, 60];
+        assert_eq!(psnr_rgb(&a, &a, &[true, true]), f64::INFINITY);
+        let b = [11u8, 20, 30, 40, 50, 60];
+        let p = psnr_rgb(&a, &b, &[true, true]);
+        assert!((p - 10.0 * (255.0f64 * 255.0 * 6.0).log10()).abs() < 1e-9);
+        assert_eq!(psnr_rgb(&a, &b, &[false, true]), f64::INFINITY);
+    }
+}
