@@ -1,10 +1,11 @@
-//! Portable fast paths for the hot kernels (bilinear from fixed-point cells), checked against
-//! the scalar oracle in `kernel.rs` bit for bit. A cell whose 2×2 taps are not all inside the
-//! source (or that is invalid) goes through the oracle.
+//! Portable fast paths for the kernels, checked against the scalar oracle in `kernel.rs` bit for
+//! bit: the same arithmetic in the same order, taps read directly instead of through the
+//! border-checking `Taps::tap`. A cell whose taps are not all inside the source (or that is
+//! invalid) goes through the oracle.
 
 use crate::image::rgb_from_yuv_scaled;
-use crate::kernel::{row_fixed, Interp, Taps, BILINEAR_W};
-use crate::map::{FRAC_BITS, INVALID};
+use crate::kernel::{cubic_weights, row_fixed, row_float, write_q10, Interp, Taps, BILINEAR_W};
+use crate::map::{FRAC_BITS, FRAC_ONE, INVALID};
 
 /// Spreads packed `R G B x` bytes into three 21-bit lanes of a `u64` (bits 0, 21, 42), so one
 /// multiply weighs all channels: 255 × 1024 + 512 < 2²¹, no lane overflows.
@@ -102,3 +103,97 @@ pub fn bilinear_yuyv_row(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fill: &[u
 
 /// Unused-bit guard: the fraction index has 10 bits below the invalid flag.
 const _: () = assert!(FRAC_BITS == 5 && INVALID == 0x8000);
+
+/// `cubic_weights(k/32)` for the 32 fractional steps: the same `f32` values the oracle computes.
+fn cubic_table() -> &'static [[f32; 4]; 32] {
+    static TABLE: std::sync::OnceLock<[[f32; 4]; 32]> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| std::array::from_fn(|k| cubic_weights(k as f32 / FRAC_ONE as f32)))
+}
+
+/// Nearest from fixed-point cells (RGB8 or GRAY8 sources): a copy per interior pixel.
+pub fn nearest_row<const C: usize>(
+    src: &Taps<C>,
+    xy: &[[i16; 2]],
+    frac: &[u16],
+    fill: &[u8],
+    out: &mut [u8],
+) {
+    let (w, h, stride, data) = (src.w, src.h, src.stride, src.data);
+    for (i, ((cell, &f), px)) in xy.iter().zip(frac).zip(out.chunks_exact_mut(C)).enumerate() {
+        let x = i32::from(cell[0]) + i32::from(f & 31 >= 16);
+        let y = i32::from(cell[1]) + i32::from((f >> FRAC_BITS) & 31 >= 16);
+        if f & INVALID != 0 || (x as u32) >= w as u32 || (y as u32) >= h as u32 {
+            row_fixed(src, Interp::Nearest, &xy[i..=i], &frac[i..=i], fill, px);
+            continue;
+        }
+        let p = y as usize * stride + x as usize * C;
+        px.copy_from_slice(&data[p..p + C]);
+    }
+}
+
+/// Bicubic from fixed-point cells (RGB8 or GRAY8 sources): the oracle's `f32` arithmetic in the
+/// same order (so the same bytes), with the 4×4 taps read directly for interior pixels.
+pub fn bicubic_row<const C: usize>(
+    src: &Taps<C>,
+    xy: &[[i16; 2]],
+    frac: &[u16],
+    fill: &[u8],
+    out: &mut [u8],
+) {
+    let (w, h, stride, data) = (src.w, src.h, src.stride, src.data);
+    let table = cubic_table();
+    for (i, ((cell, &f), px)) in xy.iter().zip(frac).zip(out.chunks_exact_mut(C)).enumerate() {
+        let (x0, y0) = (i32::from(cell[0]), i32::from(cell[1]));
+        if f & INVALID != 0 || x0 < 1 || y0 < 1 || x0 + 2 >= w || y0 + 2 >= h {
+            row_fixed(src, Interp::Bicubic, &xy[i..=i], &frac[i..=i], fill, px);
+            continue;
+        }
+        let (wx, wy) = (table[usize::from(f & 31)], table[usize::from((f >> FRAC_BITS) & 31)]);
+        let base = (y0 - 1) as usize * stride + (x0 - 1) as usize * C;
+        let mut acc = [0f32; C];
+        for (j, wyj) in wy.iter().enumerate() {
+            let r = &data[base + j * stride..base + j * stride + 4 * C];
+            let mut row = [0f32; C];
+            for (ii, wxi) in wx.iter().enumerate() {
+                for k in 0..C {
+                    row[k] += wxi * f32::from(r[ii * C + k]);
+                }
+            }
+            for k in 0..C {
+                acc[k] += wyj * row[k];
+            }
+        }
+        let q: [i32; C] = acc.map(|v| (v * 1024.0).round() as i32);
+        write_q10(q, src.format, px);
+    }
+}
+
+/// Bilinear from `f32` coordinates (RGB8 or GRAY8 sources): the oracle's arithmetic, interior
+/// taps read directly.
+pub fn bilinear_float_row<const C: usize>(
+    src: &Taps<C>,
+    map_x: &[f32],
+    map_y: &[f32],
+    fill: &[u8],
+    out: &mut [u8],
+) {
+    let (w, h, stride, data) = (src.w, src.h, src.stride, src.data);
+    for (i, ((&x, &y), px)) in map_x.iter().zip(map_y).zip(out.chunks_exact_mut(C)).enumerate() {
+        let (xf, yf) = (x.floor(), y.floor());
+        let (x0, y0) = (xf as i32, yf as i32);
+        if (x == -1.0 && y == -1.0) || !inner(x0, y0, w, h) {
+            row_float(src, Interp::Bilinear, &map_x[i..=i], &map_y[i..=i], fill, px);
+            continue;
+        }
+        let (tx, ty) = (x - xf, y - yf);
+        let p = y0 as usize * stride + x0 as usize * C;
+        let q: [i32; C] = std::array::from_fn(|k| {
+            let (a, b) = (i32::from(data[p + k]), i32::from(data[p + C + k]));
+            let (c, d) = (i32::from(data[p + stride + k]), i32::from(data[p + stride + C + k]));
+            let top = a as f32 + (b - a) as f32 * tx;
+            let bot = c as f32 + (d - c) as f32 * tx;
+            ((top + (bot - top) * ty) * 1024.0).round() as i32
+        });
+        write_q10(q, src.format, px);
+    }
+}

@@ -95,7 +95,7 @@ pub fn remap_with(
                 format: src.format,
                 border: fill,
             };
-            run(&taps, map, interp, &fill, dst, rgb_row_fn(interp, path))
+            run(&taps, map, interp, &fill, dst, rgb_row_fn(interp, path), path)
         }
         (PixelFormat::Yuyv, PixelFormat::Rgb8) => {
             let taps = Taps::<3> {
@@ -106,7 +106,7 @@ pub fn remap_with(
                 format: src.format,
                 border: yuv_from_rgb(fill),
             };
-            run(&taps, map, interp, &fill, dst, yuyv_row_fn(interp, path))
+            run(&taps, map, interp, &fill, dst, yuyv_row_fn(interp, path), path)
         }
         (PixelFormat::Gray8, PixelFormat::Gray8) => {
             let taps = Taps::<1> {
@@ -117,7 +117,7 @@ pub fn remap_with(
                 format: src.format,
                 border: [fill[0]],
             };
-            run(&taps, map, interp, &fill[..1], dst, gray_row_fn(interp, path))
+            run(&taps, map, interp, &fill[..1], dst, gray_row_fn(interp, path), path)
         }
         (s, d) => Err(Error::BadImage {
             what: format!("cannot remap {s:?} into {d:?} (RGB8→RGB8, YUYV→RGB8, GRAY8→GRAY8)"),
@@ -147,9 +147,11 @@ fn oracle_fn<const C: usize>(interp: Interp) -> RowFn<C> {
 /// Row kernel over fixed-point cells for an RGB8 source.
 fn rgb_row_fn(interp: Interp, path: Path) -> RowFn<3> {
     match (interp, path) {
+        (_, Path::Scalar) => oracle_fn::<3>(interp),
         (Interp::Bilinear, Path::Best) => simd::bilinear_rgb_row,
         (Interp::Bilinear, Path::Portable) => fast::bilinear_rgb_row,
-        _ => oracle_fn::<3>(interp),
+        (Interp::Nearest, _) => fast::nearest_row::<3>,
+        (Interp::Bicubic, _) => fast::bicubic_row::<3>,
     }
 }
 
@@ -164,9 +166,18 @@ fn yuyv_row_fn(interp: Interp, path: Path) -> RowFn<3> {
 /// Row kernel over fixed-point cells for a GRAY8 source.
 fn gray_row_fn(interp: Interp, path: Path) -> RowFn<1> {
     match (interp, path) {
-        (Interp::Bilinear, Path::Best | Path::Portable) => fast::bilinear_gray_row,
-        _ => oracle_fn::<1>(interp),
+        (_, Path::Scalar) => oracle_fn::<1>(interp),
+        (Interp::Bilinear, _) => fast::bilinear_gray_row,
+        (Interp::Nearest, _) => fast::nearest_row::<1>,
+        (Interp::Bicubic, _) => fast::bicubic_row::<1>,
     }
+}
+
+type FloatRowFn<const C: usize> = fn(&Taps<C>, &[f32], &[f32], &[u8], &mut [u8]);
+
+/// Row kernel over `f32` coordinates: the fast bilinear for RGB8/GRAY8, else the oracle.
+fn float_row_fn<const C: usize>(interp: Interp, path: Path, yuyv: bool) -> Option<FloatRowFn<C>> {
+    (interp == Interp::Bilinear && path != Path::Scalar && !yuyv).then_some(fast::bilinear_float_row::<C>)
 }
 
 fn run<const C: usize>(
@@ -176,10 +187,12 @@ fn run<const C: usize>(
     fill: &[u8],
     dst: &mut ImageMut,
     row_fn: RowFn<C>,
+    path: Path,
 ) -> Result<()> {
     let (w, h) = (dst.width as usize, dst.height as usize);
     let bpp = dst.format.bytes_per_pixel();
     let stride = dst.stride;
+    let float_fn = float_row_fn::<C>(interp, path, taps.format == PixelFormat::Yuyv);
     let do_row = |j: usize, out: &mut [u8]| {
         let out = &mut out[..w * bpp];
         match map {
@@ -189,7 +202,10 @@ fn run<const C: usize>(
             }
             MapRef::Float(m) => {
                 let r = j * w..(j + 1) * w;
-                row_float(taps, interp, &m.map_x[r.clone()], &m.map_y[r], fill, out);
+                match float_fn {
+                    Some(f) => f(taps, &m.map_x[r.clone()], &m.map_y[r], fill, out),
+                    None => row_float(taps, interp, &m.map_x[r.clone()], &m.map_y[r], fill, out),
+                }
             }
             MapRef::Sub(m) => {
                 let mut xy = [[0i16; 2]; SUB_CHUNK];
