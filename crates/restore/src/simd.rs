@@ -155,15 +155,26 @@ unsafe fn bilinear_rgb_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fi
         // packus16 puts va's pixels (0, 1 | 4, 5) then vb's (2, 3 | 6, 7) in each lane: lane 0 is
         // pixels 0–3, lane 1 pixels 4–7.
         let (l0, l1) = (_mm256_castsi256_si128(bytes), _mm256_extracti128_si256(bytes, 1));
-        let mut tmp = [0u8; 32];
-        // SAFETY: tmp has 32 bytes; two 16-byte stores.
-        unsafe {
-            _mm_storeu_si128(tmp.as_mut_ptr() as *mut __m128i, l0);
-            _mm_storeu_si128(tmp.as_mut_ptr().add(16) as *mut __m128i, l1);
+        if 3 * i + 28 <= out.len() {
+            // SAFETY: 3i + 28 ≤ out.len(): the 16-byte stores at 3i and 3i + 12 are in bounds. The
+            // first store's last 4 bytes are overwritten by the second, whose last 4 are
+            // overwritten by the next group (or lie past this row's end, still inside `out`).
+            unsafe {
+                let p = out.as_mut_ptr().add(3 * i);
+                _mm_storeu_si128(p as *mut __m128i, l0);
+                _mm_storeu_si128(p.add(12) as *mut __m128i, l1);
+            }
+        } else {
+            let mut tmp = [0u8; 32];
+            // SAFETY: tmp has 32 bytes; two 16-byte stores.
+            unsafe {
+                _mm_storeu_si128(tmp.as_mut_ptr() as *mut __m128i, l0);
+                _mm_storeu_si128(tmp.as_mut_ptr().add(16) as *mut __m128i, l1);
+            }
+            out[3 * i..3 * i + 12].copy_from_slice(&tmp[..12]);
+            out[3 * i + 12..3 * i + 24].copy_from_slice(&tmp[16..28]);
         }
         let dst = &mut out[3 * i..3 * i + 24];
-        dst[..12].copy_from_slice(&tmp[..12]);
-        dst[12..].copy_from_slice(&tmp[16..28]);
         if inv_bits != 0 {
             for (k, px) in dst.chunks_exact_mut(3).enumerate() {
                 if inv_bits & (1 << k) != 0 {
