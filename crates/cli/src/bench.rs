@@ -185,9 +185,17 @@ fn run_remap(a: &RemapArgs) -> anyhow::Result<ExitCode> {
         .build()
         .context("starting the worker threads")?;
     let threads = pool.current_num_threads();
+    // The first build pays for thread start-up and fresh pages; the figure is the median of 5
+    // builds after it (what switching to a not-yet-built view costs a running service).
     let t = Instant::now();
     let map = pool.install(|| BuiltMap::build(&builder, a.map));
-    let build_ms = t.elapsed().as_secs_f64() * 1e3;
+    let first_build_ms = t.elapsed().as_secs_f64() * 1e3;
+    let build_ms = pool.install(|| {
+        median_ms(5, || {
+            std::hint::black_box(BuiltMap::build(&builder, a.map));
+            Ok(())
+        })
+    })?;
     let (src_data, fmt) = match a.format {
         SourceFormat::Rgb => (img.data.clone(), PixelFormat::Rgb8),
         SourceFormat::Yuyv => (yuyv_from_rgb(&img.data, img.width as usize), PixelFormat::Yuyv),
@@ -226,6 +234,7 @@ fn run_remap(a: &RemapArgs) -> anyhow::Result<ExitCode> {
         "ms_min": times[0],
         "mpix_per_s": pixels / median / 1e3,
         "map_build_ms": build_ms,
+        "map_build_first_ms": first_build_ms,
         "map_bytes": map.bytes(),
         "avx2": mirrorview_restore::avx2_available(),
     });
