@@ -7,6 +7,7 @@ mod config;
 mod design;
 mod image_io;
 mod restore_cmd;
+mod sim_cmd;
 mod trace;
 
 use std::path::PathBuf;
@@ -40,6 +41,9 @@ enum Command {
     Restore(restore_cmd::RestoreArgs),
     /// Export a view's maps as map_x.npy / map_y.npy (float32, OpenCV's remap convention).
     Maps(restore_cmd::MapsArgs),
+    /// Render a scene through the mirror (what the camera sees), a sequence, or a view's ground
+    /// truth seen directly from the mirror's focus.
+    Sim(sim_cmd::SimArgs),
     /// Benchmarks that run on the target device, printing JSON.
     #[command(subcommand)]
     Bench(bench::BenchCmd),
@@ -53,6 +57,7 @@ fn main() -> ExitCode {
         Command::Restore(args) => restore_cmd::run_restore(&args),
         Command::Maps(args) => restore_cmd::run_maps(&args),
         Command::Bench(cmd) => bench::run(&cmd),
+        Command::Sim(args) => sim_cmd::run(&args),
     };
     match result {
         Ok(code) => code,

@@ -118,6 +118,47 @@ impl Rig {
         Some(BackwardTrace { section, hit_mm: hit, world_dir, world_origin_mm })
     }
 
+    /// Traces a ray from any origin `origin_mm` along `dir` (mirror frame) off the mirror: the
+    /// generic 3-D ray–quadric intersection with each section's surface (the smallest positive
+    /// root on the upper branch, within the section's bounds), then the reflection
+    /// `r = d − 2(d·n)n` about the surface normal. For rays from `F'` prefer
+    /// [`Self::trace_camera_ray`] (closed forms, exact near asymptotes); this form serves cameras
+    /// that are not at the focus (a misaligned mirror, simulated). No lens check. The world ray
+    /// starts at the hit point for both sections. `None` when no section reflects the ray.
+    pub fn trace_ray_from(&self, origin_mm: Vec3, dir: Vec3) -> Option<BackwardTrace> {
+        let d = dir.normalized()?;
+        let (ia2, ib2) = (
+            1.0 / (self.mirror.a_mm() * self.mirror.a_mm()),
+            1.0 / (self.mirror.b_mm() * self.mirror.b_mm()),
+        );
+        let mut best: Option<(f64, Section, Vec3)> = None;
+        for (section, kz) in [(Section::Cylinder, 0.0), (Section::Bowl, ia2)] {
+            let k = [ia2, -ib2, kz];
+            let o = origin_mm;
+            let qa = k[0] * d.x * d.x + k[1] * d.y * d.y + k[2] * d.z * d.z;
+            let qb = 2.0 * (k[0] * o.x * d.x + k[1] * o.y * d.y + k[2] * o.z * d.z);
+            let qc = k[0] * o.x * o.x + k[1] * o.y * o.y + k[2] * o.z * o.z + 1.0;
+            let disc = qb * qb - 4.0 * qa * qc;
+            if !(disc >= 0.0) {
+                continue;
+            }
+            let q = -0.5 * (qb + qb.signum() * disc.sqrt());
+            for t in [q / qa, qc / q] {
+                if !(t.is_finite() && t > 1e-9) {
+                    continue;
+                }
+                let p = o + d * t;
+                if p.y > 0.0 && self.mirror.in_bounds(section, p) && best.is_none_or(|(bt, _, _)| t < bt) {
+                    best = Some((t, section, p));
+                }
+            }
+        }
+        let (_, section, hit) = best?;
+        let n = self.mirror.normal_at(section, hit)?;
+        let world_dir = (d - n * (2.0 * d.dot(n))).normalized()?;
+        Some(BackwardTrace { section, hit_mm: hit, world_dir, world_origin_mm: hit })
+    }
+
     /// Traces pixel `(u, v)` to the world: [`Camera::ray_from_pixel`], then
     /// [`Self::trace_camera_ray`]. `None` off the sensor, outside the lens, or off the mirror.
     #[inline]

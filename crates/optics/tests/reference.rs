@@ -303,3 +303,17 @@ fn paper_eq3_loses_digits_where_ours_does_not() {
         assert!(*paper > 1e-11, "ψ = {psi}: eq. 3 error only {paper:e}");
     }
 }
+
+#[test]
+fn generic_trace_from_the_pinhole_matches_the_closed_forms() {
+    // trace_ray_from (generic, any origin) against trace_camera_ray (closed forms) from F'.
+    let rig = Rig::paper_table1();
+    let fp = rig.mirror().pinhole();
+    let mut rng = Rng(11);
+    for _ in 0..20_000 {
+        let d = cone_ray(&mut rng, rig.tan_lens() * 0.999);
+        let (a, b) = (rig.trace_camera_ray(d).expect("closed"), rig.trace_ray_from(fp, d).expect("generic"));
+        assert_eq!(a.section, b.section);
+        assert!(a.hit_mm.max_abs_diff(b.hit_mm) <= 1e-9 && a.world_dir.max_abs_diff(b.world_dir) <= 1e-9);
+    }
+}

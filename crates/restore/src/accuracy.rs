@@ -134,6 +134,52 @@ pub fn psnr_rgb(a: &[u8], b: &[u8], mask: &[bool]) -> f64 {
     10.0 * (255.0 * 255.0 / (se / n as f64)).log10()
 }
 
+/// Mean SSIM (Wang et al. 2004) of `a` against `b` (RGB8, `width` wide) on luma, over 7×7 box
+/// windows whose 49 pixels are all set in `mask`; `None` when no window qualifies. Constants
+/// `C1 = (0.01·255)²`, `C2 = (0.03·255)²`.
+pub fn ssim_rgb(a: &[u8], b: &[u8], width: usize, mask: &[bool]) -> Option<f64> {
+    const R: usize = 3;
+    let height = mask.len() / width;
+    let luma = |img: &[u8]| -> Vec<f64> {
+        img.chunks_exact(3)
+            .map(|p| 0.299 * f64::from(p[0]) + 0.587 * f64::from(p[1]) + 0.114 * f64::from(p[2]))
+            .collect()
+    };
+    let (la, lb) = (luma(a), luma(b));
+    let (c1, c2) = ((0.01f64 * 255.0).powi(2), (0.03f64 * 255.0).powi(2));
+    let (sum, n) = (R..height.saturating_sub(R))
+        .into_par_iter()
+        .map(|j| {
+            let mut acc = (0f64, 0usize);
+            'win: for i in R..width.saturating_sub(R) {
+                let (mut sa, mut sb, mut saa, mut sbb, mut sab) = (0f64, 0f64, 0f64, 0f64, 0f64);
+                for y in j - R..=j + R {
+                    for x in i - R..=i + R {
+                        let k = y * width + x;
+                        if !mask[k] {
+                            continue 'win;
+                        }
+                        let (p, q) = (la[k], lb[k]);
+                        sa += p;
+                        sb += q;
+                        saa += p * p;
+                        sbb += q * q;
+                        sab += p * q;
+                    }
+                }
+                let m = ((2 * R + 1) * (2 * R + 1)) as f64;
+                let (ma, mb) = (sa / m, sb / m);
+                let (va, vb, cov) = (saa / m - ma * ma, sbb / m - mb * mb, sab / m - ma * mb);
+                acc.0 +=
+                    ((2.0 * ma * mb + c1) * (2.0 * cov + c2)) / ((ma * ma + mb * mb + c1) * (va + vb + c2));
+                acc.1 += 1;
+            }
+            acc
+        })
+        .reduce(|| (0.0, 0), |x, y| (x.0 + y.0, x.1 + y.1));
+    (n > 0).then(|| sum / n as f64)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -148,6 +194,17 @@ mod tests {
                 assert!((a[i] - f64::from(b[i])).abs() < 1e-6);
             }
         }
+    }
+
+    #[test]
+    fn ssim_is_one_for_equal_images_and_drops_with_noise() {
+        let (w, h) = (32usize, 24usize);
+        let a: Vec<u8> = (0..w * h * 3).map(|k| ((k * 37) % 251) as u8).collect();
+        let mask = vec![true; w * h];
+        assert!((ssim_rgb(&a, &a, w, &mask).unwrap() - 1.0).abs() < 1e-12);
+        let b: Vec<u8> = a.iter().enumerate().map(|(k, &v)| v.wrapping_add((k % 7) as u8 * 9)).collect();
+        assert!(ssim_rgb(&a, &b, w, &mask).unwrap() < 0.99);
+        assert!(ssim_rgb(&a, &a, w, &vec![false; w * h]).is_none());
     }
 
     #[test]

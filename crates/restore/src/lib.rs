@@ -30,7 +30,7 @@ mod remap;
 mod simd;
 mod view;
 
-pub use accuracy::{geometric_error, psnr_rgb, reference_bicubic, GeometricError};
+pub use accuracy::{geometric_error, psnr_rgb, reference_bicubic, ssim_rgb, GeometricError};
 pub use config::{Config, Restorer};
 pub use error::{Error, Result};
 pub use frame::{Mount, MountConfig, Rot3};

@@ -1,0 +1,277 @@
+//! Effects a scene may list. Each runs only when listed; an unlisted effect costs nothing.
+
+use mirrorview_optics::Vec3;
+
+use crate::error::{Error, Result};
+
+/// One `effects = [...]` entry: `kind` and that kind's parameters (others are errors).
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EffectConfig {
+    /// `self_occlusion`, `vignetting`, `noise`, `defocus`, `motion_blur`, `exposure`,
+    /// `lens_distortion`, `misalignment`, `antialias`.
+    pub kind: String,
+    /// vignetting: darkening at the image circle's edge, [0, 1].
+    #[serde(default)]
+    pub strength: Option<f64>,
+    /// noise: shot-noise gain (variance = gain · signal, in DN), ≥ 0.
+    #[serde(default)]
+    pub shot: Option<f64>,
+    /// noise: read-noise standard deviation (DN), ≥ 0.
+    #[serde(default)]
+    pub read: Option<f64>,
+    /// defocus: blur radius (px), (0, 16].
+    #[serde(default)]
+    pub radius_px: Option<f64>,
+    /// motion_blur: time samples per pixel, [2, 64]; antialias: samples per side, [2, 8].
+    #[serde(default)]
+    pub samples: Option<u32>,
+    /// motion_blur: exposure time (s), (0, 0.1].
+    #[serde(default)]
+    pub exposure_s: Option<f64>,
+    /// exposure: gain (low light < 1), (0, 16].
+    #[serde(default)]
+    pub gain: Option<f64>,
+    /// exposure: gamma, (0, 4].
+    #[serde(default)]
+    pub gamma: Option<f64>,
+    /// lens_distortion: radial coefficients of `x_d = x_u (1 + k1 r² + k2 r⁴)` (normalized coords).
+    #[serde(default)]
+    pub k1: Option<f64>,
+    /// lens_distortion: see `k1`.
+    #[serde(default)]
+    pub k2: Option<f64>,
+    /// misalignment: mirror tilt about its x and z axes (degrees), each within ±5.
+    #[serde(default)]
+    pub tilt_deg: Option<[f64; 2]>,
+    /// misalignment: mirror decentre (mm), each within ±5.
+    #[serde(default)]
+    pub decenter_mm: Option<[f64; 3]>,
+    /// self_occlusion: camera body radius (mm) around the optical axis, (0, 100].
+    #[serde(default)]
+    pub body_radius_mm: Option<f64>,
+    /// self_occlusion: body colour.
+    #[serde(default)]
+    pub color: Option<[u8; 3]>,
+}
+
+/// A validated effect.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Effect {
+    /// The camera body, a cylinder of `radius_mm` around the optical axis behind the pinhole,
+    /// seen in the mirror (the paper's self-occlusion).
+    SelfOcclusion {
+        /// Body radius (mm).
+        radius_mm: f64,
+        /// Body colour.
+        color: [u8; 3],
+    },
+    /// `1 − strength·(r/R)²` falloff from the principal point, R the image circle radius.
+    Vignetting {
+        /// Darkening at the rim.
+        strength: f64,
+    },
+    /// Shot (signal-dependent) and read noise, seeded.
+    Noise {
+        /// Shot gain.
+        shot: f64,
+        /// Read sigma (DN).
+        read: f64,
+    },
+    /// Disc-like defocus blur (two box passes).
+    Defocus {
+        /// Radius (px).
+        radius_px: f64,
+    },
+    /// Time samples over the exposure, only for pixels whose ray can meet a moving object.
+    MotionBlur {
+        /// Samples.
+        samples: u32,
+        /// Exposure (s).
+        exposure_s: f64,
+    },
+    /// Gain and gamma (low light: gain < 1).
+    Exposure {
+        /// Gain.
+        gain: f64,
+        /// Gamma.
+        gamma: f64,
+    },
+    /// Radial lens distortion of the camera.
+    LensDistortion {
+        /// k1.
+        k1: f64,
+        /// k2.
+        k2: f64,
+    },
+    /// The mirror tilted and decentred relative to the camera.
+    Misalignment {
+        /// Tilt about x and z (rad).
+        tilt: [f64; 2],
+        /// Decentre (mm).
+        decenter_mm: Vec3,
+    },
+    /// Supersampling, `samples × samples` per pixel.
+    Antialias {
+        /// Samples per side.
+        samples: u32,
+    },
+}
+
+impl Effect {
+    /// The stage name in render reports.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Effect::SelfOcclusion { .. } => "self_occlusion",
+            Effect::Vignetting { .. } => "vignetting",
+            Effect::Noise { .. } => "noise",
+            Effect::Defocus { .. } => "defocus",
+            Effect::MotionBlur { .. } => "motion_blur",
+            Effect::Exposure { .. } => "exposure",
+            Effect::LensDistortion { .. } => "lens_distortion",
+            Effect::Misalignment { .. } => "misalignment",
+            Effect::Antialias { .. } => "antialias",
+        }
+    }
+}
+
+/// Every effect kind, for messages.
+pub const KINDS: &str =
+    "self_occlusion, vignetting, noise, defocus, motion_blur, exposure, lens_distortion, misalignment, antialias";
+
+impl EffectConfig {
+    /// Validates entry `i`: its kind, its parameters in range, no parameter of another kind.
+    pub fn build(&self, i: usize) -> Result<Effect> {
+        let field = |name: &str| format!("effects[{i}].{name}");
+        let bad = |name: &str, v: String, allowed: &str| Error::BadField {
+            field: field(name),
+            value: v,
+            allowed: allowed.into(),
+        };
+        let range =
+            |name: &str, v: Option<f64>, default: f64, lo: f64, hi: f64, lo_open: bool| -> Result<f64> {
+                let x = v.unwrap_or(default);
+                let ok = x.is_finite() && x <= hi && if lo_open { x > lo } else { x >= lo };
+                if ok {
+                    Ok(x)
+                } else {
+                    Err(bad(
+                        name,
+                        format!("{x}"),
+                        &format!("in {}{lo}, {hi}]", if lo_open { "(" } else { "[" }),
+                    ))
+                }
+            };
+        let allowed: &[&str] = match self.kind.as_str() {
+            "self_occlusion" => &["body_radius_mm", "color"],
+            "vignetting" => &["strength"],
+            "noise" => &["shot", "read"],
+            "defocus" => &["radius_px"],
+            "motion_blur" => &["samples", "exposure_s"],
+            "exposure" => &["gain", "gamma"],
+            "lens_distortion" => &["k1", "k2"],
+            "misalignment" => &["tilt_deg", "decenter_mm"],
+            "antialias" => &["samples"],
+            other => return Err(bad("kind", format!("{other:?}"), &format!("one of {KINDS}"))),
+        };
+        let given = [
+            ("strength", self.strength.is_some()),
+            ("shot", self.shot.is_some()),
+            ("read", self.read.is_some()),
+            ("radius_px", self.radius_px.is_some()),
+            ("samples", self.samples.is_some()),
+            ("exposure_s", self.exposure_s.is_some()),
+            ("gain", self.gain.is_some()),
+            ("gamma", self.gamma.is_some()),
+            ("k1", self.k1.is_some()),
+            ("k2", self.k2.is_some()),
+            ("tilt_deg", self.tilt_deg.is_some()),
+            ("decenter_mm", self.decenter_mm.is_some()),
+            ("body_radius_mm", self.body_radius_mm.is_some()),
+            ("color", self.color.is_some()),
+        ];
+        for (name, set) in given {
+            if set && !allowed.contains(&name) {
+                return Err(bad(
+                    name,
+                    "(set)".into(),
+                    &format!("absent: {} takes {}", self.kind, allowed.join(", ")),
+                ));
+            }
+        }
+        let samples = |lo: u32, hi: u32, default: u32| -> Result<u32> {
+            let s = self.samples.unwrap_or(default);
+            if (lo..=hi).contains(&s) {
+                Ok(s)
+            } else {
+                Err(bad("samples", s.to_string(), &format!("in [{lo}, {hi}]")))
+            }
+        };
+        Ok(match self.kind.as_str() {
+            "self_occlusion" => Effect::SelfOcclusion {
+                radius_mm: range("body_radius_mm", self.body_radius_mm, 18.0, 0.0, 100.0, true)?,
+                color: self.color.unwrap_or([25, 25, 28]),
+            },
+            "vignetting" => {
+                Effect::Vignetting { strength: range("strength", self.strength, 0.4, 0.0, 1.0, false)? }
+            }
+            "noise" => Effect::Noise {
+                shot: range("shot", self.shot, 0.5, 0.0, 100.0, false)?,
+                read: range("read", self.read, 2.0, 0.0, 100.0, false)?,
+            },
+            "defocus" => {
+                Effect::Defocus { radius_px: range("radius_px", self.radius_px, 1.5, 0.0, 16.0, true)? }
+            }
+            "motion_blur" => Effect::MotionBlur {
+                samples: samples(2, 64, 8)?,
+                exposure_s: range("exposure_s", self.exposure_s, 1.0 / 60.0, 0.0, 0.1, true)?,
+            },
+            "exposure" => Effect::Exposure {
+                gain: range("gain", self.gain, 1.0, 0.0, 16.0, true)?,
+                gamma: range("gamma", self.gamma, 1.0, 0.0, 4.0, true)?,
+            },
+            "lens_distortion" => Effect::LensDistortion {
+                k1: range("k1", self.k1, -0.05, -1.0, 1.0, false)?,
+                k2: range("k2", self.k2, 0.0, -1.0, 1.0, false)?,
+            },
+            "misalignment" => {
+                let t = self.tilt_deg.unwrap_or([0.5, 0.0]);
+                let d = self.decenter_mm.unwrap_or([0.0, 0.0, 0.0]);
+                for v in t {
+                    if !(v.is_finite() && v.abs() <= 5.0) {
+                        return Err(bad("tilt_deg", format!("{t:?}"), "each within ±5 degrees"));
+                    }
+                }
+                for v in d {
+                    if !(v.is_finite() && v.abs() <= 5.0) {
+                        return Err(bad("decenter_mm", format!("{d:?}"), "each within ±5 mm"));
+                    }
+                }
+                Effect::Misalignment {
+                    tilt: [t[0].to_radians(), t[1].to_radians()],
+                    decenter_mm: Vec3::from(d),
+                }
+            }
+            _ => Effect::Antialias { samples: samples(2, 8, 3)? },
+        })
+    }
+}
+
+/// Deterministic per-pixel random numbers: SplitMix64 of (seed, frame, pixel, stream), so the
+/// noise is the same bytes for any thread count.
+pub fn hash_unit(seed: u64, frame: u64, pixel: u64, stream: u64) -> f64 {
+    let mut z = seed
+        ^ frame.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ pixel.wrapping_mul(0xD1B5_4A32_D192_ED03)
+        ^ stream.wrapping_mul(0x94D0_49BB_1331_11EB);
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^= z >> 31;
+    ((z >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+}
+
+/// A standard normal sample from two uniforms (Box–Muller).
+pub fn gaussian(u1: f64, u2: f64) -> f64 {
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}

@@ -1,0 +1,241 @@
+//! The simulator: shipped scenes load and render, determinism (same seed → same bytes, any
+//! thread count), each effect changes the image only when requested (and unrequested stages do
+//! not run), restore(sim) against ground truth, vertical lines straight in the Mercator view's
+//! upper section, and scene validation.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the report
+
+use std::path::PathBuf;
+
+use mirrorview_restore::{remap, ImageMut, ImageRef, Interp, MapRef, PixelFormat};
+use mirrorview_sim::{EffectConfig, Scene, SceneConfig};
+
+fn scene_path(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../deploy/scenes").join(format!("{name}.toml"))
+}
+
+fn load(name: &str) -> Scene {
+    SceneConfig::load(&scene_path(name)).unwrap()
+}
+
+fn with_effects(name: &str, effects: Vec<EffectConfig>) -> Scene {
+    let path = scene_path(name);
+    let text = std::fs::read_to_string(&path).unwrap();
+    let mut cfg: SceneConfig = toml::from_str(&text).unwrap();
+    cfg.effects = effects;
+    let optics = std::fs::read_to_string(path.parent().unwrap().join(&cfg.optics)).unwrap();
+    cfg.build(toml::from_str(&optics).unwrap()).unwrap()
+}
+
+fn effect(kind: &str) -> EffectConfig {
+    EffectConfig { kind: kind.into(), ..EffectConfig::default() }
+}
+
+#[test]
+fn shipped_scenes_render() {
+    for name in ["paper-fig8-box", "paper-fig12-checkerboard", "highway-blindspot", "parking-curb"] {
+        let s = load(name);
+        let (img, report) = s.render(1.0, 0);
+        assert_eq!((img.width, img.height), (640, 480));
+        assert_eq!(report.stages.len(), 1, "{name}: no effects listed, only the trace runs");
+        assert!(report.ran("trace"));
+        // The mirror's image circle is lit; the corners (no mirror) are black.
+        assert_eq!(&img.rgb[..3], &[0, 0, 0]);
+        let centre = 3 * (240 * 640 + 320);
+        assert!(img.rgb[centre..centre + 3].iter().any(|&c| c > 0), "{name}: centre is black");
+    }
+}
+
+#[test]
+fn same_seed_same_bytes_any_thread_count() {
+    let s = with_effects("highway-blindspot", vec![effect("noise"), effect("motion_blur")]);
+    let render = |threads| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| s.render(2.0, 5).0)
+    };
+    let (a, b, c) = (render(1), render(2), render(3));
+    assert!(a == b && b == c, "the render depends on the thread count");
+    // A different frame number draws different noise.
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+    let d = pool.install(|| s.render(2.0, 6).0);
+    assert!(d != a);
+}
+
+#[test]
+fn each_effect_changes_the_image_only_when_requested() {
+    let plain = load("highway-blindspot").render(4.0, 0).0;
+    for kind in [
+        "self_occlusion",
+        "vignetting",
+        "noise",
+        "defocus",
+        "motion_blur",
+        "exposure",
+        "lens_distortion",
+        "misalignment",
+        "antialias",
+    ] {
+        let mut e = effect(kind);
+        if kind == "exposure" {
+            e.gain = Some(0.4); // low light
+        }
+        let s = with_effects("highway-blindspot", vec![e]);
+        let (img, report) = s.render(4.0, 0);
+        let names: Vec<&str> = report.stages.iter().map(|st| st.name).collect();
+        assert_eq!(names, vec!["trace", kind], "{kind}: exactly the requested stage runs");
+        let changed = img.rgb.iter().zip(&plain.rgb).filter(|(a, b)| a != b).count();
+        assert!(changed > 100, "{kind}: changed only {changed} bytes");
+    }
+    // And with none listed, nothing but the trace runs and the bytes are those of `plain`.
+    let (again, report) = load("highway-blindspot").render(4.0, 0);
+    assert!(again == plain && report.stages.len() == 1);
+}
+
+#[test]
+fn motion_blur_touches_only_pixels_that_can_see_motion() {
+    let s = with_effects("highway-blindspot", vec![effect("motion_blur")]);
+    let (img, report) = s.render(4.0, 0);
+    let stage = report.stages.iter().find(|st| st.name == "motion_blur").unwrap();
+    let traced = report.stages[0].pixels;
+    assert!(stage.pixels > 0 && stage.pixels * 4 < traced, "{} of {traced}", stage.pixels);
+    let plain = load("highway-blindspot").render(4.0, 0).0;
+    let changed_px = img.rgb.chunks(3).zip(plain.rgb.chunks(3)).filter(|(a, b)| a != b).count() as u64;
+    assert!(changed_px <= stage.pixels);
+}
+
+fn restore(s: &Scene, view: &str, img: &mirrorview_sim::Image) -> (Vec<u8>, u32, u32, Vec<f32>) {
+    let b = s.restorer.builder(view).unwrap();
+    let g = b.geometry();
+    let m = b.fixed_map();
+    let f = b.float_map();
+    let mut out = vec![0u8; 3 * (g.width * g.height) as usize];
+    let src = ImageRef::packed(img.width, img.height, PixelFormat::Rgb8, &img.rgb).unwrap();
+    remap(
+        &src,
+        MapRef::Fixed(&m),
+        Interp::Bilinear,
+        [0; 3],
+        &mut ImageMut::packed(g.width, g.height, PixelFormat::Rgb8, &mut out).unwrap(),
+    )
+    .unwrap();
+    (out, g.width, g.height, f.map_y)
+}
+
+#[test]
+fn restored_views_match_ground_truth() {
+    // Bounds sit ~2 dB under what was measured (docs/sim-accuracy.md): the gap to a perfect score
+    // is the camera's lower resolution (the image circle is 362 px across; the views resample it)
+    // and, for the cylinder's near objects, parallax. A geometric error of even a pixel drops
+    // these by 5–10 dB.
+    for (scene, view, min_psnr, min_ssim) in [
+        ("paper-fig8-box", "panorama", 25.5, 0.88),
+        ("highway-blindspot", "panorama", 26.0, 0.87),
+        ("highway-blindspot", "blindspot-right", 25.0, 0.83),
+        ("parking-curb", "reverse", 29.5, 0.85),
+    ] {
+        let s = load(scene);
+        let (acc, _) = s.chain_accuracy(view, 3.0, Interp::Bilinear).unwrap();
+        assert!(acc.psnr_db >= min_psnr, "{scene}/{view}: PSNR {:.2} dB", acc.psnr_db);
+        assert!(acc.ssim.unwrap() >= min_ssim, "{scene}/{view}: SSIM {:?}", acc.ssim);
+    }
+    // The checkerboard floor aliases in the 362-px image circle; its cylinder part (the walls)
+    // must still restore well.
+    let s = load("paper-fig12-checkerboard");
+    let (acc, _) = s.chain_accuracy("panorama", 0.0, Interp::Bilinear).unwrap();
+    assert!(acc.psnr_cylinder_db >= 24.0, "{acc:?}");
+}
+
+#[test]
+fn vertical_lines_are_straight_in_the_mercator_upper_section() {
+    // The paper's "vertically rectilinear": the checker walls' vertical edges land on the same
+    // panorama column in every row restored from the cylinder.
+    let s = load("paper-fig12-checkerboard");
+    let (img, _) = s.render(0.0, 0);
+    let (pano, w, h, map_y) = restore(&s, "panorama", &img);
+    let cy = s.restorer.rig.camera().cy() as f32;
+    let luma = |i: usize, j: usize| {
+        let p = 3 * (j * w as usize + i);
+        0.299 * f64::from(pano[p]) + 0.587 * f64::from(pano[p + 1]) + 0.114 * f64::from(pano[p + 2])
+    };
+    // Rows restored from the cylinder, on the walls: 3.5°–11.5° of elevation, below every wall's
+    // top and above the floor.
+    let wu = w as usize;
+    let rows: Vec<usize> = (0..h as usize)
+        .filter(|&j| {
+            let mid = map_y[j * wu + wu / 2];
+            mid != -1.0 && mid < cy - 30.0 && mid > cy - 100.0
+        })
+        .collect();
+    assert!(rows.len() > 20, "{} usable rows", rows.len());
+    // Edge columns: local maxima of the central difference above 30 DN (bilinear resampling
+    // spreads an edge over ~2 output pixels).
+    let edges = |j: usize| -> Vec<usize> {
+        let g = |i: usize| (luma(i + 1, j) - luma(i - 1, j)).abs();
+        (wu / 4..3 * wu / 4)
+            .filter(|&i| (i - 2..=i + 2).all(|k| map_y[j * wu + k] != -1.0))
+            .filter(|&i| g(i) > 30.0 && g(i) >= g(i - 1) && g(i) > g(i + 1))
+            .collect()
+    };
+    let reference = edges(rows[rows.len() / 2]);
+    assert!(reference.len() >= 6, "{} edges in the reference row", reference.len());
+    // A row through the corners where four squares meet blurs the edge there, so ~10 % of pairs
+    // miss (measured 410 of 456 match); a curved or slanted line would miss in most rows away
+    // from the reference. Control: the same columns shifted by 4 px must mostly miss.
+    let score = |shift: usize| {
+        let (mut checked, mut matched) = (0usize, 0usize);
+        for &j in &rows {
+            let e = edges(j);
+            for &r in &reference {
+                let r = r + shift;
+                if (r - 3..=r + 3).any(|k| map_y[j * wu + k] == -1.0) {
+                    continue; // outside the image circle in this row
+                }
+                checked += 1;
+                matched += usize::from(e.iter().any(|c| c.abs_diff(r) <= 1));
+            }
+        }
+        (matched, checked)
+    };
+    let (matched, checked) = score(0);
+    assert!(checked > 100, "{checked} pairs");
+    assert!(
+        matched as f64 >= 0.85 * checked as f64,
+        "{matched} of {checked} edges on the reference columns (±1 px)"
+    );
+    let (m4, c4) = score(4);
+    assert!((m4 as f64) < 0.5 * c4 as f64, "control: {m4} of {c4} shifted columns matched");
+}
+
+#[test]
+fn bad_scenes_name_the_field() {
+    let base = std::fs::read_to_string(scene_path("highway-blindspot")).unwrap();
+    let optics: mirrorview_restore::Config = toml::from_str(
+        &std::fs::read_to_string(
+            scene_path("highway-blindspot").parent().unwrap().join("../paper-table1.toml"),
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    for (from, to, want) in [
+        ("size_m = [4.5, 1.8, 1.5]", "size_m = [4.5, -1.8, 1.5]", "vehicles[0].size_m"),
+        ("fps = 30.0", "fps = 0.0", "time.fps"),
+        ("kind = \"asphalt\"", "kind = \"grass\"", "ground.kind"),
+        ("count = 2", "count = 0", "ground.lanes.count"),
+        ("radius_m = 0.08", "radius_m = 0.0", "poles[0].radius_m"),
+        ("seed = 7", "seed = 7\neffects = [{ kind = \"bloom\" }]", "effects[0].kind"),
+        ("seed = 7", "seed = 7\neffects = [{ kind = \"noise\", radius_px = 2.0 }]", "effects[0].radius_px"),
+        (
+            "seed = 7",
+            "seed = 7\neffects = [{ kind = \"defocus\", radius_px = 99.0 }]",
+            "effects[0].radius_px = 99",
+        ),
+    ] {
+        let text = base.replace(from, to);
+        let cfg: SceneConfig = toml::from_str(&text).unwrap();
+        let err = cfg.build(optics.clone()).unwrap_err().to_string();
+        assert!(err.contains(want), "expected {want:?} in {err:?}");
+    }
+    let err = toml::from_str::<SceneConfig>(&base.replace("color = [180, 30, 30]", "colour = [180, 30, 30]"))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("colour"), "{err}");
+}
