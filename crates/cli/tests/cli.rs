@@ -188,3 +188,148 @@ fn trace_rejects_two_inputs_and_none() {
     mirrorview().args(["trace", "--pixel", "1,2", "--camera-ray", "0,1,0"]).assert().failure();
     mirrorview().args(["trace"]).assert().failure();
 }
+
+#[test]
+fn sim_renders_reports_and_compares() {
+    let dir = std::env::temp_dir().join(format!("mirrorview-sim-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("tmp");
+    let scene = repo_file("deploy/scenes/highway-blindspot.toml");
+    let out = dir.join("f.png");
+    let stdout = mirrorview()
+        .args(["sim", "--scene", &scene, "--time", "2", "--output", out.to_str().expect("utf8"), "--report"])
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let report: Value = serde_json::from_slice(&stdout).expect("report json");
+    assert_eq!(report["stages"][0]["name"], "trace");
+    assert_eq!(report["stages"].as_array().map(Vec::len), Some(1));
+    assert!(std::fs::metadata(&out).expect("png").len() > 1000);
+    // A sequence.
+    let seq = dir.join("seq");
+    mirrorview()
+        .args(["sim", "--scene", &scene, "--frames", "3", "--out-dir", seq.to_str().expect("utf8")])
+        .assert()
+        .success();
+    for k in 0..3 {
+        assert!(seq.join(format!("frame_{k:05}.png")).exists());
+    }
+    // Ground truth and the comparison.
+    let gt = dir.join("gt.png");
+    mirrorview()
+        .args([
+            "sim",
+            "--scene",
+            &scene,
+            "--ground-truth",
+            "--view",
+            "panorama",
+            "--output",
+            gt.to_str().expect("utf8"),
+        ])
+        .assert()
+        .success();
+    let stdout = mirrorview()
+        .args(["sim", "--scene", &scene, "--view", "blindspot-right", "--compare"])
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let acc: Value = serde_json::from_slice(&stdout).expect("json");
+    assert!(acc["psnr_db"].as_f64().expect("psnr") > 20.0);
+}
+
+#[test]
+fn sim_bad_scene_names_the_field() {
+    let dir = std::env::temp_dir().join(format!("mirrorview-sim-bad-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("tmp");
+    let text = std::fs::read_to_string(repo_file("deploy/scenes/parking-curb.toml"))
+        .expect("scene")
+        .replace(
+            "optics = \"../paper-table1.toml\"",
+            &format!("optics = {:?}", repo_file("deploy/paper-table1.toml")),
+        )
+        .replace("height_m = 0.9", "height_m = -0.9");
+    let path = dir.join("bad.toml");
+    std::fs::write(&path, text).expect("write");
+    let err = mirrorview()
+        .args(["sim", "--scene", path.to_str().expect("utf8"), "--output", "/dev/null"])
+        .assert()
+        .code(2)
+        .get_output()
+        .stderr
+        .clone();
+    assert!(
+        String::from_utf8_lossy(&err).contains("poles[0].height_m = -0.9"),
+        "{}",
+        String::from_utf8_lossy(&err)
+    );
+}
+
+#[test]
+fn restore_and_maps_commands() {
+    let dir = std::env::temp_dir().join(format!("mirrorview-restore-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("tmp");
+    let cam = dir.join("cam.png");
+    mirrorview()
+        .args([
+            "sim",
+            "--scene",
+            &repo_file("deploy/scenes/paper-fig8-box.toml"),
+            "--output",
+            cam.to_str().expect("utf8"),
+        ])
+        .assert()
+        .success();
+    let cfg = repo_file("deploy/paper-table1.toml");
+    for interp in ["nearest", "bilinear", "bicubic"] {
+        let out = dir.join(format!("{interp}.png"));
+        mirrorview()
+            .args(["restore", "--config", &cfg, "--view", "panorama", "--input", cam.to_str().expect("utf8")])
+            .args(["--output", out.to_str().expect("utf8"), "--interp", interp, "--map", "sub8"])
+            .assert()
+            .success();
+        assert!(out.exists());
+    }
+    let err = mirrorview()
+        .args([
+            "restore",
+            "--config",
+            &cfg,
+            "--view",
+            "nope",
+            "--input",
+            cam.to_str().expect("utf8"),
+            "--output",
+            "/tmp/x.png",
+        ])
+        .assert()
+        .code(2)
+        .get_output()
+        .stderr
+        .clone();
+    assert!(String::from_utf8_lossy(&err).contains("no view named \"nope\""));
+    let json = mirrorview()
+        .args([
+            "bench",
+            "remap",
+            "--config",
+            &cfg,
+            "--view",
+            "reverse",
+            "--input",
+            cam.to_str().expect("utf8"),
+            "--iters",
+            "3",
+            "--json",
+        ])
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let v: Value = serde_json::from_slice(&json).expect("json");
+    assert!(v["ms_median"].as_f64().expect("ms") > 0.0 && v["mpix_per_s"].as_f64().expect("rate") > 0.0);
+}
