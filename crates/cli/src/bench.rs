@@ -1,6 +1,5 @@
 //! `mirrorview bench remap`: time one view's remap on this device (no cargo needed), as JSON.
 
-use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -12,9 +11,7 @@ use mirrorview_restore::{
 };
 use serde_json::json;
 
-use crate::config::load;
-use crate::image_io::read_rgb;
-use crate::restore_cmd::{check_size, BuiltMap, MapKind};
+use crate::restore_cmd::{BuiltMap, MapKind, ViewInput};
 
 #[derive(Subcommand, Debug)]
 pub enum BenchCmd {
@@ -28,15 +25,9 @@ pub enum BenchCmd {
 
 #[derive(Args, Debug)]
 pub struct AccuracyArgs {
-    /// Config file.
-    #[arg(long)]
-    config: PathBuf,
-    /// The view's name.
-    #[arg(long)]
-    view: String,
-    /// Camera image (PNG/JPEG) of the config's camera size: the photometric test image.
-    #[arg(long)]
-    input: PathBuf,
+    /// Config, view, and the photometric test image.
+    #[command(flatten)]
+    src: ViewInput,
     /// Timed iterations per case (after 2 warm-up runs).
     #[arg(long, default_value_t = 15)]
     iters: usize,
@@ -51,15 +42,9 @@ pub enum SourceFormat {
 
 #[derive(Args, Debug)]
 pub struct RemapArgs {
-    /// Config file.
-    #[arg(long)]
-    config: PathBuf,
-    /// The view's name.
-    #[arg(long)]
-    view: String,
-    /// Camera image (PNG/JPEG) of the config's camera size.
-    #[arg(long)]
-    input: PathBuf,
+    /// Config, view and camera image.
+    #[command(flatten)]
+    src: ViewInput,
     /// nearest, bilinear or bicubic.
     #[arg(long, default_value = "bilinear")]
     interp: Interp,
@@ -101,10 +86,8 @@ fn median_ms(iters: usize, mut f: impl FnMut() -> anyhow::Result<()>) -> anyhow:
 }
 
 fn run_accuracy(a: &AccuracyArgs) -> anyhow::Result<ExitCode> {
-    let r = load(Some(&a.config))?;
-    let builder = r.builder(&a.view)?;
-    let img = read_rgb(&a.input)?;
-    check_size(&r, img.width, img.height, &a.input)?;
+    let (r, img) = a.src.load()?;
+    let builder = r.builder(&a.src.view)?;
     let src = ImageRef::packed(img.width, img.height, PixelFormat::Rgb8, &img.data)?;
     let g = builder.geometry();
     let fill = [0u8, 0, 0];
@@ -159,7 +142,7 @@ fn run_accuracy(a: &AccuracyArgs) -> anyhow::Result<ExitCode> {
                 Some(k) => format!("{k:?}").to_lowercase().replace(['(', ')'], ""),
             };
             let v = json!({
-                "width": g.width, "height": g.height, "view": a.view,
+                "width": g.width, "height": g.height, "view": a.src.view,
                 "map": name,
                 "interp": format!("{interp:?}").to_lowercase(),
                 "geo_max_px": geo.max_px, "geo_rms_px": geo.rms_px,
@@ -176,10 +159,8 @@ fn run_accuracy(a: &AccuracyArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn run_remap(a: &RemapArgs) -> anyhow::Result<ExitCode> {
-    let r = load(Some(&a.config))?;
-    let builder = r.builder(&a.view)?;
-    let img = read_rgb(&a.input)?;
-    check_size(&r, img.width, img.height, &a.input)?;
+    let (r, img) = a.src.load()?;
+    let builder = r.builder(&a.src.view)?;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(a.threads.unwrap_or(0))
         .build()
@@ -222,7 +203,7 @@ fn run_remap(a: &RemapArgs) -> anyhow::Result<ExitCode> {
     let median = times[times.len() / 2];
     let pixels = f64::from(g.width) * f64::from(g.height);
     let v = json!({
-        "view": a.view,
+        "view": a.src.view,
         "width": g.width,
         "height": g.height,
         "interp": format!("{:?}", a.interp).to_lowercase(),

@@ -11,7 +11,7 @@ use mirrorview_restore::{
 };
 
 use crate::config::load;
-use crate::image_io::{read_rgb, write};
+use crate::image_io::{read_rgb, write, Rgb};
 
 /// Map storage, as given on the command line: `f32`, `fixed`, or `subN` (every Nth pixel).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -76,17 +76,35 @@ pub fn parse_fill(s: &str) -> Result<[u8; 3], String> {
     <[u8; 3]>::try_from(v).map_err(|_| format!("fill {s:?}: must be R,G,B with each in [0, 255]"))
 }
 
+/// The arguments every view-on-an-image command shares.
 #[derive(Args, Debug)]
-pub struct RestoreArgs {
+pub struct ViewInput {
     /// Config file with `[mirror]`, `[camera]`, `[mount]`, `[[views]]`.
     #[arg(long)]
-    config: PathBuf,
+    pub config: PathBuf,
     /// The view's name.
     #[arg(long)]
-    view: String,
+    pub view: String,
     /// Camera image (PNG or JPEG) of the config's camera size.
     #[arg(long)]
-    input: PathBuf,
+    pub input: PathBuf,
+}
+
+impl ViewInput {
+    /// Loads the config and the image, and checks the image is the camera's size.
+    pub fn load(&self) -> anyhow::Result<(Restorer, Rgb)> {
+        let r = load(Some(&self.config))?;
+        r.view(&self.view)?;
+        let img = read_rgb(&self.input)?;
+        check_size(&r, img.width, img.height, &self.input)?;
+        Ok((r, img))
+    }
+}
+
+#[derive(Args, Debug)]
+pub struct RestoreArgs {
+    #[command(flatten)]
+    src: ViewInput,
     /// Output image (.png, .jpg).
     #[arg(long)]
     output: PathBuf,
@@ -116,10 +134,8 @@ pub fn check_size(r: &Restorer, w: u32, h: u32, path: &Path) -> anyhow::Result<(
 }
 
 pub fn run_restore(a: &RestoreArgs) -> anyhow::Result<ExitCode> {
-    let r = load(Some(&a.config))?;
-    let builder = r.builder(&a.view)?;
-    let img = read_rgb(&a.input)?;
-    check_size(&r, img.width, img.height, &a.input)?;
+    let (r, img) = a.src.load()?;
+    let builder = r.builder(&a.src.view)?;
     let map = BuiltMap::build(&builder, a.map);
     let g = builder.geometry();
     let mut out = vec![0u8; 3 * (g.width * g.height) as usize];

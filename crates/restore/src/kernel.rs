@@ -70,7 +70,19 @@ pub struct Taps<'a, const C: usize> {
     pub(crate) border: [u8; C],
 }
 
-impl<const C: usize> Taps<'_, C> {
+impl<'a, const C: usize> Taps<'a, C> {
+    /// The kernels' view of `src`, with `border` as the channel values outside it.
+    pub(crate) fn of(src: &crate::image::ImageRef<'a>, border: [u8; C]) -> Self {
+        Taps {
+            data: src.data,
+            stride: src.stride,
+            w: src.width as i32,
+            h: src.height as i32,
+            format: src.format,
+            border,
+        }
+    }
+
     /// Channel values at integer `(x, y)`, the border outside the image.
     #[inline]
     pub fn tap(&self, x: i32, y: i32) -> [i32; C] {

@@ -87,36 +87,15 @@ pub fn remap_with(
     }
     match (src.format, dst.format) {
         (PixelFormat::Rgb8, PixelFormat::Rgb8) => {
-            let taps = Taps::<3> {
-                data: src.data,
-                stride: src.stride,
-                w: src.width as i32,
-                h: src.height as i32,
-                format: src.format,
-                border: fill,
-            };
+            let taps = Taps::<3>::of(src, fill);
             run(&taps, map, interp, &fill, dst, rgb_row_fn(interp, path), path)
         }
         (PixelFormat::Yuyv, PixelFormat::Rgb8) => {
-            let taps = Taps::<3> {
-                data: src.data,
-                stride: src.stride,
-                w: src.width as i32,
-                h: src.height as i32,
-                format: src.format,
-                border: yuv_from_rgb(fill),
-            };
+            let taps = Taps::<3>::of(src, yuv_from_rgb(fill));
             run(&taps, map, interp, &fill, dst, yuyv_row_fn(interp, path), path)
         }
         (PixelFormat::Gray8, PixelFormat::Gray8) => {
-            let taps = Taps::<1> {
-                data: src.data,
-                stride: src.stride,
-                w: src.width as i32,
-                h: src.height as i32,
-                format: src.format,
-                border: [fill[0]],
-            };
+            let taps = Taps::<1>::of(src, [fill[0]]);
             run(&taps, map, interp, &fill[..1], dst, gray_row_fn(interp, path), path)
         }
         (s, d) => Err(Error::BadImage {
