@@ -1,0 +1,353 @@
+//! The frame-source trait and the still, sequence and simulation sources.
+
+use std::path::{Path, PathBuf};
+use std::time::{Instant, SystemTime, UNIX_EPOCH};
+
+use mirrorview_restore::{ImageRef, PixelFormat};
+use mirrorview_sim::{Scene, SceneConfig};
+
+use crate::error::{Error, Result};
+use crate::pacer::Pacer;
+
+/// Most bytes a pre-rendered simulation or a sequence may hold in memory.
+pub const MAX_PRELOAD_BYTES: usize = 512 << 20;
+
+/// One captured frame. Its bytes are lent by the source until the next `next_frame` call (a V4L2
+/// source lends its mmap buffer the same way), so nothing is copied on the way to the restore.
+#[derive(Clone, Copy, Debug)]
+pub struct Frame<'a> {
+    /// Source sequence number (gaps = frames the source dropped).
+    pub sequence: u64,
+    /// Monotonic instant of capture.
+    pub captured: Instant,
+    /// Wall-clock capture time, ns since the Unix epoch.
+    pub capture_unix_ns: u64,
+    /// Width (px).
+    pub width: u32,
+    /// Height (px).
+    pub height: u32,
+    /// Bytes per row.
+    pub stride: usize,
+    /// Layout.
+    pub format: PixelFormat,
+    /// The pixels.
+    pub data: &'a [u8],
+}
+
+impl<'a> Frame<'a> {
+    /// The frame as an image for the restore kernels.
+    pub fn image(&self) -> mirrorview_restore::Result<ImageRef<'a>> {
+        ImageRef::new(self.width, self.height, self.stride, self.format, self.data)
+    }
+}
+
+/// A source of frames, paced by itself (a camera delivers at its rate; file and simulated
+/// sources sleep to their configured rate).
+pub trait FrameSource: Send {
+    /// A short description for status and logs.
+    fn describe(&self) -> String;
+    /// Frame size.
+    fn size(&self) -> (u32, u32);
+    /// Nominal frames per second.
+    fn fps(&self) -> f64;
+    /// Blocks until the next frame and lends it.
+    fn next_frame(&mut self) -> Result<Frame<'_>>;
+}
+
+fn unix_ns() -> u64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+}
+
+fn rgb_frame(sequence: u64, captured: Instant, w: u32, h: u32, data: &[u8]) -> Frame<'_> {
+    Frame {
+        sequence,
+        captured,
+        capture_unix_ns: unix_ns(),
+        width: w,
+        height: h,
+        stride: 3 * w as usize,
+        format: PixelFormat::Rgb8,
+        data,
+    }
+}
+
+fn read_rgb(path: &Path) -> Result<(u32, u32, Vec<u8>)> {
+    let img = image::open(path)
+        .map_err(|e| Error::Image { path: path.display().to_string(), why: e.to_string() })?
+        .into_rgb8();
+    let (w, h) = img.dimensions();
+    Ok((w, h, img.into_raw()))
+}
+
+/// Where frames come from, as written in a config or on the command line:
+/// `still:PATH[@FPS]`, `dir:PATH[@FPS]` (PNG/JPEG files in name order), `sim:SCENE[@prerender]`.
+#[derive(Clone, Debug, PartialEq)]
+pub enum SourceSpec {
+    /// One image, looped.
+    Still {
+        /// Image file.
+        path: PathBuf,
+        /// Frames per second.
+        fps: f64,
+    },
+    /// The images of a directory, in name order, looped.
+    Sequence {
+        /// Directory.
+        dir: PathBuf,
+        /// Frames per second.
+        fps: f64,
+    },
+    /// A simulated scene at its own fps, looped over its duration.
+    Sim {
+        /// Scene file.
+        scene: PathBuf,
+        /// Render every frame once up front (bounded by `MAX_PRELOAD_BYTES`) instead of live.
+        prerender: bool,
+    },
+}
+
+impl SourceSpec {
+    /// Parses a source description.
+    pub fn parse(spec: &str) -> Result<Self> {
+        let bad = |why: &str| Error::BadSpec { spec: spec.to_owned(), why: why.to_owned() };
+        let (kind, rest) =
+            spec.split_once(':').ok_or_else(|| bad("expected KIND:PATH with KIND still, dir or sim"))?;
+        let (path, opt) = match rest.rsplit_once('@') {
+            Some((p, o)) => (p, Some(o)),
+            None => (rest, None),
+        };
+        if path.is_empty() {
+            return Err(bad("the path is empty"));
+        }
+        let fps = |o: Option<&str>| -> Result<f64> {
+            match o {
+                None => Ok(30.0),
+                Some(v) => match v.parse::<f64>() {
+                    Ok(f) if f.is_finite() && f > 0.0 && f <= 1000.0 => Ok(f),
+                    _ => Err(bad("the frame rate after @ must be a number in (0, 1000]")),
+                },
+            }
+        };
+        match kind {
+            "still" => Ok(SourceSpec::Still { path: path.into(), fps: fps(opt)? }),
+            "dir" => Ok(SourceSpec::Sequence { dir: path.into(), fps: fps(opt)? }),
+            "sim" => match opt {
+                None => Ok(SourceSpec::Sim { scene: path.into(), prerender: false }),
+                Some("prerender") => Ok(SourceSpec::Sim { scene: path.into(), prerender: true }),
+                Some(_) => Err(bad("a sim source takes @prerender or nothing")),
+            },
+            "v4l2" => Err(bad("V4L2 capture is not built yet (the capture issue adds it)")),
+            _ => Err(bad("KIND must be still, dir or sim")),
+        }
+    }
+}
+
+/// Opens a source.
+pub fn open(spec: &SourceSpec) -> Result<Box<dyn FrameSource>> {
+    Ok(match spec {
+        SourceSpec::Still { path, fps } => Box::new(StillSource::open(path, *fps)?),
+        SourceSpec::Sequence { dir, fps } => Box::new(SequenceSource::open(dir, *fps)?),
+        SourceSpec::Sim { scene, prerender } => Box::new(SimSource::open(scene, *prerender)?),
+    })
+}
+
+/// One image looped at a frame rate.
+pub struct StillSource {
+    path: PathBuf,
+    width: u32,
+    height: u32,
+    rgb: Vec<u8>,
+    pacer: Pacer,
+    sequence: u64,
+}
+
+impl StillSource {
+    /// Loads the image (PNG/JPEG).
+    pub fn open(path: &Path, fps: f64) -> Result<Self> {
+        let (width, height, rgb) = read_rgb(path)?;
+        Ok(StillSource { path: path.to_owned(), width, height, rgb, pacer: Pacer::new(fps), sequence: 0 })
+    }
+}
+
+impl FrameSource for StillSource {
+    fn describe(&self) -> String {
+        format!("still:{}", self.path.display())
+    }
+    fn size(&self) -> (u32, u32) {
+        (self.width, self.height)
+    }
+    fn fps(&self) -> f64 {
+        1.0 / self.pacer.period().as_secs_f64()
+    }
+    fn next_frame(&mut self) -> Result<Frame<'_>> {
+        let t = self.pacer.wait();
+        let seq = self.sequence;
+        self.sequence += 1;
+        Ok(rgb_frame(seq, t, self.width, self.height, &self.rgb))
+    }
+}
+
+/// The images of a directory (PNG/JPEG, name order), decoded once and looped at a frame rate.
+pub struct SequenceSource {
+    dir: PathBuf,
+    width: u32,
+    height: u32,
+    frames: Vec<Vec<u8>>,
+    pacer: Pacer,
+    sequence: u64,
+}
+
+impl SequenceSource {
+    /// Loads every image of `dir`; all must have the first one's size.
+    pub fn open(dir: &Path, fps: f64) -> Result<Self> {
+        let io = |e: std::io::Error| Error::Image { path: dir.display().to_string(), why: e.to_string() };
+        let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
+            .map_err(io)?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| {
+                matches!(
+                    p.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref(),
+                    Some("png" | "jpg" | "jpeg")
+                )
+            })
+            .collect();
+        paths.sort();
+        let Some(first) = paths.first() else {
+            return Err(Error::BadSpec {
+                spec: format!("dir:{}", dir.display()),
+                why: "no .png/.jpg files in it".into(),
+            });
+        };
+        let (width, height, _) = read_rgb(first)?;
+        let mut frames = Vec::with_capacity(paths.len());
+        for p in &paths {
+            let (w, h, rgb) = read_rgb(p)?;
+            if (w, h) != (width, height) {
+                return Err(Error::SizeMismatch {
+                    path: p.display().to_string(),
+                    width: w,
+                    height: h,
+                    want_w: width,
+                    want_h: height,
+                });
+            }
+            if (frames.len() + 1) * rgb.len() > MAX_PRELOAD_BYTES {
+                return Err(Error::BadSpec {
+                    spec: format!("dir:{}", dir.display()),
+                    why: format!("more than {} MiB of decoded frames", MAX_PRELOAD_BYTES >> 20),
+                });
+            }
+            frames.push(rgb);
+        }
+        Ok(SequenceSource { dir: dir.to_owned(), width, height, frames, pacer: Pacer::new(fps), sequence: 0 })
+    }
+
+    /// Number of distinct frames before the loop repeats.
+    pub fn len(&self) -> usize {
+        self.frames.len()
+    }
+
+    /// `true` when the sequence has no frames (never, once opened).
+    pub fn is_empty(&self) -> bool {
+        self.frames.is_empty()
+    }
+}
+
+impl FrameSource for SequenceSource {
+    fn describe(&self) -> String {
+        format!("dir:{} ({} frames)", self.dir.display(), self.frames.len())
+    }
+    fn size(&self) -> (u32, u32) {
+        (self.width, self.height)
+    }
+    fn fps(&self) -> f64 {
+        1.0 / self.pacer.period().as_secs_f64()
+    }
+    fn next_frame(&mut self) -> Result<Frame<'_>> {
+        let t = self.pacer.wait();
+        let seq = self.sequence;
+        self.sequence += 1;
+        let data = &self.frames[(seq % self.frames.len() as u64) as usize];
+        Ok(rgb_frame(seq, t, self.width, self.height, data))
+    }
+}
+
+/// A simulated scene at its fps, looped over its duration: rendered live, or once up front.
+pub struct SimSource {
+    path: PathBuf,
+    scene: Scene,
+    width: u32,
+    height: u32,
+    frames: Vec<Vec<u8>>,
+    live: Vec<u8>,
+    pacer: Pacer,
+    sequence: u64,
+}
+
+impl SimSource {
+    /// Loads the scene; with `prerender`, renders every frame of its duration now.
+    pub fn open(path: &Path, prerender: bool) -> Result<Self> {
+        let scene = SceneConfig::load(path)?;
+        let cam = scene.restorer.rig.camera();
+        let (width, height) = (cam.width(), cam.height());
+        let n = scene.frame_count();
+        let mut frames = Vec::new();
+        if prerender {
+            let bytes = n as usize * 3 * (width * height) as usize;
+            if bytes > MAX_PRELOAD_BYTES {
+                return Err(Error::BadSpec {
+                    spec: format!("sim:{}@prerender", path.display()),
+                    why: format!(
+                        "{n} frames would take {} MiB (at most {}); render live instead",
+                        bytes >> 20,
+                        MAX_PRELOAD_BYTES >> 20
+                    ),
+                });
+            }
+            for k in 0..n {
+                frames.push(scene.render(k as f64 / scene.fps, k).0.rgb);
+            }
+        }
+        let pacer = Pacer::new(scene.fps);
+        Ok(SimSource {
+            path: path.to_owned(),
+            scene,
+            width,
+            height,
+            frames,
+            live: Vec::new(),
+            pacer,
+            sequence: 0,
+        })
+    }
+
+    /// The scene.
+    pub fn scene(&self) -> &Scene {
+        &self.scene
+    }
+}
+
+impl FrameSource for SimSource {
+    fn describe(&self) -> String {
+        let mode = if self.frames.is_empty() { "live" } else { "prerendered" };
+        format!("sim:{} ({mode}, {} frames per loop)", self.path.display(), self.scene.frame_count())
+    }
+    fn size(&self) -> (u32, u32) {
+        (self.width, self.height)
+    }
+    fn fps(&self) -> f64 {
+        self.scene.fps
+    }
+    fn next_frame(&mut self) -> Result<Frame<'_>> {
+        let t = self.pacer.wait();
+        let seq = self.sequence;
+        self.sequence += 1;
+        let k = seq % self.scene.frame_count();
+        if self.frames.is_empty() {
+            self.live = self.scene.render(k as f64 / self.scene.fps, seq).0.rgb;
+            Ok(rgb_frame(seq, t, self.width, self.height, &self.live))
+        } else {
+            Ok(rgb_frame(seq, t, self.width, self.height, &self.frames[k as usize]))
+        }
+    }
+}
