@@ -1,0 +1,128 @@
+//! The service config: the optics, mount and views of `mirrorview-restore`, plus `[service]`.
+
+use std::path::Path;
+
+use mirrorview_optics::{CameraConfig, MirrorConfig};
+use mirrorview_restore::{MountConfig, ViewConfig};
+
+use crate::error::{Error, Result};
+
+/// A `mirrorview serve` config file.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServiceConfig {
+    /// The mirror.
+    pub mirror: MirrorConfig,
+    /// The camera.
+    pub camera: CameraConfig,
+    /// The mount.
+    #[serde(default)]
+    pub mount: Option<MountConfig>,
+    /// The views.
+    pub views: Vec<ViewConfig>,
+    /// The service.
+    pub service: ServiceSection,
+}
+
+/// `[service]`.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServiceSection {
+    /// Address to listen on (loopback by default).
+    #[serde(default = "default_listen")]
+    pub listen: String,
+    /// Frame source: `still:PATH@FPS`, `dir:PATH@FPS`, `sim:SCENE[@prerender]` (paths relative to
+    /// the config file).
+    pub source: String,
+    /// The view `auto` shows when nothing is selected (default: the first view).
+    #[serde(default)]
+    pub default_view: Option<String>,
+    /// View for a left turn signal.
+    #[serde(default = "left")]
+    pub turn_left_view: String,
+    /// View for a right turn signal.
+    #[serde(default = "right")]
+    pub turn_right_view: String,
+    /// View for reverse gear.
+    #[serde(default = "reverse")]
+    pub reverse_view: String,
+    /// Default JPEG quality, 1..=100.
+    #[serde(default = "quality")]
+    pub jpeg_quality: u32,
+    /// Largest gRPC message (bytes); the default fits a raw RGB8 1920×1080 frame.
+    #[serde(default = "max_message")]
+    pub max_message_bytes: usize,
+    /// Default duration of a manual override (ms).
+    #[serde(default = "override_ms")]
+    pub override_default_ms: u32,
+    /// Fill colour where the mirror sees nothing.
+    #[serde(default)]
+    pub fill: [u8; 3],
+}
+
+fn default_listen() -> String {
+    "127.0.0.1:50051".into()
+}
+fn left() -> String {
+    "blindspot-left".into()
+}
+fn right() -> String {
+    "blindspot-right".into()
+}
+fn reverse() -> String {
+    "reverse".into()
+}
+fn quality() -> u32 {
+    80
+}
+fn max_message() -> usize {
+    16 << 20
+}
+fn override_ms() -> u32 {
+    10_000
+}
+
+impl ServiceConfig {
+    /// Reads a config file; relative source paths are taken from the file's folder.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| Error::Io(format!("reading {}: {e}", path.display())))?;
+        let mut cfg: ServiceConfig =
+            toml::from_str(&text).map_err(|e| Error::Io(format!("parsing {}: {e}", path.display())))?;
+        if let Some((kind, rest)) = cfg.service.source.split_once(':') {
+            let p = Path::new(rest);
+            if p.is_relative() {
+                let base = path.parent().unwrap_or(Path::new("."));
+                cfg.service.source = format!("{kind}:{}", base.join(p).display());
+            }
+        }
+        Ok(cfg)
+    }
+
+    /// Checks `[service]`'s ranges (views and optics are checked when built).
+    pub fn check(&self) -> Result<()> {
+        let s = &self.service;
+        if !(1..=100).contains(&s.jpeg_quality) {
+            return Err(Error::Config {
+                field: "service.jpeg_quality",
+                value: s.jpeg_quality.to_string(),
+                allowed: "in [1, 100]".into(),
+            });
+        }
+        if s.max_message_bytes < (7 << 20) || s.max_message_bytes > (256 << 20) {
+            return Err(Error::Config {
+                field: "service.max_message_bytes",
+                value: s.max_message_bytes.to_string(),
+                allowed: "in [7 MiB, 256 MiB] (a raw 1080p frame is 6.2 MB)".into(),
+            });
+        }
+        if !(1..=3_600_000).contains(&s.override_default_ms) {
+            return Err(Error::Config {
+                field: "service.override_default_ms",
+                value: s.override_default_ms.to_string(),
+                allowed: "in [1, 3600000]".into(),
+            });
+        }
+        Ok(())
+    }
+}

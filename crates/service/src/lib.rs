@@ -1,0 +1,25 @@
+//! The mirrorview gRPC service: a capture thread restores every demanded view from each frame once,
+//! encodes each demanded (view, encoding, quality) once, and publishes it latest-frame-wins to
+//! every client watching it; a slow client skips frames (counted and reported to it) and never
+//! slows capture or other clients. `auto` follows the vehicle's selection (one input channel:
+//! scripted in the demo, CAN later) and `SetViewOverride`.
+//!
+//! # Conventions
+//! - **Wire contract**: `proto/mirrorview/v1/mirrorview.proto` (package `mirrorview.v1`), code
+//!   generated with protox (no system protoc); health (`grpc.health.v1`) and reflection served.
+//! - **Frames**: `sequence` is the capture sequence; `missed` counts frames published to the
+//!   client's channel that it did not receive; latency is measured from the capture instant.
+//! - **Errors**: an unknown view is `NOT_FOUND`; out-of-range arguments are `INVALID_ARGUMENT`,
+//!   with the field and the allowed range in the message.
+
+mod config;
+mod error;
+mod pipeline;
+pub mod proto;
+mod selection;
+mod server;
+
+pub use config::{ServiceConfig, ServiceSection};
+pub use error::{Error, Result};
+pub use selection::{Gear, VehicleInput};
+pub use server::{run, scripted_vehicle_loop, Probe, Service};

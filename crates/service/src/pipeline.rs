@@ -1,0 +1,355 @@
+//! The hub every client and the capture thread share, and the capture thread itself:
+//! capture → restore each demanded view once → encode each demanded (view, encoding, quality)
+//! once → publish latest-frame-wins.
+
+use std::collections::{HashMap, VecDeque};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use bytes::Bytes;
+use mirrorview_capture::FrameSource;
+use mirrorview_restore::{remap, FixedMap, ImageMut, Interp, MapRef, PixelFormat, Restorer};
+use tokio::sync::watch;
+
+use crate::proto;
+use crate::selection::{unix_ns_now, Override, Policy, VehicleInput};
+
+/// Latency samples kept for the status figures.
+const LATENCY_WINDOW: usize = 1000;
+
+/// A published stream: a view name or `auto`, an encoding and a JPEG quality.
+#[derive(Clone, Debug, PartialEq, Eq, Hash)]
+pub(crate) struct Key {
+    pub view: String,
+    pub encoding: proto::Encoding,
+    pub quality: u32,
+}
+
+/// A frame as published on one key's channel; `index` counts publications on that channel.
+#[derive(Debug)]
+pub(crate) struct Published {
+    pub index: u64,
+    pub frame: proto::Frame,
+}
+
+struct Channel {
+    tx: watch::Sender<Option<Arc<Published>>>,
+    subscribers: usize,
+    index: u64,
+}
+
+/// One client, for the status.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct ClientInfo {
+    pub peer: String,
+    pub view: String,
+    pub sent: u64,
+    pub dropped: u64,
+}
+
+/// Shared state.
+pub(crate) struct Hub {
+    pub restorer: Restorer,
+    pub maps: HashMap<String, FixedMap>,
+    pub policy: Policy,
+    pub default_quality: u32,
+    pub default_override: Duration,
+    pub fill: [u8; 3],
+    pub source_desc: String,
+    pub start: Instant,
+    channels: Mutex<HashMap<Key, Channel>>,
+    input: Mutex<VehicleInput>,
+    override_: Mutex<Option<Override>>,
+    pub vehicle_tx: watch::Sender<proto::VehicleState>,
+    pub clients: Mutex<HashMap<u64, ClientInfo>>,
+    pub next_client: AtomicU64,
+    pub frames_captured: AtomicU64,
+    pub source_dropped: AtomicU64,
+    pub capture_state: Mutex<String>,
+    pub capture_fps: Mutex<f64>,
+    latency_us: Mutex<VecDeque<u64>>,
+    pub shutdown: watch::Sender<bool>,
+}
+
+/// Locks, recovering from a panicked holder (the data are counters and tables that stay valid).
+pub(crate) fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+impl Hub {
+    pub fn new(
+        restorer: Restorer,
+        maps: HashMap<String, FixedMap>,
+        policy: Policy,
+        default_quality: u32,
+        default_override: Duration,
+        fill: [u8; 3],
+        source_desc: String,
+    ) -> Self {
+        let initial = proto::VehicleState {
+            active_view: policy.default_view.clone(),
+            reason: "default".into(),
+            source: "none".into(),
+            unix_ns: unix_ns_now(),
+            ..Default::default()
+        };
+        Hub {
+            restorer,
+            maps,
+            policy,
+            default_quality,
+            default_override,
+            fill,
+            source_desc,
+            start: Instant::now(),
+            channels: Mutex::new(HashMap::new()),
+            input: Mutex::new(VehicleInput::default()),
+            override_: Mutex::new(None),
+            vehicle_tx: watch::channel(initial).0,
+            clients: Mutex::new(HashMap::new()),
+            next_client: AtomicU64::new(1),
+            frames_captured: AtomicU64::new(0),
+            source_dropped: AtomicU64::new(0),
+            capture_state: Mutex::new("starting".into()),
+            capture_fps: Mutex::new(0.0),
+            latency_us: Mutex::new(VecDeque::with_capacity(LATENCY_WINDOW)),
+            shutdown: watch::channel(false).0,
+        }
+    }
+
+    /// Starts watching `key`: the receiver sees the latest frame published on it.
+    pub fn subscribe(&self, key: &Key) -> watch::Receiver<Option<Arc<Published>>> {
+        let mut ch = lock(&self.channels);
+        let c = ch.entry(key.clone()).or_insert_with(|| Channel {
+            tx: watch::channel(None).0,
+            subscribers: 0,
+            index: 0,
+        });
+        c.subscribers += 1;
+        c.tx.subscribe()
+    }
+
+    /// Stops watching `key`; the channel goes when its last subscriber does.
+    pub fn unsubscribe(&self, key: &Key) {
+        let mut ch = lock(&self.channels);
+        if let Some(c) = ch.get_mut(key) {
+            c.subscribers = c.subscribers.saturating_sub(1);
+            if c.subscribers == 0 {
+                ch.remove(key);
+            }
+        }
+    }
+
+    /// Keys someone watches.
+    pub fn demanded(&self) -> Vec<Key> {
+        lock(&self.channels).keys().cloned().collect()
+    }
+
+    /// Number of open channels (tests: nothing leaks).
+    pub fn channel_count(&self) -> usize {
+        lock(&self.channels).len()
+    }
+
+    fn publish(&self, key: &Key, mut frame: proto::Frame) {
+        let mut ch = lock(&self.channels);
+        if let Some(c) = ch.get_mut(key) {
+            c.index += 1;
+            frame.missed = 0;
+            c.tx.send_replace(Some(Arc::new(Published { index: c.index, frame })));
+        }
+    }
+
+    /// The active view and why, now; publishes the vehicle state when it changed.
+    pub fn active(&self) -> (String, &'static str) {
+        let now = Instant::now();
+        let input = lock(&self.input).clone();
+        let ovr = lock(&self.override_).clone();
+        let (view, reason) = self.policy.select(&input, ovr.as_ref(), now);
+        let live_ovr = ovr.filter(|o| o.until > now);
+        self.vehicle_tx.send_if_modified(|s| {
+            let next = proto::VehicleState {
+                turn_left: input.turn_left,
+                turn_right: input.turn_right,
+                hazard: input.hazard,
+                gear: gear_to_proto(input.gear) as i32,
+                active_view: view.clone(),
+                reason: reason.into(),
+                source: if input.source.is_empty() { "none".into() } else { input.source.clone() },
+                unix_ns: s.unix_ns,
+                override_view: live_ovr.as_ref().map(|o| o.view.clone()).unwrap_or_default(),
+                override_expires_unix_ns: live_ovr.as_ref().map_or(0, |o| o.until_unix_ns),
+            };
+            if *s == next {
+                return false;
+            }
+            *s = proto::VehicleState { unix_ns: unix_ns_now(), ..next };
+            true
+        });
+        (view, reason)
+    }
+
+    /// A new vehicle state from the input channel.
+    pub fn set_input(&self, input: VehicleInput) {
+        *lock(&self.input) = input;
+        self.active();
+    }
+
+    /// Sets (or clears, with `None`) the manual override.
+    pub fn set_override(&self, ovr: Option<Override>) -> (String, &'static str) {
+        *lock(&self.override_) = ovr;
+        self.active()
+    }
+
+    fn record_latency(&self, us: u64) {
+        let mut l = lock(&self.latency_us);
+        if l.len() == LATENCY_WINDOW {
+            l.pop_front();
+        }
+        l.push_back(us);
+    }
+
+    /// p50, p99, max and the sample count of the recent capture → publish latencies (µs).
+    pub fn latency(&self) -> proto::LatencyStats {
+        let mut v: Vec<u64> = lock(&self.latency_us).iter().copied().collect();
+        if v.is_empty() {
+            return proto::LatencyStats::default();
+        }
+        v.sort_unstable();
+        let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+        proto::LatencyStats {
+            p50_us: q(0.5),
+            p99_us: q(0.99),
+            max_us: v[v.len() - 1],
+            samples: v.len() as u64,
+        }
+    }
+}
+
+/// `Gear` → wire enum.
+pub(crate) fn gear_to_proto(g: crate::selection::Gear) -> proto::Gear {
+    use crate::selection::Gear;
+    match g {
+        Gear::Unknown => proto::Gear::Unknown,
+        Gear::Park => proto::Gear::Park,
+        Gear::Reverse => proto::Gear::Reverse,
+        Gear::Neutral => proto::Gear::Neutral,
+        Gear::Drive => proto::Gear::Drive,
+    }
+}
+
+/// The capture thread: runs until `stop` is set.
+pub(crate) fn run_pipeline(hub: Arc<Hub>, mut source: Box<dyn FrameSource>, stop: Arc<AtomicBool>) {
+    let mut compressor = match turbojpeg::Compressor::new() {
+        Ok(c) => c,
+        Err(e) => {
+            *lock(&hub.capture_state) = format!("error: JPEG encoder: {e}");
+            return;
+        }
+    };
+    // Restored RGB per view, reused frame after frame (the per-frame path allocates only the
+    // encoded bytes it hands to clients).
+    let mut scratch: HashMap<String, Vec<u8>> = HashMap::new();
+    let mut last_seq: Option<u64> = None;
+    let mut last_t: Option<Instant> = None;
+    while !stop.load(Ordering::Relaxed) {
+        let frame = match source.next_frame() {
+            Ok(f) => f,
+            Err(e) => {
+                *lock(&hub.capture_state) = format!("error: {e}");
+                std::thread::sleep(Duration::from_millis(100));
+                continue;
+            }
+        };
+        hub.frames_captured.fetch_add(1, Ordering::Relaxed);
+        if let Some(prev) = last_seq {
+            hub.source_dropped.fetch_add(frame.sequence.saturating_sub(prev + 1), Ordering::Relaxed);
+        }
+        last_seq = Some(frame.sequence);
+        if let Some(t) = last_t {
+            let dt = (frame.captured - t).as_secs_f64();
+            if dt > 0.0 {
+                let mut fps = lock(&hub.capture_fps);
+                *fps = if *fps == 0.0 { 1.0 / dt } else { 0.9 * *fps + 0.1 / dt };
+            }
+        }
+        last_t = Some(frame.captured);
+        *lock(&hub.capture_state) = "running".into();
+        let (active, reason) = hub.active();
+        let keys = hub.demanded();
+        if keys.is_empty() {
+            continue;
+        }
+        let Ok(img) = frame.image() else {
+            *lock(&hub.capture_state) = "error: frame does not match its size".into();
+            continue;
+        };
+        let mut restored: Vec<String> = Vec::new();
+        let mut encoded: HashMap<(String, proto::Encoding, u32), Bytes> = HashMap::new();
+        for key in keys {
+            let name = if key.view == "auto" { active.clone() } else { key.view.clone() };
+            let Some(map) = hub.maps.get(&name) else { continue };
+            let g = map.geometry;
+            let (w, h) = (g.width, g.height);
+            let buf = scratch.entry(name.clone()).or_default();
+            if !restored.contains(&name) {
+                buf.resize(3 * (w * h) as usize, 0);
+                let ok = ImageMut::packed(w, h, PixelFormat::Rgb8, buf).and_then(|mut dst| {
+                    remap(&img, MapRef::Fixed(map), Interp::Bilinear, hub.fill, &mut dst)
+                });
+                if let Err(e) = ok {
+                    *lock(&hub.capture_state) = format!("error: restoring {name}: {e}");
+                    continue;
+                }
+                restored.push(name.clone());
+            }
+            let ek = (name.clone(), key.encoding, key.quality);
+            let data = match encoded.get(&ek) {
+                Some(d) => d.clone(),
+                None => {
+                    let d = match key.encoding {
+                        proto::Encoding::Rgb8 => Bytes::copy_from_slice(buf),
+                        _ => {
+                            let image = turbojpeg::Image {
+                                pixels: buf.as_slice(),
+                                width: w as usize,
+                                pitch: 3 * w as usize,
+                                height: h as usize,
+                                format: turbojpeg::PixelFormat::RGB,
+                            };
+                            let _ = compressor.set_quality(key.quality as i32);
+                            let _ = compressor.set_subsamp(turbojpeg::Subsamp::Sub2x2);
+                            match compressor.compress_to_vec(image) {
+                                Ok(v) => Bytes::from(v),
+                                Err(e) => {
+                                    *lock(&hub.capture_state) = format!("error: JPEG: {e}");
+                                    continue;
+                                }
+                            }
+                        }
+                    };
+                    encoded.insert(ek, d.clone());
+                    d
+                }
+            };
+            let latency = frame.captured.elapsed();
+            hub.record_latency(latency.as_micros() as u64);
+            hub.publish(
+                &key,
+                proto::Frame {
+                    sequence: frame.sequence,
+                    capture_unix_ns: frame.capture_unix_ns,
+                    view: name,
+                    reason: if key.view == "auto" { reason.into() } else { "fixed".into() },
+                    width: w,
+                    height: h,
+                    encoding: key.encoding as i32,
+                    jpeg_quality: if key.encoding == proto::Encoding::Rgb8 { 0 } else { key.quality },
+                    data,
+                    missed: 0,
+                    server_latency_us: latency.as_micros() as u64,
+                },
+            );
+        }
+    }
+}

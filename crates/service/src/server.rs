@@ -1,0 +1,465 @@
+//! The gRPC server: the `Mirrorview` service, health and reflection, graceful shutdown.
+
+use std::collections::HashMap;
+use std::future::Future;
+use std::pin::Pin;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use mirrorview_capture::{open, SourceSpec};
+use mirrorview_restore::{Config, MapBuilder};
+use tokio::net::TcpListener;
+use tokio::sync::mpsc;
+use tokio_stream::wrappers::{ReceiverStream, TcpListenerStream};
+use tokio_stream::Stream;
+use tonic::{Request, Response, Status};
+
+use crate::config::ServiceConfig;
+use crate::error::{Error, Result};
+use crate::pipeline::{lock, run_pipeline, ClientInfo, Hub, Key};
+use crate::proto;
+use crate::proto::mirrorview_server::{Mirrorview, MirrorviewServer};
+use crate::selection::{unix_ns_in, Gear, Override, Policy, VehicleInput};
+
+/// A configured service: views built, maps built, source open; not yet listening.
+pub struct Service {
+    hub: Arc<Hub>,
+    source: Option<Box<dyn mirrorview_capture::FrameSource>>,
+    vehicle_tx: mpsc::Sender<VehicleInput>,
+    vehicle_rx: Option<mpsc::Receiver<VehicleInput>>,
+    max_message_bytes: usize,
+}
+
+impl Service {
+    /// Validates the config, builds every view's map (in parallel, once) and opens the source.
+    pub fn new(cfg: &ServiceConfig) -> Result<Self> {
+        cfg.check()?;
+        let restorer =
+            Config { mirror: cfg.mirror, camera: cfg.camera, mount: cfg.mount, views: cfg.views.clone() }
+                .build()?;
+        let names: Vec<String> = restorer.views.iter().map(|v| v.name.clone()).collect();
+        let known = names.join(", ");
+        let check_view = |field: &'static str, name: &str| -> Result<()> {
+            if names.iter().any(|n| n == name) {
+                Ok(())
+            } else {
+                Err(Error::Config {
+                    field,
+                    value: format!("{name:?}"),
+                    allowed: format!("one of the views: {known}"),
+                })
+            }
+        };
+        let default_view = match &cfg.service.default_view {
+            Some(v) => v.clone(),
+            None => names.first().cloned().ok_or_else(|| Error::Config {
+                field: "views",
+                value: "[]".into(),
+                allowed: "at least one view".into(),
+            })?,
+        };
+        check_view("service.default_view", &default_view)?;
+        check_view("service.turn_left_view", &cfg.service.turn_left_view)?;
+        check_view("service.turn_right_view", &cfg.service.turn_right_view)?;
+        check_view("service.reverse_view", &cfg.service.reverse_view)?;
+        let spec = SourceSpec::parse(&cfg.service.source)?;
+        let source = open(&spec)?;
+        let cam = restorer.rig.camera();
+        if source.size() != (cam.width(), cam.height()) {
+            return Err(Error::Config {
+                field: "service.source",
+                value: format!("{} ({}x{})", source.describe(), source.size().0, source.size().1),
+                allowed: format!("frames of the camera's size, {}x{}", cam.width(), cam.height()),
+            });
+        }
+        let mut maps = HashMap::new();
+        for v in &restorer.views {
+            maps.insert(v.name.clone(), MapBuilder::new(&restorer.rig, v, &restorer.mount).fixed_map());
+        }
+        let policy = Policy {
+            default_view,
+            left_view: cfg.service.turn_left_view.clone(),
+            right_view: cfg.service.turn_right_view.clone(),
+            reverse_view: cfg.service.reverse_view.clone(),
+        };
+        let hub = Hub::new(
+            restorer,
+            maps,
+            policy,
+            cfg.service.jpeg_quality,
+            Duration::from_millis(u64::from(cfg.service.override_default_ms)),
+            cfg.service.fill,
+            source.describe(),
+        );
+        let (vehicle_tx, vehicle_rx) = mpsc::channel(64);
+        Ok(Service {
+            hub: Arc::new(hub),
+            source: Some(source),
+            vehicle_tx,
+            vehicle_rx: Some(vehicle_rx),
+            max_message_bytes: cfg.service.max_message_bytes,
+        })
+    }
+
+    /// The one channel vehicle state enters through (scripted in the demo; CAN later).
+    pub fn vehicle_input(&self) -> mpsc::Sender<VehicleInput> {
+        self.vehicle_tx.clone()
+    }
+
+    /// Open streaming channels (tests: nothing leaks after clients leave).
+    pub fn channel_count(&self) -> usize {
+        self.hub.channel_count()
+    }
+
+    /// A handle for tests and the CLI to inspect the running service.
+    pub fn probe(&self) -> Probe {
+        Probe { hub: self.hub.clone() }
+    }
+
+    /// Serves on `listener` until `shutdown` resolves; then ends every stream, stops capture and
+    /// returns.
+    pub async fn serve(
+        mut self,
+        listener: TcpListener,
+        shutdown: impl Future<Output = ()> + Send + 'static,
+    ) -> Result<()> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let source = self.source.take().ok_or_else(|| Error::Io("service already served".into()))?;
+        let hub = self.hub.clone();
+        let stop2 = stop.clone();
+        let capture = std::thread::Builder::new()
+            .name("mirrorview-capture".into())
+            .spawn(move || run_pipeline(hub, source, stop2))
+            .map_err(|e| Error::Io(format!("starting the capture thread: {e}")))?;
+        if let Some(mut rx) = self.vehicle_rx.take() {
+            let hub = self.hub.clone();
+            tokio::spawn(async move {
+                while let Some(input) = rx.recv().await {
+                    hub.set_input(input);
+                }
+            });
+        }
+        let (health_reporter, health) = tonic_health::server::health_reporter();
+        health_reporter.set_serving::<MirrorviewServer<Api>>().await;
+        let reflection = tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
+            .build_v1()
+            .map_err(|e| Error::Io(format!("reflection: {e}")))?;
+        let api = MirrorviewServer::new(Api { hub: self.hub.clone() })
+            .max_encoding_message_size(self.max_message_bytes)
+            .max_decoding_message_size(1 << 20);
+        let hub = self.hub.clone();
+        let shutdown = async move {
+            shutdown.await;
+            // End the streams so the graceful shutdown does not wait on them.
+            hub.shutdown.send_replace(true);
+        };
+        let result = tonic::transport::Server::builder()
+            .add_service(health)
+            .add_service(reflection)
+            .add_service(api)
+            .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
+            .await;
+        stop.store(true, Ordering::Relaxed);
+        let _ = tokio::task::spawn_blocking(move || capture.join()).await;
+        result.map_err(Error::from)
+    }
+}
+
+/// Read access to a running service's counters.
+#[derive(Clone)]
+pub struct Probe {
+    hub: Arc<Hub>,
+}
+
+impl Probe {
+    /// Open streaming channels.
+    pub fn channel_count(&self) -> usize {
+        self.hub.channel_count()
+    }
+    /// Connected streaming clients.
+    pub fn client_count(&self) -> usize {
+        lock(&self.hub.clients).len()
+    }
+}
+
+/// Binds nothing itself: serves `cfg` on `listener` until `shutdown` (mini-redis style, so tests
+/// bind `127.0.0.1:0`).
+pub async fn run(
+    cfg: &ServiceConfig,
+    listener: TcpListener,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<()> {
+    Service::new(cfg)?.serve(listener, shutdown).await
+}
+
+/// The demo's stand-in for CAN: cycles cruising → left turn → cruising → right turn → reverse,
+/// `step` per phase, until the receiver goes away.
+pub async fn scripted_vehicle_loop(tx: mpsc::Sender<VehicleInput>, step: Duration) {
+    let phase = |l, r, g| VehicleInput {
+        turn_left: l,
+        turn_right: r,
+        hazard: false,
+        gear: g,
+        source: "scripted".into(),
+    };
+    let script = [
+        phase(false, false, Gear::Drive),
+        phase(true, false, Gear::Drive),
+        phase(false, false, Gear::Drive),
+        phase(false, true, Gear::Drive),
+        phase(false, false, Gear::Reverse),
+    ];
+    loop {
+        for p in &script {
+            if tx.send(p.clone()).await.is_err() {
+                return;
+            }
+            tokio::time::sleep(step).await;
+        }
+    }
+}
+
+struct Api {
+    hub: Arc<Hub>,
+}
+
+type FrameStream = Pin<Box<dyn Stream<Item = Result<proto::Frame, Status>> + Send>>;
+type StateStream = Pin<Box<dyn Stream<Item = Result<proto::VehicleState, Status>> + Send>>;
+
+impl Api {
+    fn key(&self, view: &str, encoding: i32, jpeg_quality: u32) -> Result<Key> {
+        if view != "auto" && !self.hub.maps.contains_key(view) {
+            let mut known: Vec<&str> = self.hub.restorer.views.iter().map(|v| v.name.as_str()).collect();
+            known.sort_unstable();
+            return Err(Error::UnknownView { name: view.into(), known: known.join(", ") });
+        }
+        let encoding = match proto::Encoding::try_from(encoding) {
+            Ok(proto::Encoding::Unspecified) => proto::Encoding::Jpeg,
+            Ok(e) => e,
+            Err(_) => {
+                return Err(Error::BadArgument {
+                    field: "encoding",
+                    value: encoding.to_string(),
+                    allowed: "ENCODING_JPEG (1) or ENCODING_RGB8 (2)".into(),
+                })
+            }
+        };
+        if jpeg_quality > 100 {
+            return Err(Error::BadArgument {
+                field: "jpeg_quality",
+                value: jpeg_quality.to_string(),
+                allowed: "in [1, 100], or 0 for the server's default".into(),
+            });
+        }
+        let quality = match encoding {
+            proto::Encoding::Rgb8 => 0,
+            _ if jpeg_quality == 0 => self.hub.default_quality,
+            _ => jpeg_quality,
+        };
+        Ok(Key { view: view.into(), encoding, quality })
+    }
+}
+
+#[tonic::async_trait]
+impl Mirrorview for Api {
+    async fn list_views(
+        &self,
+        _: Request<proto::ListViewsRequest>,
+    ) -> Result<Response<proto::ListViewsResponse>, Status> {
+        let views = self
+            .hub
+            .restorer
+            .views
+            .iter()
+            .map(|v| proto::ViewInfo {
+                name: v.name.clone(),
+                kind: match v.projection {
+                    mirrorview_restore::Projection::Mercator { .. } => "mercator",
+                    mirrorview_restore::Projection::Equirectangular { .. } => "equirectangular",
+                    mirrorview_restore::Projection::Cylindrical { .. } => "cylindrical",
+                    mirrorview_restore::Projection::Perspective { .. } => "perspective",
+                    mirrorview_restore::Projection::Ground { .. } => "ground",
+                }
+                .into(),
+                width: v.width,
+                height: v.height,
+                frame: match v.frame {
+                    mirrorview_restore::ViewFrame::Mirror => "mirror",
+                    mirrorview_restore::ViewFrame::Vehicle => "vehicle",
+                }
+                .into(),
+            })
+            .collect();
+        Ok(Response::new(proto::ListViewsResponse {
+            views,
+            default_view: self.hub.policy.default_view.clone(),
+        }))
+    }
+
+    type StreamFramesStream = FrameStream;
+
+    async fn stream_frames(
+        &self,
+        req: Request<proto::StreamFramesRequest>,
+    ) -> Result<Response<FrameStream>, Status> {
+        let peer = req.remote_addr().map_or_else(|| "?".into(), |a| a.to_string());
+        let r = req.into_inner();
+        let key = self.key(&r.view, r.encoding, r.jpeg_quality)?;
+        let hub = self.hub.clone();
+        let id = hub.next_client.fetch_add(1, Ordering::Relaxed);
+        lock(&hub.clients).insert(id, ClientInfo { peer, view: r.view.clone(), ..ClientInfo::default() });
+        let mut rx = hub.subscribe(&key);
+        let mut shutdown = hub.shutdown.subscribe();
+        let (tx, out) = mpsc::channel(1);
+        tokio::spawn(async move {
+            let mut last: Option<u64> = None;
+            let mut missed = 0u64;
+            loop {
+                if *shutdown.borrow() {
+                    break;
+                }
+                tokio::select! {
+                    r = rx.changed() => if r.is_err() { break },
+                    _ = shutdown.changed() => break,
+                    _ = tx.closed() => break,
+                }
+                let Some(p) = rx.borrow_and_update().clone() else { continue };
+                if let Some(l) = last {
+                    missed += p.index.saturating_sub(l + 1);
+                }
+                last = Some(p.index);
+                let mut f = p.frame.clone();
+                f.missed = missed;
+                if tx.send(Ok(f)).await.is_err() {
+                    break;
+                }
+                if let Some(c) = lock(&hub.clients).get_mut(&id) {
+                    c.sent += 1;
+                    c.dropped = missed;
+                }
+            }
+            hub.unsubscribe(&key);
+            lock(&hub.clients).remove(&id);
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(out))))
+    }
+
+    async fn get_snapshot(
+        &self,
+        req: Request<proto::SnapshotRequest>,
+    ) -> Result<Response<proto::Frame>, Status> {
+        let r = req.into_inner();
+        let key = self.key(&r.view, r.encoding, r.jpeg_quality)?;
+        let mut rx = self.hub.subscribe(&key);
+        let wait = async {
+            loop {
+                if let Some(p) = rx.borrow_and_update().clone() {
+                    return Some(p.frame.clone());
+                }
+                if rx.changed().await.is_err() {
+                    return None;
+                }
+            }
+        };
+        let got = tokio::time::timeout(Duration::from_secs(5), wait).await;
+        self.hub.unsubscribe(&key);
+        match got {
+            Ok(Some(f)) => Ok(Response::new(f)),
+            _ => {
+                Err(Status::unavailable("no frame within 5 s: the source is not delivering (see GetStatus)"))
+            }
+        }
+    }
+
+    type StreamVehicleStateStream = StateStream;
+
+    async fn stream_vehicle_state(
+        &self,
+        _: Request<proto::StreamVehicleStateRequest>,
+    ) -> Result<Response<StateStream>, Status> {
+        let mut shutdown = self.hub.shutdown.subscribe();
+        let mut rx = self.hub.vehicle_tx.subscribe();
+        let (tx, out) = mpsc::channel(4);
+        tokio::spawn(async move {
+            loop {
+                let state = rx.borrow_and_update().clone();
+                if *shutdown.borrow() || tx.send(Ok(state)).await.is_err() {
+                    break;
+                }
+                tokio::select! {
+                    r = rx.changed() => if r.is_err() { break },
+                    _ = shutdown.changed() => break,
+                    _ = tx.closed() => break,
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(out))))
+    }
+
+    async fn set_view_override(
+        &self,
+        req: Request<proto::SetViewOverrideRequest>,
+    ) -> Result<Response<proto::SetViewOverrideResponse>, Status> {
+        let r = req.into_inner();
+        if r.view.is_empty() {
+            let (active, _) = self.hub.set_override(None);
+            return Ok(Response::new(proto::SetViewOverrideResponse {
+                active_view: active,
+                expires_unix_ns: 0,
+            }));
+        }
+        if !self.hub.maps.contains_key(&r.view) {
+            return Err(self
+                .key(&r.view, 1, 0)
+                .err()
+                .map_or_else(|| Status::not_found("no such view"), Status::from));
+        }
+        if r.duration_ms > 3_600_000 {
+            return Err(Error::BadArgument {
+                field: "duration_ms",
+                value: r.duration_ms.to_string(),
+                allowed: "in [1, 3600000], or 0 for the server's default".into(),
+            }
+            .into());
+        }
+        let d = if r.duration_ms == 0 {
+            self.hub.default_override
+        } else {
+            Duration::from_millis(u64::from(r.duration_ms))
+        };
+        let o = Override { view: r.view.clone(), until: Instant::now() + d, until_unix_ns: unix_ns_in(d) };
+        let expires = o.until_unix_ns;
+        let (active, _) = self.hub.set_override(Some(o));
+        Ok(Response::new(proto::SetViewOverrideResponse { active_view: active, expires_unix_ns: expires }))
+    }
+
+    async fn get_status(
+        &self,
+        _: Request<proto::GetStatusRequest>,
+    ) -> Result<Response<proto::Status>, Status> {
+        let h = &self.hub;
+        let clients = lock(&h.clients)
+            .iter()
+            .map(|(id, c)| proto::ClientStatus {
+                id: *id,
+                peer: c.peer.clone(),
+                view: c.view.clone(),
+                frames_sent: c.sent,
+                frames_dropped: c.dropped,
+            })
+            .collect();
+        Ok(Response::new(proto::Status {
+            source: h.source_desc.clone(),
+            capture_state: lock(&h.capture_state).clone(),
+            capture_fps: *lock(&h.capture_fps),
+            frames_captured: h.frames_captured.load(Ordering::Relaxed),
+            frames_dropped_by_source: h.source_dropped.load(Ordering::Relaxed),
+            clients,
+            can_state: "none".into(),
+            latency: Some(h.latency()),
+            uptime_ms: h.start.elapsed().as_millis() as u64,
+        }))
+    }
+}

@@ -1,0 +1,225 @@
+//! The service over loopback with a real tonic client: streaming, `auto` following overrides
+//! and vehicle state, a slow client not slowing a fast one, disconnects, errors, and 200
+//! connect/disconnect cycles without leaks (tests/leaks.rs).
+#![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the report
+
+mod common;
+
+use std::time::{Duration, Instant};
+
+use common::{req, start, until};
+use mirrorview_service::proto::mirrorview_client::MirrorviewClient;
+use mirrorview_service::proto::{self, Encoding};
+use mirrorview_service::{Gear, VehicleInput};
+use tonic::transport::Channel;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn streams_jpeg_frames_of_a_view() {
+    let mut s = start(30).await;
+    let views = s.client.list_views(proto::ListViewsRequest {}).await.unwrap().into_inner();
+    let names: Vec<&str> = views.views.iter().map(|v| v.name.as_str()).collect();
+    assert_eq!(names, ["panorama", "blindspot-left", "blindspot-right", "reverse"]);
+    assert_eq!(views.default_view, "panorama");
+    let mut st = s.client.stream_frames(req("blindspot-right")).await.unwrap().into_inner();
+    let mut last = None;
+    for _ in 0..10 {
+        let f = st.message().await.unwrap().expect("a frame");
+        assert_eq!(
+            (f.view.as_str(), f.width, f.height, f.reason.as_str()),
+            ("blindspot-right", 480, 360, "fixed")
+        );
+        assert_eq!(f.jpeg_quality, 80);
+        if let Some(l) = last {
+            assert!(f.sequence > l);
+        }
+        last = Some(f.sequence);
+        let img = image::load_from_memory_with_format(&f.data, image::ImageFormat::Jpeg).unwrap();
+        assert_eq!((img.width(), img.height()), (480, 360));
+    }
+    // Raw RGB8 too, sized exactly.
+    let mut raw = s
+        .client
+        .stream_frames(proto::StreamFramesRequest {
+            view: "reverse".into(),
+            encoding: Encoding::Rgb8 as i32,
+            jpeg_quality: 0,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    let f = raw.message().await.unwrap().unwrap();
+    assert_eq!(f.data.len(), 3 * 400 * 400);
+    let snap = s
+        .client
+        .get_snapshot(proto::SnapshotRequest { view: "panorama".into(), encoding: 0, jpeg_quality: 50 })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!((snap.width, snap.height, snap.jpeg_quality), (640, 360, 50));
+    drop(st);
+    drop(raw);
+    s.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn auto_follows_overrides_and_vehicle_state() {
+    let mut s = start(30).await;
+    let mut st = s.client.stream_frames(req("auto")).await.unwrap().into_inner();
+    let f = st.message().await.unwrap().unwrap();
+    assert_eq!((f.view.as_str(), f.reason.as_str()), ("panorama", "default"));
+    let r = s
+        .client
+        .set_view_override(proto::SetViewOverrideRequest {
+            view: "blindspot-left".into(),
+            duration_ms: 60_000,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(r.active_view, "blindspot-left");
+    let f = until(&mut st, |f| f.view == "blindspot-left").await;
+    assert_eq!(f.reason, "override");
+    // Reverse overrides everything, the override included.
+    s.vehicle
+        .send(VehicleInput { gear: Gear::Reverse, source: "test".into(), ..VehicleInput::default() })
+        .await
+        .unwrap();
+    let f = until(&mut st, |f| f.view == "reverse").await;
+    assert_eq!(f.reason, "reverse");
+    let mut vs =
+        s.client.stream_vehicle_state(proto::StreamVehicleStateRequest {}).await.unwrap().into_inner();
+    let state = vs.message().await.unwrap().unwrap();
+    assert_eq!((state.active_view.as_str(), state.gear), ("reverse", proto::Gear::Reverse as i32));
+    assert_eq!(state.override_view, "blindspot-left");
+    // Out of reverse, the override shows again; cleared, the default.
+    s.vehicle
+        .send(VehicleInput { gear: Gear::Drive, source: "test".into(), ..VehicleInput::default() })
+        .await
+        .unwrap();
+    until(&mut st, |f| f.view == "blindspot-left").await;
+    s.client
+        .set_view_override(proto::SetViewOverrideRequest { view: String::new(), duration_ms: 0 })
+        .await
+        .unwrap();
+    let f = until(&mut st, |f| f.view == "panorama").await;
+    assert_eq!(f.reason, "default");
+    // A turn signal.
+    s.vehicle
+        .send(VehicleInput {
+            turn_right: true,
+            gear: Gear::Drive,
+            source: "test".into(),
+            ..VehicleInput::default()
+        })
+        .await
+        .unwrap();
+    let f = until(&mut st, |f| f.view == "blindspot-right").await;
+    assert_eq!(f.reason, "turn_right");
+    drop((st, vs));
+    s.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_slow_client_does_not_slow_a_fast_one() {
+    let s = start(30).await;
+    let mut fast_c = s.client.clone();
+    // Latest-frame-wins starts where the transport's buffers end: HTTP/2 flow control (the
+    // client's window; a display client keeps it small, as this one does: 64 KiB) plus hyper's
+    // per-stream send buffer on the server (~400 KiB), so a slow client first drains ~20 stale
+    // frames (~21 KB each here: ~0.7 s at 30 fps), then skips. It reads 2 frames/s for 5 s while
+    // 150 are captured.
+    let endpoint = Channel::from_shared(s.addr.clone()).unwrap().initial_stream_window_size(64 * 1024);
+    let mut slow_c = MirrorviewClient::new(endpoint.connect().await.unwrap());
+    let mut slow = slow_c.stream_frames(req("panorama")).await.unwrap().into_inner();
+    let slow_task = tokio::spawn(async move {
+        let mut seqs = Vec::new();
+        let mut missed = 0;
+        for _ in 0..10 {
+            let f = slow.message().await.unwrap().unwrap();
+            seqs.push(f.sequence);
+            missed = f.missed;
+            tokio::time::sleep(Duration::from_millis(500)).await;
+        }
+        (seqs, missed)
+    });
+    let mut fast = fast_c.stream_frames(req("panorama")).await.unwrap().into_inner();
+    let first = fast.message().await.unwrap().unwrap();
+    let mut n = 1u64;
+    let mut last = first.sequence;
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(2) {
+        let f = fast.message().await.unwrap().unwrap();
+        n += 1;
+        last = f.sequence;
+    }
+    let produced = last - first.sequence + 1;
+    // The fast client keeps ≥ 95 % of the captured frames while the slow one reads 4 per second.
+    assert!(n as f64 >= 0.95 * produced as f64, "fast client got {n} of {produced}");
+    let (seqs, missed) = slow_task.await.unwrap();
+    // It skipped: 10 frames span far more than 10 sequence numbers, and the server counted the
+    // frames it dropped for it (reported with a lag: the count travels in the buffered frames).
+    let span = seqs[seqs.len() - 1] - seqs[0];
+    assert!(span > 12 && missed > 0, "slow client: sequences {seqs:?}, missed {missed}");
+    drop(fast);
+    s.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn errors_are_not_found_and_invalid_argument() {
+    let mut s = start(30).await;
+    let e = s.client.stream_frames(req("nope")).await.unwrap_err();
+    assert_eq!(e.code(), tonic::Code::NotFound);
+    assert!(e.message().contains("\"nope\"") && e.message().contains("panorama"), "{}", e.message());
+    for bad in [
+        proto::StreamFramesRequest { view: "panorama".into(), encoding: 7, jpeg_quality: 0 },
+        proto::StreamFramesRequest { view: "panorama".into(), encoding: 1, jpeg_quality: 101 },
+    ] {
+        let e = s.client.stream_frames(bad).await.unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument, "{}", e.message());
+    }
+    let e = s
+        .client
+        .set_view_override(proto::SetViewOverrideRequest { view: "panorama".into(), duration_ms: 4_000_000 })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), tonic::Code::InvalidArgument);
+    assert!(e.message().contains("duration_ms"));
+    let e = s
+        .client
+        .set_view_override(proto::SetViewOverrideRequest { view: "elsewhere".into(), duration_ms: 10 })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), tonic::Code::NotFound);
+    let e = s
+        .client
+        .get_snapshot(proto::SnapshotRequest { view: "nope".into(), encoding: 0, jpeg_quality: 0 })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), tonic::Code::NotFound);
+    s.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn health_is_serving_and_status_reports() {
+    let mut s = start(30).await;
+    let channel = Channel::from_shared(s.addr.clone()).unwrap().connect().await.unwrap();
+    let mut health = tonic_health::pb::health_client::HealthClient::new(channel);
+    let r = health
+        .check(tonic_health::pb::HealthCheckRequest { service: "mirrorview.v1.Mirrorview".into() })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(r.status, tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
+    let mut st = s.client.stream_frames(req("panorama")).await.unwrap().into_inner();
+    for _ in 0..5 {
+        st.message().await.unwrap().unwrap();
+    }
+    let status = s.client.get_status(proto::GetStatusRequest {}).await.unwrap().into_inner();
+    assert_eq!(status.capture_state, "running");
+    assert!(status.capture_fps > 5.0, "{}", status.capture_fps);
+    assert_eq!(status.clients.len(), 1);
+    assert!(status.latency.unwrap().samples > 0);
+    assert_eq!(status.can_state, "none");
+    drop(st);
+    s.shutdown().await;
+}
