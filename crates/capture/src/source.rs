@@ -58,11 +58,22 @@ fn unix_ns() -> u64 {
     SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
 }
 
-fn rgb_frame(sequence: u64, captured: Instant, w: u32, h: u32, data: &[u8]) -> Frame<'_> {
+/// The capture instant on both clocks, taken together.
+fn stamp(captured: Instant) -> (Instant, u64) {
+    (captured, unix_ns())
+}
+
+fn rgb_frame(
+    sequence: u64,
+    (captured, capture_unix_ns): (Instant, u64),
+    w: u32,
+    h: u32,
+    data: &[u8],
+) -> Frame<'_> {
     Frame {
         sequence,
         captured,
-        capture_unix_ns: unix_ns(),
+        capture_unix_ns,
         width: w,
         height: h,
         stride: 3 * w as usize,
@@ -180,7 +191,7 @@ impl FrameSource for StillSource {
         1.0 / self.pacer.period().as_secs_f64()
     }
     fn next_frame(&mut self) -> Result<Frame<'_>> {
-        let t = self.pacer.wait();
+        let t = stamp(self.pacer.wait());
         let seq = self.sequence;
         self.sequence += 1;
         Ok(rgb_frame(seq, t, self.width, self.height, &self.rgb))
@@ -264,7 +275,7 @@ impl FrameSource for SequenceSource {
         1.0 / self.pacer.period().as_secs_f64()
     }
     fn next_frame(&mut self) -> Result<Frame<'_>> {
-        let t = self.pacer.wait();
+        let t = stamp(self.pacer.wait());
         let seq = self.sequence;
         self.sequence += 1;
         let data = &self.frames[(seq % self.frames.len() as u64) as usize];
@@ -339,7 +350,8 @@ impl FrameSource for SimSource {
         self.scene.fps
     }
     fn next_frame(&mut self) -> Result<Frame<'_>> {
-        let t = self.pacer.wait();
+        // Stamped when the frame is due, before a live render: latency includes the render.
+        let t = stamp(self.pacer.wait());
         let seq = self.sequence;
         self.sequence += 1;
         let k = seq % self.scene.frame_count();

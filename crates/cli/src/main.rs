@@ -7,6 +7,7 @@ mod config;
 mod design;
 mod image_io;
 mod restore_cmd;
+mod serve_cmd;
 mod sim_cmd;
 mod trace;
 
@@ -44,6 +45,14 @@ enum Command {
     /// Render a scene through the mirror (what the camera sees), a sequence, or a view's ground
     /// truth seen directly from the mirror's focus.
     Sim(sim_cmd::SimArgs),
+    /// Serve corrected views over gRPC (config: optics, views and `[service]`) until SIGINT/SIGTERM.
+    Serve(serve_cmd::ServeArgs),
+    /// The main job on embedded defaults: the highway-blindspot scene simulated live, a scripted
+    /// vehicle-state loop (left turn, right turn, reverse) switching `auto`, served on
+    /// 127.0.0.1:50051. Nothing to install.
+    Demo(serve_cmd::DemoArgs),
+    /// A display client: saves N frames of a view (or `auto`) and prints their metadata and latency.
+    View(serve_cmd::ViewArgs),
     /// Benchmarks that run on the target device, printing JSON.
     #[command(subcommand)]
     Bench(bench::BenchCmd),
@@ -58,6 +67,9 @@ fn main() -> ExitCode {
         Command::Maps(args) => restore_cmd::run_maps(&args),
         Command::Bench(cmd) => bench::run(&cmd),
         Command::Sim(args) => sim_cmd::run(&args),
+        Command::Serve(args) => serve_cmd::serve(&args),
+        Command::Demo(args) => serve_cmd::demo(&args),
+        Command::View(args) => serve_cmd::view(&args),
     };
     match result {
         Ok(code) => code,

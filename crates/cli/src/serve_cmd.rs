@@ -1,0 +1,189 @@
+//! `mirrorview serve`, `mirrorview demo` and the `mirrorview view` client.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use anyhow::{bail, Context};
+use clap::Args;
+use mirrorview_service::proto::mirrorview_client::MirrorviewClient;
+use mirrorview_service::proto::{self, Encoding};
+use mirrorview_service::{scripted_vehicle_loop, Service, ServiceConfig};
+
+#[derive(Args, Debug)]
+pub struct ServeArgs {
+    /// Config file: `[mirror]`, `[camera]`, `[mount]`, `[[views]]`, `[service]`.
+    #[arg(long)]
+    config: PathBuf,
+    /// Listen address, overriding `service.listen`.
+    #[arg(long)]
+    listen: Option<String>,
+}
+
+#[derive(Args, Debug)]
+pub struct DemoArgs {
+    /// Listen address.
+    #[arg(long, default_value = "127.0.0.1:50051")]
+    listen: String,
+    /// Seconds per phase of the scripted vehicle loop.
+    #[arg(long, default_value_t = 4.0)]
+    step_s: f64,
+}
+
+#[derive(Args, Debug)]
+pub struct ViewArgs {
+    /// Server URL.
+    #[arg(long, default_value = "http://127.0.0.1:50051")]
+    server: String,
+    /// A view name, or `auto`.
+    #[arg(long, default_value = "auto")]
+    view: String,
+    /// Frames to save, then exit.
+    #[arg(long, default_value_t = 30)]
+    frames: u64,
+    /// Output directory (frame_00000.jpg, ...).
+    #[arg(long)]
+    out: PathBuf,
+    /// jpeg or rgb8 (saved as .png).
+    #[arg(long, default_value = "jpeg")]
+    encoding: String,
+    /// JPEG quality, 1..=100 (0: the server's default).
+    #[arg(long, default_value_t = 0)]
+    quality: u32,
+}
+
+fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the async runtime")
+}
+
+/// Resolves on SIGINT or SIGTERM.
+async fn signal() {
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {},
+        _ = term => {},
+    }
+    eprintln!("mirrorview: shutting down");
+}
+
+async fn serve_service(svc: Service, listen: &str) -> anyhow::Result<()> {
+    let listener =
+        tokio::net::TcpListener::bind(listen).await.with_context(|| format!("binding {listen}"))?;
+    let addr = listener.local_addr()?;
+    eprintln!("mirrorview: serving on {addr} (gRPC mirrorview.v1.Mirrorview, health, reflection)");
+    eprintln!("  connect: mirrorview view --server http://{addr} --view auto --frames 30 --out frames/");
+    eprintln!("  or:      grpcurl -plaintext {addr} list");
+    svc.serve(listener, signal()).await?;
+    Ok(())
+}
+
+pub fn serve(a: &ServeArgs) -> anyhow::Result<ExitCode> {
+    let cfg = ServiceConfig::load(&a.config)?;
+    let listen = a.listen.clone().unwrap_or_else(|| cfg.service.listen.clone());
+    let svc = Service::new(&cfg).with_context(|| format!("config {}", a.config.display()))?;
+    runtime()?.block_on(serve_service(svc, &listen))?;
+    Ok(ExitCode::SUCCESS)
+}
+
+pub fn demo(a: &DemoArgs) -> anyhow::Result<ExitCode> {
+    if !(a.step_s.is_finite() && a.step_s > 0.0 && a.step_s <= 3600.0) {
+        bail!("--step-s {}: must be in (0, 3600] seconds", a.step_s);
+    }
+    // Embedded defaults, written where the service can read them.
+    let dir = std::env::temp_dir().join(format!("mirrorview-demo-{}", std::process::id()));
+    std::fs::create_dir_all(dir.join("scenes")).with_context(|| format!("creating {}", dir.display()))?;
+    let optics = include_str!("../../../deploy/paper-table1.toml");
+    std::fs::write(dir.join("paper-table1.toml"), optics)?;
+    std::fs::write(
+        dir.join("scenes/highway-blindspot.toml"),
+        include_str!("../../../deploy/scenes/highway-blindspot.toml"),
+    )?;
+    let config = dir.join("demo.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "{optics}\n[service]\nsource = \"sim:scenes/highway-blindspot.toml\"\nlisten = {:?}\n",
+            a.listen
+        ),
+    )?;
+    let cfg = ServiceConfig::load(&config)?;
+    eprintln!("mirrorview demo: highway-blindspot simulated live at 30 fps; scripted turn signals and reverse every {} s", a.step_s);
+    let svc = Service::new(&cfg)?;
+    let vehicle = svc.vehicle_input();
+    let step = Duration::from_secs_f64(a.step_s);
+    let rt = runtime()?;
+    rt.block_on(async move {
+        tokio::spawn(scripted_vehicle_loop(vehicle, step));
+        serve_service(svc, &a.listen).await
+    })?;
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(ExitCode::SUCCESS)
+}
+
+pub fn view(a: &ViewArgs) -> anyhow::Result<ExitCode> {
+    let encoding = match a.encoding.as_str() {
+        "jpeg" => Encoding::Jpeg,
+        "rgb8" => Encoding::Rgb8,
+        other => bail!("--encoding {other:?}: must be jpeg or rgb8"),
+    };
+    if a.quality > 100 {
+        bail!("--quality {}: must be in [1, 100], or 0 for the server's default", a.quality);
+    }
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    runtime()?.block_on(async {
+        // A small HTTP/2 window keeps at most a few frames in flight, so a slow display skips to
+        // the latest frame instead of draining a backlog.
+        let channel = tonic::transport::Endpoint::from_shared(a.server.clone())?
+            .initial_stream_window_size(256 * 1024)
+            .connect()
+            .await
+            .with_context(|| format!("connecting to {}", a.server))?;
+        let mut client = MirrorviewClient::new(channel).max_decoding_message_size(64 << 20);
+        let mut stream = client
+            .stream_frames(proto::StreamFramesRequest { view: a.view.clone(), encoding: encoding as i32, jpeg_quality: a.quality })
+            .await
+            .map_err(|s| anyhow::anyhow!("{}: {}", s.code(), s.message()))?
+            .into_inner();
+        for k in 0..a.frames {
+            let Some(f) = stream.message().await.map_err(|s| anyhow::anyhow!("{}: {}", s.code(), s.message()))? else {
+                bail!("the server ended the stream after {k} frames");
+            };
+            let now = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
+            let latency_ms = now.saturating_sub(f.capture_unix_ns) as f64 / 1e6;
+            let path = if f.encoding == Encoding::Rgb8 as i32 {
+                let p = a.out.join(format!("frame_{k:05}.png"));
+                crate::image_io::write(&p, f.width, f.height, 3, &f.data)?;
+                p
+            } else {
+                let p = a.out.join(format!("frame_{k:05}.jpg"));
+                std::fs::write(&p, &f.data)?;
+                p
+            };
+            println!(
+                "frame {k} seq={} view={} reason={} {}x{} bytes={} missed={} latency_ms={latency_ms:.2} server_latency_ms={:.2} -> {}",
+                f.sequence,
+                f.view,
+                f.reason,
+                f.width,
+                f.height,
+                f.data.len(),
+                f.missed,
+                f.server_latency_us as f64 / 1e3,
+                path.display()
+            );
+        }
+        Ok::<(), anyhow::Error>(())
+    })?;
+    Ok(ExitCode::SUCCESS)
+}
