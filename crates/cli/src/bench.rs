@@ -17,10 +17,38 @@ use crate::restore_cmd::{BuiltMap, MapKind, ViewInput};
 pub enum BenchCmd {
     /// Time remapping one view: median and minimum per frame over `--iters` runs.
     Remap(RemapArgs),
+    /// The whole pipeline over loopback: a 1280×720 camera (pre-rendered simulation, looped) at
+    /// 30 fps, 1280×720 views, N real gRPC clients — latency p50/p99, fps held, CPU per frame,
+    /// RSS — and our JPEG encode time. JSON lines.
+    Pipeline(PipelineArgs),
     /// What accuracy costs in time: every kernel × map storage (and the exact model per pixel
     /// with no map) — geometric error vs the exact f64 model, PSNR vs an f64-map bicubic
     /// restoration, time per frame with 1 and 2 threads, map memory and build time. JSON lines.
     Accuracy(AccuracyArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct PipelineArgs {
+    /// Optics and views (1280×720 camera).
+    #[arg(long, default_value = "deploy/hd-720p.toml")]
+    pub config: std::path::PathBuf,
+    /// The scene, pre-rendered once and looped.
+    #[arg(long, default_value = "deploy/scenes/highway-blindspot-720p.toml")]
+    pub scene: std::path::PathBuf,
+    /// Client counts to run, comma-separated.
+    #[arg(long, default_value = "1,4,16")]
+    pub clients: String,
+    /// Seconds measured per client count.
+    #[arg(long, default_value_t = 5.0)]
+    pub seconds: f64,
+    /// Write the first camera frame (RGB PNG and raw YUYV) and its restored panorama here, for
+    /// the OpenCV comparison (scripts/bench-pipeline).
+    #[arg(long)]
+    pub dump: Option<std::path::PathBuf>,
+    /// Every client watches this one view (default: clients spread over all views, so each
+    /// frame restores and encodes up to four views).
+    #[arg(long)]
+    pub same_view: Option<String>,
 }
 
 #[derive(Args, Debug)]
@@ -69,6 +97,7 @@ pub fn run(cmd: &BenchCmd) -> anyhow::Result<ExitCode> {
     match cmd {
         BenchCmd::Remap(a) => run_remap(a),
         BenchCmd::Accuracy(a) => run_accuracy(a),
+        BenchCmd::Pipeline(a) => crate::bench_pipeline::run(a),
     }
 }
 

@@ -11,7 +11,7 @@ use mirrorview_capture::{open, SourceSpec};
 use mirrorview_restore::{Config, MapBuilder};
 use tokio::net::TcpListener;
 use tokio::sync::mpsc;
-use tokio_stream::wrappers::{ReceiverStream, TcpListenerStream};
+use tokio_stream::wrappers::ReceiverStream;
 use tokio_stream::Stream;
 use tonic::{Request, Response, Status};
 
@@ -159,7 +159,11 @@ impl Service {
             .add_service(health)
             .add_service(reflection)
             .add_service(api)
-            .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
+            // TCP_NODELAY: a frame goes out at once, not after a delayed ACK (~40 ms).
+            .serve_with_incoming_shutdown(
+                tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true)),
+                shutdown,
+            )
             .await;
         stop.store(true, Ordering::Relaxed);
         let _ = tokio::task::spawn_blocking(move || capture.join()).await;

@@ -1,0 +1,208 @@
+//! `mirrorview bench pipeline`: the service end to end over loopback with real gRPC clients.
+
+use std::process::ExitCode;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use anyhow::{bail, Context};
+use mirrorview_restore::{remap, yuyv_from_rgb, Config, ImageMut, ImageRef, Interp, MapRef, PixelFormat};
+use mirrorview_service::proto::mirrorview_client::MirrorviewClient;
+use mirrorview_service::proto::{self, Encoding};
+use mirrorview_service::{Service, ServiceConfig};
+use serde_json::json;
+
+use crate::bench::PipelineArgs;
+
+/// Process CPU time (user + system) from /proc/self/stat, seconds.
+fn cpu_s() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    // Fields after the ")" of the command name: state is field 3; utime, stime are 14, 15.
+    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let tick = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+    (tick(11) + tick(12)) / 100.0 // CLK_TCK is 100 on Linux
+}
+
+fn rss_mib() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmRSS:"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
+        })
+        .unwrap_or(0.0)
+        / 1024.0
+}
+
+fn unix_ns() -> u64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+}
+
+pub fn run(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
+    let counts: Vec<usize> = a
+        .clients
+        .split(',')
+        .map(|c| c.trim().parse::<usize>())
+        .collect::<Result<_, _>>()
+        .context("--clients: comma-separated counts")?;
+    if counts.iter().any(|&c| c == 0 || c > 256) || !(a.seconds > 0.0 && a.seconds <= 600.0) {
+        bail!("--clients must be in [1, 256] each and --seconds in (0, 600]");
+    }
+    let optics =
+        std::fs::read_to_string(&a.config).with_context(|| format!("reading {}", a.config.display()))?;
+    let scene = std::fs::canonicalize(&a.scene).with_context(|| format!("{}", a.scene.display()))?;
+    let text = format!("{optics}\n[service]\nsource = \"sim:{}@prerender\"\n", scene.display());
+    let cfg: ServiceConfig = toml::from_str(&text).context("building the service config")?;
+    let views: Vec<String> = match &a.same_view {
+        Some(v) => vec![v.clone()],
+        None => cfg.views.iter().map(|v| v.name.clone()).collect(),
+    };
+    if let Some(dir) = &a.dump {
+        dump(a, dir, &optics)?;
+    }
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+    for &n in &counts {
+        let svc = Service::new(&cfg)?;
+        let row = rt.block_on(measure(svc, n, &views, Duration::from_secs_f64(a.seconds)))?;
+        println!("{row}");
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+async fn measure(
+    svc: Service,
+    n: usize,
+    views: &[String],
+    window: Duration,
+) -> anyhow::Result<serde_json::Value> {
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+    let addr = format!("http://{}", listener.local_addr()?);
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let server_task = tokio::spawn(svc.serve(listener, async move {
+        let _ = stopped.await;
+    }));
+    let mut status = MirrorviewClient::connect(addr.clone()).await?;
+    let mut tasks = Vec::new();
+    for k in 0..n {
+        let addr = addr.clone();
+        let view = views[k % views.len()].clone();
+        tasks.push(tokio::spawn(async move {
+            let ch = tonic::transport::Endpoint::from_shared(addr)?
+                .initial_stream_window_size(256 * 1024)
+                .connect()
+                .await?;
+            let mut c = MirrorviewClient::new(ch).max_decoding_message_size(64 << 20);
+            let mut st = c
+                .stream_frames(proto::StreamFramesRequest {
+                    view,
+                    encoding: Encoding::Jpeg as i32,
+                    jpeg_quality: 80,
+                })
+                .await?
+                .into_inner();
+            // Warm up: 15 frames, then measure over the window.
+            for _ in 0..15 {
+                st.message().await?;
+            }
+            let t0 = Instant::now();
+            let mut lat_us = Vec::new();
+            let mut server_us = Vec::new();
+            while t0.elapsed() < window {
+                let Some(f) = st.message().await? else { break };
+                lat_us.push(unix_ns().saturating_sub(f.capture_unix_ns) / 1000);
+                server_us.push(f.server_latency_us);
+            }
+            Ok::<_, anyhow::Error>((lat_us, server_us, t0.elapsed().as_secs_f64()))
+        }));
+    }
+    // Let the clients warm up, then sample CPU and captured frames over the same window.
+    tokio::time::sleep(Duration::from_millis(800)).await;
+    let cap0 = status.get_status(proto::GetStatusRequest {}).await?.into_inner().frames_captured;
+    let (cpu0, t0) = (cpu_s(), Instant::now());
+    let mut all = Vec::new();
+    let mut server = Vec::new();
+    let mut min_fps = f64::INFINITY;
+    for t in tasks {
+        let (lat, srv, secs) = t.await??;
+        min_fps = min_fps.min(lat.len() as f64 / secs);
+        all.extend(lat);
+        server.extend(srv);
+    }
+    let (cpu, secs) = (cpu_s() - cpu0, t0.elapsed().as_secs_f64());
+    let st = status.get_status(proto::GetStatusRequest {}).await?.into_inner();
+    let captured = st.frames_captured - cap0;
+    let rss = rss_mib();
+    let _ = stop.send(());
+    server_task.await??;
+    all.sort_unstable();
+    server.sort_unstable();
+    let pick = |v: &Vec<u64>, p: f64| {
+        v.get(((v.len().max(1) - 1) as f64 * p).round() as usize).copied().unwrap_or(0) as f64 / 1e3
+    };
+    let q = |p: f64| pick(&all, p);
+    Ok(json!({
+        "clients": n,
+        "seconds": secs,
+        "capture_fps": captured as f64 / secs,
+        "min_client_fps": min_fps,
+        "latency_p50_ms": q(0.5),
+        "latency_p99_ms": q(0.99),
+        "latency_max_ms": q(1.0),
+        "server_latency_p50_ms": pick(&server, 0.5),
+        "server_latency_p99_ms": pick(&server, 0.99),
+        "cpu_ms_per_frame": 1e3 * cpu / captured.max(1) as f64,
+        "cpu_cores_busy": cpu / secs,
+        "rss_mib": rss,
+        "views": views.len().min(n),
+        "note": "CPU and RSS are the whole process: server and its in-process clients",
+    }))
+}
+
+/// Writes the first camera frame (PNG, raw YUYV), the restored panorama (PNG) and our JPEG encode
+/// time for it.
+fn dump(a: &PipelineArgs, dir: &std::path::Path, optics: &str) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir)?;
+    let scene = mirrorview_sim::SceneConfig::load(&a.scene)?;
+    let cam = scene.render(0.0, 0).0;
+    crate::image_io::write(&dir.join("camera.png"), cam.width, cam.height, 3, &cam.rgb)?;
+    std::fs::write(dir.join("camera.yuyv"), yuyv_from_rgb(&cam.rgb, cam.width as usize))?;
+    let r = toml::from_str::<Config>(optics)?.build()?;
+    let b = r.builder("panorama")?;
+    let g = b.geometry();
+    let map = b.fixed_map();
+    let mut out = vec![0u8; 3 * (g.width * g.height) as usize];
+    let src = ImageRef::packed(cam.width, cam.height, PixelFormat::Rgb8, &cam.rgb)?;
+    remap(
+        &src,
+        MapRef::Fixed(&map),
+        Interp::Bilinear,
+        [0; 3],
+        &mut ImageMut::packed(g.width, g.height, PixelFormat::Rgb8, &mut out)?,
+    )?;
+    crate::image_io::write(&dir.join("panorama.png"), g.width, g.height, 3, &out)?;
+    let mut c = turbojpeg::Compressor::new()?;
+    c.set_quality(80)?;
+    c.set_subsamp(turbojpeg::Subsamp::Sub2x2)?;
+    let mut times = Vec::new();
+    for k in 0..60 {
+        let img = turbojpeg::Image {
+            pixels: out.as_slice(),
+            width: g.width as usize,
+            pitch: 3 * g.width as usize,
+            height: g.height as usize,
+            format: turbojpeg::PixelFormat::RGB,
+        };
+        let t = Instant::now();
+        let v = c.compress_to_vec(img)?;
+        if k >= 10 {
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        std::hint::black_box(v);
+    }
+    times.sort_by(f64::total_cmp);
+    println!(
+        "{}",
+        json!({ "jpeg_encode_ms": times[times.len() / 2], "jpeg_size": format!("{}x{}", g.width, g.height), "quality": 80, "subsampling": "4:2:0", "encoder": "libjpeg-turbo (turbojpeg crate)" })
+    );
+    Ok(())
+}
