@@ -10,6 +10,7 @@ use std::time::{Duration, Instant};
 use bytes::Bytes;
 use mirrorview_capture::FrameSource;
 use mirrorview_restore::{remap, FixedMap, ImageMut, Interp, MapRef, PixelFormat, Restorer};
+use rayon::prelude::*;
 use tokio::sync::watch;
 
 use crate::proto;
@@ -238,18 +239,100 @@ pub(crate) fn gear_to_proto(g: crate::selection::Gear) -> proto::Gear {
     }
 }
 
-/// The capture thread: runs until `stop` is set.
-pub(crate) fn run_pipeline(hub: Arc<Hub>, mut source: Box<dyn FrameSource>, stop: Arc<AtomicBool>) {
-    let mut compressor = match turbojpeg::Compressor::new() {
-        Ok(c) => c,
-        Err(e) => {
-            *lock(&hub.capture_state) = format!("error: JPEG encoder: {e}");
-            return;
+/// Restores `name` from `img` into `buf` and encodes it for each of `keys` (all showing `name`),
+/// publishing each as soon as it is ready.
+fn restore_and_publish(
+    hub: &Hub,
+    frame: &mirrorview_capture::Frame,
+    img: &mirrorview_restore::ImageRef,
+    name: &str,
+    keys: &[&Key],
+    reason: &str,
+    buf: &mut Vec<u8>,
+) {
+    let Some(map) = hub.maps.get(name) else { return };
+    let (w, h) = (map.geometry.width, map.geometry.height);
+    buf.resize(3 * (w * h) as usize, 0);
+    let ok = ImageMut::packed(w, h, PixelFormat::Rgb8, buf)
+        .and_then(|mut dst| remap(img, MapRef::Fixed(map), Interp::Bilinear, hub.fill, &mut dst));
+    if let Err(e) = ok {
+        *lock(&hub.capture_state) = format!("error: restoring {name}: {e}");
+        return;
+    }
+    let mut encoded: Vec<((proto::Encoding, u32), Bytes)> = Vec::new();
+    for key in keys {
+        let variant = (key.encoding, key.quality);
+        let data = match encoded.iter().find(|(v, _)| *v == variant) {
+            Some((_, d)) => d.clone(),
+            None => {
+                let d = match key.encoding {
+                    proto::Encoding::Rgb8 => Bytes::copy_from_slice(buf),
+                    _ => match encode_jpeg(buf, w, h, key.quality) {
+                        Ok(d) => d,
+                        Err(e) => {
+                            *lock(&hub.capture_state) = format!("error: JPEG: {e}");
+                            continue;
+                        }
+                    },
+                };
+                encoded.push((variant, d.clone()));
+                d
+            }
+        };
+        let latency = frame.captured.elapsed();
+        hub.record_latency(latency.as_micros() as u64);
+        hub.publish(
+            key,
+            proto::Frame {
+                sequence: frame.sequence,
+                capture_unix_ns: frame.capture_unix_ns,
+                view: name.to_owned(),
+                reason: if key.view == "auto" { reason.into() } else { "fixed".into() },
+                width: w,
+                height: h,
+                encoding: key.encoding as i32,
+                jpeg_quality: if key.encoding == proto::Encoding::Rgb8 { 0 } else { key.quality },
+                data,
+                missed: 0,
+                server_latency_us: latency.as_micros() as u64,
+            },
+        );
+    }
+}
+
+thread_local! {
+    /// One libjpeg-turbo compressor per worker thread, reused frame after frame.
+    static COMPRESSOR: std::cell::RefCell<Option<turbojpeg::Compressor>> = const { std::cell::RefCell::new(None) };
+}
+
+/// JPEG (4:2:0) of packed RGB8 with the calling thread's compressor.
+fn encode_jpeg(rgb: &[u8], w: u32, h: u32, quality: u32) -> Result<Bytes, turbojpeg::Error> {
+    COMPRESSOR.with(|c| {
+        let mut c = c.borrow_mut();
+        if c.is_none() {
+            *c = Some(turbojpeg::Compressor::new()?);
         }
-    };
+        let Some(comp) = c.as_mut() else { unreachable!("set above") };
+        comp.set_quality(quality as i32)?;
+        comp.set_subsamp(turbojpeg::Subsamp::Sub2x2)?;
+        let image = turbojpeg::Image {
+            pixels: rgb,
+            width: w as usize,
+            pitch: 3 * w as usize,
+            height: h as usize,
+            format: turbojpeg::PixelFormat::RGB,
+        };
+        Ok(Bytes::from(comp.compress_to_vec(image)?))
+    })
+}
+
+/// The capture thread: runs until `stop` is set. Each frame: the demanded keys are grouped by the
+/// view they show (`auto` resolves to the active view), and the views are restored and encoded in
+/// parallel (rayon), each published as soon as it is ready.
+pub(crate) fn run_pipeline(hub: Arc<Hub>, mut source: Box<dyn FrameSource>, stop: Arc<AtomicBool>) {
     // Restored RGB per view, reused frame after frame (the per-frame path allocates only the
     // encoded bytes it hands to clients).
-    let mut scratch: HashMap<String, Vec<u8>> = HashMap::new();
+    let mut scratch: HashMap<String, Vec<u8>> = hub.maps.keys().map(|k| (k.clone(), Vec::new())).collect();
     let mut last_seq: Option<u64> = None;
     let mut last_t: Option<Instant> = None;
     while !stop.load(Ordering::Relaxed) {
@@ -284,72 +367,24 @@ pub(crate) fn run_pipeline(hub: Arc<Hub>, mut source: Box<dyn FrameSource>, stop
             *lock(&hub.capture_state) = "error: frame does not match its size".into();
             continue;
         };
-        let mut restored: Vec<String> = Vec::new();
-        let mut encoded: HashMap<(String, proto::Encoding, u32), Bytes> = HashMap::new();
-        for key in keys {
-            let name = if key.view == "auto" { active.clone() } else { key.view.clone() };
-            let Some(map) = hub.maps.get(&name) else { continue };
-            let g = map.geometry;
-            let (w, h) = (g.width, g.height);
-            let buf = scratch.entry(name.clone()).or_default();
-            if !restored.contains(&name) {
-                buf.resize(3 * (w * h) as usize, 0);
-                let ok = ImageMut::packed(w, h, PixelFormat::Rgb8, buf).and_then(|mut dst| {
-                    remap(&img, MapRef::Fixed(map), Interp::Bilinear, hub.fill, &mut dst)
-                });
-                if let Err(e) = ok {
-                    *lock(&hub.capture_state) = format!("error: restoring {name}: {e}");
-                    continue;
-                }
-                restored.push(name.clone());
+        let mut jobs: Vec<(&str, Vec<&Key>, Vec<u8>)> = Vec::new();
+        for key in &keys {
+            let name = if key.view == "auto" { active.as_str() } else { key.view.as_str() };
+            match jobs.iter_mut().find(|(n, _, _)| *n == name) {
+                Some((_, ks, _)) => ks.push(key),
+                None => jobs.push((
+                    name,
+                    vec![key],
+                    scratch.get_mut(name).map(std::mem::take).unwrap_or_default(),
+                )),
             }
-            let ek = (name.clone(), key.encoding, key.quality);
-            let data = match encoded.get(&ek) {
-                Some(d) => d.clone(),
-                None => {
-                    let d = match key.encoding {
-                        proto::Encoding::Rgb8 => Bytes::copy_from_slice(buf),
-                        _ => {
-                            let image = turbojpeg::Image {
-                                pixels: buf.as_slice(),
-                                width: w as usize,
-                                pitch: 3 * w as usize,
-                                height: h as usize,
-                                format: turbojpeg::PixelFormat::RGB,
-                            };
-                            let _ = compressor.set_quality(key.quality as i32);
-                            let _ = compressor.set_subsamp(turbojpeg::Subsamp::Sub2x2);
-                            match compressor.compress_to_vec(image) {
-                                Ok(v) => Bytes::from(v),
-                                Err(e) => {
-                                    *lock(&hub.capture_state) = format!("error: JPEG: {e}");
-                                    continue;
-                                }
-                            }
-                        }
-                    };
-                    encoded.insert(ek, d.clone());
-                    d
-                }
-            };
-            let latency = frame.captured.elapsed();
-            hub.record_latency(latency.as_micros() as u64);
-            hub.publish(
-                &key,
-                proto::Frame {
-                    sequence: frame.sequence,
-                    capture_unix_ns: frame.capture_unix_ns,
-                    view: name,
-                    reason: if key.view == "auto" { reason.into() } else { "fixed".into() },
-                    width: w,
-                    height: h,
-                    encoding: key.encoding as i32,
-                    jpeg_quality: if key.encoding == proto::Encoding::Rgb8 { 0 } else { key.quality },
-                    data,
-                    missed: 0,
-                    server_latency_us: latency.as_micros() as u64,
-                },
-            );
+        }
+        jobs.par_iter_mut()
+            .for_each(|(name, ks, buf)| restore_and_publish(&hub, &frame, &img, name, ks, reason, buf));
+        for (name, _, buf) in jobs {
+            if let Some(slot) = scratch.get_mut(name) {
+                *slot = buf;
+            }
         }
     }
 }

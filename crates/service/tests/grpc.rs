@@ -126,19 +126,21 @@ async fn a_slow_client_does_not_slow_a_fast_one() {
     // Latest-frame-wins starts where the transport's buffers end: HTTP/2 flow control (the
     // client's window; a display client keeps it small, as this one does: 64 KiB) plus hyper's
     // per-stream send buffer on the server (~400 KiB), so a slow client first drains ~20 stale
-    // frames (~21 KB each here: ~0.7 s at 30 fps), then skips. It reads 2 frames/s for 5 s while
-    // 150 are captured.
+    // frames (~21 KB each here: ~0.7 s at 30 fps), then skips.
     let endpoint = Channel::from_shared(s.addr.clone()).unwrap().initial_stream_window_size(64 * 1024);
     let mut slow_c = MirrorviewClient::new(endpoint.connect().await.unwrap());
     let mut slow = slow_c.stream_frames(req("panorama")).await.unwrap().into_inner();
     let slow_task = tokio::spawn(async move {
-        let mut seqs = Vec::new();
+        // One frame, then stall for 3 s (the transport's buffers fill and the server must skip),
+        // then drain 40 frames.
+        let first = slow.message().await.unwrap().unwrap().sequence;
+        tokio::time::sleep(Duration::from_secs(3)).await;
+        let mut seqs = vec![first];
         let mut missed = 0;
-        for _ in 0..10 {
+        for _ in 0..40 {
             let f = slow.message().await.unwrap().unwrap();
             seqs.push(f.sequence);
             missed = f.missed;
-            tokio::time::sleep(Duration::from_millis(500)).await;
         }
         (seqs, missed)
     });
@@ -156,10 +158,10 @@ async fn a_slow_client_does_not_slow_a_fast_one() {
     // The fast client keeps ≥ 95 % of the captured frames while the slow one reads 4 per second.
     assert!(n as f64 >= 0.95 * produced as f64, "fast client got {n} of {produced}");
     let (seqs, missed) = slow_task.await.unwrap();
-    // It skipped: 10 frames span far more than 10 sequence numbers, and the server counted the
-    // frames it dropped for it (reported with a lag: the count travels in the buffered frames).
+    // It skipped: 41 frames span far more than 41 sequence numbers (90 were captured during the
+    // stall), and the server counted the frames it dropped for it.
     let span = seqs[seqs.len() - 1] - seqs[0];
-    assert!(span > 12 && missed > 0, "slow client: sequences {seqs:?}, missed {missed}");
+    assert!(span > 60 && missed > 20, "slow client: sequences {seqs:?}, missed {missed}");
     drop(fast);
     s.shutdown().await;
 }
