@@ -31,8 +31,10 @@ def main() -> int:
     done = threading.Event()
 
     def receive() -> None:
+        # The player is a second Python under TCG: allow it a minute to start sending, then
+        # 10 s between frames.
         while len(received) < len(expected):
-            msg = bus.recv(timeout=10.0)
+            msg = bus.recv(timeout=60.0 if not received else 10.0)
             if msg is None:
                 break
             received.append(msg)
@@ -46,7 +48,7 @@ def main() -> int:
         text=True,
         timeout=120,
     )
-    done.wait(timeout=15)
+    done.wait(timeout=75)
     bus.shutdown()
     if player.returncode != 0:
         print(f"can_smoke: can.player failed ({player.returncode}):\n{player.stderr}", file=sys.stderr)

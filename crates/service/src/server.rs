@@ -144,6 +144,7 @@ impl Service {
         health_reporter.set_serving::<MirrorviewServer<Api>>().await;
         let reflection = tonic_reflection::server::Builder::configure()
             .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
             .build_v1()
             .map_err(|e| Error::Io(format!("reflection: {e}")))?;
         let api = MirrorviewServer::new(Api { hub: self.hub.clone() })
