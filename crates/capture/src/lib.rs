@@ -17,4 +17,6 @@ mod source;
 
 pub use error::{Error, Result};
 pub use pacer::Pacer;
-pub use source::{open, Frame, FrameSource, SequenceSource, SimSource, SourceSpec, StillSource};
+pub use source::{
+    open, Frame, FrameSource, LoopedSource, SequenceSource, SimSource, SourceSpec, StillSource,
+};

@@ -156,51 +156,15 @@ impl SourceSpec {
 /// Opens a source.
 pub fn open(spec: &SourceSpec) -> Result<Box<dyn FrameSource>> {
     Ok(match spec {
-        SourceSpec::Still { path, fps } => Box::new(StillSource::open(path, *fps)?),
-        SourceSpec::Sequence { dir, fps } => Box::new(SequenceSource::open(dir, *fps)?),
+        SourceSpec::Still { path, fps } => Box::new(LoopedSource::open(path, *fps)?),
+        SourceSpec::Sequence { dir, fps } => Box::new(LoopedSource::open_dir(dir, *fps)?),
         SourceSpec::Sim { scene, prerender } => Box::new(SimSource::open(scene, *prerender)?),
     })
 }
 
-/// One image looped at a frame rate.
-pub struct StillSource {
-    path: PathBuf,
-    width: u32,
-    height: u32,
-    rgb: Vec<u8>,
-    pacer: Pacer,
-    sequence: u64,
-}
-
-impl StillSource {
-    /// Loads the image (PNG/JPEG).
-    pub fn open(path: &Path, fps: f64) -> Result<Self> {
-        let (width, height, rgb) = read_rgb(path)?;
-        Ok(StillSource { path: path.to_owned(), width, height, rgb, pacer: Pacer::new(fps), sequence: 0 })
-    }
-}
-
-impl FrameSource for StillSource {
-    fn describe(&self) -> String {
-        format!("still:{}", self.path.display())
-    }
-    fn size(&self) -> (u32, u32) {
-        (self.width, self.height)
-    }
-    fn fps(&self) -> f64 {
-        1.0 / self.pacer.period().as_secs_f64()
-    }
-    fn next_frame(&mut self) -> Result<Frame<'_>> {
-        let t = stamp(self.pacer.wait());
-        let seq = self.sequence;
-        self.sequence += 1;
-        Ok(rgb_frame(seq, t, self.width, self.height, &self.rgb))
-    }
-}
-
-/// The images of a directory (PNG/JPEG, name order), decoded once and looped at a frame rate.
-pub struct SequenceSource {
-    dir: PathBuf,
+/// Decoded frames looped at a frame rate: one image (`still:`) or a directory's images (`dir:`).
+pub struct LoopedSource {
+    desc: String,
     width: u32,
     height: u32,
     frames: Vec<Vec<u8>>,
@@ -208,9 +172,27 @@ pub struct SequenceSource {
     sequence: u64,
 }
 
-impl SequenceSource {
-    /// Loads every image of `dir`; all must have the first one's size.
-    pub fn open(dir: &Path, fps: f64) -> Result<Self> {
+/// One image looped at a frame rate.
+pub type StillSource = LoopedSource;
+/// The images of a directory (PNG/JPEG, name order), decoded once and looped at a frame rate.
+pub type SequenceSource = LoopedSource;
+
+impl LoopedSource {
+    fn new(desc: String, width: u32, height: u32, frames: Vec<Vec<u8>>, fps: f64) -> Self {
+        LoopedSource { desc, width, height, frames, pacer: Pacer::new(fps), sequence: 0 }
+    }
+
+    /// One image (PNG/JPEG) looped at `fps`.
+    pub fn open(path: &Path, fps: f64) -> Result<Self> {
+        if path.is_dir() {
+            return Self::open_dir(path, fps);
+        }
+        let (width, height, rgb) = read_rgb(path)?;
+        Ok(Self::new(format!("still:{}", path.display()), width, height, vec![rgb], fps))
+    }
+
+    /// Every image of `dir` (all of the first one's size), looped at `fps`.
+    pub fn open_dir(dir: &Path, fps: f64) -> Result<Self> {
         let io = |e: std::io::Error| Error::Image { path: dir.display().to_string(), why: e.to_string() };
         let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
             .map_err(io)?
@@ -250,7 +232,8 @@ impl SequenceSource {
             }
             frames.push(rgb);
         }
-        Ok(SequenceSource { dir: dir.to_owned(), width, height, frames, pacer: Pacer::new(fps), sequence: 0 })
+        let desc = format!("dir:{} ({} frames)", dir.display(), frames.len());
+        Ok(Self::new(desc, width, height, frames, fps))
     }
 
     /// Number of distinct frames before the loop repeats.
@@ -258,15 +241,15 @@ impl SequenceSource {
         self.frames.len()
     }
 
-    /// `true` when the sequence has no frames (never, once opened).
+    /// `true` when there are no frames (never, once opened).
     pub fn is_empty(&self) -> bool {
         self.frames.is_empty()
     }
 }
 
-impl FrameSource for SequenceSource {
+impl FrameSource for LoopedSource {
     fn describe(&self) -> String {
-        format!("dir:{} ({} frames)", self.dir.display(), self.frames.len())
+        self.desc.clone()
     }
     fn size(&self) -> (u32, u32) {
         (self.width, self.height)

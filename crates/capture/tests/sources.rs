@@ -86,17 +86,21 @@ fn sequence_loops_in_name_order_and_rejects_odd_sizes() {
         }
     }
     std::fs::write(d.join("notes.txt"), "not an image").unwrap();
-    let mut s = SequenceSource::open(&d, 1000.0).unwrap();
+    let mut s = SequenceSource::open_dir(&d, 1000.0).unwrap();
     assert_eq!(s.len(), 3);
     let firsts: Vec<u8> = (0..6).map(|_| s.next_frame().unwrap().data[0]).collect();
     assert_eq!(&firsts[..3], &firsts[3..], "loops");
     assert_eq!(firsts[0], 1, "a.png first");
     assert_eq!(firsts[1], 2, "then b.png");
     write_png(&d.join("d.png"), 17, 8, 0);
-    let err = SequenceSource::open(&d, 30.0).err().expect("odd size").to_string();
+    let err = SequenceSource::open_dir(&d, 30.0).err().expect("odd size").to_string();
     assert!(err.contains("d.png") && err.contains("17x8") && err.contains("16x8"), "{err}");
     let empty = tmp("empty");
-    assert!(SequenceSource::open(&empty, 30.0).err().expect("empty").to_string().contains("no .png/.jpg"));
+    assert!(SequenceSource::open_dir(&empty, 30.0)
+        .err()
+        .expect("empty")
+        .to_string()
+        .contains("no .png/.jpg"));
 }
 
 #[test]
