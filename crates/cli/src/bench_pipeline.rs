@@ -4,7 +4,7 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{bail, Context};
-use mirrorview_restore::{remap, yuyv_from_rgb, Config, ImageMut, ImageRef, Interp, MapRef, PixelFormat};
+use mirrorview_restore::{remap_rgb, yuyv_from_rgb, Config, Interp, MapRef};
 use mirrorview_service::proto::mirrorview_client::MirrorviewClient;
 use mirrorview_service::proto::{self, Encoding};
 use mirrorview_service::{Service, ServiceConfig};
@@ -170,15 +170,7 @@ fn dump(a: &PipelineArgs, dir: &std::path::Path, optics: &str) -> anyhow::Result
     let b = r.builder("panorama")?;
     let g = b.geometry();
     let map = b.fixed_map();
-    let mut out = vec![0u8; 3 * (g.width * g.height) as usize];
-    let src = ImageRef::packed(cam.width, cam.height, PixelFormat::Rgb8, &cam.rgb)?;
-    remap(
-        &src,
-        MapRef::Fixed(&map),
-        Interp::Bilinear,
-        [0; 3],
-        &mut ImageMut::packed(g.width, g.height, PixelFormat::Rgb8, &mut out)?,
-    )?;
+    let out = remap_rgb(&cam.rgb, cam.width, cam.height, MapRef::Fixed(&map), Interp::Bilinear, [0; 3])?;
     crate::image_io::write(&dir.join("panorama.png"), g.width, g.height, 3, &out)?;
     let mut c = turbojpeg::Compressor::new()?;
     c.set_quality(80)?;

@@ -6,8 +6,7 @@ use std::process::ExitCode;
 use anyhow::{bail, Context};
 use clap::Args;
 use mirrorview_restore::{
-    remap, write_npy_f32, FixedMap, FloatMap, ImageMut, ImageRef, Interp, MapBuilder, MapRef, PixelFormat,
-    Restorer, SubMap,
+    remap_rgb, write_npy_f32, FixedMap, FloatMap, Interp, MapBuilder, MapRef, Restorer, SubMap,
 };
 
 use crate::config::load;
@@ -138,10 +137,7 @@ pub fn run_restore(a: &RestoreArgs) -> anyhow::Result<ExitCode> {
     let builder = r.builder(&a.src.view)?;
     let map = BuiltMap::build(&builder, a.map);
     let g = builder.geometry();
-    let mut out = vec![0u8; 3 * (g.width * g.height) as usize];
-    let src = ImageRef::packed(img.width, img.height, PixelFormat::Rgb8, &img.data)?;
-    let mut dst = ImageMut::packed(g.width, g.height, PixelFormat::Rgb8, &mut out)?;
-    remap(&src, map.as_ref(), a.interp, a.fill, &mut dst)?;
+    let out = remap_rgb(&img.data, img.width, img.height, map.as_ref(), a.interp, a.fill)?;
     write(&a.output, g.width, g.height, 3, &out)?;
     Ok(ExitCode::SUCCESS)
 }

@@ -43,7 +43,7 @@ pub use map::{
     INTERPOLATED, INVALID,
 };
 pub use npy::write_npy_f32;
-pub use remap::{remap, remap_with, MapRef, Path};
+pub use remap::{remap, remap_rgb, remap_with, MapRef, Path};
 pub use simd::avx2_available;
 pub use view::{
     build_views, mercator_lat, mercator_y, Prepared, Projection, Target, View, ViewConfig, ViewFrame,

@@ -53,6 +53,23 @@ pub enum Path {
     Scalar,
 }
 
+/// Remaps packed RGB8 `rgb` (`width × height`) through `map` into a new packed RGB8 image of the
+/// map's output size: the one-shot form for tools and tests (a running service reuses buffers).
+pub fn remap_rgb(
+    rgb: &[u8],
+    width: u32,
+    height: u32,
+    map: MapRef,
+    interp: Interp,
+    fill: [u8; 3],
+) -> Result<Vec<u8>> {
+    let g = map.geometry();
+    let mut out = vec![0u8; 3 * (g.width * g.height) as usize];
+    let src = ImageRef::packed(width, height, PixelFormat::Rgb8, rgb)?;
+    remap(&src, map, interp, fill, &mut ImageMut::packed(g.width, g.height, PixelFormat::Rgb8, &mut out)?)?;
+    Ok(out)
+}
+
 /// Remaps `src` through `map` into `dst` with the fill colour `fill` (RGB; its gray level is the
 /// red channel for GRAY8). Runs on the current rayon pool (install one to limit threads).
 pub fn remap(src: &ImageRef, map: MapRef, interp: Interp, fill: [u8; 3], dst: &mut ImageMut) -> Result<()> {

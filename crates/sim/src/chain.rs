@@ -1,6 +1,6 @@
 //! The whole chain's accuracy: `restore(sim(scene))` against the ground truth rendered from F.
 
-use mirrorview_restore::{psnr_rgb, remap, ssim_rgb, ImageMut, ImageRef, Interp, MapRef, PixelFormat};
+use mirrorview_restore::{psnr_rgb, remap_rgb, ssim_rgb, Interp, MapRef};
 
 use crate::error::Result;
 use crate::render::Image;
@@ -36,15 +36,7 @@ impl Scene {
         let g = b.geometry();
         let fixed = b.fixed_map();
         let float = b.float_map();
-        let mut out = vec![0u8; 3 * (g.width * g.height) as usize];
-        let src = ImageRef::packed(cam.width, cam.height, PixelFormat::Rgb8, &cam.rgb)?;
-        remap(
-            &src,
-            MapRef::Fixed(&fixed),
-            interp,
-            [0, 0, 0],
-            &mut ImageMut::packed(g.width, g.height, PixelFormat::Rgb8, &mut out)?,
-        )?;
+        let out = remap_rgb(&cam.rgb, cam.width, cam.height, MapRef::Fixed(&fixed), interp, [0, 0, 0])?;
         let gt = self.render_ground_truth(view, t)?;
         let cy = self.restorer.rig.camera().cy() as f32;
         let valid: Vec<bool> = float.map_x.iter().map(|&x| x != -1.0).collect();
