@@ -270,15 +270,6 @@ impl Mirror {
         p.is_finite().then_some(p)
     }
 
-    /// Bowl point `C` seen from the focus along the direction `e` (mirror frame, any positive
-    /// length), as [`Self::point_from_focus`]. Millimetres. `None` when the direction misses the
-    /// branch or the point is outside the bowl's bounds.
-    #[inline(always)]
-    pub fn bowl_point_toward(&self, e: Vec3) -> Option<Vec3> {
-        let p = self.point_from_focus(e, e.length())?;
-        self.in_bounds(Section::Bowl, p).then_some(p)
-    }
-
     /// Horizontal position `C_xy` where the cylinder is met by the horizontal direction
     /// `(e_x, e_y)` from the focus (any positive length), as [`Self::point_from_focus`] with
     /// `e_z = 0`. Returns `(x_C, y_C)` in mm; `None` when it misses the branch or `|x_C| > w/2`.

@@ -173,7 +173,7 @@ impl Rig {
     /// positive length) into the camera.
     ///
     /// Bowl (`e_z < 0`): `C = F + s·e`, `s = a²/(b − c·e_y)` for unit `e`
-    /// ([`Mirror::bowl_point_toward`]). Cylinder (`e_z ≥ 0`): `C_xy = F_xy + s·u` with
+    /// (`Mirror::quadric_point_from_focus`, then the bounds). Cylinder (`e_z ≥ 0`): `C_xy = F_xy + s·u` with
     /// `u = normalize(e_x, e_y)` and the 2-D `s` ([`Mirror::cylinder_xy_toward`]), then
     /// `z_C = (e_z / hypot(e_x, e_y))·|C_xy − F'_xy|` (the camera ray's elevation equals the world
     /// ray's). `None` when the mirror does not reflect it (straight up included: it is parallel to

@@ -25,13 +25,7 @@ const ROWS_PER_TASK: usize = 8;
 /// `None` where the mirror does not see it.
 #[inline]
 pub fn exact_coord(rig: &Rig, view: &Prepared, i: u32, j: u32) -> Option<[f64; 2]> {
-    match view.target(i, j) {
-        Target::Direction(d) => rig.pixel_for_direction(d),
-        Target::Point(p) => {
-            let (_, hit) = rig.hit_for_point(p)?;
-            rig.pixel_of_hit(hit)
-        }
-    }
+    exact_hit(rig, view, i, j).map(|(_, c)| c)
 }
 
 /// Exact source coordinate and the mirror section that reflects it.

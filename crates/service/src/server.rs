@@ -234,12 +234,18 @@ type FrameStream = Pin<Box<dyn Stream<Item = Result<proto::Frame, Status>> + Sen
 type StateStream = Pin<Box<dyn Stream<Item = Result<proto::VehicleState, Status>> + Send>>;
 
 impl Api {
-    fn key(&self, view: &str, encoding: i32, jpeg_quality: u32) -> Result<Key> {
-        if view != "auto" && !self.hub.maps.contains_key(view) {
-            let mut known: Vec<&str> = self.hub.restorer.views.iter().map(|v| v.name.as_str()).collect();
-            known.sort_unstable();
-            return Err(Error::UnknownView { name: view.into(), known: known.join(", ") });
+    /// `NOT_FOUND` unless `view` is a configured view (`auto` included when `auto_ok`).
+    fn check_view(&self, view: &str, auto_ok: bool) -> Result<()> {
+        if (auto_ok && view == "auto") || self.hub.maps.contains_key(view) {
+            return Ok(());
         }
+        let mut known: Vec<&str> = self.hub.restorer.views.iter().map(|v| v.name.as_str()).collect();
+        known.sort_unstable();
+        Err(Error::UnknownView { name: view.into(), known: known.join(", ") })
+    }
+
+    fn key(&self, view: &str, encoding: i32, jpeg_quality: u32) -> Result<Key> {
+        self.check_view(view, true)?;
         let encoding = match proto::Encoding::try_from(encoding) {
             Ok(proto::Encoding::Unspecified) => proto::Encoding::Jpeg,
             Ok(e) => e,
@@ -415,12 +421,7 @@ impl Mirrorview for Api {
                 expires_unix_ns: 0,
             }));
         }
-        if !self.hub.maps.contains_key(&r.view) {
-            return Err(self
-                .key(&r.view, 1, 0)
-                .err()
-                .map_or_else(|| Status::not_found("no such view"), Status::from));
-        }
+        self.check_view(&r.view, false)?;
         if r.duration_ms > 3_600_000 {
             return Err(Error::BadArgument {
                 field: "duration_ms",
