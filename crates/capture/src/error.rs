@@ -33,6 +33,42 @@ pub enum Error {
         /// The first frame's height.
         want_h: u32,
     },
+    /// No camera to capture from: not present (yet), or present but unusable as configured.
+    /// The source waited `retry_ms` before returning and retries on the next call.
+    #[error("no camera: {device}: {why} (waited {retry_ms} ms; retrying)")]
+    NoCamera {
+        /// The source (`v4l2:/dev/video0`).
+        device: String,
+        /// Why.
+        why: String,
+        /// The wait before the next attempt.
+        retry_ms: u64,
+    },
+    /// The camera went away mid-stream (unplugged, driver unbound); the next call reconnects.
+    #[error("no signal: {device} lost: {why}")]
+    Lost {
+        /// The source.
+        device: String,
+        /// The driver's error.
+        why: String,
+    },
+    /// No frame arrived for `ms` milliseconds.
+    #[error("stalled: {device}: no frame for {ms} ms")]
+    Stalled {
+        /// The source.
+        device: String,
+        /// How long since the last frame.
+        ms: u64,
+    },
+    /// One frame was unusable (flagged corrupt by the driver, short, or not decodable) and was
+    /// skipped; the stream continues.
+    #[error("bad frame from {device}: {why}")]
+    BadFrame {
+        /// The source.
+        device: String,
+        /// What was wrong.
+        why: String,
+    },
     /// The simulated scene could not be loaded.
     #[error(transparent)]
     Sim(#[from] mirrorview_sim::Error),

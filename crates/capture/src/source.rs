@@ -6,6 +6,7 @@ use std::time::{Instant, SystemTime, UNIX_EPOCH};
 use mirrorview_restore::{ImageRef, PixelFormat};
 use mirrorview_sim::{Scene, SceneConfig};
 
+use crate::camera::CameraSpec;
 use crate::error::{Error, Result};
 use crate::pacer::Pacer;
 
@@ -32,6 +33,9 @@ pub struct Frame<'a> {
     pub format: PixelFormat,
     /// The pixels.
     pub data: &'a [u8],
+    /// The source saw identical content for its configured number of frames in a row (a stale
+    /// image; only sources that check, the V4L2 one, set it).
+    pub frozen: bool,
 }
 
 impl<'a> Frame<'a> {
@@ -54,7 +58,7 @@ pub trait FrameSource: Send {
     fn next_frame(&mut self) -> Result<Frame<'_>>;
 }
 
-fn unix_ns() -> u64 {
+pub(crate) fn unix_ns() -> u64 {
     SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
 }
 
@@ -79,6 +83,7 @@ fn rgb_frame(
         stride: 3 * w as usize,
         format: PixelFormat::Rgb8,
         data,
+        frozen: false,
     }
 }
 
@@ -91,7 +96,8 @@ fn read_rgb(path: &Path) -> Result<(u32, u32, Vec<u8>)> {
 }
 
 /// Where frames come from, as written in a config or on the command line:
-/// `still:PATH[@FPS]`, `dir:PATH[@FPS]` (PNG/JPEG files in name order), `sim:SCENE[@prerender]`.
+/// `still:PATH[@FPS]`, `dir:PATH[@FPS]` (PNG/JPEG files in name order), `sim:SCENE[@prerender]`,
+/// `v4l2:DEVICE[@KEY=VALUE,...]` (a camera; see [`CameraSpec`]).
 #[derive(Clone, Debug, PartialEq)]
 pub enum SourceSpec {
     /// One image, looped.
@@ -115,14 +121,20 @@ pub enum SourceSpec {
         /// Render every frame once up front (bounded by `MAX_PRELOAD_BYTES`) instead of live.
         prerender: bool,
     },
+    /// A V4L2 camera.
+    Camera(CameraSpec),
 }
 
 impl SourceSpec {
     /// Parses a source description.
     pub fn parse(spec: &str) -> Result<Self> {
         let bad = |why: &str| Error::BadSpec { spec: spec.to_owned(), why: why.to_owned() };
-        let (kind, rest) =
-            spec.split_once(':').ok_or_else(|| bad("expected KIND:PATH with KIND still, dir or sim"))?;
+        let (kind, rest) = spec
+            .split_once(':')
+            .ok_or_else(|| bad("expected KIND:PATH with KIND still, dir, sim or v4l2"))?;
+        if kind == "v4l2" {
+            return CameraSpec::parse(rest).map(SourceSpec::Camera);
+        }
         let (path, opt) = match rest.rsplit_once('@') {
             Some((p, o)) => (p, Some(o)),
             None => (rest, None),
@@ -147,18 +159,32 @@ impl SourceSpec {
                 Some("prerender") => Ok(SourceSpec::Sim { scene: path.into(), prerender: true }),
                 Some(_) => Err(bad("a sim source takes @prerender or nothing")),
             },
-            "v4l2" => Err(bad("V4L2 capture is not built yet (the capture issue adds it)")),
-            _ => Err(bad("KIND must be still, dir or sim")),
+            _ => Err(bad("KIND must be still, dir, sim or v4l2")),
         }
     }
 }
 
-/// Opens a source.
-pub fn open(spec: &SourceSpec) -> Result<Box<dyn FrameSource>> {
+/// Opens a source. `camera_size` is the size the frames must have (the optics config's camera):
+/// a V4L2 source asks the camera for it unless its spec names a size.
+pub fn open(spec: &SourceSpec, camera_size: Option<(u32, u32)>) -> Result<Box<dyn FrameSource>> {
     Ok(match spec {
         SourceSpec::Still { path, fps } => Box::new(LoopedSource::open(path, *fps)?),
         SourceSpec::Sequence { dir, fps } => Box::new(LoopedSource::open_dir(dir, *fps)?),
         SourceSpec::Sim { scene, prerender } => Box::new(SimSource::open(scene, *prerender)?),
+        SourceSpec::Camera(c) => open_camera(c, camera_size)?,
+    })
+}
+
+#[cfg(all(target_os = "linux", feature = "v4l2"))]
+fn open_camera(c: &CameraSpec, size: Option<(u32, u32)>) -> Result<Box<dyn FrameSource>> {
+    Ok(Box::new(crate::v4l2::V4l2Source::open(c, size)?))
+}
+
+#[cfg(not(all(target_os = "linux", feature = "v4l2")))]
+fn open_camera(c: &CameraSpec, _size: Option<(u32, u32)>) -> Result<Box<dyn FrameSource>> {
+    Err(Error::BadSpec {
+        spec: c.to_string(),
+        why: "V4L2 capture needs Linux and mirrorview-capture's v4l2 feature (on by default)".into(),
     })
 }
 

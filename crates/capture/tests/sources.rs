@@ -44,7 +44,7 @@ fn specs_parse_and_bad_ones_say_why() {
         ("tape:x", "KIND must be"),
         ("still:", "path is empty"),
         ("sim:s.toml@30", "@prerender"),
-        ("v4l2:/dev/video0", "not built yet"),
+        ("v4l2:/dev/video0@fps=fast", "fps = \"fast\""),
     ] {
         let err = SourceSpec::parse(bad).unwrap_err().to_string();
         assert!(err.contains(why) && err.contains(bad), "{bad}: {err}");
@@ -129,7 +129,7 @@ fn sim_source_live_equals_prerendered_and_feeds_restore_without_copy() {
     .unwrap();
     assert!(out.iter().any(|&v| v > 0));
     // The open() entry point and a description for status.
-    let s = open(&SourceSpec::Sim { scene: scene.clone(), prerender: false }).unwrap();
+    let s = open(&SourceSpec::Sim { scene: scene.clone(), prerender: false }, None).unwrap();
     assert!(s.describe().contains("live") && (s.fps() - 30.0).abs() < 1e-9);
 }
 

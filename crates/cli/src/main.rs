@@ -6,6 +6,7 @@ mod bench;
 mod bench_pipeline;
 mod config;
 mod design;
+mod devices;
 mod image_io;
 mod restore_cmd;
 mod serve_cmd;
@@ -54,6 +55,11 @@ enum Command {
     Demo(serve_cmd::DemoArgs),
     /// A display client: saves N frames of a view (or `auto`) and prints their metadata and latency.
     View(serve_cmd::ViewArgs),
+    /// The V4L2 cameras present: card, driver, bus and every format, size and rate they offer.
+    Devices(devices::DevicesArgs),
+    /// Frames from a source (a camera, a scene, images): one JSON line of metadata per frame
+    /// (sequence, timestamps, format, a content hash, drops), optionally the raw bytes to a file.
+    Capture(devices::CaptureArgs),
     /// Benchmarks that run on the target device, printing JSON.
     #[command(subcommand)]
     Bench(bench::BenchCmd),
@@ -71,6 +77,8 @@ fn main() -> ExitCode {
         Command::Serve(args) => serve_cmd::serve(&args),
         Command::Demo(args) => serve_cmd::demo(&args),
         Command::View(args) => serve_cmd::view(&args),
+        Command::Devices(args) => devices::devices(&args),
+        Command::Capture(args) => devices::capture(&args),
     };
     match result {
         Ok(code) => code,

@@ -31,8 +31,9 @@ pub struct ServiceSection {
     /// Address to listen on (loopback by default).
     #[serde(default = "default_listen")]
     pub listen: String,
-    /// Frame source: `still:PATH@FPS`, `dir:PATH@FPS`, `sim:SCENE[@prerender]` (paths relative to
-    /// the config file).
+    /// Frame source: `v4l2:DEVICE[@OPTIONS]` (a camera: `/dev/video0`, `card=NAME`, `bus=INFO`),
+    /// `still:PATH@FPS`, `dir:PATH@FPS`, `sim:SCENE[@prerender]` (file paths relative to the
+    /// config file).
     pub source: String,
     /// The view `auto` shows when nothing is selected (default: the first view).
     #[serde(default)]
@@ -89,7 +90,8 @@ impl ServiceConfig {
             .map_err(|e| Error::Io(format!("reading {}: {e}", path.display())))?;
         let mut cfg: ServiceConfig =
             toml::from_str(&text).map_err(|e| Error::Io(format!("parsing {}: {e}", path.display())))?;
-        if let Some((kind, rest)) = cfg.service.source.split_once(':') {
+        // Files are relative to the config; a camera is named by a device node, card or bus.
+        if let Some((kind @ ("still" | "dir" | "sim"), rest)) = cfg.service.source.split_once(':') {
             let p = Path::new(rest);
             if p.is_relative() {
                 let base = path.parent().unwrap_or(Path::new("."));

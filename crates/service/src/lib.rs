@@ -14,6 +14,7 @@
 
 mod config;
 mod error;
+mod nosignal;
 mod pipeline;
 pub mod proto;
 mod selection;

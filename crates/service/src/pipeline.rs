@@ -40,6 +40,52 @@ struct Channel {
     index: u64,
 }
 
+/// Capture state changes kept for the status.
+const EVENT_WINDOW: usize = 64;
+
+/// The capture state as `GetStatus` reports it.
+#[derive(Debug)]
+pub(crate) struct CaptureStatus {
+    /// "starting", "running", "no camera", "no signal", "stalled", "frozen", "error".
+    pub state: &'static str,
+    pub detail: String,
+    pub events: VecDeque<proto::CaptureEvent>,
+    /// Times the state left "running" (or "starting") for a fault.
+    pub faults: u64,
+}
+
+impl Default for CaptureStatus {
+    fn default() -> Self {
+        CaptureStatus { state: "starting", detail: String::new(), events: VecDeque::new(), faults: 0 }
+    }
+}
+
+impl CaptureStatus {
+    /// Sets the state; a change of state is recorded as an event.
+    pub fn set(&mut self, state: &'static str, detail: impl Into<String>) {
+        let detail = detail.into();
+        if state != self.state {
+            if matches!(self.state, "running" | "starting") && state != "running" {
+                self.faults += 1;
+            }
+            if self.events.len() == EVENT_WINDOW {
+                self.events.pop_front();
+            }
+            self.events.push_back(proto::CaptureEvent {
+                unix_ns: unix_ns_now(),
+                state: state.into(),
+                detail: detail.clone(),
+            });
+            match state {
+                "running" => tracing::info!("capture: {state}: {detail}"),
+                _ => tracing::warn!("capture: {state}: {detail}"),
+            }
+        }
+        self.state = state;
+        self.detail = detail;
+    }
+}
+
 /// One client, for the status.
 #[derive(Clone, Debug, Default)]
 pub(crate) struct ClientInfo {
@@ -57,7 +103,7 @@ pub(crate) struct Hub {
     pub default_quality: u32,
     pub default_override: Duration,
     pub fill: [u8; 3],
-    pub source_desc: String,
+    pub source_desc: Mutex<String>,
     pub start: Instant,
     channels: Mutex<HashMap<Key, Channel>>,
     input: Mutex<VehicleInput>,
@@ -67,7 +113,8 @@ pub(crate) struct Hub {
     pub next_client: AtomicU64,
     pub frames_captured: AtomicU64,
     pub source_dropped: AtomicU64,
-    pub capture_state: Mutex<String>,
+    pub frames_bad: AtomicU64,
+    pub capture: Mutex<CaptureStatus>,
     pub capture_fps: Mutex<f64>,
     latency_us: Mutex<VecDeque<u64>>,
     pub shutdown: watch::Sender<bool>,
@@ -102,7 +149,7 @@ impl Hub {
             default_quality,
             default_override,
             fill,
-            source_desc,
+            source_desc: Mutex::new(source_desc),
             start: Instant::now(),
             channels: Mutex::new(HashMap::new()),
             input: Mutex::new(VehicleInput::default()),
@@ -112,7 +159,8 @@ impl Hub {
             next_client: AtomicU64::new(1),
             frames_captured: AtomicU64::new(0),
             source_dropped: AtomicU64::new(0),
-            capture_state: Mutex::new("starting".into()),
+            frames_bad: AtomicU64::new(0),
+            capture: Mutex::new(CaptureStatus::default()),
             capture_fps: Mutex::new(0.0),
             latency_us: Mutex::new(VecDeque::with_capacity(LATENCY_WINDOW)),
             shutdown: watch::channel(false).0,
@@ -256,7 +304,7 @@ fn restore_and_publish(
     let ok = ImageMut::packed(w, h, PixelFormat::Rgb8, buf)
         .and_then(|mut dst| remap(img, MapRef::Fixed(map), Interp::Bilinear, hub.fill, &mut dst));
     if let Err(e) = ok {
-        *lock(&hub.capture_state) = format!("error: restoring {name}: {e}");
+        lock(&hub.capture).set("error", format!("restoring {name}: {e}"));
         return;
     }
     let mut encoded: Vec<((proto::Encoding, u32), Bytes)> = Vec::new();
@@ -270,7 +318,7 @@ fn restore_and_publish(
                     _ => match encode_jpeg(buf, w, h, key.quality) {
                         Ok(d) => d,
                         Err(e) => {
-                            *lock(&hub.capture_state) = format!("error: JPEG: {e}");
+                            lock(&hub.capture).set("error", format!("JPEG: {e}"));
                             continue;
                         }
                     },
@@ -295,6 +343,7 @@ fn restore_and_publish(
                 data,
                 missed: 0,
                 server_latency_us: latency.as_micros() as u64,
+                signal: proto::Signal::Live as i32,
             },
         );
     }
@@ -326,6 +375,70 @@ fn encode_jpeg(rgb: &[u8], w: u32, h: u32, quality: u32) -> Result<Bytes, turboj
     })
 }
 
+/// The no-signal frames of each (view, signal), rendered and encoded once.
+#[derive(Default)]
+struct NoSignalFrames {
+    rgb: HashMap<(String, i32), Vec<u8>>,
+    encoded: HashMap<(String, i32, proto::Encoding, u32), Bytes>,
+}
+
+impl NoSignalFrames {
+    fn get(&mut self, view: &str, signal: proto::Signal, key: &Key, w: u32, h: u32) -> Option<Bytes> {
+        let id = (view.to_owned(), signal as i32, key.encoding, key.quality);
+        if let Some(b) = self.encoded.get(&id) {
+            return Some(b.clone());
+        }
+        let why = match signal {
+            proto::Signal::NoCamera => "NO CAMERA",
+            proto::Signal::Lost => "CAMERA LOST",
+            proto::Signal::Stalled => "CAMERA STALLED",
+            proto::Signal::Frozen => "FROZEN IMAGE",
+            _ => "",
+        };
+        let rgb = self
+            .rgb
+            .entry((view.to_owned(), signal as i32))
+            .or_insert_with(|| crate::nosignal::render(w, h, why));
+        let data = match key.encoding {
+            proto::Encoding::Rgb8 => Bytes::copy_from_slice(rgb),
+            _ => encode_jpeg(rgb, w, h, key.quality).ok()?,
+        };
+        self.encoded.insert(id, data.clone());
+        Some(data)
+    }
+}
+
+/// Publishes the no-signal frame on every demanded key (instead of a stale image).
+fn publish_no_signal(hub: &Hub, frames: &mut NoSignalFrames, signal: proto::Signal, last_sequence: u64) {
+    let (active, reason) = hub.active();
+    for key in hub.demanded() {
+        let name = if key.view == "auto" { active.as_str() } else { key.view.as_str() };
+        let Some(map) = hub.maps.get(name) else { continue };
+        let (w, h) = (map.geometry.width, map.geometry.height);
+        let Some(data) = frames.get(name, signal, &key, w, h) else { continue };
+        hub.publish(
+            &key,
+            proto::Frame {
+                sequence: last_sequence,
+                capture_unix_ns: unix_ns_now(),
+                view: name.to_owned(),
+                reason: if key.view == "auto" { reason.into() } else { "fixed".into() },
+                width: w,
+                height: h,
+                encoding: key.encoding as i32,
+                jpeg_quality: if key.encoding == proto::Encoding::Rgb8 { 0 } else { key.quality },
+                data,
+                missed: 0,
+                server_latency_us: 0,
+                signal: signal as i32,
+            },
+        );
+    }
+}
+
+/// Shortest time between two no-signal publications of the same state.
+const NO_SIGNAL_REPEAT: Duration = Duration::from_millis(100);
+
 /// The capture thread: runs until `stop` is set. Each frame: the demanded keys are grouped by the
 /// view they show (`auto` resolves to the active view), and the views are restored and encoded in
 /// parallel (rayon), each published as soon as it is ready.
@@ -335,15 +448,55 @@ pub(crate) fn run_pipeline(hub: Arc<Hub>, mut source: Box<dyn FrameSource>, stop
     let mut scratch: HashMap<String, Vec<u8>> = hub.maps.keys().map(|k| (k.clone(), Vec::new())).collect();
     let mut last_seq: Option<u64> = None;
     let mut last_t: Option<Instant> = None;
+    let mut no_signal = NoSignalFrames::default();
+    let mut last_no_signal: Option<(proto::Signal, Instant)> = None;
     while !stop.load(Ordering::Relaxed) {
-        let frame = match source.next_frame() {
-            Ok(f) => f,
-            Err(e) => {
-                *lock(&hub.capture_state) = format!("error: {e}");
-                std::thread::sleep(Duration::from_millis(100));
+        use mirrorview_capture::Error as E;
+        // The source's description changes as a camera connects; read it while not running.
+        let desc = (lock(&hub.capture).state != "running").then(|| source.describe());
+        let result = source.next_frame();
+        // A fault: say so in the status and show clients the no-signal frame, never a stale one.
+        let fault = match &result {
+            Ok(f) if f.frozen => Some((
+                proto::Signal::Frozen,
+                "frozen",
+                format!(
+                    "{}: identical content frame after frame (the source's freeze_frames)",
+                    desc.as_deref().unwrap_or("the source")
+                ),
+            )),
+            Ok(_) => None,
+            Err(E::BadFrame { .. }) => {
+                hub.frames_bad.fetch_add(1, Ordering::Relaxed);
+                if let Err(e) = &result {
+                    tracing::debug!("{e}");
+                }
                 continue;
             }
+            Err(e @ E::NoCamera { .. }) => Some((proto::Signal::NoCamera, "no camera", e.to_string())),
+            Err(e @ E::Lost { .. }) => Some((proto::Signal::Lost, "no signal", e.to_string())),
+            Err(e @ E::Stalled { .. }) => Some((proto::Signal::Stalled, "stalled", e.to_string())),
+            Err(e) => Some((proto::Signal::Lost, "error", e.to_string())),
         };
+        if let Some((signal, state, detail)) = fault {
+            if let Ok(f) = &result {
+                hub.frames_captured.fetch_add(1, Ordering::Relaxed);
+                last_seq = Some(f.sequence);
+            }
+            lock(&hub.capture).set(state, detail);
+            let due = last_no_signal.is_none_or(|(s, t)| s != signal || t.elapsed() >= NO_SIGNAL_REPEAT);
+            if due {
+                publish_no_signal(&hub, &mut no_signal, signal, last_seq.unwrap_or(0));
+                last_no_signal = Some((signal, Instant::now()));
+            }
+            if state == "error" {
+                // Sources that block on their own (V4L2) do not return plain errors.
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            continue;
+        }
+        let Ok(frame) = result else { continue };
+        last_no_signal = None;
         hub.frames_captured.fetch_add(1, Ordering::Relaxed);
         if let Some(prev) = last_seq {
             hub.source_dropped.fetch_add(frame.sequence.saturating_sub(prev + 1), Ordering::Relaxed);
@@ -357,15 +510,21 @@ pub(crate) fn run_pipeline(hub: Arc<Hub>, mut source: Box<dyn FrameSource>, stop
             }
         }
         last_t = Some(frame.captured);
-        *lock(&hub.capture_state) = "running".into();
+        if let Some(desc) = desc {
+            *lock(&hub.source_desc) = desc.clone();
+            lock(&hub.capture).set("running", desc);
+        }
         let (active, reason) = hub.active();
         let keys = hub.demanded();
         if keys.is_empty() {
             continue;
         }
-        let Ok(img) = frame.image() else {
-            *lock(&hub.capture_state) = "error: frame does not match its size".into();
-            continue;
+        let img = match frame.image() {
+            Ok(img) => img,
+            Err(e) => {
+                lock(&hub.capture).set("error", format!("frame {}: {e}", frame.sequence));
+                continue;
+            }
         };
         let mut jobs: Vec<(&str, Vec<&Key>, Vec<u8>)> = Vec::new();
         for key in &keys {

@@ -64,7 +64,8 @@ impl Service {
         check_view("service.turn_right_view", &cfg.service.turn_right_view)?;
         check_view("service.reverse_view", &cfg.service.reverse_view)?;
         let spec = SourceSpec::parse(&cfg.service.source)?;
-        let source = open(&spec)?;
+        let cam = restorer.rig.camera();
+        let source = open(&spec, Some((cam.width(), cam.height())))?;
         let cam = restorer.rig.camera();
         if source.size() != (cam.width(), cam.height()) {
             return Err(Error::Config {
@@ -456,9 +457,17 @@ impl Mirrorview for Api {
                 frames_dropped: c.dropped,
             })
             .collect();
+        let (capture_state, capture_detail, capture_events, capture_faults) = {
+            let c = lock(&h.capture);
+            (c.state.to_owned(), c.detail.clone(), c.events.iter().cloned().collect(), c.faults)
+        };
         Ok(Response::new(proto::Status {
-            source: h.source_desc.clone(),
-            capture_state: lock(&h.capture_state).clone(),
+            source: lock(&h.source_desc).clone(),
+            capture_state,
+            capture_detail,
+            capture_events,
+            capture_faults,
+            frames_bad: h.frames_bad.load(Ordering::Relaxed),
             capture_fps: *lock(&h.capture_fps),
             frames_captured: h.frames_captured.load(Ordering::Relaxed),
             frames_dropped_by_source: h.source_dropped.load(Ordering::Relaxed),

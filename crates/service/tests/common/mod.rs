@@ -25,11 +25,22 @@ pub fn config(fps: u32) -> ServiceConfig {
         let img = scene.render(4.0, 0).0;
         image::save_buffer(&cam, &img.rgb, img.width, img.height, image::ExtendedColorType::Rgb8).unwrap();
     }
+    config_with_source(&format!("still:{}@{fps}", cam.display()))
+}
+
+/// The paper's views fed by `source`.
+pub fn config_with_source(source: &str) -> ServiceConfig {
+    let dir = std::env::temp_dir().join(format!("mirrorview-grpc-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
     let optics = std::fs::read_to_string(repo("deploy/paper-table1.toml")).unwrap();
-    let text = format!("{optics}\n[service]\nsource = \"still:{}@{fps}\"\n", cam.display());
-    let path = dir.join("serve.toml");
+    let text = format!("{optics}\n[service]\nsource = {source:?}\n");
+    let path = dir.join(format!("serve-{:x}.toml", xxh(source)));
     std::fs::write(&path, text).unwrap();
     ServiceConfig::load(&path).unwrap()
+}
+
+fn xxh(s: &str) -> u64 {
+    s.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3))
 }
 
 pub struct Running {
@@ -42,7 +53,11 @@ pub struct Running {
 }
 
 pub async fn start(fps: u32) -> Running {
-    let svc = Service::new(&config(fps)).unwrap();
+    start_with(&config(fps)).await
+}
+
+pub async fn start_with(cfg: &ServiceConfig) -> Running {
+    let svc = Service::new(cfg).unwrap();
     let probe = svc.probe();
     let vehicle = svc.vehicle_input();
     let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
