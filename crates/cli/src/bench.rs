@@ -21,6 +21,9 @@ pub enum BenchCmd {
     /// 30 fps, 1280×720 views, N real gRPC clients — latency p50/p99, fps held, CPU per frame,
     /// RSS — and our JPEG encode time. JSON lines.
     Pipeline(PipelineArgs),
+    /// Recorded camera buffers (YUYV, or MJPEG frames) to a restored view, per frame, on the
+    /// V4L2 source's path; JSON. scripts/bench-capture compares OpenCV on the same buffers.
+    Capture(crate::bench_capture::CaptureBenchArgs),
     /// What accuracy costs in time: every kernel × map storage (and the exact model per pixel
     /// with no map) — geometric error vs the exact f64 model, PSNR vs an f64-map bicubic
     /// restoration, time per frame with 1 and 2 threads, map memory and build time. JSON lines.
@@ -98,6 +101,7 @@ pub fn run(cmd: &BenchCmd) -> anyhow::Result<ExitCode> {
         BenchCmd::Remap(a) => run_remap(a),
         BenchCmd::Accuracy(a) => run_accuracy(a),
         BenchCmd::Pipeline(a) => crate::bench_pipeline::run(a),
+        BenchCmd::Capture(a) => crate::bench_capture::run(a),
     }
 }
 
