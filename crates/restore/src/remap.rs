@@ -154,7 +154,8 @@ fn rgb_row_fn(interp: Interp, path: Path) -> RowFn<3> {
 /// Row kernel over fixed-point cells for a YUYV source (fused to RGB8).
 fn yuyv_row_fn(interp: Interp, path: Path) -> RowFn<3> {
     match (interp, path) {
-        (Interp::Bilinear, Path::Best | Path::Portable) => fast::bilinear_yuyv_row,
+        (Interp::Bilinear, Path::Best) => simd::bilinear_yuyv_row,
+        (Interp::Bilinear, Path::Portable) => fast::bilinear_yuyv_row,
         _ => oracle_fn::<3>(interp),
     }
 }

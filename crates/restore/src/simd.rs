@@ -1,4 +1,5 @@
-//! AVX2 bilinear RGB8 from fixed-point cells, 8 output pixels per step with 8-byte gathers. Selected at
+//! AVX2 bilinear RGB8 (and fused YUYV → RGB8) from fixed-point cells, 8 output pixels per step
+//! with 8-byte gathers. Selected at
 //! run time (`is_x86_feature_detected!`); `fast::bilinear_rgb_row` (and through it the scalar
 //! oracle) handles every other CPU, the tail and any group with a cell near the border.
 #![allow(unsafe_code)]
@@ -7,6 +8,7 @@
 use std::arch::x86_64::*;
 
 use crate::fast::bilinear_rgb_row as portable_row;
+use crate::fast::bilinear_yuyv_row as portable_yuyv_row;
 use crate::kernel::Taps;
 
 /// `true` when this CPU runs the AVX2 path.
@@ -186,5 +188,261 @@ unsafe fn bilinear_rgb_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fi
     }
     if i < n {
         portable_row(src, &xy[i..n], &frac[i..n], fill, &mut out[3 * i..3 * n]);
+    }
+}
+
+/// Fused bilinear YUYV → RGB8 row from fixed-point cells: AVX2 when available, else the
+/// portable path. The same bytes as `fast::bilinear_yuyv_row` (and the oracle).
+pub fn bilinear_yuyv_row(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fill: &[u8], out: &mut [u8]) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2_available() {
+        // SAFETY: AVX2 is present (checked just above).
+        unsafe { bilinear_yuyv_row_avx2(src, xy, frac, fill, out) };
+        return;
+    }
+    portable_yuyv_row(src, xy, frac, fill, out);
+}
+
+/// `rgb_from_yuv_scaled(y, u, v, 10)` for 8 pixels in 32-bit lanes, exactly.
+///
+/// The integer version computes `clamp((Σ c·x + 2^29) >> 30)` with 21-bit coefficients and
+/// 18-bit Q10 inputs in 64 bits. Here each input is split as `x = 512·xh + xl` (`xl` in
+/// [0, 512)), so `H = Σ c·xh` (|H| < 1.2·10^9) and `L = Σ c·xl` (|L| < 1.8·10^9) fit in i32, and
+/// `(512·H + L + 2^29) >> 30 = (H + 2^20 + (L >> 9)) >> 21`: with `L = 512·(L >> 9) + r`,
+/// 0 ≤ r < 512, the remainder is below one step of the outer floor and never changes it.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn rgb_from_yuv_q10_x8(y: __m256i, u: __m256i, v: __m256i) -> (__m256i, __m256i, __m256i) {
+    let coef = |c: i32| _mm256_set1_epi32(c);
+    let (cy, cvr, cvg, cug, cub) =
+        (coef(1_220_542), coef(1_673_527), coef(-852_492), coef(-409_993), coef(2_116_026));
+    let yy = _mm256_max_epi32(_mm256_sub_epi32(y, coef(16 << 10)), _mm256_setzero_si256());
+    let uu = _mm256_sub_epi32(u, coef(128 << 10));
+    let vv = _mm256_sub_epi32(v, coef(128 << 10));
+    let low9 = coef(511);
+    let (yh, yl) = (_mm256_srai_epi32(yy, 9), _mm256_and_si256(yy, low9));
+    let (uh, ul) = (_mm256_srai_epi32(uu, 9), _mm256_and_si256(uu, low9));
+    let (vh, vl) = (_mm256_srai_epi32(vv, 9), _mm256_and_si256(vv, low9));
+    let half = coef(1 << 20);
+    let zero = _mm256_setzero_si256();
+    let max = coef(255);
+    let finish = |h: __m256i, l: __m256i| {
+        let r = _mm256_srai_epi32(_mm256_add_epi32(_mm256_add_epi32(h, half), _mm256_srai_epi32(l, 9)), 21);
+        _mm256_min_epi32(_mm256_max_epi32(r, zero), max)
+    };
+    let mul = _mm256_mullo_epi32;
+    let add = _mm256_add_epi32;
+    let (ych, ycl) = (mul(yh, cy), mul(yl, cy));
+    let r = finish(add(ych, mul(vh, cvr)), add(ycl, mul(vl, cvr)));
+    let g = finish(add(add(ych, mul(vh, cvg)), mul(uh, cug)), add(add(ycl, mul(vl, cvg)), mul(ul, cug)));
+    let b = finish(add(ych, mul(uh, cub)), add(ycl, mul(ul, cub)));
+    (r, g, b)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn bilinear_yuyv_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fill: &[u8], out: &mut [u8]) {
+    // Per group of 8 output pixels: one 8-byte gather per row of taps from the start of the left
+    // tap's pixel pair (Y0 U0 Y1 V0 Y2 U1 Y3 V1 holds both taps' luma and chroma), a shuffle to
+    // (left, right) byte pairs for Y, U and V chosen by the left tap's parity, then the RGB
+    // kernel's horizontal (maddubs) and vertical (madd) passes give the oracle's Q10 sums
+    // exactly, converted to RGB by `rgb_from_yuv_q10_x8` (exact as well).
+    let n = xy.len().min(frac.len()).min(out.len() / 3);
+    let (w, h, stride) = (src.w, src.h, src.stride);
+    let data = src.data;
+    let limit = data.len() as i64 - 8 - stride as i64;
+    let base = data.as_ptr() as *const i64;
+    let stride_v = _mm256_set1_epi32(stride as i32);
+    let wmax = _mm256_set1_epi32(w - 2);
+    let hmax = _mm256_set1_epi32(h - 2);
+    let zero = _mm256_setzero_si256();
+    let c31 = _mm256_set1_epi32(31);
+    let c32 = _mm256_set1_epi32(32);
+    let one = _mm256_set1_epi32(1);
+    let not_one = _mm256_set1_epi32(!1);
+    let invalid = _mm256_set1_epi32(0x8000);
+    let low16 = _mm256_set1_epi64x(0xffff);
+    // Even left tap: Y (b0, b2), U (b1, b1), V (b3, b3); odd: Y (b2, b4), U (b1, b5), V (b3, b7).
+    let even = _mm256_setr_epi8(
+        0, 2, 1, 1, 3, 3, -1, -1, 8, 10, 9, 9, 11, 11, -1, -1, //
+        0, 2, 1, 1, 3, 3, -1, -1, 8, 10, 9, 9, 11, 11, -1, -1,
+    );
+    let odd = _mm256_setr_epi8(
+        2, 4, 1, 5, 3, 7, -1, -1, 10, 12, 9, 13, 11, 15, -1, -1, //
+        2, 4, 1, 5, 3, 7, -1, -1, 10, 12, 9, 13, 11, 15, -1, -1,
+    );
+    // R0..R3 G0..G3 B0..B3 (bytes, per lane) → R0 G0 B0 R1 G1 B1 ...
+    let interleave = _mm256_setr_epi8(
+        0, 4, 8, 1, 5, 9, 2, 6, 10, 3, 7, 11, -1, -1, -1, -1, //
+        0, 4, 8, 1, 5, 9, 2, 6, 10, 3, 7, 11, -1, -1, -1, -1,
+    );
+    let order = _mm256_setr_epi32(0, 1, 4, 5, 2, 3, 6, 7);
+    let spread_a = _mm256_setr_epi32(0, 0, 1, 1, 4, 4, 5, 5);
+    let spread_b = _mm256_setr_epi32(2, 2, 3, 3, 6, 6, 7, 7);
+    let wy_a_lo = _mm256_setr_epi32(0, 0, 0, 0, 4, 4, 4, 4);
+    let wy_a_hi = _mm256_setr_epi32(1, 1, 1, 1, 5, 5, 5, 5);
+    let wy_b_lo = _mm256_setr_epi32(2, 2, 2, 2, 6, 6, 6, 6);
+    let wy_b_hi = _mm256_setr_epi32(3, 3, 3, 3, 7, 7, 7, 7);
+    let mut i = 0;
+    while i + 8 <= n {
+        // SAFETY: i + 8 ≤ n ≤ xy.len(), frac.len(): the 32- and 16-byte loads are in bounds.
+        let cells = unsafe { _mm256_loadu_si256(xy.as_ptr().add(i) as *const __m256i) };
+        let f = unsafe { _mm256_cvtepu16_epi32(_mm_loadu_si128(frac.as_ptr().add(i) as *const __m128i)) };
+        let inv = _mm256_cmpeq_epi32(_mm256_and_si256(f, invalid), invalid);
+        let inv_bits = _mm256_movemask_ps(_mm256_castsi256_ps(inv));
+        if inv_bits == 0xff {
+            for px in out[3 * i..3 * i + 24].chunks_exact_mut(3) {
+                px.copy_from_slice(&fill[..3]);
+            }
+            i += 8;
+            continue;
+        }
+        let x0 = _mm256_andnot_si256(inv, _mm256_srai_epi32(_mm256_slli_epi32(cells, 16), 16));
+        let y0 = _mm256_andnot_si256(inv, _mm256_srai_epi32(cells, 16));
+        let bad = _mm256_or_si256(
+            _mm256_or_si256(_mm256_cmpgt_epi32(zero, x0), _mm256_cmpgt_epi32(x0, wmax)),
+            _mm256_or_si256(_mm256_cmpgt_epi32(zero, y0), _mm256_cmpgt_epi32(y0, hmax)),
+        );
+        if _mm256_movemask_epi8(bad) != 0 {
+            portable_yuyv_row(src, &xy[i..i + 8], &frac[i..i + 8], fill, &mut out[3 * i..3 * i + 24]);
+            i += 8;
+            continue;
+        }
+        let off = _mm256_add_epi32(
+            _mm256_mullo_epi32(y0, stride_v),
+            _mm256_slli_epi32(_mm256_and_si256(x0, not_one), 1),
+        );
+        let m = _mm256_max_epi32(off, _mm256_permute2x128_si256(off, off, 1));
+        let m = _mm256_max_epi32(m, _mm256_shuffle_epi32(m, 0b01_00_11_10));
+        let m = _mm256_max_epi32(m, _mm256_shuffle_epi32(m, 0b10_11_00_01));
+        if i64::from(_mm256_cvtsi256_si32(m)) > limit {
+            portable_yuyv_row(src, &xy[i..i + 8], &frac[i..i + 8], fill, &mut out[3 * i..3 * i + 24]);
+            i += 8;
+            continue;
+        }
+        let offo = _mm256_permutevar8x32_epi32(off, order);
+        let (oa, ob) = (_mm256_castsi256_si128(offo), _mm256_extracti128_si256(offo, 1));
+        // SAFETY: every offset is ≥ 0 and off + stride + 8 ≤ data.len() (checked above).
+        let (ta, tb, ba, bb) = unsafe {
+            let below = (data.as_ptr().add(stride)) as *const i64;
+            (
+                _mm256_i32gather_epi64::<1>(base, oa),
+                _mm256_i32gather_epi64::<1>(base, ob),
+                _mm256_i32gather_epi64::<1>(below, oa),
+                _mm256_i32gather_epi64::<1>(below, ob),
+            )
+        };
+        // Per-qword shuffle by the left tap's parity (all bytes of an odd pixel's qword set).
+        let parity = _mm256_cmpeq_epi32(_mm256_and_si256(x0, one), one);
+        let ctrl_a = _mm256_blendv_epi8(even, odd, _mm256_permutevar8x32_epi32(parity, spread_a));
+        let ctrl_b = _mm256_blendv_epi8(even, odd, _mm256_permutevar8x32_epi32(parity, spread_b));
+        let fx = _mm256_and_si256(f, c31);
+        let fy = _mm256_and_si256(_mm256_srli_epi32(f, 5), c31);
+        let wx = _mm256_or_si256(_mm256_sub_epi32(c32, fx), _mm256_slli_epi32(fx, 8));
+        let wx3 = |spread: __m256i| {
+            let v = _mm256_and_si256(_mm256_permutevar8x32_epi32(wx, spread), low16);
+            _mm256_or_si256(_mm256_or_si256(v, _mm256_slli_epi64(v, 16)), _mm256_slli_epi64(v, 32))
+        };
+        let (wxa, wxb) = (wx3(spread_a), wx3(spread_b));
+        let ha_t = _mm256_maddubs_epi16(_mm256_shuffle_epi8(ta, ctrl_a), wxa);
+        let ha_b = _mm256_maddubs_epi16(_mm256_shuffle_epi8(ba, ctrl_a), wxa);
+        let hb_t = _mm256_maddubs_epi16(_mm256_shuffle_epi8(tb, ctrl_b), wxb);
+        let hb_b = _mm256_maddubs_epi16(_mm256_shuffle_epi8(bb, ctrl_b), wxb);
+        let wy = _mm256_or_si256(_mm256_sub_epi32(c32, fy), _mm256_slli_epi32(fy, 16));
+        // Q10 sums [Y, U, V, 0] of one pixel per 128-bit lane.
+        let vert = |t: __m256i, b: __m256i, wlo: __m256i, whi: __m256i| {
+            (
+                _mm256_madd_epi16(_mm256_unpacklo_epi16(t, b), _mm256_permutevar8x32_epi32(wy, wlo)),
+                _mm256_madd_epi16(_mm256_unpackhi_epi16(t, b), _mm256_permutevar8x32_epi32(wy, whi)),
+            )
+        };
+        // Lane 0: pixels 0, 1 (group A) and 2, 3 (group B); lane 1: 4, 5 and 6, 7.
+        let (p0, p1) = vert(ha_t, ha_b, wy_a_lo, wy_a_hi);
+        let (p2, p3) = vert(hb_t, hb_b, wy_b_lo, wy_b_hi);
+        // Transpose each lane's four [Y U V 0] into Y, U, V vectors (pixels 0–3 | 4–7).
+        let (a, b) = (_mm256_unpacklo_epi32(p0, p1), _mm256_unpackhi_epi32(p0, p1));
+        let (c, d) = (_mm256_unpacklo_epi32(p2, p3), _mm256_unpackhi_epi32(p2, p3));
+        let (yv, uv, vv) =
+            (_mm256_unpacklo_epi64(a, c), _mm256_unpackhi_epi64(a, c), _mm256_unpacklo_epi64(b, d));
+        let (r, g, bl) = rgb_from_yuv_q10_x8(yv, uv, vv);
+        let rg = _mm256_packus_epi32(r, g);
+        let b0 = _mm256_packus_epi32(bl, zero);
+        let bytes = _mm256_shuffle_epi8(_mm256_packus_epi16(rg, b0), interleave);
+        let (l0, l1) = (_mm256_castsi256_si128(bytes), _mm256_extracti128_si256(bytes, 1));
+        if 3 * i + 28 <= out.len() {
+            // SAFETY: 3i + 28 ≤ out.len(): both 16-byte stores are in bounds; each store's last 4
+            // bytes are overwritten by the next store (or lie past this group, inside `out`).
+            unsafe {
+                let p = out.as_mut_ptr().add(3 * i);
+                _mm_storeu_si128(p as *mut __m128i, l0);
+                _mm_storeu_si128(p.add(12) as *mut __m128i, l1);
+            }
+        } else {
+            let mut tmp = [0u8; 32];
+            // SAFETY: tmp has 32 bytes; two 16-byte stores.
+            unsafe {
+                _mm_storeu_si128(tmp.as_mut_ptr() as *mut __m128i, l0);
+                _mm_storeu_si128(tmp.as_mut_ptr().add(16) as *mut __m128i, l1);
+            }
+            out[3 * i..3 * i + 12].copy_from_slice(&tmp[..12]);
+            out[3 * i + 12..3 * i + 24].copy_from_slice(&tmp[16..28]);
+        }
+        if inv_bits != 0 {
+            for (k, px) in out[3 * i..3 * i + 24].chunks_exact_mut(3).enumerate() {
+                if inv_bits & (1 << k) != 0 {
+                    px.copy_from_slice(&fill[..3]);
+                }
+            }
+        }
+        i += 8;
+    }
+    if i < n {
+        portable_yuyv_row(src, &xy[i..n], &frac[i..n], fill, &mut out[3 * i..3 * n]);
+    }
+}
+
+#[cfg(all(test, target_arch = "x86_64"))]
+mod tests {
+    use super::*;
+    use crate::image::rgb_from_yuv_scaled;
+
+    /// The split 32-bit conversion equals the 64-bit one over the whole Q10 range: a grid with
+    /// steps coprime to 1024 (every low-bit pattern occurs) plus both ends of each axis.
+    #[test]
+    fn q10_conversion_is_exact_over_the_range() {
+        if !avx2_available() {
+            return;
+        }
+        let top = 255 * 1024;
+        let mut axis: Vec<i32> = (0..=top).step_by(1021).collect();
+        axis.extend([1, 511, 512, 513, 16 * 1024 - 1, 16 * 1024, 128 * 1024, top - 1, top]);
+        let mut checked = 0u64;
+        for &y in &axis {
+            for &u in &axis {
+                for v in axis.chunks(8) {
+                    let mut vs = [0i32; 8];
+                    vs[..v.len()].copy_from_slice(v);
+                    // SAFETY: AVX2 checked above; 8-lane loads/stores of local arrays.
+                    let (r, g, b) = unsafe {
+                        let (r, g, b) = rgb_from_yuv_q10_x8(
+                            _mm256_set1_epi32(y),
+                            _mm256_set1_epi32(u),
+                            _mm256_loadu_si256(vs.as_ptr() as *const __m256i),
+                        );
+                        let mut o = [[0i32; 8]; 3];
+                        _mm256_storeu_si256(o[0].as_mut_ptr() as *mut __m256i, r);
+                        _mm256_storeu_si256(o[1].as_mut_ptr() as *mut __m256i, g);
+                        _mm256_storeu_si256(o[2].as_mut_ptr() as *mut __m256i, b);
+                        (o[0], o[1], o[2])
+                    };
+                    for k in 0..v.len() {
+                        let want = rgb_from_yuv_scaled(y, u, vs[k], 10);
+                        assert_eq!([r[k], g[k], b[k]], want.map(i32::from), "y {y} u {u} v {}", vs[k]);
+                        checked += 1;
+                    }
+                }
+            }
+        }
+        assert!(checked > 200_000, "{checked}");
     }
 }

@@ -98,16 +98,20 @@ fn fast_paths_equal_the_oracle_on_real_maps_with_strided_source() {
     let (sw, sh) = (640u32, 480u32);
     let stride = 3 * 640 + 17; // a padded row, as a V4L2 buffer may have
     let data = noise(stride * 480, 5);
-    let src = ImageRef::new(sw, sh, stride, PixelFormat::Rgb8, &data).unwrap();
+    let rgb = ImageRef::new(sw, sh, stride, PixelFormat::Rgb8, &data).unwrap();
+    // YUYV with the padded stride (2·640 + 18), as a camera's mmap buffer hands it over.
+    let yuyv = ImageRef::new(sw, sh, 2 * 640 + 18, PixelFormat::Yuyv, &data).unwrap();
     for view in ["panorama", "blindspot-left", "blindspot-right", "reverse"] {
         let b = r.builder(view).unwrap();
         let g = b.geometry();
         let fixed = b.fixed_map();
         let sub = b.sub_map(8);
-        for map in [MapRef::Fixed(&fixed), MapRef::Sub(&sub)] {
-            let oracle = run(&src, map, Interp::Bilinear, Path::Scalar, g.width, g.height, false);
-            let best = run(&src, map, Interp::Bilinear, Path::Best, g.width, g.height, false);
-            assert!(best == oracle, "{view}: SIMD differs from the oracle");
+        for src in [&rgb, &yuyv] {
+            for map in [MapRef::Fixed(&fixed), MapRef::Sub(&sub)] {
+                let oracle = run(src, map, Interp::Bilinear, Path::Scalar, g.width, g.height, false);
+                let best = run(src, map, Interp::Bilinear, Path::Best, g.width, g.height, false);
+                assert!(best == oracle, "{view} {:?}: SIMD differs from the oracle", src.format);
+            }
         }
     }
 }
