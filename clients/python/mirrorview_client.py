@@ -69,7 +69,9 @@ def main(argv=None):
     try:
         for k, f in enumerate(stub.StreamFrames(req)):
             latency_ms = (time.time_ns() - f.capture_unix_ns) / 1e6
-            print(f"frame {k} seq={f.sequence} view={f.view} reason={f.reason} {f.width}x{f.height} "
+            # Anything but LIVE is a generated "NO SIGNAL" frame: never present it as the live view.
+            signal = pb2.Signal.Name(f.signal).removeprefix("SIGNAL_").lower()
+            print(f"frame {k} seq={f.sequence} view={f.view} reason={f.reason} signal={signal} {f.width}x{f.height} "
                   f"bytes={len(f.data)} missed={f.missed} latency_ms={latency_ms:.2f}", flush=True)
             if a.out:
                 with open(os.path.join(a.out, f"frame_{k:05d}.jpg"), "wb") as fh:

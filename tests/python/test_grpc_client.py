@@ -65,7 +65,7 @@ def test_client_saves_frames(server, tmp_path):
 def test_client_follows_auto(server, tmp_path):
     r = run_client("--server", server, "--view", "auto", "--frames", "3", "--out", str(tmp_path))
     assert r.returncode == 0, r.stderr
-    assert "view=panorama reason=default" in r.stdout
+    assert "view=panorama reason=default signal=live" in r.stdout
 
 
 def test_unknown_view_is_not_found(server, tmp_path):

@@ -171,10 +171,11 @@ pub fn view(a: &ViewArgs) -> anyhow::Result<ExitCode> {
                 p
             };
             println!(
-                "frame {k} seq={} view={} reason={} {}x{} bytes={} missed={} latency_ms={latency_ms:.2} server_latency_ms={:.2} -> {}",
+                "frame {k} seq={} view={} reason={} signal={} {}x{} bytes={} missed={} latency_ms={latency_ms:.2} server_latency_ms={:.2} -> {}",
                 f.sequence,
                 f.view,
                 f.reason,
+                proto::Signal::try_from(f.signal).map_or("unknown", |s| s.as_str_name()).trim_start_matches("SIGNAL_").to_lowercase(),
                 f.width,
                 f.height,
                 f.data.len(),

@@ -333,3 +333,51 @@ fn restore_and_maps_commands() {
     let v: Value = serde_json::from_slice(&json).expect("json");
     assert!(v["ms_median"].as_f64().expect("ms") > 0.0 && v["mpix_per_s"].as_f64().expect("rate") > 0.0);
 }
+
+#[test]
+fn capture_prints_one_json_line_per_frame_and_records_raw() {
+    let dir = std::env::temp_dir().join(format!("mirrorview-cli-capture-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let png = dir.join("a.png");
+    let rgb: Vec<u8> = (0..32 * 24 * 3).map(|i| (i % 251) as u8).collect();
+    image::save_buffer(&png, &rgb, 32, 24, image::ExtendedColorType::Rgb8).unwrap();
+    let raw = dir.join("frames.rgb");
+    let out = mirrorview()
+        .args(["capture", "--source", &format!("still:{}@200", png.display()), "--frames", "5", "--raw"])
+        .arg(&raw)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let lines = json_lines(&out.stdout);
+    assert_eq!(lines.len(), 5);
+    for (k, l) in lines.iter().enumerate() {
+        assert_eq!(l["sequence"], k as u64);
+        assert_eq!(
+            (l["width"].as_u64(), l["height"].as_u64(), l["stride"].as_u64()),
+            (Some(32), Some(24), Some(96))
+        );
+        assert_eq!(l["format"], "Rgb8");
+        assert_eq!(l["frozen"], false);
+    }
+    assert_eq!(std::fs::read(&raw).unwrap().len(), 5 * rgb.len());
+    assert_eq!(&std::fs::read(&raw).unwrap()[..rgb.len()], &rgb[..]);
+}
+
+#[test]
+fn capture_from_a_missing_camera_reports_and_gives_up_at_the_timeout() {
+    let out = mirrorview()
+        .args(["capture", "--source", "v4l2:/dev/mirrorview-no-such-camera@size=640x480", "--frames", "1"])
+        .args(["--timeout-s", "0.5"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let lines = json_lines(&out.stdout);
+    assert!(!lines.is_empty());
+    let ev = lines[0]["event"].as_str().unwrap();
+    assert!(ev.starts_with("no camera: v4l2:/dev/mirrorview-no-such-camera: "), "{ev}");
+    assert!(String::from_utf8_lossy(&out.stderr).contains("0 of 1 frames in 0.5 s"));
+    // A bad option names itself and the range.
+    let out = mirrorview().args(["capture", "--source", "v4l2:/dev/video0@buffers=99"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("buffers = \"99\": must be an integer in 2..=32"));
+}

@@ -231,9 +231,14 @@ fn serve(source: &str) -> Server {
     let optics = std::fs::read_to_string(repo("deploy/paper-table1.toml")).unwrap();
     let cfg = tmp(&format!("serve-{}.toml", source.len()));
     std::fs::write(&cfg, format!("{optics}\n[service]\nsource = {source:?}\n")).unwrap();
+    serve_config(&cfg)
+}
+
+/// `mirrorview serve --config cfg` on a free loopback port.
+fn serve_config(cfg: &Path) -> Server {
     let mut child = Command::new(BIN)
         .args(["serve", "--listen", "127.0.0.1:0", "--config"])
-        .arg(&cfg)
+        .arg(cfg)
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
@@ -300,7 +305,8 @@ fn rt() -> tokio::runtime::Runtime {
 #[ignore = "needs vivid: run in the test bed (tests/vm/cargo-test -p mirrorview --test vivid)"]
 fn serve_from_video0_survives_the_camera_unplugged_and_back() {
     rt().block_on(async {
-        let srv = serve(&format!("v4l2:{DEV}"));
+        // The shipped camera config, as a user would start it.
+        let srv = serve_config(&repo("deploy/serve-camera.toml"));
         let mut c = client(&srv).await;
         let mut st = stream(&mut c).await;
         let (first, _) = until(&mut st, 60, "a live frame", live).await;
