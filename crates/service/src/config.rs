@@ -22,6 +22,13 @@ pub struct ServiceConfig {
     pub views: Vec<ViewConfig>,
     /// The service.
     pub service: ServiceSection,
+    /// Vehicle signals from CAN (optional; without it, `auto` follows overrides and the input
+    /// channel only).
+    #[serde(default)]
+    pub can: Option<mirrorview_can::CanConfig>,
+    /// The config file's folder (relative paths in `[can]` are taken from it).
+    #[serde(skip)]
+    pub base: std::path::PathBuf,
 }
 
 /// `[service]`.
@@ -98,6 +105,7 @@ impl ServiceConfig {
                 cfg.service.source = format!("{kind}:{}", base.join(p).display());
             }
         }
+        cfg.base = path.parent().map(Path::to_path_buf).unwrap_or_default();
         Ok(cfg)
     }
 

@@ -37,6 +37,9 @@ pub enum Error {
     /// Capture sources.
     #[error(transparent)]
     Capture(#[from] mirrorview_capture::Error),
+    /// CAN: the bus source, the DBC or the `[can]` mapping.
+    #[error(transparent)]
+    Can(#[from] mirrorview_can::Error),
     /// The gRPC transport.
     #[error("transport: {0}")]
     Transport(#[from] tonic::transport::Error),

@@ -2,7 +2,7 @@
 //! encodes each demanded (view, encoding, quality) once, and publishes it latest-frame-wins to
 //! every client watching it; a slow client skips frames (counted and reported to it) and never
 //! slows capture or other clients. `auto` follows the vehicle's selection (one input channel:
-//! scripted in the demo, CAN later) and `SetViewOverride`.
+//! CAN frames decoded with a DBC, or the programmatic input channel) and `SetViewOverride`.
 //!
 //! # Conventions
 //! - **Wire contract**: `proto/mirrorview/v1/mirrorview.proto` (package `mirrorview.v1`), code
@@ -22,5 +22,6 @@ mod server;
 
 pub use config::{ServiceConfig, ServiceSection};
 pub use error::{Error, Result};
+pub use mirrorview_can as can;
 pub use selection::{Gear, VehicleInput};
 pub use server::{run, scripted_vehicle_loop, Probe, Service};

@@ -14,7 +14,11 @@ use rayon::prelude::*;
 use tokio::sync::watch;
 
 use crate::proto;
-use crate::selection::{unix_ns_now, Override, Policy, VehicleInput};
+use mirrorview_can::{
+    decide, BusStatus, Observation, Override, PolicyConfig, Reason, Signal, States, Tracker, Tri, Views,
+};
+
+use crate::selection::{unix_ns_now, Gear, VehicleInput};
 
 /// Latency samples kept for the status figures.
 const LATENCY_WINDOW: usize = 1000;
@@ -99,15 +103,20 @@ pub(crate) struct ClientInfo {
 pub(crate) struct Hub {
     pub restorer: Restorer,
     pub maps: HashMap<String, FixedMap>,
-    pub policy: Policy,
+    pub views: Views,
     pub default_quality: u32,
     pub default_override: Duration,
     pub fill: [u8; 3],
     pub source_desc: Mutex<String>,
     pub start: Instant,
     channels: Mutex<HashMap<Key, Channel>>,
-    input: Mutex<VehicleInput>,
+    vehicle: Mutex<Vehicle>,
     override_: Mutex<Option<Override>>,
+    /// The CAN bus (kept current by the bus task; "none" without CAN).
+    pub can_bus: Arc<Mutex<BusStatus>>,
+    pub can_wrong_length: AtomicU64,
+    pub can_decoded: AtomicU64,
+    can_latency_us: Mutex<VecDeque<u64>>,
     pub vehicle_tx: watch::Sender<proto::VehicleState>,
     pub clients: Mutex<HashMap<u64, ClientInfo>>,
     pub next_client: AtomicU64,
@@ -125,18 +134,75 @@ pub(crate) fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
+/// The vehicle signals and what decided the view.
+pub(crate) struct Vehicle {
+    pub tracker: Tracker,
+    /// "none", "scripted", "can:socketcan:vcan0".
+    pub source: String,
+    /// Gear from the input channel (CAN only says whether reverse is on).
+    pub gear: Gear,
+    /// The decision as of the last CAN frame, to see which frame changed it.
+    decided: Option<(String, Reason)>,
+    decided_unix_ns: u64,
+    decided_by: String,
+}
+
+fn tri(t: Tri) -> i32 {
+    (match t {
+        Tri::Unknown => proto::SignalState::Unknown,
+        Tri::Off => proto::SignalState::Off,
+        Tri::On => proto::SignalState::On,
+    }) as i32
+}
+
+/// `BusStatus` → wire.
+pub(crate) fn bus_to_proto(b: &BusStatus, wrong_length: u64, decoded: u64) -> proto::BusStatus {
+    proto::BusStatus {
+        source: if b.source.is_empty() { "none".into() } else { b.source.clone() },
+        state: if b.state.is_empty() { "none".into() } else { b.state.clone() },
+        frames: b.frames,
+        error_frames: b.error_frames,
+        bus_off: b.bus_off,
+        reconnects: b.reconnects,
+        wrong_length,
+        decoded,
+        last_frame_unix_ns: b.last_frame_unix_ns,
+    }
+}
+
+/// p50, p99, max and count of a window of µs samples.
+fn stats(window: &Mutex<VecDeque<u64>>) -> proto::LatencyStats {
+    let mut v: Vec<u64> = lock(window).iter().copied().collect();
+    if v.is_empty() {
+        return proto::LatencyStats::default();
+    }
+    v.sort_unstable();
+    let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+    proto::LatencyStats { p50_us: q(0.5), p99_us: q(0.99), max_us: v[v.len() - 1], samples: v.len() as u64 }
+}
+
+fn record(window: &Mutex<VecDeque<u64>>, us: u64) {
+    let mut l = lock(window);
+    if l.len() == LATENCY_WINDOW {
+        l.pop_front();
+    }
+    l.push_back(us);
+}
+
 impl Hub {
+    #[allow(clippy::too_many_arguments)]
     pub fn new(
         restorer: Restorer,
         maps: HashMap<String, FixedMap>,
-        policy: Policy,
+        views: Views,
+        policy: PolicyConfig,
         default_quality: u32,
         default_override: Duration,
         fill: [u8; 3],
         source_desc: String,
     ) -> Self {
         let initial = proto::VehicleState {
-            active_view: policy.default_view.clone(),
+            active_view: views.default.clone(),
             reason: "default".into(),
             source: "none".into(),
             unix_ns: unix_ns_now(),
@@ -145,15 +211,26 @@ impl Hub {
         Hub {
             restorer,
             maps,
-            policy,
+            views,
             default_quality,
             default_override,
             fill,
             source_desc: Mutex::new(source_desc),
             start: Instant::now(),
             channels: Mutex::new(HashMap::new()),
-            input: Mutex::new(VehicleInput::default()),
+            vehicle: Mutex::new(Vehicle {
+                tracker: Tracker::new(policy),
+                source: "none".into(),
+                gear: Gear::Unknown,
+                decided: None,
+                decided_unix_ns: 0,
+                decided_by: String::new(),
+            }),
             override_: Mutex::new(None),
+            can_bus: Arc::new(Mutex::new(BusStatus::default())),
+            can_wrong_length: AtomicU64::new(0),
+            can_decoded: AtomicU64::new(0),
+            can_latency_us: Mutex::new(VecDeque::with_capacity(LATENCY_WINDOW)),
             vehicle_tx: watch::channel(initial).0,
             clients: Mutex::new(HashMap::new()),
             next_client: AtomicU64::new(1),
@@ -209,69 +286,148 @@ impl Hub {
         }
     }
 
-    /// The active view and why, now; publishes the vehicle state when it changed.
-    pub fn active(&self) -> (String, &'static str) {
-        let now = Instant::now();
-        let input = lock(&self.input).clone();
+    /// The active view and why for a frame captured at `t`: applies the vehicle signals that
+    /// arrived by `t` (the capture thread's call; `t` non-decreasing) and publishes the vehicle
+    /// state when it changed.
+    pub fn active_at(&self, t: Instant) -> (String, &'static str) {
+        let mut v = lock(&self.vehicle);
+        v.tracker.advance(t);
+        let states = v.tracker.states(t);
+        self.decide_and_publish(&v, &states, t)
+    }
+
+    /// The active view and why, now, without consuming queued signals (RPC paths: the capture
+    /// thread decides what arrived when).
+    pub fn active_now(&self) -> (String, &'static str) {
+        let t = Instant::now();
+        let v = lock(&self.vehicle);
+        let mut tr = v.tracker.clone();
+        let states = tr.at(t);
+        self.decide_and_publish(&v, &states, t)
+    }
+
+    fn decide_and_publish(&self, v: &Vehicle, states: &States, t: Instant) -> (String, &'static str) {
         let ovr = lock(&self.override_).clone();
-        let (view, reason) = self.policy.select(&input, ovr.as_ref(), now);
-        let live_ovr = ovr.filter(|o| o.until > now);
+        let cfg = v.tracker.config();
+        let (view, reason) = decide(states, ovr.as_ref(), &self.views, cfg, t);
+        let live_ovr = ovr.filter(|o| o.until > t);
+        let on = |s: Signal| states.get(s) == Tri::On;
+        let gear = if on(Signal::Reverse) {
+            Gear::Reverse
+        } else if v.source == "scripted" {
+            v.gear
+        } else {
+            Gear::Unknown
+        };
+        let detail = if reason == Reason::SignalTimeout {
+            let names: Vec<&str> = [Signal::TurnLeft, Signal::TurnRight, Signal::Hazard, Signal::Reverse]
+                .into_iter()
+                .filter(|&s| states.get(s) == Tri::Unknown)
+                .map(Signal::key)
+                .collect();
+            format!("{} not heard for {} ms", names.join(", "), cfg.timeout.map_or(0, |d| d.as_millis()))
+        } else {
+            String::new()
+        };
+        let bus = bus_to_proto(
+            &lock(&self.can_bus),
+            self.can_wrong_length.load(Ordering::Relaxed),
+            self.can_decoded.load(Ordering::Relaxed),
+        );
         self.vehicle_tx.send_if_modified(|s| {
             let next = proto::VehicleState {
-                turn_left: input.turn_left,
-                turn_right: input.turn_right,
-                hazard: input.hazard,
-                gear: gear_to_proto(input.gear) as i32,
+                turn_left: on(Signal::TurnLeft),
+                turn_right: on(Signal::TurnRight),
+                hazard: on(Signal::Hazard),
+                gear: gear_to_proto(gear) as i32,
                 active_view: view.clone(),
-                reason: reason.into(),
-                source: if input.source.is_empty() { "none".into() } else { input.source.clone() },
+                reason: reason.as_str().into(),
+                source: v.source.clone(),
                 unix_ns: s.unix_ns,
                 override_view: live_ovr.as_ref().map(|o| o.view.clone()).unwrap_or_default(),
                 override_expires_unix_ns: live_ovr.as_ref().map_or(0, |o| o.until_unix_ns),
+                turn_left_state: tri(states.get(Signal::TurnLeft)),
+                turn_right_state: tri(states.get(Signal::TurnRight)),
+                hazard_state: tri(states.get(Signal::Hazard)),
+                reverse_state: tri(states.get(Signal::Reverse)),
+                blind_spot_left: tri(states.get(Signal::BlindSpotLeft)),
+                blind_spot_right: tri(states.get(Signal::BlindSpotRight)),
+                has_speed: states.speed.is_some(),
+                speed: states.speed.unwrap_or(0.0),
+                // Counters change with every frame: compared as the old ones, sent fresh.
+                bus: s.bus.clone(),
+                decided_unix_ns: v.decided_unix_ns,
+                decided_by: v.decided_by.clone(),
+                reason_detail: detail.clone(),
             };
             if *s == next {
                 return false;
             }
-            *s = proto::VehicleState { unix_ns: unix_ns_now(), ..next };
+            *s = proto::VehicleState { unix_ns: unix_ns_now(), bus: Some(bus.clone()), ..next };
             true
         });
-        (view, reason)
+        (view, reason.as_str())
     }
 
-    /// A new vehicle state from the input channel.
+    /// A new vehicle state from the input channel, taken as is.
     pub fn set_input(&self, input: VehicleInput) {
-        *lock(&self.input) = input;
-        self.active();
+        let now = Instant::now();
+        {
+            let mut v = lock(&self.vehicle);
+            for o in input.observations() {
+                v.tracker.push(now, o);
+            }
+            v.gear = input.gear;
+            v.source = if input.source.is_empty() { "input".into() } else { input.source.clone() };
+        }
+        self.active_now();
+    }
+
+    /// Observations decoded from one CAN frame that arrived at `at`; `what` describes the frame
+    /// (called only when it changed the decision).
+    pub fn observe(&self, at: Instant, unix_ns: u64, obs: Vec<Observation>, what: impl FnOnce() -> String) {
+        let mut v = lock(&self.vehicle);
+        for o in obs {
+            v.tracker.push(at, o);
+        }
+        // The decision as of this frame's arrival, without consuming the queue.
+        let mut tr = v.tracker.clone();
+        let states = tr.at(at);
+        let ovr = lock(&self.override_).clone();
+        let d = decide(&states, ovr.as_ref(), &self.views, tr.config(), at);
+        if v.decided.as_ref() != Some(&d) {
+            v.decided = Some(d);
+            v.decided_unix_ns = unix_ns;
+            v.decided_by = what();
+        }
+        self.decide_and_publish(&v, &states, at);
+        drop(v);
+        record(&self.can_latency_us, at.elapsed().as_micros() as u64);
+    }
+
+    /// Where vehicle signals come from (the status).
+    pub fn set_vehicle_source(&self, source: String) {
+        lock(&self.vehicle).source = source;
+    }
+
+    /// p50/p99/max of CAN frame read → decision (µs).
+    pub fn can_latency(&self) -> proto::LatencyStats {
+        stats(&self.can_latency_us)
     }
 
     /// Sets (or clears, with `None`) the manual override.
     pub fn set_override(&self, ovr: Option<Override>) -> (String, &'static str) {
         *lock(&self.override_) = ovr;
-        self.active()
+        self.active_now()
     }
 
     fn record_latency(&self, us: u64) {
-        let mut l = lock(&self.latency_us);
-        if l.len() == LATENCY_WINDOW {
-            l.pop_front();
-        }
-        l.push_back(us);
+        record(&self.latency_us, us);
     }
 
     /// p50, p99, max and the sample count of the recent capture → publish latencies (µs).
     pub fn latency(&self) -> proto::LatencyStats {
-        let mut v: Vec<u64> = lock(&self.latency_us).iter().copied().collect();
-        if v.is_empty() {
-            return proto::LatencyStats::default();
-        }
-        v.sort_unstable();
-        let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
-        proto::LatencyStats {
-            p50_us: q(0.5),
-            p99_us: q(0.99),
-            max_us: v[v.len() - 1],
-            samples: v.len() as u64,
-        }
+        stats(&self.latency_us)
     }
 }
 
@@ -410,7 +566,7 @@ impl NoSignalFrames {
 
 /// Publishes the no-signal frame on every demanded key (instead of a stale image).
 fn publish_no_signal(hub: &Hub, frames: &mut NoSignalFrames, signal: proto::Signal, last_sequence: u64) {
-    let (active, reason) = hub.active();
+    let (active, reason) = hub.active_at(Instant::now());
     for key in hub.demanded() {
         let name = if key.view == "auto" { active.as_str() } else { key.view.as_str() };
         let Some(map) = hub.maps.get(name) else { continue };
@@ -514,7 +670,7 @@ pub(crate) fn run_pipeline(hub: Arc<Hub>, mut source: Box<dyn FrameSource>, stop
             *lock(&hub.source_desc) = desc.clone();
             lock(&hub.capture).set("running", desc);
         }
-        let (active, reason) = hub.active();
+        let (active, reason) = hub.active_at(frame.captured);
         let keys = hub.demanded();
         if keys.is_empty() {
             continue;

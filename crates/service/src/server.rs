@@ -5,7 +5,7 @@ use std::future::Future;
 use std::pin::Pin;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use mirrorview_capture::{open, SourceSpec};
 use mirrorview_restore::{Config, MapBuilder};
@@ -20,7 +20,9 @@ use crate::error::{Error, Result};
 use crate::pipeline::{lock, run_pipeline, ClientInfo, Hub, Key};
 use crate::proto;
 use crate::proto::mirrorview_server::{Mirrorview, MirrorviewServer};
-use crate::selection::{unix_ns_in, Gear, Override, Policy, VehicleInput};
+use mirrorview_can::{BusSource, Fed, Mapping, Override, PolicyConfig, Views};
+
+use crate::selection::{instant_in, unix_ns_in, Gear, VehicleInput};
 
 /// A configured service: views built, maps built, source open; not yet listening.
 pub struct Service {
@@ -28,6 +30,7 @@ pub struct Service {
     source: Option<Box<dyn mirrorview_capture::FrameSource>>,
     vehicle_tx: mpsc::Sender<VehicleInput>,
     vehicle_rx: Option<mpsc::Receiver<VehicleInput>>,
+    can: Option<(BusSource, Mapping)>,
     max_message_bytes: usize,
 }
 
@@ -78,15 +81,26 @@ impl Service {
         for v in &restorer.views {
             maps.insert(v.name.clone(), MapBuilder::new(&restorer.rig, v, &restorer.mount).fixed_map());
         }
-        let policy = Policy {
-            default_view,
-            left_view: cfg.service.turn_left_view.clone(),
-            right_view: cfg.service.turn_right_view.clone(),
-            reverse_view: cfg.service.reverse_view.clone(),
+        let views = Views {
+            default: default_view,
+            left: cfg.service.turn_left_view.clone(),
+            right: cfg.service.turn_right_view.clone(),
+            reverse: cfg.service.reverse_view.clone(),
         };
+        let can = match &cfg.can {
+            Some(c) => Some((BusSource::parse(&c.source, &cfg.base)?, c.resolve(&cfg.base)?)),
+            None => None,
+        };
+        // Without CAN, the input channel's values are taken as is (no blink hold, no time-out).
+        let policy = can
+            .as_ref()
+            .map_or(PolicyConfig { timeout: None, lamp: Vec::new(), ..PolicyConfig::default() }, |(_, m)| {
+                m.policy.clone()
+            });
         let hub = Hub::new(
             restorer,
             maps,
+            views,
             policy,
             cfg.service.jpeg_quality,
             Duration::from_millis(u64::from(cfg.service.override_default_ms)),
@@ -99,8 +113,20 @@ impl Service {
             source: Some(source),
             vehicle_tx,
             vehicle_rx: Some(vehicle_rx),
+            can,
             max_message_bytes: cfg.service.max_message_bytes,
         })
+    }
+
+    /// Replaces the configured CAN source (the demo's built-in replay), keeping the mapping.
+    pub fn set_can_source(&mut self, source: BusSource) -> Result<()> {
+        match self.can.as_mut() {
+            Some((s, _)) => {
+                *s = source;
+                Ok(())
+            }
+            None => Err(Error::Io("no [can] configured".into())),
+        }
     }
 
     /// The one channel vehicle state enters through (scripted in the demo; CAN later).
@@ -133,6 +159,9 @@ impl Service {
             .name("mirrorview-capture".into())
             .spawn(move || run_pipeline(hub, source, stop2))
             .map_err(|e| Error::Io(format!("starting the capture thread: {e}")))?;
+        if let Some((source, mapping)) = self.can.take() {
+            start_can(self.hub.clone(), source, mapping);
+        }
         if let Some(mut rx) = self.vehicle_rx.take() {
             let hub = self.hub.clone();
             tokio::spawn(async move {
@@ -171,6 +200,54 @@ impl Service {
         let _ = tokio::task::spawn_blocking(move || capture.join()).await;
         result.map_err(Error::from)
     }
+}
+
+/// The CAN tasks: the bus (SocketCAN or a replay) and the decoder feeding the policy.
+fn start_can(hub: Arc<Hub>, source: BusSource, mapping: Mapping) {
+    let (tx, mut rx) = mpsc::unbounded_channel();
+    let status = hub.can_bus.clone();
+    let stop = hub.shutdown.subscribe();
+    hub.set_vehicle_source(format!("can:{}", source.describe()));
+    let ids = mapping.ids.clone();
+    tokio::spawn(async move {
+        let st = status.clone();
+        if let Err(e) = source.run(ids, tx, status, stop).await {
+            tracing::error!("CAN: {e}");
+            lock(&st).state = format!("error: {e}");
+        }
+    });
+    tokio::spawn(async move {
+        while let Some(ev) = rx.recv().await {
+            match mapping.feed(&ev.msg) {
+                Fed::Ignored => {}
+                Fed::WrongLength { message, got, want } => {
+                    hub.can_wrong_length.fetch_add(1, Ordering::Relaxed);
+                    tracing::debug!("CAN: {message}: {got} bytes, the DBC says {want}: ignored");
+                }
+                Fed::Observed(obs) => {
+                    hub.can_decoded.fetch_add(1, Ordering::Relaxed);
+                    if !obs.is_empty() {
+                        hub.observe(ev.at, ev.unix_ns, obs, || describe_frame(&mapping, &ev.msg));
+                    }
+                }
+            }
+        }
+    });
+}
+
+/// `0x3E8 BODY_LIGHTS TURN_LAMP_LEFT=1 TURN_LAMP_RIGHT=0 ...` (the frame that decided a view).
+fn describe_frame(mapping: &Mapping, msg: &mirrorview_can::CanMsg) -> String {
+    let Some(spec) = mapping.database().message(msg.dbc_id()) else { return msg.to_string() };
+    let signals: Vec<String> = spec
+        .decode(msg)
+        .unwrap_or_default()
+        .iter()
+        .map(|d| match &d.label {
+            Some(l) => format!("{}={l}", d.name),
+            None => format!("{}={}", d.name, d.physical),
+        })
+        .collect();
+    format!("{:#X} {} {}", msg.id, spec.name, signals.join(" "))
 }
 
 /// Read access to a running service's counters.
@@ -304,10 +381,7 @@ impl Mirrorview for Api {
                 .into(),
             })
             .collect();
-        Ok(Response::new(proto::ListViewsResponse {
-            views,
-            default_view: self.hub.policy.default_view.clone(),
-        }))
+        Ok(Response::new(proto::ListViewsResponse { views, default_view: self.hub.views.default.clone() }))
     }
 
     type StreamFramesStream = FrameStream;
@@ -436,7 +510,7 @@ impl Mirrorview for Api {
         } else {
             Duration::from_millis(u64::from(r.duration_ms))
         };
-        let o = Override { view: r.view.clone(), until: Instant::now() + d, until_unix_ns: unix_ns_in(d) };
+        let o = Override { view: r.view.clone(), until: instant_in(d), until_unix_ns: unix_ns_in(d) };
         let expires = o.until_unix_ns;
         let (active, _) = self.hub.set_override(Some(o));
         Ok(Response::new(proto::SetViewOverrideResponse { active_view: active, expires_unix_ns: expires }))
@@ -472,7 +546,20 @@ impl Mirrorview for Api {
             frames_captured: h.frames_captured.load(Ordering::Relaxed),
             frames_dropped_by_source: h.source_dropped.load(Ordering::Relaxed),
             clients,
-            can_state: "none".into(),
+            can_state: {
+                let b = lock(&h.can_bus);
+                if b.state.is_empty() {
+                    "none".into()
+                } else {
+                    b.state.clone()
+                }
+            },
+            can_bus: Some(crate::pipeline::bus_to_proto(
+                &lock(&h.can_bus),
+                h.can_wrong_length.load(Ordering::Relaxed),
+                h.can_decoded.load(Ordering::Relaxed),
+            )),
+            can_decision_latency: Some(h.can_latency()),
             latency: Some(h.latency()),
             uptime_ms: h.start.elapsed().as_millis() as u64,
         }))

@@ -1,0 +1,340 @@
+//! Where CAN frames come from: a SocketCAN interface (kernel filters for the listened-to IDs,
+//! error frames counted, CAN FD accepted, reconnect with backoff when the interface goes down), or
+//! a candump log replayed in real time or as fast as possible.
+
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use tokio::sync::{mpsc, watch};
+
+use crate::candump::{parse_log, CanMsg, Kind, LogEntry};
+use crate::error::{Error, Result};
+
+/// CAN_ERR_BUSOFF: the controller went bus-off.
+const ERR_BUSOFF: u32 = 0x40;
+
+/// A frame as it arrived.
+#[derive(Clone, Copy, Debug)]
+pub struct BusEvent {
+    /// The frame.
+    pub msg: CanMsg,
+    /// When it was read (monotonic).
+    pub at: Instant,
+    /// The same on the wall clock, ns since the Unix epoch.
+    pub unix_ns: u64,
+}
+
+/// The bus as `GetStatus` and the vehicle-state stream report it.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct BusStatus {
+    /// `socketcan:vcan0`, `candump:drive.log (real time)`.
+    pub source: String,
+    /// `connecting`, `up`, `down: ...`, `bus-off`, `replaying`, `replay finished`.
+    pub state: String,
+    /// Data frames received (all IDs the filters let through).
+    pub frames: u64,
+    /// Error frames received.
+    pub error_frames: u64,
+    /// Bus-off events among them.
+    pub bus_off: u64,
+    /// Times the interface was reopened after going down.
+    pub reconnects: u64,
+    /// Wall-clock time of the last frame (ns since the epoch; 0 = none yet).
+    pub last_frame_unix_ns: u64,
+}
+
+/// Where frames come from, as configured.
+#[derive(Clone, Debug, PartialEq)]
+pub enum BusSource {
+    /// A SocketCAN interface.
+    SocketCan(String),
+    /// A candump `-L` log, replayed once (`fast`: without its pauses), then the bus goes quiet.
+    Candump {
+        /// The log.
+        path: PathBuf,
+        /// As fast as possible instead of in real time.
+        fast: bool,
+        /// Replay again from the start when it ends (the demo).
+        looped: bool,
+    },
+}
+
+impl BusSource {
+    /// Parses `socketcan:IFACE` or `candump:FILE[@fast]` (FILE relative to `base`).
+    pub fn parse(spec: &str, base: &Path) -> Result<Self> {
+        let bad = |why: &str| Error::Config { field: "source".into(), why: format!("{spec:?}: {why}") };
+        match spec.split_once(':') {
+            Some(("socketcan", iface)) if !iface.is_empty() && iface.len() < 16 && !iface.contains('/') => {
+                Ok(BusSource::SocketCan(iface.to_owned()))
+            }
+            Some(("socketcan", _)) => {
+                Err(bad("the interface name must be 1..=15 characters, e.g. socketcan:can0"))
+            }
+            Some(("candump", rest)) => {
+                let (file, fast) = match rest.rsplit_once('@') {
+                    Some((f, "fast")) => (f, true),
+                    Some((_, o)) => return Err(bad(&format!("@{o}: the only option is @fast"))),
+                    None => (rest, false),
+                };
+                if file.is_empty() {
+                    return Err(bad("the log path is empty"));
+                }
+                Ok(BusSource::Candump { path: base.join(file), fast, looped: false })
+            }
+            _ => Err(bad("expected socketcan:IFACE or candump:FILE[@fast]")),
+        }
+    }
+
+    /// A description for the status.
+    pub fn describe(&self) -> String {
+        match self {
+            BusSource::SocketCan(i) => format!("socketcan:{i}"),
+            BusSource::Candump { path, fast, looped } => format!(
+                "candump:{} ({}{})",
+                path.display(),
+                if *fast { "as fast as possible" } else { "real time" },
+                if *looped { ", looped" } else { "" }
+            ),
+        }
+    }
+
+    /// Reads frames until `stop` turns true, sending each (data and error frames) to `tx` and
+    /// keeping `status` current. Errors only for a log that cannot be read; a bus that is down is
+    /// retried.
+    pub async fn run(
+        self,
+        ids: Vec<u32>,
+        tx: mpsc::UnboundedSender<BusEvent>,
+        status: Arc<Mutex<BusStatus>>,
+        stop: watch::Receiver<bool>,
+    ) -> Result<()> {
+        set(&status, |s| {
+            s.source = self.describe();
+            s.state = "connecting".into();
+        });
+        match self {
+            BusSource::SocketCan(iface) => {
+                socketcan_loop(&iface, &ids, tx, status, stop).await;
+                Ok(())
+            }
+            BusSource::Candump { path, fast, looped } => {
+                let text = std::fs::read_to_string(&path)
+                    .map_err(|e| Error::Io { path: path.display().to_string(), why: e.to_string() })?;
+                let log = parse_log(&text)?;
+                replay(&log, fast, looped, &tx, &status, stop).await;
+                Ok(())
+            }
+        }
+    }
+}
+
+fn set(status: &Mutex<BusStatus>, f: impl FnOnce(&mut BusStatus)) {
+    let mut s = status.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    f(&mut s);
+}
+
+fn unix_ns() -> u64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// Counts a frame in the status; `true` to forward it.
+fn count(status: &Mutex<BusStatus>, msg: &CanMsg, unix: u64) -> bool {
+    let mut forward = true;
+    set(status, |s| match msg.kind {
+        Kind::Error => {
+            s.error_frames += 1;
+            if msg.id & ERR_BUSOFF != 0 {
+                s.bus_off += 1;
+                s.state = "bus-off".into();
+            }
+            forward = false;
+        }
+        Kind::Remote => forward = false,
+        _ => {
+            s.frames += 1;
+            s.last_frame_unix_ns = unix;
+            if s.state == "bus-off" {
+                s.state = "up".into();
+            }
+        }
+    });
+    forward
+}
+
+async fn replay(
+    log: &[LogEntry],
+    fast: bool,
+    looped: bool,
+    tx: &mpsc::UnboundedSender<BusEvent>,
+    status: &Mutex<BusStatus>,
+    mut stop: watch::Receiver<bool>,
+) {
+    set(status, |s| s.state = "replaying".into());
+    loop {
+        let start = Instant::now();
+        let t0 = log.first().map_or(0.0, |e| e.t);
+        for e in log {
+            if *stop.borrow() {
+                return;
+            }
+            if !fast {
+                let due = start + Duration::from_secs_f64((e.t - t0).max(0.0));
+                tokio::select! {
+                    _ = tokio::time::sleep_until(due.into()) => {}
+                    _ = stop.changed() => return,
+                }
+            }
+            let (at, unix) = (Instant::now(), unix_ns());
+            if count(status, &e.msg, unix) && tx.send(BusEvent { msg: e.msg, at, unix_ns: unix }).is_err() {
+                return;
+            }
+        }
+        if !looped || log.is_empty() {
+            break;
+        }
+    }
+    set(status, |s| s.state = "replay finished".into());
+}
+
+#[cfg(target_os = "linux")]
+async fn socketcan_loop(
+    iface: &str,
+    ids: &[u32],
+    tx: mpsc::UnboundedSender<BusEvent>,
+    status: Arc<Mutex<BusStatus>>,
+    mut stop: watch::Receiver<bool>,
+) {
+    use socketcan::{CanAnyFrame, CanFilter, EmbeddedFrame, Frame, SocketOptions};
+    let mut backoff = Duration::from_millis(100);
+    let mut opened_once = false;
+    loop {
+        if *stop.borrow() {
+            return;
+        }
+        let opened = socketcan::tokio::CanFdSocket::open(iface).and_then(|sock| {
+            // Kernel filters: exactly the listened-to IDs (29-bit ones with the EFF flag).
+            let filters: Vec<CanFilter> = ids
+                .iter()
+                .map(|&id| {
+                    if id & crate::candump::EFF_FLAG != 0 {
+                        CanFilter::new(id, 0x8000_0000 | 0x1FFF_FFFF)
+                    } else {
+                        CanFilter::new(id, 0x8000_0000 | 0x7FF)
+                    }
+                })
+                .collect();
+            if filters.is_empty() {
+                sock.set_filter_drop_all()?;
+            } else {
+                sock.set_filters(&filters)?;
+            }
+            sock.set_error_filter(0x1FFF_FFFF)?; // every error class
+            Ok(sock)
+        });
+        match opened {
+            Ok(sock) => {
+                if opened_once {
+                    set(&status, |s| s.reconnects += 1);
+                }
+                opened_once = true;
+                backoff = Duration::from_millis(100);
+                set(&status, |s| s.state = "up".into());
+                tracing::info!("CAN: listening on {iface} for {} IDs", ids.len());
+                loop {
+                    let r = tokio::select! {
+                        r = sock.read_frame() => r,
+                        _ = stop.changed() => return,
+                    };
+                    let frame = match r {
+                        Ok(f) => f,
+                        Err(e) => {
+                            tracing::warn!("CAN: {iface}: {e}");
+                            set(&status, |s| s.state = format!("down: {e}"));
+                            break;
+                        }
+                    };
+                    let (at, unix) = (Instant::now(), unix_ns());
+                    let word = frame.id_word();
+                    let extended = word & crate::candump::EFF_FLAG != 0;
+                    let msg = match &frame {
+                        CanAnyFrame::Normal(f) => CanMsg::new(f.raw_id(), extended, Kind::Data, f.data()),
+                        CanAnyFrame::Fd(f) => CanMsg::new(f.raw_id(), extended, Kind::Fd, f.data()),
+                        CanAnyFrame::Remote(f) => CanMsg::new(f.raw_id(), extended, Kind::Remote, &[]),
+                        CanAnyFrame::Error(f) => CanMsg::new(word & 0x1FFF_FFFF, true, Kind::Error, f.data()),
+                    };
+                    let Ok(msg) = msg else { continue };
+                    if count(&status, &msg, unix) && tx.send(BusEvent { msg, at, unix_ns: unix }).is_err() {
+                        return;
+                    }
+                }
+            }
+            Err(e) => {
+                set(&status, |s| s.state = format!("down: cannot open {iface}: {e}"));
+            }
+        }
+        tokio::select! {
+            _ = tokio::time::sleep(backoff) => {}
+            _ = stop.changed() => return,
+        }
+        backoff = (backoff * 2).min(Duration::from_secs(2));
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+async fn socketcan_loop(
+    iface: &str,
+    _ids: &[u32],
+    _tx: mpsc::UnboundedSender<BusEvent>,
+    status: Arc<Mutex<BusStatus>>,
+    _stop: watch::Receiver<bool>,
+) {
+    set(&status, |s| s.state = format!("down: SocketCAN ({iface}) needs Linux"));
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sources_parse_and_say_what_is_wrong() {
+        let base = Path::new("/cfg");
+        assert_eq!(BusSource::parse("socketcan:vcan0", base).unwrap(), BusSource::SocketCan("vcan0".into()));
+        assert_eq!(
+            BusSource::parse("candump:logs/a.log@fast", base).unwrap(),
+            BusSource::Candump { path: "/cfg/logs/a.log".into(), fast: true, looped: false }
+        );
+        for (bad, why) in [
+            ("vcan0", "expected socketcan:IFACE"),
+            ("socketcan:", "1..=15 characters"),
+            ("socketcan:averyverylongname0", "1..=15 characters"),
+            ("candump:a.log@slow", "the only option is @fast"),
+            ("candump:", "the log path is empty"),
+        ] {
+            let e = BusSource::parse(bad, base).unwrap_err().to_string();
+            assert!(e.contains(why), "{bad}: {e}");
+        }
+    }
+
+    #[tokio::test]
+    async fn replay_in_real_time_keeps_the_spacing_and_counts() {
+        let log = parse_log(
+            "(10.000) vcan0 3E8#01\n(10.050) vcan0 20000040#0000000000000000\n(10.100) vcan0 3E8#00\n(10.150) vcan0 123#R\n",
+        )
+        .unwrap();
+        let (tx, mut rx) = mpsc::unbounded_channel();
+        let status = Arc::new(Mutex::new(BusStatus::default()));
+        let (_stop_tx, stop) = watch::channel(false);
+        let t0 = Instant::now();
+        replay(&log, false, false, &tx, &status, stop).await;
+        let a = rx.recv().await.unwrap();
+        let b = rx.recv().await.unwrap();
+        assert!(rx.try_recv().is_err(), "error and remote frames are counted, not forwarded");
+        let gap = (b.at - a.at).as_secs_f64();
+        // Tokio timers: within 20 ms of the log's 100 ms (a loaded 2-core machine).
+        assert!((0.08..0.12).contains(&gap), "gap {gap}");
+        assert!(t0.elapsed() >= Duration::from_millis(100));
+        let s = status.lock().unwrap().clone();
+        assert_eq!((s.frames, s.error_frames, s.bus_off, s.state.as_str()), (2, 1, 1, "replay finished"));
+    }
+}

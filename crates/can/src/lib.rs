@@ -1,0 +1,26 @@
+//! Vehicle signals for mirrorview's view selection: CAN frames from a SocketCAN interface or a
+//! replayed candump log, decoded with a DBC into turn signals, hazard, reverse (and optionally
+//! speed and the vehicle's blind-spot warnings), and the time-driven policy that turns them into
+//! the view `auto` shows.
+//!
+//! # Conventions
+//! - **Time**: every frame carries its arrival `Instant`; the policy is asked about an instant
+//!   and uses exactly the frames that arrived by then ([`policy::Tracker`]).
+//! - **IDs**: [`CanMsg::id`] is the bare 11/29-bit identifier; DBC-style IDs (bit 31 set for
+//!   29-bit) are [`CanMsg::dbc_id`].
+//! - **Counting**: frames of a listened-to message with a length other than the DBC's are not
+//!   decoded and are counted; error frames are counted; nothing is dropped silently.
+
+pub mod bus;
+pub mod candump;
+pub mod dbc;
+mod error;
+pub mod mapping;
+pub mod policy;
+
+pub use bus::{BusEvent, BusSource, BusStatus};
+pub use candump::{CanMsg, Kind, LogEntry};
+pub use dbc::Database;
+pub use error::{Error, Result};
+pub use mapping::{CanConfig, Fed, Mapping, Observation};
+pub use policy::{decide, Override, PolicyConfig, Reason, Signal, States, Tracker, Tri, Views};

@@ -1,0 +1,429 @@
+//! Which view `auto` shows, from the vehicle signals over time. Pure and time-driven: every
+//! function takes the time it is asked about (an `Instant` the caller supplies — the capture
+//! instant of a frame, or a test's own clock); nothing here reads a clock.
+//!
+//! Rules, in order: reverse on → the reverse view; a manual override in force → its view; hazard
+//! on (or both turn lamps on) → the default view (both lamps blink: not a turn); one turn signal
+//! on → that side's blind-spot view; optionally, the vehicle's own blind-spot warning for a side
+//! → that side; else the default view — with the reason `signal_timeout` when a required signal
+//! is unknown. A lamp signal counts as on through its blinker's off phase: for `blink_hold`
+//! after it was last seen on. A signal not heard for `timeout` is unknown (never on).
+
+use std::collections::VecDeque;
+use std::time::{Duration, Instant};
+
+use crate::mapping::Observation;
+
+/// A vehicle signal.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Signal {
+    /// Left turn signal.
+    TurnLeft,
+    /// Right turn signal.
+    TurnRight,
+    /// Hazard lights.
+    Hazard,
+    /// Reverse gear.
+    Reverse,
+    /// The vehicle's own blind-spot warning, left.
+    BlindSpotLeft,
+    /// The vehicle's own blind-spot warning, right.
+    BlindSpotRight,
+    /// Vehicle speed (a number, not a flag).
+    Speed,
+}
+
+const FLAGS: [Signal; 6] = [
+    Signal::TurnLeft,
+    Signal::TurnRight,
+    Signal::Hazard,
+    Signal::Reverse,
+    Signal::BlindSpotLeft,
+    Signal::BlindSpotRight,
+];
+
+impl Signal {
+    /// Config keys, in order.
+    pub const KEYS: [&'static str; 7] =
+        ["turn_left", "turn_right", "hazard", "reverse", "blind_spot_left", "blind_spot_right", "speed"];
+
+    /// The config key.
+    pub fn key(self) -> &'static str {
+        Self::KEYS[self as usize]
+    }
+
+    /// The signal of a config key.
+    pub fn from_key(k: &str) -> Option<Self> {
+        FLAGS.into_iter().chain([Signal::Speed]).find(|s| s.key() == k)
+    }
+}
+
+/// On, off, or unknown (never heard, or not heard for the time-out).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Tri {
+    /// Not heard (recently enough).
+    Unknown,
+    /// Off.
+    Off,
+    /// On (for a lamp: or within the blink hold of the last "on").
+    On,
+}
+
+/// Timing and options.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PolicyConfig {
+    /// How long a lamp signal stays on after it was last seen on.
+    pub blink_hold: Duration,
+    /// A signal not heard for this long is unknown (`None`: never; a scripted input).
+    pub timeout: Option<Duration>,
+    /// The signals that are blinking lamps (held through the off phase).
+    pub lamp: Vec<Signal>,
+    /// Show a side while the vehicle's blind-spot warning for it is on.
+    pub blind_spot_switch: bool,
+}
+
+impl Default for PolicyConfig {
+    fn default() -> Self {
+        PolicyConfig {
+            blink_hold: Duration::from_millis(800),
+            timeout: None,
+            lamp: vec![Signal::TurnLeft, Signal::TurnRight],
+            blind_spot_switch: false,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, Default)]
+struct Track {
+    on: bool,
+    last_on: Option<Instant>,
+    heard: Option<Instant>,
+}
+
+/// The signals' states at one instant.
+#[derive(Clone, Debug, PartialEq)]
+pub struct States {
+    /// Each flag, in `Signal` order (turn left, turn right, hazard, reverse, blind spot left/right).
+    pub flags: [Tri; 6],
+    /// Last speed heard within the time-out.
+    pub speed: Option<f64>,
+}
+
+impl States {
+    /// One flag's state.
+    pub fn get(&self, s: Signal) -> Tri {
+        FLAGS.iter().position(|&f| f == s).map_or(Tri::Unknown, |i| self.flags[i])
+    }
+}
+
+/// Queued observations beyond which the oldest are applied without being asked.
+const MAX_PENDING: usize = 4096;
+
+/// Observations in, states out. Observations are queued with their arrival instant and applied
+/// when a later instant is asked about, so a decision at `t` uses exactly what arrived by `t`
+/// (a frame captured at `t` shows what the bus said before `t`, nothing after).
+#[derive(Clone, Debug)]
+pub struct Tracker {
+    cfg: PolicyConfig,
+    tracks: [Track; 6],
+    speed: Option<(f64, Instant)>,
+    pending: VecDeque<(Instant, Observation)>,
+    applied_to: Option<Instant>,
+}
+
+impl Tracker {
+    /// Nothing heard yet.
+    pub fn new(cfg: PolicyConfig) -> Self {
+        Tracker {
+            cfg,
+            tracks: [Track::default(); 6],
+            speed: None,
+            pending: VecDeque::new(),
+            applied_to: None,
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &PolicyConfig {
+        &self.cfg
+    }
+
+    /// Queues an observation that arrived at `at` (arrival order; an earlier `at` than the last
+    /// queued one is inserted in order).
+    pub fn push(&mut self, at: Instant, obs: Observation) {
+        // Nobody asking (no capture) must not grow the queue without bound: apply the oldest.
+        if self.pending.len() >= MAX_PENDING {
+            if let Some(&(t, _)) = self.pending.get(MAX_PENDING / 2) {
+                self.advance(t);
+            }
+        }
+        let pos = self.pending.iter().rposition(|(t, _)| *t <= at).map_or(0, |p| p + 1);
+        self.pending.insert(pos, (at, obs));
+    }
+
+    /// Applies what arrived by `t`.
+    pub fn advance(&mut self, t: Instant) {
+        while self.pending.front().is_some_and(|(at, _)| *at <= t) {
+            let Some((at, obs)) = self.pending.pop_front() else { break };
+            match obs {
+                Observation::Speed(v) => self.speed = Some((v, at)),
+                Observation::Flag(s, on) => {
+                    if let Some(i) = FLAGS.iter().position(|&f| f == s) {
+                        let tr = &mut self.tracks[i];
+                        tr.on = on;
+                        tr.heard = Some(at);
+                        if on {
+                            tr.last_on = Some(at);
+                        }
+                    }
+                }
+            }
+        }
+        self.applied_to = Some(self.applied_to.map_or(t, |a| a.max(t)));
+    }
+
+    fn fresh(&self, heard: Option<Instant>, t: Instant) -> bool {
+        match (heard, self.cfg.timeout) {
+            (None, _) => false,
+            (Some(_), None) => true,
+            (Some(h), Some(to)) => t.saturating_duration_since(h) <= to,
+        }
+    }
+
+    /// The states at `t` from what has been applied (call `advance(t)` first).
+    pub fn states(&self, t: Instant) -> States {
+        let mut flags = [Tri::Unknown; 6];
+        for (i, tr) in self.tracks.iter().enumerate() {
+            if !self.fresh(tr.heard, t) {
+                continue;
+            }
+            let held = self.cfg.lamp.contains(&FLAGS[i])
+                && tr.last_on.is_some_and(|l| t.saturating_duration_since(l) <= self.cfg.blink_hold);
+            flags[i] = if tr.on || held { Tri::On } else { Tri::Off };
+        }
+        let speed = self.speed.filter(|(_, at)| self.fresh(Some(*at), t)).map(|(v, _)| v);
+        States { flags, speed }
+    }
+
+    /// `advance(t)` then `states(t)`.
+    pub fn at(&mut self, t: Instant) -> States {
+        self.advance(t);
+        self.states(t)
+    }
+
+    /// The signals whose time-out has passed at `t` although they were heard once, and the
+    /// required ones never heard.
+    pub fn unknown(&self, t: Instant) -> Vec<Signal> {
+        let s = self.states(t);
+        [Signal::TurnLeft, Signal::TurnRight, Signal::Hazard, Signal::Reverse]
+            .into_iter()
+            .filter(|&f| s.get(f) == Tri::Unknown)
+            .collect()
+    }
+}
+
+/// The views the policy chooses between.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Views {
+    /// Nothing selected.
+    pub default: String,
+    /// Left turn / left blind-spot warning.
+    pub left: String,
+    /// Right turn / right blind-spot warning.
+    pub right: String,
+    /// Reverse gear.
+    pub reverse: String,
+}
+
+/// A manual selection until an instant.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Override {
+    /// The view.
+    pub view: String,
+    /// When it ends (monotonic).
+    pub until: Instant,
+    /// The same on the wall clock (for clients).
+    pub until_unix_ns: u64,
+}
+
+/// Why a view is shown.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Reason {
+    /// Reverse gear.
+    Reverse,
+    /// A manual override.
+    Override,
+    /// Hazard lights (or both lamps): the default view.
+    Hazard,
+    /// Left turn signal.
+    TurnLeft,
+    /// Right turn signal.
+    TurnRight,
+    /// The vehicle's left blind-spot warning.
+    BlindSpotLeft,
+    /// The vehicle's right blind-spot warning.
+    BlindSpotRight,
+    /// A required signal is unknown: the default view.
+    SignalTimeout,
+    /// Nothing selected.
+    Default,
+}
+
+impl Reason {
+    /// As frames and vehicle states report it.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Reason::Reverse => "reverse",
+            Reason::Override => "override",
+            Reason::Hazard => "hazard",
+            Reason::TurnLeft => "turn_left",
+            Reason::TurnRight => "turn_right",
+            Reason::BlindSpotLeft => "blind_spot_left",
+            Reason::BlindSpotRight => "blind_spot_right",
+            Reason::SignalTimeout => "signal_timeout",
+            Reason::Default => "default",
+        }
+    }
+}
+
+/// The view and its reason, from the states, an override and the time.
+pub fn decide(
+    s: &States,
+    ovr: Option<&Override>,
+    views: &Views,
+    cfg: &PolicyConfig,
+    t: Instant,
+) -> (String, Reason) {
+    let on = |f: Signal| s.get(f) == Tri::On;
+    if on(Signal::Reverse) {
+        return (views.reverse.clone(), Reason::Reverse);
+    }
+    if let Some(o) = ovr.filter(|o| o.until > t) {
+        return (o.view.clone(), Reason::Override);
+    }
+    if on(Signal::Hazard) || (on(Signal::TurnLeft) && on(Signal::TurnRight)) {
+        return (views.default.clone(), Reason::Hazard);
+    }
+    if on(Signal::TurnLeft) {
+        return (views.left.clone(), Reason::TurnLeft);
+    }
+    if on(Signal::TurnRight) {
+        return (views.right.clone(), Reason::TurnRight);
+    }
+    if cfg.blind_spot_switch {
+        match (on(Signal::BlindSpotLeft), on(Signal::BlindSpotRight)) {
+            (true, false) => return (views.left.clone(), Reason::BlindSpotLeft),
+            (false, true) => return (views.right.clone(), Reason::BlindSpotRight),
+            _ => {}
+        }
+    }
+    let required = [Signal::TurnLeft, Signal::TurnRight, Signal::Hazard, Signal::Reverse];
+    if cfg.timeout.is_some() && required.iter().any(|&f| s.get(f) == Tri::Unknown) {
+        return (views.default.clone(), Reason::SignalTimeout);
+    }
+    (views.default.clone(), Reason::Default)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn views() -> Views {
+        Views { default: "pano".into(), left: "left".into(), right: "right".into(), reverse: "rev".into() }
+    }
+
+    fn cfg() -> PolicyConfig {
+        PolicyConfig { timeout: Some(Duration::from_millis(1000)), ..PolicyConfig::default() }
+    }
+
+    fn ms(t0: Instant, m: u64) -> Instant {
+        t0 + Duration::from_millis(m)
+    }
+
+    fn all_off(tr: &mut Tracker, at: Instant) {
+        for f in [Signal::TurnLeft, Signal::TurnRight, Signal::Hazard, Signal::Reverse] {
+            tr.push(at, Observation::Flag(f, false));
+        }
+    }
+
+    #[test]
+    fn a_blinking_lamp_holds_through_its_off_phase_then_lets_go() {
+        let t0 = Instant::now();
+        let mut tr = Tracker::new(cfg());
+        all_off(&mut tr, t0);
+        // 1.5 Hz blinker: on 333 ms, off 333 ms, frames every 100 ms; three cycles.
+        for k in 0..20u64 {
+            let t = k * 100;
+            let lamp = (t % 666) < 333 && t < 2000;
+            tr.push(ms(t0, 100 + t), Observation::Flag(Signal::TurnLeft, lamp));
+            for f in [Signal::TurnRight, Signal::Hazard, Signal::Reverse] {
+                tr.push(ms(t0, 100 + t), Observation::Flag(f, false));
+            }
+        }
+        let v = views();
+        let mut seen = Vec::new();
+        for m in (0..2000).step_by(10) {
+            let t = ms(t0, m);
+            let (view, r) = decide(&tr.at(t), None, &v, &cfg(), t);
+            if seen.last() != Some(&(view.clone(), r)) {
+                seen.push((view, r));
+            }
+        }
+        assert_eq!(
+            seen,
+            [("pano".to_string(), Reason::Default), ("left".to_string(), Reason::TurnLeft)],
+            "no flicker back to default in the off phases"
+        );
+        // Last "on" frame at 100 + 1600 ms... off from 1700 ms: held until 1600+100+800.
+        let t = ms(t0, 2450);
+        assert_eq!(decide(&tr.at(t), None, &v, &cfg(), t).1, Reason::TurnLeft);
+        let t = ms(t0, 2600);
+        assert_eq!(decide(&tr.at(t), None, &v, &cfg(), t).1, Reason::Default);
+    }
+
+    #[test]
+    fn silence_makes_signals_unknown_and_reports_it() {
+        let t0 = Instant::now();
+        let mut tr = Tracker::new(PolicyConfig { lamp: vec![], ..cfg() });
+        all_off(&mut tr, t0);
+        tr.push(ms(t0, 10), Observation::Flag(Signal::TurnLeft, true));
+        let t = ms(t0, 900);
+        assert_eq!(decide(&tr.at(t), None, &views(), tr.config(), t).1, Reason::TurnLeft);
+        let t = ms(t0, 1011);
+        let s = tr.at(t);
+        assert_eq!(s.get(Signal::TurnLeft), Tri::Unknown);
+        assert_eq!(decide(&s, None, &views(), tr.config(), t), ("pano".into(), Reason::SignalTimeout));
+        assert_eq!(tr.unknown(t), [Signal::TurnLeft, Signal::TurnRight, Signal::Hazard, Signal::Reverse]);
+    }
+
+    #[test]
+    fn priorities_reverse_override_hazard_turn() {
+        let t0 = Instant::now();
+        let c = cfg();
+        let mut tr = Tracker::new(c.clone());
+        all_off(&mut tr, t0);
+        tr.push(ms(t0, 1), Observation::Flag(Signal::TurnLeft, true));
+        tr.push(ms(t0, 1), Observation::Flag(Signal::TurnRight, true));
+        let t = ms(t0, 5);
+        assert_eq!(decide(&tr.at(t), None, &views(), &c, t).1, Reason::Hazard, "both lamps: hazard");
+        let o = Override { view: "right".into(), until: ms(t0, 100), until_unix_ns: 0 };
+        assert_eq!(decide(&tr.at(t), Some(&o), &views(), &c, t), ("right".into(), Reason::Override));
+        let late = ms(t0, 100);
+        assert_eq!(decide(&tr.at(late), Some(&o), &views(), &c, late).1, Reason::Hazard, "expired");
+        tr.push(ms(t0, 6), Observation::Flag(Signal::Reverse, true));
+        let t = ms(t0, 7);
+        assert_eq!(decide(&tr.at(t), Some(&o), &views(), &c, t), ("rev".into(), Reason::Reverse));
+    }
+
+    #[test]
+    fn a_decision_at_t_ignores_what_arrived_after_t() {
+        let t0 = Instant::now();
+        let mut tr = Tracker::new(cfg());
+        all_off(&mut tr, t0);
+        tr.push(ms(t0, 50), Observation::Flag(Signal::Reverse, true));
+        let t = ms(t0, 49);
+        assert_eq!(decide(&tr.at(t), None, &views(), &cfg(), t).1, Reason::Default);
+        let t = ms(t0, 50);
+        assert_eq!(decide(&tr.at(t), None, &views(), &cfg(), t).1, Reason::Reverse, "applies at its arrival");
+    }
+}
