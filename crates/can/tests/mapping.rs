@@ -52,9 +52,19 @@ fn example_dbc_decodes_every_signal_kind() {
     let names = |frame: &str| -> Vec<String> {
         bsm.decode(&parse_frame(frame).unwrap()).unwrap().into_iter().map(|d| d.name).collect()
     };
-    assert_eq!(names("18FF1000#0001000000000000"), ["BSM_PAGE", "BSM_LEFT_WARN", "BSM_LEFT_LEVEL", "BSM_RANGE"]);
-    assert_eq!(names("18FF1000#0101000000000000"), ["BSM_PAGE", "BSM_RIGHT_WARN", "BSM_RIGHT_LEVEL", "BSM_RANGE"]);
-    assert_eq!(names("18FF1000#0201000000000000"), ["BSM_PAGE", "BSM_RANGE"], "page 2: no multiplexed signal");
+    assert_eq!(
+        names("18FF1000#0001000000000000"),
+        ["BSM_PAGE", "BSM_LEFT_WARN", "BSM_LEFT_LEVEL", "BSM_RANGE"]
+    );
+    assert_eq!(
+        names("18FF1000#0101000000000000"),
+        ["BSM_PAGE", "BSM_RIGHT_WARN", "BSM_RIGHT_LEVEL", "BSM_RANGE"]
+    );
+    assert_eq!(
+        names("18FF1000#0201000000000000"),
+        ["BSM_PAGE", "BSM_RANGE"],
+        "page 2: no multiplexed signal"
+    );
 }
 
 #[test]
@@ -77,7 +87,10 @@ fn the_shipped_mapping_resolves_and_turns_frames_into_observations() {
         Fed::Observed(vec![Observation::Flag(Signal::Reverse, true), Observation::Speed(46.6)])
     );
     assert_eq!(fed("3E8#01"), Fed::WrongLength { message: "BODY_LIGHTS".into(), got: 1, want: 2 });
-    assert_eq!(fed("3E8#0100000000000000"), Fed::WrongLength { message: "BODY_LIGHTS".into(), got: 8, want: 2 });
+    assert_eq!(
+        fed("3E8#0100000000000000"),
+        Fed::WrongLength { message: "BODY_LIGHTS".into(), got: 8, want: 2 }
+    );
     assert_eq!(fed("123#00"), Fed::Ignored);
     // The right warning is on page 1 only: page 0 says nothing about it.
     assert_eq!(
@@ -97,10 +110,20 @@ fn a_wrong_mapping_names_the_key_and_what_the_dbc_has() {
     let e = with(&|c| c.signals.get_mut("turn_left").unwrap().message = "LIGHTS".into());
     assert!(e.contains("can.signals.turn_left.message: \"LIGHTS\" is not in the DBC; its messages: BODY_LIGHTS, GEAR_STATUS, BSM_STATUS"), "{e}");
     let e = with(&|c| c.signals.get_mut("turn_left").unwrap().signal = "LEFT".into());
-    assert!(e.contains("can.signals.turn_left.signal: \"LEFT\" is not in BODY_LIGHTS; its signals: TURN_LAMP_LEFT"), "{e}");
-    let e = with(&|c| c.signals.get_mut("reverse").unwrap().on = vec![mirrorview_can::mapping::Value::Name("REVERSE".into())]);
+    assert!(
+        e.contains(
+            "can.signals.turn_left.signal: \"LEFT\" is not in BODY_LIGHTS; its signals: TURN_LAMP_LEFT"
+        ),
+        "{e}"
+    );
+    let e = with(&|c| {
+        c.signals.get_mut("reverse").unwrap().on =
+            vec![mirrorview_can::mapping::Value::Name("REVERSE".into())]
+    });
     assert!(e.contains("\"REVERSE\" is not in GEAR_STATUS.GEAR_POS's value table: P (0), R (1), N (2), D (3), INVALID (15)"), "{e}");
-    let e = with(&|c| c.signals.get_mut("hazard").unwrap().on = vec![mirrorview_can::mapping::Value::Name("ON".into())]);
+    let e = with(&|c| {
+        c.signals.get_mut("hazard").unwrap().on = vec![mirrorview_can::mapping::Value::Name("ON".into())]
+    });
     assert!(e.contains("BODY_LIGHTS.HAZARD_SWITCH has no value table; give raw integers"), "{e}");
     let e = with(&|c| {
         c.signals.remove("reverse");
@@ -116,7 +139,12 @@ fn a_wrong_mapping_names_the_key_and_what_the_dbc_has() {
         let m = c.signals["turn_left"].clone();
         c.signals.insert("wipers".into(), m);
     });
-    assert!(e.contains("can.signals.wipers: unknown vehicle signal; known: turn_left, turn_right, hazard, reverse"), "{e}");
+    assert!(
+        e.contains(
+            "can.signals.wipers: unknown vehicle signal; known: turn_left, turn_right, hazard, reverse"
+        ),
+        "{e}"
+    );
     // By ID works as well as by name.
     let mut c = mapping_config();
     c.signals.get_mut("turn_left").unwrap().message = "0x3E8".into();
@@ -125,8 +153,13 @@ fn a_wrong_mapping_names_the_key_and_what_the_dbc_has() {
 
 #[test]
 fn a_bad_dbc_is_an_error_naming_the_file() {
-    let e = Database::parse("BO_ 1 X: 1 Y\n SG_ A : 4|8@1+ (1,0) [0|1] \"\" Y\n", "bad.dbc").unwrap_err().to_string();
-    assert!(e.contains("DBC bad.dbc") && e.contains("X.A: bits reach bit 11, past the message's 1 bytes"), "{e}");
+    let e = Database::parse("BO_ 1 X: 1 Y\n SG_ A : 4|8@1+ (1,0) [0|1] \"\" Y\n", "bad.dbc")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("DBC bad.dbc") && e.contains("X.A: bits reach bit 11, past the message's 1 bytes"),
+        "{e}"
+    );
     let e = Database::parse("this is not a dbc", "junk.dbc").unwrap_err().to_string();
     assert!(e.starts_with("DBC junk.dbc: "), "{e}");
 }

@@ -39,7 +39,12 @@ fn instants() -> impl Strategy<Value = Vec<u64>> {
 }
 
 /// What the policy decides at each of `times` (ascending), fed `events`.
-fn run(events: &[(u64, usize, bool)], times: &[u64], ovr: Option<&Override>, t0: Instant) -> Vec<(String, Reason)> {
+fn run(
+    events: &[(u64, usize, bool)],
+    times: &[u64],
+    ovr: Option<&Override>,
+    t0: Instant,
+) -> Vec<(String, Reason)> {
     assert!(times.windows(2).all(|w| w[0] <= w[1]));
     let mut tr = Tracker::new(cfg());
     for &(ms, s, on) in events {

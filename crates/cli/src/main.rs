@@ -5,6 +5,7 @@
 mod bench;
 mod bench_capture;
 mod bench_pipeline;
+mod can_cmd;
 mod config;
 mod design;
 mod devices;
@@ -61,6 +62,9 @@ enum Command {
     /// Frames from a source (a camera, a scene, images): one JSON line of metadata per frame
     /// (sequence, timestamps, format, a content hash, drops), optionally the raw bytes to a file.
     Capture(devices::CaptureArgs),
+    /// CAN tools: decode candump lines with a DBC, check a config's `[can]` mapping.
+    #[command(subcommand)]
+    Can(can_cmd::CanCmd),
     /// Benchmarks that run on the target device, printing JSON.
     #[command(subcommand)]
     Bench(bench::BenchCmd),
@@ -79,6 +83,7 @@ fn main() -> ExitCode {
         Command::Demo(args) => serve_cmd::demo(&args),
         Command::View(args) => serve_cmd::view(&args),
         Command::Devices(args) => devices::devices(&args),
+        Command::Can(cmd) => can_cmd::run(&cmd),
         Command::Capture(args) => devices::capture(&args),
     };
     match result {
