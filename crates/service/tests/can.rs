@@ -1,0 +1,162 @@
+//! CAN end to end on the host: candump logs replayed by the service's own replay source (fast and
+//! in real time), decoded with the example DBC, through the policy, to a real gRPC client.
+//! (On a real bus: the test bed's tests/vm/test_can.py, python-can's player on vcan0.)
+#![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the report
+
+mod common;
+
+use std::time::{Duration, Instant};
+
+use common::*;
+use mirrorview_service::proto::{self, Encoding, SignalState};
+use mirrorview_service::ServiceConfig;
+
+/// The paper's views from a still frame at `fps`, with `[can]` replaying `log`.
+fn can_config(log: &std::path::Path, fast: bool, fps: u32) -> ServiceConfig {
+    let mut cfg = config(fps);
+    let mapping = std::fs::read_to_string(repo("deploy/can/mapping.toml")).unwrap();
+    let mapping = mapping
+        .replace(
+            "source = \"socketcan:vcan0\"",
+            &format!("source = \"candump:{}{}\"", log.display(), if fast { "@fast" } else { "" }),
+        )
+        .replace("dbc = \"can/body.dbc\"", &format!("dbc = {:?}", repo("deploy/can/body.dbc")));
+    #[derive(serde::Deserialize)]
+    struct T {
+        can: mirrorview_service::can::CanConfig,
+    }
+    cfg.can = Some(toml::from_str::<T>(&mapping).unwrap().can);
+    cfg
+}
+
+/// The first `secs` of tests/can/timeline.log.
+fn excerpt(secs: f64) -> std::path::PathBuf {
+    let text = std::fs::read_to_string(repo("tests/can/timeline.log")).unwrap();
+    let entries = mirrorview_service::can::candump::parse_log(&text).unwrap();
+    let t0 = entries[0].t;
+    let keep: Vec<&str> =
+        text.lines().zip(&entries).filter(|(_, e)| e.t - t0 < secs).map(|(l, _)| l).collect();
+    let p = std::env::temp_dir().join(format!("mirrorview-can-{}-{secs}.log", std::process::id()));
+    std::fs::write(&p, keep.join("\n") + "\n").unwrap();
+    p
+}
+
+async fn status(s: &mut Running) -> proto::Status {
+    s.client.get_status(proto::GetStatusRequest {}).await.unwrap().into_inner()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn fast_replay_counts_every_frame_and_ends_in_signal_timeout() {
+    let log = repo("tests/can/timeline.log");
+    let n_lines = std::fs::read_to_string(&log).unwrap().lines().count() as u64;
+    let mut s = start_with(&can_config(&log, true, 30)).await;
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let st = loop {
+        let st = status(&mut s).await;
+        let b = st.can_bus.clone().unwrap();
+        // The bus task is done and the decoder has taken every frame.
+        if st.can_state == "replay finished" && b.decoded + b.wrong_length == b.frames {
+            break st;
+        }
+        assert!(Instant::now() < deadline, "replay did not finish: {st:?}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
+    let bus = st.can_bus.unwrap();
+    assert_eq!(bus.frames, n_lines, "every frame of the log");
+    assert_eq!(bus.wrong_length, 20, "the 20 frames with a wrong DLC are ignored and counted");
+    assert_eq!(bus.decoded, n_lines - 20);
+    assert!(bus.source.ends_with("timeline.log (as fast as possible)"), "{}", bus.source);
+    // The log ends with the left lamp on, then silence: held, then unknown after 1 s.
+    let mut vs =
+        s.client.stream_vehicle_state(proto::StreamVehicleStateRequest {}).await.unwrap().into_inner();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let v =
+            tokio::time::timeout_at(deadline.into(), vs.message()).await.expect("in time").unwrap().unwrap();
+        if v.reason == "signal_timeout" {
+            assert_eq!(v.active_view, "panorama");
+            assert_eq!(v.turn_left_state, SignalState::Unknown as i32);
+            assert_eq!(v.reason_detail, "turn_left, turn_right, hazard, reverse not heard for 1000 ms");
+            assert!(v.source.starts_with("can:candump:"), "{}", v.source);
+            break;
+        }
+    }
+    let lat = status(&mut s).await.can_decision_latency.unwrap();
+    assert_eq!(lat.samples, (n_lines - 20).min(1000), "one sample per decoded frame (window 1000)");
+    s.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn real_time_replay_switches_on_the_first_frame_after_the_deciding_can_frame() {
+    // 0–2 s cruising, 2–5 s the left lamp blinking (last on frame at 4.9 s), to 6.4 s cruising.
+    let log = excerpt(6.4);
+    let mut s = start_with(&can_config(&log, false, 30)).await;
+    let t_start_unix = mirrorview_service_unix_now();
+    let mut frames = s
+        .client
+        .stream_frames(proto::StreamFramesRequest {
+            view: "auto".into(),
+            encoding: Encoding::Jpeg as i32,
+            jpeg_quality: 0,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    let mut vs =
+        s.client.stream_vehicle_state(proto::StreamVehicleStateRequest {}).await.unwrap().into_inner();
+    let states = tokio::spawn(async move {
+        let mut out = Vec::new();
+        while let Ok(Some(v)) = vs.message().await {
+            out.push(v);
+        }
+        out
+    });
+    let mut seen: Vec<proto::Frame> = Vec::new();
+    let end = Instant::now() + Duration::from_millis(7300);
+    while Instant::now() < end {
+        match tokio::time::timeout_at(end.into(), frames.message()).await {
+            Ok(Ok(Some(f))) => seen.push(f),
+            _ => break,
+        }
+    }
+    s.shutdown().await;
+    let states = states.await.unwrap();
+    // The views `auto` showed, in order, without flicker in the blinker's off phases.
+    let mut runs: Vec<(String, String)> = Vec::new();
+    for f in &seen {
+        let r = (f.view.clone(), f.reason.clone());
+        if runs.last() != Some(&r) {
+            runs.push(r);
+        }
+    }
+    let want: Vec<(String, String)> =
+        [("panorama", "default"), ("blindspot-left", "turn_left"), ("panorama", "default")]
+            .iter()
+            .map(|(a, b)| (a.to_string(), b.to_string()))
+            .collect();
+    assert_eq!(runs, want, "{} frames", seen.len());
+    // The switch to the left view: decided by the first "left on" frame (2.0 s into the log).
+    let left = states.iter().find(|v| v.reason == "turn_left").expect("a turn_left state");
+    assert!(left.decided_by.starts_with("0x3E8 BODY_LIGHTS TURN_LAMP_LEFT=1"), "{}", left.decided_by);
+    let a = left.decided_unix_ns;
+    let rel = (a - t_start_unix) as f64 / 1e9;
+    assert!((1.9..2.6).contains(&rel), "decided {rel:.3} s after start (the log says 2.0 s)");
+    // Every frame captured after that frame arrived shows the left view (until the hold ends)…
+    let first_after = seen.iter().position(|f| f.capture_unix_ns >= a).expect("frames after the switch");
+    assert_eq!(
+        seen[first_after].view, "blindspot-left",
+        "the first frame captured after the deciding CAN frame"
+    );
+    // …and every frame captured before it the old one.
+    assert!(seen[..first_after].iter().all(|f| f.view == "panorama"));
+    let reaction_ms = (seen[first_after].capture_unix_ns - a) as f64 / 1e6;
+    assert!(reaction_ms <= 1000.0 / 30.0 + 5.0, "within one frame period at 30 fps: {reaction_ms:.1} ms");
+    // Back to default 800 ms after the last "on" frame (4.9 s): between 5.6 and 6.2 s.
+    let back = seen[first_after..].iter().find(|f| f.view == "panorama").unwrap();
+    let rel = (back.capture_unix_ns - a) as f64 / 1e9 + 2.0;
+    assert!((5.6..6.2).contains(&rel), "default again at {rel:.3} s (log time)");
+}
+
+fn mirrorview_service_unix_now() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64
+}
