@@ -76,23 +76,20 @@ def wrong_dlc(t):
 
 
 TIMELINE = """\
-# t (s)  view             reason           what the bus says
-0        panorama         default          cruising, lamps off, gear D
-2        blindspot-left   turn_left        left lamp blinks 1.5 Hz (held through the off phases)
-5.7      panorama         default          800 ms after its last on frame (4.9 s)
-6.5      blindspot-right  turn_right       right lamp blinks
-10.3     panorama         default
-11       panorama         hazard           hazard switch on, both lamps blink
-14       panorama         default
-15.5     blindspot-left   turn_left        left lamp blinks
-16.5     reverse          reverse          reverse gear while signalling
-18.5     blindspot-left   turn_left        back to D, still signalling
-20.3     panorama         default
-21       panorama         default          20 BODY_LIGHTS frames with a wrong DLC claim "left": ignored, counted
-23       blindspot-left   turn_left        left lamp on (steady)
-24       blindspot-left   turn_left        the bus goes silent
-24.8     panorama         default          blink hold over
-25       panorama         signal_timeout   nothing heard for 1000 ms
+# t (s, log time)  view  reason  -- what the bus says. Hold = 800 ms after the last on frame.
+0     panorama         default          cruising, lamps off, gear D
+2.0   blindspot-left   turn_left        left lamp blinks 1.5 Hz (held through its off phases)
+5.7   panorama         default          hold over (last on frame 4.9 s)
+6.5   blindspot-right  turn_right       right lamp blinks
+10.2  panorama         default          hold over (last on frame 9.4 s)
+11.0  panorama         hazard           hazard switch on, both lamps blink
+14.7  panorama         default          switch off at 14.0; both lamps held until 14.7
+15.5  blindspot-left   turn_left        left lamp blinks
+16.5  reverse          reverse          reverse gear while signalling
+18.5  blindspot-left   turn_left        back to D, still signalling
+20.2  panorama         default          hold over (last on frame 19.4 s)
+23.0  blindspot-left   turn_left        21-23 s: 20 BODY_LIGHTS frames with a wrong DLC claim left: ignored, counted; 23 s: left lamp on (steady)
+24.9  panorama         signal_timeout   the bus went silent at 24.0 (the lamp's last word was "on"); nothing heard for 1000 ms
 """
 
 

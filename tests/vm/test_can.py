@@ -1,0 +1,158 @@
+"""CAN in the test bed (tests/vm/run -- .venv/bin/python -m pytest tests/vm/test_can.py): `mirrorview
+serve` listens on vcan0 (real SocketCAN, kernel filters) while python-can's `can.player` replays
+logs onto it, and a gRPC client checks the timeline of active views and reasons.
+
+- tests/can/timeline.log (candump -L, 27 s): a left signal blinking with realistic off phases, a
+  right one, hazard, reverse while signalling, 20 frames with a wrong DLC (ignored and counted),
+  a steady lamp and then bus silence (signal_timeout). The expected timeline is
+  tests/can/timeline.txt (log time; make_logs.py writes both).
+- tests/can/reverse.asc (Vector ASC): a right turn with reverse in the middle.
+
+Timing tolerance: each change within 0.35 s of the log's time, measured from the first change the
+log causes. The guest runs under TCG: python's player and the server share two emulated cores;
+the hold (800 ms) and time-out (1 s) are far larger than that jitter, so no change can be missed
+or reordered by it.
+"""
+
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import grpc
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+BIN = os.environ.get("MIRRORVIEW_BIN", os.path.join(ROOT, "target", "debug", "mirrorview"))
+sys.path.insert(0, os.path.join(ROOT, "clients", "python"))
+from mirrorview_client import load_stubs  # noqa: E402
+
+pb2, pb2_grpc = load_stubs()
+TOL_S = 0.35
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def expected_timeline():
+    rows = []
+    for line in open(os.path.join(ROOT, "tests", "can", "timeline.txt")):
+        if line.startswith("#") or not line.strip():
+            continue
+        t, view, reason = line.split()[:3]
+        rows.append((float(t), view, reason))
+    return rows
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    d = tmp_path_factory.mktemp("serve")
+    cam = d / "cam.png"
+    subprocess.run([BIN, "sim", "--scene", os.path.join(ROOT, "deploy", "scenes", "highway-blindspot.toml"),
+                    "--time", "4", "--output", str(cam)], check=True, capture_output=True)
+    cfg_text = open(os.path.join(ROOT, "deploy", "serve-can.toml")).read()
+    cfg_text = cfg_text.replace('source = "sim:scenes/highway-blindspot.toml"', f'source = "still:{cam}@10"')
+    cfg_text = cfg_text.replace('dbc = "can/body.dbc"', f'dbc = "{os.path.join(ROOT, "deploy", "can", "body.dbc")}"')
+    assert "socketcan:vcan0" in cfg_text and "still:" in cfg_text
+    cfg = d / "serve.toml"
+    cfg.write_text(cfg_text)
+    port = free_port()
+    proc = subprocess.Popen([BIN, "serve", "--config", str(cfg), "--listen", f"127.0.0.1:{port}"],
+                            stderr=subprocess.PIPE, text=True)
+    addr = f"127.0.0.1:{port}"
+    channel = grpc.insecure_channel(addr)
+    grpc.channel_ready_future(channel).result(timeout=120)
+    yield pb2_grpc.MirrorviewStub(channel)
+    proc.terminate()
+    proc.wait(timeout=30)
+
+
+def record(stub, play, settle_s):
+    """Replays `play` (a log) with can.player while recording vehicle states and `auto` frames."""
+    states, frames = [], []
+    stop = threading.Event()
+
+    def watch_states():
+        for v in stub.StreamVehicleState(pb2.StreamVehicleStateRequest()):
+            states.append((time.time(), v))
+            if stop.is_set():
+                return
+
+    def watch_frames():
+        req = pb2.StreamFramesRequest(view="auto", encoding=pb2.ENCODING_JPEG)
+        for f in stub.StreamFrames(req):
+            frames.append(f)
+            if stop.is_set():
+                return
+
+    threads = [threading.Thread(target=watch_states, daemon=True), threading.Thread(target=watch_frames, daemon=True)]
+    for t in threads:
+        t.start()
+    time.sleep(1.0)
+    subprocess.run([sys.executable, "-m", "can.player", "-i", "socketcan", "-c", "vcan0", play], check=True,
+                   capture_output=True)
+    time.sleep(settle_s)
+    stop.set()
+    time.sleep(0.5)
+    return states, frames
+
+
+def changes(states):
+    out = []
+    for t, v in states:
+        key = (v.active_view, v.reason)
+        if not out or out[-1][1:] != key:
+            out.append((t, *key))
+    return out
+
+
+def test_timeline_on_vcan0_with_can_player(server):
+    log = os.path.join(ROOT, "tests", "can", "timeline.log")
+    status0 = server.GetStatus(pb2.GetStatusRequest())
+    assert status0.can_state == "up", status0
+    states, frames = record(server, log, settle_s=2.0)
+    everything = changes(states)
+    want = expected_timeline()
+    # Before the log: nothing heard yet (signal_timeout); the log starts with the default state.
+    first = next(i for i, g in enumerate(everything) if g[2] == "turn_left")
+    assert everything[first - 1][1:] == ("panorama", "default"), everything[:first]
+    assert all(g[1:] in (("panorama", "default"), ("panorama", "signal_timeout")) for g in everything[:first])
+    got = everything[first:]
+    assert [g[1:] for g in got] == [w[1:] for w in want[1:]], "\n".join(f"{g[1]} {g[2]}" for g in got)
+    t0 = got[0][0] - want[1][0]
+    for (t, view, reason), (wt, _, _) in zip(got, want[1:]):
+        assert abs((t - t0) - wt) <= TOL_S, f"{view}/{reason} at {t - t0:.2f} s, the log says {wt} s"
+    status = server.GetStatus(pb2.GetStatusRequest())
+    n = sum(1 for line in open(log) if line.strip())
+    assert status.can_bus.frames - status0.can_bus.frames == n, status.can_bus
+    assert status.can_bus.wrong_length - status0.can_bus.wrong_length == 20, status.can_bus
+    assert status.can_bus.source == "socketcan:vcan0"
+    # The frames shown agree with the states: the same views and reasons, in the same order
+    # (short phases may fall between two 10 fps frames).
+    shown = []
+    for f in frames:
+        if not shown or shown[-1] != (f.view, f.reason):
+            shown.append((f.view, f.reason))
+    it = iter([g[1:] for g in everything])
+    assert all(s in it for s in shown), f"frames show {shown}"
+    assert ("reverse", "reverse") in shown and ("blindspot-right", "turn_right") in shown
+    last = states[-1][1]
+    assert last.reason == "signal_timeout" and last.turn_left_state == pb2.SIGNAL_STATE_UNKNOWN
+    assert "not heard for 1000 ms" in last.reason_detail
+
+
+def test_asc_log_right_turn_with_reverse(server):
+    states, _ = record(server, os.path.join(ROOT, "tests", "can", "reverse.asc"), settle_s=1.5)
+    got = [g[1:] for g in changes(states)]
+    # (The previous test left the bus silent: signal_timeout until this log's first frame.)
+    want = [("panorama", "default"), ("blindspot-right", "turn_right"), ("reverse", "reverse"),
+            ("blindspot-right", "turn_right"), ("panorama", "default"), ("panorama", "signal_timeout")]
+    assert got[-len(want):] == want, got
+    rev = next(v for _, v in states if v.reason == "reverse")
+    assert rev.gear == pb2.GEAR_REVERSE and rev.reverse_state == pb2.SIGNAL_STATE_ON
+    assert rev.decided_by.startswith("0x3E9 GEAR_STATUS GEAR_POS=R"), rev.decided_by
