@@ -2,13 +2,13 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::{SystemTime, UNIX_EPOCH};
 
 use anyhow::{bail, Context};
 use clap::Args;
 use mirrorview_service::proto::mirrorview_client::MirrorviewClient;
 use mirrorview_service::proto::{self, Encoding};
-use mirrorview_service::{scripted_vehicle_loop, Service, ServiceConfig};
+use mirrorview_service::{Service, ServiceConfig};
 
 #[derive(Args, Debug)]
 pub struct ServeArgs {
@@ -25,9 +25,11 @@ pub struct DemoArgs {
     /// Listen address.
     #[arg(long, default_value = "127.0.0.1:50051")]
     listen: String,
-    /// Seconds per phase of the scripted vehicle loop.
-    #[arg(long, default_value_t = 4.0)]
-    step_s: f64,
+    /// A candump `-L` log to replay (looped) instead of the built-in drive
+    /// (deploy/can/demo-drive.log: cruise, left turn, cruise, right turn, reverse; 4 s each),
+    /// decoded with the example DBC (deploy/can/body.dbc).
+    #[arg(long)]
+    can_log: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -97,36 +99,51 @@ pub fn serve(a: &ServeArgs) -> anyhow::Result<ExitCode> {
 }
 
 pub fn demo(a: &DemoArgs) -> anyhow::Result<ExitCode> {
-    if !(a.step_s.is_finite() && a.step_s > 0.0 && a.step_s <= 3600.0) {
-        bail!("--step-s {}: must be in (0, 3600] seconds", a.step_s);
-    }
     // Embedded defaults, written where the service can read them.
     let dir = std::env::temp_dir().join(format!("mirrorview-demo-{}", std::process::id()));
     std::fs::create_dir_all(dir.join("scenes")).with_context(|| format!("creating {}", dir.display()))?;
+    std::fs::create_dir_all(dir.join("can"))?;
     let optics = include_str!("../../../deploy/paper-table1.toml");
     std::fs::write(dir.join("paper-table1.toml"), optics)?;
     std::fs::write(
         dir.join("scenes/highway-blindspot.toml"),
         include_str!("../../../deploy/scenes/highway-blindspot.toml"),
     )?;
+    std::fs::write(dir.join("can/body.dbc"), include_str!("../../../deploy/can/body.dbc"))?;
+    let log = match &a.can_log {
+        Some(p) => std::fs::canonicalize(p).with_context(|| format!("--can-log {}", p.display()))?,
+        None => {
+            let p = dir.join("can/demo-drive.log");
+            std::fs::write(&p, include_str!("../../../deploy/can/demo-drive.log"))?;
+            p
+        }
+    };
+    let mapping = include_str!("../../../deploy/can/mapping.toml");
+    let mapping = &mapping[mapping.find("\n[can]\n").context("the embedded mapping has [can]")? + 1..];
     let config = dir.join("demo.toml");
     std::fs::write(
         &config,
         format!(
-            "{optics}\n[service]\nsource = \"sim:scenes/highway-blindspot.toml\"\nlisten = {:?}\n",
-            a.listen
+            "{optics}\n[service]\nsource = \"sim:scenes/highway-blindspot.toml\"\nlisten = {:?}\n\n{}",
+            a.listen,
+            mapping
+                .replace("source = \"socketcan:vcan0\"", &format!("source = \"candump:{}\"", log.display()))
         ),
     )?;
     let cfg = ServiceConfig::load(&config)?;
-    eprintln!("mirrorview demo: highway-blindspot simulated live at 30 fps; scripted turn signals and reverse every {} s", a.step_s);
-    let svc = Service::new(&cfg)?;
-    let vehicle = svc.vehicle_input();
-    let step = Duration::from_secs_f64(a.step_s);
-    let rt = runtime()?;
-    rt.block_on(async move {
-        tokio::spawn(scripted_vehicle_loop(vehicle, step));
-        serve_service(svc, &a.listen).await
+    let mut svc = Service::new(&cfg)?;
+    // Looped: the drive repeats for as long as the demo runs.
+    svc.set_can_source(mirrorview_service::can::BusSource::Candump {
+        path: log.clone(),
+        fast: false,
+        looped: true,
     })?;
+    eprintln!(
+        "mirrorview demo: highway-blindspot simulated live at 30 fps; the view follows CAN frames replayed from {} (looped), decoded with the example DBC",
+        if a.can_log.is_some() { log.display().to_string() } else { "the built-in drive (cruise, left, cruise, right, reverse; 4 s each)".into() }
+    );
+    let rt = runtime()?;
+    rt.block_on(serve_service(svc, &a.listen))?;
     let _ = std::fs::remove_dir_all(&dir);
     Ok(ExitCode::SUCCESS)
 }

@@ -381,3 +381,46 @@ fn capture_from_a_missing_camera_reports_and_gives_up_at_the_timeout() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("buffers = \"99\": must be an integer in 2..=32"));
 }
+
+#[test]
+fn demo_follows_its_can_replay() {
+    // A 2 s drive, looped: gear D, then R from 1 s (BODY_LIGHTS quiet: lamps off).
+    let dir = std::env::temp_dir().join(format!("mirrorview-cli-demo-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let log: String = (0..40)
+        .flat_map(|k| {
+            let t = 1000.0 + f64::from(k) * 0.05;
+            let gear = if k >= 20 { "10" } else { "30" };
+            [format!("({t:.6}) vcan0 3E9#{gear}00138800006400"), format!("({:.6}) vcan0 3E8#0000", t + 0.001)]
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    let log_path = dir.join("drive.log");
+    std::fs::write(&log_path, log + "\n").unwrap();
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let bin = assert_cmd::cargo::cargo_bin("mirrorview");
+    let mut demo = std::process::Command::new(&bin)
+        .args(["demo", "--listen", &format!("127.0.0.1:{port}"), "--can-log"])
+        .arg(&log_path)
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let server = format!("http://127.0.0.1:{port}");
+    let mut reasons = String::new();
+    for _ in 0..60 {
+        let out = std::process::Command::new(&bin)
+            .args(["view", "--server", &server, "--view", "auto", "--frames", "20", "--out"])
+            .arg(dir.join("frames"))
+            .output()
+            .unwrap();
+        reasons.push_str(&String::from_utf8_lossy(&out.stdout));
+        if reasons.contains("view=reverse reason=reverse") && reasons.contains("reason=default") {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
+    let _ = demo.kill();
+    let _ = demo.wait();
+    assert!(reasons.contains("view=reverse reason=reverse signal=live"), "{reasons}");
+    assert!(reasons.contains("view=panorama reason=default"), "{reasons}");
+}
