@@ -24,6 +24,9 @@ pub enum BenchCmd {
     /// Recorded camera buffers (YUYV, or MJPEG frames) to a restored view, per frame, on the
     /// V4L2 source's path; JSON. scripts/bench-capture compares OpenCV on the same buffers.
     Capture(crate::bench_capture::CaptureBenchArgs),
+    /// The CAN path: decode + policy per frame, and in a running service the read → decision
+    /// latency and how many frames the shown view lags a deciding CAN frame; JSON.
+    Can(crate::bench_can::CanBenchArgs),
     /// What accuracy costs in time: every kernel × map storage (and the exact model per pixel
     /// with no map) — geometric error vs the exact f64 model, PSNR vs an f64-map bicubic
     /// restoration, time per frame with 1 and 2 threads, map memory and build time. JSON lines.
@@ -102,6 +105,7 @@ pub fn run(cmd: &BenchCmd) -> anyhow::Result<ExitCode> {
         BenchCmd::Accuracy(a) => run_accuracy(a),
         BenchCmd::Pipeline(a) => crate::bench_pipeline::run(a),
         BenchCmd::Capture(a) => crate::bench_capture::run(a),
+        BenchCmd::Can(a) => crate::bench_can::run(a),
     }
 }
 
