@@ -61,12 +61,12 @@ fn run(
 
 /// The last frame of signal `s` at or before `ms`.
 fn last(events: &[(u64, usize, bool)], s: usize, ms: u64) -> Option<(u64, bool)> {
-    events.iter().filter(|e| e.1 == s && e.0 <= ms).last().map(|e| (e.0, e.2))
+    events.iter().rev().find(|e| e.1 == s && e.0 <= ms).map(|e| (e.0, e.2))
 }
 
 /// The last "on" frame of `s` at or before `ms`.
 fn last_on(events: &[(u64, usize, bool)], s: usize, ms: u64) -> Option<u64> {
-    events.iter().filter(|e| e.1 == s && e.0 <= ms && e.2).last().map(|e| e.0)
+    events.iter().rev().find(|e| e.1 == s && e.0 <= ms && e.2).map(|e| e.0)
 }
 
 proptest! {
