@@ -7,6 +7,7 @@ logs onto it, and a gRPC client checks the timeline of active views and reasons.
   a steady lamp and then bus silence (signal_timeout). The expected timeline is
   tests/can/timeline.txt (log time; make_logs.py writes both).
 - tests/can/reverse.asc (Vector ASC): a right turn with reverse in the middle.
+- CAN FD frames decoded like classic ones; vcan0 taken down (reported) and up (reconnected).
 
 Timing tolerance: each change within 0.35 s of the log's time, measured from the first change the
 log causes. The guest runs under TCG: python's player and the server share two emulated cores;
@@ -156,3 +157,49 @@ def test_asc_log_right_turn_with_reverse(server):
     rev = next(v for _, v in states if v.reason == "reverse")
     assert rev.gear == pb2.GEAR_REVERSE and rev.reverse_state == pb2.SIGNAL_STATE_ON
     assert rev.decided_by.startswith("0x3E9 GEAR_STATUS GEAR_POS=R"), rev.decided_by
+
+
+def current_state(stub):
+    return next(iter(stub.StreamVehicleState(pb2.StreamVehicleStateRequest())))
+
+
+def wait_for(what, cond, secs=10.0):
+    deadline = time.time() + secs
+    while time.time() < deadline:
+        v = cond()
+        if v:
+            return v
+        time.sleep(0.1)
+    raise AssertionError(f"{what}: not within {secs} s")
+
+
+def test_fd_frames_count_and_the_interface_going_down_and_up(server):
+    import can
+
+    bus = can.Bus(interface="socketcan", channel="vcan0", fd=True)
+    try:
+        # BODY_LIGHTS as CAN FD frames (2 bytes, bit-rate switch): left lamp on.
+        for _ in range(5):
+            bus.send(can.Message(arbitration_id=0x3E8, is_extended_id=False, is_fd=True, bitrate_switch=True,
+                                 data=b"\x01\x00"))
+            time.sleep(0.05)
+        v = wait_for("left from FD frames", lambda: (s := current_state(server)).reason == "turn_left" and s)
+        assert v.turn_left_state == pb2.SIGNAL_STATE_ON
+        before = server.GetStatus(pb2.GetStatusRequest()).can_bus
+        subprocess.run(["ip", "link", "set", "vcan0", "down"], check=True)
+        st = wait_for("reported down", lambda: (s := server.GetStatus(pb2.GetStatusRequest())).can_state.startswith("down") and s)
+        assert "vcan0" in st.can_state, st.can_state
+        subprocess.run(["ip", "link", "set", "vcan0", "up"], check=True)
+        st = wait_for("up again", lambda: (s := server.GetStatus(pb2.GetStatusRequest())).can_state == "up" and s)
+        assert st.can_bus.reconnects == before.reconnects + 1, st.can_bus
+    finally:
+        bus.shutdown()
+    # Frames flow again after the reconnect.
+    bus = can.Bus(interface="socketcan", channel="vcan0")
+    try:
+        for _ in range(3):
+            bus.send(can.Message(arbitration_id=0x3E8, is_extended_id=False, data=b"\x02\x00"))
+            time.sleep(0.05)
+    finally:
+        bus.shutdown()
+    wait_for("right after the reconnect", lambda: current_state(server).reason == "turn_right")

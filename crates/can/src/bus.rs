@@ -197,6 +197,16 @@ async fn replay(
     set(status, |s| s.state = "replay finished".into());
 }
 
+/// Whether a network interface is administratively up (`/sys/class/net/IFACE/flags` has
+/// IFF_UP): a socket bound to a down interface opens fine and then just never receives.
+#[cfg(target_os = "linux")]
+fn iface_up(iface: &str) -> std::result::Result<bool, String> {
+    let p = format!("/sys/class/net/{iface}/flags");
+    let text = std::fs::read_to_string(&p).map_err(|e| format!("no interface {iface} ({e})"))?;
+    let flags = u32::from_str_radix(text.trim().trim_start_matches("0x"), 16).map_err(|e| format!("{p}: {e}"))?;
+    Ok(flags & 1 != 0)
+}
+
 #[cfg(target_os = "linux")]
 async fn socketcan_loop(
     iface: &str,
@@ -211,6 +221,27 @@ async fn socketcan_loop(
     loop {
         if *stop.borrow() {
             return;
+        }
+        match iface_up(iface) {
+            Ok(true) => {}
+            Ok(false) => {
+                set(&status, |s| s.state = format!("down: {iface} is down"));
+                tokio::select! {
+                    _ = tokio::time::sleep(backoff) => {}
+                    _ = stop.changed() => return,
+                }
+                backoff = (backoff * 2).min(Duration::from_secs(2));
+                continue;
+            }
+            Err(e) => {
+                set(&status, |s| s.state = format!("down: {e}"));
+                tokio::select! {
+                    _ = tokio::time::sleep(backoff) => {}
+                    _ = stop.changed() => return,
+                }
+                backoff = (backoff * 2).min(Duration::from_secs(2));
+                continue;
+            }
         }
         let opened = socketcan::tokio::CanFdSocket::open(iface).and_then(|sock| {
             // Kernel filters: exactly the listened-to IDs (29-bit ones with the EFF flag).
@@ -241,9 +272,18 @@ async fn socketcan_loop(
                 backoff = Duration::from_millis(100);
                 set(&status, |s| s.state = "up".into());
                 tracing::info!("CAN: listening on {iface} for {} IDs", ids.len());
+                let mut check = tokio::time::interval(Duration::from_millis(250));
                 loop {
                     let r = tokio::select! {
                         r = sock.read_frame() => r,
+                        _ = check.tick() => {
+                            if iface_up(iface).unwrap_or(false) {
+                                continue;
+                            }
+                            tracing::warn!("CAN: {iface} went down");
+                            set(&status, |s| s.state = format!("down: {iface} went down"));
+                            break;
+                        }
                         _ = stop.changed() => return,
                     };
                     let frame = match r {
