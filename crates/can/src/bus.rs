@@ -203,7 +203,8 @@ async fn replay(
 fn iface_up(iface: &str) -> std::result::Result<bool, String> {
     let p = format!("/sys/class/net/{iface}/flags");
     let text = std::fs::read_to_string(&p).map_err(|e| format!("no interface {iface} ({e})"))?;
-    let flags = u32::from_str_radix(text.trim().trim_start_matches("0x"), 16).map_err(|e| format!("{p}: {e}"))?;
+    let flags =
+        u32::from_str_radix(text.trim().trim_start_matches("0x"), 16).map_err(|e| format!("{p}: {e}"))?;
     Ok(flags & 1 != 0)
 }
 

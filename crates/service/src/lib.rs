@@ -15,6 +15,7 @@
 mod config;
 mod error;
 mod nosignal;
+mod notify;
 mod pipeline;
 pub mod proto;
 mod selection;

@@ -123,6 +123,8 @@ pub(crate) struct Hub {
     pub frames_captured: AtomicU64,
     pub source_dropped: AtomicU64,
     pub frames_bad: AtomicU64,
+    /// Capture-loop iterations (the watchdog's sign of life).
+    pub capture_loops: AtomicU64,
     pub capture: Mutex<CaptureStatus>,
     pub capture_fps: Mutex<f64>,
     latency_us: Mutex<VecDeque<u64>>,
@@ -237,6 +239,7 @@ impl Hub {
             frames_captured: AtomicU64::new(0),
             source_dropped: AtomicU64::new(0),
             frames_bad: AtomicU64::new(0),
+            capture_loops: AtomicU64::new(0),
             capture: Mutex::new(CaptureStatus::default()),
             capture_fps: Mutex::new(0.0),
             latency_us: Mutex::new(VecDeque::with_capacity(LATENCY_WINDOW)),
@@ -610,6 +613,7 @@ pub(crate) fn run_pipeline(hub: Arc<Hub>, mut source: Box<dyn FrameSource>, stop
         use mirrorview_capture::Error as E;
         // The source's description changes as a camera connects; read it while not running.
         let desc = (lock(&hub.capture).state != "running").then(|| source.describe());
+        hub.capture_loops.fetch_add(1, Ordering::Relaxed);
         let result = source.next_frame();
         // A fault: say so in the status and show clients the no-signal frame, never a stale one.
         let fault = match &result {

@@ -162,6 +162,8 @@ impl Service {
         if let Some((source, mapping)) = self.can.take() {
             start_can(self.hub.clone(), source, mapping);
         }
+        // Listening already (the listener is bound): tell systemd, and keep its watchdog fed.
+        tokio::spawn(crate::notify::run(self.hub.clone()));
         if let Some(mut rx) = self.vehicle_rx.take() {
             let hub = self.hub.clone();
             tokio::spawn(async move {
