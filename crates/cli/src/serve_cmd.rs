@@ -52,6 +52,18 @@ pub struct ViewArgs {
     /// JPEG quality, 1..=100 (0: the server's default).
     #[arg(long, default_value_t = 0)]
     quality: u32,
+    /// TLS: the CA certificate (PEM) the server's certificate must chain to (use an https:// URL).
+    #[arg(long)]
+    tls_ca: Option<PathBuf>,
+    /// Mutual TLS: this client's certificate (PEM), with --tls-key.
+    #[arg(long, requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    /// Mutual TLS: this client's private key (PEM).
+    #[arg(long, requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+    /// TLS: the name the server's certificate must carry (default: the URL's host).
+    #[arg(long)]
+    tls_domain: Option<String>,
 }
 
 fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
@@ -161,8 +173,21 @@ pub fn view(a: &ViewArgs) -> anyhow::Result<ExitCode> {
     runtime()?.block_on(async {
         // A small HTTP/2 window keeps at most a few frames in flight, so a slow display skips to
         // the latest frame instead of draining a backlog.
-        let channel = tonic::transport::Endpoint::from_shared(a.server.clone())?
-            .initial_stream_window_size(256 * 1024)
+        let mut endpoint =
+            tonic::transport::Endpoint::from_shared(a.server.clone())?.initial_stream_window_size(256 * 1024);
+        if let Some(ca) = &a.tls_ca {
+            let read = |p: &PathBuf| std::fs::read(p).with_context(|| format!("reading {}", p.display()));
+            let mut tls = tonic::transport::ClientTlsConfig::new()
+                .ca_certificate(tonic::transport::Certificate::from_pem(read(ca)?));
+            if let (Some(c), Some(k)) = (&a.tls_cert, &a.tls_key) {
+                tls = tls.identity(tonic::transport::Identity::from_pem(read(c)?, read(k)?));
+            }
+            if let Some(d) = &a.tls_domain {
+                tls = tls.domain_name(d.clone());
+            }
+            endpoint = endpoint.tls_config(tls)?;
+        }
+        let channel = endpoint
             .connect()
             .await
             .with_context(|| format!("connecting to {}", a.server))?;

@@ -25,11 +25,7 @@ fn systemd_analyze_verifies_the_unit() {
     let unit = std::fs::read_to_string(repo("deploy/systemd/mirrorview@.service")).unwrap();
     let unit = unit.replace("/usr/local/bin/mirrorview", env!("CARGO_BIN_EXE_mirrorview")).replace(
         "/etc/mirrorview/%i.toml",
-        &repo("deploy/%i.toml")
-            .canonicalize()
-            .map_or_else(|_| repo("deploy/%i.toml"), |p| p)
-            .display()
-            .to_string(),
+        &repo("deploy").canonicalize().unwrap().join("%i.toml").display().to_string(),
     );
     let dir = tmp("units");
     std::fs::create_dir_all(&dir).unwrap();

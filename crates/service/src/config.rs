@@ -66,6 +66,36 @@ pub struct ServiceSection {
     /// Fill colour where the mirror sees nothing.
     #[serde(default)]
     pub fill: [u8; 3],
+    /// Most concurrent frame streams (1..=1024); more get RESOURCE_EXHAUSTED.
+    #[serde(default = "max_clients")]
+    pub max_clients: u32,
+    /// Per-stream frame-rate cap (fps, 1..=240; 0 = the camera's rate): a display that asks for
+    /// less bandwidth than the camera delivers; skipped frames count as missed.
+    #[serde(default)]
+    pub max_client_fps: u32,
+    /// Requests per second one client address may make (all RPCs, 1..=10000; a burst of as many).
+    #[serde(default = "max_rps")]
+    pub max_requests_per_s: u32,
+    /// TLS for in-vehicle Ethernet; with `client_ca`, mutual TLS (clients need a certificate
+    /// signed by it).
+    #[serde(default)]
+    pub tls: Option<TlsSection>,
+    /// Listen on a non-loopback address without TLS (off: that is refused).
+    #[serde(default)]
+    pub allow_insecure_listen: bool,
+}
+
+/// `[service.tls]` (PEM files, relative to the config file).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TlsSection {
+    /// The server's certificate chain.
+    pub cert: std::path::PathBuf,
+    /// Its private key.
+    pub key: std::path::PathBuf,
+    /// CA certificate(s) client certificates must chain to (mutual TLS); absent = server TLS only.
+    #[serde(default)]
+    pub client_ca: Option<std::path::PathBuf>,
 }
 
 fn default_listen() -> String {
@@ -88,6 +118,12 @@ fn max_message() -> usize {
 }
 fn override_ms() -> u32 {
     10_000
+}
+fn max_clients() -> u32 {
+    64
+}
+fn max_rps() -> u32 {
+    100
 }
 
 impl ServiceConfig {
@@ -126,6 +162,19 @@ impl ServiceConfig {
                 allowed: "in [7 MiB, 256 MiB] (a raw 1080p frame is 6.2 MB)".into(),
             });
         }
+        let range = |field: &'static str, v: u32, lo: u32, hi: u32, zero_ok: bool| -> Result<()> {
+            if (zero_ok && v == 0) || (lo..=hi).contains(&v) {
+                return Ok(());
+            }
+            Err(Error::Config {
+                field,
+                value: v.to_string(),
+                allowed: format!("in [{lo}, {hi}]{}", if zero_ok { ", or 0 for no cap" } else { "" }),
+            })
+        };
+        range("service.max_clients", s.max_clients, 1, 1024, false)?;
+        range("service.max_client_fps", s.max_client_fps, 1, 240, true)?;
+        range("service.max_requests_per_s", s.max_requests_per_s, 1, 10_000, false)?;
         if !(1..=3_600_000).contains(&s.override_default_ms) {
             return Err(Error::Config {
                 field: "service.override_default_ms",

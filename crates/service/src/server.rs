@@ -32,6 +32,40 @@ pub struct Service {
     vehicle_rx: Option<mpsc::Receiver<VehicleInput>>,
     can: Option<(BusSource, Mapping)>,
     max_message_bytes: usize,
+    limits: Limits,
+    tls: Option<tonic::transport::ServerTlsConfig>,
+    allow_insecure_listen: bool,
+}
+
+/// Per-client limits.
+#[derive(Clone, Copy, Debug)]
+struct Limits {
+    max_clients: usize,
+    max_client_fps: u32,
+    max_requests_per_s: u32,
+    max_message_bytes: usize,
+}
+
+/// Reads `[service.tls]`'s PEM files.
+fn tls_config(cfg: &ServiceConfig) -> Result<Option<tonic::transport::ServerTlsConfig>> {
+    let Some(t) = &cfg.service.tls else { return Ok(None) };
+    let read = |field: &'static str, p: &std::path::Path| -> Result<Vec<u8>> {
+        let path = cfg.base.join(p);
+        std::fs::read(&path).map_err(|e| Error::Config {
+            field,
+            value: path.display().to_string(),
+            allowed: format!("a readable PEM file ({e})"),
+        })
+    };
+    let identity = tonic::transport::Identity::from_pem(
+        read("service.tls.cert", &t.cert)?,
+        read("service.tls.key", &t.key)?,
+    );
+    let mut tls = tonic::transport::ServerTlsConfig::new().identity(identity);
+    if let Some(ca) = &t.client_ca {
+        tls = tls.client_ca_root(tonic::transport::Certificate::from_pem(read("service.tls.client_ca", ca)?));
+    }
+    Ok(Some(tls))
 }
 
 impl Service {
@@ -115,6 +149,14 @@ impl Service {
             vehicle_rx: Some(vehicle_rx),
             can,
             max_message_bytes: cfg.service.max_message_bytes,
+            limits: Limits {
+                max_clients: cfg.service.max_clients as usize,
+                max_client_fps: cfg.service.max_client_fps,
+                max_requests_per_s: cfg.service.max_requests_per_s,
+                max_message_bytes: cfg.service.max_message_bytes,
+            },
+            tls: tls_config(cfg)?,
+            allow_insecure_listen: cfg.service.allow_insecure_listen,
         })
     }
 
@@ -151,6 +193,14 @@ impl Service {
         listener: TcpListener,
         shutdown: impl Future<Output = ()> + Send + 'static,
     ) -> Result<()> {
+        let addr = listener.local_addr().map_err(|e| Error::Io(format!("listener: {e}")))?;
+        if !addr.ip().is_loopback() && self.tls.is_none() && !self.allow_insecure_listen {
+            return Err(Error::Config {
+                field: "service.listen",
+                value: addr.to_string(),
+                allowed: "a loopback address, or [service.tls] for another interface (allow_insecure_listen = true to serve it in the clear)".into(),
+            });
+        }
         let stop = Arc::new(AtomicBool::new(false));
         let source = self.source.take().ok_or_else(|| Error::Io("service already served".into()))?;
         let hub = self.hub.clone();
@@ -179,16 +229,24 @@ impl Service {
             .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
             .build_v1()
             .map_err(|e| Error::Io(format!("reflection: {e}")))?;
-        let api = MirrorviewServer::new(Api { hub: self.hub.clone() })
-            .max_encoding_message_size(self.max_message_bytes)
-            .max_decoding_message_size(1 << 20);
+        let api = MirrorviewServer::new(Api {
+            hub: self.hub.clone(),
+            limits: self.limits,
+            rates: Arc::new(std::sync::Mutex::new(HashMap::new())),
+        })
+        .max_encoding_message_size(self.max_message_bytes)
+        .max_decoding_message_size(1 << 20);
         let hub = self.hub.clone();
         let shutdown = async move {
             shutdown.await;
             // End the streams so the graceful shutdown does not wait on them.
             hub.shutdown.send_replace(true);
         };
-        let result = tonic::transport::Server::builder()
+        let mut builder = tonic::transport::Server::builder();
+        if let Some(tls) = self.tls.take() {
+            builder = builder.tls_config(tls).map_err(|e| Error::Io(format!("TLS: {e}")))?;
+        }
+        let result = builder
             .add_service(health)
             .add_service(reflection)
             .add_service(api)
@@ -308,12 +366,38 @@ pub async fn scripted_vehicle_loop(tx: mpsc::Sender<VehicleInput>, step: Duratio
 
 struct Api {
     hub: Arc<Hub>,
+    limits: Limits,
+    /// Request tokens per client address: (tokens, last refill).
+    rates: Arc<std::sync::Mutex<HashMap<std::net::IpAddr, (f64, std::time::Instant)>>>,
 }
 
 type FrameStream = Pin<Box<dyn Stream<Item = Result<proto::Frame, Status>> + Send>>;
 type StateStream = Pin<Box<dyn Stream<Item = Result<proto::VehicleState, Status>> + Send>>;
 
 impl Api {
+    /// RESOURCE_EXHAUSTED when this client address made more than `max_requests_per_s` requests
+    /// in the last second (a token bucket: that rate, bursts of as many).
+    fn admit<T>(&self, req: &Request<T>) -> Result<(), Status> {
+        let Some(ip) = req.remote_addr().map(|a| a.ip()) else { return Ok(()) };
+        let rate = f64::from(self.limits.max_requests_per_s);
+        let now = std::time::Instant::now();
+        let mut m = lock(&self.rates);
+        if m.len() > 4096 {
+            m.retain(|_, (_, t)| now.duration_since(*t).as_secs() < 60);
+        }
+        let (tokens, last) = m.entry(ip).or_insert((rate, now));
+        *tokens = (*tokens + now.duration_since(*last).as_secs_f64() * rate).min(rate);
+        *last = now;
+        if *tokens < 1.0 {
+            return Err(Status::resource_exhausted(format!(
+                "more than service.max_requests_per_s = {} requests per second from {ip}; slow down",
+                self.limits.max_requests_per_s
+            )));
+        }
+        *tokens -= 1.0;
+        Ok(())
+    }
+
     /// `NOT_FOUND` unless `view` is a configured view (`auto` included when `auto_ok`).
     fn check_view(&self, view: &str, auto_ok: bool) -> Result<()> {
         if (auto_ok && view == "auto") || self.hub.maps.contains_key(view) {
@@ -357,8 +441,9 @@ impl Api {
 impl Mirrorview for Api {
     async fn list_views(
         &self,
-        _: Request<proto::ListViewsRequest>,
+        req_: Request<proto::ListViewsRequest>,
     ) -> Result<Response<proto::ListViewsResponse>, Status> {
+        self.admit(&req_)?;
         let views = self
             .hub
             .restorer
@@ -392,10 +477,19 @@ impl Mirrorview for Api {
         &self,
         req: Request<proto::StreamFramesRequest>,
     ) -> Result<Response<FrameStream>, Status> {
+        self.admit(&req)?;
         let peer = req.remote_addr().map_or_else(|| "?".into(), |a| a.to_string());
         let r = req.into_inner();
         let key = self.key(&r.view, r.encoding, r.jpeg_quality)?;
         let hub = self.hub.clone();
+        let limits = self.limits;
+        let open = lock(&hub.clients).len();
+        if open >= limits.max_clients {
+            return Err(Status::resource_exhausted(format!(
+                "service.max_clients = {} frame streams are open; close one or raise the limit",
+                limits.max_clients
+            )));
+        }
         let id = hub.next_client.fetch_add(1, Ordering::Relaxed);
         lock(&hub.clients).insert(id, ClientInfo { peer, view: r.view.clone(), ..ClientInfo::default() });
         let mut rx = hub.subscribe(&key);
@@ -404,6 +498,9 @@ impl Mirrorview for Api {
         tokio::spawn(async move {
             let mut last: Option<u64> = None;
             let mut missed = 0u64;
+            let min_gap = (limits.max_client_fps > 0)
+                .then(|| Duration::from_secs_f64(1.0 / f64::from(limits.max_client_fps)) * 95 / 100);
+            let mut last_sent: Option<std::time::Instant> = None;
             loop {
                 if *shutdown.borrow() {
                     break;
@@ -418,8 +515,28 @@ impl Mirrorview for Api {
                     missed += p.index.saturating_sub(l + 1);
                 }
                 last = Some(p.index);
+                // The per-client frame-rate cap: frames inside the gap are skipped (missed).
+                if let (Some(gap), Some(t)) = (min_gap, last_sent) {
+                    if t.elapsed() < gap {
+                        missed += 1;
+                        continue;
+                    }
+                }
                 let mut f = p.frame.clone();
                 f.missed = missed;
+                // 64 bytes cover the other fields' encoding.
+                if f.data.len() + 64 > limits.max_message_bytes {
+                    let _ = tx
+                        .send(Err(Status::resource_exhausted(format!(
+                            "a {} frame of {} bytes exceeds service.max_message_bytes = {}; ask for JPEG or raise the limit",
+                            f.view,
+                            f.data.len(),
+                            limits.max_message_bytes
+                        ))))
+                        .await;
+                    break;
+                }
+                last_sent = Some(std::time::Instant::now());
                 if tx.send(Ok(f)).await.is_err() {
                     break;
                 }
@@ -438,6 +555,7 @@ impl Mirrorview for Api {
         &self,
         req: Request<proto::SnapshotRequest>,
     ) -> Result<Response<proto::Frame>, Status> {
+        self.admit(&req)?;
         let r = req.into_inner();
         let key = self.key(&r.view, r.encoding, r.jpeg_quality)?;
         let mut rx = self.hub.subscribe(&key);
@@ -465,8 +583,9 @@ impl Mirrorview for Api {
 
     async fn stream_vehicle_state(
         &self,
-        _: Request<proto::StreamVehicleStateRequest>,
+        req_: Request<proto::StreamVehicleStateRequest>,
     ) -> Result<Response<StateStream>, Status> {
+        self.admit(&req_)?;
         let mut shutdown = self.hub.shutdown.subscribe();
         let mut rx = self.hub.vehicle_tx.subscribe();
         let (tx, out) = mpsc::channel(4);
@@ -490,6 +609,7 @@ impl Mirrorview for Api {
         &self,
         req: Request<proto::SetViewOverrideRequest>,
     ) -> Result<Response<proto::SetViewOverrideResponse>, Status> {
+        self.admit(&req)?;
         let r = req.into_inner();
         if r.view.is_empty() {
             let (active, _) = self.hub.set_override(None);
@@ -520,8 +640,9 @@ impl Mirrorview for Api {
 
     async fn get_status(
         &self,
-        _: Request<proto::GetStatusRequest>,
+        req_: Request<proto::GetStatusRequest>,
     ) -> Result<Response<proto::Status>, Status> {
+        self.admit(&req_)?;
         let h = &self.hub;
         let clients = lock(&h.clients)
             .iter()

@@ -1,0 +1,219 @@
+//! Security and limits over real connections: TLS and mutual TLS (rustls; certificates made here
+//! by rcgen: a CA, a server certificate for 127.0.0.1/localhost, a client certificate), the
+//! refusal to serve a non-loopback address in the clear, and the per-client limits — streams,
+//! request rate, frame rate, message size — each with its RESOURCE_EXHAUSTED message.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the report
+
+mod common;
+
+use std::time::{Duration, Instant};
+
+use common::*;
+use mirrorview_service::proto::mirrorview_client::MirrorviewClient;
+use mirrorview_service::proto::{self, Encoding};
+use mirrorview_service::{Service, ServiceConfig, TlsSection};
+use rcgen::{BasicConstraints, CertificateParams, IsCa, Issuer, KeyPair};
+use tokio::net::TcpListener;
+use tonic::transport::{Certificate, ClientTlsConfig, Endpoint, Identity};
+
+struct Pki {
+    ca_pem: String,
+    server: (String, String),
+    client: (String, String),
+    dir: std::path::PathBuf,
+}
+
+fn pki() -> Pki {
+    let ca_key = KeyPair::generate().unwrap();
+    let mut ca_params = CertificateParams::new(Vec::<String>::new()).unwrap();
+    ca_params.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
+    let ca = ca_params.self_signed(&ca_key).unwrap();
+    let issuer = Issuer::new(ca_params, ca_key);
+    let leaf = |names: Vec<String>| {
+        let key = KeyPair::generate().unwrap();
+        let cert = CertificateParams::new(names).unwrap().signed_by(&key, &issuer).unwrap();
+        (cert.pem(), key.serialize_pem())
+    };
+    let dir = std::env::temp_dir().join(format!("mirrorview-tls-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    Pki {
+        ca_pem: ca.pem(),
+        server: leaf(vec!["localhost".into(), "127.0.0.1".into()]),
+        client: leaf(vec!["display-1".into()]),
+        dir,
+    }
+}
+
+fn tls_config(p: &Pki, mutual: bool) -> ServiceConfig {
+    std::fs::write(p.dir.join("server.pem"), &p.server.0).unwrap();
+    std::fs::write(p.dir.join("server.key"), &p.server.1).unwrap();
+    std::fs::write(p.dir.join("ca.pem"), &p.ca_pem).unwrap();
+    let mut cfg = config(20);
+    cfg.service.tls = Some(TlsSection {
+        cert: p.dir.join("server.pem"),
+        key: p.dir.join("server.key"),
+        client_ca: mutual.then(|| p.dir.join("ca.pem")),
+    });
+    cfg
+}
+
+async fn serve(cfg: &ServiceConfig) -> (String, tokio::sync::oneshot::Sender<()>) {
+    let svc = Service::new(cfg).unwrap();
+    let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    tokio::spawn(svc.serve(listener, async move {
+        let _ = rx.await;
+    }));
+    (format!("https://localhost:{}", addr.port()), tx)
+}
+
+async fn connect(
+    url: &str,
+    tls: ClientTlsConfig,
+) -> Result<MirrorviewClient<tonic::transport::Channel>, String> {
+    let ep = Endpoint::from_shared(url.to_owned()).unwrap().tls_config(tls).map_err(|e| e.to_string())?;
+    let ch = tokio::time::timeout(Duration::from_secs(10), ep.connect())
+        .await
+        .map_err(|_| "timeout".to_string())?
+        .map_err(|e| format!("{e:?}"))?;
+    Ok(MirrorviewClient::new(ch))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tls_serves_clients_that_trust_the_ca() {
+    let p = pki();
+    let (url, _stop) = serve(&tls_config(&p, false)).await;
+    let trust =
+        ClientTlsConfig::new().ca_certificate(Certificate::from_pem(&p.ca_pem)).domain_name("localhost");
+    let mut c = connect(&url, trust).await.unwrap();
+    let views = c.list_views(proto::ListViewsRequest {}).await.unwrap().into_inner();
+    assert_eq!(views.default_view, "panorama");
+    let f = c
+        .get_snapshot(proto::SnapshotRequest {
+            view: "panorama".into(),
+            encoding: Encoding::Jpeg as i32,
+            jpeg_quality: 0,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(&f.data[..2], &[0xFF, 0xD8], "a JPEG over TLS");
+    // A client that does not trust this CA cannot talk to it.
+    let other = pki();
+    let wrong =
+        ClientTlsConfig::new().ca_certificate(Certificate::from_pem(&other.ca_pem)).domain_name("localhost");
+    let refused = match connect(&url, wrong).await {
+        Err(_) => true,
+        Ok(mut c) => c.list_views(proto::ListViewsRequest {}).await.is_err(),
+    };
+    assert!(refused, "an untrusted server certificate is refused");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn mutual_tls_needs_a_client_certificate_from_the_ca() {
+    let p = pki();
+    let (url, _stop) = serve(&tls_config(&p, true)).await;
+    let trust =
+        || ClientTlsConfig::new().ca_certificate(Certificate::from_pem(&p.ca_pem)).domain_name("localhost");
+    // With a certificate signed by the CA: served.
+    let mut c = connect(&url, trust().identity(Identity::from_pem(&p.client.0, &p.client.1))).await.unwrap();
+    c.get_status(proto::GetStatusRequest {}).await.unwrap();
+    // Without one: the handshake (or the first call) fails.
+    let refused = match connect(&url, trust()).await {
+        Err(_) => true,
+        Ok(mut c) => c.get_status(proto::GetStatusRequest {}).await.is_err(),
+    };
+    assert!(refused, "no client certificate, no service");
+    // With a certificate from another CA: refused too.
+    let other = pki();
+    let refused =
+        match connect(&url, trust().identity(Identity::from_pem(&other.client.0, &other.client.1))).await {
+            Err(_) => true,
+            Ok(mut c) => c.get_status(proto::GetStatusRequest {}).await.is_err(),
+        };
+    assert!(refused, "a client certificate of another CA is refused");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_non_loopback_address_needs_tls() {
+    let svc = Service::new(&config(10)).unwrap();
+    let listener = TcpListener::bind("0.0.0.0:0").await.unwrap();
+    let e = svc.serve(listener, async {}).await.unwrap_err().to_string();
+    assert!(
+        e.contains("service.listen") && e.contains("[service.tls]") && e.contains("allow_insecure_listen"),
+        "{e}"
+    );
+    // (Refused before accepting anything: nothing was served beyond loopback.)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn limits_answer_resource_exhausted_naming_the_setting() {
+    let mut cfg = config(30);
+    cfg.service.max_clients = 2;
+    cfg.service.max_requests_per_s = 20;
+    cfg.service.max_client_fps = 5;
+    let mut s = start_with(&cfg).await;
+    let req = proto::StreamFramesRequest {
+        view: "panorama".into(),
+        encoding: Encoding::Jpeg as i32,
+        jpeg_quality: 0,
+    };
+    let mut a = s.client.stream_frames(req.clone()).await.unwrap().into_inner();
+    let _b = s.client.stream_frames(req.clone()).await.unwrap().into_inner();
+    wait_until(|| s.probe.client_count() == 2).await;
+    let e = s.client.stream_frames(req.clone()).await.unwrap_err();
+    assert_eq!(e.code(), tonic::Code::ResourceExhausted);
+    assert!(e.message().contains("service.max_clients = 2"), "{}", e.message());
+    // The frame-rate cap: a 30 fps camera, at most 5 fps to this client; the rest count as missed.
+    let t0 = Instant::now();
+    let mut got = 0;
+    let mut missed = 0;
+    while t0.elapsed() < Duration::from_secs(2) {
+        let f = a.message().await.unwrap().unwrap();
+        got += 1;
+        missed = f.missed;
+    }
+    let fps = f64::from(got) / t0.elapsed().as_secs_f64();
+    assert!(fps <= 6.5, "{fps:.1} fps with max_client_fps = 5");
+    assert!(missed > 20, "the skipped frames are reported as missed: {missed}");
+    // The request rate: a burst of 20, then 20 per second.
+    let mut refused = None;
+    for k in 0..60 {
+        if let Err(e) = s.client.get_status(proto::GetStatusRequest {}).await {
+            refused = Some((k, e));
+            break;
+        }
+    }
+    let (k, e) = refused.expect("a burst beyond the rate is refused");
+    assert!(k >= 15, "refused after {k} requests");
+    assert_eq!(e.code(), tonic::Code::ResourceExhausted);
+    assert!(e.message().contains("service.max_requests_per_s = 20"), "{}", e.message());
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    s.client.get_status(proto::GetStatusRequest {}).await.expect("tokens refill");
+    drop(a);
+    s.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_frame_beyond_max_message_bytes_ends_the_stream_with_a_clear_error() {
+    // A 4096×2048 RGB8 view is 25 MB: beyond 16 MiB.
+    let mut cfg = config(10);
+    cfg.views[0].width = 4096;
+    cfg.views[0].height = 2048;
+    let mut s = start_with(&cfg).await;
+    let req = proto::StreamFramesRequest {
+        view: "panorama".into(),
+        encoding: Encoding::Rgb8 as i32,
+        jpeg_quality: 0,
+    };
+    let mut st = s.client.stream_frames(req).await.unwrap().into_inner();
+    let e = tokio::time::timeout(Duration::from_secs(30), st.message()).await.expect("in time").unwrap_err();
+    assert_eq!(e.code(), tonic::Code::ResourceExhausted);
+    assert!(
+        e.message().contains("panorama frame of 25165824 bytes exceeds service.max_message_bytes = 16777216"),
+        "{}",
+        e.message()
+    );
+    s.shutdown().await;
+}
