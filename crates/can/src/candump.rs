@@ -110,12 +110,20 @@ pub struct LogEntry {
 }
 
 fn hex_bytes(s: &str) -> std::result::Result<Vec<u8>, String> {
+    if !s.is_ascii() {
+        return Err(format!("data {s:?} is not hex"));
+    }
     if s.len() % 2 != 0 {
         return Err(format!("data {s:?} has an odd number of hex digits"));
     }
-    (0..s.len())
-        .step_by(2)
-        .map(|i| u8::from_str_radix(&s[i..i + 2], 16).map_err(|_| format!("data {s:?} is not hex")))
+    // Bytes, not `&str` slices: a multi-byte character must be an error, not a panic (fuzzing).
+    let digit = |b: u8| char::from(b).to_digit(16).map(|d| d as u8);
+    s.as_bytes()
+        .chunks_exact(2)
+        .map(|p| match (digit(p[0]), digit(p[1])) {
+            (Some(h), Some(l)) => Ok(h << 4 | l),
+            _ => Err(format!("data {s:?} is not hex")),
+        })
         .collect()
 }
 
@@ -222,6 +230,8 @@ mod tests {
             ("800#01", "at most 7FF"),
             ("3E8#012", "odd number of hex digits"),
             ("3E8#zz", "not hex"),
+            ("3E8#0é", "not hex"), // found by fuzzing: a multi-byte character in the data
+            ("3E8##0é", "not hex"),
             ("3E8#010203040506070809", "9 data bytes (at most 8)"),
             ("3E8##", "one hex flags digit"),
             ("3E8#R9", "ID#R0..8"),
