@@ -27,6 +27,9 @@ pub enum BenchCmd {
     /// The CAN path: decode + policy per frame, and in a running service the read → decision
     /// latency and how many frames the shown view lags a deciding CAN frame; JSON.
     Can(crate::bench_can::CanBenchArgs),
+    /// Soak: N clients for M minutes against `mirrorview serve` (a child process): frame rate held
+    /// and nothing leaked (RSS, threads, file descriptors, streams); JSON lines and a verdict.
+    Soak(crate::bench_soak::SoakArgs),
     /// What accuracy costs in time: every kernel × map storage (and the exact model per pixel
     /// with no map) — geometric error vs the exact f64 model, PSNR vs an f64-map bicubic
     /// restoration, time per frame with 1 and 2 threads, map memory and build time. JSON lines.
@@ -106,6 +109,7 @@ pub fn run(cmd: &BenchCmd) -> anyhow::Result<ExitCode> {
         BenchCmd::Pipeline(a) => crate::bench_pipeline::run(a),
         BenchCmd::Capture(a) => crate::bench_capture::run(a),
         BenchCmd::Can(a) => crate::bench_can::run(a),
+        BenchCmd::Soak(a) => crate::bench_soak::run(a),
     }
 }
 

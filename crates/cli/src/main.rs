@@ -6,6 +6,7 @@ mod bench;
 mod bench_can;
 mod bench_capture;
 mod bench_pipeline;
+mod bench_soak;
 mod can_cmd;
 mod config;
 mod design;
