@@ -123,6 +123,9 @@ pub(crate) struct Hub {
     pub frames_captured: AtomicU64,
     pub source_dropped: AtomicU64,
     pub frames_bad: AtomicU64,
+    /// Client faults (a client gone mid-stream), for the status.
+    pub client_events: Mutex<VecDeque<proto::CaptureEvent>>,
+    pub clients_gone: AtomicU64,
     /// Capture-loop iterations (the watchdog's sign of life).
     pub capture_loops: AtomicU64,
     pub capture: Mutex<CaptureStatus>,
@@ -240,6 +243,8 @@ impl Hub {
             source_dropped: AtomicU64::new(0),
             frames_bad: AtomicU64::new(0),
             capture_loops: AtomicU64::new(0),
+            client_events: Mutex::new(VecDeque::new()),
+            clients_gone: AtomicU64::new(0),
             capture: Mutex::new(CaptureStatus::default()),
             capture_fps: Mutex::new(0.0),
             latency_us: Mutex::new(VecDeque::with_capacity(LATENCY_WINDOW)),
@@ -406,6 +411,17 @@ impl Hub {
         self.decide_and_publish(&v, &states, at);
         drop(v);
         record(&self.can_latency_us, at.elapsed().as_micros() as u64);
+    }
+
+    /// A client vanished with its stream open.
+    pub fn client_gone(&self, detail: String) {
+        tracing::warn!("client gone: {detail}");
+        self.clients_gone.fetch_add(1, Ordering::Relaxed);
+        let mut e = lock(&self.client_events);
+        if e.len() == EVENT_WINDOW {
+            e.pop_front();
+        }
+        e.push_back(proto::CaptureEvent { unix_ns: unix_ns_now(), state: "client_gone".into(), detail });
     }
 
     /// Where vehicle signals come from (the status).

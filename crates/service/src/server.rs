@@ -501,6 +501,8 @@ impl Mirrorview for Api {
             let min_gap = (limits.max_client_fps > 0)
                 .then(|| Duration::from_secs_f64(1.0 / f64::from(limits.max_client_fps)) * 95 / 100);
             let mut last_sent: Option<std::time::Instant> = None;
+            // The client went away while the stream was open (not a shutdown of ours).
+            let mut gone = false;
             loop {
                 if *shutdown.borrow() {
                     break;
@@ -508,7 +510,10 @@ impl Mirrorview for Api {
                 tokio::select! {
                     r = rx.changed() => if r.is_err() { break },
                     _ = shutdown.changed() => break,
-                    _ = tx.closed() => break,
+                    _ = tx.closed() => {
+                        gone = true;
+                        break;
+                    }
                 }
                 let Some(p) = rx.borrow_and_update().clone() else { continue };
                 if let Some(l) = last {
@@ -538,6 +543,7 @@ impl Mirrorview for Api {
                 }
                 last_sent = Some(std::time::Instant::now());
                 if tx.send(Ok(f)).await.is_err() {
+                    gone = true;
                     break;
                 }
                 if let Some(c) = lock(&hub.clients).get_mut(&id) {
@@ -546,7 +552,15 @@ impl Mirrorview for Api {
                 }
             }
             hub.unsubscribe(&key);
-            lock(&hub.clients).remove(&id);
+            let info = lock(&hub.clients).remove(&id);
+            if gone {
+                if let Some(c) = info {
+                    hub.client_gone(format!(
+                        "client {id} ({}) on {} went away mid-stream after {} frames",
+                        c.peer, c.view, c.sent
+                    ));
+                }
+            }
         });
         Ok(Response::new(Box::pin(ReceiverStream::new(out))))
     }
@@ -665,6 +679,8 @@ impl Mirrorview for Api {
             capture_events,
             capture_faults,
             frames_bad: h.frames_bad.load(Ordering::Relaxed),
+            client_events: lock(&h.client_events).iter().cloned().collect(),
+            clients_gone: h.clients_gone.load(Ordering::Relaxed),
             capture_fps: *lock(&h.capture_fps),
             frames_captured: h.frames_captured.load(Ordering::Relaxed),
             frames_dropped_by_source: h.source_dropped.load(Ordering::Relaxed),
