@@ -107,10 +107,12 @@ pub fn run(a: &SoakArgs) -> anyhow::Result<ExitCode> {
             let (url, view, counts) = (url.clone(), views[k % views.len()].clone(), counts.clone());
             let reconnect = (a.reconnect_s > 0.0).then(|| Duration::from_secs_f64(a.reconnect_s));
             tasks.push(tokio::spawn(async move {
-                let ep = tonic::transport::Endpoint::from_shared(url)
-                    .unwrap()
-                    .initial_stream_window_size(256 * 1024);
-                let ch = ep.connect().await.unwrap();
+                let Ok(ep) = tonic::transport::Endpoint::from_shared(url) else { return };
+                let ep = ep.initial_stream_window_size(256 * 1024);
+                let Ok(ch) = ep.connect().await else {
+                    eprintln!("soak: client {k} could not connect");
+                    return;
+                };
                 let mut c = MirrorviewClient::new(ch).max_decoding_message_size(16 << 20);
                 // Stagger the reconnects over the period.
                 let mut next = Instant::now()
@@ -140,6 +142,7 @@ pub fn run(a: &SoakArgs) -> anyhow::Result<ExitCode> {
         let mut max_rss: f64 = 0.0;
         let mut windows = 0;
         let t0 = Instant::now();
+        let mut captured_last = c.get_status(proto::GetStatusRequest {}).await?.into_inner().frames_captured;
         while Instant::now() + Duration::from_secs_f64(a.sample_s) <= end {
             let w0 = Instant::now();
             tokio::time::sleep(Duration::from_secs_f64(a.sample_s)).await;
@@ -151,7 +154,10 @@ pub fn run(a: &SoakArgs) -> anyhow::Result<ExitCode> {
             max_rss = max_rss.max(rss);
             let st = c.get_status(proto::GetStatusRequest {}).await?.into_inner();
             let min_fps = fps.iter().copied().fold(f64::INFINITY, f64::min);
-            let camera = st.capture_fps;
+            // The camera's rate over this very window (frames captured / time), not its smoothed
+            // estimate: a late frame followed by a quick one must not count as 40 fps.
+            let camera = (st.frames_captured - captured_last) as f64 / dt;
+            captured_last = st.frames_captured;
             windows += 1;
             // The first window includes the clients' start-up.
             if windows > 1 {

@@ -22,6 +22,10 @@ pub struct ServiceConfig {
     pub views: Vec<ViewConfig>,
     /// The service.
     pub service: ServiceSection,
+    /// More cameras in the same service (`[[units]]`: a right unit beside the left one), each with
+    /// its own source, optics, mount and views; view names are unique across all units.
+    #[serde(default)]
+    pub units: Vec<UnitConfig>,
     /// Vehicle signals from CAN (optional; without it, `auto` follows overrides and the input
     /// channel only).
     #[serde(default)]
@@ -80,9 +84,32 @@ pub struct ServiceSection {
     /// signed by it).
     #[serde(default)]
     pub tls: Option<TlsSection>,
+    /// The name of the unit the top-level `[mirror]`, `[camera]`, `[mount]`, `[[views]]` and
+    /// `source` describe (status, logs; default `main`).
+    #[serde(default = "main_unit")]
+    pub unit_name: String,
     /// Listen on a non-loopback address without TLS (off: that is refused).
     #[serde(default)]
     pub allow_insecure_listen: bool,
+}
+
+/// `[[units]]`: another camera of the same service.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct UnitConfig {
+    /// Its name (status, logs), e.g. `right`.
+    pub name: String,
+    /// Its frame source (as `service.source`).
+    pub source: String,
+    /// Its mirror.
+    pub mirror: MirrorConfig,
+    /// Its camera.
+    pub camera: CameraConfig,
+    /// Its mount.
+    #[serde(default)]
+    pub mount: Option<MountConfig>,
+    /// Its views (names unique across the service).
+    pub views: Vec<ViewConfig>,
 }
 
 /// `[service.tls]` (PEM files, relative to the config file).
@@ -119,6 +146,9 @@ fn max_message() -> usize {
 fn override_ms() -> u32 {
     10_000
 }
+fn main_unit() -> String {
+    "main".into()
+}
 fn max_clients() -> u32 {
     64
 }
@@ -139,6 +169,15 @@ impl ServiceConfig {
             if p.is_relative() {
                 let base = path.parent().unwrap_or(Path::new("."));
                 cfg.service.source = format!("{kind}:{}", base.join(p).display());
+            }
+        }
+        for u in &mut cfg.units {
+            if let Some((kind @ ("still" | "dir" | "sim"), rest)) = u.source.split_once(':') {
+                let p = Path::new(rest);
+                if p.is_relative() {
+                    let base = path.parent().unwrap_or(Path::new("."));
+                    u.source = format!("{kind}:{}", base.join(p).display());
+                }
             }
         }
         cfg.base = path.parent().map(Path::to_path_buf).unwrap_or_default();

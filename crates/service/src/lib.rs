@@ -21,7 +21,7 @@ pub mod proto;
 mod selection;
 mod server;
 
-pub use config::{ServiceConfig, ServiceSection, TlsSection};
+pub use config::{ServiceConfig, ServiceSection, TlsSection, UnitConfig};
 pub use error::{Error, Result};
 pub use mirrorview_can as can;
 pub use selection::{Gear, VehicleInput};

@@ -68,7 +68,10 @@ pub(crate) async fn run(hub: Arc<Hub>) {
     let wd = watchdog_interval();
     let period = wd.map_or(Duration::from_secs(2), |w| (w / 2).max(Duration::from_millis(10)));
     let mut shutdown = hub.shutdown.subscribe();
-    let mut last_loops = hub.capture_loops.load(Ordering::Relaxed);
+    let loops_now = |hub: &Hub| -> Vec<u64> {
+        hub.units.iter().map(|u| u.capture_loops.load(Ordering::Relaxed)).collect()
+    };
+    let mut last_loops = loops_now(&hub);
     let mut last_progress = Instant::now();
     let mut last_status = String::new();
     loop {
@@ -79,15 +82,17 @@ pub(crate) async fn run(hub: Arc<Hub>) {
                 return;
             }
         }
-        let loops = hub.capture_loops.load(Ordering::Relaxed);
-        if loops != last_loops {
+        // Progress = every unit's capture loop moved (one stuck camera thread stops the pings).
+        let loops = loops_now(&hub);
+        if loops.iter().zip(&last_loops).all(|(a, b)| a != b) {
             last_loops = loops;
             last_progress = Instant::now();
         }
         let status = {
-            let c = lock(&hub.capture);
+            let units: Vec<String> =
+                hub.units.iter().map(|u| format!("{} {}", u.name, lock(&u.capture).state)).collect();
             let can = lock(&hub.can_bus).state.clone();
-            format!("capture {}; CAN {}", c.state, if can.is_empty() { "none" } else { &can })
+            format!("capture {}; CAN {}", units.join(", "), if can.is_empty() { "none" } else { &can })
         };
         if status != last_status {
             n.send(&format!("STATUS={status}"));

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use bytes::Bytes;
 use mirrorview_capture::FrameSource;
-use mirrorview_restore::{remap, FixedMap, ImageMut, Interp, MapRef, PixelFormat, Restorer};
+use mirrorview_restore::{remap, FixedMap, ImageMut, Interp, MapRef, PixelFormat};
 use rayon::prelude::*;
 use tokio::sync::watch;
 
@@ -99,15 +99,47 @@ pub(crate) struct ClientInfo {
     pub dropped: u64,
 }
 
+/// One camera: its source's state and the views it restores.
+pub(crate) struct Unit {
+    pub name: String,
+    pub views: Vec<String>,
+    pub source_desc: Mutex<String>,
+    pub frames_captured: AtomicU64,
+    pub source_dropped: AtomicU64,
+    pub frames_bad: AtomicU64,
+    /// Capture-loop iterations (the watchdog's sign of life).
+    pub capture_loops: AtomicU64,
+    pub capture: Mutex<CaptureStatus>,
+    pub capture_fps: Mutex<f64>,
+}
+
+impl Unit {
+    pub fn new(name: String, views: Vec<String>, source_desc: String) -> Self {
+        Unit {
+            name,
+            views,
+            source_desc: Mutex::new(source_desc),
+            frames_captured: AtomicU64::new(0),
+            source_dropped: AtomicU64::new(0),
+            frames_bad: AtomicU64::new(0),
+            capture_loops: AtomicU64::new(0),
+            capture: Mutex::new(CaptureStatus::default()),
+            capture_fps: Mutex::new(0.0),
+        }
+    }
+}
+
 /// Shared state.
 pub(crate) struct Hub {
-    pub restorer: Restorer,
+    /// Every view of every unit, for ListViews (in config order).
+    pub view_info: Vec<proto::ViewInfo>,
     pub maps: HashMap<String, FixedMap>,
+    /// The cameras: one capture thread each.
+    pub units: Vec<Unit>,
     pub views: Views,
     pub default_quality: u32,
     pub default_override: Duration,
     pub fill: [u8; 3],
-    pub source_desc: Mutex<String>,
     pub start: Instant,
     channels: Mutex<HashMap<Key, Channel>>,
     vehicle: Mutex<Vehicle>,
@@ -116,20 +148,16 @@ pub(crate) struct Hub {
     pub can_bus: Arc<Mutex<BusStatus>>,
     pub can_wrong_length: AtomicU64,
     pub can_decoded: AtomicU64,
+    /// CAN frames the decoder has finished with (ignored, rejected or observed); the bus status's
+    /// `frames` counts those handed to it.
+    pub can_done: AtomicU64,
     can_latency_us: Mutex<VecDeque<u64>>,
     pub vehicle_tx: watch::Sender<proto::VehicleState>,
     pub clients: Mutex<HashMap<u64, ClientInfo>>,
     pub next_client: AtomicU64,
-    pub frames_captured: AtomicU64,
-    pub source_dropped: AtomicU64,
-    pub frames_bad: AtomicU64,
     /// Client faults (a client gone mid-stream), for the status.
     pub client_events: Mutex<VecDeque<proto::CaptureEvent>>,
     pub clients_gone: AtomicU64,
-    /// Capture-loop iterations (the watchdog's sign of life).
-    pub capture_loops: AtomicU64,
-    pub capture: Mutex<CaptureStatus>,
-    pub capture_fps: Mutex<f64>,
     latency_us: Mutex<VecDeque<u64>>,
     pub shutdown: watch::Sender<bool>,
 }
@@ -197,14 +225,14 @@ fn record(window: &Mutex<VecDeque<u64>>, us: u64) {
 impl Hub {
     #[allow(clippy::too_many_arguments)]
     pub fn new(
-        restorer: Restorer,
+        view_info: Vec<proto::ViewInfo>,
         maps: HashMap<String, FixedMap>,
+        units: Vec<Unit>,
         views: Views,
         policy: PolicyConfig,
         default_quality: u32,
         default_override: Duration,
         fill: [u8; 3],
-        source_desc: String,
     ) -> Self {
         let initial = proto::VehicleState {
             active_view: views.default.clone(),
@@ -214,13 +242,13 @@ impl Hub {
             ..Default::default()
         };
         Hub {
-            restorer,
+            view_info,
             maps,
+            units,
             views,
             default_quality,
             default_override,
             fill,
-            source_desc: Mutex::new(source_desc),
             start: Instant::now(),
             channels: Mutex::new(HashMap::new()),
             vehicle: Mutex::new(Vehicle {
@@ -235,18 +263,13 @@ impl Hub {
             can_bus: Arc::new(Mutex::new(BusStatus::default())),
             can_wrong_length: AtomicU64::new(0),
             can_decoded: AtomicU64::new(0),
+            can_done: AtomicU64::new(0),
             can_latency_us: Mutex::new(VecDeque::with_capacity(LATENCY_WINDOW)),
             vehicle_tx: watch::channel(initial).0,
             clients: Mutex::new(HashMap::new()),
             next_client: AtomicU64::new(1),
-            frames_captured: AtomicU64::new(0),
-            source_dropped: AtomicU64::new(0),
-            frames_bad: AtomicU64::new(0),
-            capture_loops: AtomicU64::new(0),
             client_events: Mutex::new(VecDeque::new()),
             clients_gone: AtomicU64::new(0),
-            capture: Mutex::new(CaptureStatus::default()),
-            capture_fps: Mutex::new(0.0),
             latency_us: Mutex::new(VecDeque::with_capacity(LATENCY_WINDOW)),
             shutdown: watch::channel(false).0,
         }
@@ -298,6 +321,13 @@ impl Hub {
     /// arrived by `t` (the capture thread's call; `t` non-decreasing) and publishes the vehicle
     /// state when it changed.
     pub fn active_at(&self, t: Instant) -> (String, &'static str) {
+        // CAN frames read before `t` may still be on their way to the decoder: wait for them (at
+        // most 5 ms; they take microseconds unless the machine is overloaded).
+        let deadline = Instant::now() + Duration::from_millis(5);
+        while self.can_done.load(Ordering::Acquire) < lock(&self.can_bus).frames && Instant::now() < deadline
+        {
+            std::thread::yield_now();
+        }
         let mut v = lock(&self.vehicle);
         v.tracker.advance(t);
         let states = v.tracker.states(t);
@@ -464,8 +494,10 @@ pub(crate) fn gear_to_proto(g: crate::selection::Gear) -> proto::Gear {
 
 /// Restores `name` from `img` into `buf` and encodes it for each of `keys` (all showing `name`),
 /// publishing each as soon as it is ready.
+#[allow(clippy::too_many_arguments)] // the capture loop's state for one view; called in one place
 fn restore_and_publish(
     hub: &Hub,
+    unit: &Unit,
     frame: &mirrorview_capture::Frame,
     img: &mirrorview_restore::ImageRef,
     name: &str,
@@ -479,7 +511,7 @@ fn restore_and_publish(
     let ok = ImageMut::packed(w, h, PixelFormat::Rgb8, buf)
         .and_then(|mut dst| remap(img, MapRef::Fixed(map), Interp::Bilinear, hub.fill, &mut dst));
     if let Err(e) = ok {
-        lock(&hub.capture).set("error", format!("restoring {name}: {e}"));
+        lock(&unit.capture).set("error", format!("restoring {name}: {e}"));
         return;
     }
     let mut encoded: Vec<((proto::Encoding, u32), Bytes)> = Vec::new();
@@ -493,7 +525,7 @@ fn restore_and_publish(
                     _ => match encode_jpeg(buf, w, h, key.quality) {
                         Ok(d) => d,
                         Err(e) => {
-                            lock(&hub.capture).set("error", format!("JPEG: {e}"));
+                            lock(&unit.capture).set("error", format!("JPEG: {e}"));
                             continue;
                         }
                     },
@@ -584,10 +616,20 @@ impl NoSignalFrames {
 }
 
 /// Publishes the no-signal frame on every demanded key (instead of a stale image).
-fn publish_no_signal(hub: &Hub, frames: &mut NoSignalFrames, signal: proto::Signal, last_sequence: u64) {
+fn publish_no_signal(
+    hub: &Hub,
+    unit: &Unit,
+    frames: &mut NoSignalFrames,
+    signal: proto::Signal,
+    last_sequence: u64,
+) {
     let (active, reason) = hub.active_at(Instant::now());
     for key in hub.demanded() {
         let name = if key.view == "auto" { active.as_str() } else { key.view.as_str() };
+        // Each unit speaks for its own views only.
+        if !unit.views.iter().any(|v| v == name) {
+            continue;
+        }
         let Some(map) = hub.maps.get(name) else { continue };
         let (w, h) = (map.geometry.width, map.geometry.height);
         let Some(data) = frames.get(name, signal, &key, w, h) else { continue };
@@ -617,10 +659,16 @@ const NO_SIGNAL_REPEAT: Duration = Duration::from_millis(100);
 /// The capture thread: runs until `stop` is set. Each frame: the demanded keys are grouped by the
 /// view they show (`auto` resolves to the active view), and the views are restored and encoded in
 /// parallel (rayon), each published as soon as it is ready.
-pub(crate) fn run_pipeline(hub: Arc<Hub>, mut source: Box<dyn FrameSource>, stop: Arc<AtomicBool>) {
+pub(crate) fn run_pipeline(
+    hub: Arc<Hub>,
+    unit: usize,
+    mut source: Box<dyn FrameSource>,
+    stop: Arc<AtomicBool>,
+) {
+    let u = &hub.units[unit];
     // Restored RGB per view, reused frame after frame (the per-frame path allocates only the
     // encoded bytes it hands to clients).
-    let mut scratch: HashMap<String, Vec<u8>> = hub.maps.keys().map(|k| (k.clone(), Vec::new())).collect();
+    let mut scratch: HashMap<String, Vec<u8>> = u.views.iter().map(|k| (k.clone(), Vec::new())).collect();
     let mut last_seq: Option<u64> = None;
     let mut last_t: Option<Instant> = None;
     let mut no_signal = NoSignalFrames::default();
@@ -628,8 +676,8 @@ pub(crate) fn run_pipeline(hub: Arc<Hub>, mut source: Box<dyn FrameSource>, stop
     while !stop.load(Ordering::Relaxed) {
         use mirrorview_capture::Error as E;
         // The source's description changes as a camera connects; read it while not running.
-        let desc = (lock(&hub.capture).state != "running").then(|| source.describe());
-        hub.capture_loops.fetch_add(1, Ordering::Relaxed);
+        let desc = (lock(&u.capture).state != "running").then(|| source.describe());
+        u.capture_loops.fetch_add(1, Ordering::Relaxed);
         let result = source.next_frame();
         // A fault: say so in the status and show clients the no-signal frame, never a stale one.
         let fault = match &result {
@@ -643,7 +691,7 @@ pub(crate) fn run_pipeline(hub: Arc<Hub>, mut source: Box<dyn FrameSource>, stop
             )),
             Ok(_) => None,
             Err(E::BadFrame { .. }) => {
-                hub.frames_bad.fetch_add(1, Ordering::Relaxed);
+                u.frames_bad.fetch_add(1, Ordering::Relaxed);
                 if let Err(e) = &result {
                     tracing::debug!("{e}");
                 }
@@ -656,13 +704,13 @@ pub(crate) fn run_pipeline(hub: Arc<Hub>, mut source: Box<dyn FrameSource>, stop
         };
         if let Some((signal, state, detail)) = fault {
             if let Ok(f) = &result {
-                hub.frames_captured.fetch_add(1, Ordering::Relaxed);
+                u.frames_captured.fetch_add(1, Ordering::Relaxed);
                 last_seq = Some(f.sequence);
             }
-            lock(&hub.capture).set(state, detail);
+            lock(&u.capture).set(state, detail);
             let due = last_no_signal.is_none_or(|(s, t)| s != signal || t.elapsed() >= NO_SIGNAL_REPEAT);
             if due {
-                publish_no_signal(&hub, &mut no_signal, signal, last_seq.unwrap_or(0));
+                publish_no_signal(&hub, u, &mut no_signal, signal, last_seq.unwrap_or(0));
                 last_no_signal = Some((signal, Instant::now()));
             }
             if state == "error" {
@@ -673,22 +721,22 @@ pub(crate) fn run_pipeline(hub: Arc<Hub>, mut source: Box<dyn FrameSource>, stop
         }
         let Ok(frame) = result else { continue };
         last_no_signal = None;
-        hub.frames_captured.fetch_add(1, Ordering::Relaxed);
+        u.frames_captured.fetch_add(1, Ordering::Relaxed);
         if let Some(prev) = last_seq {
-            hub.source_dropped.fetch_add(frame.sequence.saturating_sub(prev + 1), Ordering::Relaxed);
+            u.source_dropped.fetch_add(frame.sequence.saturating_sub(prev + 1), Ordering::Relaxed);
         }
         last_seq = Some(frame.sequence);
         if let Some(t) = last_t {
             let dt = (frame.captured - t).as_secs_f64();
             if dt > 0.0 {
-                let mut fps = lock(&hub.capture_fps);
+                let mut fps = lock(&u.capture_fps);
                 *fps = if *fps == 0.0 { 1.0 / dt } else { 0.9 * *fps + 0.1 / dt };
             }
         }
         last_t = Some(frame.captured);
         if let Some(desc) = desc {
-            *lock(&hub.source_desc) = desc.clone();
-            lock(&hub.capture).set("running", desc);
+            *lock(&u.source_desc) = desc.clone();
+            lock(&u.capture).set("running", desc);
         }
         let (active, reason) = hub.active_at(frame.captured);
         let keys = hub.demanded();
@@ -698,13 +746,17 @@ pub(crate) fn run_pipeline(hub: Arc<Hub>, mut source: Box<dyn FrameSource>, stop
         let img = match frame.image() {
             Ok(img) => img,
             Err(e) => {
-                lock(&hub.capture).set("error", format!("frame {}: {e}", frame.sequence));
+                lock(&u.capture).set("error", format!("frame {}: {e}", frame.sequence));
                 continue;
             }
         };
         let mut jobs: Vec<(&str, Vec<&Key>, Vec<u8>)> = Vec::new();
         for key in &keys {
             let name = if key.view == "auto" { active.as_str() } else { key.view.as_str() };
+            // Another unit's view: that unit's thread restores it from its own camera.
+            if !u.views.iter().any(|v| v == name) {
+                continue;
+            }
             match jobs.iter_mut().find(|(n, _, _)| *n == name) {
                 Some((_, ks, _)) => ks.push(key),
                 None => jobs.push((
@@ -715,7 +767,7 @@ pub(crate) fn run_pipeline(hub: Arc<Hub>, mut source: Box<dyn FrameSource>, stop
             }
         }
         jobs.par_iter_mut()
-            .for_each(|(name, ks, buf)| restore_and_publish(&hub, &frame, &img, name, ks, reason, buf));
+            .for_each(|(name, ks, buf)| restore_and_publish(&hub, u, &frame, &img, name, ks, reason, buf));
         for (name, _, buf) in jobs {
             if let Some(slot) = scratch.get_mut(name) {
                 *slot = buf;

@@ -27,7 +27,7 @@ use crate::selection::{instant_in, unix_ns_in, Gear, VehicleInput};
 /// A configured service: views built, maps built, source open; not yet listening.
 pub struct Service {
     hub: Arc<Hub>,
-    source: Option<Box<dyn mirrorview_capture::FrameSource>>,
+    sources: Vec<Box<dyn mirrorview_capture::FrameSource>>,
     vehicle_tx: mpsc::Sender<VehicleInput>,
     vehicle_rx: Option<mpsc::Receiver<VehicleInput>>,
     can: Option<(BusSource, Mapping)>,
@@ -44,6 +44,29 @@ struct Limits {
     max_client_fps: u32,
     max_requests_per_s: u32,
     max_message_bytes: usize,
+}
+
+/// A view as ListViews describes it.
+fn view_info_of(v: &mirrorview_restore::View, unit: &str) -> proto::ViewInfo {
+    proto::ViewInfo {
+        name: v.name.clone(),
+        kind: match v.projection {
+            mirrorview_restore::Projection::Mercator { .. } => "mercator",
+            mirrorview_restore::Projection::Equirectangular { .. } => "equirectangular",
+            mirrorview_restore::Projection::Cylindrical { .. } => "cylindrical",
+            mirrorview_restore::Projection::Perspective { .. } => "perspective",
+            mirrorview_restore::Projection::Ground { .. } => "ground",
+        }
+        .into(),
+        width: v.width,
+        height: v.height,
+        frame: match v.frame {
+            mirrorview_restore::ViewFrame::Mirror => "mirror",
+            mirrorview_restore::ViewFrame::Vehicle => "vehicle",
+        }
+        .into(),
+        unit: unit.into(),
+    }
 }
 
 /// Reads `[service.tls]`'s PEM files.
@@ -72,10 +95,62 @@ impl Service {
     /// Validates the config, builds every view's map (in parallel, once) and opens the source.
     pub fn new(cfg: &ServiceConfig) -> Result<Self> {
         cfg.check()?;
-        let restorer =
-            Config { mirror: cfg.mirror, camera: cfg.camera, mount: cfg.mount, views: cfg.views.clone() }
-                .build()?;
-        let names: Vec<String> = restorer.views.iter().map(|v| v.name.clone()).collect();
+        // Every unit: the top-level one, then [[units]]; each with its optics, views and source.
+        let mut specs = vec![(
+            cfg.service.unit_name.clone(),
+            "service.source".to_string(),
+            cfg.service.source.clone(),
+            Config { mirror: cfg.mirror, camera: cfg.camera, mount: cfg.mount, views: cfg.views.clone() },
+        )];
+        for (k, u) in cfg.units.iter().enumerate() {
+            specs.push((
+                u.name.clone(),
+                format!("units[{k}].source"),
+                u.source.clone(),
+                Config { mirror: u.mirror, camera: u.camera, mount: u.mount, views: u.views.clone() },
+            ));
+        }
+        let mut names: Vec<String> = Vec::new();
+        let mut view_info = Vec::new();
+        let mut maps = HashMap::new();
+        let mut units = Vec::new();
+        let mut sources = Vec::new();
+        for (unit_name, field, source_spec, config) in specs {
+            if units.iter().any(|u: &crate::pipeline::Unit| u.name == unit_name) {
+                return Err(Error::Config {
+                    field: "units.name",
+                    value: format!("{unit_name:?}"),
+                    allowed: "a name no other unit has (the top-level unit is service.unit_name)".into(),
+                });
+            }
+            let restorer = config.build()?;
+            let mut own = Vec::new();
+            for v in &restorer.views {
+                if names.contains(&v.name) {
+                    return Err(Error::Config {
+                        field: "views.name",
+                        value: format!("{:?} (unit {unit_name:?})", v.name),
+                        allowed: "names unique across all units".into(),
+                    });
+                }
+                names.push(v.name.clone());
+                own.push(v.name.clone());
+                view_info.push(view_info_of(v, &unit_name));
+                maps.insert(v.name.clone(), MapBuilder::new(&restorer.rig, v, &restorer.mount).fixed_map());
+            }
+            let spec = SourceSpec::parse(&source_spec)?;
+            let cam = restorer.rig.camera();
+            let source = open(&spec, Some((cam.width(), cam.height())))?;
+            if source.size() != (cam.width(), cam.height()) {
+                return Err(Error::Config {
+                    field: if field == "service.source" { "service.source" } else { "units.source" },
+                    value: format!("{} ({}x{})", source.describe(), source.size().0, source.size().1),
+                    allowed: format!("frames of the unit's camera size, {}x{}", cam.width(), cam.height()),
+                });
+            }
+            units.push(crate::pipeline::Unit::new(unit_name, own, source.describe()));
+            sources.push(source);
+        }
         let known = names.join(", ");
         let check_view = |field: &'static str, name: &str| -> Result<()> {
             if names.iter().any(|n| n == name) {
@@ -100,21 +175,6 @@ impl Service {
         check_view("service.turn_left_view", &cfg.service.turn_left_view)?;
         check_view("service.turn_right_view", &cfg.service.turn_right_view)?;
         check_view("service.reverse_view", &cfg.service.reverse_view)?;
-        let spec = SourceSpec::parse(&cfg.service.source)?;
-        let cam = restorer.rig.camera();
-        let source = open(&spec, Some((cam.width(), cam.height())))?;
-        let cam = restorer.rig.camera();
-        if source.size() != (cam.width(), cam.height()) {
-            return Err(Error::Config {
-                field: "service.source",
-                value: format!("{} ({}x{})", source.describe(), source.size().0, source.size().1),
-                allowed: format!("frames of the camera's size, {}x{}", cam.width(), cam.height()),
-            });
-        }
-        let mut maps = HashMap::new();
-        for v in &restorer.views {
-            maps.insert(v.name.clone(), MapBuilder::new(&restorer.rig, v, &restorer.mount).fixed_map());
-        }
         let views = Views {
             default: default_view,
             left: cfg.service.turn_left_view.clone(),
@@ -132,19 +192,19 @@ impl Service {
                 m.policy.clone()
             });
         let hub = Hub::new(
-            restorer,
+            view_info,
             maps,
+            units,
             views,
             policy,
             cfg.service.jpeg_quality,
             Duration::from_millis(u64::from(cfg.service.override_default_ms)),
             cfg.service.fill,
-            source.describe(),
         );
         let (vehicle_tx, vehicle_rx) = mpsc::channel(64);
         Ok(Service {
             hub: Arc::new(hub),
-            source: Some(source),
+            sources,
             vehicle_tx,
             vehicle_rx: Some(vehicle_rx),
             can,
@@ -202,13 +262,20 @@ impl Service {
             });
         }
         let stop = Arc::new(AtomicBool::new(false));
-        let source = self.source.take().ok_or_else(|| Error::Io("service already served".into()))?;
-        let hub = self.hub.clone();
-        let stop2 = stop.clone();
-        let capture = std::thread::Builder::new()
-            .name("mirrorview-capture".into())
-            .spawn(move || run_pipeline(hub, source, stop2))
-            .map_err(|e| Error::Io(format!("starting the capture thread: {e}")))?;
+        if self.sources.is_empty() {
+            return Err(Error::Io("service already served".into()));
+        }
+        let mut captures = Vec::new();
+        for (k, source) in std::mem::take(&mut self.sources).into_iter().enumerate() {
+            let hub = self.hub.clone();
+            let stop2 = stop.clone();
+            captures.push(
+                std::thread::Builder::new()
+                    .name(format!("mirrorview-capture-{}", self.hub.units[k].name))
+                    .spawn(move || run_pipeline(hub, k, source, stop2))
+                    .map_err(|e| Error::Io(format!("starting the capture thread: {e}")))?,
+            );
+        }
         if let Some((source, mapping)) = self.can.take() {
             start_can(self.hub.clone(), source, mapping);
         }
@@ -257,7 +324,12 @@ impl Service {
             )
             .await;
         stop.store(true, Ordering::Relaxed);
-        let _ = tokio::task::spawn_blocking(move || capture.join()).await;
+        let _ = tokio::task::spawn_blocking(move || {
+            for c in captures {
+                let _ = c.join();
+            }
+        })
+        .await;
         result.map_err(Error::from)
     }
 }
@@ -278,6 +350,7 @@ fn start_can(hub: Arc<Hub>, source: BusSource, mapping: Mapping) {
     });
     tokio::spawn(async move {
         while let Some(ev) = rx.recv().await {
+            let _done = DoneGuard(&hub);
             match mapping.feed(&ev.msg) {
                 Fed::Ignored => {}
                 Fed::WrongLength { message, got, want } => {
@@ -293,6 +366,15 @@ fn start_can(hub: Arc<Hub>, source: BusSource, mapping: Mapping) {
             }
         }
     });
+}
+
+/// Counts a CAN frame as finished with when dropped (after its observations are in the tracker).
+struct DoneGuard<'a>(&'a Hub);
+
+impl Drop for DoneGuard<'_> {
+    fn drop(&mut self) {
+        self.0.can_done.fetch_add(1, Ordering::Release);
+    }
 }
 
 /// `0x3E8 BODY_LIGHTS TURN_LAMP_LEFT=1 TURN_LAMP_RIGHT=0 ...` (the frame that decided a view).
@@ -403,7 +485,7 @@ impl Api {
         if (auto_ok && view == "auto") || self.hub.maps.contains_key(view) {
             return Ok(());
         }
-        let mut known: Vec<&str> = self.hub.restorer.views.iter().map(|v| v.name.as_str()).collect();
+        let mut known: Vec<&str> = self.hub.view_info.iter().map(|v| v.name.as_str()).collect();
         known.sort_unstable();
         Err(Error::UnknownView { name: view.into(), known: known.join(", ") })
     }
@@ -444,30 +526,7 @@ impl Mirrorview for Api {
         req_: Request<proto::ListViewsRequest>,
     ) -> Result<Response<proto::ListViewsResponse>, Status> {
         self.admit(&req_)?;
-        let views = self
-            .hub
-            .restorer
-            .views
-            .iter()
-            .map(|v| proto::ViewInfo {
-                name: v.name.clone(),
-                kind: match v.projection {
-                    mirrorview_restore::Projection::Mercator { .. } => "mercator",
-                    mirrorview_restore::Projection::Equirectangular { .. } => "equirectangular",
-                    mirrorview_restore::Projection::Cylindrical { .. } => "cylindrical",
-                    mirrorview_restore::Projection::Perspective { .. } => "perspective",
-                    mirrorview_restore::Projection::Ground { .. } => "ground",
-                }
-                .into(),
-                width: v.width,
-                height: v.height,
-                frame: match v.frame {
-                    mirrorview_restore::ViewFrame::Mirror => "mirror",
-                    mirrorview_restore::ViewFrame::Vehicle => "vehicle",
-                }
-                .into(),
-            })
-            .collect();
+        let views = self.hub.view_info.clone();
         Ok(Response::new(proto::ListViewsResponse { views, default_view: self.hub.views.default.clone() }))
     }
 
@@ -668,22 +727,42 @@ impl Mirrorview for Api {
                 frames_dropped: c.dropped,
             })
             .collect();
+        let u0 = &h.units[0];
         let (capture_state, capture_detail, capture_events, capture_faults) = {
-            let c = lock(&h.capture);
+            let c = lock(&u0.capture);
             (c.state.to_owned(), c.detail.clone(), c.events.iter().cloned().collect(), c.faults)
         };
+        let units = h
+            .units
+            .iter()
+            .map(|u| {
+                let c = lock(&u.capture);
+                proto::UnitStatus {
+                    name: u.name.clone(),
+                    source: lock(&u.source_desc).clone(),
+                    capture_state: c.state.into(),
+                    capture_detail: c.detail.clone(),
+                    capture_fps: *lock(&u.capture_fps),
+                    frames_captured: u.frames_captured.load(Ordering::Relaxed),
+                    frames_dropped_by_source: u.source_dropped.load(Ordering::Relaxed),
+                    capture_faults: c.faults,
+                    views: u.views.clone(),
+                }
+            })
+            .collect();
         Ok(Response::new(proto::Status {
-            source: lock(&h.source_desc).clone(),
+            units,
+            source: lock(&u0.source_desc).clone(),
             capture_state,
             capture_detail,
             capture_events,
             capture_faults,
-            frames_bad: h.frames_bad.load(Ordering::Relaxed),
+            frames_bad: u0.frames_bad.load(Ordering::Relaxed),
             client_events: lock(&h.client_events).iter().cloned().collect(),
             clients_gone: h.clients_gone.load(Ordering::Relaxed),
-            capture_fps: *lock(&h.capture_fps),
-            frames_captured: h.frames_captured.load(Ordering::Relaxed),
-            frames_dropped_by_source: h.source_dropped.load(Ordering::Relaxed),
+            capture_fps: *lock(&u0.capture_fps),
+            frames_captured: u0.frames_captured.load(Ordering::Relaxed),
+            frames_dropped_by_source: u0.source_dropped.load(Ordering::Relaxed),
             clients,
             can_state: {
                 let b = lock(&h.can_bus);

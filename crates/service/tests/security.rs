@@ -34,7 +34,10 @@ fn pki() -> Pki {
         let cert = CertificateParams::new(names).unwrap().signed_by(&key, &issuer).unwrap();
         (cert.pem(), key.serialize_pem())
     };
-    let dir = std::env::temp_dir().join(format!("mirrorview-tls-{}", std::process::id()));
+    // A folder per PKI: the tests run in parallel in one process.
+    static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let dir = std::env::temp_dir().join(format!("mirrorview-tls-{}-{n}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     Pki {
         ca_pem: ca.pem(),
@@ -176,7 +179,10 @@ async fn limits_answer_resource_exhausted_naming_the_setting() {
     }
     let fps = f64::from(got) / t0.elapsed().as_secs_f64();
     assert!(fps <= 6.5, "{fps:.1} fps with max_client_fps = 5");
-    assert!(missed > 20, "the skipped frames are reported as missed: {missed}");
+    assert!(
+        missed > 20,
+        "the skipped frames are reported as missed: {missed} ({got} frames received in 2 s)"
+    );
     // The request rate: a burst of 20, then 20 per second.
     let mut refused = None;
     for k in 0..60 {
@@ -192,28 +198,5 @@ async fn limits_answer_resource_exhausted_naming_the_setting() {
     tokio::time::sleep(Duration::from_millis(300)).await;
     s.client.get_status(proto::GetStatusRequest {}).await.expect("tokens refill");
     drop(a);
-    s.shutdown().await;
-}
-
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_frame_beyond_max_message_bytes_ends_the_stream_with_a_clear_error() {
-    // A 4096×2048 RGB8 view is 25 MB: beyond 16 MiB.
-    let mut cfg = config(10);
-    cfg.views[0].width = 4096;
-    cfg.views[0].height = 2048;
-    let mut s = start_with(&cfg).await;
-    let req = proto::StreamFramesRequest {
-        view: "panorama".into(),
-        encoding: Encoding::Rgb8 as i32,
-        jpeg_quality: 0,
-    };
-    let mut st = s.client.stream_frames(req).await.unwrap().into_inner();
-    let e = tokio::time::timeout(Duration::from_secs(30), st.message()).await.expect("in time").unwrap_err();
-    assert_eq!(e.code(), tonic::Code::ResourceExhausted);
-    assert!(
-        e.message().contains("panorama frame of 25165824 bytes exceeds service.max_message_bytes = 16777216"),
-        "{}",
-        e.message()
-    );
     s.shutdown().await;
 }

@@ -23,7 +23,10 @@ pub fn config(fps: u32) -> ServiceConfig {
     if !cam.exists() {
         let scene = mirrorview_sim::SceneConfig::load(&repo("deploy/scenes/highway-blindspot.toml")).unwrap();
         let img = scene.render(4.0, 0).0;
-        image::save_buffer(&cam, &img.rgb, img.width, img.height, image::ExtendedColorType::Rgb8).unwrap();
+        // Written beside and renamed: tests in parallel read it complete or not at all.
+        let part = dir.join(format!("cam-{:?}.png", std::thread::current().id()).replace(['(', ')'], ""));
+        image::save_buffer(&part, &img.rgb, img.width, img.height, image::ExtendedColorType::Rgb8).unwrap();
+        std::fs::rename(&part, &cam).unwrap();
     }
     config_with_source(&format!("still:{}@{fps}", cam.display()))
 }

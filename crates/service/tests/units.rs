@@ -1,0 +1,108 @@
+//! Two cameras in one service: a left unit and a right unit, each with its own source, optics,
+//! mount and views (`[[units]]`); `auto` shows the side the driver signals, restored from that
+//! side's camera. Still frames of different brightness stand in for the two cameras.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the report
+
+mod common;
+
+use common::*;
+use mirrorview_service::proto::{self, Encoding};
+use mirrorview_service::{Gear, ServiceConfig, VehicleInput};
+
+fn still(name: &str, level: u8) -> std::path::PathBuf {
+    let p = std::env::temp_dir().join(format!("mirrorview-units-{}-{name}.png", std::process::id()));
+    // Written beside and renamed: the tests run in parallel.
+    let part = p.with_extension(format!("{:?}.png", std::thread::current().id()).replace(['(', ')'], ""));
+    image::save_buffer(&part, &vec![level; 640 * 480 * 3], 640, 480, image::ExtendedColorType::Rgb8).unwrap();
+    std::fs::rename(&part, &p).unwrap();
+    p
+}
+
+fn two_units() -> ServiceConfig {
+    let optics = std::fs::read_to_string(repo("deploy/paper-table1.toml")).unwrap();
+    let (left, right) = (still("left", 40), still("right", 200));
+    // The right unit: the same optics, its views renamed, inside [[units]].
+    let body = &optics[optics.find("[mirror]").unwrap()..];
+    let right_unit = body
+        .replace("[mirror]", "[units.mirror]")
+        .replace("[camera]", "[units.camera]")
+        .replace("[[views]]", "[[units.views]]")
+        .replace("name = \"", "name = \"right-");
+    let left_views = optics.replace("name = \"", "name = \"left-");
+    let text = format!(
+        "{left_views}\n[service]\nunit_name = \"left\"\nsource = \"still:{}@20\"\ndefault_view = \"left-panorama\"\nturn_left_view = \"left-blindspot-left\"\nturn_right_view = \"right-blindspot-right\"\nreverse_view = \"left-reverse\"\n\n[[units]]\nname = \"right\"\nsource = \"still:{}@20\"\n{right_unit}",
+        left.display(),
+        right.display()
+    );
+    let path = std::env::temp_dir().join(
+        format!("mirrorview-units-{}-{:?}.toml", std::process::id(), std::thread::current().id())
+            .replace(['(', ')'], ""),
+    );
+    std::fs::write(&path, text).unwrap();
+    ServiceConfig::load(&path).unwrap()
+}
+
+fn mean(f: &proto::Frame) -> f64 {
+    f.data.iter().map(|&b| f64::from(b)).sum::<f64>() / f.data.len() as f64
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn auto_shows_the_signalled_side_from_that_sides_camera() {
+    let mut s = start_with(&two_units()).await;
+    let views = s.client.list_views(proto::ListViewsRequest {}).await.unwrap().into_inner();
+    let units: Vec<(&str, &str)> = views.views.iter().map(|v| (v.name.as_str(), v.unit.as_str())).collect();
+    assert!(
+        units.contains(&("left-blindspot-left", "left"))
+            && units.contains(&("right-blindspot-right", "right")),
+        "{units:?}"
+    );
+    assert_eq!(views.views.len(), 8);
+    let mut st = s
+        .client
+        .stream_frames(proto::StreamFramesRequest {
+            view: "auto".into(),
+            encoding: Encoding::Rgb8 as i32,
+            jpeg_quality: 0,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    let signal = |l: bool, r: bool| VehicleInput {
+        turn_left: l,
+        turn_right: r,
+        gear: Gear::Drive,
+        source: "test".into(),
+        ..Default::default()
+    };
+    s.vehicle.send(signal(true, false)).await.unwrap();
+    let left = until(&mut st, |f| f.reason == "turn_left").await;
+    assert_eq!(left.view, "left-blindspot-left");
+    s.vehicle.send(signal(false, true)).await.unwrap();
+    let right = until(&mut st, |f| f.reason == "turn_right").await;
+    assert_eq!(right.view, "right-blindspot-right");
+    // Each side's image comes from its own camera: the right one is the bright still.
+    let (ml, mr) = (mean(&left), mean(&right));
+    assert!(mr > ml + 50.0, "left view mean {ml:.1}, right view mean {mr:.1}");
+    let status = s.client.get_status(proto::GetStatusRequest {}).await.unwrap().into_inner();
+    let names: Vec<&str> = status.units.iter().map(|u| u.name.as_str()).collect();
+    assert_eq!(names, ["left", "right"]);
+    for u in &status.units {
+        assert_eq!(u.capture_state, "running", "{u:?}");
+        assert!(u.frames_captured > 0);
+        assert_eq!(u.views.len(), 4);
+    }
+    assert!(status.units[1].source.contains("right.png"));
+    s.shutdown().await;
+}
+
+#[test]
+fn unit_and_view_names_must_be_unique() {
+    let mut cfg = two_units();
+    cfg.units[0].name = "left".into();
+    let e = mirrorview_service::Service::new(&cfg).err().unwrap().to_string();
+    assert!(e.contains("units.name") && e.contains("\"left\""), "{e}");
+    let mut cfg = two_units();
+    cfg.units[0].views[0].name = "left-panorama".into();
+    let e = mirrorview_service::Service::new(&cfg).err().unwrap().to_string();
+    assert!(e.contains("\"left-panorama\" (unit \"right\")") && e.contains("unique across all units"), "{e}");
+}
