@@ -223,95 +223,86 @@ async fn socketcan_loop(
         if *stop.borrow() {
             return;
         }
-        match iface_up(iface) {
-            Ok(true) => {}
-            Ok(false) => {
-                set(&status, |s| s.state = format!("down: {iface} is down"));
-                tokio::select! {
-                    _ = tokio::time::sleep(backoff) => {}
-                    _ = stop.changed() => return,
+        let down = match iface_up(iface) {
+            Ok(true) => None,
+            Ok(false) => Some(format!("down: {iface} is down")),
+            Err(e) => Some(format!("down: {e}")),
+        };
+        if let Some(d) = down {
+            set(&status, |s| s.state = d);
+        } else {
+            let opened = socketcan::tokio::CanFdSocket::open(iface).and_then(|sock| {
+                // Kernel filters: exactly the listened-to IDs (29-bit ones with the EFF flag).
+                let filters: Vec<CanFilter> = ids
+                    .iter()
+                    .map(|&id| {
+                        if id & crate::candump::EFF_FLAG != 0 {
+                            CanFilter::new(id, 0x8000_0000 | 0x1FFF_FFFF)
+                        } else {
+                            CanFilter::new(id, 0x8000_0000 | 0x7FF)
+                        }
+                    })
+                    .collect();
+                if filters.is_empty() {
+                    sock.set_filter_drop_all()?;
+                } else {
+                    sock.set_filters(&filters)?;
                 }
-                backoff = (backoff * 2).min(Duration::from_secs(2));
-                continue;
-            }
-            Err(e) => {
-                set(&status, |s| s.state = format!("down: {e}"));
-                tokio::select! {
-                    _ = tokio::time::sleep(backoff) => {}
-                    _ = stop.changed() => return,
-                }
-                backoff = (backoff * 2).min(Duration::from_secs(2));
-                continue;
-            }
-        }
-        let opened = socketcan::tokio::CanFdSocket::open(iface).and_then(|sock| {
-            // Kernel filters: exactly the listened-to IDs (29-bit ones with the EFF flag).
-            let filters: Vec<CanFilter> = ids
-                .iter()
-                .map(|&id| {
-                    if id & crate::candump::EFF_FLAG != 0 {
-                        CanFilter::new(id, 0x8000_0000 | 0x1FFF_FFFF)
-                    } else {
-                        CanFilter::new(id, 0x8000_0000 | 0x7FF)
+                sock.set_error_filter(0x1FFF_FFFF)?; // every error class
+                Ok(sock)
+            });
+            match opened {
+                Ok(sock) => {
+                    if opened_once {
+                        set(&status, |s| s.reconnects += 1);
                     }
-                })
-                .collect();
-            if filters.is_empty() {
-                sock.set_filter_drop_all()?;
-            } else {
-                sock.set_filters(&filters)?;
-            }
-            sock.set_error_filter(0x1FFF_FFFF)?; // every error class
-            Ok(sock)
-        });
-        match opened {
-            Ok(sock) => {
-                if opened_once {
-                    set(&status, |s| s.reconnects += 1);
-                }
-                opened_once = true;
-                backoff = Duration::from_millis(100);
-                set(&status, |s| s.state = "up".into());
-                tracing::info!("CAN: listening on {iface} for {} IDs", ids.len());
-                let mut check = tokio::time::interval(Duration::from_millis(250));
-                loop {
-                    let r = tokio::select! {
-                        r = sock.read_frame() => r,
-                        _ = check.tick() => {
-                            if iface_up(iface).unwrap_or(false) {
-                                continue;
+                    opened_once = true;
+                    backoff = Duration::from_millis(100);
+                    set(&status, |s| s.state = "up".into());
+                    tracing::info!("CAN: listening on {iface} for {} IDs", ids.len());
+                    let mut check = tokio::time::interval(Duration::from_millis(250));
+                    loop {
+                        let r = tokio::select! {
+                            r = sock.read_frame() => r,
+                            _ = check.tick() => {
+                                if iface_up(iface).unwrap_or(false) {
+                                    continue;
+                                }
+                                tracing::warn!("CAN: {iface} went down");
+                                set(&status, |s| s.state = format!("down: {iface} went down"));
+                                break;
                             }
-                            tracing::warn!("CAN: {iface} went down");
-                            set(&status, |s| s.state = format!("down: {iface} went down"));
-                            break;
+                            _ = stop.changed() => return,
+                        };
+                        let frame = match r {
+                            Ok(f) => f,
+                            Err(e) => {
+                                tracing::warn!("CAN: {iface}: {e}");
+                                set(&status, |s| s.state = format!("down: {e}"));
+                                break;
+                            }
+                        };
+                        let (at, unix) = (Instant::now(), unix_ns());
+                        let word = frame.id_word();
+                        let extended = word & crate::candump::EFF_FLAG != 0;
+                        let msg = match &frame {
+                            CanAnyFrame::Normal(f) => CanMsg::new(f.raw_id(), extended, Kind::Data, f.data()),
+                            CanAnyFrame::Fd(f) => CanMsg::new(f.raw_id(), extended, Kind::Fd, f.data()),
+                            CanAnyFrame::Remote(f) => CanMsg::new(f.raw_id(), extended, Kind::Remote, &[]),
+                            CanAnyFrame::Error(f) => {
+                                CanMsg::new(word & 0x1FFF_FFFF, true, Kind::Error, f.data())
+                            }
+                        };
+                        let Ok(msg) = msg else { continue };
+                        if count(&status, &msg, unix) && tx.send(BusEvent { msg, at, unix_ns: unix }).is_err()
+                        {
+                            return;
                         }
-                        _ = stop.changed() => return,
-                    };
-                    let frame = match r {
-                        Ok(f) => f,
-                        Err(e) => {
-                            tracing::warn!("CAN: {iface}: {e}");
-                            set(&status, |s| s.state = format!("down: {e}"));
-                            break;
-                        }
-                    };
-                    let (at, unix) = (Instant::now(), unix_ns());
-                    let word = frame.id_word();
-                    let extended = word & crate::candump::EFF_FLAG != 0;
-                    let msg = match &frame {
-                        CanAnyFrame::Normal(f) => CanMsg::new(f.raw_id(), extended, Kind::Data, f.data()),
-                        CanAnyFrame::Fd(f) => CanMsg::new(f.raw_id(), extended, Kind::Fd, f.data()),
-                        CanAnyFrame::Remote(f) => CanMsg::new(f.raw_id(), extended, Kind::Remote, &[]),
-                        CanAnyFrame::Error(f) => CanMsg::new(word & 0x1FFF_FFFF, true, Kind::Error, f.data()),
-                    };
-                    let Ok(msg) = msg else { continue };
-                    if count(&status, &msg, unix) && tx.send(BusEvent { msg, at, unix_ns: unix }).is_err() {
-                        return;
                     }
                 }
-            }
-            Err(e) => {
-                set(&status, |s| s.state = format!("down: cannot open {iface}: {e}"));
+                Err(e) => {
+                    set(&status, |s| s.state = format!("down: cannot open {iface}: {e}"));
+                }
             }
         }
         tokio::select! {

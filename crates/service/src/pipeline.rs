@@ -541,16 +541,8 @@ fn restore_and_publish(
             proto::Frame {
                 sequence: frame.sequence,
                 capture_unix_ns: frame.capture_unix_ns,
-                view: name.to_owned(),
-                reason: if key.view == "auto" { reason.into() } else { "fixed".into() },
-                width: w,
-                height: h,
-                encoding: key.encoding as i32,
-                jpeg_quality: if key.encoding == proto::Encoding::Rgb8 { 0 } else { key.quality },
-                data,
-                missed: 0,
                 server_latency_us: latency.as_micros() as u64,
-                signal: proto::Signal::Live as i32,
+                ..frame_of(key, name, reason, (w, h), data, proto::Signal::Live)
             },
         );
     }
@@ -580,6 +572,28 @@ fn encode_jpeg(rgb: &[u8], w: u32, h: u32, quality: u32) -> Result<Bytes, turboj
         };
         Ok(Bytes::from(comp.compress_to_vec(image)?))
     })
+}
+
+/// A published frame of `name` for `key` (sequence, times and latency left for the caller).
+fn frame_of(
+    key: &Key,
+    name: &str,
+    reason: &str,
+    (w, h): (u32, u32),
+    data: Bytes,
+    signal: proto::Signal,
+) -> proto::Frame {
+    proto::Frame {
+        view: name.to_owned(),
+        reason: if key.view == "auto" { reason.into() } else { "fixed".into() },
+        width: w,
+        height: h,
+        encoding: key.encoding as i32,
+        jpeg_quality: if key.encoding == proto::Encoding::Rgb8 { 0 } else { key.quality },
+        data,
+        signal: signal as i32,
+        ..Default::default()
+    }
 }
 
 /// The no-signal frames of each (view, signal), rendered and encoded once.
@@ -638,16 +652,7 @@ fn publish_no_signal(
             proto::Frame {
                 sequence: last_sequence,
                 capture_unix_ns: unix_ns_now(),
-                view: name.to_owned(),
-                reason: if key.view == "auto" { reason.into() } else { "fixed".into() },
-                width: w,
-                height: h,
-                encoding: key.encoding as i32,
-                jpeg_quality: if key.encoding == proto::Encoding::Rgb8 { 0 } else { key.quality },
-                data,
-                missed: 0,
-                server_latency_us: 0,
-                signal: signal as i32,
+                ..frame_of(&key, name, reason, (w, h), data, signal)
             },
         );
     }
