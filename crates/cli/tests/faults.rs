@@ -4,40 +4,21 @@
 //! the test bed's crates/cli/tests/vivid.rs and tests/vm/test_can.py.)
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the report
 
-use std::io::{BufRead, BufReader};
-use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use mirrorview_service::proto::mirrorview_client::MirrorviewClient;
 use mirrorview_service::proto::{self, Encoding};
 
-const BIN: &str = env!("CARGO_BIN_EXE_mirrorview");
-
-fn repo(rel: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..").join(rel)
-}
+mod common;
+use common::{repo, Server, BIN};
 
 #[test]
 fn a_client_killed_mid_stream_is_reported_and_the_others_go_on() {
-    let mut server = Command::new(BIN)
-        .args(["serve", "--listen", "127.0.0.1:0", "--config"])
-        .arg(repo("deploy/serve-paper.toml"))
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(server.stderr.take().unwrap()).lines();
-    let addr = loop {
-        let l = lines.next().expect("serve started").unwrap();
-        if let Some(rest) = l.strip_prefix("mirrorview: serving on ") {
-            break format!("http://{}", rest.split_whitespace().next().unwrap());
-        }
-    };
-    std::thread::spawn(move || for _ in lines {});
+    let server = Server::start(&repo("deploy/serve-paper.toml"));
+    let addr = server.addr.clone();
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
     rt.block_on(async {
-        let mut c =
-            MirrorviewClient::connect(addr.clone()).await.unwrap().max_decoding_message_size(16 << 20);
+        let mut c = server.client().await;
         let req = proto::StreamFramesRequest {
             view: "panorama".into(),
             encoding: Encoding::Jpeg as i32,
@@ -94,6 +75,5 @@ fn a_client_killed_mid_stream_is_reported_and_the_others_go_on() {
         assert_eq!(st.capture_state, "running");
         let _ = std::fs::remove_dir_all(&out);
     });
-    let _ = server.kill();
-    let _ = server.wait();
+    drop(server);
 }

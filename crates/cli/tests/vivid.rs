@@ -8,27 +8,32 @@
 //! mid-stream (clients see "no signal", the stream recovers), a stall and a frozen image.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the report
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use mirrorview_service::proto::mirrorview_client::MirrorviewClient;
 use mirrorview_service::proto::{self, Encoding, Signal};
 use serde_json::Value;
 
-const BIN: &str = env!("CARGO_BIN_EXE_mirrorview");
+mod common;
+use common::{repo, Server, BIN};
+
 const DEV: &str = "/dev/video0";
 const DRIVER: &str = "/sys/bus/platform/drivers/vivid";
-
-fn repo(rel: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..").join(rel)
-}
 
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("mirrorview-vivid-{}", std::process::id()));
     std::fs::create_dir_all(&d).unwrap();
     d.join(name)
+}
+
+/// `mirrorview serve` with the paper's optics and views on `source`, on a free loopback port.
+fn serve(source: &str) -> Server {
+    let optics = std::fs::read_to_string(repo("deploy/paper-table1.toml")).unwrap();
+    let cfg = tmp(&format!("serve-{}.toml", source.len()));
+    std::fs::write(&cfg, format!("{optics}\n[service]\nsource = {source:?}\n")).unwrap();
+    Server::start(&cfg)
 }
 
 fn ctl(args: &[&str]) {
@@ -214,50 +219,6 @@ fn sixty_frames_with_increasing_sequence_and_moving_content() {
     assert!(shifts.iter().all(|&d| d > 0), "moving right every frame: {shifts:?}");
 }
 
-struct Server {
-    child: Child,
-    addr: String,
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-/// `mirrorview serve` with the paper's optics and views on `source`, on a free loopback port.
-fn serve(source: &str) -> Server {
-    let optics = std::fs::read_to_string(repo("deploy/paper-table1.toml")).unwrap();
-    let cfg = tmp(&format!("serve-{}.toml", source.len()));
-    std::fs::write(&cfg, format!("{optics}\n[service]\nsource = {source:?}\n")).unwrap();
-    serve_config(&cfg)
-}
-
-/// `mirrorview serve --config cfg` on a free loopback port.
-fn serve_config(cfg: &Path) -> Server {
-    let mut child = Command::new(BIN)
-        .args(["serve", "--listen", "127.0.0.1:0", "--config"])
-        .arg(cfg)
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
-    let addr = loop {
-        let line = lines.next().expect("serve exited before listening").unwrap();
-        if let Some(rest) = line.strip_prefix("mirrorview: serving on ") {
-            break rest.split_whitespace().next().unwrap().to_owned();
-        }
-    };
-    // Keep draining its log so it never blocks on a full pipe.
-    std::thread::spawn(move || for _ in lines {});
-    Server { child, addr: format!("http://{addr}") }
-}
-
-async fn client(s: &Server) -> MirrorviewClient<tonic::transport::Channel> {
-    MirrorviewClient::connect(s.addr.clone()).await.unwrap().max_decoding_message_size(16 << 20)
-}
-
 async fn stream(c: &mut MirrorviewClient<tonic::transport::Channel>) -> tonic::Streaming<proto::Frame> {
     let req = proto::StreamFramesRequest {
         view: "panorama".into(),
@@ -306,8 +267,8 @@ fn rt() -> tokio::runtime::Runtime {
 fn serve_from_video0_survives_the_camera_unplugged_and_back() {
     rt().block_on(async {
         // The shipped camera config, as a user would start it.
-        let srv = serve_config(&repo("deploy/serve-camera.toml"));
-        let mut c = client(&srv).await;
+        let srv = Server::start(&repo("deploy/serve-camera.toml"));
+        let mut c = srv.client().await;
         let mut st = stream(&mut c).await;
         let (first, _) = until(&mut st, 60, "a live frame", live).await;
         assert_eq!((first.width, first.height, first.view.as_str()), (640, 360, "panorama"));
@@ -349,7 +310,7 @@ fn serve_starts_without_a_camera_and_picks_it_up_when_it_appears() {
     let unplugged = unbind();
     rt().block_on(async {
         let srv = serve("v4l2:card=vivid@size=640x480");
-        let mut c = client(&srv).await;
+        let mut c = srv.client().await;
         let mut st = stream(&mut c).await;
         let (f, _) = until(&mut st, 30, "a frame", |_| true).await;
         assert_eq!(f.signal, Signal::NoCamera as i32);
@@ -368,7 +329,7 @@ fn serve_starts_without_a_camera_and_picks_it_up_when_it_appears() {
 fn a_stall_and_a_frozen_image_are_reported_and_never_shown_as_live() {
     rt().block_on(async {
         let srv = serve(&format!("v4l2:{DEV}@stall_ms=400,freeze_frames=8"));
-        let mut c = client(&srv).await;
+        let mut c = srv.client().await;
         let mut st = stream(&mut c).await;
         until(&mut st, 60, "live", live).await;
         let dropped0 = status(&mut c).await.frames_dropped_by_source;

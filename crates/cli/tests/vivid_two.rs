@@ -6,19 +6,15 @@
 //! `disconnect` control) shows NO SIGNAL on its views only, until it is back.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the report
 
-use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::path::Path;
+use std::process::Command;
 use std::time::Duration;
 
 use mirrorview_service::proto::mirrorview_client::MirrorviewClient;
 use mirrorview_service::proto::{self, Encoding, Signal};
 
-const BIN: &str = env!("CARGO_BIN_EXE_mirrorview");
-
-fn repo(rel: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..").join(rel)
-}
+mod common;
+use common::{repo, Server};
 
 fn ctl(dev: &str, arg: &str) {
     let ok = Command::new("v4l2-ctl").args(["-d", dev, "-c", arg]).status().unwrap().success();
@@ -60,23 +56,10 @@ fn two_cameras_stream_at_once_each_from_its_own_device() {
         .replace("dbc = \"can/body.dbc\"", &format!("dbc = {:?}", repo("deploy/can/body.dbc")));
     let cfg = std::env::temp_dir().join(format!("mirrorview-two-{}.toml", std::process::id()));
     std::fs::write(&cfg, text).unwrap();
-    let mut child = Command::new(BIN)
-        .args(["serve", "--listen", "127.0.0.1:0", "--config"])
-        .arg(&cfg)
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
-    let addr = loop {
-        let l = lines.next().expect("serve started").unwrap();
-        if let Some(rest) = l.strip_prefix("mirrorview: serving on ") {
-            break format!("http://{}", rest.split_whitespace().next().unwrap());
-        }
-    };
-    std::thread::spawn(move || for _ in lines {});
+    let server = Server::start(&cfg);
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
     rt.block_on(async {
-        let mut c = MirrorviewClient::connect(addr).await.unwrap().max_decoding_message_size(16 << 20);
+        let mut c = server.client().await;
         let left = live_frame(&mut c, "left-blindspot-left").await;
         let right = live_frame(&mut c, "right-blindspot-right").await;
         let (ml, mr) = (mean(&left), mean(&right));
@@ -133,6 +116,5 @@ fn two_cameras_stream_at_once_each_from_its_own_device() {
             st.units[1]
         );
     });
-    let _ = child.kill();
-    let _ = child.wait();
+    drop(server);
 }
