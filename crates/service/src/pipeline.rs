@@ -169,7 +169,11 @@ pub(crate) fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 
 /// The vehicle signals and what decided the view.
 pub(crate) struct Vehicle {
-    pub tracker: Tracker,
+    /// One tracker per unit, each fed every observation and advanced only to its own unit's
+    /// capture instants: the two cameras' captures interleave, and a unit deciding for a frame
+    /// captured at `t` must not see CAN frames that arrived after `t` because the other unit
+    /// captured later. Index 0 also answers the RPC paths (on clones, which consume nothing).
+    pub trackers: Vec<Tracker>,
     /// "none", "scripted", "can:socketcan:vcan0".
     pub source: String,
     /// Gear from the input channel (CAN only says whether reverse is on).
@@ -241,6 +245,7 @@ impl Hub {
             unix_ns: unix_ns_now(),
             ..Default::default()
         };
+        let n_units = units.len().max(1);
         Hub {
             view_info,
             maps,
@@ -252,7 +257,7 @@ impl Hub {
             start: Instant::now(),
             channels: Mutex::new(HashMap::new()),
             vehicle: Mutex::new(Vehicle {
-                tracker: Tracker::new(policy),
+                trackers: vec![Tracker::new(policy); n_units],
                 source: "none".into(),
                 gear: Gear::Unknown,
                 decided: None,
@@ -320,7 +325,7 @@ impl Hub {
     /// The active view and why for a frame captured at `t`: applies the vehicle signals that
     /// arrived by `t` (the capture thread's call; `t` non-decreasing) and publishes the vehicle
     /// state when it changed.
-    pub fn active_at(&self, t: Instant) -> (String, &'static str) {
+    pub fn active_at(&self, unit: usize, t: Instant) -> (String, &'static str) {
         // CAN frames read before `t` may still be on their way to the decoder: wait for them (at
         // most 5 ms; they take microseconds unless the machine is overloaded).
         let deadline = Instant::now() + Duration::from_millis(5);
@@ -329,8 +334,9 @@ impl Hub {
             std::thread::yield_now();
         }
         let mut v = lock(&self.vehicle);
-        v.tracker.advance(t);
-        let states = v.tracker.states(t);
+        let tracker = &mut v.trackers[unit];
+        tracker.advance(t);
+        let states = tracker.states(t);
         self.decide_and_publish(&v, &states, t)
     }
 
@@ -339,14 +345,14 @@ impl Hub {
     pub fn active_now(&self) -> (String, &'static str) {
         let t = Instant::now();
         let v = lock(&self.vehicle);
-        let mut tr = v.tracker.clone();
+        let mut tr = v.trackers[0].clone();
         let states = tr.at(t);
         self.decide_and_publish(&v, &states, t)
     }
 
     fn decide_and_publish(&self, v: &Vehicle, states: &States, t: Instant) -> (String, &'static str) {
         let ovr = lock(&self.override_).clone();
-        let cfg = v.tracker.config();
+        let cfg = v.trackers[0].config();
         let (view, reason) = decide(states, ovr.as_ref(), &self.views, cfg, t);
         let live_ovr = ovr.filter(|o| o.until > t);
         let on = |s: Signal| states.get(s) == Tri::On;
@@ -413,7 +419,7 @@ impl Hub {
         {
             let mut v = lock(&self.vehicle);
             for o in input.observations() {
-                v.tracker.push(now, o);
+                v.trackers.iter_mut().for_each(|tr| tr.push(now, o.clone()));
             }
             v.gear = input.gear;
             v.source = if input.source.is_empty() { "input".into() } else { input.source.clone() };
@@ -426,10 +432,10 @@ impl Hub {
     pub fn observe(&self, at: Instant, unix_ns: u64, obs: Vec<Observation>, what: impl FnOnce() -> String) {
         let mut v = lock(&self.vehicle);
         for o in obs {
-            v.tracker.push(at, o);
+            v.trackers.iter_mut().for_each(|tr| tr.push(at, o.clone()));
         }
         // The decision as of this frame's arrival, without consuming the queue.
-        let mut tr = v.tracker.clone();
+        let mut tr = v.trackers[0].clone();
         let states = tr.at(at);
         let ovr = lock(&self.override_).clone();
         let d = decide(&states, ovr.as_ref(), &self.views, tr.config(), at);
@@ -632,12 +638,13 @@ impl NoSignalFrames {
 /// Publishes the no-signal frame on every demanded key (instead of a stale image).
 fn publish_no_signal(
     hub: &Hub,
-    unit: &Unit,
+    unit: usize,
     frames: &mut NoSignalFrames,
     signal: proto::Signal,
     last_sequence: u64,
 ) {
-    let (active, reason) = hub.active_at(Instant::now());
+    let (active, reason) = hub.active_at(unit, Instant::now());
+    let unit = &hub.units[unit];
     for key in hub.demanded() {
         let name = if key.view == "auto" { active.as_str() } else { key.view.as_str() };
         // Each unit speaks for its own views only.
@@ -715,7 +722,7 @@ pub(crate) fn run_pipeline(
             lock(&u.capture).set(state, detail);
             let due = last_no_signal.is_none_or(|(s, t)| s != signal || t.elapsed() >= NO_SIGNAL_REPEAT);
             if due {
-                publish_no_signal(&hub, u, &mut no_signal, signal, last_seq.unwrap_or(0));
+                publish_no_signal(&hub, unit, &mut no_signal, signal, last_seq.unwrap_or(0));
                 last_no_signal = Some((signal, Instant::now()));
             }
             if state == "error" {
@@ -743,7 +750,7 @@ pub(crate) fn run_pipeline(
             *lock(&u.source_desc) = desc.clone();
             lock(&u.capture).set("running", desc);
         }
-        let (active, reason) = hub.active_at(frame.captured);
+        let (active, reason) = hub.active_at(unit, frame.captured);
         let keys = hub.demanded();
         if keys.is_empty() {
             continue;
@@ -778,5 +785,43 @@ pub(crate) fn run_pipeline(
                 *slot = buf;
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    fn views() -> Views {
+        Views {
+            default: "panorama".into(),
+            left: "blindspot-left".into(),
+            right: "blindspot-right".into(),
+            reverse: "reverse".into(),
+        }
+    }
+
+    fn hub(units: usize) -> Hub {
+        let units = (0..units).map(|i| Unit::new(format!("u{i}"), Vec::new(), String::new())).collect();
+        let policy = PolicyConfig::default();
+        Hub::new(Vec::new(), HashMap::new(), units, views(), policy, 80, Duration::from_secs(10), [0; 3])
+    }
+
+    #[test]
+    fn each_unit_decides_from_the_can_frames_that_arrived_before_its_own_capture() {
+        let h = hub(2);
+        let t0 = Instant::now();
+        let left_on = t0 + Duration::from_millis(10);
+        h.observe(left_on, 0, vec![Observation::Flag(Signal::TurnLeft, true)], || "left on".into());
+        // Unit 0 captures after the left signal, unit 1 just before it, and decides second: the
+        // two cameras' capture threads interleave like this all the time.
+        let after = h.active_at(0, left_on + Duration::from_millis(5));
+        let before = h.active_at(1, left_on - Duration::from_millis(5));
+        assert_eq!(after, ("blindspot-left".into(), "turn_left"));
+        assert_eq!(before.0, "panorama", "unit 1's frame was captured before the signal arrived");
+        // Unit 1's next frame, after the signal, switches too.
+        let later = h.active_at(1, left_on + Duration::from_millis(20));
+        assert_eq!(later, ("blindspot-left".into(), "turn_left"));
     }
 }
