@@ -53,9 +53,9 @@ enum Command {
     Sim(sim_cmd::SimArgs),
     /// Serve corrected views over gRPC (config: optics, views and `[service]`) until SIGINT/SIGTERM.
     Serve(serve_cmd::ServeArgs),
-    /// The main job on embedded defaults: the highway-blindspot scene simulated live, a scripted
-    /// vehicle-state loop (left turn, right turn, reverse) switching `auto`, served on
-    /// 127.0.0.1:50051. Nothing to install.
+    /// The main job on embedded defaults: the highway-blindspot scene simulated live, a built-in
+    /// CAN replay (the example vehicle's DBC: left turn, right turn, reverse) switching `auto`,
+    /// served on 127.0.0.1:50051. Nothing to install.
     Demo(serve_cmd::DemoArgs),
     /// A display client: saves N frames of a view (or `auto`) and prints their metadata and latency.
     View(serve_cmd::ViewArgs),

@@ -12,7 +12,8 @@ use mirrorview_service::{Service, ServiceConfig};
 
 #[derive(Args, Debug)]
 pub struct ServeArgs {
-    /// Config file: `[mirror]`, `[camera]`, `[mount]`, `[[views]]`, `[service]`.
+    /// Config file: `[mirror]`, `[camera]`, `[mount]`, `[[views]]`, `[service]` (with
+    /// `[service.tls]`), `[can]`; or one `[[units]]` per camera (deploy/two-cameras.toml).
     #[arg(long)]
     config: PathBuf,
     /// Listen address, overriding `service.listen`.
