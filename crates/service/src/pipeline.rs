@@ -182,6 +182,9 @@ pub(crate) struct Vehicle {
     decided: Option<(String, Reason)>,
     decided_unix_ns: u64,
     decided_by: String,
+    /// The instant the published vehicle state was decided for: a decision for an earlier
+    /// instant (the other unit's older capture) is not published over a newer one.
+    published_for: Option<Instant>,
 }
 
 fn tri(t: Tri) -> i32 {
@@ -263,6 +266,7 @@ impl Hub {
                 decided: None,
                 decided_unix_ns: 0,
                 decided_by: String::new(),
+                published_for: None,
             }),
             override_: Mutex::new(None),
             can_bus: Arc::new(Mutex::new(BusStatus::default())),
@@ -337,20 +341,20 @@ impl Hub {
         let tracker = &mut v.trackers[unit];
         tracker.advance(t);
         let states = tracker.states(t);
-        self.decide_and_publish(&v, &states, t)
+        self.decide_and_publish(&mut v, &states, t)
     }
 
     /// The active view and why, now, without consuming queued signals (RPC paths: the capture
     /// thread decides what arrived when).
     pub fn active_now(&self) -> (String, &'static str) {
         let t = Instant::now();
-        let v = lock(&self.vehicle);
+        let mut v = lock(&self.vehicle);
         let mut tr = v.trackers[0].clone();
         let states = tr.at(t);
-        self.decide_and_publish(&v, &states, t)
+        self.decide_and_publish(&mut v, &states, t)
     }
 
-    fn decide_and_publish(&self, v: &Vehicle, states: &States, t: Instant) -> (String, &'static str) {
+    fn decide_and_publish(&self, v: &mut Vehicle, states: &States, t: Instant) -> (String, &'static str) {
         let ovr = lock(&self.override_).clone();
         let cfg = v.trackers[0].config();
         let (view, reason) = decide(states, ovr.as_ref(), &self.views, cfg, t);
@@ -373,6 +377,10 @@ impl Hub {
         } else {
             String::new()
         };
+        if v.published_for.is_some_and(|p| p > t) {
+            return (view, reason.as_str());
+        }
+        v.published_for = Some(t);
         let bus = bus_to_proto(
             &lock(&self.can_bus),
             self.can_wrong_length.load(Ordering::Relaxed),
@@ -444,7 +452,7 @@ impl Hub {
             v.decided_unix_ns = unix_ns;
             v.decided_by = what();
         }
-        self.decide_and_publish(&v, &states, at);
+        self.decide_and_publish(&mut v, &states, at);
         drop(v);
         record(&self.can_latency_us, at.elapsed().as_micros() as u64);
     }
@@ -820,6 +828,8 @@ mod tests {
         let before = h.active_at(1, left_on - Duration::from_millis(5));
         assert_eq!(after, ("blindspot-left".into(), "turn_left"));
         assert_eq!(before.0, "panorama", "unit 1's frame was captured before the signal arrived");
+        // The published vehicle state stays the newest decision, not unit 1's older one.
+        assert_eq!(h.vehicle_tx.borrow().active_view, "blindspot-left");
         // Unit 1's next frame, after the signal, switches too.
         let later = h.active_at(1, left_on + Duration::from_millis(20));
         assert_eq!(later, ("blindspot-left".into(), "turn_left"));
