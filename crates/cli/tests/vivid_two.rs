@@ -117,4 +117,7 @@ fn two_cameras_stream_at_once_each_from_its_own_device() {
         );
     });
     drop(server);
+    // As found: vivid's default pattern on both, no config left behind.
+    ctl("/dev/video1", "test_pattern=0");
+    let _ = std::fs::remove_file(&cfg);
 }
