@@ -2,11 +2,13 @@
 //! error frames counted, CAN FD accepted, reconnect with backoff when the interface goes down), or
 //! a candump log replayed in real time or as fast as possible.
 
+use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use tokio::sync::{mpsc, watch};
+use tokio::sync::{watch, Notify};
 
 use crate::candump::{parse_log, CanMsg, Kind, LogEntry};
 use crate::error::{Error, Result};
@@ -42,6 +44,94 @@ pub struct BusStatus {
     pub reconnects: u64,
     /// Wall-clock time of the last frame (ns since the epoch; 0 = none yet).
     pub last_frame_unix_ns: u64,
+    /// Data frames dropped from the decoder's queue because it was full (oldest first).
+    pub overflowed: u64,
+}
+
+/// Frames the bus task has read and the decoder has not taken yet, at most.
+pub const QUEUE_FRAMES: usize = 1024;
+
+/// The bus task → decoder queue: bounded, and when full the *oldest* frame goes, so the newest
+/// (what the bus says now) always gets through and a flood cannot grow memory. Single consumer.
+#[derive(Debug)]
+pub struct FrameQueue {
+    frames: Mutex<VecDeque<BusEvent>>,
+    cap: usize,
+    ready: Notify,
+    closed: AtomicBool,
+}
+
+impl FrameQueue {
+    /// An empty queue holding at most `cap` frames (at least 1).
+    pub fn new(cap: usize) -> Arc<Self> {
+        Arc::new(FrameQueue {
+            frames: Mutex::new(VecDeque::with_capacity(cap.max(1))),
+            cap: cap.max(1),
+            ready: Notify::new(),
+            closed: AtomicBool::new(false),
+        })
+    }
+
+    /// Appends `ev`; returns the oldest frame if it had to go to make room.
+    pub fn push(&self, ev: BusEvent) -> Option<BusEvent> {
+        let dropped = {
+            let mut q = self.frames.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+            let dropped = if q.len() >= self.cap { q.pop_front() } else { None };
+            q.push_back(ev);
+            dropped
+        };
+        self.ready.notify_one();
+        dropped
+    }
+
+    /// The oldest frame, waiting for one; `None` once closed and empty.
+    pub async fn pop(&self) -> Option<BusEvent> {
+        loop {
+            let notified = self.ready.notified();
+            if let Some(ev) =
+                self.frames.lock().unwrap_or_else(std::sync::PoisonError::into_inner).pop_front()
+            {
+                return Some(ev);
+            }
+            if self.closed.load(Ordering::Acquire) {
+                return None;
+            }
+            notified.await;
+        }
+    }
+
+    /// Frames waiting.
+    pub fn len(&self) -> usize {
+        self.frames.lock().unwrap_or_else(std::sync::PoisonError::into_inner).len()
+    }
+
+    /// Whether no frame is waiting.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// No more frames will come: `pop` returns `None` once the queue is empty.
+    pub fn close(&self) {
+        self.closed.store(true, Ordering::Release);
+        self.ready.notify_one();
+    }
+}
+
+/// Hands a read frame to the decoder's queue, counting (and now and then logging) an overflow.
+fn forward(tx: &FrameQueue, status: &Mutex<BusStatus>, ev: BusEvent, warn: &crate::throttle::Throttle) {
+    if tx.push(ev).is_some() {
+        let mut total = 0;
+        set(status, |s| {
+            s.overflowed += 1;
+            total = s.overflowed;
+        });
+        warn.warn(|skipped| {
+            tracing::warn!(
+                "CAN: the decoder is {QUEUE_FRAMES} frames behind (a flood?): oldest frames dropped, \
+                 {total} so far ({skipped} more since the last warning)"
+            )
+        });
+    }
 }
 
 /// Where frames come from, as configured.
@@ -102,10 +192,11 @@ impl BusSource {
     /// Reads frames until `stop` turns true, sending each (data and error frames) to `tx` and
     /// keeping `status` current. Errors only for a log that cannot be read; a bus that is down is
     /// retried.
+    /// Closes `tx` when it returns.
     pub async fn run(
         self,
         ids: Vec<u32>,
-        tx: mpsc::UnboundedSender<BusEvent>,
+        tx: Arc<FrameQueue>,
         status: Arc<Mutex<BusStatus>>,
         stop: watch::Receiver<bool>,
     ) -> Result<()> {
@@ -113,6 +204,13 @@ impl BusSource {
             s.source = self.describe();
             s.state = "connecting".into();
         });
+        struct CloseOnDrop(Arc<FrameQueue>);
+        impl Drop for CloseOnDrop {
+            fn drop(&mut self) {
+                self.0.close();
+            }
+        }
+        let _close = CloseOnDrop(tx.clone());
         match self {
             BusSource::SocketCan(iface) => {
                 socketcan_loop(&iface, &ids, tx, status, stop).await;
@@ -126,6 +224,19 @@ impl BusSource {
                 Ok(())
             }
         }
+    }
+}
+
+/// Sets the state, logging a change at info (up, replaying, finished) or warn (down, bus-off).
+fn set_state(status: &Mutex<BusStatus>, state: String) {
+    let mut s = status.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    if s.state != state {
+        if state.starts_with("down") || state == "bus-off" {
+            tracing::warn!("CAN bus {}: {state}", s.source);
+        } else {
+            tracing::info!("CAN bus {}: {state}", s.source);
+        }
+        s.state = state;
     }
 }
 
@@ -146,6 +257,9 @@ fn count(status: &Mutex<BusStatus>, msg: &CanMsg, unix: u64) -> bool {
             s.error_frames += 1;
             if msg.id & ERR_BUSOFF != 0 {
                 s.bus_off += 1;
+                if s.state != "bus-off" {
+                    tracing::warn!("CAN bus {}: bus-off", s.source);
+                }
                 s.state = "bus-off".into();
             }
             forward = false;
@@ -155,6 +269,7 @@ fn count(status: &Mutex<BusStatus>, msg: &CanMsg, unix: u64) -> bool {
             s.frames += 1;
             s.last_frame_unix_ns = unix;
             if s.state == "bus-off" {
+                tracing::info!("CAN bus {}: up again after bus-off", s.source);
                 s.state = "up".into();
             }
         }
@@ -166,11 +281,12 @@ async fn replay(
     log: &[LogEntry],
     fast: bool,
     looped: bool,
-    tx: &mpsc::UnboundedSender<BusEvent>,
+    tx: &FrameQueue,
     status: &Mutex<BusStatus>,
     mut stop: watch::Receiver<bool>,
 ) {
-    set(status, |s| s.state = "replaying".into());
+    set_state(status, "replaying".into());
+    let warn = crate::throttle::Throttle::new(Duration::from_secs(10));
     loop {
         let start = Instant::now();
         let t0 = log.first().map_or(0.0, |e| e.t);
@@ -186,15 +302,15 @@ async fn replay(
                 }
             }
             let (at, unix) = (Instant::now(), unix_ns());
-            if count(status, &e.msg, unix) && tx.send(BusEvent { msg: e.msg, at, unix_ns: unix }).is_err() {
-                return;
+            if count(status, &e.msg, unix) {
+                forward(tx, status, BusEvent { msg: e.msg, at, unix_ns: unix }, &warn);
             }
         }
         if !looped || log.is_empty() {
             break;
         }
     }
-    set(status, |s| s.state = "replay finished".into());
+    set_state(status, "replay finished".into());
 }
 
 /// Whether a network interface is administratively up (`/sys/class/net/IFACE/flags` has
@@ -212,11 +328,12 @@ fn iface_up(iface: &str) -> std::result::Result<bool, String> {
 async fn socketcan_loop(
     iface: &str,
     ids: &[u32],
-    tx: mpsc::UnboundedSender<BusEvent>,
+    tx: Arc<FrameQueue>,
     status: Arc<Mutex<BusStatus>>,
     mut stop: watch::Receiver<bool>,
 ) {
     use socketcan::{CanAnyFrame, CanFilter, EmbeddedFrame, Frame, SocketOptions};
+    let warn = crate::throttle::Throttle::new(Duration::from_secs(10));
     let mut backoff = Duration::from_millis(100);
     let mut opened_once = false;
     loop {
@@ -229,7 +346,7 @@ async fn socketcan_loop(
             Err(e) => Some(format!("down: {e}")),
         };
         if let Some(d) = down {
-            set(&status, |s| s.state = d);
+            set_state(&status, d);
         } else {
             let opened = socketcan::tokio::CanFdSocket::open(iface).and_then(|sock| {
                 // Kernel filters: exactly the listened-to IDs (29-bit ones with the EFF flag).
@@ -258,7 +375,7 @@ async fn socketcan_loop(
                     }
                     opened_once = true;
                     backoff = Duration::from_millis(100);
-                    set(&status, |s| s.state = "up".into());
+                    set_state(&status, "up".into());
                     tracing::info!("CAN: listening on {iface} for {} IDs", ids.len());
                     let mut check = tokio::time::interval(Duration::from_millis(250));
                     loop {
@@ -268,8 +385,7 @@ async fn socketcan_loop(
                                 if iface_up(iface).unwrap_or(false) {
                                     continue;
                                 }
-                                tracing::warn!("CAN: {iface} went down");
-                                set(&status, |s| s.state = format!("down: {iface} went down"));
+                                set_state(&status, format!("down: {iface} went down"));
                                 break;
                             }
                             _ = stop.changed() => return,
@@ -277,8 +393,7 @@ async fn socketcan_loop(
                         let frame = match r {
                             Ok(f) => f,
                             Err(e) => {
-                                tracing::warn!("CAN: {iface}: {e}");
-                                set(&status, |s| s.state = format!("down: {e}"));
+                                set_state(&status, format!("down: {e}"));
                                 break;
                             }
                         };
@@ -294,14 +409,13 @@ async fn socketcan_loop(
                             }
                         };
                         let Ok(msg) = msg else { continue };
-                        if count(&status, &msg, unix) && tx.send(BusEvent { msg, at, unix_ns: unix }).is_err()
-                        {
-                            return;
+                        if count(&status, &msg, unix) {
+                            forward(&tx, &status, BusEvent { msg, at, unix_ns: unix }, &warn);
                         }
                     }
                 }
                 Err(e) => {
-                    set(&status, |s| s.state = format!("down: cannot open {iface}: {e}"));
+                    set_state(&status, format!("down: cannot open {iface}: {e}"));
                 }
             }
         }
@@ -317,11 +431,11 @@ async fn socketcan_loop(
 async fn socketcan_loop(
     iface: &str,
     _ids: &[u32],
-    _tx: mpsc::UnboundedSender<BusEvent>,
+    _tx: Arc<FrameQueue>,
     status: Arc<Mutex<BusStatus>>,
     _stop: watch::Receiver<bool>,
 ) {
-    set(&status, |s| s.state = format!("down: SocketCAN ({iface}) needs Linux"));
+    set_state(&status, format!("down: SocketCAN ({iface}) needs Linux"));
 }
 
 #[cfg(test)]
@@ -354,19 +468,52 @@ mod tests {
             "(10.000) vcan0 3E8#01\n(10.050) vcan0 20000040#0000000000000000\n(10.100) vcan0 3E8#00\n(10.150) vcan0 123#R\n",
         )
         .unwrap();
-        let (tx, mut rx) = mpsc::unbounded_channel();
+        let q = FrameQueue::new(QUEUE_FRAMES);
         let status = Arc::new(Mutex::new(BusStatus::default()));
         let (_stop_tx, stop) = watch::channel(false);
         let t0 = Instant::now();
-        replay(&log, false, false, &tx, &status, stop).await;
-        let a = rx.recv().await.unwrap();
-        let b = rx.recv().await.unwrap();
-        assert!(rx.try_recv().is_err(), "error and remote frames are counted, not forwarded");
+        replay(&log, false, false, &q, &status, stop).await;
+        let a = q.pop().await.unwrap();
+        let b = q.pop().await.unwrap();
+        assert!(q.is_empty(), "error and remote frames are counted, not forwarded");
         let gap = (b.at - a.at).as_secs_f64();
         // Tokio timers: within 20 ms of the log's 100 ms (a loaded 2-core machine).
         assert!((0.08..0.12).contains(&gap), "gap {gap}");
         assert!(t0.elapsed() >= Duration::from_millis(100));
         let s = status.lock().unwrap().clone();
         assert_eq!((s.frames, s.error_frames, s.bus_off, s.state.as_str()), (2, 1, 1, "replay finished"));
+    }
+
+    #[tokio::test]
+    async fn a_flood_keeps_the_newest_frames_and_counts_the_dropped() {
+        // 10 000 frames replayed as fast as possible into a queue of 1024 that nobody drains:
+        // the queue holds exactly the newest 1024, in order, and the 8976 others are counted.
+        let text: String =
+            (0..10_000u32).map(|k| format!("({k}.0) vcan0 3E8#{:04X}\n", k % 0x1_0000)).collect();
+        let log = parse_log(&text).unwrap();
+        let q = FrameQueue::new(QUEUE_FRAMES);
+        let status = Arc::new(Mutex::new(BusStatus::default()));
+        let (_stop_tx, stop) = watch::channel(false);
+        replay(&log, true, false, &q, &status, stop).await;
+        let s = status.lock().unwrap().clone();
+        assert_eq!((s.frames, s.overflowed), (10_000, 10_000 - QUEUE_FRAMES as u64));
+        assert_eq!(q.len(), QUEUE_FRAMES);
+        let first = q.pop().await.unwrap();
+        assert_eq!(first.msg.data(), ((10_000 - QUEUE_FRAMES) as u16).to_be_bytes());
+        let mut last = first;
+        while let Some(ev) = tokio::time::timeout(Duration::from_millis(10), q.pop()).await.ok().flatten() {
+            last = ev;
+        }
+        assert_eq!(last.msg.data(), 9_999u16.to_be_bytes());
+    }
+
+    #[tokio::test]
+    async fn a_closed_queue_hands_out_what_it_holds_then_ends() {
+        let q = FrameQueue::new(4);
+        let msg = CanMsg::new(0x3E8, false, Kind::Data, &[1]).unwrap();
+        q.push(BusEvent { msg, at: Instant::now(), unix_ns: 0 });
+        q.close();
+        assert!(q.pop().await.is_some());
+        assert!(q.pop().await.is_none());
     }
 }

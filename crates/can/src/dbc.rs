@@ -81,6 +81,14 @@ impl Database {
             .map_err(|e| Error::Dbc { file: what.to_owned(), why: format!("{e:?}") })?;
         let mut messages = Vec::new();
         for m in &dbc.messages {
+            // CAN FD frames carry at most 64 bytes; checked first, so the bit arithmetic below
+            // stays far from overflow whatever the file says.
+            if m.size > MAX_MESSAGE_BYTES {
+                return Err(Error::Dbc {
+                    file: what.to_owned(),
+                    why: format!("{}: length {} bytes (0..={MAX_MESSAGE_BYTES})", m.name, m.size),
+                });
+            }
             let mut signals = Vec::new();
             for s in &m.signals {
                 let bad = |why: String| Error::Dbc {
@@ -90,11 +98,33 @@ impl Database {
                 if !(1..=64).contains(&s.size) {
                     return Err(bad(format!("length {} bits (1..=64)", s.size)));
                 }
+                if s.start_bit >= 8 * MAX_MESSAGE_BYTES {
+                    return Err(bad(format!(
+                        "start bit {} (0..={})",
+                        s.start_bit,
+                        8 * MAX_MESSAGE_BYTES - 1
+                    )));
+                }
+                let (start, size) = (s.start_bit as u32, s.size as u32); // < 512 and ≤ 64: checked
+                                                                         // Intel signals count up from the start bit, Motorola ones down (then on into
+                                                                         // the next byte): the span must stay inside 64 bytes.
+                let fits = if s.byte_order == ByteOrder::LittleEndian {
+                    start + size <= 8 * MAX_MESSAGE_BYTES as u32
+                } else {
+                    let (byte, bit) = (start / 8, start % 8);
+                    size <= bit + 1
+                        || byte * 8 + (size - bit - 1).div_ceil(8) * 8 < 8 * MAX_MESSAGE_BYTES as u32
+                };
+                if !fits {
+                    return Err(bad(format!(
+                        "start bit {start}, {size} bits: reaches past {MAX_MESSAGE_BYTES} bytes"
+                    )));
+                }
                 let little_endian = s.byte_order == ByteOrder::LittleEndian;
                 let spec = SignalSpec {
                     name: s.name.clone(),
-                    start: s.start_bit as u32,
-                    size: s.size as u32,
+                    start,
+                    size,
                     little_endian,
                     signed: s.value_type == ValueType::Signed,
                     factor: s.factor,
@@ -156,6 +186,9 @@ impl Database {
         self.messages.iter().find(|m| m.name == name)
     }
 }
+
+/// The longest CAN (FD) payload, bytes.
+const MAX_MESSAGE_BYTES: u64 = 64;
 
 /// The bit numbers of a signal, most significant first.
 fn bits(s: &SignalSpec) -> impl Iterator<Item = u32> + '_ {

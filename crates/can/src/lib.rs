@@ -17,8 +17,9 @@ pub mod dbc;
 mod error;
 pub mod mapping;
 pub mod policy;
+pub mod throttle;
 
-pub use bus::{BusEvent, BusSource, BusStatus};
+pub use bus::{BusEvent, BusSource, BusStatus, FrameQueue};
 pub use candump::{CanMsg, Kind, LogEntry};
 pub use dbc::Database;
 pub use error::{Error, Result};

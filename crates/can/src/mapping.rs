@@ -31,8 +31,10 @@ pub struct CanConfig {
     /// Show a side's blind-spot view while the vehicle's own blind-spot warning for it is on.
     #[serde(default)]
     pub switch_on_blind_spot_warning: bool,
-    /// The mapping, by vehicle signal: `turn_left`, `turn_right`, `hazard`, `reverse` (required),
-    /// `speed`, `blind_spot_left`, `blind_spot_right` (optional).
+    /// The mapping, by vehicle signal: any of `turn_left`, `turn_right`, `hazard`, `reverse`,
+    /// `speed`, `blind_spot_left`, `blind_spot_right` — at least one that can switch the view.
+    /// A signal left out is `not mapped` (never unknown, never a `signal_timeout`): without
+    /// `hazard`, both lamps on together count as hazard.
     pub signals: BTreeMap<String, SignalMap>,
 }
 
@@ -224,13 +226,25 @@ impl CanConfig {
             }
             watches.push((Watch { signal, dbc_id: msg.dbc_id, name: sig.name.clone(), on }, lamp));
         }
-        for required in [Signal::TurnLeft, Signal::TurnRight, Signal::Hazard, Signal::Reverse] {
-            if !watches.iter().any(|(w, _)| w.signal == required) {
-                return Err(cfg(
-                    &format!("signals.{}", required.key()),
-                    "missing (turn_left, turn_right, hazard and reverse are required)".into(),
-                ));
-            }
+        let switches = |s: Signal| {
+            matches!(s, Signal::TurnLeft | Signal::TurnRight | Signal::Hazard | Signal::Reverse)
+                || (self.switch_on_blind_spot_warning
+                    && matches!(s, Signal::BlindSpotLeft | Signal::BlindSpotRight))
+        };
+        if !watches.iter().any(|(w, _)| switches(w.signal)) {
+            return Err(cfg(
+                "signals",
+                format!(
+                    "{}: map at least one of turn_left, turn_right, hazard, reverse (or \
+                     blind_spot_left/right with switch_on_blind_spot_warning = true)",
+                    if watches.is_empty() {
+                        "no signal mapped".to_string()
+                    } else {
+                        let keys: Vec<&str> = watches.iter().map(|(w, _)| w.signal.key()).collect();
+                        format!("only {} mapped", keys.join(", "))
+                    }
+                ),
+            ));
         }
         let mut ids: Vec<u32> = watches.iter().map(|(w, _)| w.dbc_id).collect();
         ids.sort_unstable();
@@ -240,6 +254,7 @@ impl CanConfig {
             timeout: Some(std::time::Duration::from_millis(u64::from(self.signal_timeout_ms))),
             lamp: watches.iter().filter(|(_, l)| *l).map(|(w, _)| w.signal).collect(),
             blind_spot_switch: self.switch_on_blind_spot_warning,
+            mapped: watches.iter().map(|(w, _)| w.signal).filter(|&s| s != Signal::Speed).collect(),
         };
         Ok(Mapping { db: db.clone(), watches: watches.into_iter().map(|(w, _)| w).collect(), policy, ids })
     }
@@ -274,5 +289,10 @@ impl Mapping {
     /// The DBC.
     pub fn database(&self) -> &Database {
         &self.db
+    }
+
+    /// Whether the mapping has `signal`.
+    pub fn is_mapped(&self, signal: Signal) -> bool {
+        self.watches.iter().any(|w| w.signal == signal)
     }
 }

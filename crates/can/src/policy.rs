@@ -5,9 +5,12 @@
 //! Rules, in order: reverse on → the reverse view; a manual override in force → its view; hazard
 //! on (or both turn lamps on) → the default view (both lamps blink: not a turn); one turn signal
 //! on → that side's blind-spot view; optionally, the vehicle's own blind-spot warning for a side
-//! → that side; else the default view — with the reason `signal_timeout` when a required signal
-//! is unknown. A lamp signal counts as on through its blinker's off phase: for `blink_hold`
-//! after it was last seen on. A signal not heard for `timeout` is unknown (never on).
+//! → that side; else the default view — with the reason `signal_timeout` when a mapped turn,
+//! hazard or reverse signal is unknown. A lamp signal counts as on through its blinker's off
+//! phase: for `blink_hold` after it was last seen on. A signal not heard for `timeout` is unknown
+//! (never on). A signal the mapping does not have is `NotMapped`: never on, never unknown, so it
+//! never causes `signal_timeout` (a vehicle without a hazard switch on this bus: both lamps on
+//! count as hazard).
 
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
@@ -58,11 +61,13 @@ impl Signal {
     }
 }
 
-/// On, off, or unknown (never heard, or not heard for the time-out).
+/// On, off, unknown (never heard, or not heard for the time-out), or not mapped.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Tri {
     /// Not heard (recently enough).
     Unknown,
+    /// The mapping has no such signal: nothing will ever say (not the same as unknown).
+    NotMapped,
     /// Off.
     Off,
     /// On (for a lamp: or within the blink hold of the last "on").
@@ -80,7 +85,12 @@ pub struct PolicyConfig {
     pub lamp: Vec<Signal>,
     /// Show a side while the vehicle's blind-spot warning for it is on.
     pub blind_spot_switch: bool,
+    /// The flags the vehicle provides (the `[can]` mapping's); the others are `NotMapped`.
+    pub mapped: Vec<Signal>,
 }
+
+/// The flags whose being unknown means the view may be wrong (`signal_timeout`), when mapped.
+pub const VIEW_SIGNALS: [Signal; 4] = [Signal::TurnLeft, Signal::TurnRight, Signal::Hazard, Signal::Reverse];
 
 impl Default for PolicyConfig {
     fn default() -> Self {
@@ -89,6 +99,7 @@ impl Default for PolicyConfig {
             timeout: None,
             lamp: vec![Signal::TurnLeft, Signal::TurnRight],
             blind_spot_switch: false,
+            mapped: FLAGS.to_vec(),
         }
     }
 }
@@ -112,7 +123,7 @@ pub struct States {
 impl States {
     /// One flag's state.
     pub fn get(&self, s: Signal) -> Tri {
-        FLAGS.iter().position(|&f| f == s).map_or(Tri::Unknown, |i| self.flags[i])
+        FLAGS.iter().position(|&f| f == s).map_or(Tri::NotMapped, |i| self.flags[i])
     }
 }
 
@@ -194,6 +205,10 @@ impl Tracker {
     pub fn states(&self, t: Instant) -> States {
         let mut flags = [Tri::Unknown; 6];
         for (i, tr) in self.tracks.iter().enumerate() {
+            if !self.cfg.mapped.contains(&FLAGS[i]) {
+                flags[i] = Tri::NotMapped;
+                continue;
+            }
             if !self.fresh(tr.heard, t) {
                 continue;
             }
@@ -211,14 +226,11 @@ impl Tracker {
         self.states(t)
     }
 
-    /// The signals whose time-out has passed at `t` although they were heard once, and the
-    /// required ones never heard.
+    /// The mapped turn, hazard and reverse signals that are unknown at `t` (never heard, or not
+    /// heard for the time-out).
     pub fn unknown(&self, t: Instant) -> Vec<Signal> {
         let s = self.states(t);
-        [Signal::TurnLeft, Signal::TurnRight, Signal::Hazard, Signal::Reverse]
-            .into_iter()
-            .filter(|&f| s.get(f) == Tri::Unknown)
-            .collect()
+        VIEW_SIGNALS.into_iter().filter(|&f| s.get(f) == Tri::Unknown).collect()
     }
 }
 
@@ -263,7 +275,7 @@ pub enum Reason {
     BlindSpotLeft,
     /// The vehicle's right blind-spot warning.
     BlindSpotRight,
-    /// A required signal is unknown: the default view.
+    /// A mapped turn, hazard or reverse signal is unknown: the default view.
     SignalTimeout,
     /// Nothing selected.
     Default,
@@ -317,8 +329,8 @@ pub fn decide(
             _ => {}
         }
     }
-    let required = [Signal::TurnLeft, Signal::TurnRight, Signal::Hazard, Signal::Reverse];
-    if cfg.timeout.is_some() && required.iter().any(|&f| s.get(f) == Tri::Unknown) {
+    // `NotMapped` is not `Unknown`: a signal the vehicle does not have never times out.
+    if cfg.timeout.is_some() && VIEW_SIGNALS.iter().any(|&f| s.get(f) == Tri::Unknown) {
         return (views.default.clone(), Reason::SignalTimeout);
     }
     (views.default.clone(), Reason::Default)

@@ -125,10 +125,23 @@ fn a_wrong_mapping_names_the_key_and_what_the_dbc_has() {
         c.signals.get_mut("hazard").unwrap().on = vec![mirrorview_can::mapping::Value::Name("ON".into())]
     });
     assert!(e.contains("BODY_LIGHTS.HAZARD_SWITCH has no value table; give raw integers"), "{e}");
-    let e = with(&|c| {
-        c.signals.remove("reverse");
-    });
-    assert!(e.contains("can.signals.reverse: missing"), "{e}");
+    // Only what switches a view is required: speed alone does not.
+    let e = with(&|c| c.signals.retain(|k, _| k == "speed"));
+    assert!(
+        e.contains(
+            "can.signals: only speed mapped: map at least one of turn_left, turn_right, hazard, reverse"
+        ),
+        "{e}"
+    );
+    let e = with(&|c| c.signals.clear());
+    assert!(e.contains("can.signals: no signal mapped"), "{e}");
+    // Blind-spot warnings alone switch views only when asked to.
+    let e = with(&|c| c.signals.retain(|k, _| k.starts_with("blind_spot")));
+    assert!(e.contains("only blind_spot_left, blind_spot_right mapped"), "{e}");
+    let mut c = mapping_config();
+    c.signals.retain(|k, _| k.starts_with("blind_spot"));
+    c.switch_on_blind_spot_warning = true;
+    assert!(c.resolve_with(&db).is_ok());
     let e = with(&|c| c.blink_hold_ms = 9000);
     assert!(e.contains("can.blink_hold_ms: 9000: must be in 0..=5000"), "{e}");
     let e = with(&|c| c.signal_timeout_ms = 10);
@@ -152,6 +165,75 @@ fn a_wrong_mapping_names_the_key_and_what_the_dbc_has() {
 }
 
 #[test]
+fn a_mapping_with_only_the_two_lamps_switches_sides_and_shows_hazard_when_both_blink() {
+    use mirrorview_can::{decide, Reason, Tracker, Tri, Views};
+    use std::time::{Duration, Instant};
+    let db = db();
+    let mut c = mapping_config();
+    c.signals.retain(|k, _| k == "turn_left" || k == "turn_right");
+    let m = c.resolve_with(&db).unwrap();
+    assert!(m.is_mapped(Signal::TurnLeft) && !m.is_mapped(Signal::Hazard) && !m.is_mapped(Signal::Reverse));
+    let views = Views { default: "pano".into(), left: "L".into(), right: "R".into(), reverse: "rev".into() };
+    let mut tr = Tracker::new(m.policy.clone());
+    let t0 = Instant::now();
+    let at = |ms: u64| t0 + Duration::from_millis(ms);
+    // BODY_LIGHTS: bit 0 left lamp, bit 1 right lamp (deploy/can/body.dbc), every 100 ms.
+    let mut feed = |ms: u64, byte: u8| {
+        let Fed::Observed(obs) = m.feed(&parse_frame(&format!("3E8#{byte:02X}00")).unwrap()) else {
+            panic!("BODY_LIGHTS not decoded")
+        };
+        for o in obs {
+            tr.push(at(ms), o);
+        }
+    };
+    let mut timeline = Vec::new();
+    // 0–1 s nothing on, 1–3 s the left lamp blinking (1.5 Hz), 3–4 s off (the hold lets go),
+    // 4–6 s the right lamp blinking, 6–7 s off, 7–9 s both blinking together (hazard), 9–10 s off.
+    for k in 0..100u64 {
+        let ms = k * 100;
+        let phase_on = (ms % 666) < 333;
+        let (l, r) = match ms {
+            1000..=2999 => (phase_on, false),
+            4000..=5999 => (false, phase_on),
+            7000..=8999 => (phase_on, phase_on),
+            _ => (false, false),
+        };
+        feed(ms, u8::from(l) | (u8::from(r) << 1));
+    }
+    for ms in (50..10_000).step_by(50) {
+        let s = tr.at(at(ms));
+        // Not mapped is its own state, never unknown: no signal_timeout from them.
+        assert_eq!((s.get(Signal::Hazard), s.get(Signal::Reverse)), (Tri::NotMapped, Tri::NotMapped));
+        assert!(tr.unknown(at(ms)).is_empty(), "at {ms} ms: {:?}", tr.unknown(at(ms)));
+        let (view, reason) = decide(&s, None, &views, tr.config(), at(ms));
+        if timeline.last().map(|(_, v, r): &(u64, String, Reason)| (v.clone(), *r))
+            != Some((view.clone(), reason))
+        {
+            timeline.push((ms, view, reason));
+        }
+    }
+    let got: Vec<(String, Reason)> = timeline.iter().map(|(_, v, r)| (v.clone(), *r)).collect();
+    assert_eq!(
+        got,
+        [
+            ("pano".to_string(), Reason::Default),
+            ("L".to_string(), Reason::TurnLeft),
+            ("pano".to_string(), Reason::Default),
+            ("R".to_string(), Reason::TurnRight),
+            ("pano".to_string(), Reason::Default),
+            ("pano".to_string(), Reason::Hazard),
+            ("pano".to_string(), Reason::Default),
+        ],
+        "{timeline:?}"
+    );
+    // Silence: the mapped lamps time out, and only they are named.
+    let late = at(9_900 + 1_100);
+    assert_eq!(tr.at(late).get(Signal::TurnLeft), Tri::Unknown);
+    assert_eq!(tr.unknown(late), [Signal::TurnLeft, Signal::TurnRight]);
+    assert_eq!(decide(&tr.at(late), None, &views, tr.config(), late).1, Reason::SignalTimeout);
+}
+
+#[test]
 fn a_bad_dbc_is_an_error_naming_the_file() {
     let e = Database::parse("BO_ 1 X: 1 Y\n SG_ A : 4|8@1+ (1,0) [0|1] \"\" Y\n", "bad.dbc")
         .unwrap_err()
@@ -162,4 +244,40 @@ fn a_bad_dbc_is_an_error_naming_the_file() {
     );
     let e = Database::parse("this is not a dbc", "junk.dbc").unwrap_err().to_string();
     assert!(e.starts_with("DBC junk.dbc: "), "{e}");
+}
+
+#[test]
+fn absurd_start_bits_and_lengths_are_named_errors_not_overflows() {
+    let parse = |text: &str| Database::parse(text, "absurd.dbc").unwrap_err().to_string();
+    for (text, want) in [
+        (
+            "BO_ 1 X: 8 Y\n SG_ A : 4294967295|8@1+ (1,0) [0|1] \"\" Y\n",
+            "X.A: start bit 4294967295 (0..=511)",
+        ),
+        (
+            "BO_ 1 X: 8 Y\n SG_ A : 18446744073709551615|64@0+ (1,0) [0|1] \"\" Y\n",
+            "X.A: start bit 18446744073709551615 (0..=511)",
+        ),
+        (
+            "BO_ 1 X: 8 Y\n SG_ A : 0|18446744073709551615@1+ (1,0) [0|1] \"\" Y\n",
+            "length 18446744073709551615 bits",
+        ),
+        (
+            "BO_ 1 X: 18446744073709551615 Y\n SG_ A : 0|8@1+ (1,0) [0|1] \"\" Y\n",
+            "X: length 18446744073709551615 bytes (0..=64)",
+        ),
+        (
+            "BO_ 1 X: 64 Y\n SG_ A : 505|64@1+ (1,0) [0|1] \"\" Y\n",
+            "start bit 505, 64 bits: reaches past 64 bytes",
+        ),
+        (
+            "BO_ 1 X: 64 Y\n SG_ A : 503|64@0+ (1,0) [0|1] \"\" Y\n",
+            "start bit 503, 64 bits: reaches past 64 bytes",
+        ),
+    ] {
+        let e = parse(text);
+        assert!(e.contains(want), "{text:?}: {e}");
+    }
+    // The largest legal ones still parse: a 64-bit Motorola signal ending in the last byte.
+    assert!(Database::parse("BO_ 1 X: 64 Y\n SG_ A : 455|64@0+ (1,0) [0|1] \"\" Y\n", "ok.dbc").is_ok());
 }

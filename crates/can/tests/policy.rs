@@ -19,6 +19,7 @@ fn cfg() -> PolicyConfig {
         timeout: Some(Duration::from_millis(1000)),
         lamp: vec![Signal::TurnLeft, Signal::TurnRight],
         blind_spot_switch: false,
+        ..PolicyConfig::default()
     }
 }
 

@@ -453,9 +453,17 @@ impl FrameSource for V4l2Source {
         let (buf, meta) = match live.stream.next() {
             Ok(x) => x,
             Err(e) if e.kind() == io::ErrorKind::TimedOut => {
-                // Only the first frame after STREAMON waits inside `next`; start over.
-                debug_assert!(first);
                 self.reopen = true;
+                if !first {
+                    // After the first frame we poll before dequeuing, so the driver said a buffer
+                    // was ready and then had none: its fault, not a stall. Reopen.
+                    tracing::warn!("{device}: the driver signalled a frame, then timed out dequeuing it");
+                    return Err(Error::Lost {
+                        device,
+                        why: format!("the driver signalled a frame ready, then timed out dequeuing it ({e})"),
+                    });
+                }
+                // The first frame after STREAMON waits inside `next`: a stall; start over.
                 return Err(stalled(&mut self.stalled_for, &mut self.reopen, self.spec.stall_ms, device));
             }
             Err(e) => {

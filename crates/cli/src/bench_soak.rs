@@ -182,13 +182,24 @@ pub fn run(a: &SoakArgs) -> anyhow::Result<ExitCode> {
         tokio::time::sleep(Duration::from_secs(3)).await;
         let st = c.get_status(proto::GetStatusRequest {}).await?.into_inner();
         let after = proc_figures(pid);
-        Ok::<_, anyhow::Error>((base, after, worst_ratio, max_rss, st.clients.len(), st.frames_captured))
+        Ok::<_, anyhow::Error>((
+            base,
+            after,
+            worst_ratio,
+            max_rss,
+            st.clients.len(),
+            st.frames_captured,
+            windows,
+        ))
     });
     let _ = child.kill();
     let _ = child.wait();
     let _ = std::fs::remove_dir_all(&dir);
-    let (base, after, worst, max_rss, streams_left, captured) = result?;
-    let held = worst >= 0.9;
+    let (base, after, worst, max_rss, streams_left, captured, windows) = result?;
+    // The first window is the clients' start-up: the rate is judged from the second on, and a
+    // run too short for two windows has no data, which is no pass.
+    let enough = windows >= 2;
+    let held = enough && worst >= 0.9;
     let no_leak = streams_left == 0 && after.1 <= base.1 && after.2 <= base.2 && after.0 - base.0 < 20.0;
     println!(
         "{}",
@@ -196,7 +207,17 @@ pub fn run(a: &SoakArgs) -> anyhow::Result<ExitCode> {
             "verdict": if held && no_leak { "pass" } else { "FAIL" },
             "clients": a.clients, "minutes": a.minutes, "reconnect_s": a.reconnect_s,
             "frames_captured": captured,
-            "worst_client_fps_over_camera_fps": worst,
+            "windows": windows,
+            "reason": if !enough {
+                format!("{windows} sample window(s): too short to judge (at least 2 of --sample-s)")
+            } else if !held {
+                format!("a client fell below 90 % of the camera's rate ({worst:.3})")
+            } else if !no_leak {
+                "streams, threads, FDs or RSS did not return to the baseline".into()
+            } else {
+                String::new()
+            },
+            "worst_client_fps_over_camera_fps": if enough { json!(worst) } else { json!(null) },
             "rss_mib": { "start": base.0, "max": max_rss, "after": after.0 },
             "threads": { "start": base.1, "after": after.1 },
             "fds": { "start": base.2, "after": after.2 },

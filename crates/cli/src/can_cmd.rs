@@ -98,8 +98,12 @@ fn check(a: &CheckArgs) -> anyhow::Result<ExitCode> {
         let m = mapping.database().message(*id).map_or("?", |m| m.name.as_str());
         println!("listening to {:#X} {m}", id & 0x1FFF_FFFF);
     }
-    for (key, s) in &can.signals {
-        println!("  {key}: {}.{} on {:?}", s.message, s.signal, s.on);
+    for key in mirrorview_service::can::Signal::KEYS {
+        match can.signals.get(key) {
+            Some(s) if key == "speed" => println!("  {key}: {}.{}", s.message, s.signal),
+            Some(s) => println!("  {key}: {}.{} on {:?}", s.message, s.signal, s.on),
+            None => println!("  {key}: not mapped"),
+        }
     }
     Ok(ExitCode::SUCCESS)
 }

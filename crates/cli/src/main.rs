@@ -72,8 +72,26 @@ enum Command {
     Bench(bench::BenchCmd),
 }
 
+/// Logs to stderr: `RUST_LOG` filters (default `info`); colour and timestamps only on a terminal
+/// (under systemd, stderr goes to the journal, which stamps each line itself).
+fn init_logging() {
+    use std::io::IsTerminal;
+    use tracing_subscriber::EnvFilter;
+    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
+    let terminal = std::io::stderr().is_terminal();
+    let builder =
+        tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_ansi(terminal);
+    // JOURNAL_STREAM is set by systemd when stderr is the journal.
+    if std::env::var_os("JOURNAL_STREAM").is_some() {
+        builder.without_time().init();
+    } else {
+        builder.init();
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    init_logging();
     let result = match cli.command {
         Command::Design { config, json } => design::run(config.as_deref(), json),
         Command::Trace(args) => trace::run(&args),

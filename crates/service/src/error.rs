@@ -43,6 +43,15 @@ pub enum Error {
     /// The gRPC transport.
     #[error("transport: {0}")]
     Transport(#[from] tonic::transport::Error),
+    /// A capture thread panicked: the service stopped (so a supervisor such as systemd restarts
+    /// it) instead of serving a camera that no longer captures.
+    #[error("the capture thread of unit {unit:?} panicked: {message}")]
+    CapturePanicked {
+        /// The unit.
+        unit: String,
+        /// The panic's message.
+        message: String,
+    },
     /// Reading the config file.
     #[error("{0}")]
     Io(String),

@@ -25,4 +25,4 @@ pub use config::{ServiceConfig, ServiceSection, TlsSection, UnitConfig};
 pub use error::{Error, Result};
 pub use mirrorview_can as can;
 pub use selection::{Gear, VehicleInput};
-pub use server::{run, scripted_vehicle_loop, Probe, Service};
+pub use server::{run, Probe, Service};

@@ -56,15 +56,21 @@ pub(crate) struct CaptureStatus {
     pub events: VecDeque<proto::CaptureEvent>,
     /// Times the state left "running" (or "starting") for a fault.
     pub faults: u64,
-}
-
-impl Default for CaptureStatus {
-    fn default() -> Self {
-        CaptureStatus { state: "starting", detail: String::new(), events: VecDeque::new(), faults: 0 }
-    }
+    /// The unit's name, for the log.
+    unit: String,
 }
 
 impl CaptureStatus {
+    fn new(unit: &str) -> Self {
+        CaptureStatus {
+            state: "starting",
+            detail: String::new(),
+            events: VecDeque::new(),
+            faults: 0,
+            unit: unit.to_owned(),
+        }
+    }
+
     /// Sets the state; a change of state is recorded as an event.
     pub fn set(&mut self, state: &'static str, detail: impl Into<String>) {
         let detail = detail.into();
@@ -81,8 +87,8 @@ impl CaptureStatus {
                 detail: detail.clone(),
             });
             match state {
-                "running" => tracing::info!("capture: {state}: {detail}"),
-                _ => tracing::warn!("capture: {state}: {detail}"),
+                "running" => tracing::info!("capture ({}): {state}: {detail}", self.unit),
+                _ => tracing::warn!("capture ({}): {state}: {detail}", self.unit),
             }
         }
         self.state = state;
@@ -115,7 +121,9 @@ pub(crate) struct Unit {
 
 impl Unit {
     pub fn new(name: String, views: Vec<String>, source_desc: String) -> Self {
+        let capture = Mutex::new(CaptureStatus::new(&name));
         Unit {
+            capture,
             name,
             views,
             source_desc: Mutex::new(source_desc),
@@ -123,7 +131,6 @@ impl Unit {
             source_dropped: AtomicU64::new(0),
             frames_bad: AtomicU64::new(0),
             capture_loops: AtomicU64::new(0),
-            capture: Mutex::new(CaptureStatus::default()),
             capture_fps: Mutex::new(0.0),
         }
     }
@@ -174,6 +181,10 @@ pub(crate) struct Vehicle {
     /// captured at `t` must not see CAN frames that arrived after `t` because the other unit
     /// captured later. Index 0 also answers the RPC paths (on clones, which consume nothing).
     pub trackers: Vec<Tracker>,
+    /// Every observation applied as it arrives: the decision "as of the newest CAN frame" and
+    /// the RPC paths' "now", in O(1) per frame (cloning a unit's tracker with its queue per
+    /// frame made a flood outrun the decoder).
+    pub latest: Tracker,
     /// "none", "scripted", "can:socketcan:vcan0".
     pub source: String,
     /// Gear from the input channel (CAN only says whether reverse is on).
@@ -192,6 +203,7 @@ fn tri(t: Tri) -> i32 {
         Tri::Unknown => proto::SignalState::Unknown,
         Tri::Off => proto::SignalState::Off,
         Tri::On => proto::SignalState::On,
+        Tri::NotMapped => proto::SignalState::NotMapped,
     }) as i32
 }
 
@@ -201,6 +213,7 @@ pub(crate) fn bus_to_proto(b: &BusStatus, wrong_length: u64, decoded: u64) -> pr
         source: if b.source.is_empty() { "none".into() } else { b.source.clone() },
         state: if b.state.is_empty() { "none".into() } else { b.state.clone() },
         frames: b.frames,
+        frames_overflowed: b.overflowed,
         error_frames: b.error_frames,
         bus_off: b.bus_off,
         reconnects: b.reconnects,
@@ -260,7 +273,8 @@ impl Hub {
             start: Instant::now(),
             channels: Mutex::new(HashMap::new()),
             vehicle: Mutex::new(Vehicle {
-                trackers: vec![Tracker::new(policy); n_units],
+                trackers: vec![Tracker::new(policy.clone()); n_units],
+                latest: Tracker::new(policy),
                 source: "none".into(),
                 gear: Gear::Unknown,
                 decided: None,
@@ -332,9 +346,13 @@ impl Hub {
     pub fn active_at(&self, unit: usize, t: Instant) -> (String, &'static str) {
         // CAN frames read before `t` may still be on their way to the decoder: wait for them (at
         // most 5 ms; they take microseconds unless the machine is overloaded).
+        // Frames dropped from a full queue (a flood) never reach the decoder: not waited for.
         let deadline = Instant::now() + Duration::from_millis(5);
-        while self.can_done.load(Ordering::Acquire) < lock(&self.can_bus).frames && Instant::now() < deadline
-        {
+        let handed = || {
+            let b = lock(&self.can_bus);
+            b.frames.saturating_sub(b.overflowed)
+        };
+        while self.can_done.load(Ordering::Acquire) < handed() && Instant::now() < deadline {
             std::thread::yield_now();
         }
         let mut v = lock(&self.vehicle);
@@ -349,8 +367,7 @@ impl Hub {
     pub fn active_now(&self) -> (String, &'static str) {
         let t = Instant::now();
         let mut v = lock(&self.vehicle);
-        let mut tr = v.trackers[0].clone();
-        let states = tr.at(t);
+        let states = v.latest.at(t);
         self.decide_and_publish(&mut v, &states, t)
     }
 
@@ -428,6 +445,7 @@ impl Hub {
             let mut v = lock(&self.vehicle);
             for o in input.observations() {
                 v.trackers.iter_mut().for_each(|tr| tr.push(now, o.clone()));
+                v.latest.push(now, o);
             }
             v.gear = input.gear;
             v.source = if input.source.is_empty() { "input".into() } else { input.source.clone() };
@@ -441,12 +459,12 @@ impl Hub {
         let mut v = lock(&self.vehicle);
         for o in obs {
             v.trackers.iter_mut().for_each(|tr| tr.push(at, o.clone()));
+            v.latest.push(at, o);
         }
-        // The decision as of this frame's arrival, without consuming the queue.
-        let mut tr = v.trackers[0].clone();
-        let states = tr.at(at);
+        // The decision as of this frame's arrival (the units' trackers wait for their captures).
+        let states = v.latest.at(at);
         let ovr = lock(&self.override_).clone();
-        let d = decide(&states, ovr.as_ref(), &self.views, tr.config(), at);
+        let d = decide(&states, ovr.as_ref(), &self.views, v.latest.config(), at);
         if v.decided.as_ref() != Some(&d) {
             v.decided = Some(d);
             v.decided_unix_ns = unix_ns;
@@ -693,6 +711,7 @@ pub(crate) fn run_pipeline(
     let mut last_t: Option<Instant> = None;
     let mut no_signal = NoSignalFrames::default();
     let mut last_no_signal: Option<(proto::Signal, Instant)> = None;
+    let drop_warning = mirrorview_can::throttle::Throttle::new(Duration::from_secs(10));
     while !stop.load(Ordering::Relaxed) {
         use mirrorview_capture::Error as E;
         // The source's description changes as a camera connects; read it while not running.
@@ -743,7 +762,18 @@ pub(crate) fn run_pipeline(
         last_no_signal = None;
         u.frames_captured.fetch_add(1, Ordering::Relaxed);
         if let Some(prev) = last_seq {
-            u.source_dropped.fetch_add(frame.sequence.saturating_sub(prev + 1), Ordering::Relaxed);
+            let gap = frame.sequence.saturating_sub(prev + 1);
+            if gap > 0 {
+                let total = u.source_dropped.fetch_add(gap, Ordering::Relaxed) + gap;
+                drop_warning.warn(|held| {
+                    tracing::warn!(
+                        "unit {:?}: the source dropped {gap} frame(s) before frame {} ({total} so far; \
+                         {held} more gaps since the last warning)",
+                        u.name,
+                        frame.sequence
+                    )
+                });
+            }
         }
         last_seq = Some(frame.sequence);
         if let Some(t) = last_t {

@@ -20,9 +20,9 @@ use crate::error::{Error, Result};
 use crate::pipeline::{lock, run_pipeline, ClientInfo, Hub, Key};
 use crate::proto;
 use crate::proto::mirrorview_server::{Mirrorview, MirrorviewServer};
-use mirrorview_can::{BusSource, Fed, Mapping, Override, PolicyConfig, Views};
+use mirrorview_can::{BusSource, Fed, FrameQueue, Mapping, Override, PolicyConfig, Views};
 
-use crate::selection::{instant_in, unix_ns_in, Gear, VehicleInput};
+use crate::selection::{instant_in, unix_ns_in, VehicleInput};
 
 /// A configured service: views built, maps built, source open; not yet listening.
 pub struct Service {
@@ -220,6 +220,31 @@ impl Service {
         })
     }
 
+    /// Replaces unit `unit`'s frame source with one of the caller's (an application embedding the
+    /// service with a source of its own); it must deliver frames of the unit's camera size.
+    pub fn set_source(
+        &mut self,
+        unit: usize,
+        source: Box<dyn mirrorview_capture::FrameSource>,
+    ) -> Result<()> {
+        let n = self.sources.len();
+        let slot = self.sources.get_mut(unit).ok_or_else(|| Error::BadArgument {
+            field: "unit",
+            value: unit.to_string(),
+            allowed: format!("in 0..{n} (the configured units), before serve"),
+        })?;
+        if source.size() != slot.size() {
+            return Err(Error::BadArgument {
+                field: "source",
+                value: format!("{}x{}", source.size().0, source.size().1),
+                allowed: format!("frames of the unit's camera size, {}x{}", slot.size().0, slot.size().1),
+            });
+        }
+        *lock(&self.hub.units[unit].source_desc) = source.describe();
+        *slot = source;
+        Ok(())
+    }
+
     /// Replaces the configured CAN source (the demo's built-in replay), keeping the mapping.
     pub fn set_can_source(&mut self, source: BusSource) -> Result<()> {
         match self.can.as_mut() {
@@ -231,7 +256,8 @@ impl Service {
         }
     }
 
-    /// The one channel vehicle state enters through (scripted in the demo; CAN later).
+    /// The programmatic vehicle-state input (an integration without CAN, tests): each value is
+    /// taken as is. With `[can]`, CAN frames feed the same policy.
     pub fn vehicle_input(&self) -> mpsc::Sender<VehicleInput> {
         self.vehicle_tx.clone()
     }
@@ -244,6 +270,53 @@ impl Service {
     /// A handle for tests and the CLI to inspect the running service.
     pub fn probe(&self) -> Probe {
         Probe { hub: self.hub.clone() }
+    }
+
+    /// The configuration in a few info lines, at start.
+    fn log_summary(&self, addr: std::net::SocketAddr) {
+        let l = &self.limits;
+        tracing::info!(
+            "serving on {addr} ({}); max_clients {}, max_client_fps {}, max_requests_per_s {}, max_message_bytes {}",
+            if self.tls.is_some() { "TLS" } else { "plaintext" },
+            l.max_clients,
+            if l.max_client_fps == 0 { "unlimited".to_string() } else { l.max_client_fps.to_string() },
+            l.max_requests_per_s,
+            l.max_message_bytes
+        );
+        for (u, src) in self.hub.units.iter().zip(&self.sources) {
+            let (w, h) = src.size();
+            tracing::info!(
+                "unit {:?}: source {} ({w}x{h} at {:.1} fps), views {}",
+                u.name,
+                src.describe(),
+                src.fps(),
+                u.views.join(", ")
+            );
+        }
+        let v = &self.hub.views;
+        tracing::info!(
+            "auto: default {}, left {}, right {}, reverse {}",
+            v.default,
+            v.left,
+            v.right,
+            v.reverse
+        );
+        match &self.can {
+            Some((source, mapping)) => {
+                let mapped: Vec<&str> = mirrorview_can::Signal::KEYS
+                    .iter()
+                    .copied()
+                    .filter(|k| mirrorview_can::Signal::from_key(k).is_some_and(|s| mapping.is_mapped(s)))
+                    .collect();
+                tracing::info!(
+                    "CAN: {} ({} message IDs), signals mapped: {}",
+                    source.describe(),
+                    mapping.ids.len(),
+                    mapped.join(", ")
+                );
+            }
+            None => tracing::info!("CAN: none (the view follows the input channel and overrides only)"),
+        }
     }
 
     /// Serves on `listener` until `shutdown` resolves; then ends every stream, stops capture and
@@ -265,17 +338,32 @@ impl Service {
         if self.sources.is_empty() {
             return Err(Error::Io("service already served".into()));
         }
+        self.log_summary(addr);
         let mut captures = Vec::new();
+        // A capture thread that panics says so here, and the service stops with an error.
+        let (failed_tx, mut failed_rx) = mpsc::unbounded_channel::<()>();
         for (k, source) in std::mem::take(&mut self.sources).into_iter().enumerate() {
             let hub = self.hub.clone();
             let stop2 = stop.clone();
-            captures.push(
-                std::thread::Builder::new()
-                    .name(format!("mirrorview-capture-{}", self.hub.units[k].name))
-                    .spawn(move || run_pipeline(hub, k, source, stop2))
-                    .map_err(|e| Error::Io(format!("starting the capture thread: {e}")))?,
-            );
+            let failed = failed_tx.clone();
+            let unit = self.hub.units[k].name.clone();
+            let name = unit.clone();
+            let thread = std::thread::Builder::new()
+                .name(format!("mirrorview-capture-{unit}"))
+                .spawn(move || {
+                    let run = std::panic::AssertUnwindSafe(|| run_pipeline(hub, k, source, stop2));
+                    std::panic::catch_unwind(run).map_err(|p| {
+                        let message = panic_message(p.as_ref());
+                        tracing::error!("capture thread of unit {name:?} panicked: {message}; stopping");
+                        // Err only when serve has already returned: nobody left to stop.
+                        let _ = failed.send(());
+                        message
+                    })
+                })
+                .map_err(|e| Error::Io(format!("starting the capture thread: {e}")))?;
+            captures.push((unit, thread));
         }
+        drop(failed_tx);
         if let Some((source, mapping)) = self.can.take() {
             start_can(self.hub.clone(), source, mapping);
         }
@@ -305,7 +393,10 @@ impl Service {
         .max_decoding_message_size(1 << 20);
         let hub = self.hub.clone();
         let shutdown = async move {
-            shutdown.await;
+            tokio::select! {
+                () = shutdown => {}
+                Some(()) = failed_rx.recv() => {}
+            }
             // End the streams so the graceful shutdown does not wait on them.
             hub.shutdown.send_replace(true);
         };
@@ -324,23 +415,34 @@ impl Service {
             )
             .await;
         stop.store(true, Ordering::Relaxed);
-        let _ = tokio::task::spawn_blocking(move || {
-            for c in captures {
-                let _ = c.join();
-            }
+        let joined = tokio::task::spawn_blocking(move || {
+            captures
+                .into_iter()
+                .map(|(unit, c)| match c.join() {
+                    Ok(Ok(())) => Ok(()),
+                    Ok(Err(message)) => Err(Error::CapturePanicked { unit, message }),
+                    Err(p) => Err(Error::CapturePanicked { unit, message: panic_message(p.as_ref()) }),
+                })
+                .collect::<Vec<_>>()
         })
-        .await;
+        .await
+        .map_err(|e| Error::Io(format!("joining the capture threads: {e}")))?;
+        for r in joined {
+            r?;
+        }
         result.map_err(Error::from)
     }
 }
 
 /// The CAN tasks: the bus (SocketCAN or a replay) and the decoder feeding the policy.
 fn start_can(hub: Arc<Hub>, source: BusSource, mapping: Mapping) {
-    let (tx, mut rx) = mpsc::unbounded_channel();
+    // Bounded, newest kept: a flood drops (and counts) the oldest frames instead of growing.
+    let queue = FrameQueue::new(mirrorview_can::bus::QUEUE_FRAMES);
     let status = hub.can_bus.clone();
     let stop = hub.shutdown.subscribe();
     hub.set_vehicle_source(format!("can:{}", source.describe()));
     let ids = mapping.ids.clone();
+    let tx = queue.clone();
     tokio::spawn(async move {
         let st = status.clone();
         if let Err(e) = source.run(ids, tx, status, stop).await {
@@ -349,13 +451,20 @@ fn start_can(hub: Arc<Hub>, source: BusSource, mapping: Mapping) {
         }
     });
     tokio::spawn(async move {
-        while let Some(ev) = rx.recv().await {
+        let bad = mirrorview_can::throttle::Throttle::new(Duration::from_secs(10));
+        while let Some(ev) = queue.pop().await {
             let _done = DoneGuard(&hub);
             match mapping.feed(&ev.msg) {
                 Fed::Ignored => {}
                 Fed::WrongLength { message, got, want } => {
-                    hub.can_wrong_length.fetch_add(1, Ordering::Relaxed);
-                    tracing::debug!("CAN: {message}: {got} bytes, the DBC says {want}: ignored");
+                    let n = hub.can_wrong_length.fetch_add(1, Ordering::Relaxed) + 1;
+                    bad.warn(|held| {
+                        tracing::warn!(
+                            "CAN: {message} ({:#X}) with {got} data bytes, the DBC says {want}: ignored \
+                             ({n} such frames so far, {held} more since the last warning)",
+                            ev.msg.id
+                        )
+                    });
                 }
                 Fed::Observed(obs) => {
                     hub.can_decoded.fetch_add(1, Ordering::Relaxed);
@@ -366,6 +475,14 @@ fn start_can(hub: Arc<Hub>, source: BusSource, mapping: Mapping) {
             }
         }
     });
+}
+
+/// The message of a panic payload (`&str` or `String`, as `panic!` makes them).
+fn panic_message(p: &(dyn std::any::Any + Send)) -> String {
+    p.downcast_ref::<&str>()
+        .map(|s| (*s).to_owned())
+        .or_else(|| p.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "a non-string panic payload".into())
 }
 
 /// Counts a CAN frame as finished with when dropped (after its observations are in the tracker).
@@ -417,33 +534,6 @@ pub async fn run(
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<()> {
     Service::new(cfg)?.serve(listener, shutdown).await
-}
-
-/// The demo's stand-in for CAN: cycles cruising → left turn → cruising → right turn → reverse,
-/// `step` per phase, until the receiver goes away.
-pub async fn scripted_vehicle_loop(tx: mpsc::Sender<VehicleInput>, step: Duration) {
-    let phase = |l, r, g| VehicleInput {
-        turn_left: l,
-        turn_right: r,
-        hazard: false,
-        gear: g,
-        source: "scripted".into(),
-    };
-    let script = [
-        phase(false, false, Gear::Drive),
-        phase(true, false, Gear::Drive),
-        phase(false, false, Gear::Drive),
-        phase(false, true, Gear::Drive),
-        phase(false, false, Gear::Reverse),
-    ];
-    loop {
-        for p in &script {
-            if tx.send(p.clone()).await.is_err() {
-                return;
-            }
-            tokio::time::sleep(step).await;
-        }
-    }
 }
 
 struct Api {
@@ -542,15 +632,26 @@ impl Mirrorview for Api {
         let key = self.key(&r.view, r.encoding, r.jpeg_quality)?;
         let hub = self.hub.clone();
         let limits = self.limits;
-        let open = lock(&hub.clients).len();
-        if open >= limits.max_clients {
-            return Err(Status::resource_exhausted(format!(
-                "service.max_clients = {} frame streams are open; close one or raise the limit",
-                limits.max_clients
-            )));
-        }
-        let id = hub.next_client.fetch_add(1, Ordering::Relaxed);
-        lock(&hub.clients).insert(id, ClientInfo { peer, view: r.view.clone(), ..ClientInfo::default() });
+        // Checked and taken under one lock: concurrent opens cannot pass the check together.
+        let id = {
+            let mut clients = lock(&hub.clients);
+            if clients.len() >= limits.max_clients {
+                return Err(Status::resource_exhausted(format!(
+                    "service.max_clients = {} frame streams are open; close one or raise the limit",
+                    limits.max_clients
+                )));
+            }
+            let id = hub.next_client.fetch_add(1, Ordering::Relaxed);
+            clients
+                .insert(id, ClientInfo { peer: peer.clone(), view: r.view.clone(), ..ClientInfo::default() });
+            id
+        };
+        tracing::info!(
+            "client {id} ({peer}) opened a stream of {} ({:?}{})",
+            r.view,
+            key.encoding,
+            if key.quality > 0 { format!(", quality {}", key.quality) } else { String::new() }
+        );
         let mut rx = hub.subscribe(&key);
         let mut shutdown = hub.shutdown.subscribe();
         let (tx, out) = mpsc::channel(1);
@@ -612,6 +713,16 @@ impl Mirrorview for Api {
             }
             hub.unsubscribe(&key);
             let info = lock(&hub.clients).remove(&id);
+            if let Some(c) = &info {
+                tracing::info!(
+                    "client {id} ({}) closed its stream of {}: {} frames sent, {} skipped{}",
+                    c.peer,
+                    c.view,
+                    c.sent,
+                    c.dropped,
+                    if gone { " (went away)" } else { "" }
+                );
+            }
             if gone {
                 if let Some(c) = info {
                     hub.client_gone(format!(
@@ -778,6 +889,7 @@ impl Mirrorview for Api {
                 h.can_decoded.load(Ordering::Relaxed),
             )),
             can_decision_latency: Some(h.can_latency()),
+            vehicle: Some(h.vehicle_tx.borrow().clone()),
             latency: Some(h.latency()),
             uptime_ms: h.start.elapsed().as_millis() as u64,
         }))
