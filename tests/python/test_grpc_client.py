@@ -30,8 +30,10 @@ def server(tmp_path_factory):
     cfg = d / "serve.toml"
     cfg.write_text(optics + f'\n[service]\nsource = "still:{cam}@30"\n')
     port = free_port()
+    # Its log goes to a file: a pipe nobody reads would fill and block the server.
+    log = open(d / "serve.log", "w")
     proc = subprocess.Popen([BIN, "serve", "--config", str(cfg), "--listen", f"127.0.0.1:{port}"],
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=log, text=True)
     addr = f"127.0.0.1:{port}"
     deadline = time.time() + 30
     while time.time() < deadline:
@@ -39,7 +41,7 @@ def server(tmp_path_factory):
             grpc.channel_ready_future(grpc.insecure_channel(addr)).result(timeout=1)
             break
         except grpc.FutureTimeoutError:
-            assert proc.poll() is None, proc.stderr.read()
+            assert proc.poll() is None, (d / "serve.log").read_text()
     yield addr
     proc.terminate()
     assert proc.wait(timeout=15) == 0, "graceful shutdown on SIGTERM exits 0"

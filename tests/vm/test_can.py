@@ -63,12 +63,16 @@ def server(tmp_path_factory):
     cfg = d / "serve.toml"
     cfg.write_text(cfg_text)
     port = free_port()
+    # Its log goes to a file: a pipe nobody reads would fill and block the server.
+    log = open(d / "serve.log", "w")
     proc = subprocess.Popen([BIN, "serve", "--config", str(cfg), "--listen", f"127.0.0.1:{port}"],
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=log, text=True)
     addr = f"127.0.0.1:{port}"
     channel = grpc.insecure_channel(addr)
     grpc.channel_ready_future(channel).result(timeout=120)
-    yield pb2_grpc.MirrorviewStub(channel)
+    stub = pb2_grpc.MirrorviewStub(channel)
+    stub.proc = proc  # the flood test reads the server's memory
+    yield stub
     proc.terminate()
     proc.wait(timeout=30)
 
@@ -203,3 +207,85 @@ def test_fd_frames_count_and_the_interface_going_down_and_up(server):
     finally:
         bus.shutdown()
     wait_for("right after the reconnect", lambda: current_state(server).reason == "turn_right")
+
+
+def rss_kib(pid):
+    for line in open(f"/proc/{pid}/status"):
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    raise AssertionError(f"no VmRSS for {pid}")
+
+
+# A 30 s flood may raise the server's RSS by this much, at most: the decoder's queue is bounded
+# (1024 frames of ~100 bytes), the trackers' queues too (4096 observations each), and the rest is
+# the allocator's arenas and tokio's buffers settling under load (seen: +1–3 MiB). The unbounded
+# queue this replaced grew by ~28 MB in 30 s under the same flood.
+FLOOD_RSS_BOUND_KIB = 8 * 1024
+
+
+def test_a_can_flood_stays_bounded_and_a_turn_signal_right_after_it_switches_on_time(server):
+    """`cangen vcan0 -g 0 -I 3E8 -L 2 -D i` for 30 s: BODY_LIGHTS as fast as the guest can send,
+    its payload counting up, so the lamp bits change every frame. RSS is sampled every 5 s."""
+    import can
+
+    pid = server.proc.pid
+    st0 = server.GetStatus(pb2.GetStatusRequest())
+    base = rss_kib(pid)
+    gen = subprocess.Popen(["cangen", "vcan0", "-g", "0", "-I", "3E8", "-L", "2", "-D", "i"],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    samples = [(base, st0)]
+    try:
+        for _ in range(6):
+            time.sleep(5)
+            samples.append((rss_kib(pid), server.GetStatus(pb2.GetStatusRequest())))
+    finally:
+        gen.terminate()
+        gen.wait(timeout=10)
+    print("flood: RSS KiB", [r for r, _ in samples], "frames", [s.can_bus.frames for _, s in samples],
+          "overflowed", samples[-1][1].can_bus.frames_overflowed)
+    flood = samples[-1][1].can_bus.frames - st0.can_bus.frames
+    assert flood > 50_000, f"only {flood} frames in 30 s: no flood"
+    peak = max(r for r, _ in samples)
+    assert peak - base <= FLOOD_RSS_BOUND_KIB, f"RSS {base} → {[r for r, _ in samples]} KiB"
+    # Decisions went on during the flood: every 5 s window decoded frames and captured camera
+    # frames, and the view was decided from what the flood says: its counting payload blinks
+    # both lamps (bits 0 and 1 of the first byte, each on every other frame, held through the
+    # off frames), which is hazard.
+    for (_, a), (_, b) in zip(samples, samples[1:]):
+        assert b.can_bus.decoded > a.can_bus.decoded, (a.can_bus, b.can_bus)
+        assert b.frames_captured > a.frames_captured
+        v = b.vehicle
+        assert (v.reason, v.turn_left_state, v.turn_right_state) == (
+            "hazard", pb2.SIGNAL_STATE_ON, pb2.SIGNAL_STATE_ON), v
+    # Right after it: lamps off, then the left lamp; the view follows within the usual tolerance,
+    # with no backlog of flood frames in front of it.
+    states = []
+    stop = threading.Event()
+
+    def watch():
+        for v in server.StreamVehicleState(pb2.StreamVehicleStateRequest()):
+            states.append((time.time(), v))
+            if stop.is_set():
+                return
+
+    t = threading.Thread(target=watch, daemon=True)
+    t.start()
+    bus = can.Bus(interface="socketcan", channel="vcan0")
+    try:
+        t_off = time.time()
+        while time.time() - t_off < 1.5:  # past the 800 ms blink hold
+            bus.send(can.Message(arbitration_id=0x3E8, is_extended_id=False, data=b"\x00\x00"))
+            time.sleep(0.1)
+        t_left = time.time()
+        while time.time() - t_left < 1.0:
+            bus.send(can.Message(arbitration_id=0x3E8, is_extended_id=False, data=b"\x01\x00"))
+            time.sleep(0.1)
+        time.sleep(0.5)
+    finally:
+        bus.shutdown()
+        stop.set()
+    before_left = [v for ts, v in states if t_off + 1.0 <= ts < t_left]
+    assert before_left and before_left[-1].active_view == "panorama", [v.reason for v in before_left]
+    left = next((ts for ts, v in states if ts >= t_left and v.reason == "turn_left"), None)
+    assert left is not None, [(round(ts - t_left, 2), v.reason) for ts, v in states]
+    assert left - t_left <= TOL_S, f"turn_left {left - t_left:.2f} s after the first left frame"

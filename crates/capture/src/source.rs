@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
-use mirrorview_restore::{ImageRef, PixelFormat};
+use mirrorview_restore::{yuyv_from_rgb, ImageRef, PixelFormat};
 use mirrorview_sim::{Scene, SceneConfig};
 
 use crate::camera::CameraSpec;
@@ -120,6 +120,9 @@ pub enum SourceSpec {
         scene: PathBuf,
         /// Render every frame once up front (bounded by `MAX_PRELOAD_BYTES`) instead of live.
         prerender: bool,
+        /// Deliver YUYV 4:2:2 frames, as a USB camera does (BT.601, the conversion
+        /// `mirrorview_restore::yuyv_from_rgb`), instead of RGB8.
+        yuyv: bool,
     },
     /// A V4L2 camera.
     Camera(CameraSpec),
@@ -154,11 +157,21 @@ impl SourceSpec {
         match kind {
             "still" => Ok(SourceSpec::Still { path: path.into(), fps: fps(opt)? }),
             "dir" => Ok(SourceSpec::Sequence { dir: path.into(), fps: fps(opt)? }),
-            "sim" => match opt {
-                None => Ok(SourceSpec::Sim { scene: path.into(), prerender: false }),
-                Some("prerender") => Ok(SourceSpec::Sim { scene: path.into(), prerender: true }),
-                Some(_) => Err(bad("a sim source takes @prerender or nothing")),
-            },
+            "sim" => {
+                let (mut prerender, mut yuyv) = (false, false);
+                for o in opt.into_iter().flat_map(|o| o.split(',')) {
+                    match o {
+                        "prerender" => prerender = true,
+                        "yuyv" => yuyv = true,
+                        _ => {
+                            return Err(bad(
+                                "a sim source takes @prerender, @yuyv, @prerender,yuyv or nothing",
+                            ))
+                        }
+                    }
+                }
+                Ok(SourceSpec::Sim { scene: path.into(), prerender, yuyv })
+            }
             _ => Err(bad("KIND must be still, dir, sim or v4l2")),
         }
     }
@@ -170,7 +183,7 @@ pub fn open(spec: &SourceSpec, camera_size: Option<(u32, u32)>) -> Result<Box<dy
     Ok(match spec {
         SourceSpec::Still { path, fps } => Box::new(LoopedSource::open(path, *fps)?),
         SourceSpec::Sequence { dir, fps } => Box::new(LoopedSource::open_dir(dir, *fps)?),
-        SourceSpec::Sim { scene, prerender } => Box::new(SimSource::open(scene, *prerender)?),
+        SourceSpec::Sim { scene, prerender, yuyv } => Box::new(SimSource::open_as(scene, *prerender, *yuyv)?),
         SourceSpec::Camera(c) => open_camera(c, camera_size)?,
     })
 }
@@ -302,11 +315,18 @@ pub struct SimSource {
     live: Vec<u8>,
     pacer: Pacer,
     sequence: u64,
+    yuyv: bool,
 }
 
 impl SimSource {
-    /// Loads the scene; with `prerender`, renders every frame of its duration now.
+    /// Loads the scene; with `prerender`, renders every frame of its duration now. RGB8 frames.
     pub fn open(path: &Path, prerender: bool) -> Result<Self> {
+        Self::open_as(path, prerender, false)
+    }
+
+    /// [`Self::open`], delivering YUYV frames when `yuyv` (converted once per frame: up front
+    /// when prerendered, so a prerendered YUYV source costs what a camera's buffer does).
+    pub fn open_as(path: &Path, prerender: bool, yuyv: bool) -> Result<Self> {
         let scene = SceneConfig::load(path)?;
         let cam = scene.restorer.rig.camera();
         let (width, height) = (cam.width(), cam.height());
@@ -325,8 +345,15 @@ impl SimSource {
                 });
             }
             for k in 0..n {
-                frames.push(scene.render(k as f64 / scene.fps, k).0.rgb);
+                let rgb = scene.render(k as f64 / scene.fps, k).0.rgb;
+                frames.push(if yuyv { yuyv_from_rgb(&rgb, width as usize) } else { rgb });
             }
+        }
+        if yuyv && width % 2 != 0 {
+            return Err(Error::BadSpec {
+                spec: format!("sim:{}@yuyv", path.display()),
+                why: format!("YUYV needs an even width; the scene's camera is {width} wide"),
+            });
         }
         let pacer = Pacer::new(scene.fps);
         Ok(SimSource {
@@ -338,6 +365,7 @@ impl SimSource {
             live: Vec::new(),
             pacer,
             sequence: 0,
+            yuyv,
         })
     }
 
@@ -350,7 +378,8 @@ impl SimSource {
 impl FrameSource for SimSource {
     fn describe(&self) -> String {
         let mode = if self.frames.is_empty() { "live" } else { "prerendered" };
-        format!("sim:{} ({mode}, {} frames per loop)", self.path.display(), self.scene.frame_count())
+        let format = if self.yuyv { ", YUYV" } else { "" };
+        format!("sim:{} ({mode}{format}, {} frames per loop)", self.path.display(), self.scene.frame_count())
     }
     fn size(&self) -> (u32, u32) {
         (self.width, self.height)
@@ -365,10 +394,18 @@ impl FrameSource for SimSource {
         self.sequence += 1;
         let k = seq % self.scene.frame_count();
         if self.frames.is_empty() {
-            self.live = self.scene.render(k as f64 / self.scene.fps, seq).0.rgb;
-            Ok(rgb_frame(seq, t, self.width, self.height, &self.live))
+            let rgb = self.scene.render(k as f64 / self.scene.fps, seq).0.rgb;
+            self.live = if self.yuyv { yuyv_from_rgb(&rgb, self.width as usize) } else { rgb };
+        }
+        let data = if self.frames.is_empty() { &self.live } else { &self.frames[k as usize] };
+        if self.yuyv {
+            Ok(Frame {
+                stride: 2 * self.width as usize,
+                format: PixelFormat::Yuyv,
+                ..rgb_frame(seq, t, self.width, self.height, data)
+            })
         } else {
-            Ok(rgb_frame(seq, t, self.width, self.height, &self.frames[k as usize]))
+            Ok(rgb_frame(seq, t, self.width, self.height, data))
         }
     }
 }

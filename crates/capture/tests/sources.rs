@@ -35,8 +35,18 @@ fn specs_parse_and_bad_ones_say_why() {
     );
     assert_eq!(
         SourceSpec::parse("sim:s.toml@prerender").unwrap(),
-        SourceSpec::Sim { scene: "s.toml".into(), prerender: true }
+        SourceSpec::Sim { scene: "s.toml".into(), prerender: true, yuyv: false }
     );
+    assert_eq!(
+        SourceSpec::parse("sim:s.toml@prerender,yuyv").unwrap(),
+        SourceSpec::Sim { scene: "s.toml".into(), prerender: true, yuyv: true }
+    );
+    assert_eq!(
+        SourceSpec::parse("sim:s.toml@yuyv").unwrap(),
+        SourceSpec::Sim { scene: "s.toml".into(), prerender: false, yuyv: true }
+    );
+    let e = SourceSpec::parse("sim:s.toml@prerender,nv12").unwrap_err().to_string();
+    assert!(e.contains("@prerender, @yuyv, @prerender,yuyv"), "{e}");
     for (bad, why) in [
         ("cam.png", "expected KIND:PATH"),
         ("still:a.png@0", "frame rate"),
@@ -129,8 +139,24 @@ fn sim_source_live_equals_prerendered_and_feeds_restore_without_copy() {
     .unwrap();
     assert!(out.iter().any(|&v| v > 0));
     // The open() entry point and a description for status.
-    let s = open(&SourceSpec::Sim { scene: scene.clone(), prerender: false }, None).unwrap();
+    let s = open(&SourceSpec::Sim { scene: scene.clone(), prerender: false, yuyv: false }, None).unwrap();
     assert!(s.describe().contains("live") && (s.fps() - 30.0).abs() < 1e-9);
+}
+
+#[test]
+fn a_yuyv_sim_source_delivers_the_rgb_frames_as_a_yuyv_camera_would() {
+    let scene = repo("deploy/scenes/highway-blindspot.toml");
+    let mut rgb =
+        open(&SourceSpec::Sim { scene: scene.clone(), prerender: false, yuyv: false }, None).unwrap();
+    let mut yuyv = open(&SourceSpec::Sim { scene, prerender: false, yuyv: true }, None).unwrap();
+    assert!(yuyv.describe().contains("YUYV"), "{}", yuyv.describe());
+    let a = rgb.next_frame().unwrap();
+    let (w, h, rgb_bytes) = (a.width, a.height, a.data.to_vec());
+    let b = yuyv.next_frame().unwrap();
+    assert_eq!((b.width, b.height, b.format, b.stride), (w, h, PixelFormat::Yuyv, 2 * w as usize));
+    // The same frame (sequence 0 of the same scene), in the camera's format.
+    assert_eq!(b.sequence, 0);
+    assert_eq!(b.data, mirrorview_restore::yuyv_from_rgb(&rgb_bytes, w as usize).as_slice());
 }
 
 #[test]

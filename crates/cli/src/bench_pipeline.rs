@@ -51,7 +51,10 @@ pub fn run(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
     let optics =
         std::fs::read_to_string(&a.config).with_context(|| format!("reading {}", a.config.display()))?;
     let scene = std::fs::canonicalize(&a.scene).with_context(|| format!("{}", a.scene.display()))?;
-    let text = format!("{optics}\n[service]\nsource = \"sim:{}@prerender\"\n", scene.display());
+    // YUYV frames, as a USB camera delivers them (converted once when pre-rendered): the
+    // service restores straight from YUYV, and the OpenCV side it is compared with starts from
+    // the same bytes (scripts/bench-pipeline).
+    let text = format!("{optics}\n[service]\nsource = \"sim:{}@prerender,yuyv\"\n", scene.display());
     let cfg: ServiceConfig = toml::from_str(&text).context("building the service config")?;
     let views: Vec<String> = match &a.same_view {
         Some(v) => vec![v.clone()],

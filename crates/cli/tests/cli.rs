@@ -424,3 +424,72 @@ fn demo_follows_its_can_replay() {
     assert!(reasons.contains("view=reverse reason=reverse signal=live"), "{reasons}");
     assert!(reasons.contains("view=panorama reason=default"), "{reasons}");
 }
+
+/// `mirrorview serve` from a camera that is not there says so in its log (stderr, plain lines:
+/// not a terminal), naming the device, and logs the configuration it starts with.
+#[test]
+fn serve_with_a_missing_camera_logs_no_camera_naming_the_device() {
+    use std::io::{BufRead, BufReader};
+    let dir = std::env::temp_dir().join(format!("mirrorview-log-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let optics = std::fs::read_to_string(repo_file("deploy/paper-table1.toml")).unwrap();
+    let cfg = dir.join("serve.toml");
+    std::fs::write(&cfg, format!("{optics}\n[service]\nsource = \"v4l2:/dev/video-mirrorview-absent\"\n"))
+        .unwrap();
+    let bin = assert_cmd::cargo::cargo_bin("mirrorview");
+    let mut child = std::process::Command::new(bin)
+        .args(["serve", "--listen", "127.0.0.1:0", "--config"])
+        .arg(&cfg)
+        .env_remove("RUST_LOG")
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let lines = BufReader::new(child.stderr.take().unwrap()).lines();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in lines.map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                return;
+            }
+        }
+    });
+    let mut seen: Vec<String> = Vec::new();
+    let no_camera =
+        |l: &String| l.contains("capture (main): no camera") && l.contains("/dev/video-mirrorview-absent");
+    // Until the capture state's "no camera" and the config summary are both there; a guard
+    // against a hang (both come at start), not a speed assumption.
+    let found = loop {
+        if seen.iter().any(no_camera) && seen.iter().any(|l| l.contains("unit \"")) {
+            break true;
+        }
+        match rx.recv_timeout(std::time::Duration::from_secs(60)) {
+            Ok(line) => seen.push(line),
+            Err(_) => break false,
+        }
+    };
+    let _ = child.kill(); // the test is over either way; wait reaps it
+    let _ = child.wait();
+    let log = seen.join("\n");
+    assert!(found, "no \"no camera\" line naming the device, or no summary, in:\n{log}");
+    assert!(log.contains(" INFO ") && log.contains("WARN"), "levels on plain lines:\n{log}");
+    assert!(!log.contains('\u{1b}'), "no colour codes when stderr is not a terminal:\n{log}");
+    assert!(log.contains("unit \"") && log.contains("views panorama"), "the config summary:\n{log}");
+}
+
+/// `bench soak` that ends before its second sample window has no data, and no data is no pass.
+#[cfg(target_os = "linux")]
+#[test]
+fn a_soak_too_short_to_sample_fails() {
+    let out = mirrorview()
+        .current_dir(repo_file(""))
+        .args(["bench", "soak", "--clients", "1", "--minutes", "0.05", "--sample-s", "10"])
+        .assert()
+        .code(1)
+        .get_output()
+        .stdout
+        .clone();
+    let last = json_lines(&out).pop().expect("a verdict line");
+    assert_eq!(last["verdict"], "FAIL", "{last}");
+    assert_eq!(last["windows"], 0, "{last}");
+    assert!(last["reason"].as_str().unwrap().contains("too short to judge"), "{last}");
+}

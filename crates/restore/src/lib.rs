@@ -44,7 +44,7 @@ pub use map::{
 };
 pub use npy::write_npy_f32;
 pub use remap::{remap, remap_rgb, remap_with, MapRef, Path};
-pub use simd::avx2_available;
+pub use simd::{avx2_available, avx2_groups_run};
 pub use view::{
     build_views, mercator_lat, mercator_y, Prepared, Projection, Target, View, ViewConfig, ViewFrame,
     MAX_VIEW_PX,

@@ -11,6 +11,17 @@ use crate::fast::bilinear_rgb_row as portable_row;
 use crate::fast::bilinear_yuyv_row as portable_yuyv_row;
 use crate::kernel::Taps;
 
+/// Groups of 8 output pixels the AVX2 kernels computed with their gathers (not handed to the
+/// portable path at a border), since start: lets tests see that the SIMD path really ran.
+static AVX2_GROUPS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// How many 8-pixel groups the AVX2 kernels have computed in this process (tests; one relaxed
+/// add per row).
+#[doc(hidden)]
+pub fn avx2_groups_run() -> u64 {
+    AVX2_GROUPS.load(std::sync::atomic::Ordering::Relaxed)
+}
+
 /// `true` when this CPU runs the AVX2 path.
 pub fn avx2_available() -> bool {
     #[cfg(target_arch = "x86_64")]
@@ -78,6 +89,7 @@ unsafe fn bilinear_rgb_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fi
     let wy_b_lo = _mm256_setr_epi32(2, 2, 2, 2, 6, 6, 6, 6);
     let wy_b_hi = _mm256_setr_epi32(3, 3, 3, 3, 7, 7, 7, 7);
     let mut i = 0;
+    let mut simd_groups = 0u64;
     while i + 8 <= n {
         // SAFETY: i + 8 ≤ n ≤ xy.len(), frac.len(): the 32- and 16-byte unaligned loads are in
         // bounds.
@@ -185,10 +197,12 @@ unsafe fn bilinear_rgb_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fi
             }
         }
         i += 8;
+        simd_groups += 1;
     }
     if i < n {
         portable_row(src, &xy[i..n], &frac[i..n], fill, &mut out[3 * i..3 * n]);
     }
+    AVX2_GROUPS.fetch_add(simd_groups, std::sync::atomic::Ordering::Relaxed);
 }
 
 /// Fused bilinear YUYV → RGB8 row from fixed-point cells: AVX2 when available, else the
@@ -284,6 +298,7 @@ unsafe fn bilinear_yuyv_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], f
     let wy_b_lo = _mm256_setr_epi32(2, 2, 2, 2, 6, 6, 6, 6);
     let wy_b_hi = _mm256_setr_epi32(3, 3, 3, 3, 7, 7, 7, 7);
     let mut i = 0;
+    let mut simd_groups = 0u64;
     while i + 8 <= n {
         // SAFETY: i + 8 ≤ n ≤ xy.len(), frac.len(): the 32- and 16-byte loads are in bounds.
         let cells = unsafe { _mm256_loadu_si256(xy.as_ptr().add(i) as *const __m256i) };
@@ -395,10 +410,12 @@ unsafe fn bilinear_yuyv_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], f
             }
         }
         i += 8;
+        simd_groups += 1;
     }
     if i < n {
         portable_yuyv_row(src, &xy[i..n], &frac[i..n], fill, &mut out[3 * i..3 * n]);
     }
+    AVX2_GROUPS.fetch_add(simd_groups, std::sync::atomic::Ordering::Relaxed);
 }
 
 #[cfg(all(test, target_arch = "x86_64"))]

@@ -3,8 +3,8 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the report
 
 use mirrorview_restore::{
-    fixed_cell, remap_with, rgb_from_yuyv, yuyv_from_rgb, Config, FixedMap, FloatMap, ImageMut, ImageRef,
-    Interp, MapGeometry, MapRef, Path, PixelFormat, INVALID,
+    avx2_available, avx2_groups_run, fixed_cell, remap_with, rgb_from_yuyv, yuyv_from_rgb, Config, FixedMap,
+    FloatMap, ImageMut, ImageRef, Interp, MapGeometry, MapRef, Path, PixelFormat, INVALID,
 };
 
 struct Rng(u64);
@@ -109,8 +109,24 @@ fn fast_paths_equal_the_oracle_on_real_maps_with_strided_source() {
         for src in [&rgb, &yuyv] {
             for map in [MapRef::Fixed(&fixed), MapRef::Sub(&sub)] {
                 let oracle = run(src, map, Interp::Bilinear, Path::Scalar, g.width, g.height, false);
+                let before = avx2_groups_run();
                 let best = run(src, map, Interp::Bilinear, Path::Best, g.width, g.height, false);
+                let groups = avx2_groups_run() - before;
                 assert!(best == oracle, "{view} {:?}: SIMD differs from the oracle", src.format);
+                // The comparison means something only if the SIMD kernel did the work: where the
+                // CPU has AVX2 it must have computed most groups (the rest: borders, the row
+                // tails, groups the mirror does not see). Other tests running at the same time
+                // can only add to the count.
+                let all = u64::from(g.width / 8 * g.height);
+                if avx2_available() {
+                    assert!(
+                        groups * 4 >= all,
+                        "{view} {:?}: the AVX2 kernel computed {groups} of {all} groups",
+                        src.format
+                    );
+                } else {
+                    eprintln!("no AVX2 on this CPU: the portable path was compared");
+                }
             }
         }
     }

@@ -1,8 +1,10 @@
 //! Maps against the exact model, validity, NaN-freedom, and the Mercator/seam edge cases.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the report
 
+use mirrorview_optics::Vec3;
 use mirrorview_restore::{
-    mercator_lat, mercator_y, Config, FixedMap, MapBuilder, Restorer, ViewConfig, INTERPOLATED, INVALID,
+    mercator_lat, mercator_y, Config, FixedMap, MapBuilder, Restorer, Target, ViewConfig, INTERPOLATED,
+    INVALID,
 };
 
 fn deploy(name: &str) -> Restorer {
@@ -21,50 +23,109 @@ const F32_TOL_PX: f64 = 1.0 / 8192.0;
 /// Fixed point stores round(32·x)/32: at most 1/64 px off (plus f64 rounding).
 const FIXED_TOL_PX: f64 = 1.0 / 64.0 + 1e-9;
 
-fn check_maps(r: &Restorer, view: &str, step: usize) {
+/// The angle (rad) between the world ray the backward model traces from source pixel `(u, v)`
+/// and the view's target for that output pixel; `None` when the backward model sees nothing
+/// there. A direction target is compared with the world ray's direction; a point target (ground
+/// views) with the direction from the world ray's origin (F for the bowl, the hit point for the
+/// cylinder, whose rays share no viewpoint) to the point.
+fn backward_angle(r: &Restorer, target: &Target, u: f64, v: f64) -> Option<f64> {
+    let t = r.rig.trace_pixel(u, v)?;
+    let want = match *target {
+        Target::Direction(d) => d,
+        Target::Point(p) => p - t.world_origin_mm,
+    }
+    .normalized()?;
+    // atan2(|a × b|, a · b): accurate for small angles, unlike acos.
+    Some(t.world_dir.cross(want).length().atan2(t.world_dir.dot(want)))
+}
+
+/// How fast the backward model's world ray turns per source pixel at `(u, v)` (rad/px), from
+/// steps of `H` px in u and v (the side that stays on the mirror).
+fn angle_per_px(r: &Restorer, u: f64, v: f64) -> f64 {
+    const H: f64 = 1e-3;
+    let dir = |u: f64, v: f64| r.rig.trace_pixel(u, v).map(|t| t.world_dir);
+    let Some(here) = dir(u, v) else { return 0.0 };
+    let turn = |d: Option<Vec3>| d.map(|d| here.cross(d).length().atan2(here.dot(d)) / H);
+    let du = turn(dir(u + H, v)).or_else(|| turn(dir(u - H, v))).unwrap_or(0.0);
+    let dv = turn(dir(u, v + H)).or_else(|| turn(dir(u, v - H))).unwrap_or(0.0);
+    du.max(dv)
+}
+
+/// Checks a view's maps through the *other* model: every valid entry's stored source pixel,
+/// traced backward (pixel → camera ray → mirror → world), must see the view's target for that
+/// output pixel — the maps are built with the forward model (world → pixel), so this is an
+/// independent check, not the map compared with how it was made. Tolerance per pixel: the
+/// storage's rounding (f32: `F32_TOL_PX`; fixed point: `FIXED_TOL_PX`) times how fast the world
+/// ray turns per pixel there, ×2 for the two coordinates, plus `ANGLE_FLOOR_RAD` for the f64
+/// solves.
+fn check_maps(r: &Restorer, view: &str, step: usize) -> (usize, f64) {
+    /// The backward and forward f64 solves agree to ~1e-13 rad (crates/optics tests); this
+    /// leaves room for the pixel ↔ ray conversions.
+    const ANGLE_FLOOR_RAD: f64 = 1e-10;
     let b = r.builder(view).unwrap();
     let g = b.geometry();
+    let p = b.prepared();
     let fm = b.float_map();
     let xm = b.fixed_map();
     let mut valid = 0;
+    let mut worst_ratio = 0f64;
     for j in (0..g.height).step_by(step) {
         for i in (0..g.width).step_by(step) {
             let k = (j * g.width + i) as usize;
             let (x, y) = (fm.map_x[k], fm.map_y[k]);
-            assert!(x.is_finite() && y.is_finite());
-            match b.exact(i, j) {
-                Some([u, v]) => {
-                    valid += 1;
-                    assert_eq!((x, y), (u as f32, v as f32), "{view} ({i}, {j})");
-                    assert!((f64::from(x) - u).abs() <= F32_TOL_PX && (f64::from(y) - v).abs() <= F32_TOL_PX);
-                    let c = xm.coord(k).expect("fixed cell valid");
-                    assert!(
-                        (c[0] - u).abs() <= FIXED_TOL_PX && (c[1] - v).abs() <= FIXED_TOL_PX,
-                        "{view} ({i}, {j})"
-                    );
-                    // Valid coordinates are on the sensor.
-                    assert!(
-                        u >= -0.5
-                            && v >= -0.5
-                            && u <= f64::from(g.src_width) - 0.5
-                            && v <= f64::from(g.src_height) - 0.5
-                    );
-                }
-                None => {
-                    assert_eq!((x, y), (-1.0, -1.0), "{view} ({i}, {j}) invalid must be -1");
-                    assert_eq!(xm.frac[k] & INVALID, INVALID);
-                }
+            assert!(x.is_finite() && y.is_finite(), "{view} ({i}, {j}): NaN or infinite");
+            if (x, y) == (-1.0, -1.0) {
+                assert_eq!(xm.frac[k] & INVALID, INVALID, "{view} ({i}, {j}): fixed valid, float invalid");
+                assert!(b.exact(i, j).is_none(), "{view} ({i}, {j}): stored invalid, yet seen");
+                continue;
+            }
+            valid += 1;
+            let (u, v) = (f64::from(x), f64::from(y));
+            // Valid coordinates are on the sensor.
+            assert!(
+                u >= -0.5
+                    && v >= -0.5
+                    && u <= f64::from(g.src_width) - 0.5
+                    && v <= f64::from(g.src_height) - 0.5,
+                "{view} ({i}, {j}): ({u}, {v}) off the sensor"
+            );
+            let target = p.target(i, j);
+            let sens = angle_per_px(r, u, v);
+            let angle = backward_angle(r, &target, u, v)
+                .unwrap_or_else(|| panic!("{view} ({i}, {j}): the map's pixel ({u}, {v}) sees nothing"));
+            let tol = 2.0 * F32_TOL_PX * sens + ANGLE_FLOOR_RAD;
+            assert!(
+                angle <= tol,
+                "{view} ({i}, {j}): f32 map pixel ({u}, {v}) sees {angle:e} rad off (tol {tol:e})"
+            );
+            worst_ratio = worst_ratio.max(angle / tol);
+            let c = xm.coord(k).expect("fixed cell valid");
+            if let Some(angle) = backward_angle(r, &target, c[0], c[1]) {
+                let tol = 2.0 * FIXED_TOL_PX * angle_per_px(r, c[0], c[1]).max(sens) + ANGLE_FLOOR_RAD;
+                assert!(
+                    angle <= tol,
+                    "{view} ({i}, {j}): fixed map pixel {c:?} sees {angle:e} rad off (tol {tol:e})"
+                );
+            } else {
+                // Rounded to 1/32 px, a pixel at the very rim may step off the mirror: within
+                // the rounding of the f32 one, which does see it.
+                assert!(
+                    (c[0] - u).abs() <= FIXED_TOL_PX + F32_TOL_PX
+                        && (c[1] - v).abs() <= FIXED_TOL_PX + F32_TOL_PX
+                );
             }
         }
     }
     assert!(valid > 0, "{view}: no valid pixel");
+    (valid, worst_ratio)
 }
 
 #[test]
-fn maps_equal_the_exact_model() {
+fn maps_agree_with_the_backward_model() {
     let r = deploy("paper");
     for v in ["panorama", "blindspot-left", "blindspot-right", "reverse"] {
-        check_maps(&r, v, 1);
+        let (n, worst) = check_maps(&r, v, 1);
+        eprintln!("paper {v}: {n} valid pixels, worst error {worst:.3} of its tolerance");
     }
     for name in ["720p", "1080p"] {
         let r = deploy(name);
@@ -75,18 +136,18 @@ fn maps_equal_the_exact_model() {
 }
 
 #[test]
-fn view_targets_match_optics_forward() {
-    // The map builder's exact coordinate is the optics forward model of the view's direction.
+fn a_wrong_map_fails_the_backward_check() {
+    // The check can fail: a map pixel moved by 0.05 px (far less than the fixed-point map's
+    // 1/64 px would hide in a bigger tolerance, far more than f32 rounding) is caught.
     let r = deploy("paper");
     let b = r.builder("panorama").unwrap();
-    let p = b.prepared();
-    for (i, j) in [(0, 0), (320, 180), (639, 359), (100, 300), (500, 50)] {
-        let want = match p.target(i, j) {
-            mirrorview_restore::Target::Direction(d) => r.rig.pixel_for_direction(d),
-            mirrorview_restore::Target::Point(_) => unreachable!("panorama targets are directions"),
-        };
-        assert_eq!(b.exact(i, j), want);
-    }
+    let fm = b.float_map();
+    let (i, j) = (320u32, 180u32);
+    let k = (j * b.geometry().width + i) as usize;
+    let (u, v) = (f64::from(fm.map_x[k]) + 0.05, f64::from(fm.map_y[k]));
+    let angle = backward_angle(&r, &b.prepared().target(i, j), u, v).unwrap();
+    let tol = 2.0 * F32_TOL_PX * angle_per_px(&r, u, v) + 1e-10;
+    assert!(angle > 10.0 * tol, "a 0.05 px error gives {angle:e} rad against a tolerance of {tol:e}");
 }
 
 #[test]

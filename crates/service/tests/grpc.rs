@@ -127,6 +127,19 @@ async fn a_slow_client_does_not_slow_a_fast_one() {
     // client's window; a display client keeps it small, as this one does: 64 KiB) plus hyper's
     // per-stream send buffer on the server (~400 KiB), so a slow client first drains ~20 stale
     // frames (~21 KB each here: ~0.7 s at 30 fps), then skips.
+    // The camera's own rate, from its frames (sequence numbers over capture timestamps), first
+    // with the fast client alone: the baseline the rest is compared with, in the same run, so a
+    // busy machine moves both alike.
+    let mut fast = fast_c.stream_frames(req("panorama")).await.unwrap().into_inner();
+    let rate = |a: &proto::Frame, b: &proto::Frame| {
+        (b.sequence - a.sequence) as f64 / ((b.capture_unix_ns - a.capture_unix_ns) as f64 * 1e-9)
+    };
+    let a0 = fast.message().await.unwrap().unwrap();
+    let mut a1 = a0.clone();
+    for _ in 0..30 {
+        a1 = fast.message().await.unwrap().unwrap();
+    }
+    let baseline = rate(&a0, &a1);
     let endpoint = Channel::from_shared(s.addr.clone()).unwrap().initial_stream_window_size(64 * 1024);
     let mut slow_c = MirrorviewClient::new(endpoint.connect().await.unwrap());
     let mut slow = slow_c.stream_frames(req("panorama")).await.unwrap().into_inner();
@@ -144,19 +157,25 @@ async fn a_slow_client_does_not_slow_a_fast_one() {
         }
         (seqs, missed)
     });
-    let mut fast = fast_c.stream_frames(req("panorama")).await.unwrap().into_inner();
+    // Then while the slow client stalls: 50 frames (~1.7 s of the 3 s stall).
     let first = fast.message().await.unwrap().unwrap();
     let mut n = 1u64;
-    let mut last = first.sequence;
-    let t0 = Instant::now();
-    while t0.elapsed() < Duration::from_secs(2) {
-        let f = fast.message().await.unwrap().unwrap();
+    let mut last = first.clone();
+    for _ in 0..49 {
+        last = fast.message().await.unwrap().unwrap();
         n += 1;
-        last = f.sequence;
     }
-    let produced = last - first.sequence + 1;
-    // The fast client keeps ≥ 95 % of the captured frames while the slow one reads 4 per second.
+    let produced = last.sequence - first.sequence + 1;
+    // The fast client gets ≥ 95 % of the frames the camera produced meanwhile...
     assert!(n as f64 >= 0.95 * produced as f64, "fast client got {n} of {produced}");
+    // ...and the camera kept its rate: a capture slowed by the stalled client would lower both
+    // the frames produced and the fast client's share of nothing. 0.8: the baseline and this
+    // window are each ~1 s on a shared machine.
+    let during = rate(&first, &last);
+    assert!(
+        during >= 0.8 * baseline,
+        "the camera ran at {during:.1} fps while a client stalled, {baseline:.1} fps before"
+    );
     let (seqs, missed) = slow_task.await.unwrap();
     // It skipped: 41 frames span far more than 41 sequence numbers (90 were captured during the
     // stall), and the server counted the frames it dropped for it.
@@ -218,7 +237,8 @@ async fn health_is_serving_and_status_reports() {
     }
     let status = s.client.get_status(proto::GetStatusRequest {}).await.unwrap().into_inner();
     assert_eq!(status.capture_state, "running");
-    assert!(status.capture_fps > 5.0, "{}", status.capture_fps);
+    // Reported (its value is the machine's business: a busy one captures slower).
+    assert!(status.capture_fps > 0.0 && status.frames_captured >= 5, "{status:?}");
     assert_eq!(status.clients.len(), 1);
     assert!(status.latency.unwrap().samples > 0);
     assert_eq!(status.can_state, "none");

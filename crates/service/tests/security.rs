@@ -168,21 +168,29 @@ async fn limits_answer_resource_exhausted_naming_the_setting() {
     let e = s.client.stream_frames(req.clone()).await.unwrap_err();
     assert_eq!(e.code(), tonic::Code::ResourceExhausted);
     assert!(e.message().contains("service.max_clients = 2"), "{}", e.message());
-    // The frame-rate cap: a 30 fps camera, at most 5 fps to this client; the rest count as missed.
+    // The frame-rate cap: a 30 fps camera, at most 5 fps to this client; the rest count as
+    // missed. Judged from the frames themselves, not from how fast this machine ran: every frame
+    // the camera produced (consecutive `sequence` numbers; one view, so each is published) was
+    // either received or is counted in `missed`, exactly.
+    let first = a.message().await.unwrap().unwrap();
     let t0 = Instant::now();
-    let mut got = 0;
-    let mut missed = 0;
-    while t0.elapsed() < Duration::from_secs(2) {
-        let f = a.message().await.unwrap().unwrap();
-        got += 1;
-        missed = f.missed;
+    let mut last = first.clone();
+    let n = 10;
+    for _ in 0..n {
+        last = a.message().await.unwrap().unwrap();
     }
-    let fps = f64::from(got) / t0.elapsed().as_secs_f64();
-    assert!(fps <= 6.5, "{fps:.1} fps with max_client_fps = 5");
-    assert!(
-        missed > 20,
-        "the skipped frames are reported as missed: {missed} ({got} frames received in 2 s)"
+    let produced = last.sequence - first.sequence;
+    assert_eq!(
+        last.missed - first.missed,
+        produced - n,
+        "frames {}..={}: {n} received after the first, the rest must be counted as missed",
+        first.sequence,
+        last.sequence
     );
+    // The server spaces frames to this client ≥ 0.95 / 5 s apart: n of them take at least
+    // (n − 1) of those gaps here (one may have waited in a buffer); load only makes it longer.
+    let min = Duration::from_secs_f64(0.95 / 5.0) * (n as u32 - 1);
+    assert!(t0.elapsed() >= min, "{n} frames in {:?} with max_client_fps = 5", t0.elapsed());
     // The request rate: a burst of 20, then 20 per second.
     let mut refused = None;
     for k in 0..60 {
@@ -198,5 +206,43 @@ async fn limits_answer_resource_exhausted_naming_the_setting() {
     tokio::time::sleep(Duration::from_millis(300)).await;
     s.client.get_status(proto::GetStatusRequest {}).await.expect("tokens refill");
     drop(a);
+    s.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn concurrent_opens_never_exceed_max_clients() {
+    let mut cfg = config(30);
+    cfg.service.max_clients = 3;
+    cfg.service.max_requests_per_s = 1000;
+    let s = start_with(&cfg).await;
+    // 40 clients on their own connections open a stream at the same instant, several rounds.
+    for round in 0..5 {
+        let barrier = std::sync::Arc::new(tokio::sync::Barrier::new(40));
+        let mut tasks = Vec::new();
+        for _ in 0..40 {
+            let (addr, barrier) = (s.addr.clone(), barrier.clone());
+            tasks.push(tokio::spawn(async move {
+                let mut c = MirrorviewClient::connect(addr).await.unwrap();
+                barrier.wait().await;
+                c.stream_frames(req("panorama")).await.map(|r| (c, r.into_inner()))
+            }));
+        }
+        let mut open = Vec::new();
+        let mut refused = 0;
+        for t in tasks {
+            match t.await.unwrap() {
+                Ok(stream) => open.push(stream),
+                Err(e) => {
+                    assert_eq!(e.code(), tonic::Code::ResourceExhausted, "{e}");
+                    refused += 1;
+                }
+            }
+        }
+        assert_eq!(open.len(), 3, "round {round}: {} streams open with max_clients = 3", open.len());
+        assert_eq!(refused, 37);
+        assert_eq!(s.probe.client_count(), 3);
+        drop(open);
+        wait_until(|| s.probe.client_count() == 0).await;
+    }
     s.shutdown().await;
 }
