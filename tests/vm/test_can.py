@@ -284,8 +284,12 @@ def test_a_can_flood_stays_bounded_and_a_turn_signal_right_after_it_switches_on_
     finally:
         bus.shutdown()
         stop.set()
-    before_left = [v for ts, v in states if t_off + 1.0 <= ts < t_left]
-    assert before_left and before_left[-1].active_view == "panorama", [v.reason for v in before_left]
+    # The stream sends a state when it changes: the last one before the left frames is the lamps'
+    # "off" taking effect (the flood's hazard gone) — a decoder still working through a backlog
+    # of flood frames would still say hazard here.
+    before_left = [v for ts, v in states if ts < t_left]
+    assert before_left and before_left[-1].active_view == "panorama" and before_left[-1].reason != "hazard", \
+        [(round(ts - t_off, 2), v.reason) for ts, v in states]
     left = next((ts for ts, v in states if ts >= t_left and v.reason == "turn_left"), None)
     assert left is not None, [(round(ts - t_left, 2), v.reason) for ts, v in states]
     assert left - t_left <= TOL_S, f"turn_left {left - t_left:.2f} s after the first left frame"
