@@ -96,7 +96,7 @@ fn read_rgb(path: &Path) -> Result<(u32, u32, Vec<u8>)> {
 }
 
 /// Where frames come from, as written in a config or on the command line:
-/// `still:PATH[@FPS]`, `dir:PATH[@FPS]` (PNG/JPEG files in name order), `sim:SCENE[@prerender]`,
+/// `still:PATH[@FPS]`, `dir:PATH[@FPS]` (PNG/JPEG files in name order), `sim:SCENE[@prerender][,yuyv]` (`@yuyv` alone too: YUYV frames, as a USB camera delivers),
 /// `v4l2:DEVICE[@KEY=VALUE,...]` (a camera; see [`CameraSpec`]).
 #[derive(Clone, Debug, PartialEq)]
 pub enum SourceSpec {

@@ -493,3 +493,43 @@ fn a_soak_too_short_to_sample_fails() {
     assert_eq!(last["windows"], 0, "{last}");
     assert!(last["reason"].as_str().unwrap().contains("too short to judge"), "{last}");
 }
+
+/// `can check` on a mapping with only the two lamps: accepted, and the others said to be not
+/// mapped.
+#[test]
+fn can_check_accepts_a_lamps_only_mapping_and_names_what_is_not_mapped() {
+    let text = std::fs::read_to_string(repo_file("deploy/serve-can.toml")).unwrap();
+    let keep: Vec<&str> = text
+        .lines()
+        .filter(|l| {
+            !["hazard =", "reverse =", "speed =", "blind_spot_left =", "blind_spot_right ="]
+                .iter()
+                .any(|k| l.starts_with(k))
+        })
+        .collect();
+    let text = keep
+        .join("\n")
+        .replace("dbc = \"can/body.dbc\"", &format!("dbc = {:?}", repo_file("deploy/can/body.dbc")));
+    let dir = std::env::temp_dir().join(format!("mirrorview-can-check-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let cfg = dir.join("lamps.toml");
+    std::fs::write(&cfg, text).unwrap();
+    let out = mirrorview()
+        .args(["can", "check", "--config"])
+        .arg(&cfg)
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let out = String::from_utf8_lossy(&out);
+    for want in [
+        "turn_left: BODY_LIGHTS.TURN_LAMP_LEFT",
+        "turn_right: BODY_LIGHTS.TURN_LAMP_RIGHT",
+        "hazard: not mapped",
+        "reverse: not mapped",
+        "speed: not mapped",
+    ] {
+        assert!(out.contains(want), "{want:?} missing in:\n{out}");
+    }
+}

@@ -43,7 +43,7 @@ pub struct ServiceSection {
     #[serde(default = "default_listen")]
     pub listen: String,
     /// Frame source: `v4l2:DEVICE[@OPTIONS]` (a camera: `/dev/video0`, `card=NAME`, `bus=INFO`),
-    /// `still:PATH@FPS`, `dir:PATH@FPS`, `sim:SCENE[@prerender]` (file paths relative to the
+    /// `still:PATH@FPS`, `dir:PATH@FPS`, `sim:SCENE[@prerender][,yuyv]` (file paths relative to the
     /// config file).
     pub source: String,
     /// The view `auto` shows when nothing is selected (default: the first view).

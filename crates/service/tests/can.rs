@@ -167,3 +167,54 @@ async fn real_time_replay_switches_on_the_first_frame_after_the_deciding_can_fra
 fn mirrorview_service_unix_now() -> u64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64
 }
+
+/// A vehicle with only the two turn lamps on this bus: no hazard switch, no gear. The mapping
+/// needs neither; they are NOT_MAPPED (not UNKNOWN) in VehicleState and GetStatus, never a reason
+/// for signal_timeout, and both lamps blinking together show as hazard.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_lamps_only_mapping_switches_sides_and_shows_hazard_when_both_blink() {
+    // BODY_LIGHTS every 100 ms: 0–1 s off, 1–2.5 s left blinking (1.5 Hz), 2.5–3.5 s off,
+    // 3.5–5 s both blinking, 5–6 s off.
+    let mut lines = Vec::new();
+    for k in 0..60u32 {
+        let ms = k * 100;
+        let on = (ms % 666) < 333;
+        let byte = match ms {
+            1000..=2499 => u8::from(on),
+            3500..=4999 => u8::from(on) * 3,
+            _ => 0,
+        };
+        lines.push(format!("({}.{:03}) vcan0 3E8#{byte:02X}00", 100 + ms / 1000, ms % 1000));
+    }
+    let log = std::env::temp_dir().join(format!("mirrorview-lamps-{}.log", std::process::id()));
+    std::fs::write(&log, lines.join("\n") + "\n").unwrap();
+    let mut cfg = can_config(&log, false, 30);
+    cfg.can.as_mut().unwrap().signals.retain(|k, _| k == "turn_left" || k == "turn_right");
+    let mut s = start_with(&cfg).await;
+    let mut vs =
+        s.client.stream_vehicle_state(proto::StreamVehicleStateRequest {}).await.unwrap().into_inner();
+    let mut reasons: Vec<String> = Vec::new();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    // Until the replay's last "off" frames are in: the log lasts 6 s.
+    while !(reasons.iter().any(|r| r == "hazard") && reasons.last().is_some_and(|r| r == "default")) {
+        let v =
+            tokio::time::timeout_at(deadline.into(), vs.message()).await.expect("in time").unwrap().unwrap();
+        if v.source.starts_with("can:") && v.bus.as_ref().is_some_and(|b| b.frames > 0) {
+            assert_eq!(v.hazard_state, SignalState::NotMapped as i32, "{v:?}");
+            assert_eq!(v.reverse_state, SignalState::NotMapped as i32, "{v:?}");
+            assert_ne!(v.reason, "signal_timeout", "lamps heard, nothing else mapped: {v:?}");
+            if reasons.last() != Some(&v.reason) {
+                reasons.push(v.reason.clone());
+            }
+        }
+    }
+    assert_eq!(reasons, ["default", "turn_left", "default", "hazard", "default"]);
+    let st = status(&mut s).await;
+    let v = st.vehicle.expect("GetStatus carries the vehicle state");
+    assert_eq!(
+        (v.hazard_state, v.reverse_state),
+        (SignalState::NotMapped as i32, SignalState::NotMapped as i32)
+    );
+    assert_eq!(v.turn_left_state, SignalState::Off as i32);
+    s.shutdown().await;
+}

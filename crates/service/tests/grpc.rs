@@ -5,7 +5,7 @@
 
 mod common;
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use common::{req, start, until};
 use mirrorview_service::proto::mirrorview_client::MirrorviewClient;
