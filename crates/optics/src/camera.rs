@@ -4,6 +4,7 @@
 //! convention), so the sensor covers `[−0.5, width − 0.5] × [−0.5, height − 0.5]`. The camera ray
 //! of a pixel is `d = ((u − cx)/focal_px, 1, −(v − cy)/focal_px)` in the mirror frame.
 
+use crate::distortion::Distortion;
 use crate::error::{Error, Result};
 use crate::vec3::Vec3;
 
@@ -20,6 +21,8 @@ pub struct Camera {
     height: u32,
     /// Half-angle of the lens cone (radians); `None` = the lens the mirror needs (see [`crate::Rig`]).
     lens_half_fov: Option<f64>,
+    /// Lens distortion (none for the nominal pinhole).
+    distortion: Distortion,
 }
 
 impl Camera {
@@ -71,13 +74,58 @@ impl Camera {
                 });
             }
         }
-        Ok(Camera { focal_px, cx, cy, width, height, lens_half_fov: lens_half_fov_deg.map(f64::to_radians) })
+        Ok(Camera {
+            focal_px,
+            cx,
+            cy,
+            width,
+            height,
+            lens_half_fov: lens_half_fov_deg.map(f64::to_radians),
+            distortion: Distortion::NONE,
+        })
+    }
+
+    /// This camera with lens `distortion`, rejected when it folds the image over the sensor
+    /// ([`Distortion::check_no_fold`] on the sensor's normalized extent).
+    pub fn with_distortion(mut self, distortion: Distortion) -> Result<Self> {
+        let f = self.focal_px;
+        let x = [(-0.5 - self.cx) / f, (f64::from(self.width) - 0.5 - self.cx) / f];
+        let y = [(-0.5 - self.cy) / f, (f64::from(self.height) - 0.5 - self.cy) / f];
+        distortion.check_no_fold(x, y)?;
+        self.distortion = distortion;
+        Ok(self)
+    }
+
+    /// The lens distortion.
+    pub fn distortion(&self) -> &Distortion {
+        &self.distortion
+    }
+
+    /// The camera ray of pixel `(u, v)` with the lens distortion undone:
+    /// `(x_u, 1, −y_u)` where `(x_u, y_u)` undistorts `((u − cx)/f, (v − cy)/f)`. The same as
+    /// [`Self::ray_from_pixel`] without distortion; `None` where undistortion does not converge.
+    #[inline]
+    pub fn undistorted_ray(&self, u: f64, v: f64) -> Option<Vec3> {
+        if self.distortion.is_none() {
+            return Some(self.ray_from_pixel(u, v));
+        }
+        let inv_f = 1.0 / self.focal_px;
+        let (x, y) = self.distortion.undistort((u - self.cx) * inv_f, (v - self.cy) * inv_f)?;
+        Some(Vec3::new(x, 1.0, -y))
     }
 
     /// The paper's sensor: 640×480, λ = 497 read as the focal length in pixels, principal point at
     /// the image centre `(319.5, 239.5)`, the lens the mirror needs.
     pub fn paper_table1() -> Self {
-        Camera { focal_px: 497.0, cx: 319.5, cy: 239.5, width: 640, height: 480, lens_half_fov: None }
+        Camera {
+            focal_px: 497.0,
+            cx: 319.5,
+            cy: 239.5,
+            width: 640,
+            height: 480,
+            lens_half_fov: None,
+            distortion: Distortion::NONE,
+        }
     }
 
     /// Focal length in pixels.
@@ -105,22 +153,29 @@ impl Camera {
         self.lens_half_fov
     }
 
-    /// Camera ray of pixel `(u, v)`: `((u − cx)/focal_px, 1, −(v − cy)/focal_px)`, mirror frame.
+    /// Pinhole camera ray of pixel `(u, v)`: `((u − cx)/focal_px, 1, −(v − cy)/focal_px)`, mirror
+    /// frame (no distortion: [`Self::undistorted_ray`] undoes the lens's).
     #[inline]
     pub fn ray_from_pixel(&self, u: f64, v: f64) -> Vec3 {
         let inv_f = 1.0 / self.focal_px;
         Vec3::new((u - self.cx) * inv_f, 1.0, -(v - self.cy) * inv_f)
     }
 
-    /// Pixel of the camera ray `d` (from `F'`): `u = cx + f·d_x/d_y`, `v = cy − f·d_z/d_y`.
-    /// `None` for `d_y ≤ 0` (behind the camera). The pixel may lie outside the sensor.
+    /// Pixel of the camera ray `d` (from `F'`): `u = cx + f·d_x/d_y`, `v = cy − f·d_z/d_y`, with
+    /// the lens distortion applied to `(d_x/d_y, −d_z/d_y)` when there is one. `None` for
+    /// `d_y ≤ 0` (behind the camera). The pixel may lie outside the sensor.
     #[inline(always)]
     pub fn pixel_from_ray(&self, d: Vec3) -> Option<[f64; 2]> {
         if !(d.y > 0.0) {
             return None;
         }
-        let s = self.focal_px / d.y;
-        let px = [self.cx + s * d.x, self.cy - s * d.z];
+        let px = if self.distortion.is_none() {
+            let s = self.focal_px / d.y;
+            [self.cx + s * d.x, self.cy - s * d.z]
+        } else {
+            let (x, y) = self.distortion.distort(d.x / d.y, -d.z / d.y);
+            [self.cx + self.focal_px * x, self.cy + self.focal_px * y]
+        };
         (px[0].is_finite() && px[1].is_finite()).then_some(px)
     }
 

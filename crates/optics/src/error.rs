@@ -28,6 +28,24 @@ pub enum Error {
         /// The largest `w / (2a)` that keeps the rim's ray off the asymptote.
         max_ratio: f64,
     },
+    /// The lens distortion folds the image over the sensor: two directions would reach one pixel.
+    #[error(
+        "camera.k1 = {k1}, k2 = {k2}, p1 = {p1}, p2 = {p2}: the distortion folds the image over the \
+         sensor (its Jacobian turns at normalized ({x:.4}, {y:.4}), r = {r:.4}); a real lens does not: \
+         check the coefficients' signs and scale", x = at[0], y = at[1], r = at[0].hypot(at[1])
+    )]
+    DistortionFolds {
+        /// Radial coefficient k1.
+        k1: f64,
+        /// Radial coefficient k2.
+        k2: f64,
+        /// Tangential coefficient p1.
+        p1: f64,
+        /// Tangential coefficient p2.
+        p2: f64,
+        /// Where the fold starts (undistorted normalized coordinates).
+        at: [f64; 2],
+    },
 }
 
 /// Shorthand for results of this crate.

@@ -17,6 +17,12 @@
 //!   `[−0.5, width − 0.5] × [−0.5, height − 0.5]`.
 //! - **Invalid**: a ray that misses the mirror, leaves a section's bounds, falls outside the lens
 //!   cone or off the sensor is `None` — never NaN.
+//! - **A real unit**: lens distortion on the camera ray (`x_d = x_u (1 + k1 r² + k2 r⁴)` + the
+//!   tangential terms, normalized coordinates, [`Distortion`]) and the mirror's pose relative to
+//!   the camera (`p_nominal = R·p_mirror + d`, `R = Rz·Ry·Rx`, [`MirrorPose`]). World directions
+//!   and points are in the nominal, camera-attached frame. Zero pose and no distortion is the
+//!   nominal design exactly (the closed forms); otherwise backward tracing takes the generic
+//!   ray–quadric path and the forward model is solved by Newton's method ([`Rig::solve_target`]).
 //! - **Stable forms**: the paper's `cot ψ` form (eq. 3) is infinite on the centre column and 0/0
 //!   along an asymptote; this crate uses direction vectors and product forms instead (DESIGN.md §3).
 
@@ -24,15 +30,23 @@ mod camera;
 mod compensated;
 mod config;
 mod design;
+mod distortion;
 mod error;
 mod mirror;
+mod pose;
 mod rig;
+mod rot3;
 mod vec3;
 
 pub use camera::{Camera, MAX_SENSOR_PX};
-pub use config::{CameraConfig, MirrorConfig, OpticsConfig};
+pub use config::{CameraConfig, MirrorConfig, OpticsConfig, PoseConfig};
 pub use design::{DesignFigures, Footprint};
+pub use distortion::Distortion;
 pub use error::{Error, Result};
 pub use mirror::{Mirror, Section, MAX_LENGTH_MM, MIN_RIM_MARGIN};
-pub use rig::{dir_from_lon_lat, lon_lat, BackwardTrace, ForwardTrace, Rig};
+pub use pose::{MirrorPose, MAX_DECENTER_MM, MAX_ROTATION_DEG};
+pub use rig::{
+    dir_from_lon_lat, lon_lat, BackwardTrace, ForwardTrace, Rig, Solved, Target, Warm, FORWARD_TOL_PX,
+};
+pub use rot3::Rot3;
 pub use vec3::{norm2, norm3, Vec3};

@@ -30,6 +30,14 @@ pub enum Section {
 }
 
 impl Section {
+    /// The other section.
+    pub fn other(self) -> Section {
+        match self {
+            Section::Cylinder => Section::Bowl,
+            Section::Bowl => Section::Cylinder,
+        }
+    }
+
     /// The lowercase name used in JSON and config (`"cylinder"`, `"bowl"`).
     pub fn as_str(self) -> &'static str {
         match self {

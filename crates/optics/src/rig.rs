@@ -3,6 +3,7 @@
 
 use crate::camera::Camera;
 use crate::mirror::{Mirror, Section};
+use crate::pose::MirrorPose;
 use crate::vec3::{norm2, Vec3};
 
 /// Relative slack on the default lens cone (the lens the mirror needs, half-angle `α`), so the rim
@@ -43,6 +44,8 @@ pub struct Rig {
     camera: Camera,
     /// `tan` of the lens half-angle in use (the configured lens, or the mirror's `α` plus slack).
     tan_lens: f64,
+    /// The mirror's pose relative to the camera (identity for the nominal design).
+    pose: MirrorPose,
 }
 
 impl Rig {
@@ -54,7 +57,7 @@ impl Rig {
             Some(half) => half.tan(),
             None => 0.5 * mirror.w_mm() / (mirror.y_rim_mm() + mirror.c_mm()) * (1.0 + DEFAULT_LENS_SLACK),
         };
-        Rig { mirror, camera, tan_lens }
+        Rig { mirror, camera, tan_lens, pose: MirrorPose::identity() }
     }
 
     /// The paper's Table 1 system with its 640×480 camera.
@@ -159,14 +162,16 @@ impl Rig {
         Some(BackwardTrace { section, hit_mm: hit, world_dir, world_origin_mm: hit })
     }
 
-    /// Traces pixel `(u, v)` to the world: [`Camera::ray_from_pixel`], then
-    /// [`Self::trace_camera_ray`]. `None` off the sensor, outside the lens, or off the mirror.
+    /// Traces pixel `(u, v)` to the world through the unit: the lens distortion undone
+    /// ([`Camera::undistorted_ray`]), then [`Self::trace_unit_ray`] (the closed forms of
+    /// [`Self::trace_camera_ray`] for the nominal pose). `None` off the sensor, outside the lens,
+    /// or off the mirror.
     #[inline]
     pub fn trace_pixel(&self, u: f64, v: f64) -> Option<BackwardTrace> {
         if !self.camera.on_sensor(u, v) {
             return None;
         }
-        self.trace_camera_ray(self.camera.ray_from_pixel(u, v))
+        self.trace_unit_ray(self.camera.undistorted_ray(u, v)?)
     }
 
     /// Mirror point reflecting the world direction `dir` (object at infinity, mirror frame, any
@@ -265,23 +270,47 @@ impl Rig {
         self.camera.on_sensor(px[0], px[1]).then_some(px)
     }
 
-    /// Pixel seeing the world direction `dir` (object at infinity): the map builder's hot path.
+    /// Pixel seeing the world direction `dir` (object at infinity): the nominal map builder's
+    /// hot path; through the unit's pose ([`Self::solve_target`]) when it has one.
     #[inline(always)]
     pub fn pixel_for_direction(&self, dir: Vec3) -> Option<[f64; 2]> {
+        if !self.pose.is_identity() {
+            return self.solve_target(Target::Direction(dir), &mut Warm::default()).pixel();
+        }
         let (_, hit) = self.hit_for_direction(dir)?;
         self.pixel_of_hit(hit)
     }
 
-    /// Full forward trace of a world direction (object at infinity).
+    /// Full forward trace of a world direction (object at infinity), through the unit.
     pub fn project_direction(&self, dir: Vec3) -> Option<ForwardTrace> {
+        if !self.pose.is_identity() {
+            return self.project_posed(Target::Direction(dir));
+        }
         let (section, hit) = self.hit_for_direction(dir)?;
         Some(self.forward_trace(section, hit))
     }
 
-    /// Full forward trace of a finite world point (mm, mirror frame).
+    /// Full forward trace of a finite world point (mm, mirror frame), through the unit.
     pub fn project_point(&self, o_mm: Vec3) -> Option<ForwardTrace> {
+        if !self.pose.is_identity() {
+            return self.project_posed(Target::Point(o_mm));
+        }
         let (section, hit) = self.hit_for_point(o_mm)?;
         Some(self.forward_trace(section, hit))
+    }
+
+    /// [`Self::project_direction`] / [`Self::project_point`] of a posed unit: the solved pixel,
+    /// and the hit and camera ray of the backward trace that verified it.
+    fn project_posed(&self, target: Target) -> Option<ForwardTrace> {
+        let Solved::Pixel(section, px) = self.solve_target(target, &mut Warm::default()) else { return None };
+        let ray = self.camera.undistorted_ray(px[0], px[1])?;
+        let t = self.trace_unit_ray(ray)?;
+        Some(ForwardTrace {
+            section,
+            hit_mm: t.hit_mm,
+            camera_ray: ray.normalized().unwrap_or(Vec3::new(0.0, 1.0, 0.0)),
+            pixel: Some(px),
+        })
     }
 
     fn forward_trace(&self, section: Section, hit_mm: Vec3) -> ForwardTrace {
@@ -318,4 +347,376 @@ pub fn dir_from_lon_lat(lon: f64, lat: f64) -> Vec3 {
     let (sl, cl) = lon.sin_cos();
     let (sp, cp) = lat.sin_cos();
     Vec3::new(cp * sl, -cp * cl, sp)
+}
+
+/// What a world ray must reach, in the nominal (camera-attached) frame: a direction (object at
+/// infinity, any positive length) or a point (mm).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Target {
+    /// A direction (object at infinity), any positive length.
+    Direction(Vec3),
+    /// A point at finite distance (mm).
+    Point(Vec3),
+}
+
+/// The forward model's answer for one target.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Solved {
+    /// The pixel that sees the target (distorted sensor coordinates), and the section.
+    Pixel(Section, [f64; 2]),
+    /// No pixel sees it (outside the mirror, the lens or the sensor).
+    Unseen,
+    /// The general unit's solver did not converge: no pixel is claimed (counted by callers).
+    NotConverged,
+}
+
+impl Solved {
+    /// The pixel, if one sees the target.
+    pub fn pixel(self) -> Option<[f64; 2]> {
+        match self {
+            Solved::Pixel(_, p) => Some(p),
+            _ => None,
+        }
+    }
+}
+
+/// State carried from one target to the next along a row of a map (the general unit's solver
+/// starts from the previous pixel's correction and Jacobian); start each row with `default()`.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Warm {
+    /// The previous target's section, nominal guess and solution (normalized camera
+    /// coordinates), and the Jacobian of the residual at the solution.
+    prev: Option<WarmPoint>,
+    /// The correction (solution − nominal guess) of the target before that, on the same section:
+    /// the start extrapolates the correction linearly along the row.
+    before: Option<[f64; 2]>,
+}
+
+/// One solved target, as the next one along a row starts from it.
+#[derive(Clone, Copy, Debug)]
+struct WarmPoint {
+    section: Section,
+    /// The nominal model's answer (normalized camera coordinates).
+    guess: [f64; 2],
+    /// The unit's answer.
+    sol: [f64; 2],
+    /// The residual's Jacobian there.
+    j: [[f64; 2]; 2],
+}
+
+/// The general unit's forward solve stops when the Newton step is below this, in pixels: a
+/// hundredth of what f32 maps resolve at 2048 px (2⁻¹³), 30 000× finer than the fixed-point maps'
+/// 1/32 (the error left after that step is smaller still: the steps shrink at least tenfold).
+pub const FORWARD_TOL_PX: f64 = 1e-6;
+/// ... and gives up after this many steps (2–3 from a warm start, 4–6 cold at 5°).
+pub const FORWARD_MAX_ITERS: usize = 30;
+/// Finite-difference step for the solver's first Jacobian (normalized units, ~1e-4 px).
+const FD_STEP: f64 = 1e-7;
+
+impl Rig {
+    /// The rig of a real unit: `self` with the mirror at `pose` relative to the camera. The
+    /// identity pose is the nominal rig, exactly.
+    pub fn with_pose(mut self, pose: MirrorPose) -> Rig {
+        self.pose = pose;
+        self
+    }
+
+    /// The mirror's pose relative to the camera.
+    pub fn pose(&self) -> &MirrorPose {
+        &self.pose
+    }
+
+    /// `true` when the rig is the nominal design: zero pose and no lens distortion, so the closed
+    /// forms apply as they are.
+    pub fn is_nominal(&self) -> bool {
+        self.pose.is_identity() && self.camera.distortion().is_none()
+    }
+
+    /// Traces the camera ray `d` (from the pinhole, in the camera's nominal frame, any positive
+    /// length) to the world through the unit's mirror pose: the closed forms for the identity
+    /// pose ([`Self::trace_camera_ray`]), else the generic ray–quadric path in the mirror's own
+    /// frame (origin `Rᵀ(F′ − d)`, direction `Rᵀd`) brought back to the nominal frame. The world
+    /// ray starts at the hit point then (no viewpoint is shared once the camera is off the
+    /// focus). `None` outside the lens cone or off the mirror.
+    #[inline]
+    pub fn trace_unit_ray(&self, d: Vec3) -> Option<BackwardTrace> {
+        if self.pose.is_identity() {
+            return self.trace_camera_ray(d);
+        }
+        if !self.in_lens(d) {
+            return None;
+        }
+        let o = self.pose.point_to_mirror(self.mirror.pinhole());
+        let t = self.trace_ray_from(o, self.pose.dir_to_mirror(d))?;
+        let hit = self.pose.point_to_nominal(t.hit_mm);
+        Some(BackwardTrace {
+            section: t.section,
+            hit_mm: hit,
+            world_dir: self.pose.dir_to_nominal(t.world_dir),
+            world_origin_mm: hit,
+        })
+    }
+
+    /// The forward model of the unit: the pixel that sees `target` (nominal frame).
+    ///
+    /// Nominal pose: the closed forms ([`Self::hit_for_direction`], [`Self::hit_for_point`]),
+    /// then the lens distortion (closed form). With a pose, no closed form exists: Newton's
+    /// method on the normalized undistorted camera coordinates `(x, y)` (ray `(x, 1, −y)`), the
+    /// residual being the backward-traced world ray's deviation from the target (two components
+    /// orthogonal to it), started from the nominal solution (plus the previous pixel's
+    /// correction when `warm` carries one), Jacobian by finite differences once, then Broyden
+    /// updates. Converged when a step is below [`FORWARD_TOL_PX`]; [`Solved::NotConverged`]
+    /// after [`FORWARD_MAX_ITERS`] steps or when the steps stop shrinking — never a pixel that
+    /// was not verified by the backward model.
+    pub fn solve_target(&self, target: Target, warm: &mut Warm) -> Solved {
+        if self.pose.is_identity() {
+            let hit = match target {
+                Target::Direction(d) => self.hit_for_direction(d),
+                Target::Point(p) => self.hit_for_point(p),
+            };
+            return match hit.and_then(|(s, h)| Some((s, self.pixel_of_hit(h)?))) {
+                Some((s, px)) => Solved::Pixel(s, px),
+                None => Solved::Unseen,
+            };
+        }
+        self.solve_posed(target, warm)
+    }
+
+    /// The nominal solution's section and normalized camera coordinates, on the quadrics without
+    /// the sections' bounds (a start near the rim still has one).
+    fn nominal_guess(&self, target: Target) -> Option<(Section, [f64; 2])> {
+        let (section, hit) = match target {
+            Target::Direction(d) => self.quadric_hit_for_direction(d)?,
+            Target::Point(p) => self.quadric_hit_for_point(p)?,
+        };
+        let dy = hit.y + self.mirror.c_mm();
+        (dy > 0.0).then(|| (section, [hit.x / dy, -hit.z / dy]))
+    }
+
+    /// The camera ray `d` (nominal frame) off `section`'s quadric of the posed mirror, with no
+    /// bounds (the solver moves freely across the rim and the seam, and the bounds are checked
+    /// on its answer): the generic ray–quadric intersection in the mirror's frame (smallest
+    /// positive root on the upper branch), the reflection about the normal, back in the nominal
+    /// frame. Returns the hit (mirror frame, for the bounds), the hit and the world direction
+    /// (nominal frame).
+    #[inline]
+    fn trace_on_quadric(&self, section: Section, d: Vec3) -> Option<(Vec3, Vec3, Vec3)> {
+        let m = &self.mirror;
+        let o = self.pose.point_to_mirror(m.pinhole());
+        let dm = self.pose.dir_to_mirror(d).normalized()?;
+        let (ia2, ib2) = (1.0 / (m.a_mm() * m.a_mm()), 1.0 / (m.b_mm() * m.b_mm()));
+        let kz = if section == Section::Bowl { ia2 } else { 0.0 };
+        let qa = ia2 * dm.x * dm.x - ib2 * dm.y * dm.y + kz * dm.z * dm.z;
+        let qb = 2.0 * (ia2 * o.x * dm.x - ib2 * o.y * dm.y + kz * o.z * dm.z);
+        let qc = ia2 * o.x * o.x - ib2 * o.y * o.y + kz * o.z * o.z + 1.0;
+        let disc = qb * qb - 4.0 * qa * qc;
+        if !(disc >= 0.0) {
+            return None;
+        }
+        let q = -0.5 * (qb + qb.signum() * disc.sqrt());
+        let mut best: Option<f64> = None;
+        for t in [q / qa, qc / q] {
+            if t.is_finite() && t > 1e-9 && (o.y + t * dm.y) > 0.0 && best.is_none_or(|b| t < b) {
+                best = Some(t);
+            }
+        }
+        let hit_m = o + dm * best?;
+        let n = m.normal_at(section, hit_m)?;
+        let w = (dm - n * (2.0 * dm.dot(n))).normalized()?;
+        Some((hit_m, self.pose.point_to_nominal(hit_m), self.pose.dir_to_nominal(w)))
+    }
+
+    /// Residual of normalized camera coordinates `x` on `section`: the world ray's deviation from
+    /// the target along `basis` (two unit vectors orthogonal to the target's direction), and the
+    /// hit in the mirror's frame.
+    #[inline]
+    fn residual(
+        &self,
+        target: Target,
+        section: Section,
+        basis: [Vec3; 2],
+        x: [f64; 2],
+    ) -> Option<([f64; 2], Vec3)> {
+        let (hit_m, hit, w) = self.trace_on_quadric(section, Vec3::new(x[0], 1.0, -x[1]))?;
+        let want = match target {
+            Target::Direction(d) => d,
+            Target::Point(p) => p - hit,
+        }
+        .normalized()?;
+        // The other half-space (a ray leaving away from the target) is no solution.
+        if !(w.dot(want) > 0.0) {
+            return None;
+        }
+        let dev = w - want;
+        Some(([dev.dot(basis[0]), dev.dot(basis[1])], hit_m))
+    }
+
+    fn solve_posed(&self, target: Target, warm: &mut Warm) -> Solved {
+        let Some((first, guess)) = self.nominal_guess(target) else { return Solved::Unseen };
+        let dir0 = match target {
+            Target::Direction(d) => d,
+            Target::Point(p) => p - self.mirror.focus(),
+        };
+        let Some(basis) = orthonormal_basis(dir0) else { return Solved::Unseen };
+        let mut not_converged = false;
+        // The nominal section first; a posed unit may image the target just across the seam.
+        // Only the nominal section's failure to converge counts: the other one often has no
+        // solution at all (a target high above the seam seen in the bowl).
+        for (k, section) in [first, first.other()].into_iter().enumerate() {
+            let prev = warm.prev.filter(|p| p.section == section);
+            let start = match (prev, warm.before) {
+                (Some(p), Some(c2)) => {
+                    let c1 = [p.sol[0] - p.guess[0], p.sol[1] - p.guess[1]];
+                    [guess[0] + 2.0 * c1[0] - c2[0], guess[1] + 2.0 * c1[1] - c2[1]]
+                }
+                (Some(p), None) => [guess[0] + p.sol[0] - p.guess[0], guess[1] + p.sol[1] - p.guess[1]],
+                _ => guess,
+            };
+            let j0 = prev.map(|p| p.j);
+            let found = self
+                .newton(target, section, basis, start, j0)
+                .or_else(|| j0.and_then(|_| self.newton(target, section, basis, guess, None)));
+            match found {
+                None => not_converged |= k == 0,
+                Some(Err(())) => {}
+                Some(Ok((x, j, hit_m))) => {
+                    let ray = Vec3::new(x[0], 1.0, -x[1]);
+                    if self.mirror.in_bounds(section, hit_m) && self.in_lens(ray) {
+                        warm.before = prev.map(|p| [p.sol[0] - p.guess[0], p.sol[1] - p.guess[1]]);
+                        warm.prev = Some(WarmPoint { section, guess, sol: x, j });
+                        return self.finish(section, x);
+                    }
+                }
+            }
+        }
+        warm.prev = None;
+        warm.before = None;
+        if not_converged {
+            Solved::NotConverged
+        } else {
+            Solved::Unseen
+        }
+    }
+
+    /// Newton's method on `section`'s unbounded quadric from `x`: `Some(Ok(solution, Jacobian,
+    /// hit in the mirror frame))`, `Some(Err(()))` when the ray leaves the quadric altogether (no
+    /// solution on it), `None` when it does not converge.
+    #[allow(clippy::type_complexity)] // (solution, Jacobian, hit) or "none on this quadric"
+    fn newton(
+        &self,
+        target: Target,
+        section: Section,
+        basis: [Vec3; 2],
+        mut x: [f64; 2],
+        j0: Option<[[f64; 2]; 2]>,
+    ) -> Option<Result<([f64; 2], [[f64; 2]; 2], Vec3), ()>> {
+        let tol = FORWARD_TOL_PX / self.camera.focal_px();
+        let Some((mut r, mut hit_m)) = self.residual(target, section, basis, x) else { return Some(Err(())) };
+        let mut j = match j0 {
+            Some(j) => j,
+            None => match self.fd_jacobian(target, section, basis, x, r) {
+                Some(j) => j,
+                None => return Some(Err(())),
+            },
+        };
+        let mut fresh = j0.is_none();
+        let norm = |r: [f64; 2]| r[0] * r[0] + r[1] * r[1];
+        for _ in 0..FORWARD_MAX_ITERS {
+            let det = j[0][0] * j[1][1] - j[0][1] * j[1][0];
+            if !(det.abs() > 0.0 && det.is_finite()) {
+                return None;
+            }
+            let step = [-(j[1][1] * r[0] - j[0][1] * r[1]) / det, -(j[0][0] * r[1] - j[1][0] * r[0]) / det];
+            if step[0].abs().max(step[1].abs()) <= tol {
+                return Some(Ok(([x[0] + step[0], x[1] + step[1]], j, hit_m)));
+            }
+            // Backtracking: the step (or a half, a quarter, ...) must reduce |r| and stay on the
+            // quadric. When none does, a drifted Broyden Jacobian is replaced by finite
+            // differences once; a fresh one that still finds no descent means no convergence.
+            let mut next = None;
+            let mut alpha = 1.0;
+            for _ in 0..12 {
+                let xn = [x[0] + alpha * step[0], x[1] + alpha * step[1]];
+                if let Some((rn, hn)) = self.residual(target, section, basis, xn) {
+                    if norm(rn) < norm(r) {
+                        next = Some((xn, rn, hn));
+                        break;
+                    }
+                }
+                alpha *= 0.5;
+            }
+            let Some((xn, rn, hn)) = next else {
+                if fresh {
+                    return None;
+                }
+                j = self.fd_jacobian(target, section, basis, x, r)?;
+                fresh = true;
+                continue;
+            };
+            fresh = false;
+            // Broyden: J += (Δr − J·Δx)·Δxᵀ / |Δx|².
+            let dx = [xn[0] - x[0], xn[1] - x[1]];
+            let dr = [rn[0] - r[0], rn[1] - r[1]];
+            let n2 = dx[0] * dx[0] + dx[1] * dx[1];
+            if n2 > 0.0 {
+                for row in 0..2 {
+                    let e = dr[row] - (j[row][0] * dx[0] + j[row][1] * dx[1]);
+                    j[row][0] += e * dx[0] / n2;
+                    j[row][1] += e * dx[1] / n2;
+                }
+            }
+            (x, r, hit_m) = (xn, rn, hn);
+        }
+        None
+    }
+
+    /// Forward-difference Jacobian of the residual at `x` (where it is `r`).
+    fn fd_jacobian(
+        &self,
+        target: Target,
+        section: Section,
+        basis: [Vec3; 2],
+        x: [f64; 2],
+        r: [f64; 2],
+    ) -> Option<[[f64; 2]; 2]> {
+        let mut j = [[0.0; 2]; 2];
+        for k in 0..2 {
+            // Toward the image centre: it stays on the quadric near its edge.
+            let h = if x[k] > 0.0 { -FD_STEP } else { FD_STEP };
+            let mut xk = x;
+            xk[k] += h;
+            let (rk, _) = self.residual(target, section, basis, xk)?;
+            j[0][k] = (rk[0] - r[0]) / h;
+            j[1][k] = (rk[1] - r[1]) / h;
+        }
+        Some(j)
+    }
+
+    /// Normalized undistorted camera coordinates → the sensor pixel (distortion applied), if on
+    /// the sensor.
+    fn finish(&self, section: Section, x: [f64; 2]) -> Solved {
+        let cam = &self.camera;
+        let (xd, yd) = cam.distortion().distort(x[0], x[1]);
+        let px = [cam.cx() + cam.focal_px() * xd, cam.cy() + cam.focal_px() * yd];
+        if px[0].is_finite() && px[1].is_finite() && cam.on_sensor(px[0], px[1]) {
+            Solved::Pixel(section, px)
+        } else {
+            Solved::Unseen
+        }
+    }
+}
+
+/// Two unit vectors orthogonal to `v` and to each other.
+fn orthonormal_basis(v: Vec3) -> Option<[Vec3; 2]> {
+    let n = v.normalized()?;
+    // The axis least aligned with n.
+    let a = if n.x.abs() <= n.y.abs() && n.x.abs() <= n.z.abs() {
+        Vec3::new(1.0, 0.0, 0.0)
+    } else if n.y.abs() <= n.z.abs() {
+        Vec3::new(0.0, 1.0, 0.0)
+    } else {
+        Vec3::new(0.0, 0.0, 1.0)
+    };
+    let b1 = n.cross(a).normalized()?;
+    Some([b1, n.cross(b1)])
 }

@@ -53,6 +53,7 @@ fn field_of(err: Error) -> String {
     match err {
         Error::OutOfRange { field, .. } => field.to_owned(),
         Error::RimBeyondAsymptote { .. } => "mirror.w_mm".to_owned(),
+        Error::DistortionFolds { .. } => "camera.k1".to_owned(),
     }
 }
 

@@ -100,6 +100,21 @@ fn bench(c: &mut Criterion) {
             let two = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
             two.install(|| bch.iter(|| black_box(b.fixed_map())))
         });
+        // A real unit: mirror tilted [0.5°, 0.3°, 0], decentred [0.5, 0.2, 0.3] mm, lens
+        // k1 = −0.1: the forward model by Newton's method per pixel, warm-started along rows.
+        let mut unit = config(res);
+        unit.mirror.pose = Some(mirrorview_optics::PoseConfig {
+            rotation_deg: [0.5, 0.3, 0.0],
+            decenter_mm: [0.5, 0.2, 0.3],
+        });
+        unit.camera.k1 = -0.1;
+        let ru = unit.build().unwrap();
+        let bu = ru.builder("panorama").unwrap();
+        group.bench_function("fixed_2threads_posed_distorted_unit", |bch| {
+            let two = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+            two.install(|| bch.iter(|| black_box(bu.fixed_map())))
+        });
+        assert_eq!(bu.not_converged(), 0, "{res}: pixels that did not converge");
         group.finish();
     }
 }

@@ -6,11 +6,14 @@
 //! both coordinates of a [`FloatMap`], as in OpenCV's `remap` (a sample at −1 takes the fill
 //! colour entirely) and is flagged in a [`FixedMap`]. No NaN or infinity ever reaches a map.
 
-use mirrorview_optics::{Rig, Section};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+
+use mirrorview_optics::{Rig, Section, Solved, Warm};
 use rayon::prelude::*;
 
 use crate::frame::Mount;
-use crate::view::{Prepared, Target, View};
+use crate::view::{Prepared, View};
 
 /// Fractional bits of fixed-point coordinates (OpenCV's `INTER_BITS`).
 pub const FRAC_BITS: u32 = 5;
@@ -22,20 +25,18 @@ pub const INVALID: u16 = 0x8000;
 const ROWS_PER_TASK: usize = 8;
 
 /// Exact source coordinate of output pixel `(i, j)`: the forward model of what it looks at, or
-/// `None` where the mirror does not see it.
+/// `None` where the mirror does not see it (or, for a real unit, where the forward solve did not
+/// converge).
 #[inline]
 pub fn exact_coord(rig: &Rig, view: &Prepared, i: u32, j: u32) -> Option<[f64; 2]> {
-    exact_hit(rig, view, i, j).map(|(_, c)| c)
+    exact_hit(rig, view, i, j, &mut Warm::default()).pixel()
 }
 
-/// Exact source coordinate and the mirror section that reflects it.
+/// Exact source coordinate and the mirror section that reflects it; `warm` carries a real unit's
+/// solver state along a row (nothing for the nominal rig's closed forms).
 #[inline]
-fn exact_hit(rig: &Rig, view: &Prepared, i: u32, j: u32) -> Option<(Section, [f64; 2])> {
-    let (section, hit) = match view.target(i, j) {
-        Target::Direction(d) => rig.hit_for_direction(d)?,
-        Target::Point(p) => rig.hit_for_point(p)?,
-    };
-    Some((section, rig.pixel_of_hit(hit)?))
+fn exact_hit(rig: &Rig, view: &Prepared, i: u32, j: u32, warm: &mut Warm) -> Solved {
+    rig.solve_target(view.target(i, j), warm)
 }
 
 /// Output size and the source size a map was built for.
@@ -110,6 +111,9 @@ pub struct MapBuilder<'a> {
     rig: &'a Rig,
     prepared: Prepared,
     geometry: MapGeometry,
+    /// Output pixels whose forward solve did not converge in the maps built so far (a real unit's
+    /// rig only): stored invalid, never a guessed coordinate.
+    not_converged: Arc<AtomicU64>,
 }
 
 impl<'a> MapBuilder<'a> {
@@ -125,6 +129,26 @@ impl<'a> MapBuilder<'a> {
                 src_width: cam.width(),
                 src_height: cam.height(),
             },
+            not_converged: Arc::new(AtomicU64::new(0)),
+        }
+    }
+
+    /// Output pixels left invalid because the real unit's forward solve did not converge, over the
+    /// maps this builder built (0 for the nominal rig, whose forward model is closed-form).
+    pub fn not_converged(&self) -> u64 {
+        self.not_converged.load(Ordering::Relaxed)
+    }
+
+    /// One output pixel's coordinate with a row's solver state, counting non-convergence.
+    #[inline]
+    fn solve(&self, i: u32, j: u32, warm: &mut Warm) -> Option<(Section, [f64; 2])> {
+        match exact_hit(self.rig, &self.prepared, i, j, warm) {
+            Solved::Pixel(s, px) => Some((s, px)),
+            Solved::Unseen => None,
+            Solved::NotConverged => {
+                self.not_converged.fetch_add(1, Ordering::Relaxed);
+                None
+            }
         }
     }
 
@@ -140,15 +164,16 @@ impl<'a> MapBuilder<'a> {
 
     /// Exact coordinate of one output pixel.
     pub fn exact(&self, i: u32, j: u32) -> Option<[f64; 2]> {
-        exact_coord(self.rig, &self.prepared, i, j)
+        self.solve(i, j, &mut Warm::default()).map(|(_, px)| px)
     }
 
-    /// Fills two per-pixel arrays row by row in parallel: `f(i, j)` gives both values.
+    /// Fills two per-pixel arrays row by row in parallel: `f(i, j, warm)` gives both values,
+    /// `warm` starting afresh at each row.
     fn fill2<A: Send + Copy, B: Send + Copy>(
         &self,
         a: A,
         b: B,
-        f: impl Fn(u32, u32) -> (A, B) + Sync,
+        f: impl Fn(u32, u32, &mut Warm) -> (A, B) + Sync,
     ) -> (Vec<A>, Vec<B>) {
         let w = self.geometry.width as usize;
         let n = w * self.geometry.height as usize;
@@ -158,8 +183,9 @@ impl<'a> MapBuilder<'a> {
             |(task, (ca, cb))| {
                 for (r, (ra, rb)) in ca.chunks_mut(w).zip(cb.chunks_mut(w)).enumerate() {
                     let j = (task * ROWS_PER_TASK + r) as u32;
+                    let mut warm = Warm::default();
                     for (i, (pa, pb)) in ra.iter_mut().zip(rb.iter_mut()).enumerate() {
-                        (*pa, *pb) = f(i as u32, j);
+                        (*pa, *pb) = f(i as u32, j, &mut warm);
                     }
                 }
             },
@@ -169,8 +195,8 @@ impl<'a> MapBuilder<'a> {
 
     /// Builds the `f32` map (in parallel over rows).
     pub fn float_map(&self) -> FloatMap {
-        let (map_x, map_y) = self.fill2(0f32, 0f32, |i, j| match self.exact(i, j) {
-            Some([u, v]) => (u as f32, v as f32),
+        let (map_x, map_y) = self.fill2(0f32, 0f32, |i, j, warm| match self.solve(i, j, warm) {
+            Some((_, [u, v])) => (u as f32, v as f32),
             None => (-1.0, -1.0),
         });
         FloatMap { geometry: self.geometry, map_x, map_y }
@@ -178,8 +204,8 @@ impl<'a> MapBuilder<'a> {
 
     /// Builds the fixed-point map straight from the `f64` coordinates (in parallel over rows).
     pub fn fixed_map(&self) -> FixedMap {
-        let (xy, frac) = self.fill2([0i16; 2], INVALID, |i, j| match self.exact(i, j) {
-            Some([u, v]) => fixed_cell(u, v),
+        let (xy, frac) = self.fill2([0i16; 2], INVALID, |i, j, warm| match self.solve(i, j, warm) {
+            Some((_, [u, v])) => fixed_cell(u, v),
             None => ([0, 0], INVALID),
         });
         FixedMap { geometry: self.geometry, xy, frac }
@@ -194,8 +220,9 @@ impl<'a> MapBuilder<'a> {
         // Nodes past the output's edge are still evaluated on the view's own parametrisation.
         let mut nodes = vec![None; (nodes_w * nodes_h) as usize];
         nodes.par_chunks_mut(nodes_w as usize).enumerate().for_each(|(l, row)| {
+            let mut warm = Warm::default();
             for (k, node) in row.iter_mut().enumerate() {
-                *node = exact_hit(self.rig, &self.prepared, k as u32 * step, l as u32 * step);
+                *node = self.solve(k as u32 * step, l as u32 * step, &mut warm);
             }
         });
         let cells_w = (nodes_w - 1) as usize;

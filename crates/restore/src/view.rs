@@ -154,14 +154,7 @@ pub struct View {
     pub projection: Projection,
 }
 
-/// What an output pixel looks at, in the mirror frame.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum Target {
-    /// A direction (object at infinity), any positive length.
-    Direction(Vec3),
-    /// A point at finite distance (mm).
-    Point(Vec3),
-}
+pub use mirrorview_optics::Target;
 
 const KINDS: &str = "mercator, equirectangular, cylindrical, perspective, ground";
 

@@ -262,3 +262,62 @@ fn panorama_is_continuous_across_the_seam_row() {
         }
     }
 }
+
+/// A real unit's config: the deploy file with `[mirror.pose]` and `[camera] k1` set.
+fn unit(name: &str, rotation_deg: [f64; 3], decenter_mm: [f64; 3], k1: f64) -> Restorer {
+    let text = match name {
+        "paper" => include_str!("../../../deploy/paper-table1.toml"),
+        _ => include_str!("../../../deploy/hd-720p.toml"),
+    };
+    let mut cfg = toml::from_str::<Config>(text).unwrap();
+    cfg.mirror.pose = Some(mirrorview_optics::PoseConfig { rotation_deg, decenter_mm });
+    cfg.camera.k1 = k1;
+    cfg.build().unwrap()
+}
+
+#[test]
+fn a_real_units_maps_agree_with_its_backward_model() {
+    // The backward check above runs through `Rig::trace_pixel`, which undoes the lens and traces
+    // the posed mirror's generic ray–quadric path: independent of the forward Newton solve the
+    // maps are built with.
+    let r = unit("paper", [0.5, 0.3, -0.2], [0.5, 0.2, 0.3], -0.1);
+    for v in ["panorama", "blindspot-left", "blindspot-right", "reverse"] {
+        let (n, worst) = check_maps(&r, v, 3);
+        assert!(n > 10_000, "{v}: {n} valid");
+        eprintln!("unit {v}: {n} valid, worst {worst:.3} of the tolerance");
+        assert_eq!(r.builder(v).unwrap().not_converged(), 0, "{v}");
+    }
+    // The limits of the validated range.
+    let r = unit("paper", [5.0, -5.0, 5.0], [5.0, -5.0, 5.0], 0.0);
+    let (n, _) = check_maps(&r, "panorama", 5);
+    assert!(n > 1000, "{n}");
+}
+
+#[test]
+fn a_zero_pose_and_no_distortion_build_the_nominal_maps_bit_for_bit() {
+    let nominal = deploy("paper");
+    let zero = unit("paper", [0.0; 3], [0.0; 3], 0.0);
+    for v in ["panorama", "reverse"] {
+        let (a, b) = (nominal.builder(v).unwrap().fixed_map(), zero.builder(v).unwrap().fixed_map());
+        assert!(a == b, "{v}: the zero pose changed the fixed map");
+        let (a, b) = (nominal.builder(v).unwrap().float_map(), zero.builder(v).unwrap().float_map());
+        assert!(
+            a.map_x.iter().zip(&b.map_x).all(|(x, y)| x.to_bits() == y.to_bits())
+                && a.map_y.iter().zip(&b.map_y).all(|(x, y)| x.to_bits() == y.to_bits()),
+            "{v}: the zero pose changed the f32 map"
+        );
+    }
+}
+
+#[test]
+fn a_folding_lens_in_the_config_is_a_named_error() {
+    let mut cfg = toml::from_str::<Config>(include_str!("../../../deploy/paper-table1.toml")).unwrap();
+    cfg.camera.k1 = -1.0;
+    let e = cfg.build().unwrap_err().to_string();
+    assert!(e.contains("folds the image"), "{e}");
+    cfg.camera.k1 = 0.0;
+    cfg.mirror.pose =
+        Some(mirrorview_optics::PoseConfig { rotation_deg: [0.0, 6.0, 0.0], decenter_mm: [0.0; 3] });
+    let e = cfg.build().unwrap_err().to_string();
+    assert!(e.contains("mirror.pose.rotation_deg[1] = 6: must be in [-5, 5] degrees"), "{e}");
+}
