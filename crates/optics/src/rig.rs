@@ -46,6 +46,8 @@ pub struct Rig {
     tan_lens: f64,
     /// The mirror's pose relative to the camera (identity for the nominal design).
     pose: MirrorPose,
+    /// The pinhole `F′` in the posed mirror's own frame, `Rᵀ(F′ − d)`.
+    pinhole_in_mirror: Vec3,
 }
 
 impl Rig {
@@ -57,7 +59,7 @@ impl Rig {
             Some(half) => half.tan(),
             None => 0.5 * mirror.w_mm() / (mirror.y_rim_mm() + mirror.c_mm()) * (1.0 + DEFAULT_LENS_SLACK),
         };
-        Rig { mirror, camera, tan_lens, pose: MirrorPose::identity() }
+        Rig { mirror, camera, tan_lens, pose: MirrorPose::identity(), pinhole_in_mirror: mirror.pinhole() }
     }
 
     /// The paper's Table 1 system with its 640×480 camera.
@@ -418,6 +420,7 @@ impl Rig {
     /// identity pose is the nominal rig, exactly.
     pub fn with_pose(mut self, pose: MirrorPose) -> Rig {
         self.pose = pose;
+        self.pinhole_in_mirror = pose.point_to_mirror(self.mirror.pinhole());
         self
     }
 
@@ -493,17 +496,18 @@ impl Rig {
         (dy > 0.0).then(|| (section, [hit.x / dy, -hit.z / dy]))
     }
 
-    /// The camera ray `d` (nominal frame) off `section`'s quadric of the posed mirror, with no
-    /// bounds (the solver moves freely across the rim and the seam, and the bounds are checked
-    /// on its answer): the generic ray–quadric intersection in the mirror's frame (smallest
-    /// positive root on the upper branch), the reflection about the normal, back in the nominal
-    /// frame. Returns the hit (mirror frame, for the bounds), the hit and the world direction
-    /// (nominal frame).
-    #[inline]
-    fn trace_on_quadric(&self, section: Section, d: Vec3) -> Option<(Vec3, Vec3, Vec3)> {
+    /// The camera ray through normalized camera coordinates `x` (ray `(x₀, 1, −x₁)`, nominal
+    /// frame) off `section`'s quadric of the posed mirror, with no bounds (the solver moves
+    /// freely across the rim and the seam; the bounds are checked on its answer), all in the
+    /// mirror's own frame: `o = Rᵀ(F′ − d)`, `d_m = Rᵀ·ray`, the smallest positive root of
+    /// `k·(o + t·d_m)² + 1 = 0` on the upper branch (`k = (1/a², −1/b², 1/a² or 0)`), and the
+    /// reflection about the (unnormalized) gradient `g = k∘p`: `w = d_m − 2(d_m·g)/(g·g)·g`.
+    /// Returns the hit and `w` (any length), mirror frame. No square root but the root's.
+    #[inline(always)]
+    fn trace_on_quadric(&self, section: Section, x: [f64; 2]) -> Option<(Vec3, Vec3)> {
         let m = &self.mirror;
-        let o = self.pose.point_to_mirror(m.pinhole());
-        let dm = self.pose.dir_to_mirror(d).normalized()?;
+        let o = self.pinhole_in_mirror;
+        let dm = self.pose.dir_to_mirror(Vec3::new(x[0], 1.0, -x[1]));
         let (ia2, ib2) = (1.0 / (m.a_mm() * m.a_mm()), 1.0 / (m.b_mm() * m.b_mm()));
         let kz = if section == Section::Bowl { ia2 } else { 0.0 };
         let qa = ia2 * dm.x * dm.x - ib2 * dm.y * dm.y + kz * dm.z * dm.z;
@@ -514,50 +518,52 @@ impl Rig {
             return None;
         }
         let q = -0.5 * (qb + qb.signum() * disc.sqrt());
-        let mut best: Option<f64> = None;
-        for t in [q / qa, qc / q] {
-            if t.is_finite() && t > 1e-9 && (o.y + t * dm.y) > 0.0 && best.is_none_or(|b| t < b) {
-                best = Some(t);
-            }
-        }
-        let hit_m = o + dm * best?;
-        let n = m.normal_at(section, hit_m)?;
-        let w = (dm - n * (2.0 * dm.dot(n))).normalized()?;
-        Some((hit_m, self.pose.point_to_nominal(hit_m), self.pose.dir_to_nominal(w)))
-    }
-
-    /// Residual of normalized camera coordinates `x` on `section`: the world ray's deviation from
-    /// the target along `basis` (two unit vectors orthogonal to the target's direction), and the
-    /// hit in the mirror's frame.
-    #[inline]
-    fn residual(
-        &self,
-        target: Target,
-        section: Section,
-        basis: [Vec3; 2],
-        x: [f64; 2],
-    ) -> Option<([f64; 2], Vec3)> {
-        let (hit_m, hit, w) = self.trace_on_quadric(section, Vec3::new(x[0], 1.0, -x[1]))?;
-        let want = match target {
-            Target::Direction(d) => d,
-            Target::Point(p) => p - hit,
-        }
-        .normalized()?;
-        // The other half-space (a ray leaving away from the target) is no solution.
-        if !(w.dot(want) > 0.0) {
+        let (t1, t2) = (q / qa, qc / q);
+        let ok = |t: f64| t.is_finite() && t > 1e-12 && o.y + t * dm.y > 0.0;
+        let t = match (ok(t1), ok(t2)) {
+            (true, true) => t1.min(t2),
+            (true, false) => t1,
+            (false, true) => t2,
+            (false, false) => return None,
+        };
+        let p = o + dm * t;
+        let g = Vec3::new(p.x * ia2, -p.y * ib2, p.z * kz);
+        let gg = g.dot(g);
+        if !(gg > 0.0) {
             return None;
         }
-        let dev = w - want;
-        Some(([dev.dot(basis[0]), dev.dot(basis[1])], hit_m))
+        Some((p, dm - g * (2.0 * dm.dot(g) / gg)))
+    }
+
+    /// Residual of normalized camera coordinates `x` on `section`: the world ray's direction in
+    /// the target's tangent-plane coordinates minus the target's (zero exactly when the ray points
+    /// at the target), and the hit, both in the mirror's frame.
+    #[inline(always)]
+    fn residual(&self, target: &PosedTarget, section: Section, x: [f64; 2]) -> Option<([f64; 2], Vec3)> {
+        let (hit_m, w) = self.trace_on_quadric(section, x)?;
+        let [b1, b2, n0] = target.basis;
+        let wn = w.dot(n0);
+        // The other half-space (a ray leaving away from the target) is no solution.
+        if !(wn > 0.0) {
+            return None;
+        }
+        let (mut r0, mut r1) = (w.dot(b1) / wn, w.dot(b2) / wn);
+        if let Some(p) = target.point_in_mirror {
+            let v = p - hit_m;
+            let vn = v.dot(n0);
+            if !(vn > 0.0) {
+                return None;
+            }
+            r0 -= v.dot(b1) / vn;
+            r1 -= v.dot(b2) / vn;
+        }
+        Some(([r0, r1], hit_m))
     }
 
     fn solve_posed(&self, target: Target, warm: &mut Warm) -> Solved {
         let Some((first, guess)) = self.nominal_guess(target) else { return Solved::Unseen };
-        let dir0 = match target {
-            Target::Direction(d) => d,
-            Target::Point(p) => p - self.mirror.focus(),
-        };
-        let Some(basis) = orthonormal_basis(dir0) else { return Solved::Unseen };
+        let Some(posed) = PosedTarget::new(self, target) else { return Solved::Unseen };
+        let basis = &posed;
         let mut not_converged = false;
         // The nominal section first; a posed unit may image the target just across the seam.
         // Only the nominal section's failure to converge counts: the other one often has no
@@ -574,8 +580,8 @@ impl Rig {
             };
             let j0 = prev.map(|p| p.j);
             let found = self
-                .newton(target, section, basis, start, j0)
-                .or_else(|| j0.and_then(|_| self.newton(target, section, basis, guess, None)));
+                .newton(basis, section, start, j0)
+                .or_else(|| j0.and_then(|_| self.newton(basis, section, guess, None)));
             match found {
                 None => not_converged |= k == 0,
                 Some(Err(())) => {}
@@ -604,17 +610,16 @@ impl Rig {
     #[allow(clippy::type_complexity)] // (solution, Jacobian, hit) or "none on this quadric"
     fn newton(
         &self,
-        target: Target,
+        target: &PosedTarget,
         section: Section,
-        basis: [Vec3; 2],
         mut x: [f64; 2],
         j0: Option<[[f64; 2]; 2]>,
     ) -> Option<Result<([f64; 2], [[f64; 2]; 2], Vec3), ()>> {
         let tol = FORWARD_TOL_PX / self.camera.focal_px();
-        let Some((mut r, mut hit_m)) = self.residual(target, section, basis, x) else { return Some(Err(())) };
+        let Some((mut r, mut hit_m)) = self.residual(target, section, x) else { return Some(Err(())) };
         let mut j = match j0 {
             Some(j) => j,
-            None => match self.fd_jacobian(target, section, basis, x, r) {
+            None => match self.fd_jacobian(target, section, x, r) {
                 Some(j) => j,
                 None => return Some(Err(())),
             },
@@ -637,7 +642,7 @@ impl Rig {
             let mut alpha = 1.0;
             for _ in 0..12 {
                 let xn = [x[0] + alpha * step[0], x[1] + alpha * step[1]];
-                if let Some((rn, hn)) = self.residual(target, section, basis, xn) {
+                if let Some((rn, hn)) = self.residual(target, section, xn) {
                     if norm(rn) < norm(r) {
                         next = Some((xn, rn, hn));
                         break;
@@ -649,7 +654,7 @@ impl Rig {
                 if fresh {
                     return None;
                 }
-                j = self.fd_jacobian(target, section, basis, x, r)?;
+                j = self.fd_jacobian(target, section, x, r)?;
                 fresh = true;
                 continue;
             };
@@ -673,9 +678,8 @@ impl Rig {
     /// Forward-difference Jacobian of the residual at `x` (where it is `r`).
     fn fd_jacobian(
         &self,
-        target: Target,
+        target: &PosedTarget,
         section: Section,
-        basis: [Vec3; 2],
         x: [f64; 2],
         r: [f64; 2],
     ) -> Option<[[f64; 2]; 2]> {
@@ -685,7 +689,7 @@ impl Rig {
             let h = if x[k] > 0.0 { -FD_STEP } else { FD_STEP };
             let mut xk = x;
             xk[k] += h;
-            let (rk, _) = self.residual(target, section, basis, xk)?;
+            let (rk, _) = self.residual(target, section, xk)?;
             j[0][k] = (rk[0] - r[0]) / h;
             j[1][k] = (rk[1] - r[1]) / h;
         }
@@ -703,6 +707,28 @@ impl Rig {
         } else {
             Solved::Unseen
         }
+    }
+}
+
+/// A target as the posed solver compares rays with it, in the mirror's own frame: a basis
+/// `[b1, b2, n0]` with `n0` along the target (a direction, or for a point the direction from the
+/// focus), and the point itself for a finite target.
+struct PosedTarget {
+    basis: [Vec3; 3],
+    point_in_mirror: Option<Vec3>,
+}
+
+impl PosedTarget {
+    fn new(rig: &Rig, target: Target) -> Option<Self> {
+        let (dir, point_in_mirror) = match target {
+            Target::Direction(d) => (rig.pose.dir_to_mirror(d), None),
+            Target::Point(p) => {
+                let pm = rig.pose.point_to_mirror(p);
+                (pm - rig.mirror.focus(), Some(pm))
+            }
+        };
+        let [b1, b2] = orthonormal_basis(dir)?;
+        Some(PosedTarget { basis: [b1, b2, dir.normalized()?], point_in_mirror })
     }
 }
 

@@ -1,7 +1,5 @@
 //! Effects a scene may list. Each runs only when listed; an unlisted effect costs nothing.
 
-use mirrorview_optics::Vec3;
-
 use crate::error::{Error, Result};
 
 /// One `effects = [...]` entry: `kind` and that kind's parameters (others are errors).
@@ -41,9 +39,14 @@ pub struct EffectConfig {
     /// lens_distortion: see `k1`.
     #[serde(default)]
     pub k2: Option<f64>,
-    /// misalignment: mirror tilt about its x and z axes (degrees), each within ±5.
+    /// misalignment: mirror tilt about its x and z axes (degrees), each within ±5: the same as
+    /// `rotation_deg = [a, 0, b]`.
     #[serde(default)]
     pub tilt_deg: Option<[f64; 2]>,
+    /// misalignment: the mirror's rotation `[rx, ry, rz]` relative to the camera (degrees, each
+    /// within ±5), as `[mirror.pose] rotation_deg` (`R = Rz·Ry·Rx`).
+    #[serde(default)]
+    pub rotation_deg: Option<[f64; 3]>,
     /// misalignment: mirror decentre (mm), each within ±5.
     #[serde(default)]
     pub decenter_mm: Option<[f64; 3]>,
@@ -104,12 +107,11 @@ pub enum Effect {
         /// k2.
         k2: f64,
     },
-    /// The mirror tilted and decentred relative to the camera.
+    /// The mirror rotated and decentred relative to the camera: the optics' own unit type, so a
+    /// rendered misalignment and a configured `[mirror.pose]` mean the same.
     Misalignment {
-        /// Tilt about x and z (rad).
-        tilt: [f64; 2],
-        /// Decentre (mm).
-        decenter_mm: Vec3,
+        /// The pose.
+        pose: mirrorview_optics::MirrorPose,
     },
     /// Supersampling, `samples × samples` per pixel.
     Antialias {
@@ -170,7 +172,7 @@ impl EffectConfig {
             "motion_blur" => &["samples", "exposure_s"],
             "exposure" => &["gain", "gamma"],
             "lens_distortion" => &["k1", "k2"],
-            "misalignment" => &["tilt_deg", "decenter_mm"],
+            "misalignment" => &["tilt_deg", "rotation_deg", "decenter_mm"],
             "antialias" => &["samples"],
             other => return Err(bad("kind", format!("{other:?}"), &format!("one of {KINDS}"))),
         };
@@ -186,6 +188,7 @@ impl EffectConfig {
             ("k1", self.k1.is_some()),
             ("k2", self.k2.is_some()),
             ("tilt_deg", self.tilt_deg.is_some()),
+            ("rotation_deg", self.rotation_deg.is_some()),
             ("decenter_mm", self.decenter_mm.is_some()),
             ("body_radius_mm", self.body_radius_mm.is_some()),
             ("color", self.color.is_some()),
@@ -235,22 +238,27 @@ impl EffectConfig {
                 k2: range("k2", self.k2, 0.0, -1.0, 1.0, false)?,
             },
             "misalignment" => {
-                let t = self.tilt_deg.unwrap_or([0.5, 0.0]);
+                let rotation = match (self.tilt_deg, self.rotation_deg) {
+                    (Some(_), Some(_)) => return Err(bad(
+                        "tilt_deg",
+                        "(set)".into(),
+                        "absent when rotation_deg is given (tilt_deg = [a, b] is rotation_deg = [a, 0, b])",
+                    )),
+                    (Some([a, b]), None) => [a, 0.0, b],
+                    (None, Some(r)) => r,
+                    (None, None) => [0.5, 0.0, 0.0],
+                };
                 let d = self.decenter_mm.unwrap_or([0.0, 0.0, 0.0]);
-                for v in t {
-                    if !(v.is_finite() && v.abs() <= 5.0) {
-                        return Err(bad("tilt_deg", format!("{t:?}"), "each within ±5 degrees"));
-                    }
-                }
-                for v in d {
-                    if !(v.is_finite() && v.abs() <= 5.0) {
-                        return Err(bad("decenter_mm", format!("{d:?}"), "each within ±5 mm"));
-                    }
-                }
-                Effect::Misalignment {
-                    tilt: [t[0].to_radians(), t[1].to_radians()],
-                    decenter_mm: Vec3::from(d),
-                }
+                let pose = mirrorview_optics::MirrorPose::new(rotation, d).map_err(|e| {
+                    let field =
+                        if e.to_string().contains("decenter") { "decenter_mm" } else { "rotation_deg" };
+                    bad(
+                        field,
+                        format!("{rotation:?} / {d:?}"),
+                        "each rotation within ±5 degrees, each decentre within ±5 mm",
+                    )
+                })?;
+                Effect::Misalignment { pose }
             }
             _ => Effect::Antialias { samples: samples(2, 8, 3)? },
         })

@@ -5,7 +5,7 @@
 use std::time::Instant;
 
 use mirrorview_optics::Vec3;
-use mirrorview_restore::{Rot3, Target};
+use mirrorview_restore::Target;
 use rayon::prelude::*;
 
 use crate::effects::{gaussian, hash_unit, Effect};
@@ -85,14 +85,10 @@ impl Scene {
         let f = cam.focal_px();
         let (mut x, mut y) = ((u - cam.cx()) / f, (v - cam.cy()) / f);
         if let Some(Effect::LensDistortion { k1, k2 }) = self.effect("lens_distortion") {
-            // The lens maps undistorted (x_u) to distorted (x_d = x_u·(1 + k1 r² + k2 r⁴)); invert
-            // by fixed-point iteration (converges for the mild distortions allowed).
-            let (xd, yd) = (x, y);
-            for _ in 0..8 {
-                let r2 = x * x + y * y;
-                let s = 1.0 + k1 * r2 + k2 * r2 * r2;
-                (x, y) = (xd / s, yd / s);
-            }
+            // The lens maps undistorted (x_u) to distorted (x_d = x_u·(1 + k1 r² + k2 r⁴)): what
+            // this pixel recorded came from the undistorted ray (the optics' own inverse, Newton's
+            // method to 1e-13; a pixel it cannot invert sees nothing).
+            (x, y) = mirrorview_optics::Distortion { k1, k2, p1: 0.0, p2: 0.0 }.undistort(x, y)?;
         }
         let d = Vec3::new(x, 1.0, -y);
         let (hit, dir) = match self.effect("misalignment") {
@@ -100,16 +96,11 @@ impl Scene {
                 let t = rig.trace_camera_ray(d)?;
                 (t.hit_mm, t.world_dir)
             }
-            Some(Effect::Misalignment { tilt, decenter_mm }) => {
-                if !rig.in_lens(d) {
-                    return None;
-                }
-                // nominal ← true mirror frame: p_nominal = R·p_true + decentre.
-                let r = Rot3::from_yaw_pitch_roll(tilt[1], 0.0, tilt[0]);
-                let rt = r.transpose();
-                let o = rt.apply(rig.mirror().pinhole() - decenter_mm);
-                let t = rig.trace_ray_from(o, rt.apply(d))?;
-                (r.apply(t.hit_mm) + decenter_mm, r.apply(t.world_dir))
+            Some(Effect::Misalignment { pose }) => {
+                // The unit's own backward model: p_nominal = R·p_mirror + decentre, the generic
+                // ray–quadric path in the mirror's frame (mirrorview_optics::Rig::trace_unit_ray).
+                let t = rig.with_pose(pose).trace_unit_ray(d)?;
+                (t.hit_mm, t.world_dir)
             }
             Some(_) => return None,
         };

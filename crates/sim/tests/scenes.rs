@@ -239,3 +239,54 @@ fn bad_scenes_name_the_field() {
         .to_string();
     assert!(err.contains("colour"), "{err}");
 }
+
+/// A unit rendered with an assembly error (the `misalignment` and `lens_distortion` effects:
+/// the truth) and restored from a config: the nominal one loses what the issue measured, the
+/// config that states the unit's pose and distortion ([mirror.pose], [camera] k1) gives back the
+/// nominal unit's quality — the restoration is exact for a real unit once it is known.
+#[test]
+fn a_misaligned_unit_restores_like_a_nominal_one_from_its_own_config() {
+    let path = scene_path("highway-blindspot");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let cfg: SceneConfig = toml::from_str(&text).unwrap();
+    let optics_text = std::fs::read_to_string(path.parent().unwrap().join(&cfg.optics)).unwrap();
+    let nominal_optics: mirrorview_restore::Config = toml::from_str(&optics_text).unwrap();
+    let (rotation, decenter, k1) = ([0.5, 0.3, 0.0], [0.5, 0.2, 0.3], -0.1);
+    let truth = vec![
+        EffectConfig {
+            kind: "misalignment".into(),
+            rotation_deg: Some(rotation),
+            decenter_mm: Some(decenter),
+            ..EffectConfig::default()
+        },
+        EffectConfig {
+            kind: "lens_distortion".into(),
+            k1: Some(k1),
+            k2: Some(0.0),
+            ..EffectConfig::default()
+        },
+    ];
+    let psnr = |effects: Vec<EffectConfig>, optics: mirrorview_restore::Config| {
+        let mut c = cfg.clone();
+        c.effects = effects;
+        let s = c.build(optics).unwrap();
+        let (acc, _) = s.chain_accuracy("panorama", 3.0, Interp::Bilinear).unwrap();
+        acc.psnr_db
+    };
+    let nominal = psnr(Vec::new(), nominal_optics.clone());
+    let unknown = psnr(truth.clone(), nominal_optics.clone());
+    let mut known_optics = nominal_optics;
+    known_optics.mirror.pose =
+        Some(mirrorview_optics::PoseConfig { rotation_deg: rotation, decenter_mm: decenter });
+    known_optics.camera.k1 = k1;
+    let known = psnr(truth, known_optics);
+    eprintln!("panorama PSNR: nominal unit {nominal:.2} dB, misaligned unit restored as nominal {unknown:.2} dB, from its own config {known:.2} dB");
+    assert!(
+        unknown < nominal - 3.0,
+        "the assembly error should cost several dB: {unknown:.2} vs {nominal:.2}"
+    );
+    assert!(
+        (known - nominal).abs() <= 0.5,
+        "restored from its own config: {known:.2} dB vs nominal {nominal:.2} dB"
+    );
+}
