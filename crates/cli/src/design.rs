@@ -49,6 +49,24 @@ pub fn run(config: Option<&Path>, json: bool) -> anyhow::Result<ExitCode> {
         d.lens_circle_radius_px,
         if d.lens_circle_on_sensor { "fits the sensor" } else { "cut by the sensor edges" }
     );
+    if let Some(u) = &d.unit {
+        println!();
+        println!(
+            "this unit: mirror rotated [{:.4}, {:.4}, {:.4}]°, decentred [{:.4}, {:.4}, {:.4}] mm; \
+             lens k1 = {}, k2 = {}, p1 = {}, p2 = {}",
+            u.rotation_deg[0],
+            u.rotation_deg[1],
+            u.rotation_deg[2],
+            u.decenter_mm[0],
+            u.decenter_mm[1],
+            u.decenter_mm[2],
+            u.k1,
+            u.k2,
+            u.p1,
+            u.p2
+        );
+        println!("(the figures above are the design's; the footprints below are this unit's)");
+    }
     for (name, f) in [("cylinder", &d.cylinder), ("bowl", &d.bowl)] {
         println!("{name:<9} {}", footprint_line(f));
     }

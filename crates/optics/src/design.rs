@@ -35,10 +35,30 @@ pub struct DesignFigures {
     pub lens_circle_radius_px: f64,
     /// `true` when the lens circle fits on the sensor.
     pub lens_circle_on_sensor: bool,
-    /// Footprint of the cylinder on the sensor.
+    /// Footprint of the cylinder on the sensor (this unit's: through its pose and distortion).
     pub cylinder: Footprint,
-    /// Footprint of the bowl on the sensor.
+    /// Footprint of the bowl on the sensor (this unit's).
     pub bowl: Footprint,
+    /// The unit's pose and distortion when it is not the nominal design (the angular figures
+    /// above are the design's; the footprints are the unit's); `None` for a nominal rig.
+    pub unit: Option<UnitFigures>,
+}
+
+/// A calibrated unit's deviation from the design.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct UnitFigures {
+    /// `[rx, ry, rz]` (degrees).
+    pub rotation_deg: [f64; 3],
+    /// `[dx, dy, dz]` (mm).
+    pub decenter_mm: [f64; 3],
+    /// Distortion `k1`.
+    pub k1: f64,
+    /// Distortion `k2`.
+    pub k2: f64,
+    /// Distortion `p1`.
+    pub p1: f64,
+    /// Distortion `p2`.
+    pub p2: f64,
 }
 
 /// Pixels of the sensor (pixel centres) whose ray reaches one section, from a full scan with the
@@ -97,6 +117,19 @@ impl Rig {
             lens_circle_on_sensor: on_sensor,
             cylinder,
             bowl,
+            unit: (!self.is_nominal()).then(|| {
+                let d = self.camera().distortion();
+                let r = self.pose().rotation_rad().map(f64::to_degrees);
+                let t = self.pose().decenter_mm();
+                UnitFigures {
+                    rotation_deg: r,
+                    decenter_mm: [t.x, t.y, t.z],
+                    k1: d.k1,
+                    k2: d.k2,
+                    p1: d.p1,
+                    p2: d.p2,
+                }
+            }),
         }
     }
 

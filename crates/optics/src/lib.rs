@@ -40,7 +40,7 @@ mod vec3;
 
 pub use camera::{Camera, MAX_SENSOR_PX};
 pub use config::{CameraConfig, MirrorConfig, OpticsConfig, PoseConfig};
-pub use design::{DesignFigures, Footprint};
+pub use design::{DesignFigures, Footprint, UnitFigures};
 pub use distortion::Distortion;
 pub use error::{Error, Result};
 pub use mirror::{Mirror, Section, MAX_LENGTH_MM, MIN_RIM_MARGIN};
