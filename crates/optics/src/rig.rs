@@ -384,14 +384,25 @@ impl Solved {
 
 /// State carried from one target to the next along a row of a map (the general unit's solver
 /// starts from the previous pixel's correction and Jacobian); start each row with `default()`.
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Copy, Debug)]
 pub struct Warm {
     /// The previous target's section, nominal guess and solution (normalized camera
     /// coordinates), and the Jacobian of the residual at the solution.
     prev: Option<WarmPoint>,
-    /// The correction (solution − nominal guess) of the target before that, on the same section:
-    /// the start extrapolates the correction linearly along the row.
-    before: Option<[f64; 2]>,
+    /// The corrections (solution − nominal guess) of the two targets before that, on the same
+    /// section, newest first: the start extrapolates the correction along the row (quadratically
+    /// with both, linearly with one). The correction is the pose's and the lens's effect, far
+    /// smoother than the image itself, so the start lands within ~1e-6 px of the answer.
+    before: [Option<[f64; 2]>; 2],
+    /// The largest contraction (ratio of successive Newton steps) seen along the row, the bound
+    /// that lets a solve stop after one step; infinite (unknown) at the row's start.
+    rho: f64,
+}
+
+impl Default for Warm {
+    fn default() -> Self {
+        Warm { prev: None, before: [None, None], rho: f64::INFINITY }
+    }
 }
 
 /// One solved target, as the next one along a row starts from it.
@@ -561,8 +572,8 @@ impl Rig {
     }
 
     fn solve_posed(&self, target: Target, warm: &mut Warm) -> Solved {
-        let Some((first, guess)) = self.nominal_guess(target) else { return Solved::Unseen };
         let Some(posed) = PosedTarget::new(self, target) else { return Solved::Unseen };
+        let Some((first, guess)) = self.nominal_guess(target) else { return Solved::Unseen };
         let basis = &posed;
         let mut not_converged = false;
         // The nominal section first; a posed unit may image the target just across the seam.
@@ -571,33 +582,54 @@ impl Rig {
         for (k, section) in [first, first.other()].into_iter().enumerate() {
             let prev = warm.prev.filter(|p| p.section == section);
             let start = match (prev, warm.before) {
-                (Some(p), Some(c2)) => {
+                (Some(p), [Some(c2), Some(c3)]) => {
+                    let c1 = [p.sol[0] - p.guess[0], p.sol[1] - p.guess[1]];
+                    [guess[0] + 3.0 * (c1[0] - c2[0]) + c3[0], guess[1] + 3.0 * (c1[1] - c2[1]) + c3[1]]
+                }
+                (Some(p), [Some(c2), None]) => {
                     let c1 = [p.sol[0] - p.guess[0], p.sol[1] - p.guess[1]];
                     [guess[0] + 2.0 * c1[0] - c2[0], guess[1] + 2.0 * c1[1] - c2[1]]
                 }
-                (Some(p), None) => [guess[0] + p.sol[0] - p.guess[0], guess[1] + p.sol[1] - p.guess[1]],
+                (Some(p), _) => [guess[0] + p.sol[0] - p.guess[0], guess[1] + p.sol[1] - p.guess[1]],
                 _ => guess,
             };
             let j0 = prev.map(|p| p.j);
-            let found = self
-                .newton(basis, section, start, j0)
-                .or_else(|| j0.and_then(|_| self.newton(basis, section, guess, None)));
+            let mut rho = warm.rho;
+            let found = self.newton(basis, section, start, j0, &mut rho).or_else(|| {
+                rho = f64::INFINITY;
+                j0.and_then(|_| self.newton(basis, section, guess, None, &mut rho))
+            });
+            warm.rho = rho;
             match found {
                 None => not_converged |= k == 0,
                 Some(Err(())) => {}
                 Some(Ok((x, j, hit_m))) => {
+                    // A solution on the quadric, in bounds or not, is the next target's start.
+                    warm.before = match prev {
+                        Some(p) => [Some([p.sol[0] - p.guess[0], p.sol[1] - p.guess[1]]), warm.before[0]],
+                        None => [None, None],
+                    };
+                    warm.prev = Some(WarmPoint { section, guess, sol: x, j });
                     let ray = Vec3::new(x[0], 1.0, -x[1]);
                     if self.mirror.in_bounds(section, hit_m) && self.in_lens(ray) {
-                        warm.before = prev.map(|p| [p.sol[0] - p.guess[0], p.sol[1] - p.guess[1]]);
-                        warm.prev = Some(WarmPoint { section, guess, sol: x, j });
                         return self.finish(section, x);
+                    }
+                    // Out of this section's bounds across the seam (a cylinder point below it,
+                    // a bowl point above it): the other section may see it. Past the rim, the
+                    // top edge or the lens: nothing does.
+                    let across_seam = match section {
+                        Section::Cylinder => hit_m.z < 0.0,
+                        Section::Bowl => hit_m.z >= 0.0,
+                    };
+                    if !across_seam || !self.in_lens(ray) {
+                        return Solved::Unseen;
                     }
                 }
             }
         }
-        warm.prev = None;
-        warm.before = None;
         if not_converged {
+            warm.prev = None;
+            warm.before = [None, None];
             Solved::NotConverged
         } else {
             Solved::Unseen
@@ -614,8 +646,13 @@ impl Rig {
         section: Section,
         mut x: [f64; 2],
         j0: Option<[[f64; 2]; 2]>,
+        rho: &mut f64,
     ) -> Option<Result<([f64; 2], [[f64; 2]; 2], Vec3), ()>> {
         let tol = FORWARD_TOL_PX / self.camera.focal_px();
+        // The contraction bound this start may rely on (from the row so far, with a margin of
+        // 2), or none.
+        let bound = if *rho < 0.25 { 2.0 * *rho } else { f64::INFINITY };
+        let mut prev_size = f64::NAN;
         let Some((mut r, mut hit_m)) = self.residual(target, section, x) else { return Some(Err(())) };
         let mut j = match j0 {
             Some(j) => j,
@@ -632,7 +669,15 @@ impl Rig {
                 return None;
             }
             let step = [-(j[1][1] * r[0] - j[0][1] * r[1]) / det, -(j[0][0] * r[1] - j[1][0] * r[0]) / det];
-            if step[0].abs().max(step[1].abs()) <= tol {
+            let size = step[0].abs().max(step[1].abs());
+            if prev_size > 0.0 {
+                // Seen contraction: how much this step shrank against the last.
+                *rho = if rho.is_finite() { rho.max(size / prev_size) } else { size / prev_size };
+            }
+            prev_size = size;
+            // Converged: the step is below the tolerance, or — with the row's contraction bound ρ
+            // — the error left after it, at most ρ/(1 − ρ) of the step, is.
+            if size <= tol || (bound < 0.5 && size * bound / (1.0 - bound) <= tol) {
                 return Some(Ok(([x[0] + step[0], x[1] + step[1]], j, hit_m)));
             }
             // Backtracking: the step (or a half, a quarter, ...) must reduce |r| and stay on the

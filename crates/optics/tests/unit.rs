@@ -318,7 +318,9 @@ fn backward_and_forward_through_a_posed_unit_round_trip_over_the_sensor() {
                 Solved::Pixel(_, px) => {
                     // The cylinder is not central: the direction alone fixes the pixel there too
                     // (objects at infinity), so the round trip is exact up to the tolerance.
-                    assert!((px[0] - u).hypot(px[1] - v) < 1e-6, "({u}, {v}) → {:?} → {px:?}", t.world_dir);
+                    // The solver stops at steps below FORWARD_TOL_PX = 1e-6 px; what is left
+                    // after the step is smaller, so 1e-5 px bounds it with a margin.
+                    assert!((px[0] - u).hypot(px[1] - v) < 1e-5, "({u}, {v}) → {:?} → {px:?}", t.world_dir);
                     n += 1;
                 }
                 other => panic!("({u}, {v}): traced to {:?}, solved {other:?}", t.world_dir),
