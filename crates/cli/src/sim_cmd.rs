@@ -72,16 +72,25 @@ pub fn run(a: &SimArgs) -> anyhow::Result<ExitCode> {
     match (a.frames, &a.out_dir) {
         (Some(n), Some(dir)) => {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+            let mut written = Vec::new();
             for k in 0..n {
                 let t = a.time + k as f64 / scene.fps;
                 let (img, report) = scene.render(t, k);
-                let path = dir.join(format!("frame_{k:05}.png"));
+                let name = format!("frame_{k:05}.png");
+                let path = dir.join(&name);
                 write(&path, img.width, img.height, 3, &img.rgb)?;
                 eprintln!("frame {k}/{n} t={t:.3}s {:.1} ms -> {}", report.total_ms, path.display());
                 if a.report {
                     eprintln!("{}", serde_json::to_string(&report)?);
                 }
+                // The scene's own frame number at t (the targets' pose index).
+                written.push(((t * scene.fps).round().max(0.0) as u64, name));
             }
+            // What a calibration should recover: the unit as rendered, each board's pose.
+            let truth = dir.join("truth.json");
+            std::fs::write(&truth, serde_json::to_string_pretty(&scene.truth(&written))? + "\n")
+                .with_context(|| format!("writing {}", truth.display()))?;
+            eprintln!("truth -> {}", truth.display());
         }
         _ => {
             let (img, report) = scene.render(a.time, 0);

@@ -533,3 +533,27 @@ fn can_check_accepts_a_lamps_only_mapping_and_names_what_is_not_mapped() {
         assert!(out.contains(want), "{want:?} missing in:\n{out}");
     }
 }
+
+/// `sim --frames N --out-dir D` writes the frames and `truth.json`: the unit as rendered and each
+/// board's pose per frame.
+#[test]
+fn sim_frames_write_the_truth_of_a_calibration_scene() {
+    let dir = std::env::temp_dir().join(format!("mirrorview-truth-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir); // a previous run's leftovers, if any
+    mirrorview()
+        .args(["sim", "--scene", &repo_file("deploy/scenes/calibration-unit.toml"), "--frames", "2", "--out-dir"])
+        .arg(&dir)
+        .assert()
+        .success();
+    let truth: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap()).unwrap();
+    assert_eq!(truth["mirror_pose"]["rotation_deg"], serde_json::json!([0.5, 0.3, 0.0]));
+    assert_eq!(truth["camera"]["k1"], -0.1);
+    let frames = truth["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 2);
+    assert_eq!(frames[1]["file"], "frame_00001.png");
+    assert!(dir.join("frame_00001.png").exists());
+    let b0 = &frames[0]["boards"][0];
+    let b1 = &frames[1]["boards"][0];
+    assert_eq!((b0["cols"].as_u64(), b0["rows"].as_u64()), (Some(7), Some(4)));
+    assert_ne!(b0["position_mm"], b1["position_mm"], "one pose per frame");
+}

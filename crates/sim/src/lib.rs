@@ -18,6 +18,7 @@ mod effects;
 mod error;
 mod render;
 mod scene;
+mod target;
 
 pub use chain::ChainAccuracy;
 pub use effects::{Effect, EffectConfig, KINDS as EFFECT_KINDS};
@@ -25,4 +26,7 @@ pub use error::{Error, Result};
 pub use render::{Image, Report, Stage};
 pub use scene::{
     BoxConfig, Ground, GroundConfig, PoleConfig, Scene, SceneConfig, SkyConfig, TimeConfig, WallConfig,
+};
+pub use target::{
+    Board, BoardPoseConfig, TargetConfig, Truth, TruthBoard, TruthCamera, TruthFrame, TruthPose,
 };

@@ -144,6 +144,17 @@ impl Scene {
                 }
             }
         }
+        if !self.targets.is_empty() {
+            let frame = (t * self.fps).round().max(0.0) as u64;
+            for b in &self.targets {
+                if let Some((s, c)) = b.hit(b.pose_index(frame), o, d, T_MIN_M) {
+                    if s < best {
+                        best = s;
+                        colour = Some(c);
+                    }
+                }
+            }
+        }
         for p in &self.poles {
             let (ox, oy) = (o.x - p.base[0] - p.velocity[0] * t, o.y - p.base[1] - p.velocity[1] * t);
             let a = d.x * d.x + d.y * d.y;

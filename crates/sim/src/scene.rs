@@ -47,6 +47,9 @@ pub struct SceneConfig {
     /// Effects to render, in order; none by default.
     #[serde(default)]
     pub effects: Vec<EffectConfig>,
+    /// Planar calibration targets (checkerboards) at poses near the mirror.
+    #[serde(default)]
+    pub targets: Vec<crate::target::TargetConfig>,
 }
 
 /// `[time]`.
@@ -292,6 +295,8 @@ pub struct Scene {
     pub effects: Vec<Effect>,
     /// Swept bounds of each moving object: (object index, min, max at time 0, velocity).
     pub movers: Vec<(usize, Vec3, Vec3, Vec3)>,
+    /// Calibration targets.
+    pub targets: Vec<crate::target::Board>,
 }
 
 fn bad(field: impl Into<String>, value: impl std::fmt::Debug, allowed: impl Into<String>) -> Error {
@@ -532,7 +537,14 @@ impl SceneConfig {
             poles.push(pole);
         }
         let effects = self.effects.iter().enumerate().map(|(i, e)| e.build(i)).collect::<Result<Vec<_>>>()?;
+        let targets = self
+            .targets
+            .iter()
+            .enumerate()
+            .map(|(k, t)| t.build(k, &restorer.mount))
+            .collect::<Result<Vec<_>>>()?;
         Ok(Scene {
+            targets,
             restorer,
             seed: self.seed,
             fps: t.fps,
@@ -551,5 +563,56 @@ impl Scene {
     /// Number of frames of the sequence (at least 1).
     pub fn frame_count(&self) -> u64 {
         ((self.duration_s * self.fps).round() as u64).max(1)
+    }
+}
+
+impl Scene {
+    /// The truth of frames `frames` (`(frame number, file name)`): the unit as rendered and the
+    /// boards' poses.
+    pub fn truth(&self, frames: &[(u64, String)]) -> crate::target::Truth {
+        use crate::target::{Truth, TruthBoard, TruthCamera, TruthFrame, TruthPose};
+        let cam = self.restorer.rig.camera();
+        let (mut k1, mut k2) = (cam.distortion().k1, cam.distortion().k2);
+        let mut pose = TruthPose { rotation_deg: [0.0; 3], decenter_mm: [0.0; 3] };
+        for e in &self.effects {
+            match *e {
+                Effect::LensDistortion { k1: a, k2: b } => (k1, k2) = (a, b),
+                Effect::Misalignment { pose: p } => {
+                    let d = p.decenter_mm();
+                    pose = TruthPose {
+                        rotation_deg: p.rotation_rad().map(f64::to_degrees),
+                        decenter_mm: [d.x, d.y, d.z],
+                    };
+                }
+                _ => {}
+            }
+        }
+        Truth {
+            camera: TruthCamera { focal_px: cam.focal_px(), cx: cam.cx(), cy: cam.cy(), k1, k2 },
+            mirror_pose: pose,
+            frames: frames
+                .iter()
+                .map(|(k, file)| TruthFrame {
+                    file: file.clone(),
+                    time_s: *k as f64 / self.fps,
+                    boards: self
+                        .targets
+                        .iter()
+                        .enumerate()
+                        .map(|(i, b)| {
+                            let p = b.poses[b.pose_index(*k)];
+                            TruthBoard {
+                                target: i,
+                                cols: b.cols,
+                                rows: b.rows,
+                                square_mm: b.square_mm,
+                                position_mm: p.position_mm,
+                                rotation_deg: p.rotation_deg,
+                            }
+                        })
+                        .collect(),
+                })
+                .collect(),
+        }
     }
 }

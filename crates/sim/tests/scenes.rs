@@ -290,3 +290,101 @@ fn a_misaligned_unit_restores_like_a_nominal_one_from_its_own_config() {
         "restored from its own config: {known:.2} dB vs nominal {nominal:.2} dB"
     );
 }
+
+/// The calibration scene's boards are drawn where their truth says: each inner corner of the
+/// board, projected by the *forward* model of the unit as rendered (its pose and lens from the
+/// scene's effects; Newton's method), lands on a checker corner of the *backward*-traced image:
+/// of the four points 1.5 px along the diagonals around it, one diagonal pair is dark and the
+/// other bright.
+#[test]
+fn calibration_boards_render_where_their_truth_says() {
+    let path = scene_path("calibration-unit");
+    let s = SceneConfig::load(&path).unwrap();
+    let truth = s.truth(&[(1, "f1".into()), (7, "f7".into())]);
+    assert_eq!((truth.mirror_pose.rotation_deg, truth.camera.k1), ([0.5, 0.3, 0.0], -0.1));
+    // The unit as rendered, as a rig.
+    let cam = s
+        .restorer
+        .rig
+        .camera()
+        .with_distortion(
+            mirrorview_optics::Distortion::new(truth.camera.k1, truth.camera.k2, 0.0, 0.0).unwrap(),
+        )
+        .unwrap();
+    let pose =
+        mirrorview_optics::MirrorPose::new(truth.mirror_pose.rotation_deg, truth.mirror_pose.decenter_mm)
+            .unwrap();
+    let unit = mirrorview_optics::Rig::new(*s.restorer.rig.mirror(), cam).with_pose(pose);
+    let mut checked = 0;
+    for (frame, tf) in [(1u64, &truth.frames[0]), (7, &truth.frames[1])] {
+        let img = s.render(frame as f64 / s.fps, frame).0;
+        // Bilinear luminance at a sub-pixel position.
+        let lum = |u: f64, v: f64| {
+            let (x0, y0) = (u.floor(), v.floor());
+            let (fx, fy) = (u - x0, v - y0);
+            let at = |x: f64, y: f64| {
+                let p = &img.rgb[3 * (y as usize * img.width as usize + x as usize)..][..3];
+                (f64::from(p[0]) + f64::from(p[1]) + f64::from(p[2])) / 3.0
+            };
+            (1.0 - fy) * ((1.0 - fx) * at(x0, y0) + fx * at(x0 + 1.0, y0))
+                + fy * ((1.0 - fx) * at(x0, y0 + 1.0) + fx * at(x0 + 1.0, y0 + 1.0))
+        };
+        let b = tf.boards[0];
+        let r = b.rotation_deg.map(f64::to_radians);
+        let rot = mirrorview_optics::Rot3::from_yaw_pitch_roll(r[2], r[1], r[0]);
+        for j in 1..b.rows - 1 {
+            for i in 1..b.cols - 1 {
+                let p = mirrorview_optics::Vec3::from(b.position_mm)
+                    + rot.apply(mirrorview_optics::Vec3::new(
+                        f64::from(i) * b.square_mm,
+                        f64::from(j) * b.square_mm,
+                        0.0,
+                    ));
+                let target = mirrorview_optics::Target::Point(p);
+                let Some(px) = unit.solve_target(target, &mut Default::default()).pixel() else {
+                    continue; // past the rim for this pose
+                };
+                let (w, h) = (f64::from(img.width), f64::from(img.height));
+                if px[0] < 4.0 || px[1] < 4.0 || px[0] > w - 5.0 || px[1] > h - 5.0 {
+                    continue;
+                }
+                // Inside the four squares around the corner (≥ 4 px across in these views,
+                // narrowest across the cylinder's columns): one diagonal pair darker than the
+                // other by most of the print's contrast (20 vs 235; antialiasing blurs edges).
+                let q = [
+                    lum(px[0] - 1.5, px[1] - 1.5),
+                    lum(px[0] + 1.5, px[1] - 1.5),
+                    lum(px[0] + 1.5, px[1] + 1.5),
+                    lum(px[0] - 1.5, px[1] + 1.5),
+                ];
+                let (d1, d2) = ((q[0], q[2]), (q[1], q[3]));
+                let separated =
+                    |dark: (f64, f64), bright: (f64, f64)| dark.0.max(dark.1) + 60.0 < bright.0.min(bright.1);
+                assert!(
+                    separated(d1, d2) || separated(d2, d1),
+                    "frame {frame}, corner ({i}, {j}) at {px:?}: {q:?}"
+                );
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked >= 15, "{checked} corners checked");
+}
+
+#[test]
+fn bad_targets_name_the_field() {
+    let path = scene_path("calibration-nominal");
+    let base = std::fs::read_to_string(&path).unwrap();
+    let optics: mirrorview_restore::Config =
+        toml::from_str(&std::fs::read_to_string(path.parent().unwrap().join("../hd-720p.toml")).unwrap())
+            .unwrap();
+    for (from, to, want) in [
+        ("cols = 7", "cols = 1", "targets[0].cols = 1: must be inner corners in 2..=64"),
+        ("square_mm = 30.0", "square_mm = -3.0", "targets[0].square_mm"),
+        ("kind = \"checkerboard\"", "kind = \"circles\"", "targets[0].kind"),
+    ] {
+        let cfg: SceneConfig = toml::from_str(&base.replace(from, to)).unwrap();
+        let err = cfg.build(optics.clone()).unwrap_err().to_string();
+        assert!(err.contains(want), "expected {want:?} in {err:?}");
+    }
+}
