@@ -5,7 +5,7 @@ log's spacing.
 Usage: python can_smoke.py LOG [CHANNEL]
 
 Spacing tolerance: ±25 ms per gap. The guest runs under TCG, whose scheduling jitter is the limit
-(DESIGN.md §5 saw ±2 ms; the tolerance leaves room for a loaded CI machine). What is tested is
+(docs/DESIGN.md §5 saw ±2 ms; the tolerance leaves room for a loaded CI machine). What is tested is
 behaviour — every frame, in order, paced rather than dumped at once — not timing accuracy.
 """
 

@@ -24,7 +24,7 @@
 //!   nominal design exactly (the closed forms); otherwise backward tracing takes the generic
 //!   ray–quadric path and the forward model is solved by Newton's method ([`Rig::solve_target`]).
 //! - **Stable forms**: the paper's `cot ψ` form (eq. 3) is infinite on the centre column and 0/0
-//!   along an asymptote; this crate uses direction vectors and product forms instead (DESIGN.md §3).
+//!   along an asymptote; this crate uses direction vectors and product forms instead (docs/DESIGN.md §3).
 
 mod camera;
 mod compensated;

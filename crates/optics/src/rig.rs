@@ -1,5 +1,5 @@
 //! The whole imaging system: mirror + camera at its pinhole. Backward (pixel → world) and forward
-//! (world → pixel) models, in the stable direction-vector forms of DESIGN.md §3.
+//! (world → pixel) models, in the stable direction-vector forms of docs/DESIGN.md §3.
 
 use crate::camera::Camera;
 use crate::mirror::{Mirror, Section};
@@ -48,6 +48,9 @@ pub struct Rig {
     pose: MirrorPose,
     /// The pinhole `F′` in the posed mirror's own frame, `Rᵀ(F′ − d)`.
     pinhole_in_mirror: Vec3,
+    /// `1/a²`, `1/b²` (the quadrics' coefficients, for the posed solver).
+    inv_a2: f64,
+    inv_b2: f64,
 }
 
 impl Rig {
@@ -59,7 +62,15 @@ impl Rig {
             Some(half) => half.tan(),
             None => 0.5 * mirror.w_mm() / (mirror.y_rim_mm() + mirror.c_mm()) * (1.0 + DEFAULT_LENS_SLACK),
         };
-        Rig { mirror, camera, tan_lens, pose: MirrorPose::identity(), pinhole_in_mirror: mirror.pinhole() }
+        Rig {
+            mirror,
+            camera,
+            tan_lens,
+            pose: MirrorPose::identity(),
+            pinhole_in_mirror: mirror.pinhole(),
+            inv_a2: 1.0 / (mirror.a_mm() * mirror.a_mm()),
+            inv_b2: 1.0 / (mirror.b_mm() * mirror.b_mm()),
+        }
     }
 
     /// The paper's Table 1 system with its 640×480 camera.
@@ -335,7 +346,7 @@ impl Rig {
     }
 }
 
-/// Longitude and latitude of a direction (radians), DESIGN.md §2:
+/// Longitude and latitude of a direction (radians), docs/DESIGN.md §2:
 /// `lon = atan2(x, −y)` (0 looks back toward the camera, +90° is +x), `lat = atan2(z, hypot(x, y))`.
 #[inline]
 pub fn lon_lat(dir: Vec3) -> (f64, f64) {
@@ -516,10 +527,9 @@ impl Rig {
     /// Returns the hit and `w` (any length), mirror frame. No square root but the root's.
     #[inline(always)]
     fn trace_on_quadric(&self, section: Section, x: [f64; 2]) -> Option<(Vec3, Vec3)> {
-        let m = &self.mirror;
         let o = self.pinhole_in_mirror;
         let dm = self.pose.dir_to_mirror(Vec3::new(x[0], 1.0, -x[1]));
-        let (ia2, ib2) = (1.0 / (m.a_mm() * m.a_mm()), 1.0 / (m.b_mm() * m.b_mm()));
+        let (ia2, ib2) = (self.inv_a2, self.inv_b2);
         let kz = if section == Section::Bowl { ia2 } else { 0.0 };
         let qa = ia2 * dm.x * dm.x - ib2 * dm.y * dm.y + kz * dm.z * dm.z;
         let qb = 2.0 * (ia2 * o.x * dm.x - ib2 * o.y * dm.y + kz * o.z * dm.z);
@@ -772,14 +782,14 @@ impl PosedTarget {
                 (pm - rig.mirror.focus(), Some(pm))
             }
         };
-        let [b1, b2] = orthonormal_basis(dir)?;
-        Some(PosedTarget { basis: [b1, b2, dir.normalized()?], point_in_mirror })
+        let n = dir.normalized()?;
+        let [b1, b2] = orthonormal_basis(n)?;
+        Some(PosedTarget { basis: [b1, b2, n], point_in_mirror })
     }
 }
 
-/// Two unit vectors orthogonal to `v` and to each other.
-fn orthonormal_basis(v: Vec3) -> Option<[Vec3; 2]> {
-    let n = v.normalized()?;
+/// Two unit vectors orthogonal to the unit vector `n` and to each other.
+fn orthonormal_basis(n: Vec3) -> Option<[Vec3; 2]> {
     // The axis least aligned with n.
     let a = if n.x.abs() <= n.y.abs() && n.x.abs() <= n.z.abs() {
         Vec3::new(1.0, 0.0, 0.0)

@@ -16,7 +16,7 @@ fn table1_design_figures() {
     assert!((d.vertical_fov_deg - 126.9).abs() <= 0.05, "vertical = {}", d.vertical_fov_deg);
     assert!((d.vertical_up_deg - 20.04).abs() <= 0.01);
     assert!((d.vertical_down_deg + 106.86).abs() <= 0.02);
-    // Image circle: 2·497·tan(20.04°) ≈ 362 px across (DESIGN.md §2).
+    // Image circle: 2·497·tan(20.04°) ≈ 362 px across (docs/DESIGN.md §2).
     assert!((2.0 * d.image_circle_radius_px - 362.6).abs() <= 0.5);
     assert!(d.lens_circle_on_sensor);
     // Each section is half the disc: the seam is the centre row.

@@ -6,7 +6,7 @@
 //! frame forward is −y (toward the camera: longitude 0), left is +x, up is +z, so azimuth equals
 //! the longitude `atan2(x, −y)`; in the vehicle frame (ISO 8855) forward is +x, left +y, up +z.
 //!
-//! Pixel convention (DESIGN.md §3): output pixel centres at integer coordinates; a range
+//! Pixel convention (docs/DESIGN.md §3): output pixel centres at integer coordinates; a range
 //! `[min, max]` on `n` pixels puts pixel `i` at `min + (i + 0.5)·(max − min)/n`; rows run from the
 //! top edge (max) to the bottom edge (min) in the projection's own vertical coordinate. Columns
 //! increase with azimuth — the scene as the mirror (and the camera image) shows it, reversed like
@@ -510,7 +510,7 @@ impl Prepared {
 }
 
 /// Mercator's vertical coordinate for unit `k`, `ln tan(π/4 + lat/2)`, evaluated as
-/// `asinh(tan lat)` — the same function as DESIGN.md's `atanh(sin lat)`, but well conditioned up to
+/// `asinh(tan lat)` — the same function as docs/DESIGN.md's `atanh(sin lat)`, but well conditioned up to
 /// the poles: `sin lat` rounds to 1 within ~1e-8 rad of a pole, where `atanh` then amplifies its
 /// last-bit error without bound, while `tan lat` keeps full relative precision there.
 pub fn mercator_y(lat: f64) -> f64 {
