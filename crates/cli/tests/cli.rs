@@ -541,11 +541,19 @@ fn sim_frames_write_the_truth_of_a_calibration_scene() {
     let dir = std::env::temp_dir().join(format!("mirrorview-truth-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir); // a previous run's leftovers, if any
     mirrorview()
-        .args(["sim", "--scene", &repo_file("deploy/scenes/calibration-unit.toml"), "--frames", "2", "--out-dir"])
+        .args([
+            "sim",
+            "--scene",
+            &repo_file("deploy/scenes/calibration-unit.toml"),
+            "--frames",
+            "2",
+            "--out-dir",
+        ])
         .arg(&dir)
         .assert()
         .success();
-    let truth: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap()).unwrap();
+    let truth: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap()).unwrap();
     assert_eq!(truth["mirror_pose"]["rotation_deg"], serde_json::json!([0.5, 0.3, 0.0]));
     assert_eq!(truth["camera"]["k1"], -0.1);
     let frames = truth["frames"].as_array().unwrap();
