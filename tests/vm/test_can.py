@@ -10,11 +10,12 @@ logs onto it, and a gRPC client checks the timeline of active views and reasons.
 - CAN FD frames decoded like classic ones; vcan0 taken down (reported) and up (reconnected).
 
 Timing tolerance: each change within 0.35 s of the log's time, measured from the first change the
-log causes, on the server's clock as the state reports it (the deciding frame's arrival, or the
-last frame's arrival plus the time-out): what remains is the player's timing under TCG (python's
-player and the server share two emulated cores), not how soon a frame was captured. The hold
-(800 ms) and time-out (1 s) are far larger than that jitter, so no change can be missed or
-reordered by it.
+log causes. The guest runs under TCG: python's player and the server share two emulated cores;
+the hold (800 ms) and time-out (1 s) are far larger than that jitter, so no change can be missed
+or reordered by it. (The changes are timed when this client receives them: a machine loaded by
+other work while the test bed runs can delay them past the tolerance. The state's own
+`decided_unix_ns` is no substitute: a change at a hold's or time-out's expiry is made by the next
+capture, before any CAN frame says so, and still carries the previous change's frame.)
 """
 
 import os
@@ -109,28 +110,12 @@ def record(stub, play, settle_s):
     return states, frames
 
 
-SIGNAL_TIMEOUT_S = 1.0  # deploy/serve-can.toml's signal_timeout_ms
-
-
-def server_time(t_received, v):
-    """When the server's decision happened, on its own clock, from the state itself: the arrival
-    of the CAN frame after which the view changed (`decided_unix_ns`, stamped as the bus task read
-    it), or for `signal_timeout` the last frame's arrival plus the time-out. Unlike the time this
-    client received the state, neither depends on how soon the capture thread next ran (under TCG,
-    on a busy machine, that can be hundreds of ms)."""
-    if v.reason == "signal_timeout" and v.bus.last_frame_unix_ns:
-        return v.bus.last_frame_unix_ns / 1e9 + SIGNAL_TIMEOUT_S
-    if v.decided_unix_ns:
-        return v.decided_unix_ns / 1e9
-    return t_received
-
-
 def changes(states):
     out = []
     for t, v in states:
         key = (v.active_view, v.reason)
         if not out or out[-1][1:] != key:
-            out.append((server_time(t, v), *key))
+            out.append((t, *key))
     return out
 
 

@@ -179,7 +179,8 @@ pub(crate) struct Vehicle {
     /// One tracker per unit, each fed every observation and advanced only to its own unit's
     /// capture instants: the two cameras' captures interleave, and a unit deciding for a frame
     /// captured at `t` must not see CAN frames that arrived after `t` because the other unit
-    /// captured later. Index 0 also answers the RPC paths (on clones, which consume nothing).
+    /// captured later. (The RPC paths and the per-frame "as of this CAN frame" decision use
+    /// `latest`.)
     pub trackers: Vec<Tracker>,
     /// Every observation applied as it arrives: the decision "as of the newest CAN frame" and
     /// the RPC paths' "now", in O(1) per frame (cloning a unit's tracker with its queue per
