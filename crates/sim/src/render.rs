@@ -96,10 +96,10 @@ impl Scene {
                 let t = rig.trace_camera_ray(d)?;
                 (t.hit_mm, t.world_dir)
             }
-            Some(Effect::Misalignment { pose }) => {
+            Some(Effect::Misalignment { .. }) => {
                 // The unit's own backward model: p_nominal = R·p_mirror + decentre, the generic
                 // ray–quadric path in the mirror's frame (mirrorview_optics::Rig::trace_unit_ray).
-                let t = rig.with_pose(pose).trace_unit_ray(d)?;
+                let t = self.posed_rig.as_ref()?.trace_unit_ray(d)?;
                 (t.hit_mm, t.world_dir)
             }
             Some(_) => return None,

@@ -297,6 +297,9 @@ pub struct Scene {
     pub movers: Vec<(usize, Vec3, Vec3, Vec3)>,
     /// Calibration targets.
     pub targets: Vec<crate::target::Board>,
+    /// The rig as rendered when the `misalignment` effect poses the mirror (built once here, not
+    /// per pixel).
+    pub(crate) posed_rig: Option<mirrorview_optics::Rig>,
 }
 
 fn bad(field: impl Into<String>, value: impl std::fmt::Debug, allowed: impl Into<String>) -> Error {
@@ -543,7 +546,12 @@ impl SceneConfig {
             .enumerate()
             .map(|(k, t)| t.build(k, &restorer.mount))
             .collect::<Result<Vec<_>>>()?;
+        let posed_rig = effects.iter().find_map(|e| match e {
+            Effect::Misalignment { pose } => Some(restorer.rig.with_pose(*pose)),
+            _ => None,
+        });
         Ok(Scene {
+            posed_rig,
             targets,
             restorer,
             seed: self.seed,
