@@ -143,23 +143,11 @@ impl Rig {
     /// starts at the hit point for both sections. `None` when no section reflects the ray.
     pub fn trace_ray_from(&self, origin_mm: Vec3, dir: Vec3) -> Option<BackwardTrace> {
         let d = dir.normalized()?;
-        let (ia2, ib2) = (
-            1.0 / (self.mirror.a_mm() * self.mirror.a_mm()),
-            1.0 / (self.mirror.b_mm() * self.mirror.b_mm()),
-        );
+        let o = origin_mm;
         let mut best: Option<(f64, Section, Vec3)> = None;
-        for (section, kz) in [(Section::Cylinder, 0.0), (Section::Bowl, ia2)] {
-            let k = [ia2, -ib2, kz];
-            let o = origin_mm;
-            let qa = k[0] * d.x * d.x + k[1] * d.y * d.y + k[2] * d.z * d.z;
-            let qb = 2.0 * (k[0] * o.x * d.x + k[1] * o.y * d.y + k[2] * o.z * d.z);
-            let qc = k[0] * o.x * o.x + k[1] * o.y * o.y + k[2] * o.z * o.z + 1.0;
-            let disc = qb * qb - 4.0 * qa * qc;
-            if !(disc >= 0.0) {
-                continue;
-            }
-            let q = -0.5 * (qb + qb.signum() * disc.sqrt());
-            for t in [q / qa, qc / q] {
+        for section in [Section::Cylinder, Section::Bowl] {
+            let Some(roots) = self.quadric_roots(section, o, d) else { continue };
+            for t in roots {
                 if !(t.is_finite() && t > 1e-9) {
                     continue;
                 }
@@ -518,6 +506,25 @@ impl Rig {
         (dy > 0.0).then(|| (section, [hit.x / dy, -hit.z / dy]))
     }
 
+    /// Both roots `t` of `section`'s quadric along `o + t·d` (mirror frame, any `d`):
+    /// `k·(o + t·d)² + 1 = 0` with `k = (1/a², −1/b², 1/a² on the bowl or 0)`, in the cancellation-free
+    /// form `q = −(b + sign(b)·√disc)/2`, roots `q/a` and `c/q`. Unfiltered (either may be negative,
+    /// behind, or on the lower branch); `None` when the line misses the quadric.
+    #[inline(always)]
+    fn quadric_roots(&self, section: Section, o: Vec3, d: Vec3) -> Option<[f64; 2]> {
+        let (ia2, ib2) = (self.inv_a2, self.inv_b2);
+        let kz = if section == Section::Bowl { ia2 } else { 0.0 };
+        let qa = ia2 * d.x * d.x - ib2 * d.y * d.y + kz * d.z * d.z;
+        let qb = 2.0 * (ia2 * o.x * d.x - ib2 * o.y * d.y + kz * o.z * d.z);
+        let qc = ia2 * o.x * o.x - ib2 * o.y * o.y + kz * o.z * o.z + 1.0;
+        let disc = qb * qb - 4.0 * qa * qc;
+        if !(disc >= 0.0) {
+            return None;
+        }
+        let q = -0.5 * (qb + qb.signum() * disc.sqrt());
+        Some([q / qa, qc / q])
+    }
+
     /// The camera ray through normalized camera coordinates `x` (ray `(x₀, 1, −x₁)`, nominal
     /// frame) off `section`'s quadric of the posed mirror, with no bounds (the solver moves
     /// freely across the rim and the seam; the bounds are checked on its answer), all in the
@@ -531,15 +538,7 @@ impl Rig {
         let dm = self.pose.dir_to_mirror(Vec3::new(x[0], 1.0, -x[1]));
         let (ia2, ib2) = (self.inv_a2, self.inv_b2);
         let kz = if section == Section::Bowl { ia2 } else { 0.0 };
-        let qa = ia2 * dm.x * dm.x - ib2 * dm.y * dm.y + kz * dm.z * dm.z;
-        let qb = 2.0 * (ia2 * o.x * dm.x - ib2 * o.y * dm.y + kz * o.z * dm.z);
-        let qc = ia2 * o.x * o.x - ib2 * o.y * o.y + kz * o.z * o.z + 1.0;
-        let disc = qb * qb - 4.0 * qa * qc;
-        if !(disc >= 0.0) {
-            return None;
-        }
-        let q = -0.5 * (qb + qb.signum() * disc.sqrt());
-        let (t1, t2) = (q / qa, qc / q);
+        let [t1, t2] = self.quadric_roots(section, o, dm)?;
         let ok = |t: f64| t.is_finite() && t > 1e-12 && o.y + t * dm.y > 0.0;
         let t = match (ok(t1), ok(t2)) {
             (true, true) => t1.min(t2),
