@@ -35,6 +35,7 @@ from mirrorview_client import load_stubs  # noqa: E402
 
 pb2, pb2_grpc = load_stubs()
 TOL_S = 0.35
+CAPTURE_PERIOD_S = 0.1  # the fixture's still:...@10 camera
 
 
 def free_port():
@@ -134,7 +135,11 @@ def test_timeline_on_vcan0_with_can_player(server):
     assert [g[1:] for g in got] == [w[1:] for w in want[1:]], "\n".join(f"{g[1]} {g[2]}" for g in got)
     t0 = got[0][0] - want[1][0]
     for (t, view, reason), (wt, _, _) in zip(got, want[1:]):
-        assert abs((t - t0) - wt) <= TOL_S, f"{view}/{reason} at {t - t0:.2f} s, the log says {wt} s"
+        # A time-out is noticed by the next capture after it (the camera here runs at 10 fps, so up
+        # to one frame period late), where every other change is published at the CAN frame's
+        # arrival: it gets that period on top of the tolerance.
+        tol = TOL_S + (CAPTURE_PERIOD_S if reason == "signal_timeout" else 0.0)
+        assert abs((t - t0) - wt) <= tol, f"{view}/{reason} at {t - t0:.2f} s, the log says {wt} s"
     status = server.GetStatus(pb2.GetStatusRequest())
     n = sum(1 for line in open(log) if line.strip())
     assert status.can_bus.frames - status0.can_bus.frames == n, status.can_bus
