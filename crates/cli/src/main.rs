@@ -7,6 +7,7 @@ mod bench_can;
 mod bench_capture;
 mod bench_pipeline;
 mod bench_soak;
+mod calibrate_cmd;
 mod can_cmd;
 mod config;
 mod design;
@@ -51,6 +52,9 @@ enum Command {
     /// Render a scene through the mirror (what the camera sees), a sequence, or a view's ground
     /// truth seen directly from the mirror's focus.
     Sim(sim_cmd::SimArgs),
+    /// Measure a unit: its lens (focal, principal point, distortion) and mirror pose from images
+    /// of a checkerboard seen through the mirror; writes the config with what was measured.
+    Calibrate(calibrate_cmd::CalibrateArgs),
     /// Serve corrected views over gRPC (config: optics, views and `[service]`) until SIGINT/SIGTERM.
     Serve(serve_cmd::ServeArgs),
     /// The main job on embedded defaults: the highway-blindspot scene simulated live, a built-in
@@ -99,6 +103,7 @@ fn main() -> ExitCode {
         Command::Maps(args) => restore_cmd::run_maps(&args),
         Command::Bench(cmd) => bench::run(&cmd),
         Command::Sim(args) => sim_cmd::run(&args),
+        Command::Calibrate(args) => calibrate_cmd::run(&args),
         Command::Serve(args) => serve_cmd::serve(&args),
         Command::Demo(args) => serve_cmd::demo(&args),
         Command::View(args) => serve_cmd::view(&args),

@@ -39,6 +39,10 @@ pub struct SimArgs {
     /// and SSIM (JSON); with --output, writes restored | ground truth side by side.
     #[arg(long, requires = "view", conflicts_with = "ground_truth")]
     compare: bool,
+    /// With --compare: restore through this config (e.g. what `mirrorview calibrate` wrote)
+    /// instead of the scene's own optics, which still render the unit.
+    #[arg(long, requires = "compare")]
+    restore_config: Option<PathBuf>,
 }
 
 pub fn run(a: &SimArgs) -> anyhow::Result<ExitCode> {
@@ -48,8 +52,17 @@ pub fn run(a: &SimArgs) -> anyhow::Result<ExitCode> {
     let scene = SceneConfig::load(&a.scene)?;
     if a.compare {
         let view = a.view.as_deref().unwrap_or_default();
-        let (acc, [_, restored, gt]) =
-            scene.chain_accuracy(view, a.time, mirrorview_restore::Interp::Bilinear)?;
+        let interp = mirrorview_restore::Interp::Bilinear;
+        let (acc, [_, restored, gt]) = match &a.restore_config {
+            None => scene.chain_accuracy(view, a.time, interp)?,
+            Some(p) => {
+                let mut r = crate::config::load(Some(p))?;
+                // The scene's mount and views, the measured optics.
+                r.mount = scene.restorer.mount;
+                r.views = scene.restorer.views.clone();
+                scene.chain_accuracy_from(&r, view, a.time, interp)?
+            }
+        };
         println!("{}", serde_json::to_string(&acc)?);
         if let Some(out) = &a.output {
             let (w, h) = (restored.width as usize, restored.height as usize);

@@ -47,6 +47,7 @@ pub use mirror::{Mirror, Section, MAX_LENGTH_MM, MIN_RIM_MARGIN};
 pub use pose::{MirrorPose, MAX_DECENTER_MM, MAX_ROTATION_DEG};
 pub use rig::{
     dir_from_lon_lat, lon_lat, BackwardTrace, ForwardTrace, Rig, Solved, Target, Warm, FORWARD_TOL_PX,
+    PRECISE_TOL_PX,
 };
 pub use rot3::Rot3;
 pub use vec3::{norm2, norm3, Vec3};

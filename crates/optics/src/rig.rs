@@ -420,6 +420,9 @@ struct WarmPoint {
 /// hundredth of what f32 maps resolve at 2048 px (2⁻¹³), 30 000× finer than the fixed-point maps'
 /// 1/32 (the error left after that step is smaller still: the steps shrink at least tenfold).
 pub const FORWARD_TOL_PX: f64 = 1e-6;
+/// [`Rig::solve_target_precise`]'s step tolerance (px): ~1e-13 in normalized coordinates, a
+/// thousand times the rounding of the residual, so it is still reached.
+pub const PRECISE_TOL_PX: f64 = 1e-10;
 /// ... and gives up after this many steps (2–3 from a warm start, 4–6 cold at 5°).
 pub const FORWARD_MAX_ITERS: usize = 30;
 /// Finite-difference step for the solver's first Jacobian (normalized units, ~1e-4 px).
@@ -492,7 +495,18 @@ impl Rig {
                 None => Solved::Unseen,
             };
         }
-        self.solve_posed(target, warm)
+        self.solve_posed(target, warm, FORWARD_TOL_PX)
+    }
+
+    /// [`Self::solve_target`] solved to [`PRECISE_TOL_PX`] instead of [`FORWARD_TOL_PX`], cold
+    /// (no warm start): for a calibration, which differentiates the forward model by finite
+    /// differences and must not see the solver's stopping point as noise. The nominal rig's
+    /// answer is the same closed form.
+    pub fn solve_target_precise(&self, target: Target) -> Solved {
+        if self.pose.is_identity() {
+            return self.solve_target(target, &mut Warm::default());
+        }
+        self.solve_posed(target, &mut Warm::default(), PRECISE_TOL_PX)
     }
 
     /// The nominal solution's section and normalized camera coordinates, on the quadrics without
@@ -580,7 +594,7 @@ impl Rig {
         Some(([r0, r1], hit_m))
     }
 
-    fn solve_posed(&self, target: Target, warm: &mut Warm) -> Solved {
+    fn solve_posed(&self, target: Target, warm: &mut Warm, tol_px: f64) -> Solved {
         let Some(posed) = PosedTarget::new(self, target) else { return Solved::Unseen };
         let Some((first, guess)) = self.nominal_guess(target) else { return Solved::Unseen };
         let basis = &posed;
@@ -604,9 +618,9 @@ impl Rig {
             };
             let j0 = prev.map(|p| p.j);
             let mut rho = warm.rho;
-            let found = self.newton(basis, section, start, j0, &mut rho).or_else(|| {
+            let found = self.newton(basis, section, start, j0, &mut rho, tol_px).or_else(|| {
                 rho = f64::INFINITY;
-                j0.and_then(|_| self.newton(basis, section, guess, None, &mut rho))
+                j0.and_then(|_| self.newton(basis, section, guess, None, &mut rho, tol_px))
             });
             warm.rho = rho;
             match found {
@@ -656,8 +670,9 @@ impl Rig {
         mut x: [f64; 2],
         j0: Option<[[f64; 2]; 2]>,
         rho: &mut f64,
+        tol_px: f64,
     ) -> Option<Result<([f64; 2], [[f64; 2]; 2], Vec3), ()>> {
-        let tol = FORWARD_TOL_PX / self.camera.focal_px();
+        let tol = tol_px / self.camera.focal_px();
         // The contraction bound this start may rely on (from the row so far, with a margin of
         // 2), or none.
         let bound = if *rho < 0.25 { 2.0 * *rho } else { f64::INFINITY };

@@ -1,6 +1,6 @@
 //! The whole chain's accuracy: `restore(sim(scene))` against the ground truth rendered from F.
 
-use mirrorview_restore::{psnr_rgb, remap_rgb, ssim_rgb, Interp, MapRef};
+use mirrorview_restore::{psnr_rgb, remap_rgb, ssim_rgb, Interp, MapRef, Restorer};
 
 use crate::error::Result;
 use crate::render::Image;
@@ -31,14 +31,27 @@ impl Scene {
     /// renders the view's ground truth from F, and compares them. Returns the three images too
     /// (camera, restored, ground truth) for inspection.
     pub fn chain_accuracy(&self, view: &str, t: f64, interp: Interp) -> Result<(ChainAccuracy, [Image; 3])> {
+        self.chain_accuracy_from(&self.restorer, view, t, interp)
+    }
+
+    /// [`Self::chain_accuracy`] with the camera image restored through `restorer` instead of the
+    /// scene's own optics: the scene renders the unit (its config and effects, the truth), the
+    /// views come from what a calibration measured (`sim --compare --restore-config`).
+    pub fn chain_accuracy_from(
+        &self,
+        restorer: &Restorer,
+        view: &str,
+        t: f64,
+        interp: Interp,
+    ) -> Result<(ChainAccuracy, [Image; 3])> {
         let (cam, _) = self.render(t, 0);
-        let b = self.restorer.builder(view)?;
+        let b = restorer.builder(view)?;
         let g = b.geometry();
         let fixed = b.fixed_map();
         let float = b.float_map();
         let out = remap_rgb(&cam.rgb, cam.width, cam.height, MapRef::Fixed(&fixed), interp, [0, 0, 0])?;
         let gt = self.render_ground_truth(view, t)?;
-        let cy = self.restorer.rig.camera().cy() as f32;
+        let cy = restorer.rig.camera().cy() as f32;
         let valid: Vec<bool> = float.map_x.iter().map(|&x| x != -1.0).collect();
         let cyl: Vec<bool> = valid.iter().zip(&float.map_y).map(|(&v, &y)| v && y < cy).collect();
         let bowl: Vec<bool> = valid.iter().zip(&cyl).map(|(&v, &c)| v && !c).collect();

@@ -1,0 +1,887 @@
+//! The bundle adjustment: camera intrinsics, lens distortion, the mirror's pose and each board's
+//! pose from the detected corners, by Levenberg–Marquardt on the reprojection error through the
+//! unit's exact forward model ([`Rig::solve_target`]), with a Huber loss.
+//!
+//! Jacobians are central differences of that model: the posed forward model is itself the
+//! solution of a nonlinear system (no closed form to differentiate), and its answer is exact to
+//! far below the difference steps' effect (the solver stops at steps < 1e-6 px, converging
+//! quadratically; the steps below move a pixel by ~1e-3 px), so the Jacobian is accurate to
+//! ~1e-4 relative — it only sets how fast LM converges, not where: the residual itself is exact.
+
+use mirrorview_optics::{Camera, Distortion, MirrorPose, Rig, Rot3, Target, Vec3};
+use rayon::prelude::*;
+
+use crate::detect::Checkerboard;
+use crate::error::{Error, Result};
+use crate::linalg::{cholesky_solve, spd_inverse, symmetric_eigen};
+
+/// The unit's parameters, in this order in every vector: `focal_px, cx, cy, k1, k2, p1, p2,
+/// rx, ry, rz` (mirror rotation, degrees), `dx, dy, dz` (mirror decentre, mm).
+pub const PARAMS: [&str; 13] =
+    ["focal_px", "cx", "cy", "k1", "k2", "p1", "p2", "rx", "ry", "rz", "dx", "dy", "dz"];
+
+/// A parameter's index in [`PARAMS`].
+pub type Param = usize;
+
+/// Central-difference steps per parameter (each moves an image point by ~1e-3 px).
+const STEP: [f64; 13] = [1e-3, 1e-3, 1e-3, 1e-6, 1e-6, 1e-7, 1e-7, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4];
+/// ... and for a board's pose: rotation (rad), translation (mm).
+const BOARD_STEP: [f64; 2] = [1e-6, 1e-4];
+/// Huber loss threshold (px): corners within it count quadratically, beyond it linearly.
+pub const HUBER_PX: f64 = 1.0;
+const MAX_ITERS: usize = 100;
+/// An adjustment that ends with a larger RMS reprojection error did not find the unit (detected
+/// corners are good to ~0.1 px; a wrong board size or order leaves pixels).
+pub const MAX_FIT_RMS_PX: f64 = 2.0;
+
+/// The parameters a calibration estimates (see [`PARAMS`] for the vector order).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct Unit {
+    /// Focal length (px).
+    pub focal_px: f64,
+    /// Principal point (px).
+    pub cx: f64,
+    /// Principal point (px).
+    pub cy: f64,
+    /// Radial distortion.
+    pub k1: f64,
+    /// Radial distortion.
+    pub k2: f64,
+    /// Tangential distortion.
+    pub p1: f64,
+    /// Tangential distortion.
+    pub p2: f64,
+    /// Mirror rotation `[rx, ry, rz]` (degrees).
+    pub rotation_deg: [f64; 3],
+    /// Mirror decentre `[dx, dy, dz]` (mm).
+    pub decenter_mm: [f64; 3],
+}
+
+impl Unit {
+    /// The unit `rig` models.
+    pub fn of_rig(rig: &Rig) -> Unit {
+        let (c, d, p) = (rig.camera(), rig.camera().distortion(), rig.pose());
+        let r = p.rotation_rad();
+        let t = p.decenter_mm();
+        Unit {
+            focal_px: c.focal_px(),
+            cx: c.cx(),
+            cy: c.cy(),
+            k1: d.k1,
+            k2: d.k2,
+            p1: d.p1,
+            p2: d.p2,
+            rotation_deg: r.map(f64::to_degrees),
+            decenter_mm: [t.x, t.y, t.z],
+        }
+    }
+
+    /// As a vector in [`PARAMS`] order.
+    pub fn to_vec(&self) -> [f64; 13] {
+        let (r, d) = (self.rotation_deg, self.decenter_mm);
+        [
+            self.focal_px,
+            self.cx,
+            self.cy,
+            self.k1,
+            self.k2,
+            self.p1,
+            self.p2,
+            r[0],
+            r[1],
+            r[2],
+            d[0],
+            d[1],
+            d[2],
+        ]
+    }
+
+    /// From a vector in [`PARAMS`] order.
+    pub fn from_vec(v: &[f64; 13]) -> Unit {
+        Unit {
+            focal_px: v[0],
+            cx: v[1],
+            cy: v[2],
+            k1: v[3],
+            k2: v[4],
+            p1: v[5],
+            p2: v[6],
+            rotation_deg: [v[7], v[8], v[9]],
+            decenter_mm: [v[10], v[11], v[12]],
+        }
+    }
+
+    /// The rig of this unit: `base`'s mirror, sensor size and lens cone with these parameters
+    /// (validated: a pose beyond ±5°/±5 mm or a folding lens is an error).
+    pub fn rig(&self, base: &Rig) -> Result<Rig> {
+        let c = base.camera();
+        let cam = Camera::new(
+            self.focal_px,
+            self.cx,
+            self.cy,
+            c.width(),
+            c.height(),
+            c.lens_half_fov().map(f64::to_degrees),
+        )?;
+        let d = Distortion::new(self.k1, self.k2, self.p1, self.p2)?;
+        let cam = if d.is_none() { cam } else { cam.with_distortion(d)? };
+        let pose = MirrorPose::new(self.rotation_deg, self.decenter_mm)?;
+        Ok(Rig::new(*base.mirror(), cam).with_pose(pose))
+    }
+}
+
+/// One image's detected board: the corners in the board's order (`j·cols + i`).
+#[derive(Clone, Debug)]
+pub struct Observation {
+    /// The image (its path, for reports).
+    pub name: String,
+    /// Camera pixels of the board's inner corners.
+    pub corners: Vec<[f64; 2]>,
+}
+
+/// A board's pose in the nominal frame: `p = r·p_board + t_mm`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BoardPose {
+    /// Rotation (board axes → nominal frame).
+    pub r: Rot3,
+    /// Position of the board's origin (mm).
+    pub t_mm: Vec3,
+}
+
+impl BoardPose {
+    /// `[rx, ry, rz]` (degrees) with `R = Rz·Ry·Rx`.
+    pub fn rotation_deg(&self) -> [f64; 3] {
+        let m = &self.r.m;
+        let ry = -m[2][0].clamp(-1.0, 1.0).asin();
+        [m[2][1].atan2(m[2][2]).to_degrees(), ry.to_degrees(), m[1][0].atan2(m[0][0]).to_degrees()]
+    }
+
+    fn point(&self, board: &Checkerboard, k: usize) -> Vec3 {
+        let [x, y] = board.point(k);
+        self.r.apply(Vec3::new(x, y, 0.0)) + self.t_mm
+    }
+
+    /// This pose turned by the rotation vector `w` (radians, applied on the left) and moved by `dt`.
+    fn moved(&self, w: [f64; 3], dt: [f64; 3]) -> BoardPose {
+        BoardPose { r: mul(&exp_so3(w), &self.r), t_mm: self.t_mm + Vec3::from(dt) }
+    }
+}
+
+/// One image's figures.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct ImageReport {
+    /// The image.
+    pub path: String,
+    /// Corners used.
+    pub corners: usize,
+    /// RMS reprojection error of its corners (px).
+    pub rms_px: f64,
+}
+
+/// What a calibration found.
+#[derive(Clone, Debug)]
+pub struct Calibration {
+    /// The estimate.
+    pub unit: Unit,
+    /// One standard deviation of each parameter (0 for a held one), with the `n − k` correction.
+    pub stddev: Unit,
+    /// Held parameters.
+    pub fixed: [bool; 13],
+    /// RMS reprojection error over all corners (px).
+    pub rms_px: f64,
+    /// Per image.
+    pub images: Vec<ImageReport>,
+    /// Each board's pose, in image order.
+    pub boards: Vec<BoardPose>,
+    /// Pairs of free parameters whose estimates are correlated above 0.95 (poorly determined
+    /// separately), with the correlation.
+    pub correlated: Vec<(String, String, f64)>,
+    /// LM iterations of the final adjustment.
+    pub iterations: usize,
+    /// Residuals (2 per corner) and free parameters.
+    pub n_residuals: usize,
+    /// Free parameters (the unit's and 6 per board).
+    pub n_params: usize,
+}
+
+fn mul(a: &Rot3, b: &Rot3) -> Rot3 {
+    let mut m = [[0.0; 3]; 3];
+    for (i, row) in m.iter_mut().enumerate() {
+        for (j, v) in row.iter_mut().enumerate() {
+            *v = (0..3).map(|k| a.m[i][k] * b.m[k][j]).sum();
+        }
+    }
+    Rot3 { m }
+}
+
+/// Rodrigues: the rotation by the vector `w` (radians).
+fn exp_so3(w: [f64; 3]) -> Rot3 {
+    let th = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
+    let (a, b) = if th < 1e-8 {
+        (1.0 - th * th / 6.0, 0.5 - th * th / 24.0)
+    } else {
+        (th.sin() / th, (1.0 - th.cos()) / (th * th))
+    };
+    let [x, y, z] = w;
+    let k = [[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]];
+    let mut m = [[0.0; 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            let kk: f64 = (0..3).map(|l| k[i][l] * k[l][j]).sum();
+            m[i][j] = f64::from(u8::from(i == j)) + a * k[i][j] + b * kk;
+        }
+    }
+    Rot3 { m }
+}
+
+/// Projects every corner of one board; `None` when one is not seen.
+fn project_board(rig: &Rig, board: &Checkerboard, pose: &BoardPose, n: usize) -> Option<Vec<[f64; 2]>> {
+    (0..n).map(|k| rig.solve_target_precise(Target::Point(pose.point(board, k))).pixel()).collect()
+}
+
+/// Residuals of one board (predicted − observed, 2 per corner).
+fn board_residuals(rig: &Rig, board: &Checkerboard, pose: &BoardPose, obs: &Observation) -> Option<Vec<f64>> {
+    let p = project_board(rig, board, pose, obs.corners.len())?;
+    Some(p.iter().zip(&obs.corners).flat_map(|(p, o)| [p[0] - o[0], p[1] - o[1]]).collect())
+}
+
+/// The Huber weight of a corner's residual `(rx, ry)`.
+fn huber_w(rx: f64, ry: f64) -> f64 {
+    let s = rx.hypot(ry);
+    if s <= HUBER_PX {
+        1.0
+    } else {
+        HUBER_PX / s
+    }
+}
+
+/// The Huber cost of residuals (pairs per corner).
+fn cost(r: &[f64]) -> f64 {
+    r.chunks_exact(2)
+        .map(|c| {
+            let s = c[0].hypot(c[1]);
+            if s <= HUBER_PX {
+                0.5 * s * s
+            } else {
+                HUBER_PX * (s - 0.5 * HUBER_PX)
+            }
+        })
+        .sum()
+}
+
+fn rms(r: &[f64]) -> f64 {
+    if r.is_empty() {
+        return 0.0;
+    }
+    (r.iter().map(|v| v * v).sum::<f64>() / (r.len() / 2) as f64).sqrt()
+}
+
+/// The adjustment's state: the unit's vector and the boards' poses.
+#[derive(Clone)]
+struct State {
+    u: [f64; 13],
+    boards: Vec<BoardPose>,
+}
+
+struct Problem<'a> {
+    base: &'a Rig,
+    board: &'a Checkerboard,
+    obs: &'a [Observation],
+    /// Free unit parameters (indices into PARAMS).
+    free: Vec<usize>,
+    /// Whether the boards' poses are free.
+    boards_free: bool,
+    /// Only these boards take part (the initialization fits one at a time).
+    only: Option<usize>,
+}
+
+impl Problem<'_> {
+    fn images(&self) -> Vec<usize> {
+        match self.only {
+            Some(b) => vec![b],
+            None => (0..self.obs.len()).collect(),
+        }
+    }
+
+    fn n_params(&self) -> usize {
+        self.free.len() + if self.boards_free { 6 * self.images().len() } else { 0 }
+    }
+
+    fn residuals(&self, s: &State) -> Option<Vec<Vec<f64>>> {
+        let rig = Unit::from_vec(&s.u).rig(self.base).ok()?;
+        self.images()
+            .par_iter()
+            .map(|&b| board_residuals(&rig, self.board, &s.boards[b], &self.obs[b]))
+            .collect()
+    }
+
+    /// The Jacobian (row-major, rows = residuals of the images in order, cols = free params).
+    fn jacobian(&self, s: &State) -> Option<(Vec<f64>, usize)> {
+        let imgs = self.images();
+        let rows: usize = imgs.iter().map(|&b| 2 * self.obs[b].corners.len()).sum();
+        let k = self.n_params();
+        let mut j = vec![0.0; rows * k];
+        let offsets: Vec<usize> = imgs
+            .iter()
+            .scan(0, |acc, &b| {
+                let o = *acc;
+                *acc += 2 * self.obs[b].corners.len();
+                Some(o)
+            })
+            .collect();
+        // Unit columns: every image's residuals. Central differences; one-sided where one side
+        // loses a corner (one right at the lens cone's or the rim's edge).
+        let base = self.residuals(s)?;
+        let cols: Vec<Option<Vec<Vec<f64>>>> = self
+            .free
+            .par_iter()
+            .map(|&p| {
+                let h = STEP[p];
+                let (mut up, mut dn) = (s.clone(), s.clone());
+                up.u[p] += h;
+                dn.u[p] -= h;
+                let (a, b) = (self.residuals(&up), self.residuals(&dn));
+                let (a, b, span) = match (a, b) {
+                    (Some(a), Some(b)) => (a, b, 2.0 * h),
+                    (Some(a), None) => (a, base.clone(), h),
+                    (None, Some(b)) => (base.clone(), b, h),
+                    (None, None) => return None,
+                };
+                Some(
+                    a.iter()
+                        .zip(&b)
+                        .map(|(a, b)| a.iter().zip(b).map(|(a, b)| (a - b) / span).collect())
+                        .collect(),
+                )
+            })
+            .collect();
+        for (c, col) in cols.into_iter().enumerate() {
+            for (ii, r) in col?.iter().enumerate() {
+                for (row, v) in r.iter().enumerate() {
+                    j[(offsets[ii] + row) * k + c] = *v;
+                }
+            }
+        }
+        if self.boards_free {
+            let rig = Unit::from_vec(&s.u).rig(self.base).ok()?;
+            let blocks: Vec<Option<Vec<Vec<f64>>>> = imgs
+                .par_iter()
+                .map(|&b| {
+                    (0..6)
+                        .map(|m| {
+                            let h = BOARD_STEP[m / 3];
+                            let mut e = [0.0; 6];
+                            e[m] = h;
+                            let plus = s.boards[b].moved([e[0], e[1], e[2]], [e[3], e[4], e[5]]);
+                            let minus = s.boards[b].moved([-e[0], -e[1], -e[2]], [-e[3], -e[4], -e[5]]);
+                            let a = board_residuals(&rig, self.board, &plus, &self.obs[b]);
+                            let z = board_residuals(&rig, self.board, &minus, &self.obs[b]);
+                            let here = || board_residuals(&rig, self.board, &s.boards[b], &self.obs[b]);
+                            let (a, z, span) = match (a, z) {
+                                (Some(a), Some(z)) => (a, z, 2.0 * h),
+                                (Some(a), None) => (a, here()?, h),
+                                (None, Some(z)) => (here()?, z, h),
+                                (None, None) => return None,
+                            };
+                            Some(a.iter().zip(&z).map(|(a, z)| (a - z) / span).collect())
+                        })
+                        .collect()
+                })
+                .collect();
+            for (ii, blk) in blocks.into_iter().enumerate() {
+                for (m, col) in blk?.iter().enumerate() {
+                    let c = self.free.len() + 6 * ii + m;
+                    for (row, v) in col.iter().enumerate() {
+                        j[(offsets[ii] + row) * k + c] = *v;
+                    }
+                }
+            }
+        }
+        Some((j, rows))
+    }
+
+    fn step(&self, s: &State, d: &[f64]) -> State {
+        let mut n = s.clone();
+        for (c, &p) in self.free.iter().enumerate() {
+            n.u[p] += d[c];
+        }
+        if self.boards_free {
+            for (ii, b) in self.images().into_iter().enumerate() {
+                let o = self.free.len() + 6 * ii;
+                n.boards[b] = s.boards[b].moved([d[o], d[o + 1], d[o + 2]], [d[o + 3], d[o + 4], d[o + 5]]);
+            }
+        }
+        n
+    }
+
+    /// Levenberg–Marquardt with Huber weights (IRLS): `(JᵀWJ + λ·diag(JᵀWJ)) δ = −JᵀWr`.
+    /// Returns the final state, iterations, the normal matrix at the solution, and residuals.
+    fn solve(&self, mut s: State) -> Result<(State, usize, Vec<f64>, Vec<f64>)> {
+        let k = self.n_params();
+        let flat = |r: Vec<Vec<f64>>| r.into_iter().flatten().collect::<Vec<f64>>();
+        let mut r = flat(self.residuals(&s).ok_or_else(|| Error::Diverged {
+            why: "a corner is not seen through the initial guess".into(),
+            last_rms_px: f64::NAN,
+        })?);
+        let mut c = cost(&r);
+        let mut lambda = 1e-3;
+        let mut iters = 0;
+        let mut normal = vec![0.0; k * k];
+        for it in 0..MAX_ITERS {
+            iters = it + 1;
+            let (j, rows) = self.jacobian(&s).ok_or_else(|| Error::Diverged {
+                why: "a corner left the mirror while differentiating".into(),
+                last_rms_px: rms(&r),
+            })?;
+            let w: Vec<f64> = r.chunks_exact(2).map(|p| huber_w(p[0], p[1])).collect();
+            let (a, g) = normal_equations(&j, rows, k, &r, &w);
+            normal = a.clone();
+            let mut improved = false;
+            while lambda < 1e12 {
+                let mut m = a.clone();
+                for i in 0..k {
+                    m[i * k + i] += lambda * a[i * k + i].max(1e-12);
+                }
+                let neg_g: Vec<f64> = g.iter().map(|v| -v).collect();
+                let Some(d) = cholesky_solve(&m, &neg_g, k) else {
+                    lambda *= 10.0;
+                    continue;
+                };
+                let trial = self.step(&s, &d);
+                match self.residuals(&trial) {
+                    Some(tr) => {
+                        let tr = flat(tr);
+                        let tc = cost(&tr);
+                        if tc < c {
+                            let rel = (c - tc) / c.max(1e-300);
+                            s = trial;
+                            r = tr;
+                            c = tc;
+                            lambda = (lambda / 3.0).max(1e-9);
+                            improved = true;
+                            if rel < 1e-12 {
+                                return Ok((s, iters, normal, r));
+                            }
+                            break;
+                        }
+                        lambda *= 4.0;
+                    }
+                    None => lambda *= 4.0,
+                }
+            }
+            if !improved {
+                // No step lowers the cost: a minimum (to the model's precision) when the
+                // gradient is tiny, else a failure to descend.
+                let gmax = g.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                if gmax < 1e-6 * c.max(1e-12).sqrt() + 1e-9 || rms(&r) < 1.0 {
+                    return Ok((s, iters, normal, r));
+                }
+                return Err(Error::Diverged { why: "no step lowers the error".into(), last_rms_px: rms(&r) });
+            }
+        }
+        Ok((s, iters, normal, r))
+    }
+}
+
+/// `JᵀWJ` and `JᵀWr` (weights per corner, i.e. per residual pair).
+fn normal_equations(j: &[f64], rows: usize, k: usize, r: &[f64], w: &[f64]) -> (Vec<f64>, Vec<f64>) {
+    let mut a = vec![0.0; k * k];
+    let mut g = vec![0.0; k];
+    for row in 0..rows {
+        let wr = w[row / 2];
+        let jr = &j[row * k..(row + 1) * k];
+        for p in 0..k {
+            let v = wr * jr[p];
+            if v == 0.0 {
+                continue;
+            }
+            g[p] += v * r[row];
+            for q in p..k {
+                a[p * k + q] += v * jr[q];
+            }
+        }
+    }
+    for p in 0..k {
+        for q in 0..p {
+            a[p * k + q] = a[q * k + p];
+        }
+    }
+    (a, g)
+}
+
+/// A board's pose from the rays of its corners through `rig`: a homography from the board plane to
+/// the bearings seen from the focus F (the unit is nearly central there), decomposed into a
+/// rotation and translation. Good to a few percent: the adjustment refines it.
+fn initial_pose(rig: &Rig, board: &Checkerboard, obs: &Observation) -> Option<BoardPose> {
+    let f = rig.mirror().focus();
+    let mut bearings = Vec::with_capacity(obs.corners.len());
+    for c in &obs.corners {
+        let d = rig.camera().undistorted_ray(c[0], c[1])?;
+        let t = rig.trace_unit_ray(d)?;
+        bearings.push(t.world_dir.normalized()?);
+    }
+    let mean = bearings.iter().fold(Vec3::new(0.0, 0.0, 0.0), |a, b| a + *b).normalized()?;
+    let helper = if mean.z.abs() < 0.9 { Vec3::new(0.0, 0.0, 1.0) } else { Vec3::new(1.0, 0.0, 0.0) };
+    let e1 = helper.cross(mean).normalized()?;
+    let e2 = mean.cross(e1);
+    let img: Vec<[f64; 2]> =
+        bearings.iter().map(|b| [b.dot(e1) / b.dot(mean), b.dot(e2) / b.dot(mean)]).collect();
+    let pts: Vec<[f64; 2]> =
+        (0..obs.corners.len()).map(|k| board.point(k).map(|v| v / board.square_mm)).collect();
+    let h = homography(&pts, &img)?;
+    // H ∝ [r1 r2 t/s] in the (e1, e2, mean) frame.
+    let col = |c: usize| Vec3::new(h[c], h[3 + c], h[6 + c]);
+    let (h1, h2, h3) = (col(0), col(1), col(2));
+    let mut lam = 2.0 / (h1.length() + h2.length());
+    if h3.z * lam < 0.0 {
+        lam = -lam;
+    }
+    let r1 = (h1 * lam).normalized()?;
+    let r2 = h2 * lam;
+    let r2 = (r2 - r1 * r2.dot(r1)).normalized()?;
+    let r3 = r1.cross(r2);
+    let t = h3 * (lam * board.square_mm);
+    let basis = |v: Vec3| e1 * v.x + e2 * v.y + mean * v.z;
+    let (c1, c2, c3) = (basis(r1), basis(r2), basis(r3));
+    let r = Rot3 { m: [[c1.x, c2.x, c3.x], [c1.y, c2.y, c3.y], [c1.z, c2.z, c3.z]] };
+    Some(BoardPose { r, t_mm: f + basis(t) })
+}
+
+/// The homography (row-major 3×3) taking `src` to `dst` by the normalized DLT.
+fn homography(src: &[[f64; 2]], dst: &[[f64; 2]]) -> Option<[f64; 9]> {
+    let norm = |p: &[[f64; 2]]| {
+        let n = p.len() as f64;
+        let (mx, my) = (p.iter().map(|q| q[0]).sum::<f64>() / n, p.iter().map(|q| q[1]).sum::<f64>() / n);
+        let d = p.iter().map(|q| (q[0] - mx).hypot(q[1] - my)).sum::<f64>() / n;
+        let s = if d > 0.0 { std::f64::consts::SQRT_2 / d } else { 1.0 };
+        [s, mx, my]
+    };
+    let (ns, nd) = (norm(src), norm(dst));
+    let mut ata = [0.0; 81];
+    for (p, q) in src.iter().zip(dst) {
+        let (x, y) = ((p[0] - ns[1]) * ns[0], (p[1] - ns[2]) * ns[0]);
+        let (u, v) = ((q[0] - nd[1]) * nd[0], (q[1] - nd[2]) * nd[0]);
+        for row in
+            [[x, y, 1.0, 0.0, 0.0, 0.0, -u * x, -u * y, -u], [0.0, 0.0, 0.0, x, y, 1.0, -v * x, -v * y, -v]]
+        {
+            for a in 0..9 {
+                for b in 0..9 {
+                    ata[a * 9 + b] += row[a] * row[b];
+                }
+            }
+        }
+    }
+    let (w, v) = symmetric_eigen(&ata, 9);
+    let k = (0..9).min_by(|&a, &b| w[a].total_cmp(&w[b]))?;
+    let hn: Vec<f64> = (0..9).map(|i| v[i * 9 + k]).collect();
+    // H = Td⁻¹ · Hn · Ts.
+    let ts = [ns[0], 0.0, -ns[0] * ns[1], 0.0, ns[0], -ns[0] * ns[2], 0.0, 0.0, 1.0];
+    let td_inv = [1.0 / nd[0], 0.0, nd[1], 0.0, 1.0 / nd[0], nd[2], 0.0, 0.0, 1.0];
+    let m3 = |a: &[f64], b: &[f64]| {
+        let mut o = [0.0; 9];
+        for i in 0..3 {
+            for j in 0..3 {
+                o[i * 3 + j] = (0..3).map(|k| a[i * 3 + k] * b[k * 3 + j]).sum();
+            }
+        }
+        o
+    };
+    let h = m3(&td_inv, &m3(&hn, &ts));
+    h.iter().all(|x| x.is_finite()).then_some(h)
+}
+
+/// Calibrates the unit from `obs` (each image's board corners), starting from `initial` (the
+/// config's unit, used as the initial guess), holding the parameters flagged in `fixed`.
+pub fn calibrate(
+    initial: &Rig,
+    board: &Checkerboard,
+    obs: &[Observation],
+    fixed: [bool; 13],
+) -> Result<Calibration> {
+    let free: Vec<usize> = (0..13).filter(|&p| !fixed[p]).collect();
+    let per_view = 2 * board.corners() - 6;
+    let intrinsics_free = free.iter().any(|&p| p < 3);
+    let need = if intrinsics_free { 3 } else { 1 }.max(free.len().div_ceil(per_view.max(1)));
+    if obs.len() < need {
+        return Err(Error::TooFewViews {
+            have: obs.len(),
+            need,
+            params: free.len(),
+            why: if intrinsics_free {
+                "a plane fixes two constraints on the intrinsics per view: at least 3 views".into()
+            } else {
+                format!("each view adds {per_view} equations beyond its own pose")
+            },
+        });
+    }
+    // Each board's pose from its rays, refined with the unit held at the guess.
+    let mut boards = Vec::with_capacity(obs.len());
+    for (b, o) in obs.iter().enumerate() {
+        let p = initial_pose(initial, board, o).ok_or_else(|| Error::Diverged {
+            why: format!("{}: no initial pose for the board", o.name),
+            last_rms_px: f64::NAN,
+        })?;
+        boards.push(p);
+        let _ = b;
+    }
+    let u0 = Unit::of_rig(initial).to_vec();
+    let mut state = State { u: u0, boards };
+    for b in 0..obs.len() {
+        let prob = Problem { base: initial, board, obs, free: Vec::new(), boards_free: true, only: Some(b) };
+        let (s, _, _, _) = prob.solve(state.clone()).map_err(|e| match e {
+            Error::Diverged { why, last_rms_px } => Error::Diverged {
+                why: format!("{}: fitting the board's pose: {why}", obs[b].name),
+                last_rms_px,
+            },
+            e => e,
+        })?;
+        state.boards[b] = s.boards[b];
+    }
+    let prob = Problem { base: initial, board, obs, free: free.clone(), boards_free: true, only: None };
+    let (state, iterations, normal, r) = prob.solve(state)?;
+    if !(rms(&r) <= MAX_FIT_RMS_PX) {
+        return Err(Error::Diverged {
+            why: format!(
+                "the model does not fit the corners (RMS above {MAX_FIT_RMS_PX} px): the wrong board, or images of another unit?"
+            ),
+            last_rms_px: rms(&r),
+        });
+    }
+    let k = prob.n_params();
+    let n = r.len();
+    if n <= k {
+        return Err(Error::TooFewViews {
+            have: obs.len(),
+            need: obs.len() + 1,
+            params: k,
+            why: format!("{n} equations for {k} unknowns"),
+        });
+    }
+    let w: Vec<f64> = r.chunks_exact(2).map(|p| huber_w(p[0], p[1])).collect();
+    let wssr: f64 = r.iter().enumerate().map(|(i, v)| w[i / 2] * v * v).sum();
+    let sigma2 = wssr / (n - k) as f64;
+    let cov = spd_inverse(&normal, k);
+    let mut sd = [0.0; 13];
+    let mut correlated = Vec::new();
+    if let Some(cov) = &cov {
+        for (c, &p) in free.iter().enumerate() {
+            sd[p] = (sigma2 * cov[c * k + c]).max(0.0).sqrt();
+        }
+        for (a, &pa) in free.iter().enumerate() {
+            for (b, &pb) in free.iter().enumerate().skip(a + 1) {
+                let rho = cov[a * k + b] / (cov[a * k + a] * cov[b * k + b]).sqrt();
+                if rho.abs() > 0.95 {
+                    correlated.push((PARAMS[pa].to_owned(), PARAMS[pb].to_owned(), rho));
+                }
+            }
+        }
+    } else {
+        sd = [f64::INFINITY; 13];
+        for (p, v) in sd.iter_mut().enumerate() {
+            if fixed[p] {
+                *v = 0.0;
+            }
+        }
+    }
+    let mut images = Vec::new();
+    let mut off = 0;
+    for o in obs {
+        let m = 2 * o.corners.len();
+        images.push(ImageReport {
+            path: o.name.clone(),
+            corners: o.corners.len(),
+            rms_px: rms(&r[off..off + m]),
+        });
+        off += m;
+    }
+    Ok(Calibration {
+        unit: Unit::from_vec(&state.u),
+        stddev: Unit::from_vec(&sd),
+        fixed,
+        rms_px: rms(&r),
+        images,
+        boards: state.boards,
+        correlated,
+        iterations,
+        n_residuals: n,
+        n_params: k,
+    })
+}
+
+/// Parses `--fix` names (comma-separated [`PARAMS`], or `rotation`, `decenter`, `distortion`,
+/// `tangential`, `intrinsics`) into flags.
+pub fn parse_fixed(list: &str, fixed: &mut [bool; 13]) -> Result<()> {
+    for name in list.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+        let idx: &[usize] = match name {
+            "rotation" | "rotation_deg" => &[7, 8, 9],
+            "decenter" | "decenter_mm" => &[10, 11, 12],
+            "distortion" => &[3, 4, 5, 6],
+            "tangential" => &[5, 6],
+            "intrinsics" => &[0, 1, 2],
+            other => match PARAMS.iter().position(|p| *p == other) {
+                Some(i) => std::slice::from_ref(&[0usize, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12][i]),
+                None => {
+                    return Err(Error::BadParam {
+                        name: other.to_owned(),
+                        allowed: format!(
+                            "{}, rotation, decenter, distortion, tangential, intrinsics",
+                            PARAMS.join(", ")
+                        ),
+                    })
+                }
+            },
+        };
+        for &i in idx {
+            fixed[i] = true;
+        }
+    }
+    Ok(())
+}
+
+/// One image to calibrate from.
+pub struct Image {
+    /// Its name (path) for reports.
+    pub name: String,
+    /// The pixels.
+    pub gray: crate::detect::Gray,
+}
+
+/// What [`calibrate_images`] did.
+pub struct Outcome {
+    /// The calibration of the last round.
+    pub calibration: Calibration,
+    /// Images without a usable board in the last round, and why.
+    pub skipped: Vec<(String, Error)>,
+    /// Detect–adjust rounds run.
+    pub rounds: usize,
+    /// The largest move of a corner between the last two rounds' detections (px).
+    pub last_corner_move_px: f64,
+}
+
+/// Rounds of detection and adjustment at most: each round detects through the previous round's
+/// estimate (the detector resamples the image through a model of the unit, and the closer that
+/// model, the straighter the board's edges there: 0.2 px of corner bias through the nominal model
+/// of a unit 0.5° off, 0.05 px through the unit's own).
+pub const MAX_ROUNDS: usize = 4;
+/// ... stopping when no corner moves more than this between rounds (px).
+pub const ROUND_TOL_PX: f64 = 0.002;
+
+/// Detects `board` in every image and calibrates, in rounds (see [`MAX_ROUNDS`]); `progress`
+/// hears one line per image and round.
+pub fn calibrate_images(
+    guess: &Rig,
+    board: &Checkerboard,
+    images: &[Image],
+    fixed: [bool; 13],
+    progress: &(dyn Fn(&str) + Sync),
+) -> Result<Outcome> {
+    let mut model = *guess;
+    let mut prev: Vec<Option<Vec<[f64; 2]>>> = vec![None; images.len()];
+    let mut last = None;
+    for round in 1..=MAX_ROUNDS {
+        let pano = crate::detect::Panorama::new(&model);
+        let found: Vec<Result<crate::detect::Detection>> =
+            images.iter().map(|im| crate::detect::detect(&im.gray, &model, &pano, board)).collect();
+        let mut obs = Vec::new();
+        let mut skipped = Vec::new();
+        let mut moved = 0.0f64;
+        for (k, (im, f)) in images.iter().zip(found).enumerate() {
+            match f {
+                Ok(d) => {
+                    progress(&format!(
+                        "round {round}: image {}/{}: {}: {} corners",
+                        k + 1,
+                        images.len(),
+                        im.name,
+                        d.corners.len()
+                    ));
+                    if let Some(p) = &prev[k] {
+                        for (a, b) in p.iter().zip(&d.corners) {
+                            moved = moved.max((a[0] - b[0]).hypot(a[1] - b[1]));
+                        }
+                    } else if round > 1 {
+                        moved = f64::INFINITY; // a newly found board
+                    }
+                    prev[k] = Some(d.corners.clone());
+                    obs.push(Observation { name: im.name.clone(), corners: d.corners });
+                }
+                Err(e) => {
+                    progress(&format!(
+                        "round {round}: image {}/{}: {}: skipped: {e}",
+                        k + 1,
+                        images.len(),
+                        im.name
+                    ));
+                    prev[k] = None;
+                    skipped.push((im.name.clone(), e));
+                }
+            }
+        }
+        if round > 1 && moved <= ROUND_TOL_PX {
+            // The detections did not change: the last adjustment stands.
+            let calibration: Calibration = last
+                .take()
+                .ok_or_else(|| Error::Diverged { why: "no round".into(), last_rms_px: f64::NAN })?;
+            return Ok(Outcome { calibration, skipped, rounds: round - 1, last_corner_move_px: moved });
+        }
+        let cal = calibrate(&model, board, &obs, fixed)?;
+        progress(&format!(
+            "round {round}: {} images, RMS {:.4} px, {} iterations; corners moved ≤ {moved:.4} px since the last round",
+            obs.len(),
+            cal.rms_px,
+            cal.iterations
+        ));
+        model = cal.unit.rig(guess)?;
+        if round == MAX_ROUNDS {
+            return Ok(Outcome { calibration: cal, skipped, rounds: round, last_corner_move_px: moved });
+        }
+        last = Some(cal);
+    }
+    unreachable!("the loop returns in its last round")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rodrigues_is_a_rotation_and_small_angles_are_linear() {
+        let r = exp_so3([0.3, -0.2, 0.5]);
+        let rt = r.transpose();
+        let i = mul(&r, &rt);
+        for (a, row) in i.m.iter().enumerate() {
+            for (b, v) in row.iter().enumerate() {
+                assert!((v - f64::from(u8::from(a == b))).abs() < 1e-15);
+            }
+        }
+        // A quarter turn about z takes x to y.
+        let q = exp_so3([0.0, 0.0, std::f64::consts::FRAC_PI_2]).apply(Vec3::new(1.0, 0.0, 0.0));
+        assert!((q - Vec3::new(0.0, 1.0, 0.0)).length() < 1e-15);
+    }
+
+    #[test]
+    fn homography_recovers_a_known_one() {
+        let h = [1.2, 0.1, 3.0, -0.2, 0.9, 1.0, 0.01, 0.02, 1.0];
+        let src: Vec<[f64; 2]> = (0..12).map(|k| [(k % 4) as f64, (k / 4) as f64]).collect();
+        let dst: Vec<[f64; 2]> = src
+            .iter()
+            .map(|p| {
+                let w = h[6] * p[0] + h[7] * p[1] + h[8];
+                [(h[0] * p[0] + h[1] * p[1] + h[2]) / w, (h[3] * p[0] + h[4] * p[1] + h[5]) / w]
+            })
+            .collect();
+        let g = homography(&src, &dst).unwrap();
+        for (a, b) in g.iter().zip(h) {
+            assert!((a / g[8] - b).abs() < 1e-9, "{g:?}");
+        }
+    }
+
+    #[test]
+    fn fix_names_are_checked() {
+        let mut f = [false; 13];
+        parse_fixed("k2,rotation", &mut f).unwrap();
+        assert!(f[4] && f[7] && f[8] && f[9] && !f[3]);
+        let e = parse_fixed("k3", &mut f).unwrap_err().to_string();
+        assert!(e.contains("k3") && e.contains("focal_px"), "{e}");
+    }
+}

@@ -1,0 +1,56 @@
+//! Calibration errors: every one names what was wrong and what would do.
+
+/// What went wrong.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// The `--target` specification.
+    #[error("target {spec:?}: {why}")]
+    BadTarget {
+        /// The specification as given.
+        spec: String,
+        /// What is wrong and what is allowed.
+        why: String,
+    },
+    /// No board in an image (the calibration goes on without it).
+    #[error("no board found: {why}")]
+    NoBoard {
+        /// Why.
+        why: String,
+    },
+    /// Fewer usable images than the free parameters need.
+    #[error(
+        "too few views: {have} image(s) with a board, {need} needed for the {params} free parameters ({why})"
+    )]
+    TooFewViews {
+        /// Images with a board.
+        have: usize,
+        /// Images needed.
+        need: usize,
+        /// Free parameters.
+        params: usize,
+        /// Why that many.
+        why: String,
+    },
+    /// A `--fix` name that is not a parameter.
+    #[error("--fix {name:?}: not a parameter (allowed: {allowed})")]
+    BadParam {
+        /// The name given.
+        name: String,
+        /// The parameter names.
+        allowed: String,
+    },
+    /// The adjustment did not converge.
+    #[error("the adjustment diverged: {why} (last RMS {last_rms_px:.3} px)")]
+    Diverged {
+        /// What happened.
+        why: String,
+        /// The RMS reprojection error when it stopped.
+        last_rms_px: f64,
+    },
+    /// The initial guess is not a valid unit.
+    #[error("the initial guess: {0}")]
+    Model(#[from] mirrorview_optics::Error),
+}
+
+/// Result with [`Error`].
+pub type Result<T> = std::result::Result<T, Error>;

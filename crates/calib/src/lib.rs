@@ -1,0 +1,24 @@
+//! Calibrating a real unit of the combined-mirror camera: a checkerboard's corners found in images
+//! through the mirror ([`detect`]), then the camera's intrinsics and lens distortion and the
+//! mirror's pose relative to the camera estimated, with each board's pose, by a robust
+//! Levenberg–Marquardt bundle adjustment on the reprojection error through the exact forward
+//! model of the unit ([`calibrate`]).
+//!
+//! # Conventions
+//! The optics crate's: pixels with centres at integers, the nominal (camera-attached) frame in
+//! millimetres, `p_nominal = R·p_mirror + d` with `R = Rz·Ry·Rx` for the mirror's pose, the
+//! distortion `x_d = x_u (1 + k1 r² + k2 r⁴)` + tangential terms on normalized coordinates. A
+//! board's pose is `p_nominal = R_b·p_board + t_b`, its frame as in docs/calibration.md
+//! (origin at the first inner corner, x along `cols`, y along `rows`, z out of the printed face).
+
+mod adjust;
+mod detect;
+mod error;
+mod linalg;
+
+pub use adjust::{
+    calibrate, calibrate_images, parse_fixed, BoardPose, Calibration, Image, ImageReport, Observation,
+    Outcome, Param, Unit, HUBER_PX, MAX_FIT_RMS_PX, MAX_ROUNDS, PARAMS, ROUND_TOL_PX,
+};
+pub use detect::{detect, Checkerboard, Detection, Gray, Panorama};
+pub use error::{Error, Result};

@@ -1,0 +1,325 @@
+//! Calibration on simulated images with known truth: deploy/scenes/calibration-unit.toml renders
+//! a unit whose mirror is tilted [0.5°, 0.3°, 0] and decentred [0.5, 0.2, 0.3] mm behind a lens
+//! with k1 = −0.1, a 7×4 board in 12 poses (6 across the cylinder and the seam, 6 on the bowl),
+//! 8×8 samples per pixel. The truth's corners come from the scene's own board poses through the
+//! unit's forward model, whose agreement with the renderer's backward tracing is checked here
+//! too (a corner's pixel traced back meets its board at the corner).
+#![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the report
+
+use std::path::PathBuf;
+use std::sync::OnceLock;
+
+use mirrorview_calib::{
+    calibrate, calibrate_images, detect, Checkerboard, Error, Gray, Image, Observation, Panorama, Unit,
+    PARAMS,
+};
+use mirrorview_optics::{Rig, Rot3, Target, Vec3, Warm};
+use mirrorview_sim::{EffectConfig, Scene, SceneConfig, Truth};
+
+fn scene_path(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../deploy/scenes").join(format!("{name}.toml"))
+}
+
+/// The unit scene, its 12 frames (grey) and the truth, rendered once for every test here.
+struct Data {
+    scene: Scene,
+    frames: Vec<Gray>,
+    truth: Truth,
+    true_rig: Rig,
+}
+
+fn data() -> &'static Data {
+    static DATA: OnceLock<Data> = OnceLock::new();
+    DATA.get_or_init(|| {
+        let scene = SceneConfig::load(&scene_path("calibration-unit")).unwrap();
+        let frames: Vec<Gray> = (0..12u64)
+            .map(|k| {
+                let (img, _) = scene.render(k as f64 / scene.fps, k);
+                Gray::from_rgb(img.width as usize, img.height as usize, &img.rgb)
+            })
+            .collect();
+        let names: Vec<(u64, String)> = (0..12).map(|k| (k, format!("frame {k}"))).collect();
+        let truth = scene.truth(&names);
+        let true_rig = truth_unit(&truth).rig(&scene.restorer.rig).unwrap();
+        Data { scene, frames, truth, true_rig }
+    })
+}
+
+fn truth_unit(t: &Truth) -> Unit {
+    Unit {
+        focal_px: t.camera.focal_px,
+        cx: t.camera.cx,
+        cy: t.camera.cy,
+        k1: t.camera.k1,
+        k2: t.camera.k2,
+        p1: 0.0,
+        p2: 0.0,
+        rotation_deg: t.mirror_pose.rotation_deg,
+        decenter_mm: t.mirror_pose.decenter_mm,
+    }
+}
+
+fn board() -> Checkerboard {
+    Checkerboard::parse("checkerboard:7x4:30").unwrap()
+}
+
+/// Frame `k`'s board corners through the true unit, in the detector's order.
+fn true_corners(d: &Data, k: usize) -> Vec<[f64; 2]> {
+    let b = d.truth.frames[k].boards[0];
+    let r = b.rotation_deg.map(f64::to_radians);
+    let rot = Rot3::from_yaw_pitch_roll(r[2], r[1], r[0]);
+    let board = board();
+    (0..board.corners())
+        .map(|c| {
+            let [x, y] = board.point(c);
+            let p = rot.apply(Vec3::new(x, y, 0.0)) + Vec3::from(b.position_mm);
+            d.true_rig.solve_target(Target::Point(p), &mut Warm::default()).pixel().unwrap()
+        })
+        .collect()
+}
+
+fn errors(found: &[[f64; 2]], truth: &[[f64; 2]]) -> (f64, f64) {
+    let e: Vec<f64> = found.iter().zip(truth).map(|(a, b)| (a[0] - b[0]).hypot(a[1] - b[1])).collect();
+    ((e.iter().map(|v| v * v).sum::<f64>() / e.len() as f64).sqrt(), e.iter().copied().fold(0.0, f64::max))
+}
+
+/// The truth is what the renderer drew: each true corner's pixel, traced back through the unit
+/// (the renderer's own path), meets its board within 1e-6 mm of the corner.
+#[test]
+fn the_truths_corners_are_where_the_renderer_draws_them() {
+    let d = data();
+    let board = board();
+    for k in [0usize, 3, 8] {
+        let b = d.truth.frames[k].boards[0];
+        let r = b.rotation_deg.map(f64::to_radians);
+        let rot = Rot3::from_yaw_pitch_roll(r[2], r[1], r[0]);
+        let (ax, ay) = (rot.apply(Vec3::new(1.0, 0.0, 0.0)), rot.apply(Vec3::new(0.0, 1.0, 0.0)));
+        let n = ax.cross(ay);
+        let origin = Vec3::from(b.position_mm);
+        for (c, px) in true_corners(d, k).iter().enumerate() {
+            let ray = d.true_rig.camera().undistorted_ray(px[0], px[1]).unwrap();
+            let t = d.true_rig.trace_unit_ray(ray).unwrap();
+            let s = (origin - t.world_origin_mm).dot(n) / t.world_dir.dot(n);
+            let hit = t.world_origin_mm + t.world_dir * s - origin;
+            let [x, y] = board.point(c);
+            assert!((hit.dot(ax) - x).abs() < 1e-6 && (hit.dot(ay) - y).abs() < 1e-6, "frame {k} corner {c}");
+        }
+    }
+}
+
+/// Through the unit's own model (what the later rounds of a calibration use), every board is
+/// found, in the stated order, and its corners are within 0.1 px RMS (0.3 px at worst) of the
+/// truth — on the cylinder's squeezed squares and across the seam as on the bowl. Measured:
+/// 0.03–0.09 px RMS per image, 0.16 px worst.
+#[test]
+fn corners_through_the_units_model_are_within_a_tenth_of_a_pixel() {
+    let d = data();
+    let pano = Panorama::new(&d.true_rig);
+    let mut all = Vec::new();
+    for (k, g) in d.frames.iter().enumerate() {
+        let det = detect(g, &d.true_rig, &pano, &board()).unwrap_or_else(|e| panic!("frame {k}: {e}"));
+        let (rms, max) = errors(&det.corners, &true_corners(d, k));
+        eprintln!("frame {k}: RMS {rms:.3} px, max {max:.3} px");
+        assert!(rms < 0.1 && max < 0.3, "frame {k}: RMS {rms:.3} max {max:.3}");
+        all.push(rms);
+    }
+    let total = (all.iter().map(|r| r * r).sum::<f64>() / all.len() as f64).sqrt();
+    assert!(total < 0.08, "overall RMS {total:.3} px");
+}
+
+/// Through the nominal model (the first round, a unit 0.5° off), boards are found in the right
+/// order: every corner within 4 px of its own truth, while the nearest other corner is ≥ 9 px away
+/// in these images (a misordered corner is that far off); RMS below 0.5 px (measured: ≤ 0.24 px,
+/// one corner beside the seam 2.4 px: the model's seam is where the nominal unit's is, which is
+/// why the later rounds detect through the estimate).
+#[test]
+fn corners_through_the_nominal_model_are_found_in_order() {
+    let d = data();
+    let nominal = d.scene.restorer.rig;
+    let pano = Panorama::new(&nominal);
+    let mut found = 0;
+    for (k, g) in d.frames.iter().enumerate() {
+        match detect(g, &nominal, &pano, &board()) {
+            Ok(det) => {
+                let (rms, max) = errors(&det.corners, &true_corners(d, k));
+                eprintln!("frame {k}: RMS {rms:.3} px, max {max:.3} px");
+                assert!(max < 4.0 && rms < 0.5, "frame {k}: RMS {rms:.3} max {max:.3} px");
+                found += 1;
+            }
+            Err(e) => eprintln!("frame {k}: {e}"),
+        }
+    }
+    assert!(found >= 10, "{found} of 12 found");
+}
+
+/// The adjustment itself, on exact corners (the truth's, no detector): it recovers the unit from
+/// the nominal guess to 1e-6 in every parameter; with Gaussian noise of 0.05 px added (seeded),
+/// each truth lies within 3 of the reported standard deviations.
+#[test]
+fn the_adjustment_recovers_the_unit_from_exact_corners() {
+    let d = data();
+    let nominal = d.scene.restorer.rig;
+    let truth = truth_unit(&d.truth).to_vec();
+    let mut fixed = [false; 13];
+    fixed[5] = true; // p1, p2: the scene has none
+    fixed[6] = true;
+    let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+    let mut gauss = move || {
+        let mut u = || {
+            seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+            ((seed >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        };
+        let (a, b) = (u(), u());
+        (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
+    };
+    for sigma in [0.0, 0.05] {
+        let obs: Vec<Observation> = (0..12)
+            .map(|k| Observation {
+                name: format!("frame {k}"),
+                corners: true_corners(d, k)
+                    .iter()
+                    .map(|c| [c[0] + sigma * gauss(), c[1] + sigma * gauss()])
+                    .collect(),
+            })
+            .collect();
+        let c = calibrate(&nominal, &board(), &obs, fixed).unwrap();
+        let (got, sd) = (c.unit.to_vec(), c.stddev.to_vec());
+        for p in (0..13).filter(|&p| !fixed[p]) {
+            let err = (got[p] - truth[p]).abs();
+            eprintln!("σ {sigma}: {} {:.6} (truth {}) ± {:.6}", PARAMS[p], got[p], truth[p], sd[p]);
+            if sigma == 0.0 {
+                assert!(err < 1e-6 * truth[p].abs().max(1.0), "{}: {} vs {}", PARAMS[p], got[p], truth[p]);
+            } else {
+                assert!(err <= 3.0 * sd[p], "{}: {} vs {} (σ {})", PARAMS[p], got[p], truth[p], sd[p]);
+            }
+        }
+        if sigma == 0.0 {
+            assert!(c.rms_px < 1e-6, "RMS {}", c.rms_px);
+        }
+    }
+}
+
+/// The whole calibration from images (detection in rounds, the adjustment) on the rendered unit,
+/// from the nominal config as the guess: RMS ≤ 0.1 px, each truth within 3 reported standard
+/// deviations, and the highway panorama of the same unit (the highway-blindspot scene on this
+/// 720p camera) restored through the calibrated config within 0.5 dB of the nominal unit's.
+/// Measured: RMS 0.052 px; panorama 31.57 dB vs nominal 31.81 dB (16.78 dB uncalibrated).
+#[test]
+fn a_calibrated_unit_restores_like_a_nominal_one() {
+    let d = data();
+    let nominal = d.scene.restorer.rig;
+    let images: Vec<Image> = d
+        .frames
+        .iter()
+        .enumerate()
+        .map(|(k, g)| Image { name: format!("frame {k}"), gray: g.clone() })
+        .collect();
+    let mut fixed = [false; 13];
+    fixed[5] = true;
+    fixed[6] = true;
+    let out = calibrate_images(&nominal, &board(), &images, fixed, &|l| eprintln!("{l}")).unwrap();
+    let c = &out.calibration;
+    assert!(c.rms_px <= 0.1, "RMS {}", c.rms_px);
+    assert!(c.images.len() >= 11, "{} images used", c.images.len());
+    let (got, sd, truth) = (c.unit.to_vec(), c.stddev.to_vec(), truth_unit(&d.truth).to_vec());
+    for p in (0..13).filter(|&p| !fixed[p]) {
+        eprintln!("{} {:.6} (truth {}) ± {:.6}", PARAMS[p], got[p], truth[p], sd[p]);
+        assert!(
+            (got[p] - truth[p]).abs() <= 3.0 * sd[p],
+            "{}: {} vs {} ± {}",
+            PARAMS[p],
+            got[p],
+            truth[p],
+            sd[p]
+        );
+    }
+    // The highway, on this camera, rendered as the unit (the truth), restored three ways.
+    let hw = scene_path("highway-blindspot");
+    let cfg: SceneConfig = toml::from_str(&std::fs::read_to_string(&hw).unwrap()).unwrap();
+    let optics_text =
+        std::fs::read_to_string(scene_path("calibration-unit").parent().unwrap().join("../hd-720p.toml"))
+            .unwrap();
+    let optics: mirrorview_restore::Config = toml::from_str(&optics_text).unwrap();
+    let effects = vec![
+        EffectConfig {
+            kind: "misalignment".into(),
+            rotation_deg: Some(d.truth.mirror_pose.rotation_deg),
+            decenter_mm: Some(d.truth.mirror_pose.decenter_mm),
+            ..EffectConfig::default()
+        },
+        EffectConfig {
+            kind: "lens_distortion".into(),
+            k1: Some(-0.1),
+            k2: Some(0.0),
+            ..EffectConfig::default()
+        },
+    ];
+    let interp = mirrorview_restore::Interp::Bilinear;
+    let psnr = |effects: Vec<EffectConfig>, restore: Option<&mirrorview_restore::Config>| {
+        let mut sc = cfg.clone();
+        sc.effects = effects;
+        let s = sc.build(optics.clone()).unwrap();
+        match restore {
+            None => s.chain_accuracy("panorama", 3.0, interp).unwrap().0.psnr_db,
+            Some(r) => s.chain_accuracy_from(&r.build().unwrap(), "panorama", 3.0, interp).unwrap().0.psnr_db,
+        }
+    };
+    let mut calibrated = optics.clone();
+    let u = c.unit;
+    (calibrated.camera.focal_px, calibrated.camera.cx, calibrated.camera.cy) = (u.focal_px, u.cx, u.cy);
+    (calibrated.camera.k1, calibrated.camera.k2) = (u.k1, u.k2);
+    calibrated.mirror.pose =
+        Some(mirrorview_optics::PoseConfig { rotation_deg: u.rotation_deg, decenter_mm: u.decenter_mm });
+    let base = psnr(Vec::new(), None);
+    let uncalibrated = psnr(effects.clone(), None);
+    let after = psnr(effects, Some(&calibrated));
+    eprintln!("panorama: nominal unit {base:.2} dB, the unit uncalibrated {uncalibrated:.2} dB, calibrated {after:.2} dB");
+    assert!(
+        uncalibrated < base - 5.0,
+        "the unit should be far off uncalibrated: {uncalibrated:.2} vs {base:.2}"
+    );
+    assert!(after >= base - 0.5, "calibrated {after:.2} dB vs nominal {base:.2} dB");
+}
+
+/// Input that is not a calibration: every case a clear error, never a panic.
+#[test]
+fn bad_input_gives_named_errors() {
+    let d = data();
+    let nominal = d.scene.restorer.rig;
+    // An image without a board: named, the others go on (here too few remain).
+    let blank = Gray { width: 1280, height: 720, data: vec![128.0; 1280 * 720] };
+    let images = vec![
+        Image { name: "blank.png".into(), gray: blank },
+        Image { name: "frame 7".into(), gray: d.frames[7].clone() },
+        Image { name: "frame 8".into(), gray: d.frames[8].clone() },
+    ];
+    let fixed = [false, false, false, false, false, true, true, false, false, false, false, false, false];
+    let err = calibrate_images(&nominal, &board(), &images, fixed, &|_| {}).err().unwrap();
+    match &err {
+        Error::TooFewViews { have: 2, need: 3, .. } => {}
+        other => panic!("{other}"),
+    }
+    assert!(err.to_string().contains("3 needed"), "{err}");
+    // Corners that are not the board's (shuffled): the adjustment says it does not fit.
+    let mut obs: Vec<Observation> =
+        (0..4).map(|k| Observation { name: format!("f{k}"), corners: true_corners(d, k + 6) }).collect();
+    for o in &mut obs {
+        o.corners.reverse();
+        o.corners.swap(0, 13);
+    }
+    let err = calibrate(&nominal, &board(), &obs, fixed).err().unwrap();
+    assert!(matches!(err, Error::Diverged { .. }), "{err}");
+    assert!(err.to_string().contains("RMS"), "{err}");
+    // Target specifications.
+    for (spec, want) in [
+        ("chessboard:7x4:30", "checkerboard:"),
+        ("checkerboard:7x5:30", "odd"),
+        ("checkerboard:2x3:30", "3..=64"),
+        ("checkerboard:7x4:0", "SQUARE_MM"),
+        ("checkerboard:7x4", "COLSxROWS:SQUARE_MM"),
+        ("checkerboard:7by4:30", "COLSxROWS"),
+    ] {
+        let e = Checkerboard::parse(spec).unwrap_err().to_string();
+        assert!(e.contains(want) && e.contains(spec), "{spec}: {e}");
+    }
+}

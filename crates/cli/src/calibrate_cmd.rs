@@ -1,0 +1,264 @@
+//! `mirrorview calibrate`: measure a unit from images of a checkerboard seen through its mirror,
+//! and write the config with what was measured.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::Args;
+use mirrorview_calib::{calibrate_images, parse_fixed, Calibration, Checkerboard, Gray, Image, Unit};
+use mirrorview_optics::{CameraConfig, MirrorConfig, OpticsConfig, Rig};
+
+use crate::image_io::read_rgb;
+
+#[derive(Args, Debug)]
+pub struct CalibrateArgs {
+    /// The unit's config (its `[mirror]` and `[camera]`, with any `[mirror.pose]` and distortion:
+    /// the initial guess). Other tables are kept as they are in --out.
+    #[arg(long)]
+    config: PathBuf,
+    /// The board: `checkerboard:COLSxROWS:SQUARE_MM`, inner corners (COLS + ROWS odd), e.g.
+    /// `checkerboard:7x4:30`.
+    #[arg(long)]
+    target: String,
+    /// Images of the board (PNG/JPEG), as the camera saw them; 3 or more poses covering the
+    /// cylinder and the bowl.
+    #[arg(required = true)]
+    images: Vec<PathBuf>,
+    /// Write the input config with the measured `[camera]` and `[mirror.pose]` here.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Print one JSON object (the report) on stdout instead of the text report.
+    #[arg(long)]
+    json: bool,
+    /// Hold these parameters at the config's values, comma-separated: focal_px, cx, cy, k1, k2,
+    /// p1, p2, rx, ry, rz, dx, dy, dz, or the groups rotation, decenter, distortion, tangential,
+    /// intrinsics. p1 and p2 are held unless --free names them.
+    #[arg(long, default_value = "")]
+    fix: String,
+    /// Estimate these too (only p1, p2 / tangential are held by default).
+    #[arg(long, default_value = "")]
+    free: String,
+}
+
+/// The config's optics as the calibration's initial guess, from a config of any command (only
+/// `[mirror]` and `[camera]` are read).
+fn load_optics(path: &Path) -> anyhow::Result<(String, Rig)> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading config {}", path.display()))?;
+    let table: toml::Table =
+        toml::from_str(&text).with_context(|| format!("parsing config {}", path.display()))?;
+    let part = |name: &str| {
+        table.get(name).cloned().with_context(|| {
+            if table.contains_key("units") {
+                format!("{}: has [[units]]: calibrate one unit at a time, from a config with its own top-level [{name}]", path.display())
+            } else {
+                format!("{}: no [{name}] table", path.display())
+            }
+        })
+    };
+    let mirror: MirrorConfig =
+        part("mirror")?.try_into().with_context(|| format!("{}: [mirror]", path.display()))?;
+    let camera: CameraConfig =
+        part("camera")?.try_into().with_context(|| format!("{}: [camera]", path.display()))?;
+    let rig =
+        OpticsConfig { mirror, camera }.build().with_context(|| format!("config {}", path.display()))?;
+    Ok((text, rig))
+}
+
+pub fn run(a: &CalibrateArgs) -> anyhow::Result<ExitCode> {
+    let board = Checkerboard::parse(&a.target)?;
+    let (text, guess) = load_optics(&a.config)?;
+    let mut fixed = [false; 13];
+    parse_fixed("tangential", &mut fixed)?;
+    let mut freed = [false; 13];
+    parse_fixed(&a.free, &mut freed)?;
+    for (f, free) in fixed.iter_mut().zip(freed) {
+        *f &= !free;
+    }
+    parse_fixed(&a.fix, &mut fixed)?;
+    let (cam_w, cam_h) = (guess.camera().width(), guess.camera().height());
+    let mut images = Vec::new();
+    let mut unreadable = Vec::new();
+    for path in &a.images {
+        let name = path.display().to_string();
+        match read_rgb(path) {
+            Ok(img) if (img.width, img.height) == (cam_w, cam_h) => {
+                images.push(Image {
+                    name,
+                    gray: Gray::from_rgb(img.width as usize, img.height as usize, &img.data),
+                });
+            }
+            Ok(img) => {
+                let why =
+                    format!("{}x{} image, the config's camera is {cam_w}x{cam_h}", img.width, img.height);
+                eprintln!("{name}: skipped: {why}");
+                unreadable.push((name, why));
+            }
+            Err(e) => {
+                eprintln!("{name}: skipped: {e:#}");
+                unreadable.push((name, format!("{e:#}")));
+            }
+        }
+    }
+    let t0 = std::time::Instant::now();
+    let out = calibrate_images(&guess, &board, &images, fixed, &|line| eprintln!("{line}"))
+        .context("calibration")?;
+    eprintln!(
+        "calibrated in {:.1} s, {} round(s) of detection and adjustment (corners moved ≤ {:.4} px in the last)",
+        t0.elapsed().as_secs_f64(),
+        out.rounds,
+        out.last_corner_move_px
+    );
+    let cal = &out.calibration;
+    let failed: Vec<(String, String)> =
+        unreadable.into_iter().chain(out.skipped.iter().map(|(n, e)| (n.clone(), e.to_string()))).collect();
+    let obs_len = cal.images.len();
+    if a.json {
+        println!("{}", serde_json::to_string(&report_json(cal, &failed))?);
+    } else {
+        print_report(cal, &failed);
+    }
+    if let Some(out) = &a.out {
+        let written = calibrated_toml(&text, cal, obs_len)?;
+        // Checked before it is written: the result must load as the unit it describes.
+        let (_, _rig) = load_optics_text(&written).context("the calibrated config does not load (a bug)")?;
+        std::fs::write(out, written).with_context(|| format!("writing {}", out.display()))?;
+        eprintln!("calibrated config -> {}", out.display());
+        let (src_dir, out_dir) = (a.config.parent(), out.parent());
+        if src_dir.map(|p| p.canonicalize().ok()) != out_dir.map(|p| p.canonicalize().ok()) {
+            eprintln!(
+                "note: relative paths in the config (a DBC, scenes, certificates) are kept as written; they now resolve from {}",
+                out_dir.map_or_else(|| ".".into(), |p| p.display().to_string())
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn load_optics_text(text: &str) -> anyhow::Result<((), Rig)> {
+    let table: toml::Table = toml::from_str(text)?;
+    let mirror: MirrorConfig = table.get("mirror").cloned().context("[mirror]")?.try_into()?;
+    let camera: CameraConfig = table.get("camera").cloned().context("[camera]")?.try_into()?;
+    Ok(((), OpticsConfig { mirror, camera }.build()?))
+}
+
+fn unit_json(u: &Unit) -> serde_json::Value {
+    serde_json::json!({
+        "focal_px": u.focal_px, "cx": u.cx, "cy": u.cy, "k1": u.k1, "k2": u.k2, "p1": u.p1, "p2": u.p2,
+        "rotation_deg": u.rotation_deg, "decenter_mm": u.decenter_mm,
+    })
+}
+
+fn report_json(c: &Calibration, failed: &[(String, String)]) -> serde_json::Value {
+    let fixed: Vec<&str> =
+        mirrorview_calib::PARAMS.iter().zip(c.fixed).filter(|(_, f)| *f).map(|(p, _)| *p).collect();
+    serde_json::json!({
+        "rms_px": c.rms_px,
+        "images": c.images,
+        "skipped": failed.iter().map(|(p, e)| serde_json::json!({"path": p, "error": e})).collect::<Vec<_>>(),
+        "params": unit_json(&c.unit),
+        "stddev": unit_json(&c.stddev),
+        "fixed": fixed,
+        "correlated": c.correlated.iter().map(|(a, b, r)| serde_json::json!({"a": a, "b": b, "correlation": r})).collect::<Vec<_>>(),
+        "iterations": c.iterations,
+        "residuals": c.n_residuals,
+        "free_params": c.n_params,
+        "boards": c.boards.iter().map(|b| serde_json::json!({
+            "position_mm": [b.t_mm.x, b.t_mm.y, b.t_mm.z], "rotation_deg": b.rotation_deg()})).collect::<Vec<_>>(),
+    })
+}
+
+fn print_report(c: &Calibration, failed: &[(String, String)]) {
+    println!("RMS reprojection error: {:.4} px over {} corners", c.rms_px, c.n_residuals / 2);
+    println!("{:<48} {:>7} {:>9}", "image", "corners", "RMS (px)");
+    for i in &c.images {
+        println!("{:<48} {:>7} {:>9.4}", i.path, i.corners, i.rms_px);
+    }
+    for (p, e) in failed {
+        println!("{p:<48}    skipped: {e}");
+    }
+    let (u, s) = (c.unit.to_vec(), c.stddev.to_vec());
+    println!(
+        "\n{:<10} {:>14} {:>12}   (1 σ, with the n − k correction: n = {}, k = {})",
+        "parameter", "value", "stddev", c.n_residuals, c.n_params
+    );
+    let units = ["px", "px", "px", "", "", "", "", "°", "°", "°", "mm", "mm", "mm"];
+    for (k, name) in mirrorview_calib::PARAMS.iter().enumerate() {
+        if c.fixed[k] {
+            println!("{name:<10} {:>14.6} {:>12}   {}", u[k], "held", units[k]);
+        } else {
+            println!("{name:<10} {:>14.6} {:>12.6}   {}", u[k], s[k], units[k]);
+        }
+    }
+    if c.correlated.is_empty() {
+        println!("\nno two free parameters correlated above 0.95");
+    } else {
+        println!("\npoorly determined (correlation above 0.95; more board poses, nearer boards, or --fix one of each pair):");
+        for (a, b, r) in &c.correlated {
+            println!("  {a} ~ {b}: {r:+.4}");
+        }
+    }
+}
+
+/// The input config with `[camera]`'s intrinsics and distortion and `[mirror.pose]` set to the
+/// estimate, everything else (comments included) as it was, and a header comment.
+fn calibrated_toml(text: &str, c: &Calibration, images: usize) -> anyhow::Result<String> {
+    use toml_edit::{value, Array, DocumentMut, Item, Table};
+    // A previous calibration's header is replaced, not stacked.
+    let body: String = text
+        .lines()
+        .skip_while(|l| l.starts_with("# calibrated by mirrorview"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    let mut doc: DocumentMut = body.parse().context("parsing the config for editing")?;
+    let u = &c.unit;
+    let cam = doc["camera"].as_table_mut().context("[camera] is not a table")?;
+    cam["focal_px"] = value(u.focal_px);
+    cam["cx"] = value(u.cx);
+    cam["cy"] = value(u.cy);
+    for (key, v) in [("k1", u.k1), ("k2", u.k2), ("p1", u.p1), ("p2", u.p2)] {
+        if v == 0.0 {
+            cam.remove(key);
+        } else {
+            cam[key] = value(v);
+        }
+    }
+    let mirror = doc["mirror"].as_table_mut().context("[mirror] is not a table")?;
+    if !mirror.contains_key("pose") {
+        mirror.insert("pose", Item::Table(Table::new()));
+    }
+    let pose = mirror["pose"].as_table_mut().context("[mirror.pose] is not a table")?;
+    pose["rotation_deg"] = value(u.rotation_deg.iter().copied().collect::<Array>());
+    pose["decenter_mm"] = value(u.decenter_mm.iter().copied().collect::<Array>());
+    let header = format!(
+        "# calibrated by mirrorview calibrate on {}: {images} images, RMS {:.4} px (mirrorview calibrate --json for the details)\n",
+        utc_date(),
+        c.rms_px
+    );
+    Ok(header + &doc.to_string())
+}
+
+/// Today's date (UTC), `YYYY-MM-DD` (Howard Hinnant's civil-from-days).
+fn utc_date() -> String {
+    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    let z = (secs / 86_400) as i64 + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!("{y:04}-{m:02}-{d:02}")
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_date_is_plausible() {
+        let d = super::utc_date();
+        assert_eq!(d.len(), 10);
+        assert!(d.as_str() >= "2024-01-01", "{d}");
+    }
+}
