@@ -565,3 +565,96 @@ fn sim_frames_write_the_truth_of_a_calibration_scene() {
     assert_eq!((b0["cols"].as_u64(), b0["rows"].as_u64()), (Some(7), Some(4)));
     assert_ne!(b0["position_mm"], b1["position_mm"], "one pose per frame");
 }
+
+/// `calibrate` end to end on frames `sim` rendered: the report (text and `--json`), images that
+/// cannot be used named and skipped, the calibrated config written with its header and loading in
+/// another command, `--fix` holding a parameter, and the errors (exit status 2, never a panic).
+#[test]
+fn calibrate_measures_a_unit_from_simulated_frames() {
+    let dir = std::env::temp_dir().join(format!("mirrorview-calibrate-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir); // a previous run's leftovers, if any
+                                           // Frames 3..=8 of the 12 fps scene: three boards across the cylinder and the seam, three on the bowl.
+    mirrorview()
+        .args(["sim", "--scene", &repo_file("deploy/scenes/calibration-unit.toml"), "--time", "0.25"])
+        .args(["--frames", "6", "--out-dir"])
+        .arg(&dir)
+        .assert()
+        .success();
+    let mut images: Vec<String> =
+        (3..=8).map(|k| dir.join(format!("frame_{:05}.png", k - 3)).display().to_string()).collect();
+    // A wrong-sized image and a missing one: named and skipped, the rest go on.
+    let small = dir.join("small.png");
+    image::RgbImage::new(64, 48).save(&small).unwrap();
+    images.push(small.display().to_string());
+    images.push(dir.join("absent.png").display().to_string());
+    let out_toml = dir.join("CALIBRATED.toml");
+    let config = repo_file("deploy/hd-720p.toml");
+    let run = mirrorview()
+        .args(["calibrate", "--config", &config, "--target", "checkerboard:7x4:30", "--json", "--fix", "k2"])
+        .args(&images)
+        .arg("--out")
+        .arg(&out_toml)
+        .assert()
+        .success();
+    let v: Value = serde_json::from_slice(&run.get_output().stdout).expect("one JSON object");
+    let rms = v["rms_px"].as_f64().unwrap();
+    assert!(rms > 0.0 && rms < 0.3, "RMS {rms}");
+    let imgs = v["images"].as_array().unwrap();
+    assert_eq!(imgs.len(), 6, "{v}");
+    for i in imgs {
+        assert_eq!(i["corners"], 28);
+        assert!(i["path"].as_str().unwrap().ends_with(".png") && i["rms_px"].as_f64().unwrap() < 0.5);
+    }
+    let skipped: Vec<&str> =
+        v["skipped"].as_array().unwrap().iter().map(|s| s["path"].as_str().unwrap()).collect();
+    assert!(
+        skipped.iter().any(|p| p.ends_with("small.png")) && skipped.iter().any(|p| p.ends_with("absent.png"))
+    );
+    for key in ["params", "stddev"] {
+        for k in ["focal_px", "cx", "cy", "k1", "k2"] {
+            assert!(v[key][k].is_f64(), "{key}.{k} in {v}");
+        }
+        for k in ["rotation_deg", "decenter_mm"] {
+            assert_eq!(v[key][k].as_array().map(Vec::len), Some(3), "{key}.{k}");
+        }
+    }
+    // k2 held: its value the config's (0) and no spread.
+    assert_eq!((v["params"]["k2"].as_f64(), v["stddev"]["k2"].as_f64()), (Some(0.0), Some(0.0)));
+    assert!(v["fixed"].as_array().unwrap().iter().any(|f| f == "k2"));
+    // The rotation the scene rendered (0.5°, 0.3°) is seen, well beyond its spread's zero.
+    assert!((v["params"]["rotation_deg"][1].as_f64().unwrap() - 0.3).abs() < 0.05, "{v}");
+    // The calibrated config: a header, the measured values, every other line kept; it loads.
+    let text = std::fs::read_to_string(&out_toml).unwrap();
+    assert!(text.starts_with("# calibrated by mirrorview calibrate on 20"), "{text}");
+    assert!(text.contains("[mirror.pose]") && text.contains("rotation_deg = [") && text.contains("k1 = "));
+    assert!(text.contains("[[views]]") && text.contains("name = \"blindspot-left\""), "views kept");
+    assert!(text.contains("# semi-axis across the mirror"), "comments kept");
+    let design = mirrorview().args(["design", "--json", "--config"]).arg(&out_toml).assert().success();
+    let d: Value = serde_json::from_slice(&design.get_output().stdout).unwrap();
+    assert!(d.get("unit").is_some_and(|u| !u.is_null()), "the calibrated unit's figures: {d}");
+    // The text report names the parameters and the correlated ones.
+    let run = mirrorview()
+        .args(["calibrate", "--config", &config, "--target", "checkerboard:7x4:30"])
+        .args(&images[..6])
+        .assert()
+        .success();
+    let report = String::from_utf8_lossy(&run.get_output().stdout).to_string();
+    for want in ["RMS reprojection error", "focal_px", "stddev", "dz", "n − k"] {
+        assert!(report.contains(want), "{want:?} in\n{report}");
+    }
+    assert!(
+        report.contains("correlation above 0.95") || report.contains("no two free parameters"),
+        "{report}"
+    );
+    // Errors: exit status 2 with the reason.
+    let fail = |args: &[&str], want: &str| {
+        let out = mirrorview().args(["calibrate", "--config", &config]).args(args).assert().code(2);
+        let err = String::from_utf8_lossy(&out.get_output().stderr).to_string();
+        assert!(err.contains(want), "{want:?} in {err}");
+    };
+    fail(&["--target", "checkerboard:7x4:30", &images[3], &images[4]], "3 needed");
+    fail(&["--target", "checkerboard:8x4:30", &images[3]], "must be odd");
+    fail(&["--target", "checkerboard:7x4:30", "--fix", "k9", &images[3]], "not a parameter");
+    fail(&["--target", "checkerboard:7x4:30", &images[6], &images[7]], "too few views");
+    let _ = std::fs::remove_dir_all(&dir);
+}

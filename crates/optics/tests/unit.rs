@@ -348,3 +348,84 @@ fn points_at_a_finite_distance_solve_through_the_unit_too() {
     }
     assert!(n > 500, "{n}");
 }
+
+/// `solve_target_precise` (the calibration's forward model): the same pixel as `solve_target`
+/// within the latter's tolerance, converging wherever it does (the posed limits included), the
+/// world ray on the target as closely as the independent reflection here resolves (both sit at its
+/// ~2e-9 rad floor); the nominal rig gives the closed form unchanged. What the calibration relies
+/// on: a pixel differentiated by central differences in the pose is smooth — the derivative agrees
+/// across steps of 1e-3, 1e-4 and 1e-5 degrees to 1e-4 (relative). (In the adjustment, the
+/// warm-started `solve_target` left it stuck at 0.136 px RMS where this reaches 0.099 px.)
+#[test]
+fn the_precise_solve_is_the_same_pixel_solved_further() {
+    let nominal = rig([0.0; 3], [0.0; 3], Distortion::NONE);
+    for e in directions(200, 11) {
+        let t = Target::Direction(e);
+        assert_eq!(nominal.solve_target_precise(t), nominal.solve_target(t, &mut Warm::default()));
+    }
+    let dist = Distortion::new(-0.1, 0.02, 0.0, 0.0).unwrap();
+    for (rot, dec) in [
+        ([0.5, 0.3, 0.0], [0.5, 0.2, 0.3]),
+        ([5.0, -5.0, 5.0], [5.0, -5.0, 5.0]),
+        ([1e-9, 0.0, 0.0], [0.0; 3]),
+    ] {
+        let r = rig(rot, dec, dist);
+        let posed = PosedMirror::new(rot, dec);
+        let mut rng = Rng(3);
+        let mut n = 0;
+        for k in 0..1500 {
+            let t = if k % 2 == 0 {
+                Target::Direction(directions(1, k as u64 + 100)[0])
+            } else {
+                Target::Point(Vec3::new(
+                    rng.range(-600.0, 600.0),
+                    rng.range(-600.0, 200.0),
+                    rng.range(-400.0, 100.0),
+                ))
+            };
+            match (r.solve_target(t, &mut Warm::default()), r.solve_target_precise(t)) {
+                (Solved::Pixel(sa, pa), Solved::Pixel(sb, pb)) => {
+                    assert_eq!(sa, sb);
+                    assert!(
+                        (pa[0] - pb[0]).abs() < 1e-5 && (pa[1] - pb[1]).abs() < 1e-5,
+                        "{t:?}: {pa:?} vs {pb:?}"
+                    );
+                    let (hit, w) = posed.reflect(sb, ray_of_pixel(&r, pb)).unwrap();
+                    let want = match t {
+                        Target::Direction(d) => d,
+                        Target::Point(p) => p - hit,
+                    };
+                    assert!(angle(w, want) <= AGREE_RAD, "{rot:?} {t:?}: {:e} rad", angle(w, want));
+                    n += 1;
+                }
+                (Solved::Pixel(..), b) => {
+                    panic!("{rot:?} {t:?}: solve_target converges, precise gives {b:?}")
+                }
+                (a, b) => assert!(
+                    matches!(b, Solved::Unseen | Solved::NotConverged) && a != Solved::Unseen || a == b,
+                    "{t:?}: {a:?} / {b:?}"
+                ),
+            }
+        }
+        assert!(n > 300, "{rot:?}: {n} solved");
+    }
+    // Smooth in the pose: d(pixel)/d(rx) by central differences at three steps, for the last of
+    // a row of points (a board's corners) — solved one after another, a warm start would carry the
+    // previous points' stopping error into it.
+    let row: Vec<Target> =
+        (0..7).map(|i| Target::Point(Vec3::new(300.0 - 30.0 * f64::from(i), -250.0, -120.0))).collect();
+    let px = |rx: f64| {
+        let r = rig([0.5 + rx, 0.3, 0.0], [0.5, 0.2, 0.3], dist);
+        row.iter().map(|&t| r.solve_target_precise(t).pixel().unwrap()).last().unwrap()
+    };
+    let deriv = |h: f64| {
+        let (a, b) = (px(h), px(-h));
+        [(a[0] - b[0]) / (2.0 * h), (a[1] - b[1]) / (2.0 * h)]
+    };
+    let (d3, d4, d5) = (deriv(1e-3), deriv(1e-4), deriv(1e-5));
+    let scale = d3[0].hypot(d3[1]);
+    assert!(scale > 1.0, "the pixel moves with the pose: {d3:?} px/°");
+    for d in [d4, d5] {
+        assert!((d[0] - d3[0]).hypot(d[1] - d3[1]) <= 1e-4 * scale, "{d3:?} vs {d:?}");
+    }
+}
