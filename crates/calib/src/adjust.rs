@@ -11,6 +11,7 @@
 use mirrorview_optics::{Camera, Distortion, MirrorPose, Rig, Rot3, Target, Vec3};
 use rayon::prelude::*;
 
+use crate::boundary::{self, Boundary};
 use crate::detect::Checkerboard;
 use crate::error::{Error, Result};
 use crate::linalg::{cholesky_solve, spd_inverse, symmetric_eigen};
@@ -189,6 +190,10 @@ pub struct Calibration {
     pub fixed: [bool; 13],
     /// RMS reprojection error over all corners (px).
     pub rms_px: f64,
+    /// RMS of the mirror's outline, measured − modelled (px), when it took part.
+    pub outline_rms_px: Option<f64>,
+    /// Rays of the outline that took part.
+    pub outline_rays: usize,
     /// Per image.
     pub images: Vec<ImageReport>,
     /// Each board's pose, in image order.
@@ -198,7 +203,10 @@ pub struct Calibration {
     pub correlated: Vec<(String, String, f64)>,
     /// LM iterations of the final adjustment.
     pub iterations: usize,
-    /// Residuals (2 per corner) and free parameters.
+    /// Whether it converged (else it stopped where no step lowered the error, the gradient not
+    /// small: the estimate may be poor — more views, or `--fix` one of a correlated pair).
+    pub converged: bool,
+    /// Residuals (2 per corner, 1 per outline ray).
     pub n_residuals: usize,
     /// Free parameters (the unit's and 6 per board).
     pub n_params: usize,
@@ -283,6 +291,9 @@ struct State {
     boards: Vec<BoardPose>,
 }
 
+/// The outline's rays `(angle, radius)` on the lens's image circle, and their centre.
+type OutlineRays<'a> = (&'a [(f64, f64)], [f64; 2]);
+
 struct Problem<'a> {
     base: &'a Rig,
     board: &'a Checkerboard,
@@ -293,6 +304,13 @@ struct Problem<'a> {
     boards_free: bool,
     /// Only these boards take part (the initialization fits one at a time).
     only: Option<usize>,
+    /// The mirror's outline, measured, each ray on its piece (a block of residuals after the
+    /// boards', one per ray, stored as pairs `(r, 0)` so the Huber weights and the pair
+    /// bookkeeping stay one), and the rays' centre.
+    boundary: Option<OutlineRays<'a>>,
+    /// Set when the solve stopped without converging (no descent with a gradient that is not
+    /// small, or out of iterations).
+    stalled: std::sync::atomic::AtomicBool,
 }
 
 impl Problem<'_> {
@@ -309,29 +327,36 @@ impl Problem<'_> {
 
     fn residuals(&self, s: &State) -> Option<Vec<Vec<f64>>> {
         let rig = Unit::from_vec(&s.u).rig(self.base).ok()?;
-        self.images()
+        let mut blocks: Vec<Vec<f64>> = self
+            .images()
             .par_iter()
             .map(|&b| board_residuals(&rig, self.board, &s.boards[b], &self.obs[b]))
-            .collect()
+            .collect::<Option<_>>()?;
+        if let (Some(b), None) = (self.boundary, self.only) {
+            blocks.push(
+                boundary::circle_residuals(&rig, b.1, b.0)?.into_iter().flat_map(|r| [r, 0.0]).collect(),
+            );
+        }
+        Some(blocks)
     }
 
     /// The Jacobian (row-major, rows = residuals of the images in order, cols = free params).
     fn jacobian(&self, s: &State) -> Option<(Vec<f64>, usize)> {
         let imgs = self.images();
-        let rows: usize = imgs.iter().map(|&b| 2 * self.obs[b].corners.len()).sum();
-        let k = self.n_params();
-        let mut j = vec![0.0; rows * k];
-        let offsets: Vec<usize> = imgs
-            .iter()
-            .scan(0, |acc, &b| {
-                let o = *acc;
-                *acc += 2 * self.obs[b].corners.len();
-                Some(o)
-            })
-            .collect();
         // Unit columns: every image's residuals. Central differences; one-sided where one side
         // loses a corner (one right at the lens cone's or the rim's edge).
         let base = self.residuals(s)?;
+        let rows: usize = base.iter().map(Vec::len).sum();
+        let k = self.n_params();
+        let mut j = vec![0.0; rows * k];
+        let offsets: Vec<usize> = base
+            .iter()
+            .scan(0, |acc, b| {
+                let o = *acc;
+                *acc += b.len();
+                Some(o)
+            })
+            .collect();
         let cols: Vec<Option<Vec<Vec<f64>>>> = self
             .free
             .par_iter()
@@ -473,12 +498,19 @@ impl Problem<'_> {
                 // No step lowers the cost: a minimum (to the model's precision) when the
                 // gradient is tiny, else a failure to descend.
                 let gmax = g.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-                if gmax < 1e-6 * c.max(1e-12).sqrt() + 1e-9 || rms(&r) < 1.0 {
+                if gmax < 1e-6 * c.max(1e-12).sqrt() + 1e-9 {
+                    return Ok((s, iters, normal, r));
+                }
+                if rms(&r) < 1.0 {
+                    // Stuck in a narrow valley (the principal point, the mirror's yaw and its
+                    // decentre nearly trade off): the result stands, flagged.
+                    self.stalled.store(true, std::sync::atomic::Ordering::Relaxed);
                     return Ok((s, iters, normal, r));
                 }
                 return Err(Error::Diverged { why: "no step lowers the error".into(), last_rms_px: rms(&r) });
             }
         }
+        self.stalled.store(true, std::sync::atomic::Ordering::Relaxed);
         Ok((s, iters, normal, r))
     }
 }
@@ -596,6 +628,7 @@ pub fn calibrate(
     initial: &Rig,
     board: &Checkerboard,
     obs: &[Observation],
+    boundary: Option<&Boundary>,
     fixed: [bool; 13],
 ) -> Result<Calibration> {
     let free: Vec<usize> = (0..13).filter(|&p| !fixed[p]).collect();
@@ -627,7 +660,16 @@ pub fn calibrate(
     let u0 = Unit::of_rig(initial).to_vec();
     let mut state = State { u: u0, boards };
     for b in 0..obs.len() {
-        let prob = Problem { base: initial, board, obs, free: Vec::new(), boards_free: true, only: Some(b) };
+        let prob = Problem {
+            base: initial,
+            board,
+            obs,
+            free: Vec::new(),
+            boards_free: true,
+            only: Some(b),
+            boundary: None,
+            stalled: Default::default(),
+        };
         let (s, _, _, _) = prob.solve(state.clone()).map_err(|e| match e {
             Error::Diverged { why, last_rms_px } => Error::Diverged {
                 why: format!("{}: fitting the board's pose: {why}", obs[b].name),
@@ -637,18 +679,34 @@ pub fn calibrate(
         })?;
         state.boards[b] = s.boards[b];
     }
-    let prob = Problem { base: initial, board, obs, free: free.clone(), boards_free: true, only: None };
-    let (state, iterations, normal, r) = prob.solve(state)?;
-    if !(rms(&r) <= MAX_FIT_RMS_PX) {
+    // The outline's rays on the lens's image circle (see the boundary module).
+    let rays =
+        boundary.map(|b| (boundary::circle_rays(b), b.centre)).filter(|(r, _)| r.len() >= MIN_OUTLINE_RAYS);
+    let prob = Problem {
+        base: initial,
+        board,
+        obs,
+        free: free.clone(),
+        boards_free: true,
+        only: None,
+        boundary: rays.as_ref().map(|(r, c)| (r.as_slice(), *c)),
+        stalled: Default::default(),
+    };
+    let (state, iterations, normal, r_all) = prob.solve(state)?;
+    // The corners' residuals, then the outline's (one per ray, stored as (r, 0) pairs).
+    let n_corner = 2 * obs.iter().map(|o| o.corners.len()).sum::<usize>();
+    let (r, r_outline) = r_all.split_at(n_corner);
+    let outline: Vec<f64> = r_outline.iter().step_by(2).copied().collect();
+    if !(rms(r) <= MAX_FIT_RMS_PX) {
         return Err(Error::Diverged {
             why: format!(
                 "the model does not fit the corners (RMS above {MAX_FIT_RMS_PX} px): the wrong board, or images of another unit?"
             ),
-            last_rms_px: rms(&r),
+            last_rms_px: rms(r),
         });
     }
     let k = prob.n_params();
-    let n = r.len();
+    let n = r.len() + outline.len();
     if n <= k {
         return Err(Error::TooFewViews {
             have: obs.len(),
@@ -657,8 +715,8 @@ pub fn calibrate(
             why: format!("{n} equations for {k} unknowns"),
         });
     }
-    let w: Vec<f64> = r.chunks_exact(2).map(|p| huber_w(p[0], p[1])).collect();
-    let wssr: f64 = r.iter().enumerate().map(|(i, v)| w[i / 2] * v * v).sum();
+    let w: Vec<f64> = r_all.chunks_exact(2).map(|p| huber_w(p[0], p[1])).collect();
+    let wssr: f64 = r_all.iter().enumerate().map(|(i, v)| w[i / 2] * v * v).sum();
     let sigma2 = wssr / (n - k) as f64;
     let cov = spd_inverse(&normal, k);
     let mut sd = [0.0; 13];
@@ -698,11 +756,15 @@ pub fn calibrate(
         unit: Unit::from_vec(&state.u),
         stddev: Unit::from_vec(&sd),
         fixed,
-        rms_px: rms(&r),
+        rms_px: rms(r),
+        outline_rms_px: (!outline.is_empty())
+            .then(|| (outline.iter().map(|v| v * v).sum::<f64>() / outline.len() as f64).sqrt()),
+        outline_rays: outline.len(),
         images,
         boards: state.boards,
         correlated,
         iterations,
+        converged: !prob.stalled.load(std::sync::atomic::Ordering::Relaxed),
         n_residuals: n,
         n_params: k,
     })
@@ -765,6 +827,8 @@ pub struct Outcome {
 pub const MAX_ROUNDS: usize = 4;
 /// ... stopping when no corner moves more than this between rounds (px).
 pub const ROUND_TOL_PX: f64 = 0.002;
+/// The outline takes part when at least this many rays showed it (of [`boundary::RAYS`]).
+pub const MIN_OUTLINE_RAYS: usize = 30;
 
 /// Detects `board` in every image and calibrates, in rounds (see [`MAX_ROUNDS`]); `progress`
 /// hears one line per image and round.
@@ -773,9 +837,23 @@ pub fn calibrate_images(
     board: &Checkerboard,
     images: &[Image],
     fixed: [bool; 13],
+    use_outline: bool,
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<Outcome> {
     let mut model = *guess;
+    // The mirror's outline, the same in every image: measured in each, the median kept.
+    let outline = if use_outline {
+        let c = [guess.camera().cx(), guess.camera().cy()];
+        let all: Vec<Boundary> = images.iter().map(|im| boundary::detect_boundary(&im.gray, c)).collect();
+        let merged = boundary::merge(&all).filter(|b| b.rays.len() >= MIN_OUTLINE_RAYS);
+        progress(&match &merged {
+            Some(b) => format!("the mirror's outline: {} rays", b.rays.len()),
+            None => "the mirror's outline: not seen in enough of the images; corners only".to_owned(),
+        });
+        merged
+    } else {
+        None
+    };
     let mut prev: Vec<Option<Vec<[f64; 2]>>> = vec![None; images.len()];
     let mut last = None;
     for round in 1..=MAX_ROUNDS {
@@ -824,7 +902,10 @@ pub fn calibrate_images(
                 .ok_or_else(|| Error::Diverged { why: "no round".into(), last_rms_px: f64::NAN })?;
             return Ok(Outcome { calibration, skipped, rounds: round - 1, last_corner_move_px: moved });
         }
-        let cal = calibrate(&model, board, &obs, fixed)?;
+        // The outline from the second round on: from a guess pixels off (the nominal design's
+        // circle is 5 px wider than a k1 = −0.1 lens's), corners and circle together did not
+        // descend; the first round's estimate is close enough.
+        let cal = calibrate(&model, board, &obs, outline.as_ref().filter(|_| round > 1), fixed)?;
         progress(&format!(
             "round {round}: {} images, RMS {:.4} px, {} iterations; corners moved ≤ {moved:.4} px since the last round",
             obs.len(),

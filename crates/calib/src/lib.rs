@@ -12,6 +12,7 @@
 //! (origin at the first inner corner, x along `cols`, y along `rows`, z out of the printed face).
 
 mod adjust;
+mod boundary;
 mod detect;
 mod error;
 mod linalg;
@@ -19,6 +20,9 @@ mod linalg;
 pub use adjust::{
     calibrate, calibrate_images, parse_fixed, BoardPose, Calibration, Image, ImageReport, Observation,
     Outcome, Param, Unit, HUBER_PX, MAX_FIT_RMS_PX, MAX_ROUNDS, PARAMS, ROUND_TOL_PX,
+};
+pub use boundary::{
+    detect_boundary, merge as merge_boundaries, model_radius, Boundary, RAYS as BOUNDARY_RAYS,
 };
 pub use detect::{detect, Checkerboard, Detection, Gray, Panorama};
 pub use error::{Error, Result};

@@ -34,6 +34,9 @@ pub enum BenchCmd {
     /// with no map) — geometric error vs the exact f64 model, PSNR vs an f64-map bicubic
     /// restoration, time per frame with 1 and 2 threads, map memory and build time. JSON lines.
     Accuracy(AccuracyArgs),
+    /// How well `calibrate` measures a simulated unit against the number of board poses and the
+    /// sensor noise, with its time and the highway panorama restored from each result. JSON lines.
+    Calibration(crate::bench_calibration::CalibrationBenchArgs),
 }
 
 #[derive(Args, Debug)]
@@ -110,6 +113,7 @@ pub fn run(cmd: &BenchCmd) -> anyhow::Result<ExitCode> {
         BenchCmd::Capture(a) => crate::bench_capture::run(a),
         BenchCmd::Can(a) => crate::bench_can::run(a),
         BenchCmd::Soak(a) => crate::bench_soak::run(a),
+        BenchCmd::Calibration(a) => crate::bench_calibration::run(a),
     }
 }
 

@@ -39,6 +39,13 @@ pub struct CalibrateArgs {
     /// Estimate these too (only p1, p2 / tangential are held by default).
     #[arg(long, default_value = "")]
     free: String,
+    /// Add the lens's image circle (where the mirror's image ends at the lens, measured in every
+    /// image) to the adjustment, from its second round: it pins the principal point, which the
+    /// corners alone barely separate from the mirror's yaw and decentre. Experimental: on the
+    /// 12-pose simulated unit it brings the principal point from 0.4 px to 0.07 px, but on some
+    /// view sets it leaves the adjustment stalled (docs/calibration.md).
+    #[arg(long)]
+    outline: bool,
 }
 
 /// The config's optics as the calibration's initial guess, from a config of any command (only
@@ -101,7 +108,7 @@ pub fn run(a: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         }
     }
     let t0 = std::time::Instant::now();
-    let out = calibrate_images(&guess, &board, &images, fixed, &|line| eprintln!("{line}"))
+    let out = calibrate_images(&guess, &board, &images, fixed, a.outline, &|line| eprintln!("{line}"))
         .context("calibration")?;
     eprintln!(
         "calibrated in {:.1} s, {} round(s) of detection and adjustment (corners moved ≤ {:.4} px in the last)",
@@ -154,6 +161,7 @@ fn report_json(c: &Calibration, failed: &[(String, String)]) -> serde_json::Valu
         mirrorview_calib::PARAMS.iter().zip(c.fixed).filter(|(_, f)| *f).map(|(p, _)| *p).collect();
     serde_json::json!({
         "rms_px": c.rms_px,
+        "outline": {"rays": c.outline_rays, "rms_px": c.outline_rms_px},
         "images": c.images,
         "skipped": failed.iter().map(|(p, e)| serde_json::json!({"path": p, "error": e})).collect::<Vec<_>>(),
         "params": unit_json(&c.unit),
@@ -161,6 +169,7 @@ fn report_json(c: &Calibration, failed: &[(String, String)]) -> serde_json::Valu
         "fixed": fixed,
         "correlated": c.correlated.iter().map(|(a, b, r)| serde_json::json!({"a": a, "b": b, "correlation": r})).collect::<Vec<_>>(),
         "iterations": c.iterations,
+        "converged": c.converged,
         "residuals": c.n_residuals,
         "free_params": c.n_params,
         "boards": c.boards.iter().map(|b| serde_json::json!({
@@ -169,7 +178,12 @@ fn report_json(c: &Calibration, failed: &[(String, String)]) -> serde_json::Valu
 }
 
 fn print_report(c: &Calibration, failed: &[(String, String)]) {
-    println!("RMS reprojection error: {:.4} px over {} corners", c.rms_px, c.n_residuals / 2);
+    let corners: usize = c.images.iter().map(|i| i.corners).sum();
+    println!("RMS reprojection error: {:.4} px over {corners} corners", c.rms_px);
+    match c.outline_rms_px {
+        Some(r) => println!("the mirror's outline: {} rays, RMS {r:.4} px", c.outline_rays),
+        None => println!("the mirror's outline: not used"),
+    }
     println!("{:<48} {:>7} {:>9}", "image", "corners", "RMS (px)");
     for i in &c.images {
         println!("{:<48} {:>7} {:>9.4}", i.path, i.corners, i.rms_px);
@@ -189,6 +203,9 @@ fn print_report(c: &Calibration, failed: &[(String, String)]) {
         } else {
             println!("{name:<10} {:>14.6} {:>12.6}   {}", u[k], s[k], units[k]);
         }
+    }
+    if !c.converged {
+        println!("\nwarning: the adjustment stopped without converging (no step lowered the error): the estimate may be poor; add views, or --fix one of each correlated pair");
     }
     if c.correlated.is_empty() {
         println!("\nno two free parameters correlated above 0.95");

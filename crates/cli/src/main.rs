@@ -3,6 +3,7 @@
 //! Thin by design: it parses arguments, loads the config and calls the library crates.
 
 mod bench;
+mod bench_calibration;
 mod bench_can;
 mod bench_capture;
 mod bench_pipeline;

@@ -416,7 +416,11 @@ fn the_precise_solve_is_the_same_pixel_solved_further() {
         (0..7).map(|i| Target::Point(Vec3::new(300.0 - 30.0 * f64::from(i), -250.0, -120.0))).collect();
     let px = |rx: f64| {
         let r = rig([0.5 + rx, 0.3, 0.0], [0.5, 0.2, 0.3], dist);
-        row.iter().map(|&t| r.solve_target_precise(t).pixel().unwrap()).last().unwrap()
+        let mut last = None;
+        for &t in &row {
+            last = r.solve_target_precise(t).pixel();
+        }
+        last.unwrap()
     };
     let deriv = |h: f64| {
         let (a, b) = (px(h), px(-h));

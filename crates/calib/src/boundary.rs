@@ -1,0 +1,250 @@
+//! The mirror's outline in the image: where the image the camera sees through the mirror ends —
+//! the mirror's rim, or the lens's image circle where the mirror reaches beyond it. It depends
+//! on the principal point, the focal length and the distortion (the circle) and on the mirror's
+//! pose (the rim), not on the scene, so any image shows it (cf. Xiang, Sun & Dai 2012, "The
+//! camera itself as a calibration pattern", who fit the mirror boundary's ellipse).
+//!
+//! Measured along rays from a fixed centre (the config's principal point): the outermost
+//! crossing from the mirror's image to the dark outside, to sub-pixel by the half-contrast level.
+//! Modelled along the same rays: the outermost pixel whose camera ray meets the mirror inside the
+//! lens cone (bisection on the unit's backward model, to 1e-9 px).
+//!
+//! In the adjustment only the rays where the lens's image circle ends the image take part
+//! ([`circle_rays`]): they pin the principal point (to 0.01 px on the simulated unit, from 4.5 px
+//! of spread with the corners alone, which cannot tell it from the mirror's yaw and decentre).
+//! The rim's rays agree with the true unit too (0.17 px RMS with the circle's), but added to the
+//! adjustment they pulled it to a wrong minimum (outline RMS 3 px): the outline's radius has a
+//! kink where rim and circle cross (they coincide in the nominal design), and the rim is made of
+//! segments (the bowl's edge, the cylinder's sides and top) with kinks between them — not yet
+//! handled. Labelling rays rim or circle through the current estimate failed too (a few pixels
+//! off, it mislabels the rays near the crossing), hence the model-free circle fit.
+
+use mirrorview_optics::Rig;
+
+use crate::detect::Gray;
+
+/// Rays around the centre.
+pub const RAYS: usize = 180;
+/// A crossing must rise this much above the outside (grey levels).
+const MIN_CONTRAST: f64 = 25.0;
+
+/// The outline as measured: per ray, its angle (radians, image axes: 0 = +u, π/2 = +v) and the
+/// radius (px) from `centre` where the mirror's image ends.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Boundary {
+    /// Where the rays start (px).
+    pub centre: [f64; 2],
+    /// `(angle, radius)` of each ray that showed a crossing.
+    pub rays: Vec<(f64, f64)>,
+}
+
+/// The rays of the outline that lie on the lens's image circle: a circle fitted to the outline's
+/// points (algebraic least squares), refitted to the points on or outside it until none moves —
+/// the rim's points lie inside the circle wherever the mirror ends the image first — then the rays
+/// within [`ON_CIRCLE_PX`] of it. Model-free: a wrong guess cannot mislabel a rim ray as the circle.
+pub fn circle_rays(b: &Boundary) -> Vec<(f64, f64)> {
+    let pts: Vec<[f64; 2]> =
+        b.rays.iter().map(|&(th, r)| [b.centre[0] + r * th.cos(), b.centre[1] + r * th.sin()]).collect();
+    let mut keep: Vec<bool> = vec![true; pts.len()];
+    let mut circle = None;
+    for _ in 0..20 {
+        let Some((c, rad)) = fit_circle(pts.iter().zip(&keep).filter(|(_, k)| **k).map(|(p, _)| *p)) else {
+            return Vec::new();
+        };
+        circle = Some((c, rad));
+        let next: Vec<bool> =
+            pts.iter().map(|p| (p[0] - c[0]).hypot(p[1] - c[1]) - rad > -ON_CIRCLE_PX).collect();
+        if next == keep {
+            break;
+        }
+        keep = next;
+    }
+    let Some((c, rad)) = circle else { return Vec::new() };
+    b.rays
+        .iter()
+        .zip(&pts)
+        .filter(|(_, p)| ((p[0] - c[0]).hypot(p[1] - c[1]) - rad).abs() < ON_CIRCLE_PX)
+        .map(|(r, _)| *r)
+        .collect()
+}
+
+/// A ray is on the circle within this (px): ~3× the crossings' scatter.
+pub const ON_CIRCLE_PX: f64 = 0.6;
+
+/// Kåsa's algebraic circle fit: `x² + y² + D x + E y + F = 0` by least squares.
+fn fit_circle(pts: impl Iterator<Item = [f64; 2]>) -> Option<([f64; 2], f64)> {
+    let mut m = [0.0f64; 9];
+    let mut v = [0.0f64; 3];
+    let mut n = 0;
+    for [x, y] in pts {
+        let row = [x, y, 1.0];
+        let z = -(x * x + y * y);
+        for i in 0..3 {
+            v[i] += row[i] * z;
+            for j in 0..3 {
+                m[i * 3 + j] += row[i] * row[j];
+            }
+        }
+        n += 1;
+    }
+    if n < 10 {
+        return None;
+    }
+    let s = crate::linalg::cholesky_solve(&m, &v, 3)?;
+    let c = [-0.5 * s[0], -0.5 * s[1]];
+    let r2 = c[0] * c[0] + c[1] * c[1] - s[2];
+    (r2 > 0.0).then(|| (c, r2.sqrt()))
+}
+
+/// One ray's radius of the lens's image circle along the ray at `th` from `centre`, near `hint`
+/// (bisection on the lens cone of the undistorted camera ray, 1e-9 px).
+pub fn circle_radius(rig: &Rig, centre: [f64; 2], th: f64, hint: f64) -> Option<f64> {
+    let (c, s) = (th.cos(), th.sin());
+    bisect_outer(
+        |r| {
+            rig.camera().undistorted_ray(centre[0] + r * c, centre[1] + r * s).is_some_and(|d| rig.in_lens(d))
+        },
+        hint,
+    )
+}
+
+/// The outermost visible→hidden transition of `vis` within 40 px of `hint`.
+fn bisect_outer(vis: impl Fn(f64) -> bool, hint: f64) -> Option<f64> {
+    let mut r = hint + 15.0;
+    while vis(r) {
+        r += 2.0;
+        if r > hint + 40.0 {
+            return None;
+        }
+    }
+    let mut lo = r - 0.5;
+    while !vis(lo) {
+        lo -= 0.5;
+        if lo < hint - 40.0 {
+            return None;
+        }
+    }
+    let mut hi = lo + 0.5;
+    for _ in 0..40 {
+        let mid = 0.5 * (lo + hi);
+        if vis(mid) {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    Some(0.5 * (lo + hi))
+}
+
+/// Residuals `measured − model` (px) of the circle's rays.
+pub fn circle_residuals(rig: &Rig, centre: [f64; 2], rays: &[(f64, f64)]) -> Option<Vec<f64>> {
+    rays.iter().map(|&(th, r)| circle_radius(rig, centre, th, r).map(|m| r - m)).collect()
+}
+
+/// Measures the outline of `img` along [`RAYS`] rays from `centre`; rays whose end leaves the
+/// sensor first, or with no clear crossing, are left out.
+pub fn detect_boundary(img: &Gray, centre: [f64; 2]) -> Boundary {
+    let (w, h) = (img.width as f64, img.height as f64);
+    let mut rays = Vec::new();
+    for k in 0..RAYS {
+        let th = k as f64 * std::f64::consts::TAU / RAYS as f64;
+        let (c, s) = (th.cos(), th.sin());
+        // Where the ray leaves the sensor (2 px inside it).
+        let mut r_max = f64::INFINITY;
+        for (d, lo, hi) in
+            [(c, centre[0] - 2.0, w - 3.0 - centre[0]), (s, centre[1] - 2.0, h - 3.0 - centre[1])]
+        {
+            if d > 1e-12 {
+                r_max = r_max.min(hi / d);
+            } else if d < -1e-12 {
+                r_max = r_max.min(lo / -d);
+            }
+        }
+        let at = |r: f64| img.sample(centre[0] + r * c, centre[1] + r * s);
+        let Some(out0) =
+            (0..8).map(|i| at(r_max - 0.25 * f64::from(i))).sum::<Option<f64>>().map(|v| v / 8.0)
+        else {
+            continue;
+        };
+        // Inward from the sensor's edge to the first clearly brighter sample.
+        let mut r = r_max;
+        let mut found = None;
+        while r > 0.25 * r_max {
+            match at(r) {
+                Some(v) if v > out0 + MIN_CONTRAST => {
+                    found = Some(r);
+                    break;
+                }
+                Some(_) => r -= 0.25,
+                None => break,
+            }
+        }
+        let Some(r_in) = found else { continue };
+        if r_in > r_max - 3.0 {
+            continue; // bright at the sensor's edge: the outline is beyond it
+        }
+        let mean = |a: f64, b: f64| {
+            let n = ((b - a) / 0.25) as usize + 1;
+            (0..n).map(|i| at(a + 0.25 * i as f64)).sum::<Option<f64>>().map(|v| v / n as f64)
+        };
+        let (Some(inside), Some(outside)) =
+            (mean(r_in - 8.0, r_in - 4.0), mean(r_in + 3.0, (r_in + 6.0).min(r_max)))
+        else {
+            continue;
+        };
+        if inside - outside < MIN_CONTRAST {
+            continue;
+        }
+        let level = 0.5 * (inside + outside);
+        // The half-level crossing, outermost, between r_in − 3 and r_in + 3, linear between samples.
+        let mut crossing = None;
+        let mut q = r_in + 3.0;
+        let mut prev = at(q);
+        while q > r_in - 3.0 {
+            let nq = q - 0.05;
+            let cur = at(nq);
+            if let (Some(a), Some(b)) = (prev, cur) {
+                if a < level && b >= level {
+                    crossing = Some(nq + 0.05 * (b - level) / (b - a));
+                    break;
+                }
+            }
+            (q, prev) = (nq, cur);
+        }
+        if let Some(rc) = crossing {
+            rays.push((th, rc));
+        }
+    }
+    Boundary { centre, rays }
+}
+
+/// The median outline of several images of one unit (ray by ray, the rays all had).
+pub fn merge(all: &[Boundary]) -> Option<Boundary> {
+    let first = all.first()?;
+    let mut rays = Vec::new();
+    for &(th, _) in &first.rays {
+        let mut rs: Vec<f64> = all
+            .iter()
+            .filter_map(|b| b.rays.iter().find(|(t, _)| (t - th).abs() < 1e-9).map(|&(_, r)| r))
+            .collect();
+        if rs.len() * 2 < all.len() {
+            continue;
+        }
+        rs.sort_by(f64::total_cmp);
+        let m = rs.len() / 2;
+        rays.push((th, if rs.len() % 2 == 1 { rs[m] } else { 0.5 * (rs[m - 1] + rs[m]) }));
+    }
+    Some(Boundary { centre: first.centre, rays })
+}
+
+/// Whether pixel `(u, v)` sees the mirror through the unit (inside the lens cone, on the mirror).
+fn visible(rig: &Rig, u: f64, v: f64) -> bool {
+    rig.camera().undistorted_ray(u, v).and_then(|d| rig.trace_unit_ray(d)).is_some()
+}
+
+/// The model's outline radius along the ray at angle `th` from `centre`, looked for within 40 px
+/// of `hint` (the measured one): the outermost visible→hidden transition, by bisection.
+pub fn model_radius(rig: &Rig, centre: [f64; 2], th: f64, hint: f64) -> Option<f64> {
+    let (c, s) = (th.cos(), th.sin());
+    bisect_outer(|r| visible(rig, centre[0] + r * c, centre[1] + r * s), hint)
+}
