@@ -242,9 +242,15 @@ fn exp_so3(w: [f64; 3]) -> Rot3 {
     Rot3 { m }
 }
 
-/// Projects every corner of one board; `None` when one is not seen.
+/// Projects every corner of one board, its pose given in the *mirror's* frame (the adjustment's
+/// parameterization: the images depend on the boards relative to the mirror far more than on the
+/// camera's place, so a board pose in the camera's frame trades off against the mirror's decentre
+/// and tilt; in the mirror's frame it does not); `None` when one is not seen.
 fn project_board(rig: &Rig, board: &Checkerboard, pose: &BoardPose, n: usize) -> Option<Vec<[f64; 2]>> {
-    (0..n).map(|k| rig.solve_target_precise(Target::Point(pose.point(board, k))).pixel()).collect()
+    let unit = rig.pose();
+    (0..n)
+        .map(|k| rig.solve_target_precise(Target::Point(unit.point_to_nominal(pose.point(board, k)))).pixel())
+        .collect()
 }
 
 /// Residuals of one board (predicted − observed, 2 per corner).
@@ -657,6 +663,12 @@ pub fn calibrate(
         boards.push(p);
         let _ = b;
     }
+    // Into the mirror's frame of the guess (see `project_board`).
+    let to_mirror = |b: &BoardPose| BoardPose {
+        r: mul(&initial.pose().nominal_from_mirror().transpose(), &b.r),
+        t_mm: initial.pose().point_to_mirror(b.t_mm),
+    };
+    let boards: Vec<BoardPose> = boards.iter().map(to_mirror).collect();
     let u0 = Unit::of_rig(initial).to_vec();
     let mut state = State { u: u0, boards };
     for b in 0..obs.len() {
@@ -761,7 +773,18 @@ pub fn calibrate(
             .then(|| (outline.iter().map(|v| v * v).sum::<f64>() / outline.len() as f64).sqrt()),
         outline_rays: outline.len(),
         images,
-        boards: state.boards,
+        boards: {
+            // Back in the camera's nominal frame, through the estimated mirror pose.
+            let pose = Unit::from_vec(&state.u).rig(initial)?.pose().to_owned();
+            state
+                .boards
+                .iter()
+                .map(|b| BoardPose {
+                    r: mul(&pose.nominal_from_mirror(), &b.r),
+                    t_mm: pose.point_to_nominal(b.t_mm),
+                })
+                .collect()
+        },
         correlated,
         iterations,
         converged: !prob.stalled.load(std::sync::atomic::Ordering::Relaxed),
