@@ -628,7 +628,8 @@ fn homography(src: &[[f64; 2]], dst: &[[f64; 2]]) -> Option<[f64; 9]> {
     h.iter().all(|x| x.is_finite()).then_some(h)
 }
 
-/// Calibrates the unit from `obs` (each image's board corners), starting from `initial` (the
+/// Calibrates the unit from `obs` (each image's board corners) and, when given, the mirror's
+/// outline (only its rays on the lens's image circle take part), starting from `initial` (the
 /// config's unit, used as the initial guess), holding the parameters flagged in `fixed`.
 pub fn calibrate(
     initial: &Rig,
@@ -929,8 +930,13 @@ pub fn calibrate_images(
         // circle is 5 px wider than a k1 = −0.1 lens's), corners and circle together did not
         // descend; the first round's estimate is close enough.
         let cal = calibrate(&model, board, &obs, outline.as_ref().filter(|_| round > 1), fixed)?;
+        let since = match round {
+            1 => String::new(),
+            _ if moved.is_infinite() => "; a board newly found this round".to_owned(),
+            _ => format!("; corners moved ≤ {moved:.4} px since the last round"),
+        };
         progress(&format!(
-            "round {round}: {} images, RMS {:.4} px, {} iterations; corners moved ≤ {moved:.4} px since the last round",
+            "round {round}: {} images, RMS {:.4} px, {} iterations{since}",
             obs.len(),
             cal.rms_px,
             cal.iterations

@@ -2,7 +2,8 @@
 //! through the mirror ([`detect`]), then the camera's intrinsics and lens distortion and the
 //! mirror's pose relative to the camera estimated, with each board's pose, by a robust
 //! Levenberg–Marquardt bundle adjustment on the reprojection error through the exact forward
-//! model of the unit ([`calibrate`]).
+//! model of the unit ([`calibrate`]), optionally with the lens's image circle from the mirror's
+//! outline ([`detect_boundary`]); [`calibrate_images`] runs detection and adjustment in rounds.
 //!
 //! # Conventions
 //! The optics crate's: pixels with centres at integers, the nominal (camera-attached) frame in

@@ -128,25 +128,30 @@ pub fn run(a: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     if let Some(out) = &a.out {
         let written = calibrated_toml(&text, cal, obs_len)?;
         // Checked before it is written: the result must load as the unit it describes.
-        let (_, _rig) = load_optics_text(&written).context("the calibrated config does not load (a bug)")?;
+        load_optics_text(&written).context("the calibrated config does not load (a bug)")?;
         std::fs::write(out, written).with_context(|| format!("writing {}", out.display()))?;
         eprintln!("calibrated config -> {}", out.display());
-        let (src_dir, out_dir) = (a.config.parent(), out.parent());
-        if src_dir.map(|p| p.canonicalize().ok()) != out_dir.map(|p| p.canonicalize().ok()) {
+        // A bare file name's parent is "": the current directory.
+        let dir_of = |p: &Path| {
+            let d = p.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+            d.canonicalize().ok()
+        };
+        if dir_of(&a.config) != dir_of(out) {
             eprintln!(
                 "note: relative paths in the config (a DBC, scenes, certificates) are kept as written; they now resolve from {}",
-                out_dir.map_or_else(|| ".".into(), |p| p.display().to_string())
+                dir_of(out).map_or_else(|| ".".into(), |p| p.display().to_string())
             );
         }
     }
     Ok(ExitCode::SUCCESS)
 }
 
-fn load_optics_text(text: &str) -> anyhow::Result<((), Rig)> {
+/// The unit a config's text describes (the check that a written config loads).
+fn load_optics_text(text: &str) -> anyhow::Result<Rig> {
     let table: toml::Table = toml::from_str(text)?;
     let mirror: MirrorConfig = table.get("mirror").cloned().context("[mirror]")?.try_into()?;
     let camera: CameraConfig = table.get("camera").cloned().context("[camera]")?.try_into()?;
-    Ok(((), OpticsConfig { mirror, camera }.build()?))
+    Ok(OpticsConfig { mirror, camera }.build()?)
 }
 
 fn unit_json(u: &Unit) -> serde_json::Value {
