@@ -8,7 +8,9 @@
 //! quadratically; the steps below move a pixel by ~1e-3 px), so the Jacobian is accurate to
 //! ~1e-4 relative — it only sets how fast LM converges, not where: the residual itself is exact.
 
-use mirrorview_optics::{Camera, Distortion, MirrorPose, Rig, Rot3, Target, Vec3};
+use mirrorview_optics::{
+    Camera, CameraConfig, Distortion, MirrorConfig, MirrorPose, PoseConfig, Rig, Rot3, Target, Vec3,
+};
 use rayon::prelude::*;
 
 use crate::boundary::{self, Boundary};
@@ -110,6 +112,14 @@ impl Unit {
             rotation_deg: [v[7], v[8], v[9]],
             decenter_mm: [v[10], v[11], v[12]],
         }
+    }
+
+    /// Writes this unit into the config tables it comes from: `[camera]`'s intrinsics and
+    /// distortion, `[mirror.pose]`.
+    pub fn set_in(&self, mirror: &mut MirrorConfig, camera: &mut CameraConfig) {
+        (camera.focal_px, camera.cx, camera.cy) = (self.focal_px, self.cx, self.cy);
+        (camera.k1, camera.k2, camera.p1, camera.p2) = (self.k1, self.k2, self.p1, self.p2);
+        mirror.pose = Some(PoseConfig { rotation_deg: self.rotation_deg, decenter_mm: self.decenter_mm });
     }
 
     /// The rig of this unit: `base`'s mirror, sensor size and lens cone with these parameters
@@ -656,13 +666,12 @@ pub fn calibrate(
     }
     // Each board's pose from its rays, refined with the unit held at the guess.
     let mut boards = Vec::with_capacity(obs.len());
-    for (b, o) in obs.iter().enumerate() {
+    for o in obs {
         let p = initial_pose(initial, board, o).ok_or_else(|| Error::Diverged {
             why: format!("{}: no initial pose for the board", o.name),
             last_rms_px: f64::NAN,
         })?;
         boards.push(p);
-        let _ = b;
     }
     // Into the mirror's frame of the guess (see `project_board`).
     let to_mirror = |b: &BoardPose| BoardPose {

@@ -269,11 +269,7 @@ fn a_calibrated_unit_restores_like_a_nominal_one() {
         }
     };
     let mut calibrated = optics.clone();
-    let u = c.unit;
-    (calibrated.camera.focal_px, calibrated.camera.cx, calibrated.camera.cy) = (u.focal_px, u.cx, u.cy);
-    (calibrated.camera.k1, calibrated.camera.k2) = (u.k1, u.k2);
-    calibrated.mirror.pose =
-        Some(mirrorview_optics::PoseConfig { rotation_deg: u.rotation_deg, decenter_mm: u.decenter_mm });
+    c.unit.set_in(&mut calibrated.mirror, &mut calibrated.camera);
     let base = psnr(Vec::new(), None);
     let uncalibrated = psnr(effects.clone(), None);
     let after = psnr(effects, Some(&calibrated));

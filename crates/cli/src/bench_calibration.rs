@@ -146,13 +146,7 @@ pub fn run(a: &CalibrationBenchArgs) -> anyhow::Result<ExitCode> {
                         within &= (got[p] - t[p]).abs() <= 3.0 * sd[p];
                     }
                     let mut r = optics.clone();
-                    let u = c.unit;
-                    (r.camera.focal_px, r.camera.cx, r.camera.cy, r.camera.k1, r.camera.k2) =
-                        (u.focal_px, u.cx, u.cy, u.k1, u.k2);
-                    r.mirror.pose = Some(mirrorview_optics::PoseConfig {
-                        rotation_deg: u.rotation_deg,
-                        decenter_mm: u.decenter_mm,
-                    });
+                    c.unit.set_in(&mut r.mirror, &mut r.camera);
                     let db = panorama(&unit_effects, Some(&r))?;
                     serde_json::json!({"views": v, "outline": outline, "outline_rms_px": c.outline_rms_px, "noise_read_dn": read, "images_used": c.images.len(),
                         "rms_px": c.rms_px, "time_s": secs, "rounds": o.rounds, "error": err, "stddev": sds,

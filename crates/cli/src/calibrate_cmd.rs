@@ -52,24 +52,26 @@ pub struct CalibrateArgs {
 /// `[mirror]` and `[camera]` are read).
 fn load_optics(path: &Path) -> anyhow::Result<(String, Rig)> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading config {}", path.display()))?;
-    let table: toml::Table =
-        toml::from_str(&text).with_context(|| format!("parsing config {}", path.display()))?;
+    let rig = optics_of(&text).with_context(|| format!("config {}", path.display()))?;
+    Ok((text, rig))
+}
+
+/// The unit a config's text describes: its top-level `[mirror]` and `[camera]` (the rest of the
+/// file, whatever command it is for, is not read).
+fn optics_of(text: &str) -> anyhow::Result<Rig> {
+    let table: toml::Table = toml::from_str(text).context("parsing")?;
     let part = |name: &str| {
         table.get(name).cloned().with_context(|| {
             if table.contains_key("units") {
-                format!("{}: has [[units]]: calibrate one unit at a time, from a config with its own top-level [{name}]", path.display())
+                format!("has [[units]]: calibrate one unit at a time, from a config with its own top-level [{name}]")
             } else {
-                format!("{}: no [{name}] table", path.display())
+                format!("no [{name}] table")
             }
         })
     };
-    let mirror: MirrorConfig =
-        part("mirror")?.try_into().with_context(|| format!("{}: [mirror]", path.display()))?;
-    let camera: CameraConfig =
-        part("camera")?.try_into().with_context(|| format!("{}: [camera]", path.display()))?;
-    let rig =
-        OpticsConfig { mirror, camera }.build().with_context(|| format!("config {}", path.display()))?;
-    Ok((text, rig))
+    let mirror: MirrorConfig = part("mirror")?.try_into().context("[mirror]")?;
+    let camera: CameraConfig = part("camera")?.try_into().context("[camera]")?;
+    Ok(OpticsConfig { mirror, camera }.build()?)
 }
 
 pub fn run(a: &CalibrateArgs) -> anyhow::Result<ExitCode> {
@@ -128,7 +130,7 @@ pub fn run(a: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     if let Some(out) = &a.out {
         let written = calibrated_toml(&text, cal, obs_len)?;
         // Checked before it is written: the result must load as the unit it describes.
-        load_optics_text(&written).context("the calibrated config does not load (a bug)")?;
+        optics_of(&written).context("the calibrated config does not load (a bug)")?;
         std::fs::write(out, written).with_context(|| format!("writing {}", out.display()))?;
         eprintln!("calibrated config -> {}", out.display());
         // A bare file name's parent is "": the current directory.
@@ -144,14 +146,6 @@ pub fn run(a: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
-}
-
-/// The unit a config's text describes (the check that a written config loads).
-fn load_optics_text(text: &str) -> anyhow::Result<Rig> {
-    let table: toml::Table = toml::from_str(text)?;
-    let mirror: MirrorConfig = table.get("mirror").cloned().context("[mirror]")?.try_into()?;
-    let camera: CameraConfig = table.get("camera").cloned().context("[camera]")?.try_into()?;
-    Ok(OpticsConfig { mirror, camera }.build()?)
 }
 
 fn unit_json(u: &Unit) -> serde_json::Value {
