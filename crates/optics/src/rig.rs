@@ -382,34 +382,24 @@ impl Solved {
 }
 
 /// State carried from one target to the next along a row of a map (the general unit's solver
-/// starts from the previous pixel's correction and Jacobian); start each row with `default()`.
-#[derive(Clone, Copy, Debug)]
+/// starts from the previous pixels' solutions and Jacobian); start each row with `default()`.
+#[derive(Clone, Copy, Debug, Default)]
 pub struct Warm {
     /// The previous target's section, nominal guess and solution (normalized camera
     /// coordinates), and the Jacobian of the residual at the solution.
     prev: Option<WarmPoint>,
-    /// The corrections (solution − nominal guess) of the two targets before that, on the same
-    /// section, newest first: the start extrapolates the correction along the row (quadratically
-    /// with both, linearly with one). The correction is the pose's and the lens's effect, far
-    /// smoother than the image itself, so the start lands within ~1e-6 px of the answer.
-    before: [Option<[f64; 2]>; 2],
-    /// The largest contraction (ratio of successive Newton steps) seen along the row, the bound
-    /// that lets a solve stop after one step; infinite (unknown) at the row's start.
-    rho: f64,
-}
-
-impl Default for Warm {
-    fn default() -> Self {
-        Warm { prev: None, before: [None, None], rho: f64::INFINITY }
-    }
+    /// The solutions of the three targets before that, on the same section, newest first: with
+    /// all three, the start extrapolates the solution cubically along the row (no closed form is
+    /// evaluated then).
+    before: [Option<[f64; 2]>; 3],
 }
 
 /// One solved target, as the next one along a row starts from it.
 #[derive(Clone, Copy, Debug)]
 struct WarmPoint {
     section: Section,
-    /// The nominal model's answer (normalized camera coordinates).
-    guess: [f64; 2],
+    /// The nominal model's answer (normalized camera coordinates), when it was computed.
+    guess: Option<[f64; 2]>,
     /// The unit's answer.
     sol: [f64; 2],
     /// The residual's Jacobian there.
@@ -536,7 +526,15 @@ impl Rig {
             return None;
         }
         let q = -0.5 * (qb + qb.signum() * disc.sqrt());
-        Some([q / qa, qc / q])
+        // Both roots from one division (they are on the solver's critical path) where `q·qa` is
+        // an ordinary number; `qa = 0` (a ray parallel to an asymptote) keeps `c/q` finite.
+        let den = q * qa;
+        if den.is_normal() && q.abs() < 1e150 && qa.abs() < 1e150 {
+            let inv = 1.0 / den;
+            Some([q * q * inv, qc * qa * inv])
+        } else {
+            Some([q / qa, qc / q])
+        }
     }
 
     /// The camera ray through normalized camera coordinates `x` (ray `(x₀, 1, −x₁)`, nominal
@@ -544,8 +542,9 @@ impl Rig {
     /// freely across the rim and the seam; the bounds are checked on its answer), all in the
     /// mirror's own frame: `o = Rᵀ(F′ − d)`, `d_m = Rᵀ·ray`, the smallest positive root of
     /// `k·(o + t·d_m)² + 1 = 0` on the upper branch (`k = (1/a², −1/b², 1/a² or 0)`), and the
-    /// reflection about the (unnormalized) gradient `g = k∘p`: `w = d_m − 2(d_m·g)/(g·g)·g`.
-    /// Returns the hit and `w` (any length), mirror frame. No square root but the root's.
+    /// reflection about the (unnormalized) gradient `g = k∘p`: `w = (g·g)·d_m − 2(d_m·g)·g`
+    /// (the reflected direction times `g·g > 0`). Returns the hit and `w` (any length), mirror
+    /// frame. No square root but the root's, one division (the root's).
     #[inline(always)]
     fn trace_on_quadric(&self, section: Section, x: [f64; 2]) -> Option<(Vec3, Vec3)> {
         let o = self.pinhole_in_mirror;
@@ -566,71 +565,103 @@ impl Rig {
         if !(gg > 0.0) {
             return None;
         }
-        Some((p, dm - g * (2.0 * dm.dot(g) / gg)))
+        // `gg·(d_m − 2(d_m·g)/(g·g)·g)`: the reflected direction scaled by `g·g > 0`, no division.
+        Some((p, dm * gg - g * (2.0 * dm.dot(g))))
     }
 
-    /// Residual of normalized camera coordinates `x` on `section`: the world ray's direction in
-    /// the target's tangent-plane coordinates minus the target's (zero exactly when the ray points
-    /// at the target), and the hit, both in the mirror's frame.
+    /// Residual of normalized camera coordinates `x` on `section`: two components of `w × t`,
+    /// the world ray's direction `w` crossed with the target's (`t = n` for a direction, the way
+    /// `v = p − hit` from the hit to a point `p`), those that do not hold the target's largest
+    /// axis (so `|t_k| ≥ |t|/√3` multiplies both, and the residual is zero exactly when `w ∥ t`;
+    /// the other half-space, `w·t ≤ 0`, is no solution) — no division, no basis: the solver's
+    /// steps and stopping rule are in `x`, which a residual's scale does not change — and the
+    /// hit, both in the mirror's frame.
     #[inline(always)]
     fn residual(&self, target: &PosedTarget, section: Section, x: [f64; 2]) -> Option<([f64; 2], Vec3)> {
         let (hit_m, w) = self.trace_on_quadric(section, x)?;
-        let [b1, b2, n0] = target.basis;
-        let wn = w.dot(n0);
-        // The other half-space (a ray leaving away from the target) is no solution.
-        if !(wn > 0.0) {
+        let t = match target.point_in_mirror {
+            None => target.n,
+            Some(p) => p - hit_m,
+        };
+        if !(w.dot(t) > 0.0) {
             return None;
         }
-        let (mut r0, mut r1) = (w.dot(b1) / wn, w.dot(b2) / wn);
-        if let Some(p) = target.point_in_mirror {
-            let v = p - hit_m;
-            let vn = v.dot(n0);
-            if !(vn > 0.0) {
-                return None;
-            }
-            r0 -= v.dot(b1) / vn;
-            r1 -= v.dot(b2) / vn;
+        let tk = match target.axis {
+            Axis::X => t.x,
+            Axis::Y => t.y,
+            Axis::Z => t.z,
+        };
+        // A point's way from the hit is within a few degrees of `n` (the mirror is small against
+        // its distance); should it leave 60° of `n`'s axis, the components would not pin it.
+        if !(4.0 * tk * tk >= t.dot(t)) {
+            return None;
         }
-        Some(([r0, r1], hit_m))
+        let r = match target.axis {
+            // (w × t)_z and (w × t)_x hold t_y; and so on.
+            Axis::X => [w.y * t.x - w.x * t.y, w.z * t.x - w.x * t.z],
+            Axis::Y => [w.x * t.y - w.y * t.x, w.z * t.y - w.y * t.z],
+            Axis::Z => [w.x * t.z - w.z * t.x, w.y * t.z - w.z * t.y],
+        };
+        Some((r, hit_m))
     }
 
     fn solve_posed(&self, target: Target, warm: &mut Warm, tol_px: f64) -> Solved {
         let Some(posed) = PosedTarget::new(self, target) else { return Solved::Unseen };
-        let Some((first, guess)) = self.nominal_guess(target) else { return Solved::Unseen };
-        let basis = &posed;
+        let first = match target {
+            Target::Direction(d) if d.z < 0.0 => Section::Bowl,
+            Target::Point(p) if p.z < 0.0 => Section::Bowl,
+            _ => Section::Cylinder,
+        };
+        // The nominal closed form, computed only when the row's history is too short to
+        // extrapolate (or a warm start failed); `None` inside: not computed yet.
+        let mut nominal: Option<Option<[f64; 2]>> = None;
+        // (The closed form's section is `first`; it is the start on the other one too, just
+        // across the seam.)
+        let mut closed_form = || -> Option<[f64; 2]> {
+            *nominal.get_or_insert_with(|| self.nominal_guess(target).map(|(_, g)| g))
+        };
         let mut not_converged = false;
         // The nominal section first; a posed unit may image the target just across the seam.
         // Only the nominal section's failure to converge counts: the other one often has no
         // solution at all (a target high above the seam seen in the bowl).
         for (k, section) in [first, first.other()].into_iter().enumerate() {
             let prev = warm.prev.filter(|p| p.section == section);
-            let start = match (prev, warm.before) {
-                (Some(p), [Some(c2), Some(c3)]) => {
-                    let c1 = [p.sol[0] - p.guess[0], p.sol[1] - p.guess[1]];
-                    [guess[0] + 3.0 * (c1[0] - c2[0]) + c3[0], guess[1] + 3.0 * (c1[1] - c2[1]) + c3[1]]
-                }
-                (Some(p), [Some(c2), None]) => {
-                    let c1 = [p.sol[0] - p.guess[0], p.sol[1] - p.guess[1]];
-                    [guess[0] + 2.0 * c1[0] - c2[0], guess[1] + 2.0 * c1[1] - c2[1]]
-                }
-                (Some(p), _) => [guess[0] + p.sol[0] - p.guess[0], guess[1] + p.sol[1] - p.guess[1]],
-                _ => guess,
+            // Four solutions before on this section: cubic extrapolation along the row (the
+            // views' rows are smooth: on the 720p panorama of a unit 0.5° off the solves take
+            // 1.1 residual evaluations per pixel, measured, so most starts are within 1e-6 px);
+            // fewer: the last one's correction (solution − nominal guess) added to this target's
+            // guess (the pose's and lens's effect, smoother than the image); none: the guess.
+            let (start, guess) = match (prev, warm.before) {
+                (Some(p), [Some(s2), Some(s3), Some(s4)]) => (
+                    [
+                        4.0 * (p.sol[0] + s3[0]) - 6.0 * s2[0] - s4[0],
+                        4.0 * (p.sol[1] + s3[1]) - 6.0 * s2[1] - s4[1],
+                    ],
+                    None,
+                ),
+                (Some(p), _) => match (p.guess, closed_form()) {
+                    (Some(pg), Some(g)) => ([g[0] + p.sol[0] - pg[0], g[1] + p.sol[1] - pg[1]], Some(g)),
+                    _ => (p.sol, None),
+                },
+                (None, _) => match closed_form() {
+                    Some(g) => (g, Some(g)),
+                    None if k == 0 => return Solved::Unseen,
+                    None => continue,
+                },
             };
             let j0 = prev.map(|p| p.j);
-            let mut rho = warm.rho;
-            let found = self.newton(basis, section, start, j0, &mut rho, tol_px).or_else(|| {
-                rho = f64::INFINITY;
-                j0.and_then(|_| self.newton(basis, section, guess, None, &mut rho, tol_px))
+            let found = self.newton(&posed, section, start, j0, tol_px).or_else(|| {
+                let g = guess.or_else(&mut closed_form)?;
+                j0.and_then(|_| self.newton(&posed, section, g, None, tol_px))
             });
-            warm.rho = rho;
             match found {
                 None => not_converged |= k == 0,
                 Some(Err(())) => {}
                 Some(Ok((x, j, hit_m))) => {
                     // A solution on the quadric, in bounds or not, is the next target's start.
                     warm.before = match prev {
-                        Some(p) => [Some([p.sol[0] - p.guess[0], p.sol[1] - p.guess[1]]), warm.before[0]],
-                        None => [None, None],
+                        Some(p) => [Some(p.sol), warm.before[0], warm.before[1]],
+                        None => [None; 3],
                     };
                     warm.prev = Some(WarmPoint { section, guess, sol: x, j });
                     let ray = Vec3::new(x[0], 1.0, -x[1]);
@@ -652,7 +683,7 @@ impl Rig {
         }
         if not_converged {
             warm.prev = None;
-            warm.before = [None, None];
+            warm.before = [None; 3];
             Solved::NotConverged
         } else {
             Solved::Unseen
@@ -663,20 +694,16 @@ impl Rig {
     /// hit in the mirror frame))`, `Some(Err(()))` when the ray leaves the quadric altogether (no
     /// solution on it), `None` when it does not converge.
     #[allow(clippy::type_complexity)] // (solution, Jacobian, hit) or "none on this quadric"
+    #[inline(always)]
     fn newton(
         &self,
         target: &PosedTarget,
         section: Section,
         mut x: [f64; 2],
         j0: Option<[[f64; 2]; 2]>,
-        rho: &mut f64,
         tol_px: f64,
     ) -> Option<Result<([f64; 2], [[f64; 2]; 2], Vec3), ()>> {
         let tol = tol_px / self.camera.focal_px();
-        // The contraction bound this start may rely on (from the row so far, with a margin of
-        // 2), or none.
-        let bound = if *rho < 0.25 { 2.0 * *rho } else { f64::INFINITY };
-        let mut prev_size = f64::NAN;
         let Some((mut r, mut hit_m)) = self.residual(target, section, x) else { return Some(Err(())) };
         let mut j = match j0 {
             Some(j) => j,
@@ -692,16 +719,11 @@ impl Rig {
             if !(det.abs() > 0.0 && det.is_finite()) {
                 return None;
             }
-            let step = [-(j[1][1] * r[0] - j[0][1] * r[1]) / det, -(j[0][0] * r[1] - j[1][0] * r[0]) / det];
+            let idet = 1.0 / det;
+            let step = [(j[0][1] * r[1] - j[1][1] * r[0]) * idet, (j[1][0] * r[0] - j[0][0] * r[1]) * idet];
             let size = step[0].abs().max(step[1].abs());
-            if prev_size > 0.0 {
-                // Seen contraction: how much this step shrank against the last.
-                *rho = if rho.is_finite() { rho.max(size / prev_size) } else { size / prev_size };
-            }
-            prev_size = size;
-            // Converged: the step is below the tolerance, or — with the row's contraction bound ρ
-            // — the error left after it, at most ρ/(1 − ρ) of the step, is.
-            if size <= tol || (bound < 0.5 && size * bound / (1.0 - bound) <= tol) {
+            // Converged: the step is below the tolerance.
+            if size <= tol {
                 return Some(Ok(([x[0] + step[0], x[1] + step[1]], j, hit_m)));
             }
             // Backtracking: the step (or a half, a quarter, ...) must reduce |r| and stay on the
@@ -779,39 +801,42 @@ impl Rig {
     }
 }
 
-/// A target as the posed solver compares rays with it, in the mirror's own frame: a basis
-/// `[b1, b2, n0]` with `n0` along the target (a direction, or for a point the direction from the
-/// focus), and the point itself for a finite target.
+/// A target as the posed solver compares rays with it, in the mirror's own frame: `n` along
+/// the target (a direction, or for a point the direction from the focus; any length), its
+/// largest axis, and the point itself for a finite target.
 struct PosedTarget {
-    basis: [Vec3; 3],
+    n: Vec3,
+    axis: Axis,
     point_in_mirror: Option<Vec3>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Axis {
+    X,
+    Y,
+    Z,
 }
 
 impl PosedTarget {
     fn new(rig: &Rig, target: Target) -> Option<Self> {
-        let (dir, point_in_mirror) = match target {
+        let (n, point_in_mirror) = match target {
             Target::Direction(d) => (rig.pose.dir_to_mirror(d), None),
             Target::Point(p) => {
                 let pm = rig.pose.point_to_mirror(p);
                 (pm - rig.mirror.focus(), Some(pm))
             }
         };
-        let n = dir.normalized()?;
-        let [b1, b2] = orthonormal_basis(n)?;
-        Some(PosedTarget { basis: [b1, b2, n], point_in_mirror })
+        if !(n.is_finite() && n.dot(n) > 0.0) {
+            return None;
+        }
+        let (ax, ay, az) = (n.x.abs(), n.y.abs(), n.z.abs());
+        let axis = if ax >= ay && ax >= az {
+            Axis::X
+        } else if ay >= az {
+            Axis::Y
+        } else {
+            Axis::Z
+        };
+        Some(PosedTarget { n, axis, point_in_mirror })
     }
-}
-
-/// Two unit vectors orthogonal to the unit vector `n` and to each other.
-fn orthonormal_basis(n: Vec3) -> Option<[Vec3; 2]> {
-    // The axis least aligned with n.
-    let a = if n.x.abs() <= n.y.abs() && n.x.abs() <= n.z.abs() {
-        Vec3::new(1.0, 0.0, 0.0)
-    } else if n.y.abs() <= n.z.abs() {
-        Vec3::new(0.0, 1.0, 0.0)
-    } else {
-        Vec3::new(0.0, 0.0, 1.0)
-    };
-    let b1 = n.cross(a).normalized()?;
-    Some([b1, n.cross(b1)])
 }

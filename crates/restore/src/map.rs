@@ -34,7 +34,7 @@ pub fn exact_coord(rig: &Rig, view: &Prepared, i: u32, j: u32) -> Option<[f64; 2
 
 /// Exact source coordinate and the mirror section that reflects it; `warm` carries a real unit's
 /// solver state along a row (nothing for the nominal rig's closed forms).
-#[inline]
+#[inline(always)]
 fn exact_hit(rig: &Rig, view: &Prepared, i: u32, j: u32, warm: &mut Warm) -> Solved {
     rig.solve_target(view.target(i, j), warm)
 }
@@ -140,7 +140,9 @@ impl<'a> MapBuilder<'a> {
     }
 
     /// One output pixel's coordinate with a row's solver state, counting non-convergence.
-    #[inline]
+    /// Inlined into the row loops: returned through memory, the small enums cost a
+    /// store-forwarding stall per pixel (a tenth of a real unit's map build, measured).
+    #[inline(always)]
     fn solve(&self, i: u32, j: u32, warm: &mut Warm) -> Option<(Section, [f64; 2])> {
         match exact_hit(self.rig, &self.prepared, i, j, warm) {
             Solved::Pixel(s, px) => Some((s, px)),
