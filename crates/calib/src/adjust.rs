@@ -25,6 +25,8 @@ pub const PARAMS: [&str; 13] =
 
 /// A parameter's index in [`PARAMS`].
 pub type Param = usize;
+/// `k2`'s index.
+const K2: Param = 4;
 
 /// Central-difference steps per parameter (each moves an image point by ~1e-3 px).
 const STEP: [f64; 13] = [1e-3, 1e-3, 1e-3, 1e-6, 1e-6, 1e-7, 1e-7, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4];
@@ -141,13 +143,32 @@ impl Unit {
     }
 }
 
-/// One image's detected board: the corners in the board's order (`j·cols + i`).
+/// One image's detected board: corners by their index in the board's order (`j·cols + i`).
 #[derive(Clone, Debug)]
 pub struct Observation {
     /// The image (its path, for reports).
     pub name: String,
-    /// Camera pixels of the board's inner corners.
+    /// Camera pixels of the board's inner corners used, `ids[k]`'s at `k`.
     pub corners: Vec<[f64; 2]>,
+    /// The board index of each entry of `corners`.
+    pub ids: Vec<usize>,
+}
+
+impl Observation {
+    /// Every corner of the board, in the board's order.
+    pub fn new(name: impl Into<String>, corners: Vec<[f64; 2]>) -> Observation {
+        let ids = (0..corners.len()).collect();
+        Observation { name: name.into(), corners, ids }
+    }
+
+    /// The corners at `keep` (indices into `corners`) only.
+    pub fn subset(&self, keep: &[usize]) -> Observation {
+        Observation {
+            name: self.name.clone(),
+            corners: keep.iter().map(|&k| self.corners[k]).collect(),
+            ids: keep.iter().map(|&k| self.ids[k]).collect(),
+        }
+    }
 }
 
 /// A board's pose in the nominal frame: `p = r·p_board + t_mm`.
@@ -256,16 +277,18 @@ fn exp_so3(w: [f64; 3]) -> Rot3 {
 /// parameterization: the images depend on the boards relative to the mirror far more than on the
 /// camera's place, so a board pose in the camera's frame trades off against the mirror's decentre
 /// and tilt; in the mirror's frame it does not); `None` when one is not seen.
-fn project_board(rig: &Rig, board: &Checkerboard, pose: &BoardPose, n: usize) -> Option<Vec<[f64; 2]>> {
+fn project_board(rig: &Rig, board: &Checkerboard, pose: &BoardPose, ids: &[usize]) -> Option<Vec<[f64; 2]>> {
     let unit = rig.pose();
-    (0..n)
-        .map(|k| rig.solve_target_precise(Target::Point(unit.point_to_nominal(pose.point(board, k)))).pixel())
+    ids.iter()
+        .map(|&k| {
+            rig.solve_target_precise(Target::Point(unit.point_to_nominal(pose.point(board, k)))).pixel()
+        })
         .collect()
 }
 
 /// Residuals of one board (predicted − observed, 2 per corner).
 fn board_residuals(rig: &Rig, board: &Checkerboard, pose: &BoardPose, obs: &Observation) -> Option<Vec<f64>> {
-    let p = project_board(rig, board, pose, obs.corners.len())?;
+    let p = project_board(rig, board, pose, &obs.ids)?;
     Some(p.iter().zip(&obs.corners).flat_map(|(p, o)| [p[0] - o[0], p[1] - o[1]]).collect())
 }
 
@@ -574,8 +597,7 @@ fn initial_pose(rig: &Rig, board: &Checkerboard, obs: &Observation) -> Option<Bo
     let e2 = mean.cross(e1);
     let img: Vec<[f64; 2]> =
         bearings.iter().map(|b| [b.dot(e1) / b.dot(mean), b.dot(e2) / b.dot(mean)]).collect();
-    let pts: Vec<[f64; 2]> =
-        (0..obs.corners.len()).map(|k| board.point(k).map(|v| v / board.square_mm)).collect();
+    let pts: Vec<[f64; 2]> = obs.ids.iter().map(|&k| board.point(k).map(|v| v / board.square_mm)).collect();
     let h = homography(&pts, &img)?;
     // H ∝ [r1 r2 t/s] in the (e1, e2, mean) frame.
     let col = |c: usize| Vec3::new(h[c], h[3 + c], h[6 + c]);
@@ -899,12 +921,26 @@ pub fn calibrate_images(
         for (k, (im, f)) in images.iter().zip(found).enumerate() {
             match f {
                 Ok(d) => {
+                    // The first round detects through the guess, whose seam is not the unit's:
+                    // the corners refined across it are held out until the next round (when
+                    // enough are left to place the board).
+                    let keep = d.clear_of_seam(&pano, board);
+                    let hold =
+                        round == 1 && keep.len() < d.corners.len() && 2 * keep.len() >= d.corners.len();
                     progress(&format!(
-                        "round {round}: image {}/{}: {}: {} corners",
+                        "round {round}: image {}/{}: {}: {} corners{}",
                         k + 1,
                         images.len(),
                         im.name,
-                        d.corners.len()
+                        d.corners.len(),
+                        if hold {
+                            format!(
+                                " ({} by the model's seam held out this round)",
+                                d.corners.len() - keep.len()
+                            )
+                        } else {
+                            String::new()
+                        }
                     ));
                     if let Some(p) = &prev[k] {
                         for (a, b) in p.iter().zip(&d.corners) {
@@ -914,7 +950,20 @@ pub fn calibrate_images(
                         moved = f64::INFINITY; // a newly found board
                     }
                     prev[k] = Some(d.corners.clone());
-                    obs.push(Observation { name: im.name.clone(), corners: d.corners });
+                    let o = Observation::new(im.name.clone(), d.corners);
+                    obs.push(if hold { o.subset(&keep) } else { o });
+                }
+                Err(e) if prev[k].is_some() => {
+                    // Found through an earlier round's model, lost through this one's (a corner's
+                    // window now reaching the image's edge, say): its last corners stay.
+                    progress(&format!(
+                        "round {round}: image {}/{}: {}: not found through this round's model ({e}); the last round's corners kept",
+                        k + 1,
+                        images.len(),
+                        im.name
+                    ));
+                    let kept = prev[k].clone().unwrap_or_default();
+                    obs.push(Observation::new(im.name.clone(), kept));
                 }
                 Err(e) => {
                     progress(&format!(
@@ -928,7 +977,8 @@ pub fn calibrate_images(
                 }
             }
         }
-        if round > 1 && moved <= ROUND_TOL_PX {
+        // (Round 2 always adjusts when round 1 held k2 for the user.)
+        if round > 1 && moved <= ROUND_TOL_PX && (round > 2 || fixed[K2]) {
             // The detections did not change: the last adjustment stands.
             let calibration: Calibration = last
                 .take()
@@ -938,7 +988,14 @@ pub fn calibrate_images(
         // The outline from the second round on: from a guess pixels off (the nominal design's
         // circle is 5 px wider than a k1 = −0.1 lens's), corners and circle together did not
         // descend; the first round's estimate is close enough.
-        let cal = calibrate(&model, board, &obs, outline.as_ref().filter(|_| round > 1), fixed)?;
+        // The first round also holds k2 at the guess: from the guess, with k1 and k2 trading
+        // off and the corners still biased, the full set can settle in a false minimum (5 noisy
+        // views: 0.49 px RMS, then divergence; with k2 held first, 0.096 px).
+        let mut held = fixed;
+        if round == 1 {
+            held[K2] = true;
+        }
+        let cal = calibrate(&model, board, &obs, outline.as_ref().filter(|_| round > 1), held)?;
         let since = match round {
             1 => String::new(),
             _ if moved.is_infinite() => "; a board newly found this round".to_owned(),

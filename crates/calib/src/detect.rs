@@ -163,6 +163,12 @@ impl Panorama {
         Panorama { width, height, y_top, step, lon0, coords }
     }
 
+    /// The panorama row of the seam between the cylinder and the bowl in the model it was built
+    /// through (latitude 0 seen from F: the cylinder sees upward directions, the bowl downward).
+    pub fn seam_row(&self) -> f64 {
+        self.y_top / self.step - 0.5
+    }
+
     /// Resamples the camera image (bilinear); 0 where the mirror is not seen.
     fn resample(&self, img: &Gray) -> Gray {
         let data = self
@@ -445,6 +451,33 @@ pub struct Detection {
     pub corners: Vec<[f64; 2]>,
     /// The same corners in the detection panorama (for drawing), pixels.
     pub panorama: Vec<[f64; 2]>,
+}
+
+impl Detection {
+    /// The corners (indices) whose refinement window stays clear of the model's seam, with a
+    /// margin: where the model is not yet the unit (a first round through the nominal design),
+    /// its seam is not the unit's, and a corner refined across it is biased by pixels (2.4 px
+    /// at the seam for a unit 0.5° off) while the others are within 0.1 px. The window is
+    /// `WINDOW_SQ` squares around the corner; the margin adds a quarter square and 3 panorama
+    /// pixels (half a degree, the seam's shift for a 0.5° tilt).
+    pub fn clear_of_seam(&self, pano: &Panorama, board: &Checkerboard) -> Vec<usize> {
+        let (cols, rows) = (board.cols as usize, board.rows as usize);
+        let seam = pano.seam_row();
+        let p = &self.panorama;
+        (0..p.len())
+            .filter(|&k| {
+                let (i, j) = (k % cols, k / cols);
+                let mut square = 0.0f64;
+                for (di, dj) in [(-1i64, 0i64), (1, 0), (0, -1), (0, 1)] {
+                    let (a, b) = (i as i64 + di, j as i64 + dj);
+                    if a >= 0 && b >= 0 && (a as usize) < cols && (b as usize) < rows {
+                        square = square.max(len(sub(p[b as usize * cols + a as usize], p[k])));
+                    }
+                }
+                (p[k][1] - seam).abs() > (WINDOW_SQ + 0.25) * square + 3.0
+            })
+            .collect()
+    }
 }
 
 /// Finds `board` in the camera image `img` through `pano` (the panorama of `rig`, the model the

@@ -174,12 +174,14 @@ fn the_adjustment_recovers_the_unit_from_exact_corners() {
     };
     for sigma in [0.0, 0.05] {
         let obs: Vec<Observation> = (0..12)
-            .map(|k| Observation {
-                name: format!("frame {k}"),
-                corners: true_corners(d, k)
-                    .iter()
-                    .map(|c| [c[0] + sigma * gauss(), c[1] + sigma * gauss()])
-                    .collect(),
+            .map(|k| {
+                Observation::new(
+                    format!("frame {k}"),
+                    true_corners(d, k)
+                        .iter()
+                        .map(|c| [c[0] + sigma * gauss(), c[1] + sigma * gauss()])
+                        .collect(),
+                )
             })
             .collect();
         let c = calibrate(&nominal, &board(), &obs, None, fixed).unwrap();
@@ -302,7 +304,7 @@ fn bad_input_gives_named_errors() {
     assert!(err.to_string().contains("3 needed"), "{err}");
     // Corners that are not the board's (shuffled): the adjustment says it does not fit.
     let mut obs: Vec<Observation> =
-        (0..4).map(|k| Observation { name: format!("f{k}"), corners: true_corners(d, k + 6) }).collect();
+        (0..4).map(|k| Observation::new(format!("f{k}"), true_corners(d, k + 6))).collect();
     for o in &mut obs {
         o.corners.reverse();
         o.corners.swap(0, 13);
@@ -350,4 +352,70 @@ fn the_outline_is_the_units() {
     );
     assert!(own < 0.25, "{own}");
     assert!(nom > 2.0, "{nom}");
+}
+
+#[test]
+fn few_noisy_views_calibrate() {
+    // The 24-pose scene with read noise 2 DN and shot noise 0.5 (the sweep's noisy case), the
+    // sweep's picks of 3 and 5 views. Through the nominal guess, corners by the seam are biased
+    // by up to 2.7 px: before the first round held them out and held k2, 3 views lost a board in
+    // round 2 ("too few views") and 5 views settled at 0.49 px RMS, then diverged. What holds
+    // now: both calibrate, every board kept, the corners fit to noise level (≤ 0.15 px RMS; the
+    // noise-free fit is 0.05–0.07 px), and the unit is near the truth within the loose bounds
+    // few views give (measured: focal 0.9 % and cx 19 px off with 5 views — the principal point
+    // and the mirror's yaw and decentre are one valley, docs/calibration.md).
+    let path = scene_path("calibration-unit-24");
+    let mut cfg: SceneConfig = toml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    cfg.effects.push(EffectConfig {
+        kind: "noise".into(),
+        read: Some(2.0),
+        shot: Some(0.5),
+        ..EffectConfig::default()
+    });
+    let optics: mirrorview_restore::Config =
+        toml::from_str(&std::fs::read_to_string(path.parent().unwrap().join(&cfg.optics)).unwrap()).unwrap();
+    let scene = cfg.build(optics).unwrap();
+    let n = scene.frame_count();
+    assert_eq!(n, 24);
+    let names: Vec<(u64, String)> = (0..n).map(|k| (k, format!("frame {k}"))).collect();
+    let truth = truth_unit(&scene.truth(&names)).to_vec();
+    let nominal = scene.restorer.rig;
+    let mut fixed = [false; 13];
+    fixed[5] = true;
+    fixed[6] = true;
+    for v in [3u64, 5] {
+        let images: Vec<Image> = (0..v)
+            .map(|i| {
+                let k = i * n / v;
+                let (img, _) = scene.render(k as f64 / scene.fps, k);
+                Image {
+                    name: format!("frame {k}"),
+                    gray: Gray::from_rgb(img.width as usize, img.height as usize, &img.rgb),
+                }
+            })
+            .collect();
+        let out =
+            calibrate_images(&nominal, &board(), &images, fixed, false, &|l| eprintln!("{v} views: {l}"))
+                .unwrap_or_else(|e| panic!("{v} views: {e}"));
+        let c = &out.calibration;
+        assert_eq!(c.images.len(), v as usize, "{v} views: boards lost: {:?}", out.skipped);
+        assert!(c.rms_px <= 0.15, "{v} views: RMS {}", c.rms_px);
+        let got = c.unit.to_vec();
+        let bound = |p: usize| match PARAMS[p] {
+            "focal_px" => 0.02 * truth[p],
+            "cx" | "cy" => 40.0,
+            "k1" | "k2" => 0.4,
+            "rx" | "ry" | "rz" => 1.5,
+            _ => 1.5, // decentre, mm
+        };
+        for p in (0..13).filter(|&p| !fixed[p]) {
+            assert!(
+                (got[p] - truth[p]).abs() <= bound(p),
+                "{v} views: {} = {} (truth {})",
+                PARAMS[p],
+                got[p],
+                truth[p]
+            );
+        }
+    }
 }

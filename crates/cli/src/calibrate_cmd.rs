@@ -39,12 +39,16 @@ pub struct CalibrateArgs {
     /// Estimate these too (only p1, p2 / tangential are held by default).
     #[arg(long, default_value = "")]
     free: String,
-    /// Add the lens's image circle (where the mirror's image ends at the lens, measured in every
-    /// image) to the adjustment, from its second round: it pins the principal point, which the
-    /// corners alone barely separate from the mirror's yaw and decentre. Experimental: on the
-    /// 12-pose simulated unit it brings the principal point from 0.4 px to 0.07 px, but on some
-    /// view sets it leaves the adjustment stalled (docs/calibration.md).
-    #[arg(long)]
+    /// Leave out the lens's image circle (where the mirror's image ends at the lens, measured in
+    /// every image), which the adjustment otherwise adds from its second round: it pins the
+    /// principal point, which the corners alone barely separate from the mirror's yaw and
+    /// decentre (on the simulated sweep: within 0.1 px with it, up to 19 px off without;
+    /// docs/calibration.md). For images where the mirror's edge is not seen cleanly.
+    #[arg(long, conflicts_with = "outline")]
+    no_outline: bool,
+    /// The image circle in the adjustment: the default (kept for scripts written when it was
+    /// not).
+    #[arg(long, hide = true)]
     outline: bool,
 }
 
@@ -110,7 +114,7 @@ pub fn run(a: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         }
     }
     let t0 = std::time::Instant::now();
-    let out = calibrate_images(&guess, &board, &images, fixed, a.outline, &|line| eprintln!("{line}"))
+    let out = calibrate_images(&guess, &board, &images, fixed, !a.no_outline, &|line| eprintln!("{line}"))
         .context("calibration")?;
     eprintln!(
         "calibrated in {:.1} s, {} round(s) of detection and adjustment (corners moved ≤ {:.4} px in the last)",

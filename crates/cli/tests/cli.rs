@@ -618,6 +618,8 @@ fn calibrate_measures_a_unit_from_simulated_frames() {
             assert_eq!(v[key][k].as_array().map(Vec::len), Some(3), "{key}.{k}");
         }
     }
+    // The lens's image circle is in the adjustment by default.
+    assert!(v["outline"]["rays"].as_u64().unwrap() > 50, "{v}");
     // k2 held: its value the config's (0) and no spread.
     assert_eq!((v["params"]["k2"].as_f64(), v["stddev"]["k2"].as_f64()), (Some(0.0), Some(0.0)));
     assert!(v["fixed"].as_array().unwrap().iter().any(|f| f == "k2"));
@@ -632,14 +634,17 @@ fn calibrate_measures_a_unit_from_simulated_frames() {
     let design = mirrorview().args(["design", "--json", "--config"]).arg(&out_toml).assert().success();
     let d: Value = serde_json::from_slice(&design.get_output().stdout).unwrap();
     assert!(d.get("unit").is_some_and(|u| !u.is_null()), "the calibrated unit's figures: {d}");
-    // The text report names the parameters and the correlated ones.
+    // The text report names the parameters and the correlated ones; --no-outline leaves the
+    // image circle out.
     let run = mirrorview()
-        .args(["calibrate", "--config", &config, "--target", "checkerboard:7x4:30"])
+        .args(["calibrate", "--config", &config, "--target", "checkerboard:7x4:30", "--no-outline"])
         .args(&images[..6])
         .assert()
         .success();
     let report = String::from_utf8_lossy(&run.get_output().stdout).to_string();
-    for want in ["RMS reprojection error", "focal_px", "stddev", "dz", "n − k"] {
+    for want in
+        ["RMS reprojection error", "focal_px", "stddev", "dz", "n − k", "the mirror's outline: not used"]
+    {
         assert!(report.contains(want), "{want:?} in\n{report}");
     }
     assert!(
