@@ -15,9 +15,11 @@
 //! The rim's rays agree with the true unit too (0.17 px RMS with the circle's), but added to the
 //! adjustment they pulled it to a wrong minimum (outline RMS 3 px): the outline's radius has a
 //! kink where rim and circle cross (they coincide in the nominal design), and the rim is made of
-//! segments (the bowl's edge, the cylinder's sides and top) with kinks between them — not yet
-//! handled. Labelling rays rim or circle through the current estimate failed too (a few pixels
-//! off, it mislabels the rays near the crossing), hence the model-free circle fit.
+//! segments (the bowl's edge, the cylinder's sides and top) with kinks between them, which a
+//! Levenberg–Marquardt step does not survive. Labelling rays rim or circle through the current
+//! estimate failed too (a few pixels off, it mislabels the rays near the crossing), hence the
+//! model-free circle fit. The self-calibration from the outline alone (`--boundary`,
+//! [`crate::calibrate_boundary`]) uses every ray, with a derivative-free fit.
 
 use mirrorview_optics::Rig;
 

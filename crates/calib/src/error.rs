@@ -47,6 +47,14 @@ pub enum Error {
         /// The RMS reprojection error when it stopped.
         last_rms_px: f64,
     },
+    /// Too little of the mirror's outline seen for a self-calibration.
+    #[error("the mirror's outline: {rays} rays measured, {need} needed (is the mirror's edge in the image, against a darker outside?)")]
+    NoOutline {
+        /// Rays measured.
+        rays: usize,
+        /// Rays needed.
+        need: usize,
+    },
     /// The initial guess is not a valid unit.
     #[error("the initial guess: {0}")]
     Model(#[from] mirrorview_optics::Error),

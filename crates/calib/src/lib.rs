@@ -4,6 +4,8 @@
 //! Levenberg–Marquardt bundle adjustment on the reprojection error through the exact forward
 //! model of the unit ([`calibrate`]), optionally with the lens's image circle from the mirror's
 //! outline ([`detect_boundary`]); [`calibrate_images`] runs detection and adjustment in rounds.
+//! Without a target, [`calibrate_boundary`] measures what the mirror's outline in one image of
+//! any scene determines (the principal point, the image circle's radius, part of the pose).
 //!
 //! # Conventions
 //! The optics crate's: pixels with centres at integers, the nominal (camera-attached) frame in
@@ -17,6 +19,7 @@ mod boundary;
 mod detect;
 mod error;
 mod linalg;
+mod selfcal;
 
 pub use adjust::{
     calibrate, calibrate_images, parse_fixed, BoardPose, Calibration, Image, ImageReport, Observation,
@@ -27,3 +30,4 @@ pub use boundary::{
 };
 pub use detect::{detect, Checkerboard, Detection, Gray, Panorama};
 pub use error::{Error, Result};
+pub use selfcal::{calibrate_boundary, SelfCalibration, UNDETERMINED_DEG, UNDETERMINED_MM};

@@ -419,3 +419,95 @@ fn few_noisy_views_calibrate() {
         }
     }
 }
+
+/// The highway scene (720p) as `effects` render it: the optics, the scene, one frame at 3 s.
+fn highway(effects: &[EffectConfig]) -> (Scene, mirrorview_restore::Config, Gray) {
+    let path = scene_path("highway-blindspot-720p");
+    let mut cfg: SceneConfig = toml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    cfg.effects.extend(effects.iter().cloned());
+    let optics: mirrorview_restore::Config =
+        toml::from_str(&std::fs::read_to_string(path.parent().unwrap().join(&cfg.optics)).unwrap()).unwrap();
+    let scene = cfg.build(optics.clone()).unwrap();
+    let (img, _) = scene.render(3.0, 36);
+    let g = Gray::from_rgb(img.width as usize, img.height as usize, &img.rgb);
+    (scene, optics, g)
+}
+
+#[test]
+fn the_outline_alone_measures_what_it_determines() {
+    // One frame of the highway (any scene: only the mirror's edge is used), the calibration
+    // scene's unit: tilt [0.5°, 0.3°, 0], decentre [0.5, 0.2, 0.3] mm, k1 = −0.1. Truth from the
+    // scene; the panorama's PSNR from the renderer's ground truth.
+    let d = data();
+    let t = truth_unit(&d.truth).to_vec();
+    let text = std::fs::read_to_string(scene_path("calibration-unit")).unwrap();
+    let unit_scene: SceneConfig = toml::from_str(&text).unwrap();
+    let effects: Vec<EffectConfig> = unit_scene
+        .effects
+        .iter()
+        .filter(|e| e.kind == "misalignment" || e.kind == "lens_distortion")
+        .cloned()
+        .collect();
+    let (scene, optics, img) = highway(&effects);
+    let nominal = scene.restorer.rig;
+    let interp = mirrorview_restore::Interp::Bilinear;
+    let uncalibrated = scene.chain_accuracy("panorama", 3.0, interp).unwrap().0.psnr_db;
+    // A field recalibration knows the lens (k1 from an earlier calibration); a first one does not.
+    let mut lens_known = Unit::of_rig(&nominal);
+    lens_known.k1 = t[3];
+    for (what, guess) in [("lens known", lens_known.rig(&nominal).unwrap()), ("nominal guess", nominal)] {
+        let s = mirrorview_calib::calibrate_boundary(&guess, &img, &|l| eprintln!("{what}: {l}")).unwrap();
+        let (u, sd) = (s.unit.to_vec(), s.stddev.to_vec());
+        assert!(u.iter().chain(&sd).all(|v| v.is_finite()), "{what}: {s:?}");
+        // The distortion is never the outline's; the principal point always is.
+        for p in 3..=6 {
+            assert!(s.fixed[p] && u[p] == guess_vec(&guess)[p], "{what}: {} held", PARAMS[p]);
+        }
+        assert!(!s.fixed[1] && !s.fixed[2] && !s.fixed[0], "{what}: focal, cx, cy measured");
+        // Measured: 0.02 / 0.04 px (the crossing's bias); the rays' scatter is 0.2 px.
+        assert!(
+            (u[1] - t[1]).abs() < 0.1 && (u[2] - t[2]).abs() < 0.1,
+            "{what}: principal point {:?}",
+            &u[1..3]
+        );
+        assert!(s.rms_px < 0.5, "{what}: outline RMS {}", s.rms_px);
+        if what == "lens known" {
+            // The circle's radius is the focal length for a known distortion: measured 0.011 %.
+            assert!((u[0] / t[0] - 1.0).abs() < 0.0005, "{what}: focal {} (truth {})", u[0], t[0]);
+        }
+        // dy (along the camera's axis) is determined by the outline: measured 0.03–0.04 mm off.
+        assert!(!s.fixed[11] && (u[11] - t[11]).abs() < 0.06, "{what}: dy {}", u[11]);
+        let mut calibrated = optics.clone();
+        s.unit.set_in(&mut calibrated.mirror, &mut calibrated.camera);
+        let after = scene
+            .chain_accuracy_from(&calibrated.build().unwrap(), "panorama", 3.0, interp)
+            .unwrap()
+            .0
+            .psnr_db;
+        eprintln!(
+            "{what}: panorama uncalibrated {uncalibrated:.2} dB, from the outline {after:.2} dB; held {:?}",
+            (0..13).filter(|&p| s.fixed[p]).map(|p| PARAMS[p]).collect::<Vec<_>>()
+        );
+        // Measured: +8.2 dB (nominal guess), +9.5 dB (lens known); the target calibration: +14.8.
+        assert!(after > uncalibrated + 7.0, "{what}: {after:.2} dB against {uncalibrated:.2} uncalibrated");
+    }
+    // The nominal unit (the degenerate pose): nothing moves.
+    let (scene, _, img) = highway(&[]);
+    let s = mirrorview_calib::calibrate_boundary(&scene.restorer.rig, &img, &|l| eprintln!("nominal: {l}"))
+        .unwrap();
+    let u = s.unit.to_vec();
+    for p in 7..13 {
+        // 0.05° and 0.05 mm.
+        assert!(u[p].abs() < 0.05, "nominal unit: {} = {}", PARAMS[p], u[p]);
+    }
+    // No outline in the image: a named error.
+    let grey = Gray::from_rgb(1280, 720, &vec![128u8; 1280 * 720 * 3]);
+    match mirrorview_calib::calibrate_boundary(&scene.restorer.rig, &grey, &|_| {}) {
+        Err(Error::NoOutline { rays, .. }) => assert!(rays < 30),
+        other => panic!("a uniform image: {other:?}"),
+    }
+}
+
+fn guess_vec(r: &Rig) -> [f64; 13] {
+    Unit::of_rig(r).to_vec()
+}

@@ -1,12 +1,16 @@
-//! `mirrorview calibrate`: measure a unit from images of a checkerboard seen through its mirror,
-//! and write the config with what was measured.
+//! `mirrorview calibrate`: measure a unit from images of a checkerboard seen through its mirror
+//! (`--target`), or from the mirror's outline in one image of any scene (`--boundary`), and write
+//! the config with what was measured.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::Args;
-use mirrorview_calib::{calibrate_images, parse_fixed, Calibration, Checkerboard, Gray, Image, Unit};
+use mirrorview_calib::{
+    calibrate_boundary, calibrate_images, parse_fixed, Calibration, Checkerboard, Gray, Image,
+    SelfCalibration, Unit,
+};
 use mirrorview_optics::{CameraConfig, MirrorConfig, OpticsConfig, Rig};
 
 use crate::image_io::read_rgb;
@@ -19,11 +23,17 @@ pub struct CalibrateArgs {
     config: PathBuf,
     /// The board: `checkerboard:COLSxROWS:SQUARE_MM`, inner corners (COLS + ROWS odd), e.g.
     /// `checkerboard:7x4:30`.
-    #[arg(long)]
-    target: String,
+    #[arg(long, required_unless_present = "boundary", requires = "images")]
+    target: Option<String>,
+    /// Self-calibration from this one image of any scene: what the mirror's outline determines
+    /// (the principal point, the image circle's radius as the focal length for the config's
+    /// distortion, and the pose parameters it pins; the others held and reported as such). With
+    /// --target, its estimate is the target calibration's initial guess when the config has no
+    /// `[mirror.pose]`.
+    #[arg(long, value_name = "IMAGE")]
+    boundary: Option<PathBuf>,
     /// Images of the board (PNG/JPEG), as the camera saw them; 3 or more poses covering the
     /// cylinder and the bowl.
-    #[arg(required = true)]
     images: Vec<PathBuf>,
     /// Write the input config with the measured `[camera]` and `[mirror.pose]` here.
     #[arg(long)]
@@ -79,8 +89,52 @@ fn optics_of(text: &str) -> anyhow::Result<Rig> {
 }
 
 pub fn run(a: &CalibrateArgs) -> anyhow::Result<ExitCode> {
-    let board = Checkerboard::parse(&a.target)?;
-    let (text, guess) = load_optics(&a.config)?;
+    let (text, mut guess) = load_optics(&a.config)?;
+    anyhow::ensure!(
+        a.target.is_some() || a.images.is_empty(),
+        "images of a board need --target checkerboard:COLSxROWS:SQUARE_MM (--boundary takes its one image itself)"
+    );
+    if let Some(path) = &a.boundary {
+        let img = read_rgb(path)?;
+        let (w, h) = (guess.camera().width(), guess.camera().height());
+        anyhow::ensure!(
+            (img.width, img.height) == (w, h),
+            "{}: {}x{} image, the config's camera is {w}x{h}",
+            path.display(),
+            img.width,
+            img.height
+        );
+        let gray = Gray::from_rgb(img.width as usize, img.height as usize, &img.data);
+        let t0 = std::time::Instant::now();
+        let sc =
+            calibrate_boundary(&guess, &gray, &|line| eprintln!("{line}")).context("self-calibration")?;
+        eprintln!("measured from the outline in {:.1} s", t0.elapsed().as_secs_f64());
+        let Some(_) = &a.target else {
+            let name = path.display().to_string();
+            if a.json {
+                println!("{}", serde_json::to_string(&boundary_json(&sc, &name))?);
+            } else {
+                print_boundary_report(&sc, &name);
+            }
+            if a.out.is_some() {
+                let header = format!(
+                    "# calibrated by mirrorview calibrate --boundary on {}: the mirror's outline in 1 image, RMS {:.4} px; held: {}\n",
+                    utc_date(),
+                    sc.rms_px,
+                    held_names(&sc.fixed).join(", ")
+                );
+                write_calibrated(a, &text, &sc.unit, header)?;
+            }
+            return Ok(ExitCode::SUCCESS);
+        };
+        if guess.pose().is_identity() {
+            eprintln!("the outline's estimate is the initial guess (the config has no [mirror.pose])");
+            guess = sc.unit.rig(&guess)?;
+        } else {
+            eprintln!("the config's [mirror.pose] is the initial guess; the outline's estimate is not used");
+        }
+    }
+    let board = Checkerboard::parse(a.target.as_deref().unwrap_or_default())?;
     let mut fixed = [false; 13];
     parse_fixed("tangential", &mut fixed)?;
     let mut freed = [false; 13];
@@ -131,25 +185,78 @@ pub fn run(a: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     } else {
         print_report(cal, &failed);
     }
-    if let Some(out) = &a.out {
-        let written = calibrated_toml(&text, cal, obs_len)?;
-        // Checked before it is written: the result must load as the unit it describes.
-        optics_of(&written).context("the calibrated config does not load (a bug)")?;
-        std::fs::write(out, written).with_context(|| format!("writing {}", out.display()))?;
-        eprintln!("calibrated config -> {}", out.display());
-        // A bare file name's parent is "": the current directory.
-        let dir_of = |p: &Path| {
-            let d = p.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
-            d.canonicalize().ok()
-        };
-        if dir_of(&a.config) != dir_of(out) {
-            eprintln!(
-                "note: relative paths in the config (a DBC, scenes, certificates) are kept as written; they now resolve from {}",
-                dir_of(out).map_or_else(|| ".".into(), |p| p.display().to_string())
-            );
-        }
+    if a.out.is_some() {
+        let header = format!(
+            "# calibrated by mirrorview calibrate on {}: {obs_len} images, RMS {:.4} px (mirrorview calibrate --json for the details)\n",
+            utc_date(),
+            cal.rms_px
+        );
+        write_calibrated(a, &text, &cal.unit, header)?;
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// Writes `--out`: the config `text` with `unit` and `header`, checked to load first.
+fn write_calibrated(a: &CalibrateArgs, text: &str, unit: &Unit, header: String) -> anyhow::Result<()> {
+    let Some(out) = &a.out else { return Ok(()) };
+    let written = header + &calibrated_toml(text, unit)?;
+    // Checked before it is written: the result must load as the unit it describes.
+    optics_of(&written).context("the calibrated config does not load (a bug)")?;
+    std::fs::write(out, written).with_context(|| format!("writing {}", out.display()))?;
+    eprintln!("calibrated config -> {}", out.display());
+    // A bare file name's parent is "": the current directory.
+    let dir_of = |p: &Path| {
+        let d = p.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        d.canonicalize().ok()
+    };
+    if dir_of(&a.config) != dir_of(out) {
+        eprintln!(
+            "note: relative paths in the config (a DBC, scenes, certificates) are kept as written; they now resolve from {}",
+            dir_of(out).map_or_else(|| ".".into(), |p| p.display().to_string())
+        );
+    }
+    Ok(())
+}
+
+fn held_names(fixed: &[bool; 13]) -> Vec<&'static str> {
+    mirrorview_calib::PARAMS.iter().zip(fixed).filter(|(_, f)| **f).map(|(p, _)| *p).collect()
+}
+
+fn boundary_json(c: &SelfCalibration, path: &str) -> serde_json::Value {
+    serde_json::json!({
+        "rms_px": c.rms_px,
+        "images": [{"path": path, "corners": 0, "rms_px": c.rms_px}],
+        "outline": {"rays": c.rays, "circle_rays": c.circle_rays, "rms_px": c.rms_px},
+        "params": unit_json(&c.unit),
+        "stddev": unit_json(&c.stddev),
+        "fixed": held_names(&c.fixed),
+        "iterations": c.iterations,
+    })
+}
+
+fn print_boundary_report(c: &SelfCalibration, path: &str) {
+    println!(
+        "the mirror's outline in {path}: {} rays ({} on the lens's image circle), RMS {:.4} px",
+        c.rays, c.circle_rays, c.rms_px
+    );
+    print_params(&c.unit, &c.stddev, &c.fixed, "1 σ of the outline's fit, with the n − k correction");
+    println!(
+        "\nheld (not determined by the outline, or never by it: the distortion): {}",
+        held_names(&c.fixed).join(", ")
+    );
+}
+
+fn print_params(u: &Unit, s: &Unit, fixed: &[bool; 13], what: &str) {
+    let (u, s) = (u.to_vec(), s.to_vec());
+    println!("\n{:<10} {:>14} {:>12}   ({what})", "parameter", "value", "stddev");
+    let units = ["px", "px", "px", "", "", "", "", "°", "°", "°", "mm", "mm", "mm"];
+    for (k, name) in mirrorview_calib::PARAMS.iter().enumerate() {
+        if fixed[k] {
+            println!("{name:<10} {:>14.6} {:>12}   {}", u[k], "held", units[k]);
+        } else {
+            println!("{name:<10} {:>14.6} {:>12.6}   {}", u[k], s[k], units[k]);
+        }
+    }
 }
 
 fn unit_json(u: &Unit) -> serde_json::Value {
@@ -194,19 +301,12 @@ fn print_report(c: &Calibration, failed: &[(String, String)]) {
     for (p, e) in failed {
         println!("{p:<48}    skipped: {e}");
     }
-    let (u, s) = (c.unit.to_vec(), c.stddev.to_vec());
-    println!(
-        "\n{:<10} {:>14} {:>12}   (1 σ, with the n − k correction: n = {}, k = {})",
-        "parameter", "value", "stddev", c.n_residuals, c.n_params
+    print_params(
+        &c.unit,
+        &c.stddev,
+        &c.fixed,
+        &format!("1 σ, with the n − k correction: n = {}, k = {}", c.n_residuals, c.n_params),
     );
-    let units = ["px", "px", "px", "", "", "", "", "°", "°", "°", "mm", "mm", "mm"];
-    for (k, name) in mirrorview_calib::PARAMS.iter().enumerate() {
-        if c.fixed[k] {
-            println!("{name:<10} {:>14.6} {:>12}   {}", u[k], "held", units[k]);
-        } else {
-            println!("{name:<10} {:>14.6} {:>12.6}   {}", u[k], s[k], units[k]);
-        }
-    }
     if !c.converged {
         println!("\nwarning: the adjustment stopped without converging (no step lowered the error): the estimate may be poor; add views, or --fix one of each correlated pair");
     }
@@ -220,9 +320,9 @@ fn print_report(c: &Calibration, failed: &[(String, String)]) {
     }
 }
 
-/// The input config with `[camera]`'s intrinsics and distortion and `[mirror.pose]` set to the
-/// estimate, everything else (comments included) as it was, and a header comment.
-fn calibrated_toml(text: &str, c: &Calibration, images: usize) -> anyhow::Result<String> {
+/// The input config with `[camera]`'s intrinsics and distortion and `[mirror.pose]` set to `u`,
+/// everything else (comments included) as it was (a previous calibration's header dropped).
+fn calibrated_toml(text: &str, u: &Unit) -> anyhow::Result<String> {
     use toml_edit::{value, Array, DocumentMut, Item, Table};
     // A previous calibration's header is replaced, not stacked.
     let body: String = text
@@ -231,7 +331,6 @@ fn calibrated_toml(text: &str, c: &Calibration, images: usize) -> anyhow::Result
         .map(|l| format!("{l}\n"))
         .collect();
     let mut doc: DocumentMut = body.parse().context("parsing the config for editing")?;
-    let u = &c.unit;
     let cam = doc["camera"].as_table_mut().context("[camera] is not a table")?;
     cam["focal_px"] = value(u.focal_px);
     cam["cx"] = value(u.cx);
@@ -250,12 +349,7 @@ fn calibrated_toml(text: &str, c: &Calibration, images: usize) -> anyhow::Result
     let pose = mirror["pose"].as_table_mut().context("[mirror.pose] is not a table")?;
     pose["rotation_deg"] = value(u.rotation_deg.iter().copied().collect::<Array>());
     pose["decenter_mm"] = value(u.decenter_mm.iter().copied().collect::<Array>());
-    let header = format!(
-        "# calibrated by mirrorview calibrate on {}: {images} images, RMS {:.4} px (mirrorview calibrate --json for the details)\n",
-        utc_date(),
-        c.rms_px
-    );
-    Ok(header + &doc.to_string())
+    Ok(doc.to_string())
 }
 
 /// Today's date (UTC), `YYYY-MM-DD` (Howard Hinnant's civil-from-days).

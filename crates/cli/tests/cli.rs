@@ -663,3 +663,60 @@ fn calibrate_measures_a_unit_from_simulated_frames() {
     fail(&["--target", "checkerboard:7x4:30", &images[6], &images[7]], "too few views");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `calibrate --boundary`: the unit from the mirror's outline in one frame of any scene (the
+/// highway, rendered as the calibration scene's unit): the JSON report (the keys, what
+/// was held), the written config loading in another command, and the errors.
+#[test]
+fn calibrate_boundary_measures_the_outline_of_one_frame() {
+    let dir = std::env::temp_dir().join(format!("mirrorview-boundary-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let highway = std::fs::read_to_string(repo_file("deploy/scenes/highway-blindspot-720p.toml")).unwrap();
+    let scene = highway.replace("optics = \"../hd-720p.toml\"", &format!("optics = {:?}", repo_file("deploy/hd-720p.toml")))
+        + "\n[[effects]]\nkind = \"misalignment\"\nrotation_deg = [0.5, 0.3, 0.0]\ndecenter_mm = [0.5, 0.2, 0.3]\n";
+    let scene_path = dir.join("unit-highway.toml");
+    std::fs::write(&scene_path, scene).unwrap();
+    let frame = dir.join("frame.png");
+    mirrorview()
+        .args(["sim", "--scene"])
+        .arg(&scene_path)
+        .args(["--time", "3", "--output"])
+        .arg(&frame)
+        .assert()
+        .success();
+    let out_toml = dir.join("FROM-OUTLINE.toml");
+    let config = repo_file("deploy/hd-720p.toml");
+    let run = mirrorview()
+        .args(["calibrate", "--config", &config, "--json", "--boundary"])
+        .arg(&frame)
+        .arg("--out")
+        .arg(&out_toml)
+        .assert()
+        .success();
+    let v: Value = serde_json::from_slice(&run.get_output().stdout).expect("one JSON object");
+    assert!(v["rms_px"].as_f64().unwrap() < 0.5, "{v}");
+    assert_eq!(v["images"][0]["corners"], 0);
+    for key in ["params", "stddev"] {
+        for k in ["focal_px", "cx", "cy", "k1", "k2"] {
+            assert!(v[key][k].as_f64().is_some_and(f64::is_finite), "{key}.{k} in {v}");
+        }
+    }
+    let fixed: Vec<&str> = v["fixed"].as_array().unwrap().iter().map(|f| f.as_str().unwrap()).collect();
+    assert!(fixed.contains(&"k1") && fixed.contains(&"k2") && !fixed.contains(&"cx"), "{fixed:?}");
+    // The principal point is the lens's image circle's centre (the truth: 639.5, 359.5).
+    assert!((v["params"]["cx"].as_f64().unwrap() - 639.5).abs() < 0.1, "{v}");
+    let text = std::fs::read_to_string(&out_toml).unwrap();
+    assert!(text.starts_with("# calibrated by mirrorview calibrate --boundary on 20"), "{text}");
+    mirrorview().args(["design", "--json", "--config"]).arg(&out_toml).assert().success();
+    // Errors, exit 2: board images without --target; neither --target nor --boundary.
+    let out = mirrorview()
+        .args(["calibrate", "--config", &config, "--boundary"])
+        .arg(&frame)
+        .arg(&frame)
+        .assert()
+        .code(2);
+    assert!(String::from_utf8_lossy(&out.get_output().stderr).contains("--target"));
+    mirrorview().args(["calibrate", "--config", &config]).assert().failure();
+    let _ = std::fs::remove_dir_all(&dir);
+}

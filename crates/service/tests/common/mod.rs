@@ -37,7 +37,11 @@ pub fn config_with_source(source: &str) -> ServiceConfig {
     std::fs::create_dir_all(&dir).unwrap();
     let optics = std::fs::read_to_string(repo("deploy/paper-table1.toml")).unwrap();
     let text = format!("{optics}\n[service]\nsource = {source:?}\n");
-    let path = dir.join(format!("serve-{:x}.toml", xxh(source)));
+    // One file per call: tests of one binary run in parallel threads of one process, and a file
+    // named by the source alone was rewritten by one test while another read it (CI saw it empty).
+    static CALLS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let call = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let path = dir.join(format!("serve-{:x}-{call}.toml", xxh(source)));
     std::fs::write(&path, text).unwrap();
     ServiceConfig::load(&path).unwrap()
 }
