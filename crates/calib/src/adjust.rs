@@ -660,32 +660,9 @@ fn homography(src: &[[f64; 2]], dst: &[[f64; 2]]) -> Option<[f64; 9]> {
     h.iter().all(|x| x.is_finite()).then_some(h)
 }
 
-/// Calibrates the unit from `obs` (each image's board corners) and, when given, the mirror's
-/// outline (only its rays on the lens's image circle take part), starting from `initial` (the
-/// config's unit, used as the initial guess), holding the parameters flagged in `fixed`.
-pub fn calibrate(
-    initial: &Rig,
-    board: &Checkerboard,
-    obs: &[Observation],
-    boundary: Option<&Boundary>,
-    fixed: [bool; 13],
-) -> Result<Calibration> {
-    let free: Vec<usize> = (0..13).filter(|&p| !fixed[p]).collect();
-    let per_view = 2 * board.corners() - 6;
-    let intrinsics_free = free.iter().any(|&p| p < 3);
-    let need = if intrinsics_free { 3 } else { 1 }.max(free.len().div_ceil(per_view.max(1)));
-    if obs.len() < need {
-        return Err(Error::TooFewViews {
-            have: obs.len(),
-            need,
-            params: free.len(),
-            why: if intrinsics_free {
-                "a plane fixes two constraints on the intrinsics per view: at least 3 views".into()
-            } else {
-                format!("each view adds {per_view} equations beyond its own pose")
-            },
-        });
-    }
+/// The adjustment's start: the guess's unit, and each board's pose from its rays (a homography)
+/// refined with the unit held at the guess, in the mirror's frame of the guess.
+fn initial_state(initial: &Rig, board: &Checkerboard, obs: &[Observation]) -> Result<State> {
     // Each board's pose from its rays, refined with the unit held at the guess.
     let mut boards = Vec::with_capacity(obs.len());
     for o in obs {
@@ -723,6 +700,36 @@ pub fn calibrate(
         })?;
         state.boards[b] = s.boards[b];
     }
+    Ok(state)
+}
+
+/// Calibrates the unit from `obs` (each image's board corners) and, when given, the mirror's
+/// outline (only its rays on the lens's image circle take part), starting from `initial` (the
+/// config's unit, used as the initial guess), holding the parameters flagged in `fixed`.
+pub fn calibrate(
+    initial: &Rig,
+    board: &Checkerboard,
+    obs: &[Observation],
+    boundary: Option<&Boundary>,
+    fixed: [bool; 13],
+) -> Result<Calibration> {
+    let free: Vec<usize> = (0..13).filter(|&p| !fixed[p]).collect();
+    let per_view = 2 * board.corners() - 6;
+    let intrinsics_free = free.iter().any(|&p| p < 3);
+    let need = if intrinsics_free { 3 } else { 1 }.max(free.len().div_ceil(per_view.max(1)));
+    if obs.len() < need {
+        return Err(Error::TooFewViews {
+            have: obs.len(),
+            need,
+            params: free.len(),
+            why: if intrinsics_free {
+                "a plane fixes two constraints on the intrinsics per view: at least 3 views".into()
+            } else {
+                format!("each view adds {per_view} equations beyond its own pose")
+            },
+        });
+    }
+    let state = initial_state(initial, board, obs)?;
     // The outline's rays on the lens's image circle (see the boundary module).
     let rays =
         boundary.map(|b| (boundary::circle_rays(b), b.centre)).filter(|(r, _)| r.len() >= MIN_OUTLINE_RAYS);
@@ -1014,6 +1021,171 @@ pub fn calibrate_images(
         last = Some(cal);
     }
     unreachable!("the loop returns in its last round")
+}
+
+/// The corner adjustment as a plain least-squares problem, for the optimizer comparison
+/// (crates/calib/benches/lm.rs, `levenberg-marquardt` against ours on the same residuals and
+/// Jacobians): not an API.
+#[doc(hidden)]
+pub mod bench_support {
+    use super::*;
+
+    /// One adjustment: the unit's free parameters, then 6 per board (a rotation vector applied
+    /// on the left of the start's pose, and a translation, mm), from [`Adjustment::start`].
+    pub struct Adjustment {
+        base: Rig,
+        board: Checkerboard,
+        obs: Vec<Observation>,
+        free: Vec<usize>,
+        start: State,
+    }
+
+    impl Adjustment {
+        /// The adjustment `calibrate` runs (corners only), from its start (the boards' poses
+        /// fitted with the unit held at `initial`).
+        pub fn new(
+            initial: &Rig,
+            board: &Checkerboard,
+            obs: &[Observation],
+            fixed: [bool; 13],
+        ) -> Result<Self> {
+            let start = initial_state(initial, board, obs)?;
+            let free = (0..13).filter(|&p| !fixed[p]).collect();
+            Ok(Adjustment { base: *initial, board: *board, obs: obs.to_vec(), free, start })
+        }
+
+        fn problem(&self) -> Problem<'_> {
+            Problem {
+                base: &self.base,
+                board: &self.board,
+                obs: &self.obs,
+                free: self.free.clone(),
+                boards_free: true,
+                only: None,
+                boundary: None,
+                stalled: Default::default(),
+            }
+        }
+
+        /// Unknowns.
+        pub fn n_params(&self) -> usize {
+            self.free.len() + 6 * self.obs.len()
+        }
+
+        /// The start as a parameter vector.
+        pub fn start(&self) -> Vec<f64> {
+            let mut x: Vec<f64> = self.free.iter().map(|&p| self.start.u[p]).collect();
+            x.resize(self.n_params(), 0.0);
+            x
+        }
+
+        fn state(&self, x: &[f64]) -> State {
+            let mut s = self.start.clone();
+            for (c, &p) in self.free.iter().enumerate() {
+                s.u[p] = x[c];
+            }
+            for b in 0..self.obs.len() {
+                let o = self.free.len() + 6 * b;
+                s.boards[b] =
+                    self.start.boards[b].moved([x[o], x[o + 1], x[o + 2]], [x[o + 3], x[o + 4], x[o + 5]]);
+            }
+            s
+        }
+
+        /// The unit at `x`, in [`PARAMS`] order.
+        pub fn unit_at(&self, x: &[f64]) -> [f64; 13] {
+            self.state(x).u
+        }
+
+        /// Unweighted residuals at `x` (px).
+        pub fn raw_residuals(&self, x: &[f64]) -> Option<Vec<f64>> {
+            Some(self.problem().residuals(&self.state(x))?.into_iter().flatten().collect())
+        }
+
+        /// Residuals at `x` times the square root of their Huber weights there (the system
+        /// `JᵀWJ δ = −JᵀWr` our adjustment solves each iteration, as plain least squares).
+        pub fn residuals(&self, x: &[f64]) -> Option<Vec<f64>> {
+            let r = self.raw_residuals(x)?;
+            Some(
+                r.chunks_exact(2)
+                    .flat_map(|p| {
+                        let w = huber_w(p[0], p[1]).sqrt();
+                        [w * p[0], w * p[1]]
+                    })
+                    .collect(),
+            )
+        }
+
+        /// The Jacobian of [`Self::residuals`] at `x` (row-major; the weights held), by central
+        /// differences as ours: the unit's columns over every board, each board's columns over
+        /// its own corners only.
+        pub fn jacobian(&self, x: &[f64]) -> Option<Vec<f64>> {
+            let r = self.raw_residuals(x)?;
+            let rows = r.len();
+            let k = self.n_params();
+            let mut j = vec![0.0; rows * k];
+            // In parallel over the columns, as ours.
+            let unit_cols: Vec<Option<Vec<f64>>> = (0..self.free.len())
+                .into_par_iter()
+                .map(|c| {
+                    let h = STEP[self.free[c]];
+                    let (mut up, mut dn) = (x.to_vec(), x.to_vec());
+                    up[c] += h;
+                    dn[c] -= h;
+                    let (a, b) = (self.raw_residuals(&up)?, self.raw_residuals(&dn)?);
+                    Some(a.iter().zip(&b).map(|(a, b)| (a - b) / (2.0 * h)).collect())
+                })
+                .collect();
+            for (c, col) in unit_cols.into_iter().enumerate() {
+                for (row, v) in col?.into_iter().enumerate() {
+                    j[row * k + c] = v;
+                }
+            }
+            let rig = Unit::from_vec(&self.state(x).u).rig(&self.base).ok()?;
+            let board_cols: Vec<Option<Vec<Vec<f64>>>> = (0..self.obs.len())
+                .into_par_iter()
+                .map(|b| {
+                    let o = self.free.len() + 6 * b;
+                    (0..6)
+                        .map(|m| {
+                            let h = BOARD_STEP[m / 3];
+                            let pose = |d: f64| {
+                                let mut v = [x[o], x[o + 1], x[o + 2], x[o + 3], x[o + 4], x[o + 5]];
+                                v[m] += d;
+                                self.start.boards[b].moved([v[0], v[1], v[2]], [v[3], v[4], v[5]])
+                            };
+                            let a = board_residuals(&rig, &self.board, &pose(h), &self.obs[b])?;
+                            let z = board_residuals(&rig, &self.board, &pose(-h), &self.obs[b])?;
+                            Some(a.iter().zip(&z).map(|(a, z)| (a - z) / (2.0 * h)).collect())
+                        })
+                        .collect()
+                })
+                .collect();
+            let mut first_row = 0;
+            for (b, cols) in board_cols.into_iter().enumerate() {
+                let o = self.free.len() + 6 * b;
+                for (m, col) in cols?.into_iter().enumerate() {
+                    for (i, v) in col.into_iter().enumerate() {
+                        j[(first_row + i) * k + o + m] = v;
+                    }
+                }
+                first_row += 2 * self.obs[b].corners.len();
+            }
+            for (row, pair) in r.chunks_exact(2).enumerate() {
+                let w = huber_w(pair[0], pair[1]).sqrt();
+                for v in &mut j[2 * row * k..(2 * row + 2) * k] {
+                    *v *= w;
+                }
+            }
+            Some(j)
+        }
+
+        /// Ours from the same start: the unit, iterations, the RMS (px).
+        pub fn solve_own(&self) -> Result<([f64; 13], usize, f64)> {
+            let (s, it, _, r) = self.problem().solve(self.start.clone())?;
+            Ok((s.u, it, rms(&r)))
+        }
+    }
 }
 
 #[cfg(test)]

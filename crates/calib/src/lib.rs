@@ -21,6 +21,8 @@ mod error;
 mod linalg;
 mod selfcal;
 
+#[doc(hidden)]
+pub use adjust::bench_support;
 pub use adjust::{
     calibrate, calibrate_images, parse_fixed, BoardPose, Calibration, Image, ImageReport, Observation,
     Outcome, Param, Unit, HUBER_PX, MAX_FIT_RMS_PX, MAX_ROUNDS, PARAMS, ROUND_TOL_PX,
