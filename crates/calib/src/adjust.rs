@@ -713,6 +713,27 @@ pub fn calibrate(
     boundary: Option<&Boundary>,
     fixed: [bool; 13],
 ) -> Result<Calibration> {
+    for o in obs {
+        let n = board.corners();
+        let mut seen = vec![false; n];
+        let why = if o.ids.len() != o.corners.len() {
+            Some(format!("{} corners but {} board indices", o.corners.len(), o.ids.len()))
+        } else if o.ids.len() < 4 {
+            Some(format!("{} corners: a board's pose needs 4 or more", o.ids.len()))
+        } else {
+            o.ids.iter().find_map(|&k| match seen.get_mut(k) {
+                None => Some(format!("board index {k}: the board has {n} corners (0..{n})")),
+                Some(true) => Some(format!("board index {k} given twice")),
+                Some(s) => {
+                    *s = true;
+                    None
+                }
+            })
+        };
+        if let Some(why) = why {
+            return Err(Error::BadObservation { name: o.name.clone(), why });
+        }
+    }
     let free: Vec<usize> = (0..13).filter(|&p| !fixed[p]).collect();
     let per_view = 2 * board.corners() - 6;
     let intrinsics_free = free.iter().any(|&p| p < 3);

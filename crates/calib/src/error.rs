@@ -47,6 +47,14 @@ pub enum Error {
         /// The RMS reprojection error when it stopped.
         last_rms_px: f64,
     },
+    /// An observation whose corners and board indices do not match.
+    #[error("{name}: {why}")]
+    BadObservation {
+        /// The image.
+        name: String,
+        /// What is wrong.
+        why: String,
+    },
     /// Too little of the mirror's outline seen for a self-calibration.
     #[error("the mirror's outline: {rays} rays measured, {need} needed (is the mirror's edge in the image, against a darker outside?)")]
     NoOutline {

@@ -312,6 +312,19 @@ fn bad_input_gives_named_errors() {
     let err = calibrate(&nominal, &board(), &obs, None, fixed).err().unwrap();
     assert!(matches!(err, Error::Diverged { .. }), "{err}");
     assert!(err.to_string().contains("RMS"), "{err}");
+    // Observations whose corners and board indices disagree: named, before any adjustment.
+    let good = Observation::new("f6", true_corners(d, 6));
+    let mut bad = [good.clone(), good.clone(), good.subset(&[0, 1, 2])];
+    bad[0].ids.pop();
+    bad[1].ids[3] = 28;
+    for (o, want) in bad.iter().zip(["27 board indices", "index 28", "4 or more"]) {
+        let obs = vec![o.clone(), good.clone(), good.clone()];
+        let err = calibrate(&nominal, &board(), &obs, None, fixed).err().unwrap();
+        assert!(
+            matches!(err, Error::BadObservation { .. }) && err.to_string().contains(want),
+            "{want}: {err}"
+        );
+    }
     // Target specifications.
     for (spec, want) in [
         ("chessboard:7x4:30", "checkerboard:"),
