@@ -41,10 +41,10 @@ fn bench(c: &mut Criterion) {
             }
         })
     });
-    g.bench_function("forward_pixel_for_direction", |b| {
+    g.bench_function("forward_pixel_from_direction", |b| {
         b.iter(|| {
             for &d in &dirs {
-                black_box(rig.pixel_for_direction(black_box(d)));
+                black_box(rig.pixel_from_direction(black_box(d)));
             }
         })
     });

@@ -185,14 +185,14 @@ impl Rig {
     /// ray's). `None` when the mirror does not reflect it (straight up included: it is parallel to
     /// the cylinder's rulings).
     #[inline(always)]
-    pub fn hit_for_direction(&self, dir: Vec3) -> Option<(Section, Vec3)> {
-        let (section, p) = self.quadric_hit_for_direction(dir)?;
+    pub fn hit_from_direction(&self, dir: Vec3) -> Option<(Section, Vec3)> {
+        let (section, p) = self.quadric_hit_from_direction(dir)?;
         self.mirror.in_bounds(section, p).then_some((section, p))
     }
 
-    /// As [`Self::hit_for_direction`] on the section's quadric, before the bounds check.
+    /// As [`Self::hit_from_direction`] on the section's quadric, before the bounds check.
     #[inline(always)]
-    fn quadric_hit_for_direction(&self, dir: Vec3) -> Option<(Section, Vec3)> {
+    fn quadric_hit_from_direction(&self, dir: Vec3) -> Option<(Section, Vec3)> {
         let e = dir;
         if !e.is_finite() {
             return None;
@@ -213,7 +213,7 @@ impl Rig {
 
     /// Mirror point reflecting the finite world point `o_mm` (mm, mirror frame) into the camera.
     ///
-    /// Bowl (`O_z < 0`): single viewpoint, as [`Self::hit_for_direction`] with `e = O − F`.
+    /// Bowl (`O_z < 0`): single viewpoint, as [`Self::hit_from_direction`] with `e = O − F`.
     /// Cylinder (`O_z ≥ 0`, paper eq. 6): `C_xy` from `u = normalize(O_xy − F_xy)`; with `E` the
     /// pinhole reflected in the tangent plane at `C` (the effective viewpoint), the object, `C`
     /// and `E` are collinear in plan and `|C_xy − E_xy| = |C_xy − F'_xy|`, so
@@ -225,14 +225,14 @@ impl Rig {
     /// `None` when the point is not beyond the mirror seen from `F` (inside the mirror's body) or
     /// is not reflected into the camera.
     #[inline(always)]
-    pub fn hit_for_point(&self, o_mm: Vec3) -> Option<(Section, Vec3)> {
-        let (section, p) = self.quadric_hit_for_point(o_mm)?;
+    pub fn hit_from_point(&self, o_mm: Vec3) -> Option<(Section, Vec3)> {
+        let (section, p) = self.quadric_hit_from_point(o_mm)?;
         self.mirror.in_bounds(section, p).then_some((section, p))
     }
 
-    /// As [`Self::hit_for_point`] on the section's quadric, before the bounds check.
+    /// As [`Self::hit_from_point`] on the section's quadric, before the bounds check.
     #[inline(always)]
-    fn quadric_hit_for_point(&self, o_mm: Vec3) -> Option<(Section, Vec3)> {
+    fn quadric_hit_from_point(&self, o_mm: Vec3) -> Option<(Section, Vec3)> {
         if !o_mm.is_finite() {
             return None;
         }
@@ -274,11 +274,11 @@ impl Rig {
     /// Pixel seeing the world direction `dir` (object at infinity): the nominal map builder's
     /// hot path; through the unit's pose ([`Self::solve_target`]) when it has one.
     #[inline(always)]
-    pub fn pixel_for_direction(&self, dir: Vec3) -> Option<[f64; 2]> {
+    pub fn pixel_from_direction(&self, dir: Vec3) -> Option<[f64; 2]> {
         if !self.pose.is_identity() {
             return self.solve_target(Target::Direction(dir), &mut Warm::default()).pixel();
         }
-        let (_, hit) = self.hit_for_direction(dir)?;
+        let (_, hit) = self.hit_from_direction(dir)?;
         self.pixel_of_hit(hit)
     }
 
@@ -287,7 +287,7 @@ impl Rig {
         if !self.pose.is_identity() {
             return self.project_posed(Target::Direction(dir));
         }
-        let (section, hit) = self.hit_for_direction(dir)?;
+        let (section, hit) = self.hit_from_direction(dir)?;
         Some(self.forward_trace(section, hit))
     }
 
@@ -296,7 +296,7 @@ impl Rig {
         if !self.pose.is_identity() {
             return self.project_posed(Target::Point(o_mm));
         }
-        let (section, hit) = self.hit_for_point(o_mm)?;
+        let (section, hit) = self.hit_from_point(o_mm)?;
         Some(self.forward_trace(section, hit))
     }
 
@@ -465,7 +465,7 @@ impl Rig {
 
     /// The forward model of the unit: the pixel that sees `target` (nominal frame).
     ///
-    /// Nominal pose: the closed forms ([`Self::hit_for_direction`], [`Self::hit_for_point`]),
+    /// Nominal pose: the closed forms ([`Self::hit_from_direction`], [`Self::hit_from_point`]),
     /// then the lens distortion (closed form). With a pose, no closed form exists: Newton's
     /// method on the normalized undistorted camera coordinates `(x, y)` (ray `(x, 1, −y)`), the
     /// residual being the backward-traced world ray's deviation from the target (two components
@@ -477,8 +477,8 @@ impl Rig {
     pub fn solve_target(&self, target: Target, warm: &mut Warm) -> Solved {
         if self.pose.is_identity() {
             let hit = match target {
-                Target::Direction(d) => self.hit_for_direction(d),
-                Target::Point(p) => self.hit_for_point(p),
+                Target::Direction(d) => self.hit_from_direction(d),
+                Target::Point(p) => self.hit_from_point(p),
             };
             return match hit.and_then(|(s, h)| Some((s, self.pixel_of_hit(h)?))) {
                 Some((s, px)) => Solved::Pixel(s, px),
@@ -503,8 +503,8 @@ impl Rig {
     /// the sections' bounds (a start near the rim still has one).
     fn nominal_guess(&self, target: Target) -> Option<(Section, [f64; 2])> {
         let (section, hit) = match target {
-            Target::Direction(d) => self.quadric_hit_for_direction(d)?,
-            Target::Point(p) => self.quadric_hit_for_point(p)?,
+            Target::Direction(d) => self.quadric_hit_from_direction(d)?,
+            Target::Point(p) => self.quadric_hit_from_point(p)?,
         };
         let dy = hit.y + self.mirror.c_mm();
         (dy > 0.0).then(|| (section, [hit.x / dy, -hit.z / dy]))

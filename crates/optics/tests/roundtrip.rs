@@ -22,7 +22,7 @@ proptest! {
     fn pixel_direction_pixel(u in -0.5f64..639.5, v in -0.5f64..479.5) {
         let rig = rig();
         if let Some(t) = rig.trace_pixel(u, v) {
-            let px = rig.pixel_for_direction(t.world_dir);
+            let px = rig.pixel_from_direction(t.world_dir);
             prop_assert!(px.is_some(), "({u}, {v}) → {:?} → none", t.world_dir);
             let [pu, pv] = px.unwrap_or_default();
             prop_assert!((pu - u).abs() <= PX_TOL && (pv - v).abs() <= PX_TOL,
@@ -34,7 +34,7 @@ proptest! {
     fn direction_pixel_direction(lon in -3.2f64..3.2, lat in -1.58f64..1.58) {
         let rig = rig();
         let e = dir_from_lon_lat(lon, lat);
-        if let Some([u, v]) = rig.pixel_for_direction(e) {
+        if let Some([u, v]) = rig.pixel_from_direction(e) {
             prop_assert!(u.is_finite() && v.is_finite());
             let t = rig.trace_pixel(u, v);
             prop_assert!(t.is_some(), "lon {lon} lat {lat} → ({u}, {v}) → none");
@@ -60,7 +60,7 @@ proptest! {
     fn finite_distance_converges_to_direction(lon in -1.8f64..1.8, lat in -1.5f64..0.3) {
         let rig = rig();
         let e = dir_from_lon_lat(lon, lat);
-        if let Some([u, v]) = rig.pixel_for_direction(e) {
+        if let Some([u, v]) = rig.pixel_from_direction(e) {
             let f = rig.mirror().focus();
             let mut last = f64::INFINITY;
             for k in 3..=12 {
@@ -116,7 +116,7 @@ fn degenerate_inputs_are_none_not_nan() {
     let down = rig.project_direction(Vec3::new(0.0, 0.0, -1.0)).expect("nadir is seen");
     assert_eq!(down.section, Section::Bowl);
     assert!(rig.project_point(rig.mirror().focus()).is_none());
-    assert!(rig.pixel_for_direction(Vec3::new(f64::NAN, 0.0, 0.0)).is_none());
+    assert!(rig.pixel_from_direction(Vec3::new(f64::NAN, 0.0, 0.0)).is_none());
 }
 
 #[test]

@@ -182,7 +182,7 @@ fn a_pose_of_a_billionth_of_a_degree_is_the_nominal_model() {
     assert!(!tiny.pose().is_identity(), "a tiny pose still takes the general path");
     let mut worst = 0f64;
     for e in directions(3000, 11) {
-        match (nominal.pixel_for_direction(e), tiny.solve_target(Target::Direction(e), &mut Warm::default()))
+        match (nominal.pixel_from_direction(e), tiny.solve_target(Target::Direction(e), &mut Warm::default()))
         {
             (Some(a), Solved::Pixel(_, b)) => worst = worst.max((a[0] - b[0]).hypot(a[1] - b[1])),
             (None, Solved::Unseen) => {}
@@ -211,7 +211,7 @@ fn the_zero_pose_and_no_distortion_give_the_closed_forms_bit_for_bit() {
     assert!(zero.is_nominal());
     let nominal = Rig::paper_table1();
     for e in directions(2000, 3) {
-        let a = nominal.pixel_for_direction(e);
+        let a = nominal.pixel_from_direction(e);
         let b = zero.solve_target(Target::Direction(e), &mut Warm::default()).pixel();
         assert_eq!(a.map(|p| p.map(f64::to_bits)), b.map(|p| p.map(f64::to_bits)), "{e:?}");
     }
@@ -247,7 +247,7 @@ fn the_seam_is_continuous_for_a_posed_unit() {
         let nom: Vec<[f64; 2]> = (-2000..=2000)
             .map(|k| {
                 let lat = (k as f64 * 0.001f64).to_radians();
-                nominal.pixel_for_direction(dir_from_lon_lat(f64::to_radians(lon_deg), lat)).unwrap()
+                nominal.pixel_from_direction(dir_from_lon_lat(f64::to_radians(lon_deg), lat)).unwrap()
             })
             .collect();
         let nom_steps: Vec<f64> = nom.windows(2).map(|w| step(w[0], w[1])).collect();

@@ -39,7 +39,7 @@ pub use image::{
 };
 pub use kernel::{cubic_weights, Interp};
 pub use map::{
-    exact_coord, fixed_cell, FixedMap, FloatMap, MapBuilder, MapGeometry, SubMap, FRAC_BITS, FRAC_ONE,
+    exact_source_pixel, fixed_cell, FixedMap, FloatMap, MapBuilder, MapGeometry, SubMap, FRAC_BITS, FRAC_ONE,
     INTERPOLATED, INVALID,
 };
 pub use npy::write_npy_f32;

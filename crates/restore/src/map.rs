@@ -24,11 +24,11 @@ pub const INVALID: u16 = 0x8000;
 /// Rows per parallel task when building maps.
 const ROWS_PER_TASK: usize = 8;
 
-/// Exact source coordinate of output pixel `(i, j)`: the forward model of what it looks at, or
+/// The exact source (camera) pixel of output pixel `(i, j)`: the forward model of what it looks at, or
 /// `None` where the mirror does not see it (or, for a real unit, where the forward solve did not
 /// converge).
 #[inline]
-pub fn exact_coord(rig: &Rig, view: &Prepared, i: u32, j: u32) -> Option<[f64; 2]> {
+pub fn exact_source_pixel(rig: &Rig, view: &Prepared, i: u32, j: u32) -> Option<[f64; 2]> {
     exact_hit(rig, view, i, j, &mut Warm::default()).pixel()
 }
 
@@ -377,7 +377,7 @@ impl SubMap {
     pub fn cell(&self, i: u32, j: u32) -> ([i16; 2], u16) {
         let mut xy = [[0i16; 2]];
         let mut frac = [0u16];
-        self.fixed_row_range(j, i, &mut xy, &mut frac);
+        self.fixed_row_range(i, j, &mut xy, &mut frac);
         (xy[0], frac[0])
     }
 
@@ -409,9 +409,10 @@ impl SubMap {
     }
 
     /// Fixed-point cells of output pixels `i0..i0 + xy.len()` of row `j` (the per-frame path:
-    /// into the caller's buffers, no allocation). Interpolated cells: the cell's left and right
-    /// edges at this row, then `x = left + t·step_x` per pixel in 1/32 px, rounded to nearest.
-    pub fn fixed_row_range(&self, j: u32, i0: u32, xy: &mut [[i16; 2]], frac: &mut [u16]) {
+    /// into the caller's buffers, no allocation; column before row, as [`Self::cell`]).
+    /// Interpolated cells: the cell's left and right edges at this row, then `x = left + t·step_x`
+    /// per pixel in 1/32 px, rounded to nearest.
+    pub fn fixed_row_range(&self, i0: u32, j: u32, xy: &mut [[i16; 2]], frac: &mut [u16]) {
         let step = self.step;
         let (l, tj) = ((j / step) as usize, j % step);
         let cells_w = self.nodes_w as usize - 1;

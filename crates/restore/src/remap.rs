@@ -209,7 +209,7 @@ fn run<const C: usize>(
                 let mut frac = [0u16; SUB_CHUNK];
                 for (k, chunk) in out.chunks_mut(SUB_CHUNK * bpp).enumerate() {
                     let n = chunk.len() / bpp;
-                    m.fixed_row_range(j as u32, (k * SUB_CHUNK) as u32, &mut xy[..n], &mut frac[..n]);
+                    m.fixed_row_range((k * SUB_CHUNK) as u32, j as u32, &mut xy[..n], &mut frac[..n]);
                     row_fn(taps, &xy[..n], &frac[..n], fill, chunk);
                 }
             }

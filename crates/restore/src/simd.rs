@@ -10,6 +10,7 @@ use std::arch::x86_64::*;
 use crate::fast::bilinear_rgb_row as portable_row;
 use crate::fast::bilinear_yuyv_row as portable_yuyv_row;
 use crate::kernel::Taps;
+use crate::map::{FRAC_BITS, FRAC_ONE, INVALID};
 
 /// Groups of 8 output pixels the AVX2 kernels computed with their gathers (not handed to the
 /// portable path at a border), since start: lets tests see that the SIMD path really ran.
@@ -63,9 +64,9 @@ unsafe fn bilinear_rgb_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fi
     let wmax = _mm256_set1_epi32(w - 2);
     let hmax = _mm256_set1_epi32(h - 2);
     let zero = _mm256_setzero_si256();
-    let c31 = _mm256_set1_epi32(31);
-    let c32 = _mm256_set1_epi32(32);
-    let invalid = _mm256_set1_epi32(0x8000);
+    let frac_mask = _mm256_set1_epi32(FRAC_ONE - 1);
+    let frac_one = _mm256_set1_epi32(FRAC_ONE);
+    let invalid = _mm256_set1_epi32(i32::from(INVALID));
     let round = _mm256_set1_epi32(512);
     let low16 = _mm256_set1_epi64x(0xffff);
     // Qword R0 G0 B0 R1 G1 B1 · · → byte pairs (R0 R1)(G0 G1)(B0 B1)(0 0), per 8-byte half.
@@ -140,10 +141,10 @@ unsafe fn bilinear_rgb_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fi
                 _mm256_i32gather_epi64::<1>(below, ob),
             )
         };
-        let fx = _mm256_and_si256(f, c31);
-        let fy = _mm256_and_si256(_mm256_srli_epi32(f, 5), c31);
+        let fx = _mm256_and_si256(f, frac_mask);
+        let fy = _mm256_and_si256(_mm256_srli_epi32(f, FRAC_BITS as i32), frac_mask);
         // Horizontal byte weights (32−fx, fx) as one i16 per pixel, then ×3 channels + 0 per qword.
-        let wx = _mm256_or_si256(_mm256_sub_epi32(c32, fx), _mm256_slli_epi32(fx, 8));
+        let wx = _mm256_or_si256(_mm256_sub_epi32(frac_one, fx), _mm256_slli_epi32(fx, 8));
         let wx3 = |spread: __m256i| {
             let v = _mm256_and_si256(_mm256_permutevar8x32_epi32(wx, spread), low16);
             _mm256_or_si256(_mm256_or_si256(v, _mm256_slli_epi64(v, 16)), _mm256_slli_epi64(v, 32))
@@ -154,7 +155,7 @@ unsafe fn bilinear_rgb_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fi
         let hb_t = _mm256_maddubs_epi16(_mm256_shuffle_epi8(tb, pairs), wxb);
         let hb_b = _mm256_maddubs_epi16(_mm256_shuffle_epi8(bb, pairs), wxb);
         // Vertical i16 weights (32−fy, fy) as one i32 per pixel.
-        let wy = _mm256_or_si256(_mm256_sub_epi32(c32, fy), _mm256_slli_epi32(fy, 16));
+        let wy = _mm256_or_si256(_mm256_sub_epi32(frac_one, fy), _mm256_slli_epi32(fy, 16));
         let vert = |t: __m256i, b: __m256i, wlo: __m256i, whi: __m256i| {
             let lo = _mm256_madd_epi16(_mm256_unpacklo_epi16(t, b), _mm256_permutevar8x32_epi32(wy, wlo));
             let hi = _mm256_madd_epi16(_mm256_unpackhi_epi16(t, b), _mm256_permutevar8x32_epi32(wy, whi));
@@ -270,11 +271,11 @@ unsafe fn bilinear_yuyv_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], f
     let wmax = _mm256_set1_epi32(w - 2);
     let hmax = _mm256_set1_epi32(h - 2);
     let zero = _mm256_setzero_si256();
-    let c31 = _mm256_set1_epi32(31);
-    let c32 = _mm256_set1_epi32(32);
+    let frac_mask = _mm256_set1_epi32(FRAC_ONE - 1);
+    let frac_one = _mm256_set1_epi32(FRAC_ONE);
     let one = _mm256_set1_epi32(1);
     let not_one = _mm256_set1_epi32(!1);
-    let invalid = _mm256_set1_epi32(0x8000);
+    let invalid = _mm256_set1_epi32(i32::from(INVALID));
     let low16 = _mm256_set1_epi64x(0xffff);
     // Even left tap: Y (b0, b2), U (b1, b1), V (b3, b3); odd: Y (b2, b4), U (b1, b5), V (b3, b7).
     let even = _mm256_setr_epi8(
@@ -351,9 +352,9 @@ unsafe fn bilinear_yuyv_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], f
         let parity = _mm256_cmpeq_epi32(_mm256_and_si256(x0, one), one);
         let ctrl_a = _mm256_blendv_epi8(even, odd, _mm256_permutevar8x32_epi32(parity, spread_a));
         let ctrl_b = _mm256_blendv_epi8(even, odd, _mm256_permutevar8x32_epi32(parity, spread_b));
-        let fx = _mm256_and_si256(f, c31);
-        let fy = _mm256_and_si256(_mm256_srli_epi32(f, 5), c31);
-        let wx = _mm256_or_si256(_mm256_sub_epi32(c32, fx), _mm256_slli_epi32(fx, 8));
+        let fx = _mm256_and_si256(f, frac_mask);
+        let fy = _mm256_and_si256(_mm256_srli_epi32(f, FRAC_BITS as i32), frac_mask);
+        let wx = _mm256_or_si256(_mm256_sub_epi32(frac_one, fx), _mm256_slli_epi32(fx, 8));
         let wx3 = |spread: __m256i| {
             let v = _mm256_and_si256(_mm256_permutevar8x32_epi32(wx, spread), low16);
             _mm256_or_si256(_mm256_or_si256(v, _mm256_slli_epi64(v, 16)), _mm256_slli_epi64(v, 32))
@@ -363,7 +364,7 @@ unsafe fn bilinear_yuyv_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], f
         let ha_b = _mm256_maddubs_epi16(_mm256_shuffle_epi8(ba, ctrl_a), wxa);
         let hb_t = _mm256_maddubs_epi16(_mm256_shuffle_epi8(tb, ctrl_b), wxb);
         let hb_b = _mm256_maddubs_epi16(_mm256_shuffle_epi8(bb, ctrl_b), wxb);
-        let wy = _mm256_or_si256(_mm256_sub_epi32(c32, fy), _mm256_slli_epi32(fy, 16));
+        let wy = _mm256_or_si256(_mm256_sub_epi32(frac_one, fy), _mm256_slli_epi32(fy, 16));
         // Q10 sums [Y, U, V, 0] of one pixel per 128-bit lane.
         let vert = |t: __m256i, b: __m256i, wlo: __m256i, whi: __m256i| {
             (

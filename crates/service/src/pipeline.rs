@@ -209,7 +209,7 @@ fn tri(t: Tri) -> i32 {
 }
 
 /// `BusStatus` → wire.
-pub(crate) fn bus_to_proto(b: &BusStatus, wrong_length: u64, decoded: u64) -> proto::BusStatus {
+pub(crate) fn proto_from_bus(b: &BusStatus, wrong_length: u64, decoded: u64) -> proto::BusStatus {
     proto::BusStatus {
         source: if b.source.is_empty() { "none".into() } else { b.source.clone() },
         state: if b.state.is_empty() { "none".into() } else { b.state.clone() },
@@ -399,7 +399,7 @@ impl Hub {
             return (view, reason.as_str());
         }
         v.published_for = Some(t);
-        let bus = bus_to_proto(
+        let bus = proto_from_bus(
             &lock(&self.can_bus),
             self.can_wrong_length.load(Ordering::Relaxed),
             self.can_decoded.load(Ordering::Relaxed),

@@ -883,7 +883,7 @@ impl Mirrorview for Api {
                     b.state.clone()
                 }
             },
-            can_bus: Some(crate::pipeline::bus_to_proto(
+            can_bus: Some(crate::pipeline::proto_from_bus(
                 &lock(&h.can_bus),
                 h.can_wrong_length.load(Ordering::Relaxed),
                 h.can_decoded.load(Ordering::Relaxed),
