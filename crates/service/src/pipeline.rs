@@ -47,11 +47,50 @@ struct Channel {
 /// Capture state changes kept for the status.
 const EVENT_WINDOW: usize = 64;
 
+/// A unit's capture state; `as_str()` is what `GetStatus` and the logs say.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum CaptureState {
+    /// No frame yet.
+    Starting,
+    /// Frames arrive.
+    Running,
+    /// The camera is not there (or went away).
+    NoCamera,
+    /// The source lost its signal.
+    NoSignal,
+    /// No frame within the source's time-out.
+    Stalled,
+    /// The same content frame after frame.
+    Frozen,
+    /// Anything else (restore, encode, a bad source).
+    Error,
+}
+
+impl CaptureState {
+    /// The wire and log name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            CaptureState::Starting => "starting",
+            CaptureState::Running => "running",
+            CaptureState::NoCamera => "no camera",
+            CaptureState::NoSignal => "no signal",
+            CaptureState::Stalled => "stalled",
+            CaptureState::Frozen => "frozen",
+            CaptureState::Error => "error",
+        }
+    }
+}
+
+impl std::fmt::Display for CaptureState {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
 /// The capture state as `GetStatus` reports it.
 #[derive(Debug)]
 pub(crate) struct CaptureStatus {
-    /// "starting", "running", "no camera", "no signal", "stalled", "frozen", "error".
-    pub state: &'static str,
+    pub state: CaptureState,
     pub detail: String,
     pub events: VecDeque<proto::CaptureEvent>,
     /// Times the state left "running" (or "starting") for a fault.
@@ -63,7 +102,7 @@ pub(crate) struct CaptureStatus {
 impl CaptureStatus {
     fn new(unit: &str) -> Self {
         CaptureStatus {
-            state: "starting",
+            state: CaptureState::Starting,
             detail: String::new(),
             events: VecDeque::new(),
             faults: 0,
@@ -72,10 +111,12 @@ impl CaptureStatus {
     }
 
     /// Sets the state; a change of state is recorded as an event.
-    pub fn set(&mut self, state: &'static str, detail: impl Into<String>) {
+    pub fn set(&mut self, state: CaptureState, detail: impl Into<String>) {
         let detail = detail.into();
         if state != self.state {
-            if matches!(self.state, "running" | "starting") && state != "running" {
+            if matches!(self.state, CaptureState::Running | CaptureState::Starting)
+                && state != CaptureState::Running
+            {
                 self.faults += 1;
             }
             if self.events.len() == EVENT_WINDOW {
@@ -83,11 +124,11 @@ impl CaptureStatus {
             }
             self.events.push_back(proto::CaptureEvent {
                 unix_ns: unix_ns_now(),
-                state: state.into(),
+                state: state.as_str().into(),
                 detail: detail.clone(),
             });
             match state {
-                "running" => tracing::info!("capture ({}): {state}: {detail}", self.unit),
+                CaptureState::Running => tracing::info!("capture ({}): {state}: {detail}", self.unit),
                 _ => tracing::warn!("capture ({}): {state}: {detail}", self.unit),
             }
         }
@@ -544,7 +585,7 @@ fn restore_and_publish(
     let ok = ImageMut::packed(w, h, PixelFormat::Rgb8, buf)
         .and_then(|mut dst| remap(img, MapRef::Fixed(map), Interp::Bilinear, hub.fill, &mut dst));
     if let Err(e) = ok {
-        lock(&unit.capture).set("error", format!("restoring {name}: {e}"));
+        lock(&unit.capture).set(CaptureState::Error, format!("restoring {name}: {e}"));
         return;
     }
     let mut encoded: Vec<((proto::Encoding, u32), Bytes)> = Vec::new();
@@ -558,7 +599,7 @@ fn restore_and_publish(
                     _ => match encode_jpeg(buf, w, h, key.quality) {
                         Ok(d) => d,
                         Err(e) => {
-                            lock(&unit.capture).set("error", format!("JPEG: {e}"));
+                            lock(&unit.capture).set(CaptureState::Error, format!("JPEG: {e}"));
                             continue;
                         }
                     },
@@ -716,14 +757,14 @@ pub(crate) fn run_pipeline(
     while !stop.load(Ordering::Relaxed) {
         use mirrorview_capture::Error as E;
         // The source's description changes as a camera connects; read it while not running.
-        let desc = (lock(&u.capture).state != "running").then(|| source.describe());
+        let desc = (lock(&u.capture).state != CaptureState::Running).then(|| source.describe());
         u.capture_loops.fetch_add(1, Ordering::Relaxed);
         let result = source.next_frame();
         // A fault: say so in the status and show clients the no-signal frame, never a stale one.
         let fault = match &result {
             Ok(f) if f.frozen => Some((
                 proto::Signal::Frozen,
-                "frozen",
+                CaptureState::Frozen,
                 format!(
                     "{}: identical content frame after frame (the source's freeze_frames)",
                     desc.as_deref().unwrap_or("the source")
@@ -737,10 +778,14 @@ pub(crate) fn run_pipeline(
                 }
                 continue;
             }
-            Err(e @ E::NoCamera { .. }) => Some((proto::Signal::NoCamera, "no camera", e.to_string())),
-            Err(e @ E::Lost { .. }) => Some((proto::Signal::Lost, "no signal", e.to_string())),
-            Err(e @ E::Stalled { .. }) => Some((proto::Signal::Stalled, "stalled", e.to_string())),
-            Err(e) => Some((proto::Signal::Lost, "error", e.to_string())),
+            Err(e @ E::NoCamera { .. }) => {
+                Some((proto::Signal::NoCamera, CaptureState::NoCamera, e.to_string()))
+            }
+            Err(e @ E::Lost { .. }) => Some((proto::Signal::Lost, CaptureState::NoSignal, e.to_string())),
+            Err(e @ E::Stalled { .. }) => {
+                Some((proto::Signal::Stalled, CaptureState::Stalled, e.to_string()))
+            }
+            Err(e) => Some((proto::Signal::Lost, CaptureState::Error, e.to_string())),
         };
         if let Some((signal, state, detail)) = fault {
             if let Ok(f) = &result {
@@ -753,7 +798,7 @@ pub(crate) fn run_pipeline(
                 publish_no_signal(&hub, unit, &mut no_signal, signal, last_seq.unwrap_or(0));
                 last_no_signal = Some((signal, Instant::now()));
             }
-            if state == "error" {
+            if state == CaptureState::Error {
                 // Sources that block on their own (V4L2) do not return plain errors.
                 std::thread::sleep(Duration::from_millis(100));
             }
@@ -787,7 +832,7 @@ pub(crate) fn run_pipeline(
         last_t = Some(frame.captured);
         if let Some(desc) = desc {
             *lock(&u.source_desc) = desc.clone();
-            lock(&u.capture).set("running", desc);
+            lock(&u.capture).set(CaptureState::Running, desc);
         }
         let (active, reason) = hub.active_at(unit, frame.captured);
         let keys = hub.demanded();
@@ -797,7 +842,7 @@ pub(crate) fn run_pipeline(
         let img = match frame.image() {
             Ok(img) => img,
             Err(e) => {
-                lock(&u.capture).set("error", format!("frame {}: {e}", frame.sequence));
+                lock(&u.capture).set(CaptureState::Error, format!("frame {}: {e}", frame.sequence));
                 continue;
             }
         };

@@ -841,7 +841,7 @@ impl Mirrorview for Api {
         let u0 = &h.units[0];
         let (capture_state, capture_detail, capture_events, capture_faults) = {
             let c = lock(&u0.capture);
-            (c.state.to_owned(), c.detail.clone(), c.events.iter().cloned().collect(), c.faults)
+            (c.state.as_str().to_owned(), c.detail.clone(), c.events.iter().cloned().collect(), c.faults)
         };
         let units = h
             .units
@@ -851,7 +851,7 @@ impl Mirrorview for Api {
                 proto::UnitStatus {
                     name: u.name.clone(),
                     source: lock(&u.source_desc).clone(),
-                    capture_state: c.state.into(),
+                    capture_state: c.state.as_str().into(),
                     capture_detail: c.detail.clone(),
                     capture_fps: *lock(&u.capture_fps),
                     frames_captured: u.frames_captured.load(Ordering::Relaxed),
