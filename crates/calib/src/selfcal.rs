@@ -130,7 +130,7 @@ pub fn calibrate_boundary(
                 u[p] = x[k];
             }
             match Unit::from_vec(&u).rig(guess) {
-                Ok(r) => huber_cost(outline_residuals(&r, &b).as_deref(), b.rays.len()),
+                Ok(r) => huber_cost(Some(&outline_residuals(&r, &b)), b.rays.len()),
                 Err(_) => f64::INFINITY,
             }
         };
@@ -177,7 +177,7 @@ pub fn calibrate_boundary(
         }
     }
     let r = Unit::from_vec(&v).rig(guess)?;
-    let res = outline_residuals(&r, &b).unwrap_or_default();
+    let res = outline_residuals(&r, &b);
     let rms_px = (res.iter().map(|e| e * e).sum::<f64>() / res.len().max(1) as f64).sqrt();
     if !fixed[FOCAL] {
         let (s, _) = spread(guess, &b, &v, &[FOCAL, CX, CY])?;
@@ -194,14 +194,13 @@ pub fn calibrate_boundary(
     })
 }
 
-/// `measured − model` for every ray (the model's whole outline); `None` for a ray it has none for.
-fn outline_residuals(rig: &Rig, b: &Boundary) -> Option<Vec<f64>> {
-    Some(
-        b.rays
-            .iter()
-            .map(|&(th, r)| boundary::model_radius(rig, b.centre, th, r).map_or(MISSING_PX, |m| r - m))
-            .collect(),
-    )
+/// `measured − model` for every ray (the model's whole outline); [`MISSING_PX`] for a ray it has
+/// none for.
+fn outline_residuals(rig: &Rig, b: &Boundary) -> Vec<f64> {
+    b.rays
+        .iter()
+        .map(|&(th, r)| boundary::model_radius(rig, b.centre, th, r).map_or(MISSING_PX, |m| r - m))
+        .collect()
 }
 
 fn huber_cost(res: Option<&[f64]>, n: usize) -> f64 {
@@ -224,21 +223,17 @@ fn huber_cost(res: Option<&[f64]>, n: usize) -> f64 {
 /// Standard deviations of `free` at `u` (Gauss–Newton covariance of the outline's residuals by
 /// central differences, σ² with n − k), and the residuals' RMS.
 fn spread(guess: &Rig, b: &Boundary, u: &[f64; 13], free: &[usize]) -> Result<(Vec<f64>, f64)> {
-    let r0 = outline_residuals(&Unit::from_vec(u).rig(guess)?, b).unwrap_or_default();
+    let r0 = outline_residuals(&Unit::from_vec(u).rig(guess)?, b);
     let n = r0.len();
     let k = free.len();
     let mut cols = Vec::with_capacity(k);
     for &p in free {
-        let h = match p {
-            FOCAL => 0.05,
-            CX | CY => 0.05,
-            7..=9 => 0.005,
-            _ => 0.005,
-        };
+        // 0.05 px for the intrinsics, 0.005° / 0.005 mm for the pose.
+        let h = if matches!(p, FOCAL | CX | CY) { 0.05 } else { 0.005 };
         let eval = |d: f64| -> Result<Vec<f64>> {
             let mut w = *u;
             w[p] += d;
-            Ok(outline_residuals(&Unit::from_vec(&w).rig(guess)?, b).unwrap_or_default())
+            Ok(outline_residuals(&Unit::from_vec(&w).rig(guess)?, b))
         };
         let (a, m) = (eval(h)?, eval(-h)?);
         cols.push(a.iter().zip(&m).map(|(x, y)| (x - y) / (2.0 * h)).collect::<Vec<f64>>());
