@@ -10,12 +10,12 @@ logs onto it, and a gRPC client checks the timeline of active views and reasons.
 - CAN FD frames decoded like classic ones; vcan0 taken down (reported) and up (reconnected).
 
 Timing tolerance: each change within 0.35 s of the log's time, measured from the first change the
-log causes. The guest runs under TCG: python's player and the server share two emulated cores;
-the hold (800 ms) and time-out (1 s) are far larger than that jitter, so no change can be missed
-or reordered by it. (The changes are timed when this client receives them: a machine loaded by
-other work while the test bed runs can delay them past the tolerance. The state's own
-`decided_unix_ns` is no substitute: a change at a hold's or time-out's expiry is made by the next
-capture, before any CAN frame says so, and still carries the previous change's frame.)
+log causes. The instants are the data's own: each state's `changed_unix_ns`, when the change became
+due (the CAN frame's arrival, or the instant a blink hold or the time-out ran out), not when this
+client received it, so a capture that notices an expiry late, or a machine loaded by other work,
+does not move them. What remains is the player's own timing: the guest runs under TCG and
+python's player shares two emulated cores with the server; the hold (800 ms) and time-out (1 s)
+are far larger than that jitter, so no change can be missed or reordered by it.
 """
 
 import os
@@ -35,7 +35,6 @@ from mirrorview_client import load_stubs  # noqa: E402
 
 pb2, pb2_grpc = load_stubs()
 TOL_S = 0.35
-CAPTURE_PERIOD_S = 0.1  # the fixture's still:...@10 camera
 
 
 def free_port():
@@ -112,11 +111,13 @@ def record(stub, play, settle_s):
 
 
 def changes(states):
+    """(when it changed by the data, s since the epoch; view; reason) at each change."""
     out = []
-    for t, v in states:
+    for _, v in states:
         key = (v.active_view, v.reason)
         if not out or out[-1][1:] != key:
-            out.append((t, *key))
+            assert v.changed_unix_ns > 0, v
+            out.append((v.changed_unix_ns * 1e-9, *key))
     return out
 
 
@@ -135,11 +136,7 @@ def test_timeline_on_vcan0_with_can_player(server):
     assert [g[1:] for g in got] == [w[1:] for w in want[1:]], "\n".join(f"{g[1]} {g[2]}" for g in got)
     t0 = got[0][0] - want[1][0]
     for (t, view, reason), (wt, _, _) in zip(got, want[1:]):
-        # A time-out is noticed by the next capture after it (the camera here runs at 10 fps, so up
-        # to one frame period late), where every other change is published at the CAN frame's
-        # arrival: it gets that period on top of the tolerance.
-        tol = TOL_S + (CAPTURE_PERIOD_S if reason == "signal_timeout" else 0.0)
-        assert abs((t - t0) - wt) <= tol, f"{view}/{reason} at {t - t0:.2f} s, the log says {wt} s"
+        assert abs((t - t0) - wt) <= TOL_S, f"{view}/{reason} at {t - t0:.2f} s, the log says {wt} s"
     status = server.GetStatus(pb2.GetStatusRequest())
     n = sum(1 for line in open(log) if line.strip())
     assert status.can_bus.frames - status0.can_bus.frames == n, status.can_bus

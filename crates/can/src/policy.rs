@@ -220,6 +220,44 @@ impl Tracker {
         States { flags, speed }
     }
 
+    /// The first instant after `after` and by `t` at which the states may have changed: the
+    /// arrival of an applied observation, or a time-out or blink hold running out (`None` if
+    /// there is none). A state that changes without a frame (a hold's or time-out's expiry) is
+    /// noticed at the next instant asked about; with `after` = the previous instant asked about,
+    /// this is when the change became due. (A signal is still fresh or held at the expiry instant
+    /// itself and changes just after it, so an expiry at `after` counts; an arrival at `after`
+    /// was already applied then.)
+    pub fn first_event_in(&self, after: Option<Instant>, t: Instant) -> Option<Instant> {
+        let mut first: Option<Instant> = None;
+        let mut add = |e: Instant, expiry: bool| {
+            let since = after.is_none_or(|a| e > a || (expiry && e == a));
+            if e <= t && since && first.is_none_or(|f| e < f) {
+                first = Some(e);
+            }
+        };
+        for (i, tr) in self.tracks.iter().enumerate() {
+            if !self.cfg.mapped.contains(&FLAGS[i]) {
+                continue;
+            }
+            if let Some(h) = tr.heard {
+                add(h, false);
+                if let Some(to) = self.cfg.timeout {
+                    add(h + to, true);
+                }
+            }
+            if let Some(l) = tr.last_on.filter(|_| self.cfg.lamp.contains(&FLAGS[i]) && !tr.on) {
+                add(l + self.cfg.blink_hold, true);
+            }
+        }
+        if let Some((_, at)) = self.speed {
+            add(at, false);
+            if let Some(to) = self.cfg.timeout {
+                add(at + to, true);
+            }
+        }
+        first
+    }
+
     /// `advance(t)` then `states(t)`.
     pub fn at(&mut self, t: Instant) -> States {
         self.advance(t);
@@ -373,6 +411,7 @@ mod tests {
             }
         }
         let v = views();
+        let mut tr2 = tr.clone();
         let mut seen = Vec::new();
         for m in (0..2000).step_by(10) {
             let t = ms(t0, m);
@@ -391,6 +430,29 @@ mod tests {
         assert_eq!(decide(&tr.at(t), None, &v, &cfg(), t).1, Reason::TurnLeft);
         let t = ms(t0, 2600);
         assert_eq!(decide(&tr.at(t), None, &v, &cfg(), t).1, Reason::Default);
+        // When each change became due, asked at irregular instants (a late capture): the first
+        // "on" frame's arrival (100 ms), the hold's end (2500 ms) — never the instant asked.
+        let mut prev: Option<Instant> = None;
+        let mut last = ("pano".to_string(), Reason::Default);
+        let mut due = Vec::new();
+        for m in [0, 50, 130, 700, 1333, 1690, 2460, 2500, 2577, 3000] {
+            let t = ms(t0, m);
+            let d = decide(&tr2.at(t), None, &v, &cfg(), t);
+            if d != last {
+                due.push((d.1, tr2.first_event_in(prev, t).map(|e| (e - t0).as_millis())));
+                last = d;
+            }
+            prev = Some(t);
+        }
+        assert_eq!(
+            due,
+            [(Reason::TurnLeft, Some(100)), (Reason::Default, Some(2500))],
+            "the first decision saw the 0 ms frames; the hold ran out at 1700 + 800 ms"
+        );
+        // The time-out: nothing heard since 100 + 1900 ms, so unknown just after 3000 ms.
+        let t = ms(t0, 3180);
+        assert_eq!(decide(&tr2.at(t), None, &v, &cfg(), t).1, Reason::SignalTimeout);
+        assert_eq!(tr2.first_event_in(prev, t).map(|e| (e - t0).as_millis()), Some(3000));
     }
 
     #[test]

@@ -18,7 +18,7 @@ use mirrorview_can::{
     decide, BusStatus, Observation, Override, PolicyConfig, Reason, Signal, States, Tracker, Tri, Views,
 };
 
-use crate::selection::{unix_ns_now, Gear, VehicleInput};
+use crate::selection::{unix_ns_at, unix_ns_now, Gear, VehicleInput};
 
 /// Latency samples kept for the status figures.
 const LATENCY_WINDOW: usize = 1000;
@@ -301,6 +301,7 @@ impl Hub {
             reason: "default".into(),
             source: "none".into(),
             unix_ns: unix_ns_now(),
+            changed_unix_ns: unix_ns_now(),
             ..Default::default()
         };
         let n_units = units.len().max(1);
@@ -398,10 +399,12 @@ impl Hub {
             std::thread::yield_now();
         }
         let mut v = lock(&self.vehicle);
+        let after = v.published_for;
         let tracker = &mut v.trackers[unit];
         tracker.advance(t);
         let states = tracker.states(t);
-        self.decide_and_publish(&mut v, &states, t)
+        let due = tracker.first_event_in(after, t).map(|e| (e, unix_ns_at(e)));
+        self.decide_and_publish(&mut v, &states, t, due)
     }
 
     /// The active view and why, now, without consuming queued signals (RPC paths: the capture
@@ -410,14 +413,26 @@ impl Hub {
         let t = Instant::now();
         let mut v = lock(&self.vehicle);
         let states = v.latest.at(t);
-        self.decide_and_publish(&mut v, &states, t)
+        let due = v.latest.first_event_in(v.published_for, t).map(|e| (e, unix_ns_at(e)));
+        self.decide_and_publish(&mut v, &states, t, due)
     }
 
-    fn decide_and_publish(&self, v: &mut Vehicle, states: &States, t: Instant) -> (String, &'static str) {
+    /// Decides for `t` from `states` and publishes the vehicle state if it changed. `due` is the
+    /// first instant since the previous decision at which the signals may have changed (the
+    /// tracker's `first_event_in`, with its wall-clock time): a changed view or reason is stamped
+    /// with it (`changed_unix_ns`), or with an override's end, or with `t` for an override set
+    /// now.
+    fn decide_and_publish(
+        &self,
+        v: &mut Vehicle,
+        states: &States,
+        t: Instant,
+        due: Option<(Instant, u64)>,
+    ) -> (String, &'static str) {
         let ovr = lock(&self.override_).clone();
         let cfg = v.trackers[0].config();
         let (view, reason) = decide(states, ovr.as_ref(), &self.views, cfg, t);
-        let live_ovr = ovr.filter(|o| o.until > t);
+        let live_ovr = ovr.clone().filter(|o| o.until > t);
         let on = |s: Signal| states.get(s) == Tri::On;
         let gear = if on(Signal::Reverse) {
             Gear::Reverse
@@ -439,6 +454,16 @@ impl Hub {
         if v.published_for.is_some_and(|p| p > t) {
             return (view, reason.as_str());
         }
+        // An override running out is an event too; one set now changes the view now.
+        let ovr_end = ovr
+            .as_ref()
+            .map(|o| (o.until, o.until_unix_ns))
+            .filter(|&(u, _)| u <= t && v.published_for.is_none_or(|p| u > p));
+        let due = [due, ovr_end].into_iter().flatten().min_by_key(|&(at, _)| at);
+        let changed_unix_ns = match due {
+            Some((_, ns)) if reason != Reason::Override => ns,
+            _ => unix_ns_at(t),
+        };
         v.published_for = Some(t);
         let bus = proto_from_bus(
             &lock(&self.can_bus),
@@ -470,6 +495,11 @@ impl Hub {
                 decided_unix_ns: v.decided_unix_ns,
                 decided_by: v.decided_by.clone(),
                 reason_detail: detail.clone(),
+                changed_unix_ns: if s.active_view != view || s.reason != reason.as_str() {
+                    changed_unix_ns
+                } else {
+                    s.changed_unix_ns
+                },
             };
             if *s == next {
                 return false;
@@ -505,6 +535,11 @@ impl Hub {
         }
         // The decision as of this frame's arrival (the units' trackers wait for their captures).
         let states = v.latest.at(at);
+        // This frame's arrival is known on the wall clock (as `decided_unix_ns` reports it).
+        let due = v
+            .latest
+            .first_event_in(v.published_for, at)
+            .map(|e| (e, if e == at { unix_ns } else { unix_ns_at(e) }));
         let ovr = lock(&self.override_).clone();
         let d = decide(&states, ovr.as_ref(), &self.views, v.latest.config(), at);
         if v.decided.as_ref() != Some(&d) {
@@ -512,7 +547,7 @@ impl Hub {
             v.decided_unix_ns = unix_ns;
             v.decided_by = what();
         }
-        self.decide_and_publish(&mut v, &states, at);
+        self.decide_and_publish(&mut v, &states, at, due);
         drop(v);
         record(&self.can_latency_us, at.elapsed().as_micros() as u64);
     }

@@ -56,6 +56,17 @@ pub fn unix_ns_now() -> u64 {
     SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
 }
 
+/// A monotonic instant on the wall clock, ns since the epoch (as far from now as `at` is).
+pub fn unix_ns_at(at: Instant) -> u64 {
+    let now = Instant::now();
+    let ns = unix_ns_now();
+    if at <= now {
+        ns.saturating_sub((now - at).as_nanos() as u64)
+    } else {
+        ns.saturating_add((at - now).as_nanos() as u64)
+    }
+}
+
 /// The wall-clock time `d` from now, ns since the epoch.
 pub fn unix_ns_in(d: Duration) -> u64 {
     unix_ns_now().saturating_add(d.as_nanos() as u64)

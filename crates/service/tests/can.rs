@@ -162,6 +162,14 @@ async fn real_time_replay_switches_on_the_first_frame_after_the_deciding_can_fra
     // The hold is never cut short (5.7 s = the last "on" at 4.9 s + 800 ms, less one frame);
     // the upper bound allows a late replay timer or capture on a busy machine.
     assert!((5.6..7.0).contains(&rel), "default again at {rel:.3} s (log time)");
+    // The state says when the hold ran out (the last "on" frame + 800 ms), not when a capture
+    // noticed it: by the first frame that shows it, and at the hold's end in log time (the
+    // lower bound allows the 2.0 s frame, the reference, to have been read late itself).
+    let back_state = states.iter().rev().find(|v| v.reason == "default").unwrap();
+    let due = (back_state.changed_unix_ns as f64 - a as f64) / 1e9 + 2.0;
+    assert!(back_state.changed_unix_ns <= back.capture_unix_ns, "due {due:.3} s, after the frame showing it");
+    assert!((5.65..7.0).contains(&due), "the hold ran out at {due:.3} s (log time 5.7 s)");
+    assert_eq!(left.changed_unix_ns, left.decided_unix_ns, "a frame's change is stamped with its arrival");
 }
 
 fn mirrorview_service_unix_now() -> u64 {
