@@ -3,6 +3,7 @@
 //! every client watching it; a slow client skips frames (counted and reported to it) and never
 //! slows capture or other clients. `auto` follows the vehicle's selection (one input channel:
 //! CAN frames decoded with a DBC, or the programmatic input channel) and `SetViewOverride`.
+//! The threads, channels and lock order: docs/ARCHITECTURE.md.
 //!
 //! # Conventions
 //! - **Wire contract**: `proto/mirrorview/v1/mirrorview.proto` (package `mirrorview.v1`), code
