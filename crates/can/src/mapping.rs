@@ -291,6 +291,13 @@ impl Mapping {
         &self.db
     }
 
+    /// The unit of the mapped speed signal as the DBC writes it ("km/h"), if speed is mapped.
+    pub fn speed_unit(&self) -> Option<&str> {
+        let w = self.watches.iter().find(|w| w.signal == Signal::Speed)?;
+        let msg = self.db.message(w.dbc_id)?;
+        msg.signals.iter().find(|s| s.name == w.name).map(|s| s.unit.as_str())
+    }
+
     /// Whether the mapping has `signal`.
     pub fn is_mapped(&self, signal: Signal) -> bool {
         self.watches.iter().any(|w| w.signal == signal)

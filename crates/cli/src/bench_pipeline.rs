@@ -120,7 +120,7 @@ async fn measure(
     }
     // Let the clients warm up, then sample CPU and captured frames over the same window.
     tokio::time::sleep(Duration::from_millis(800)).await;
-    let cap0 = status.get_status(proto::GetStatusRequest {}).await?.into_inner().frames_captured;
+    let cap0 = status.get_status(proto::GetStatusRequest {}).await?.into_inner().units[0].frames_captured;
     let (cpu0, t0) = (cpu_s(), Instant::now());
     let mut all = Vec::new();
     let mut server = Vec::new();
@@ -133,7 +133,7 @@ async fn measure(
     }
     let (cpu, secs) = (cpu_s() - cpu0, t0.elapsed().as_secs_f64());
     let st = status.get_status(proto::GetStatusRequest {}).await?.into_inner();
-    let captured = st.frames_captured - cap0;
+    let captured = st.units[0].frames_captured - cap0;
     let rss = rss_mib();
     let _ = stop.send(());
     server_task.await??;

@@ -142,7 +142,8 @@ pub fn run(a: &SoakArgs) -> anyhow::Result<ExitCode> {
         let mut max_rss: f64 = 0.0;
         let mut windows = 0;
         let t0 = Instant::now();
-        let mut captured_last = c.get_status(proto::GetStatusRequest {}).await?.into_inner().frames_captured;
+        let mut captured_last =
+            c.get_status(proto::GetStatusRequest {}).await?.into_inner().units[0].frames_captured;
         while Instant::now() + Duration::from_secs_f64(a.sample_s) <= end {
             let w0 = Instant::now();
             tokio::time::sleep(Duration::from_secs_f64(a.sample_s)).await;
@@ -156,8 +157,8 @@ pub fn run(a: &SoakArgs) -> anyhow::Result<ExitCode> {
             let min_fps = fps.iter().copied().fold(f64::INFINITY, f64::min);
             // The camera's rate over this very window (frames captured / time), not its smoothed
             // estimate: a late frame followed by a quick one must not count as 40 fps.
-            let camera = (st.frames_captured - captured_last) as f64 / dt;
-            captured_last = st.frames_captured;
+            let camera = (st.units[0].frames_captured - captured_last) as f64 / dt;
+            captured_last = st.units[0].frames_captured;
             windows += 1;
             // The first window includes the clients' start-up.
             if windows > 1 {
@@ -171,7 +172,7 @@ pub fn run(a: &SoakArgs) -> anyhow::Result<ExitCode> {
                     "client_fps_min": min_fps,
                     "client_fps_mean": fps.iter().sum::<f64>() / fps.len() as f64,
                     "rss_mib": rss, "threads": threads, "fds": fds,
-                    "streams": st.clients.len(), "capture_state": st.capture_state,
+                    "streams": st.clients.len(), "capture_state": st.units[0].capture_state,
                 })
             );
         }
@@ -188,7 +189,7 @@ pub fn run(a: &SoakArgs) -> anyhow::Result<ExitCode> {
             worst_ratio,
             max_rss,
             st.clients.len(),
-            st.frames_captured,
+            st.units[0].frames_captured,
             windows,
         ))
     });

@@ -72,7 +72,7 @@ fn a_client_killed_mid_stream_is_reported_and_the_others_go_on() {
         let a = survivor.message().await.unwrap().unwrap();
         let b = survivor.message().await.unwrap().unwrap();
         assert!(b.sequence > a.sequence);
-        assert_eq!(st.capture_state, "running");
+        assert_eq!(st.units[0].capture_state, "running");
         let _ = std::fs::remove_dir_all(&out);
     });
     drop(server);

@@ -276,8 +276,8 @@ fn serve_from_video0_survives_the_camera_unplugged_and_back() {
         let (next, _) = until(&mut st, 30, "a second live frame", live).await;
         assert!(next.sequence > first.sequence);
         let s = status(&mut c).await;
-        assert_eq!(s.capture_state, "running", "{s:?}");
-        assert!(s.source.contains("\"vivid\", yuyv 640x480 at 25 fps"), "{}", s.source);
+        assert_eq!(s.units[0].capture_state, "running", "{s:?}");
+        assert!(s.units[0].source.contains("\"vivid\", yuyv 640x480 at 25 fps"), "{}", s.units[0].source);
 
         let unplugged = unbind();
         let (gone, _) = until(&mut st, 30, "a no-signal frame after unbinding", |f| !live(f)).await;
@@ -288,19 +288,19 @@ fn serve_from_video0_survives_the_camera_unplugged_and_back() {
         assert!(gone.sequence >= next.sequence, "a no-signal frame carries the last live sequence");
         until(&mut st, 30, "no camera while unbound", |f| f.signal == Signal::NoCamera as i32).await;
         let s = status(&mut c).await;
-        assert_eq!(s.capture_state, "no camera", "{s:?}");
+        assert_eq!(s.units[0].capture_state, "no camera", "{s:?}");
 
         bind();
         drop(unplugged);
         let (back, _) = until(&mut st, 60, "live again after rebinding", live).await;
         assert!(back.sequence > next.sequence, "sequence continues across the reconnect");
         let s = status(&mut c).await;
-        assert_eq!(s.capture_state, "running");
-        let states: Vec<&str> = s.capture_events.iter().map(|e| e.state.as_str()).collect();
+        assert_eq!(s.units[0].capture_state, "running");
+        let states: Vec<&str> = s.units[0].capture_events.iter().map(|e| e.state.as_str()).collect();
         let i = states.iter().position(|&x| x == "no signal").unwrap_or_else(|| panic!("{states:?}"));
         let j = states[i..].iter().position(|&x| x == "no camera").map(|j| i + j).expect("then no camera");
         assert!(states[j..].contains(&"running"), "then running: {states:?}");
-        assert!(s.capture_faults >= 1);
+        assert!(s.units[0].capture_faults >= 1);
     });
 }
 
@@ -315,12 +315,16 @@ fn serve_starts_without_a_camera_and_picks_it_up_when_it_appears() {
         let (f, _) = until(&mut st, 30, "a frame", |_| true).await;
         assert_eq!(f.signal, Signal::NoCamera as i32);
         let s = status(&mut c).await;
-        assert_eq!(s.capture_state, "no camera");
-        assert!(s.capture_detail.contains("no camera with card name \"vivid\""), "{}", s.capture_detail);
+        assert_eq!(s.units[0].capture_state, "no camera");
+        assert!(
+            s.units[0].capture_detail.contains("no camera with card name \"vivid\""),
+            "{}",
+            s.units[0].capture_detail
+        );
         bind();
         drop(unplugged);
         until(&mut st, 60, "live once vivid is there", live).await;
-        assert_eq!(status(&mut c).await.capture_state, "running");
+        assert_eq!(status(&mut c).await.units[0].capture_state, "running");
     });
 }
 
@@ -332,22 +336,22 @@ fn a_stall_and_a_frozen_image_are_reported_and_never_shown_as_live() {
         let mut c = srv.client().await;
         let mut st = stream(&mut c).await;
         until(&mut st, 60, "live", live).await;
-        let dropped0 = status(&mut c).await.frames_dropped_by_source;
+        let dropped0 = status(&mut c).await.units[0].frames_dropped_by_source;
 
         // vivid keeps every buffer: no frame at all.
         let dropping = Control::set("percentage_of_dropped_buffers", "100", "0");
         until(&mut st, 30, "stalled", |f| f.signal == Signal::Stalled as i32).await;
         let s = status(&mut c).await;
-        assert_eq!(s.capture_state, "stalled", "{s:?}");
-        assert!(s.capture_detail.contains("no frame for"), "{}", s.capture_detail);
+        assert_eq!(s.units[0].capture_state, "stalled", "{s:?}");
+        assert!(s.units[0].capture_detail.contains("no frame for"), "{}", s.units[0].capture_detail);
         drop(dropping);
         until(&mut st, 30, "live after the stall", live).await;
         let s = status(&mut c).await;
         assert!(
-            s.frames_dropped_by_source > dropped0,
+            s.units[0].frames_dropped_by_source > dropped0,
             "vivid counted the frames it kept back: {} → {}",
             dropped0,
-            s.frames_dropped_by_source
+            s.units[0].frames_dropped_by_source
         );
 
         // No moving test pattern, no on-screen text: every frame identical.
@@ -359,11 +363,11 @@ fn a_stall_and_a_frozen_image_are_reported_and_never_shown_as_live() {
             "the no-signal image, not the stale one"
         );
         let s = status(&mut c).await;
-        assert_eq!(s.capture_state, "frozen", "{s:?}");
+        assert_eq!(s.units[0].capture_state, "frozen", "{s:?}");
         drop(still);
         until(&mut st, 30, "live once the image changes", live).await;
         let states: Vec<String> =
-            status(&mut c).await.capture_events.iter().map(|e| e.state.clone()).collect();
+            status(&mut c).await.units[0].capture_events.iter().map(|e| e.state.clone()).collect();
         assert!(
             states.ends_with(&["stalled".into(), "running".into(), "frozen".into(), "running".into()]),
             "{states:?}"

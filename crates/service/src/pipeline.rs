@@ -81,6 +81,20 @@ impl CaptureState {
     }
 }
 
+impl CaptureState {
+    /// The wire enum: `CAPTURE_STATE_` + the name in capitals (`no camera` → `..._NO_CAMERA`).
+    pub fn code(self) -> proto::CaptureState {
+        let name = format!("CAPTURE_STATE_{}", self.as_str().to_ascii_uppercase().replace(' ', "_"));
+        proto::CaptureState::from_str_name(&name).unwrap_or(proto::CaptureState::Unspecified)
+    }
+}
+
+/// A view's reason (`Reason::as_str`, or "fixed") as the wire enum: `VIEW_REASON_` + it in capitals.
+pub(crate) fn reason_code(reason: &str) -> proto::ViewReason {
+    proto::ViewReason::from_str_name(&format!("VIEW_REASON_{}", reason.to_ascii_uppercase()))
+        .unwrap_or(proto::ViewReason::Unspecified)
+}
+
 impl std::fmt::Display for CaptureState {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.as_str())
@@ -126,6 +140,7 @@ impl CaptureStatus {
                 unix_ns: unix_ns_now(),
                 state: state.as_str().into(),
                 detail: detail.clone(),
+                state_code: state.code() as i32,
             });
             match state {
                 CaptureState::Running => tracing::info!("capture ({}): {state}: {detail}", self.unit),
@@ -231,6 +246,8 @@ pub(crate) struct Vehicle {
     pub source: String,
     /// Gear from the input channel (CAN only says whether reverse is on).
     pub gear: Gear,
+    /// The unit of the speed (the DBC signal's), empty when no speed is mapped.
+    pub speed_unit: String,
     /// The decision as of the last CAN frame, to see which frame changed it.
     decided: Option<(String, Reason)>,
     decided_unix_ns: u64,
@@ -320,6 +337,7 @@ impl Hub {
                 latest: Tracker::new(policy),
                 source: "none".into(),
                 gear: Gear::Unknown,
+                speed_unit: String::new(),
                 decided: None,
                 decided_unix_ns: 0,
                 decided_by: String::new(),
@@ -478,6 +496,7 @@ impl Hub {
                 gear: gear_to_proto(gear) as i32,
                 active_view: view.clone(),
                 reason: reason.as_str().into(),
+                reason_code: reason_code(reason.as_str()) as i32,
                 source: v.source.clone(),
                 unix_ns: s.unix_ns,
                 override_view: live_ovr.as_ref().map(|o| o.view.clone()).unwrap_or_default(),
@@ -490,6 +509,7 @@ impl Hub {
                 blind_spot_right: tri(states.get(Signal::BlindSpotRight)),
                 has_speed: states.speed.is_some(),
                 speed: states.speed.unwrap_or(0.0),
+                speed_unit: v.speed_unit.clone(),
                 // Counters change with every frame: compared as the old ones, sent fresh.
                 bus: s.bus.clone(),
                 decided_unix_ns: v.decided_unix_ns,
@@ -560,12 +580,22 @@ impl Hub {
         if e.len() == EVENT_WINDOW {
             e.pop_front();
         }
-        e.push_back(proto::CaptureEvent { unix_ns: unix_ns_now(), state: "client_gone".into(), detail });
+        e.push_back(proto::CaptureEvent {
+            unix_ns: unix_ns_now(),
+            state: "client_gone".into(),
+            detail,
+            state_code: proto::CaptureState::Unspecified as i32,
+        });
     }
 
     /// Where vehicle signals come from (the status).
     pub fn set_vehicle_source(&self, source: String) {
         lock(&self.vehicle).source = source;
+    }
+
+    /// The unit the speed is in (the DBC signal's).
+    pub fn set_speed_unit(&self, unit: &str) {
+        lock(&self.vehicle).speed_unit = unit.to_owned();
     }
 
     /// p50/p99/max of CAN frame read → decision (µs).
@@ -692,9 +722,11 @@ fn frame_of(
     data: Bytes,
     signal: proto::Signal,
 ) -> proto::Frame {
+    let reason = if key.view == "auto" { reason } else { "fixed" };
     proto::Frame {
         view: name.to_owned(),
-        reason: if key.view == "auto" { reason.into() } else { "fixed".into() },
+        reason: reason.into(),
+        reason_code: reason_code(reason) as i32,
         width: w,
         height: h,
         encoding: key.encoding as i32,
@@ -925,6 +957,37 @@ mod tests {
         let units = (0..units).map(|i| Unit::new(format!("u{i}"), Vec::new(), String::new())).collect();
         let policy = PolicyConfig::default();
         Hub::new(Vec::new(), HashMap::new(), units, views(), policy, 80, Duration::from_secs(10), [0; 3])
+    }
+
+    /// Every capture state and every reason has its wire enum value (derived from the names: a new
+    /// state or reason without one would be UNSPECIFIED on the wire).
+    #[test]
+    fn every_state_and_reason_has_its_wire_code() {
+        use CaptureState as S;
+        for s in [S::Starting, S::Running, S::NoCamera, S::NoSignal, S::Stalled, S::Frozen, S::Error] {
+            assert_ne!(s.code(), proto::CaptureState::Unspecified, "{s}");
+            assert_eq!(
+                s.code().as_str_name().strip_prefix("CAPTURE_STATE_").unwrap(),
+                s.as_str().to_uppercase().replace(' ', "_")
+            );
+        }
+        use Reason as R;
+        let reasons = [
+            R::Reverse,
+            R::Override,
+            R::Hazard,
+            R::TurnLeft,
+            R::TurnRight,
+            R::BlindSpotLeft,
+            R::BlindSpotRight,
+            R::SignalTimeout,
+            R::Default,
+        ];
+        for r in reasons.map(Reason::as_str).into_iter().chain(["fixed"]) {
+            assert_ne!(reason_code(r), proto::ViewReason::Unspecified, "{r}");
+        }
+        assert_eq!(reason_code("turn_left"), proto::ViewReason::TurnLeft);
+        assert_eq!(reason_code("no such reason"), proto::ViewReason::Unspecified);
     }
 
     #[test]

@@ -441,6 +441,7 @@ fn start_can(hub: Arc<Hub>, source: BusSource, mapping: Mapping) {
     let status = hub.can_bus.clone();
     let stop = hub.shutdown.subscribe();
     hub.set_vehicle_source(format!("can:{}", source.describe()));
+    hub.set_speed_unit(mapping.speed_unit().unwrap_or_default());
     let ids = mapping.ids.clone();
     let tx = queue.clone();
     tokio::spawn(async move {
@@ -858,9 +859,14 @@ impl Mirrorview for Api {
                     frames_dropped_by_source: u.source_dropped.load(Ordering::Relaxed),
                     capture_faults: c.faults,
                     views: u.views.clone(),
+                    frames_bad: u.frames_bad.load(Ordering::Relaxed),
+                    capture_events: c.events.iter().cloned().collect(),
+                    capture_state_code: c.state.code() as i32,
                 }
             })
             .collect();
+        // The deprecated top-level fields are the first unit's, still filled for v1 clients.
+        #[allow(deprecated)]
         Ok(Response::new(proto::Status {
             units,
             source: lock(&u0.source_desc).clone(),

@@ -37,15 +37,15 @@ async fn a_missing_camera_is_reported_and_clients_see_no_signal() {
     assert_eq!(g.signal, Signal::NoCamera as i32);
 
     let status = s.client.get_status(proto::GetStatusRequest {}).await.unwrap().into_inner();
-    assert_eq!(status.capture_state, "no camera", "{status:?}");
+    assert_eq!(status.units[0].capture_state, "no camera", "{status:?}");
     assert!(
-        status.capture_detail.contains("/dev/mirrorview-test-no-such-camera does not exist"),
+        status.units[0].capture_detail.contains("/dev/mirrorview-test-no-such-camera does not exist"),
         "{}",
-        status.capture_detail
+        status.units[0].capture_detail
     );
-    assert_eq!(status.frames_captured, 0);
-    assert_eq!(status.capture_faults, 1, "starting → no camera is one fault");
-    let states: Vec<&str> = status.capture_events.iter().map(|e| e.state.as_str()).collect();
+    assert_eq!(status.units[0].frames_captured, 0);
+    assert_eq!(status.units[0].capture_faults, 1, "starting → no camera is one fault");
+    let states: Vec<&str> = status.units[0].capture_events.iter().map(|e| e.state.as_str()).collect();
     assert_eq!(states, ["no camera"]);
     s.shutdown().await;
 }

@@ -236,9 +236,19 @@ async fn health_is_serving_and_status_reports() {
         st.message().await.unwrap().unwrap();
     }
     let status = s.client.get_status(proto::GetStatusRequest {}).await.unwrap().into_inner();
-    assert_eq!(status.capture_state, "running");
+    let u0 = &status.units[0];
+    assert_eq!(u0.capture_state, "running");
+    assert_eq!(u0.capture_state_code(), proto::CaptureState::Running);
+    assert!(u0.capture_events.iter().any(|e| e.state_code() == proto::CaptureState::Running), "{u0:?}");
     // Reported (its value is the machine's business: a busy one captures slower).
-    assert!(status.capture_fps > 0.0 && status.frames_captured >= 5, "{status:?}");
+    assert!(u0.capture_fps > 0.0 && u0.frames_captured >= 5, "{status:?}");
+    // v1 clients written before `units` read the first unit's fields at the top level: still there.
+    #[allow(deprecated)]
+    {
+        assert_eq!((&status.capture_state, &status.source), (&u0.capture_state, &u0.source));
+        assert_eq!((status.capture_faults, status.frames_bad), (u0.capture_faults, u0.frames_bad));
+        assert_eq!(status.capture_events, u0.capture_events);
+    }
     assert_eq!(status.clients.len(), 1);
     assert!(status.latency.unwrap().samples > 0);
     assert_eq!(status.can_state, "none");
