@@ -956,11 +956,12 @@ pub fn calibrate_images(
                     let hold =
                         round == 1 && keep.len() < d.corners.len() && 2 * keep.len() >= d.corners.len();
                     progress(&format!(
-                        "round {round}: image {}/{}: {}: {} corners{}",
+                        "round {round}: image {}/{}: {}: {} corners ({} placed by the model fit){}",
                         k + 1,
                         images.len(),
                         im.name,
                         d.corners.len(),
+                        d.fitted,
                         if hold {
                             format!(
                                 " ({} by the model's seam held out this round)",

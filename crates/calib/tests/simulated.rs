@@ -108,23 +108,75 @@ fn the_truths_corners_are_where_the_renderer_draws_them() {
 }
 
 /// Through the unit's own model (what the later rounds of a calibration use), every board is
-/// found, in the stated order, and its corners are within 0.1 px RMS (0.3 px at worst) of the
-/// truth — on the cylinder's squeezed squares and across the seam as on the bowl. Measured:
-/// 0.03–0.09 px RMS per image, 0.16 px worst.
+/// found, in the stated order, and every corner is placed by the model fit, within 0.03 px RMS
+/// per image (0.12 px at worst) of the truth — on the cylinder's squeezed squares and across the
+/// seam as on the bowl. The truth is independent of the detector: the board's corners projected
+/// through the unit by the forward solve, and the image drawn by the ray tracer (8×8 samples per
+/// pixel). Measured: 0.003–0.019 px RMS per image, 0.09 px worst, 0.0087 px overall (the
+/// gradient condition alone: 0.03–0.09 px RMS per image, 0.058 px overall); the corners whose
+/// window crosses the seam 0.007 px RMS.
 #[test]
-fn corners_through_the_units_model_are_within_a_tenth_of_a_pixel() {
+fn corners_through_the_units_model_are_within_a_hundredth_of_a_pixel() {
     let d = data();
     let pano = Panorama::new(&d.true_rig);
     let mut all = Vec::new();
+    let mut seam = Vec::new();
     for (k, g) in d.frames.iter().enumerate() {
         let det = detect(g, &d.true_rig, &pano, &board()).unwrap_or_else(|e| panic!("frame {k}: {e}"));
-        let (rms, max) = errors(&det.corners, &true_corners(d, k));
-        eprintln!("frame {k}: RMS {rms:.3} px, max {max:.3} px");
-        assert!(rms < 0.1 && max < 0.3, "frame {k}: RMS {rms:.3} max {max:.3}");
+        assert_eq!(det.fitted, det.corners.len(), "frame {k}: every corner placed by the fit");
+        let truth = true_corners(d, k);
+        let (rms, max) = errors(&det.corners, &truth);
+        eprintln!("frame {k}: RMS {rms:.4} px, max {max:.4} px");
+        assert!(rms.is_finite() && rms < 0.03 && max < 0.12, "frame {k}: RMS {rms:.4} max {max:.4}");
         all.push(rms);
+        let clear = det.clear_of_seam(&pano, &board());
+        for c in (0..det.corners.len()).filter(|c| !clear.contains(c)) {
+            seam.push(errors(&det.corners[c..=c], &truth[c..=c]).0);
+        }
     }
     let total = (all.iter().map(|r| r * r).sum::<f64>() / all.len() as f64).sqrt();
-    assert!(total < 0.08, "overall RMS {total:.3} px");
+    let at_seam = (seam.iter().map(|r| r * r).sum::<f64>() / seam.len().max(1) as f64).sqrt();
+    eprintln!("overall RMS {total:.4} px; {} corners by the seam: RMS {at_seam:.4} px", seam.len());
+    assert!(total < 0.015, "overall RMS {total:.4} px");
+    assert!(!seam.is_empty() && at_seam < 0.02, "{} corners by the seam, RMS {at_seam:.4} px", seam.len());
+}
+
+/// A blurred, noisy image (the `defocus` effect, radius 1 px, and read noise 2 DN with shot
+/// noise 0.5): the fit's blur is fitted, not assumed, so the corners stay within noise level of
+/// the truth and nothing is NaN. (Frame 1's board, on the cylinder by the image's centre where
+/// its squares are a few pixels across, is no longer found at 1 px: the X-corner candidate stage
+/// misses one of its corners before any refinement — a limit of that stage, left.)
+/// Measured: 0.025–0.028 px RMS, 0.055 px worst, every corner fitted.
+#[test]
+fn a_defocused_noisy_board_is_fitted_within_a_tenth_of_a_pixel() {
+    let d = data();
+    let path = scene_path("calibration-unit");
+    let mut cfg: SceneConfig = toml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    cfg.effects.push(EffectConfig {
+        kind: "defocus".into(),
+        radius_px: Some(1.0),
+        ..EffectConfig::default()
+    });
+    cfg.effects.push(EffectConfig {
+        kind: "noise".into(),
+        read: Some(2.0),
+        shot: Some(0.5),
+        ..EffectConfig::default()
+    });
+    let optics: mirrorview_restore::Config =
+        toml::from_str(&std::fs::read_to_string(path.parent().unwrap().join(&cfg.optics)).unwrap()).unwrap();
+    let scene = cfg.build(optics).unwrap();
+    let pano = Panorama::new(&d.true_rig);
+    for k in [8usize, 10] {
+        let (img, _) = scene.render(k as f64 / scene.fps, k as u64);
+        let g = Gray::from_rgb(img.width as usize, img.height as usize, &img.rgb);
+        let det = detect(&g, &d.true_rig, &pano, &board()).unwrap_or_else(|e| panic!("frame {k}: {e}"));
+        let (rms, max) = errors(&det.corners, &true_corners(d, k));
+        eprintln!("defocused, noisy frame {k}: RMS {rms:.4} px, max {max:.4} px, {} fitted", det.fitted);
+        assert!(det.corners.iter().flatten().all(|v| v.is_finite()));
+        assert!(det.fitted * 10 >= det.corners.len() * 9, "frame {k}: only {} fitted", det.fitted);
+        assert!(rms < 0.1 && max < 0.3, "frame {k}: RMS {rms:.4} max {max:.4}");
+    }
 }
 
 /// Through the nominal model (the first round, a unit 0.5° off), boards are found in the right
@@ -239,6 +291,21 @@ fn a_calibrated_unit_restores_like_a_nominal_one() {
             assert!(e <= 3.0 * sd[p], "{}: {} vs {} ± {}", PARAMS[p], got[p], truth[p], sd[p]);
         }
     }
+    // The accuracy targets for noise-free views (measured 2026-12-17: rotation ≤ 0.003°,
+    // decentre ≤ 0.0045 mm, focal 0.020 %, principal point 0.002 / 0.062 px — cy is the
+    // outline's crossing bias —, k1 0.0018, RMS 0.008 px).
+    let err = |p: usize| (got[p] - truth[p]).abs();
+    let name = |p: usize| PARAMS[p];
+    assert!(c.rms_px <= 0.1, "RMS {}", c.rms_px);
+    for p in 7..10 {
+        assert!(err(p) <= 0.02, "{} off by {}°", name(p), err(p));
+    }
+    for p in 10..13 {
+        assert!(err(p) <= 0.05, "{} off by {} mm", name(p), err(p));
+    }
+    assert!(err(0) <= 0.0005 * truth[0], "focal off by {} px", err(0));
+    assert!(err(1) <= 0.2 && err(2) <= 0.2, "principal point off by {}, {} px", err(1), err(2));
+    assert!(err(3) <= 0.002, "k1 off by {}", err(3));
     // The highway, on this camera, rendered as the unit (the truth), restored three ways.
     let hw = scene_path("highway-blindspot");
     let cfg: SceneConfig = toml::from_str(&std::fs::read_to_string(&hw).unwrap()).unwrap();
