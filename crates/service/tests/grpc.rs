@@ -143,11 +143,27 @@ async fn a_slow_client_does_not_slow_a_fast_one() {
     let endpoint = Channel::from_shared(s.addr.clone()).unwrap().initial_stream_window_size(64 * 1024);
     let mut slow_c = MirrorviewClient::new(endpoint.connect().await.unwrap());
     let mut slow = slow_c.stream_frames(req("panorama")).await.unwrap().into_inner();
+    let mut status_c = s.client.clone();
     let slow_task = tokio::spawn(async move {
-        // One frame, then stall for 3 s (the transport's buffers fill and the server must skip),
+        // One frame, then stall while the camera captures 90 more (counted by the server, not by
+        // the wall clock: a busy machine captures slower; the transport's buffers hold ~20),
         // then drain 40 frames.
         let first = slow.message().await.unwrap().unwrap().sequence;
-        tokio::time::sleep(Duration::from_secs(3)).await;
+        let captured = |st: proto::Status| st.units[0].frames_captured;
+        let at_first = captured(status_c.get_status(proto::GetStatusRequest {}).await.unwrap().into_inner());
+        let deadline = std::time::Instant::now() + Duration::from_secs(120);
+        loop {
+            let now = captured(status_c.get_status(proto::GetStatusRequest {}).await.unwrap().into_inner());
+            if now >= at_first + 90 {
+                break;
+            }
+            assert!(
+                std::time::Instant::now() < deadline,
+                "the camera captured {} frames in 120 s",
+                now - at_first
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
         let mut seqs = vec![first];
         let mut missed = 0;
         for _ in 0..40 {
@@ -157,7 +173,7 @@ async fn a_slow_client_does_not_slow_a_fast_one() {
         }
         (seqs, missed)
     });
-    // Then while the slow client stalls: 50 frames (~1.7 s of the 3 s stall).
+    // Then while the slow client stalls: 50 frames (of the 90 its stall lasts).
     let first = fast.message().await.unwrap().unwrap();
     let mut n = 1u64;
     let mut last = first.clone();
@@ -178,9 +194,11 @@ async fn a_slow_client_does_not_slow_a_fast_one() {
     );
     let (seqs, missed) = slow_task.await.unwrap();
     // It skipped: 41 frames span far more than 41 sequence numbers (90 were captured during the
-    // stall), and the server counted the frames it dropped for it.
+    // stall, ~20 fit in the buffers), and the server counted the frames it dropped for it: every
+    // gap, less any frames the source itself skipped (sequence numbers never published).
     let span = seqs[seqs.len() - 1] - seqs[0];
     assert!(span > 60 && missed > 20, "slow client: sequences {seqs:?}, missed {missed}");
+    assert!(missed <= span - 40, "missed {missed}: more than the gaps in {seqs:?}");
     drop(fast);
     s.shutdown().await;
 }
