@@ -218,7 +218,7 @@ impl BusSource {
             }
             BusSource::Candump { path, fast, looped } => {
                 let text = std::fs::read_to_string(&path)
-                    .map_err(|e| Error::Io { path: path.display().to_string(), why: e.to_string() })?;
+                    .map_err(|source| Error::Io { path: path.display().to_string(), source })?;
                 let log = parse_log(&text)?;
                 replay(&log, fast, looped, &tx, &status, stop).await;
                 Ok(())

@@ -31,12 +31,13 @@ pub enum Error {
         why: String,
     },
     /// Reading a file.
-    #[error("{path}: {why}")]
+    #[error("{path}: {source}")]
     Io {
         /// The file.
         path: String,
-        /// The OS's message.
-        why: String,
+        /// What the OS said.
+        #[source]
+        source: std::io::Error,
     },
 }
 

@@ -132,7 +132,7 @@ impl CanConfig {
     pub fn resolve(&self, base: &Path) -> Result<Mapping> {
         let path = base.join(&self.dbc);
         let text = std::fs::read_to_string(&path)
-            .map_err(|e| Error::Io { path: path.display().to_string(), why: e.to_string() })?;
+            .map_err(|source| Error::Io { path: path.display().to_string(), source })?;
         self.resolve_with(&Database::parse(&text, &path.display().to_string())?)
     }
 

@@ -160,9 +160,9 @@ impl ServiceConfig {
     /// Reads a config file; relative source paths are taken from the file's folder.
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path)
-            .map_err(|e| Error::Io(format!("reading {}: {e}", path.display())))?;
-        let mut cfg: ServiceConfig =
-            toml::from_str(&text).map_err(|e| Error::Io(format!("parsing {}: {e}", path.display())))?;
+            .map_err(|source| Error::Io { what: format!("reading {}", path.display()), source })?;
+        let mut cfg: ServiceConfig = toml::from_str(&text)
+            .map_err(|e| Error::ConfigSyntax { path: path.display().to_string(), source: e })?;
         // Files are relative to the config; a camera is named by a device node, card or bus.
         if let Some((kind @ ("still" | "dir" | "sim"), rest)) = cfg.service.source.split_once(':') {
             let p = Path::new(rest);

@@ -52,9 +52,39 @@ pub enum Error {
         /// The panic's message.
         message: String,
     },
-    /// Reading the config file.
-    #[error("{0}")]
-    Io(String),
+    /// An I/O operation failed: reading the config, the listener's address, starting a thread.
+    #[error("{what}: {source}")]
+    Io {
+        /// What was being done ("reading deploy/serve.toml").
+        what: String,
+        /// What the OS said.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The config file is not valid TOML for a service config.
+    #[error("parsing {path}: {source}")]
+    ConfigSyntax {
+        /// The file.
+        path: String,
+        /// Where and why.
+        #[source]
+        source: toml::de::Error,
+    },
+    /// `set_can` on a service whose config has no `[can]`.
+    #[error("no [can] configured")]
+    NoCan,
+    /// `serve` called a second time: the sources went to the first.
+    #[error("service already served")]
+    AlreadyServed,
+    /// The TLS certificate or key was refused by the transport.
+    #[error("TLS: {0}")]
+    Tls(#[source] tonic::transport::Error),
+    /// Building the reflection service.
+    #[error("reflection: {0}")]
+    Reflection(#[source] tonic_reflection::server::Error),
+    /// Waiting for the capture threads to end.
+    #[error("joining the capture threads: {0}")]
+    Join(#[source] tokio::task::JoinError),
 }
 
 impl From<Error> for tonic::Status {
@@ -71,3 +101,31 @@ impl From<Error> for tonic::Status {
 
 /// Shorthand for results of this crate.
 pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use std::error::Error as _;
+
+    use super::Error;
+    use crate::ServiceConfig;
+
+    /// I/O and parse failures keep their cause (`source()`), not only its text.
+    #[test]
+    fn causes_are_kept_as_sources() {
+        let dir = std::env::temp_dir().join(format!("mirrorview-error-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let missing = dir.join("no-such.toml");
+        let e = ServiceConfig::load(&missing).unwrap_err();
+        assert!(matches!(e, Error::Io { .. }), "{e:?}");
+        let io = e.source().and_then(|s| s.downcast_ref::<std::io::Error>()).unwrap();
+        assert_eq!(io.kind(), std::io::ErrorKind::NotFound);
+        assert!(e.to_string().starts_with(&format!("reading {}: ", missing.display())), "{e}");
+        let bad = dir.join("bad.toml");
+        std::fs::write(&bad, "[service\nsource = 1").unwrap();
+        let e = ServiceConfig::load(&bad).unwrap_err();
+        assert!(matches!(e, Error::ConfigSyntax { .. }), "{e:?}");
+        assert!(e.source().and_then(|s| s.downcast_ref::<toml::de::Error>()).is_some());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

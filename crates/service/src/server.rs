@@ -252,7 +252,7 @@ impl Service {
                 *s = source;
                 Ok(())
             }
-            None => Err(Error::Io("no [can] configured".into())),
+            None => Err(Error::NoCan),
         }
     }
 
@@ -326,7 +326,9 @@ impl Service {
         listener: TcpListener,
         shutdown: impl Future<Output = ()> + Send + 'static,
     ) -> Result<()> {
-        let addr = listener.local_addr().map_err(|e| Error::Io(format!("listener: {e}")))?;
+        let addr = listener
+            .local_addr()
+            .map_err(|source| Error::Io { what: "the listener's address".into(), source })?;
         if !addr.ip().is_loopback() && self.tls.is_none() && !self.allow_insecure_listen {
             return Err(Error::Config {
                 field: "service.listen",
@@ -336,7 +338,7 @@ impl Service {
         }
         let stop = Arc::new(AtomicBool::new(false));
         if self.sources.is_empty() {
-            return Err(Error::Io("service already served".into()));
+            return Err(Error::AlreadyServed);
         }
         self.log_summary(addr);
         let mut captures = Vec::new();
@@ -360,7 +362,7 @@ impl Service {
                         message
                     })
                 })
-                .map_err(|e| Error::Io(format!("starting the capture thread: {e}")))?;
+                .map_err(|source| Error::Io { what: "starting the capture thread".into(), source })?;
             captures.push((unit, thread));
         }
         drop(failed_tx);
@@ -383,7 +385,7 @@ impl Service {
             .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
             .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
             .build_v1()
-            .map_err(|e| Error::Io(format!("reflection: {e}")))?;
+            .map_err(Error::Reflection)?;
         let api = MirrorviewServer::new(Api {
             hub: self.hub.clone(),
             limits: self.limits,
@@ -402,7 +404,7 @@ impl Service {
         };
         let mut builder = tonic::transport::Server::builder();
         if let Some(tls) = self.tls.take() {
-            builder = builder.tls_config(tls).map_err(|e| Error::Io(format!("TLS: {e}")))?;
+            builder = builder.tls_config(tls).map_err(Error::Tls)?;
         }
         let result = builder
             .add_service(health)
@@ -426,7 +428,7 @@ impl Service {
                 .collect::<Vec<_>>()
         })
         .await
-        .map_err(|e| Error::Io(format!("joining the capture threads: {e}")))?;
+        .map_err(Error::Join)?;
         for r in joined {
             r?;
         }
