@@ -71,6 +71,7 @@ pub enum Error {
     },
     /// The simulated scene could not be loaded.
     #[error(transparent)]
+    #[cfg(feature = "sim")]
     Sim(#[from] mirrorview_sim::Error),
 }
 

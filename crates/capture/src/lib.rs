@@ -18,6 +18,8 @@
 pub mod camera;
 mod error;
 mod pacer;
+#[cfg(feature = "sim")]
+mod sim_source;
 mod source;
 #[cfg(all(target_os = "linux", feature = "v4l2"))]
 pub mod v4l2;
@@ -25,6 +27,6 @@ pub mod v4l2;
 pub use camera::{CameraSpec, CaptureFormat, DeviceSel};
 pub use error::{Error, Result};
 pub use pacer::Pacer;
-pub use source::{
-    open, Frame, FrameSource, LoopedSource, SequenceSource, SimSource, SourceSpec, StillSource,
-};
+#[cfg(feature = "sim")]
+pub use sim_source::SimSource;
+pub use source::{open, Frame, FrameSource, LoopedSource, SequenceSource, SourceSpec, StillSource};

@@ -3,8 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
-use mirrorview_restore::{yuyv_from_rgb, ImageRef, PixelFormat};
-use mirrorview_sim::{Scene, SceneConfig};
+use mirrorview_restore::{ImageRef, PixelFormat};
 
 use crate::camera::CameraSpec;
 use crate::error::{Error, Result};
@@ -63,11 +62,11 @@ pub(crate) fn unix_ns() -> u64 {
 }
 
 /// The capture instant on both clocks, taken together.
-fn stamp(captured: Instant) -> (Instant, u64) {
+pub(crate) fn stamp(captured: Instant) -> (Instant, u64) {
     (captured, unix_ns())
 }
 
-fn rgb_frame(
+pub(crate) fn rgb_frame(
     sequence: u64,
     (captured, capture_unix_ns): (Instant, u64),
     w: u32,
@@ -183,7 +182,16 @@ pub fn open(spec: &SourceSpec, camera_size: Option<(u32, u32)>) -> Result<Box<dy
     Ok(match spec {
         SourceSpec::Still { path, fps } => Box::new(LoopedSource::open(path, *fps)?),
         SourceSpec::Sequence { dir, fps } => Box::new(LoopedSource::open_dir(dir, *fps)?),
-        SourceSpec::Sim { scene, prerender, yuyv } => Box::new(SimSource::open_as(scene, *prerender, *yuyv)?),
+        #[cfg(feature = "sim")]
+        SourceSpec::Sim { scene, prerender, yuyv } => {
+            Box::new(crate::sim_source::SimSource::open_as(scene, *prerender, *yuyv)?)
+        }
+        #[cfg(not(feature = "sim"))]
+        SourceSpec::Sim { scene, .. } => return Err(Error::BadSpec {
+            spec: format!("sim:{}", scene.display()),
+            why: "this build has no simulator (mirrorview-capture's `sim` feature, on in the CLI by default)"
+                .into(),
+        }),
         SourceSpec::Camera(c) => open_camera(c, camera_size)?,
     })
 }
@@ -302,110 +310,5 @@ impl FrameSource for LoopedSource {
         self.sequence += 1;
         let data = &self.frames[(seq % self.frames.len() as u64) as usize];
         Ok(rgb_frame(seq, t, self.width, self.height, data))
-    }
-}
-
-/// A simulated scene at its fps, looped over its duration: rendered live, or once up front.
-pub struct SimSource {
-    path: PathBuf,
-    scene: Scene,
-    width: u32,
-    height: u32,
-    frames: Vec<Vec<u8>>,
-    live: Vec<u8>,
-    pacer: Pacer,
-    sequence: u64,
-    yuyv: bool,
-}
-
-impl SimSource {
-    /// Loads the scene; with `prerender`, renders every frame of its duration now. RGB8 frames.
-    pub fn open(path: &Path, prerender: bool) -> Result<Self> {
-        Self::open_as(path, prerender, false)
-    }
-
-    /// [`Self::open`], delivering YUYV frames when `yuyv` (converted once per frame: up front
-    /// when prerendered, so a prerendered YUYV source costs what a camera's buffer does).
-    pub fn open_as(path: &Path, prerender: bool, yuyv: bool) -> Result<Self> {
-        let scene = SceneConfig::load(path)?;
-        let cam = scene.restorer.rig.camera();
-        let (width, height) = (cam.width(), cam.height());
-        let n = scene.frame_count();
-        let mut frames = Vec::new();
-        if prerender {
-            let bytes = n as usize * 3 * (width * height) as usize;
-            if bytes > MAX_PRELOAD_BYTES {
-                return Err(Error::BadSpec {
-                    spec: format!("sim:{}@prerender", path.display()),
-                    why: format!(
-                        "{n} frames would take {} MiB (at most {}); render live instead",
-                        bytes >> 20,
-                        MAX_PRELOAD_BYTES >> 20
-                    ),
-                });
-            }
-            for k in 0..n {
-                let rgb = scene.render(k as f64 / scene.fps, k).0.rgb;
-                frames.push(if yuyv { yuyv_from_rgb(&rgb, width as usize) } else { rgb });
-            }
-        }
-        if yuyv && width % 2 != 0 {
-            return Err(Error::BadSpec {
-                spec: format!("sim:{}@yuyv", path.display()),
-                why: format!("YUYV needs an even width; the scene's camera is {width} wide"),
-            });
-        }
-        let pacer = Pacer::new(scene.fps);
-        Ok(SimSource {
-            path: path.to_owned(),
-            scene,
-            width,
-            height,
-            frames,
-            live: Vec::new(),
-            pacer,
-            sequence: 0,
-            yuyv,
-        })
-    }
-
-    /// The scene.
-    pub fn scene(&self) -> &Scene {
-        &self.scene
-    }
-}
-
-impl FrameSource for SimSource {
-    fn describe(&self) -> String {
-        let mode = if self.frames.is_empty() { "live" } else { "prerendered" };
-        let format = if self.yuyv { ", YUYV" } else { "" };
-        format!("sim:{} ({mode}{format}, {} frames per loop)", self.path.display(), self.scene.frame_count())
-    }
-    fn size(&self) -> (u32, u32) {
-        (self.width, self.height)
-    }
-    fn fps(&self) -> f64 {
-        self.scene.fps
-    }
-    fn next_frame(&mut self) -> Result<Frame<'_>> {
-        // Stamped when the frame is due, before a live render: latency includes the render.
-        let t = stamp(self.pacer.wait());
-        let seq = self.sequence;
-        self.sequence += 1;
-        let k = seq % self.scene.frame_count();
-        if self.frames.is_empty() {
-            let rgb = self.scene.render(k as f64 / self.scene.fps, seq).0.rgb;
-            self.live = if self.yuyv { yuyv_from_rgb(&rgb, self.width as usize) } else { rgb };
-        }
-        let data = if self.frames.is_empty() { &self.live } else { &self.frames[k as usize] };
-        if self.yuyv {
-            Ok(Frame {
-                stride: 2 * self.width as usize,
-                format: PixelFormat::Yuyv,
-                ..rgb_frame(seq, t, self.width, self.height, data)
-            })
-        } else {
-            Ok(rgb_frame(seq, t, self.width, self.height, data))
-        }
     }
 }

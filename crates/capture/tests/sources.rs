@@ -5,7 +5,9 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use mirrorview_capture::{open, FrameSource, SequenceSource, SimSource, SourceSpec, StillSource};
+#[cfg(feature = "sim")]
+use mirrorview_capture::SimSource;
+use mirrorview_capture::{open, FrameSource, SequenceSource, SourceSpec, StillSource};
 use mirrorview_restore::{remap, Config, ImageMut, Interp, MapRef, PixelFormat};
 
 fn tmp(name: &str) -> PathBuf {
@@ -113,6 +115,7 @@ fn sequence_loops_in_name_order_and_rejects_odd_sizes() {
         .contains("no .png/.jpg"));
 }
 
+#[cfg(feature = "sim")]
 #[test]
 fn sim_source_live_equals_prerendered_and_feeds_restore_without_copy() {
     let scene = repo("deploy/scenes/parking-curb.toml");
@@ -143,6 +146,7 @@ fn sim_source_live_equals_prerendered_and_feeds_restore_without_copy() {
     assert!(s.describe().contains("live") && (s.fps() - 30.0).abs() < 1e-9);
 }
 
+#[cfg(feature = "sim")]
 #[test]
 fn a_yuyv_sim_source_delivers_the_rgb_frames_as_a_yuyv_camera_would() {
     let scene = repo("deploy/scenes/highway-blindspot.toml");
@@ -159,6 +163,7 @@ fn a_yuyv_sim_source_delivers_the_rgb_frames_as_a_yuyv_camera_would() {
     assert_eq!(b.data, mirrorview_restore::yuyv_from_rgb(&rgb_bytes, w as usize).as_slice());
 }
 
+#[cfg(feature = "sim")]
 #[test]
 fn prerender_is_bounded() {
     // highway-blindspot: 240 frames × 921 600 B = 211 MiB fits; a 1080p camera would not.
@@ -176,4 +181,14 @@ fn prerender_is_bounded() {
     .unwrap();
     let err = SimSource::open(&big, true).err().expect("too big").to_string();
     assert!(err.contains("render live instead"), "{err}");
+}
+
+/// Built without the simulator (`--no-default-features` on the CLI: the in-vehicle binary), a
+/// `sim:` source parses but does not open: a clear error, not a missing symbol.
+#[cfg(not(feature = "sim"))]
+#[test]
+fn a_sim_source_without_the_sim_feature_says_so() {
+    let spec = SourceSpec::parse("sim:deploy/scenes/highway-blindspot.toml").unwrap();
+    let err = open(&spec, None).err().expect("no simulator").to_string();
+    assert!(err.contains("no simulator") && err.contains("`sim` feature"), "{err}");
 }

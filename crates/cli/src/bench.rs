@@ -36,6 +36,7 @@ pub enum BenchCmd {
     Accuracy(AccuracyArgs),
     /// How well `calibrate` measures a simulated unit against the number of board poses and the
     /// sensor noise, with its time and the highway panorama restored from each result. JSON lines.
+    #[cfg(feature = "sim")]
     Calibration(crate::bench_calibration::CalibrationBenchArgs),
 }
 
@@ -113,6 +114,7 @@ pub fn run(cmd: &BenchCmd) -> anyhow::Result<ExitCode> {
         BenchCmd::Capture(a) => crate::bench_capture::run(a),
         BenchCmd::Can(a) => crate::bench_can::run(a),
         BenchCmd::Soak(a) => crate::bench_soak::run(a),
+        #[cfg(feature = "sim")]
         BenchCmd::Calibration(a) => crate::bench_calibration::run(a),
     }
 }

@@ -4,6 +4,7 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{bail, Context};
+#[cfg(feature = "sim")]
 use mirrorview_restore::{remap_rgb, yuyv_from_rgb, Config, Interp, MapRef};
 use mirrorview_service::proto::mirrorview_client::MirrorviewClient;
 use mirrorview_service::proto::{self, Encoding};
@@ -163,6 +164,7 @@ async fn measure(
 
 /// Writes the first camera frame (PNG, raw YUYV), the restored panorama (PNG) and our JPEG encode
 /// time for it.
+#[cfg(feature = "sim")]
 fn dump(a: &PipelineArgs, dir: &std::path::Path, optics: &str) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir)?;
     let scene = mirrorview_sim::SceneConfig::load(&a.scene)?;
@@ -200,4 +202,10 @@ fn dump(a: &PipelineArgs, dir: &std::path::Path, optics: &str) -> anyhow::Result
         json!({ "jpeg_encode_ms": times[times.len() / 2], "jpeg_size": format!("{}x{}", g.width, g.height), "quality": 80, "subsampling": "4:2:0", "encoder": "libjpeg-turbo (turbojpeg crate)" })
     );
     Ok(())
+}
+
+/// Without the simulator, `--dump` cannot render the scene.
+#[cfg(not(feature = "sim"))]
+fn dump(_: &PipelineArgs, _: &std::path::Path, _: &str) -> anyhow::Result<()> {
+    anyhow::bail!("--dump renders the scene: this build has no simulator (the CLI's `sim` feature)")
 }

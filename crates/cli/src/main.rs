@@ -3,6 +3,7 @@
 //! Thin by design: it parses arguments, loads the config and calls the library crates.
 
 mod bench;
+#[cfg(feature = "sim")]
 mod bench_calibration;
 mod bench_can;
 mod bench_capture;
@@ -16,6 +17,7 @@ mod devices;
 mod image_io;
 mod restore_cmd;
 mod serve_cmd;
+#[cfg(feature = "sim")]
 mod sim_cmd;
 mod trace;
 
@@ -52,6 +54,7 @@ enum Command {
     Maps(restore_cmd::MapsArgs),
     /// Render a scene through the mirror (what the camera sees), a sequence, or a view's ground
     /// truth seen directly from the mirror's focus.
+    #[cfg(feature = "sim")]
     Sim(sim_cmd::SimArgs),
     /// Measure a unit: its lens (focal, principal point, distortion) and mirror pose from images
     /// of a checkerboard seen through the mirror; writes the config with what was measured.
@@ -61,6 +64,7 @@ enum Command {
     /// The main job on embedded defaults: the highway-blindspot scene simulated live, a built-in
     /// CAN replay (the example vehicle's DBC: left turn, right turn, reverse) switching `auto`,
     /// served on 127.0.0.1:50051. Nothing to install.
+    #[cfg(feature = "sim")]
     Demo(serve_cmd::DemoArgs),
     /// A display client: saves N frames of a view (or `auto`) and prints their metadata and latency.
     View(serve_cmd::ViewArgs),
@@ -103,9 +107,11 @@ fn main() -> ExitCode {
         Command::Restore(args) => restore_cmd::run_restore(&args),
         Command::Maps(args) => restore_cmd::run_maps(&args),
         Command::Bench(cmd) => bench::run(&cmd),
+        #[cfg(feature = "sim")]
         Command::Sim(args) => sim_cmd::run(&args),
         Command::Calibrate(args) => calibrate_cmd::run(&args),
         Command::Serve(args) => serve_cmd::serve(&args),
+        #[cfg(feature = "sim")]
         Command::Demo(args) => serve_cmd::demo(&args),
         Command::View(args) => serve_cmd::view(&args),
         Command::Devices(args) => devices::devices(&args),

@@ -21,6 +21,7 @@ pub struct ServeArgs {
     listen: Option<String>,
 }
 
+#[cfg(feature = "sim")]
 #[derive(Args, Debug)]
 pub struct DemoArgs {
     /// Listen address.
@@ -111,6 +112,7 @@ pub fn serve(a: &ServeArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+#[cfg(feature = "sim")]
 pub fn demo(a: &DemoArgs) -> anyhow::Result<ExitCode> {
     // Embedded defaults, written where the service can read them.
     let dir = std::env::temp_dir().join(format!("mirrorview-demo-{}", std::process::id()));
