@@ -45,6 +45,21 @@ fn data() -> &'static Data {
     })
 }
 
+/// The sweep's sensor noise: read noise 2 DN, shot noise 0.5.
+fn sensor_noise() -> EffectConfig {
+    EffectConfig { kind: "noise".into(), read: Some(2.0), shot: Some(0.5), ..EffectConfig::default() }
+}
+
+/// A shipped scene with `effects` added.
+fn scene_with(name: &str, effects: impl IntoIterator<Item = EffectConfig>) -> Scene {
+    let path = scene_path(name);
+    let mut cfg: SceneConfig = toml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    cfg.effects.extend(effects);
+    let optics: mirrorview_restore::Config =
+        toml::from_str(&std::fs::read_to_string(path.parent().unwrap().join(&cfg.optics)).unwrap()).unwrap();
+    cfg.build(optics).unwrap()
+}
+
 fn truth_unit(t: &Truth) -> Unit {
     Unit {
         focal_px: t.camera.focal_px,
@@ -150,22 +165,8 @@ fn corners_through_the_units_model_are_within_a_hundredth_of_a_pixel() {
 #[test]
 fn a_defocused_noisy_board_is_fitted_within_a_tenth_of_a_pixel() {
     let d = data();
-    let path = scene_path("calibration-unit");
-    let mut cfg: SceneConfig = toml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-    cfg.effects.push(EffectConfig {
-        kind: "defocus".into(),
-        radius_px: Some(1.0),
-        ..EffectConfig::default()
-    });
-    cfg.effects.push(EffectConfig {
-        kind: "noise".into(),
-        read: Some(2.0),
-        shot: Some(0.5),
-        ..EffectConfig::default()
-    });
-    let optics: mirrorview_restore::Config =
-        toml::from_str(&std::fs::read_to_string(path.parent().unwrap().join(&cfg.optics)).unwrap()).unwrap();
-    let scene = cfg.build(optics).unwrap();
+    let defocus = EffectConfig { kind: "defocus".into(), radius_px: Some(1.0), ..EffectConfig::default() };
+    let scene = scene_with("calibration-unit", [defocus, sensor_noise()]);
     let pano = Panorama::new(&d.true_rig);
     for k in [8usize, 10] {
         let (img, _) = scene.render(k as f64 / scene.fps, k as u64);
@@ -444,17 +445,7 @@ fn few_noisy_views_calibrate() {
     // noise-free fit is 0.05–0.07 px), and the unit is near the truth within the loose bounds
     // few views give (measured: focal 0.9 % and cx 19 px off with 5 views — the principal point
     // and the mirror's yaw and decentre are one valley, docs/calibration.md).
-    let path = scene_path("calibration-unit-24");
-    let mut cfg: SceneConfig = toml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-    cfg.effects.push(EffectConfig {
-        kind: "noise".into(),
-        read: Some(2.0),
-        shot: Some(0.5),
-        ..EffectConfig::default()
-    });
-    let optics: mirrorview_restore::Config =
-        toml::from_str(&std::fs::read_to_string(path.parent().unwrap().join(&cfg.optics)).unwrap()).unwrap();
-    let scene = cfg.build(optics).unwrap();
+    let scene = scene_with("calibration-unit-24", [sensor_noise()]);
     let n = scene.frame_count();
     assert_eq!(n, 24);
     let names: Vec<(u64, String)> = (0..n).map(|k| (k, format!("frame {k}"))).collect();
