@@ -89,9 +89,15 @@ impl CaptureState {
     }
 }
 
-/// A view's reason (`Reason::as_str`, or "fixed") as the wire enum: `VIEW_REASON_` + it in capitals.
+/// A view's reason (`Reason::as_str`, or "fixed") as the wire enum: the value named
+/// `VIEW_REASON_` + it in capitals. Called for every published frame: compares names, allocates
+/// nothing.
 pub(crate) fn reason_code(reason: &str) -> proto::ViewReason {
-    proto::ViewReason::from_str_name(&format!("VIEW_REASON_{}", reason.to_ascii_uppercase()))
+    (1..)
+        .map_while(|i| proto::ViewReason::try_from(i).ok())
+        .find(|r| {
+            r.as_str_name().strip_prefix("VIEW_REASON_").is_some_and(|n| n.eq_ignore_ascii_case(reason))
+        })
         .unwrap_or(proto::ViewReason::Unspecified)
 }
 
@@ -450,7 +456,7 @@ impl Hub {
         let ovr = lock(&self.override_).clone();
         let cfg = v.trackers[0].config();
         let (view, reason) = decide(states, ovr.as_ref(), &self.views, cfg, t);
-        let live_ovr = ovr.clone().filter(|o| o.until > t);
+        let live_ovr = ovr.as_ref().filter(|o| o.until > t);
         let on = |s: Signal| states.get(s) == Tri::On;
         let gear = if on(Signal::Reverse) {
             Gear::Reverse
@@ -499,8 +505,8 @@ impl Hub {
                 reason_code: reason_code(reason.as_str()) as i32,
                 source: v.source.clone(),
                 unix_ns: s.unix_ns,
-                override_view: live_ovr.as_ref().map(|o| o.view.clone()).unwrap_or_default(),
-                override_expires_unix_ns: live_ovr.as_ref().map_or(0, |o| o.until_unix_ns),
+                override_view: live_ovr.map(|o| o.view.clone()).unwrap_or_default(),
+                override_expires_unix_ns: live_ovr.map_or(0, |o| o.until_unix_ns),
                 turn_left_state: tri(states.get(Signal::TurnLeft)),
                 turn_right_state: tri(states.get(Signal::TurnRight)),
                 hazard_state: tri(states.get(Signal::Hazard)),
