@@ -849,8 +849,7 @@ fn fit_corner(
     let mut lambda = 1e-3;
     let mut rj = Vec::new();
     for _ in 0..50 {
-        let mut jac = [[0.0f64; 5]; 0].to_vec();
-        jac.resize(r0.len(), [0.0; 5]);
+        let mut jac = vec![[0.0f64; 5]; r0.len()];
         for k in 0..5 {
             let mut xp = x;
             xp[k] += steps[k];
