@@ -12,7 +12,7 @@
 //! In the adjustment only the rays where the lens's image circle ends the image take part
 //! ([`circle_rays`]): they pin the principal point (to 0.01 px on the simulated unit, from 4.5 px
 //! of spread with the corners alone, which cannot tell it from the mirror's yaw and decentre).
-//! The rim's rays agree with the true unit too (0.17 px RMS with the circle's), but added to the
+//! The rim's rays agree with the true unit too (0.053 px RMS with the circle's), but added to the
 //! adjustment they pulled it to a wrong minimum (outline RMS 3 px): the outline's radius has a
 //! kink where rim and circle cross (they coincide in the nominal design), and the rim is made of
 //! segments (the bowl's edge, the cylinder's sides and top) with kinks between them, which a
@@ -43,35 +43,60 @@ pub struct Boundary {
 /// The rays of the outline that lie on the lens's image circle: a circle fitted to the outline's
 /// points (algebraic least squares), refitted to the points on or outside it until none moves —
 /// the rim's points lie inside the circle wherever the mirror ends the image first — then the rays
-/// within [`ON_CIRCLE_PX`] of it. Model-free: a wrong guess cannot mislabel a rim ray as the circle.
+/// within [`ON_CIRCLE_SIGMAS`] of the crossings' own scatter about it (at least
+/// [`ON_CIRCLE_MIN_PX`]), less those next to a ray that is not on it: where rim and circle cross,
+/// the ray beside the kink reads partly the rim (measured on the simulated unit: 0.6 px inside
+/// the circle, which moved the principal point 0.06 px). Model-free: a wrong guess cannot
+/// mislabel a rim ray as the circle.
 pub fn circle_rays(b: &Boundary) -> Vec<(f64, f64)> {
     let pts: Vec<[f64; 2]> =
         b.rays.iter().map(|&(th, r)| [b.centre[0] + r * th.cos(), b.centre[1] + r * th.sin()]).collect();
     let mut keep: Vec<bool> = vec![true; pts.len()];
+    let mut tol = ON_CIRCLE_START_PX;
     let mut circle = None;
     for _ in 0..20 {
         let Some((c, rad)) = fit_circle(pts.iter().zip(&keep).filter(|(_, k)| **k).map(|(p, _)| *p)) else {
             return Vec::new();
         };
         circle = Some((c, rad));
-        let next: Vec<bool> =
-            pts.iter().map(|p| (p[0] - c[0]).hypot(p[1] - c[1]) - rad > -ON_CIRCLE_PX).collect();
-        if next == keep {
+        let d: Vec<f64> = pts.iter().map(|p| (p[0] - c[0]).hypot(p[1] - c[1]) - rad).collect();
+        let mut on: Vec<f64> = d.iter().zip(&keep).filter(|(_, k)| **k).map(|(v, _)| v.abs()).collect();
+        on.sort_by(f64::total_cmp);
+        // The scatter of the points on the circle: 1.4826 × their median absolute distance.
+        let sigma = 1.4826 * on.get(on.len() / 2).copied().unwrap_or(0.0);
+        let next_tol = (ON_CIRCLE_SIGMAS * sigma).clamp(ON_CIRCLE_MIN_PX, ON_CIRCLE_START_PX);
+        let next: Vec<bool> = d.iter().map(|&v| v > -next_tol).collect();
+        if next == keep && next_tol == tol {
             break;
         }
-        keep = next;
+        (keep, tol) = (next, next_tol);
     }
     let Some((c, rad)) = circle else { return Vec::new() };
+    let on: Vec<bool> = pts.iter().map(|p| ((p[0] - c[0]).hypot(p[1] - c[1]) - rad).abs() < tol).collect();
+    // Ray k's index around the centre, to find its neighbours.
+    let step = std::f64::consts::TAU / RAYS as f64;
+    let index = |th: f64| (th / step).round().rem_euclid(RAYS as f64) as usize;
+    let mut state = [None; RAYS]; // None: not measured; Some(on the circle)
+    for (&(th, _), &o) in b.rays.iter().zip(&on) {
+        state[index(th)] = Some(o);
+    }
     b.rays
         .iter()
-        .zip(&pts)
-        .filter(|(_, p)| ((p[0] - c[0]).hypot(p[1] - c[1]) - rad).abs() < ON_CIRCLE_PX)
+        .zip(&on)
+        .filter(|(&(th, _), &o)| {
+            let k = index(th);
+            o && state[(k + 1) % RAYS] != Some(false) && state[(k + RAYS - 1) % RAYS] != Some(false)
+        })
         .map(|(r, _)| *r)
         .collect()
 }
 
-/// A ray is on the circle within this (px): ~3× the crossings' scatter.
-pub const ON_CIRCLE_PX: f64 = 0.6;
+/// The first fit's band about the circle (px): the rim's points lie inside it by more.
+const ON_CIRCLE_START_PX: f64 = 0.6;
+/// A ray is on the circle within this many of the crossings' scatter about it...
+pub const ON_CIRCLE_SIGMAS: f64 = 3.0;
+/// ... and at least within this (px).
+pub const ON_CIRCLE_MIN_PX: f64 = 0.1;
 
 /// Kåsa's algebraic circle fit: `x² + y² + D x + E y + F = 0` by least squares.
 fn fit_circle(pts: impl Iterator<Item = [f64; 2]>) -> Option<([f64; 2], f64)> {

@@ -28,7 +28,8 @@ pub use adjust::{
     Outcome, Param, Unit, HUBER_PX, MAX_FIT_RMS_PX, MAX_ROUNDS, PARAMS, ROUND_TOL_PX,
 };
 pub use boundary::{
-    detect_boundary, merge as merge_boundaries, model_radius, Boundary, RAYS as BOUNDARY_RAYS,
+    circle_radius, circle_rays, detect_boundary, merge as merge_boundaries, model_radius, Boundary,
+    RAYS as BOUNDARY_RAYS,
 };
 pub use detect::{detect, Checkerboard, Detection, Gray, Panorama};
 pub use error::{Error, Result};

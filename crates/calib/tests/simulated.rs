@@ -284,13 +284,8 @@ fn a_calibrated_unit_restores_like_a_nominal_one() {
     let (got, sd, truth) = (c.unit.to_vec(), c.stddev.to_vec(), truth_unit(&d.truth).to_vec());
     for p in (0..13).filter(|&p| !fixed[p]) {
         eprintln!("{} {:.6} (truth {}) ± {:.6}", PARAMS[p], got[p], truth[p], sd[p]);
-        // The principal point's spread is optimistic with the outline: its rays share the
-        // crossing's bias (−0.1 px on this edge), which the n − k estimate takes for noise
-        // (measured: cy 3.3 σ off); it is held to the 0.2 px below instead.
-        if p != 1 && p != 2 {
-            let e = (got[p] - truth[p]).abs();
-            assert!(e <= 3.0 * sd[p], "{}: {} vs {} ± {}", PARAMS[p], got[p], truth[p], sd[p]);
-        }
+        let e = (got[p] - truth[p]).abs();
+        assert!(e <= 3.0 * sd[p], "{}: {} vs {} ± {}", PARAMS[p], got[p], truth[p], sd[p]);
     }
     // The accuracy targets for noise-free views (measured 2026-12-17: rotation ≤ 0.003°,
     // decentre ≤ 0.0045 mm, focal 0.020 %, principal point 0.002 / 0.062 px — cy is the
@@ -407,10 +402,14 @@ fn bad_input_gives_named_errors() {
     }
 }
 
-/// The mirror's outline measured in a frame agrees with the unit's own model (0.25 px RMS; each
-/// ray's crossing is good to ±0.4 px on the 8×8-sampled edge, measured 0.17 px RMS over 177 rays)
-/// and not with the nominal one (9.8 px: the unit's mirror moved its rim inside the lens's image
-/// circle by up to 11 px): what the adjustment adds to the corners.
+/// The mirror's outline measured in a frame agrees with the unit's own model (within 0.1 px RMS;
+/// measured 0.053 px over 175 rays on the 8×8-sampled edge, 2026-12-17 — 0.17 px before the
+/// renderer integrated the outline's outer pixels too) and not with the nominal one (9.8 px: the
+/// unit's mirror moved its rim inside the lens's image circle by up to 11 px): what the adjustment
+/// adds to the corners. The rays picked as the lens's image circle (model-free) lie on the unit's
+/// circle, and the centre they imply (least squares of the residuals on cos θ, sin θ, 1) is the
+/// principal point within 0.02 px (measured −0.003, −0.010 px; the pick's old band of 0.6 px took
+/// a ray beside the rim's kink, 0.6 px off, and moved it 0.058 px in v).
 #[test]
 fn the_outline_is_the_units() {
     let d = data();
@@ -431,8 +430,22 @@ fn the_outline_is_the_units() {
         "outline: {} rays, RMS {own:.3} px against the unit, {nom:.3} px against the nominal model",
         b.rays.len()
     );
-    assert!(own < 0.25, "{own}");
+    assert!(own < 0.1, "{own}");
     assert!(nom > 2.0, "{nom}");
+    // The circle's rays against the unit's circle, and the centre they imply.
+    let circle = mirrorview_calib::circle_rays(&b);
+    assert!(circle.len() > 60, "{} rays on the circle", circle.len());
+    let (mut m, mut v) = (nalgebra::Matrix3::<f64>::zeros(), nalgebra::Vector3::<f64>::zeros());
+    for &(th, r) in &circle {
+        let e = r - mirrorview_calib::circle_radius(&d.true_rig, c, th, r).expect("the circle in the model");
+        assert!(e.abs() < 0.25, "ray at {:.0}°: {e:+.3} px off the unit's circle", th.to_degrees());
+        let row = nalgebra::Vector3::new(th.cos(), th.sin(), 1.0);
+        m += row * row.transpose();
+        v += row * e;
+    }
+    let shift = m.try_inverse().expect("rays around the circle") * v;
+    eprintln!("the circle's rays: {}, centre off by {:+.4}, {:+.4} px", circle.len(), shift[0], shift[1]);
+    assert!(shift[0].abs() < 0.02 && shift[1].abs() < 0.02, "centre off by {}, {} px", shift[0], shift[1]);
 }
 
 #[test]
@@ -441,10 +454,15 @@ fn few_noisy_views_calibrate() {
     // sweep's picks of 3 and 5 views. Through the nominal guess, corners by the seam are biased
     // by up to 2.7 px: before the first round held them out and held k2, 3 views lost a board in
     // round 2 ("too few views") and 5 views settled at 0.49 px RMS, then diverged. What holds
-    // now: both calibrate, every board kept, the corners fit to noise level (≤ 0.15 px RMS; the
-    // noise-free fit is 0.05–0.07 px), and the unit is near the truth within the loose bounds
-    // few views give (measured: focal 0.9 % and cx 19 px off with 5 views — the principal point
-    // and the mirror's yaw and decentre are one valley, docs/calibration.md).
+    // now: both calibrate, with the outline (the default) and without, every board kept, the
+    // corners fit to noise level (≤ 0.15 px RMS; measured 0.015–0.017 px).
+    // With the outline, each truth lies within 3 reported stddev (measured, 2026-12-17: at most
+    // 1.2 σ with 3 views, 2.5 σ with 5 — the principal point's cy, which the outline's rays pin
+    // to 0.02 px) and within twice the noise-free targets (measured: rotation ≤ 0.022°,
+    // decentre ≤ 0.020 mm, focal 0.01 %, principal point 0.02 px, k1 0.0021).
+    // Corners only, the unit is near the truth within the loose bounds few views give (measured:
+    // cx 2.3 px off with 3 views — the principal point and the mirror's yaw and decentre are one
+    // valley, docs/calibration.md).
     let scene = scene_with("calibration-unit-24", [sensor_noise()]);
     let n = scene.frame_count();
     assert_eq!(n, 24);
@@ -454,39 +472,58 @@ fn few_noisy_views_calibrate() {
     let mut fixed = [false; 13];
     fixed[5] = true;
     fixed[6] = true;
+    let mut frames: std::collections::HashMap<u64, Gray> = std::collections::HashMap::new();
     for v in [3u64, 5] {
         let images: Vec<Image> = (0..v)
             .map(|i| {
                 let k = i * n / v;
-                let (img, _) = scene.render(k as f64 / scene.fps, k);
-                Image {
-                    name: format!("frame {k}"),
-                    gray: Gray::from_rgb(img.width as usize, img.height as usize, &img.rgb),
-                }
+                let gray = frames
+                    .entry(k)
+                    .or_insert_with(|| {
+                        let (img, _) = scene.render(k as f64 / scene.fps, k);
+                        Gray::from_rgb(img.width as usize, img.height as usize, &img.rgb)
+                    })
+                    .clone();
+                Image { name: format!("frame {k}"), gray }
             })
             .collect();
-        let out =
-            calibrate_images(&nominal, &board(), &images, fixed, false, &|l| eprintln!("{v} views: {l}"))
-                .unwrap_or_else(|e| panic!("{v} views: {e}"));
-        let c = &out.calibration;
-        assert_eq!(c.images.len(), v as usize, "{v} views: boards lost: {:?}", out.skipped);
-        assert!(c.rms_px <= 0.15, "{v} views: RMS {}", c.rms_px);
-        let got = c.unit.to_vec();
-        let bound = |p: usize| match PARAMS[p] {
-            "focal_px" => 0.02 * truth[p],
-            "cx" | "cy" => 40.0,
-            "k1" | "k2" => 0.4,
-            "rx" | "ry" | "rz" => 1.5,
-            _ => 1.5, // decentre, mm
-        };
-        for p in (0..13).filter(|&p| !fixed[p]) {
-            assert!(
-                (got[p] - truth[p]).abs() <= bound(p),
-                "{v} views: {} = {} (truth {})",
-                PARAMS[p],
-                got[p],
-                truth[p]
-            );
+        for outline in [true, false] {
+            let what = format!("{v} views, outline {}", if outline { "on" } else { "off" });
+            let out =
+                calibrate_images(&nominal, &board(), &images, fixed, outline, &|l| eprintln!("{what}: {l}"))
+                    .unwrap_or_else(|e| panic!("{what}: {e}"));
+            let c = &out.calibration;
+            assert_eq!(c.images.len(), v as usize, "{what}: boards lost: {:?}", out.skipped);
+            assert!(c.rms_px <= 0.15, "{what}: RMS {}", c.rms_px);
+            let (got, sd) = (c.unit.to_vec(), c.stddev.to_vec());
+            // With the outline: twice the noise-free targets; without: what few views give.
+            let bound = |p: usize| match (outline, PARAMS[p]) {
+                (true, "focal_px") => 0.001 * truth[p],
+                (true, "cx" | "cy") => 0.4,
+                (true, "k1") => 0.004,
+                (true, "k2") => f64::INFINITY, // k1 and k2 trade off; k1 is the target
+                (true, "rx" | "ry" | "rz") => 0.04,
+                (true, _) => 0.1, // decentre, mm
+                (false, "focal_px") => 0.02 * truth[p],
+                (false, "cx" | "cy") => 40.0,
+                (false, "k1" | "k2") => 0.4,
+                (false, _) => 1.5, // rotation (°), decentre (mm)
+            };
+            for p in (0..13).filter(|&p| !fixed[p]) {
+                let e = (got[p] - truth[p]).abs();
+                eprintln!("{what}: {} off by {e:.6} ({:.2} σ)", PARAMS[p], e / sd[p]);
+                assert!(e <= bound(p), "{what}: {} = {} (truth {})", PARAMS[p], got[p], truth[p]);
+                if outline {
+                    assert!(
+                        e <= 3.0 * sd[p],
+                        "{what}: {} = {} (truth {}) ± {}",
+                        PARAMS[p],
+                        got[p],
+                        truth[p],
+                        sd[p]
+                    );
+                }
+            }
         }
     }
 }
@@ -535,7 +572,8 @@ fn the_outline_alone_measures_what_it_determines() {
             assert!(s.fixed[p] && u[p] == guess_vec(&guess)[p], "{what}: {} held", PARAMS[p]);
         }
         assert!(!s.fixed[1] && !s.fixed[2] && !s.fixed[0], "{what}: focal, cx, cy measured");
-        // Measured: 0.02 / 0.04 px (the crossing's bias); the rays' scatter is 0.2 px.
+        // Measured: 0.014 / 0.017 px (2026-12-17; 0.02 / 0.04 px before the outline's biases were
+        // removed); the rays' scatter is 0.2 px (this frame is not supersampled).
         assert!(
             (u[1] - t[1]).abs() < 0.1 && (u[2] - t[2]).abs() < 0.1,
             "{what}: principal point {:?}",
@@ -543,7 +581,7 @@ fn the_outline_alone_measures_what_it_determines() {
         );
         assert!(s.rms_px < 0.5, "{what}: outline RMS {}", s.rms_px);
         if what == "lens known" {
-            // The circle's radius is the focal length for a known distortion: measured 0.011 %.
+            // The circle's radius is the focal length for a known distortion: measured 0.015 %.
             assert!((u[0] / t[0] - 1.0).abs() < 0.0005, "{what}: focal {} (truth {})", u[0], t[0]);
         }
         // dy (along the camera's axis) is determined by the outline: measured 0.03–0.04 mm off.
@@ -556,8 +594,13 @@ fn the_outline_alone_measures_what_it_determines() {
             .0
             .psnr_db;
         eprintln!(
-            "{what}: panorama uncalibrated {uncalibrated:.2} dB, from the outline {after:.2} dB; held {:?}",
-            (0..13).filter(|&p| s.fixed[p]).map(|p| PARAMS[p]).collect::<Vec<_>>()
+            "{what}: panorama uncalibrated {uncalibrated:.2} dB, from the outline {after:.2} dB; held {:?}; {}",
+            (0..13).filter(|&p| s.fixed[p]).map(|p| PARAMS[p]).collect::<Vec<_>>(),
+            (0..13)
+                .filter(|&p| !s.fixed[p])
+                .map(|p| format!("{} {:.4} (truth {})", PARAMS[p], u[p], t[p]))
+                .collect::<Vec<_>>()
+                .join(", ")
         );
         // Measured: +8.2 dB (nominal guess), +9.5 dB (lens known); the target calibration: +14.8.
         assert!(after > uncalibrated + 7.0, "{what}: {after:.2} dB against {uncalibrated:.2} uncalibrated");

@@ -113,7 +113,8 @@ pub enum Effect {
         /// The pose.
         pose: mirrorview_optics::MirrorPose,
     },
-    /// Supersampling, `samples × samples` per pixel.
+    /// Supersampling, `samples × samples` per pixel, over every pixel the mirror's image reaches
+    /// (those its outline crosses included).
     Antialias {
         /// Samples per side.
         samples: u32,

@@ -244,8 +244,14 @@ impl Scene {
         if let Some(Effect::Antialias { samples }) = self.effect("antialias") {
             let t0 = Instant::now();
             let n = samples as usize;
-            acc.par_chunks_mut(w).zip(seen.par_chunks(w)).enumerate().for_each(|(j, (row, seen))| {
-                for (i, (px, &s)) in row.iter_mut().zip(seen).enumerate() {
+            // A pixel is integrated over its footprint when the footprint may reach what the
+            // camera sees: its centre or one of its 8 neighbours' is seen. Integrating only the
+            // pixels whose centre is seen left the outer half of every outline pixel black — the
+            // outline's edge then read 0.09 px inside the geometric one on average (up to 0.5).
+            let near = dilate(&seen, w, h);
+            let near_count = near.iter().filter(|&&s| s).count() as u64;
+            acc.par_chunks_mut(w).zip(near.par_chunks(w)).enumerate().for_each(|(j, (row, near))| {
+                for (i, (px, &s)) in row.iter_mut().zip(near).enumerate() {
                     if !s {
                         continue;
                     }
@@ -269,7 +275,7 @@ impl Scene {
                     *px = sum.map(|v| v / count);
                 }
             });
-            report.stages.push(Stage { name: "antialias", ms: Some(ms(t0)), pixels: traced });
+            report.stages.push(Stage { name: "antialias", ms: Some(ms(t0)), pixels: near_count });
         }
         if let Some(Effect::MotionBlur { samples, exposure_s }) = self.effect("motion_blur") {
             let t0 = Instant::now();
@@ -486,6 +492,18 @@ fn ground_colour(g: &Ground, x: f64, y: f64) -> [f64; 3] {
             color.map(|c| f64::from(c) + n)
         }
     }
+}
+
+/// `mask` grown by one pixel in each of the 8 directions (a `w × h` image, row-major).
+fn dilate(mask: &[bool], w: usize, h: usize) -> Vec<bool> {
+    let mut out = vec![false; w * h];
+    for j in 0..h {
+        for i in 0..w {
+            out[j * w + i] = (j.saturating_sub(1)..(j + 2).min(h))
+                .any(|y| (i.saturating_sub(1)..(i + 2).min(w)).any(|x| mask[y * w + x]));
+        }
+    }
+    out
 }
 
 /// In-place separable box blur of radius `r` (clamped at the edges).

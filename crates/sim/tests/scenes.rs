@@ -90,6 +90,29 @@ fn each_effect_changes_the_image_only_when_requested() {
     assert!(again == plain && report.stages.len() == 1);
 }
 
+/// Supersampling integrates every pixel the outline crosses, those whose centre falls outside
+/// the mirror's image included (they were left black, and the outline's edge read 0.09 px inside
+/// the geometric one; the calibration test `the_outline_is_the_units` measures the edge).
+#[test]
+fn antialias_integrates_the_outlines_outer_pixels() {
+    let plain = load("highway-blindspot").render(4.0, 0).0;
+    let mut e = effect("antialias");
+    e.samples = Some(8);
+    let (img, report) = with_effects("highway-blindspot", vec![e]).render(4.0, 0);
+    let stage = report.stages.iter().find(|st| st.name == "antialias").unwrap();
+    let traced = report.stages[0].pixels;
+    // Lit now, black (not traced) without supersampling: partly covered pixels outside the outline.
+    let outer = plain
+        .rgb
+        .chunks_exact(3)
+        .zip(img.rgb.chunks_exact(3))
+        .filter(|(p, a)| p.iter().all(|&c| c == 0) && a.iter().any(|&c| c > 0))
+        .count() as u64;
+    assert!(stage.pixels >= traced + outer, "{} integrated, {traced} traced, {outer} outer", stage.pixels);
+    // The outline runs ~1,400 px around the image circle at 640×480: most of its outer pixels are lit.
+    assert!(outer > 500, "{outer} outer pixels lit");
+}
+
 #[test]
 fn motion_blur_touches_only_pixels_that_can_see_motion() {
     let s = with_effects("highway-blindspot", vec![effect("motion_blur")]);
