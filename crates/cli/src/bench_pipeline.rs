@@ -59,7 +59,7 @@ pub fn run(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
     let cfg: ServiceConfig = toml::from_str(&text).context("building the service config")?;
     let views: Vec<String> = match &a.same_view {
         Some(v) => vec![v.clone()],
-        None => cfg.views.iter().map(|v| v.name.clone()).collect(),
+        None => cfg.optics.views.iter().map(|v| v.name.clone()).collect(),
     };
     if let Some(dir) = &a.dump {
         dump(a, dir, &optics)?;

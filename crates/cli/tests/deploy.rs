@@ -57,13 +57,13 @@ fn the_left_and_right_unit_configs_load() {
 #[test]
 fn the_two_camera_config_loads_with_both_units() {
     let cfg = mirrorview_service::ServiceConfig::load(&repo("deploy/two-cameras.toml")).unwrap();
-    cfg.check().unwrap();
+    cfg.build().unwrap();
     assert_eq!(cfg.service.unit_name, "left");
     assert_eq!(cfg.units.len(), 1);
     assert_eq!(cfg.units[0].name, "right");
     assert_eq!(cfg.units[0].source, "v4l2:/dev/mirrorview-right@stall_ms=1000,freeze_frames=30");
-    assert!(cfg.views.iter().all(|v| v.name.starts_with("left-")));
-    assert!(cfg.units[0].views.iter().all(|v| v.name.starts_with("right-")));
+    assert!(cfg.optics.views.iter().all(|v| v.name.starts_with("left-")));
+    assert!(cfg.units[0].optics.views.iter().all(|v| v.name.starts_with("right-")));
     assert_eq!(cfg.service.turn_right_view, "right-blindspot-right");
     cfg.can.as_ref().unwrap().resolve(&cfg.base).unwrap();
 }

@@ -4,11 +4,14 @@
 /// the config field, with the value and the allowed range.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum Error {
-    /// A view parameter out of its range.
-    #[error("view {view:?}: {field} = {value}: must be {allowed}")]
+    /// A view parameter out of its range: `views[2].hfov_deg = 180 (view "crop"): must be …` from a
+    /// list of views, `view "crop": hfov_deg = 180: must be …` from one view alone.
+    #[error("{}{field} = {value}{}: must be {allowed}", view_key(*.index, .view), view_named(*.index, .view))]
     BadViewField {
         /// The view's `name`.
         view: String,
+        /// Its place in the list of views, when it came from one.
+        index: Option<usize>,
         /// The config key, e.g. `hfov_deg`.
         field: &'static str,
         /// The rejected value, as written.
@@ -17,10 +20,12 @@ pub enum Error {
         allowed: String,
     },
     /// Two views share a name.
-    #[error("views: the name {name:?} is used twice; view names must be unique")]
+    #[error("views[{index}].name = {name:?}: {name:?} is used twice; view names must be unique")]
     DuplicateView {
         /// The repeated name.
         name: String,
+        /// The second view's place in the list.
+        index: usize,
     },
     /// No view of that name is configured.
     #[error("no view named {name:?} (configured: {known})")]
@@ -61,6 +66,22 @@ pub enum Error {
     /// Invalid optics in the config.
     #[error(transparent)]
     Optics(#[from] mirrorview_optics::Error),
+}
+
+/// Where a bad view field is: `views[K].` in a list, `view "NAME": ` alone.
+fn view_key(index: Option<usize>, view: &str) -> String {
+    match index {
+        Some(k) => format!("views[{k}]."),
+        None => format!("view {view:?}: "),
+    }
+}
+
+/// The view's name after the value when the key is its place in a list.
+fn view_named(index: Option<usize>, view: &str) -> String {
+    match index {
+        Some(_) => format!(" (view {view:?})"),
+        None => String::new(),
+    }
 }
 
 /// Shorthand for results of this crate.

@@ -166,6 +166,7 @@ impl Checker<'_> {
     fn err(&self, field: &'static str, value: impl std::fmt::Display, allowed: impl Into<String>) -> Error {
         Error::BadViewField {
             view: self.view.to_owned(),
+            index: None,
             field,
             value: value.to_string(),
             allowed: allowed.into(),
@@ -336,10 +337,15 @@ impl ViewConfig {
 /// Validates a list of views: each one, and unique names.
 pub fn build_views(configs: &[ViewConfig]) -> Result<Vec<View>> {
     let mut views: Vec<View> = Vec::with_capacity(configs.len());
-    for c in configs {
-        let v = c.build()?;
+    for (k, c) in configs.iter().enumerate() {
+        let v = c.build().map_err(|e| match e {
+            Error::BadViewField { view, field, value, allowed, .. } => {
+                Error::BadViewField { view, index: Some(k), field, value, allowed }
+            }
+            e => e,
+        })?;
         if views.iter().any(|w| w.name == v.name) {
-            return Err(Error::DuplicateView { name: v.name });
+            return Err(Error::DuplicateView { name: v.name, index: k });
         }
         views.push(v);
     }

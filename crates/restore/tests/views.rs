@@ -101,6 +101,15 @@ fn equirectangular_reaches_the_poles_but_mercator_does_not() {
 fn names_are_unique() {
     let err = build_views(&[persp(), pano(), persp()]).unwrap_err().to_string();
     assert!(err.contains("\"crop\" is used twice"), "{err}");
+    assert!(err.starts_with("views[2].name = \"crop\""), "{err}");
+}
+
+/// In a list, a bad field is named by its key path (the view's place), the view's name after.
+#[test]
+fn a_bad_field_in_a_list_is_named_by_its_place() {
+    let bad = ViewConfig { hfov_deg: Some(180.0), name: "wide".into(), ..persp() };
+    let err = build_views(&[pano(), bad]).unwrap_err().to_string();
+    assert_eq!(err, "views[1].hfov_deg = 180 (view \"wide\"): must be in (0, 180) degrees");
 }
 
 #[test]

@@ -1,9 +1,13 @@
-//! The service config: the optics, mount and views of `mirrorview-restore`, plus `[service]`.
+//! The service config: the first unit's optics, mount and views (`mirrorview-restore`'s config,
+//! flattened into the top level), `[service]`, more units in `[[units]]` (each the same unit
+//! type), and `[can]`. [`ServiceConfig::build`] validates all of it into a [`Plan`]; errors name
+//! the key path (`units[1].views[2].hfov_deg`).
 
 use std::path::Path;
 
-use mirrorview_optics::{CameraConfig, MirrorConfig};
-use mirrorview_restore::{MountConfig, ViewConfig};
+use mirrorview_can::{BusSource, Mapping, PolicyConfig, Views};
+use mirrorview_capture::SourceSpec;
+use mirrorview_restore::Restorer;
 
 use crate::error::{Error, Result};
 
@@ -11,15 +15,10 @@ use crate::error::{Error, Result};
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ServiceConfig {
-    /// The mirror.
-    pub mirror: MirrorConfig,
-    /// The camera.
-    pub camera: CameraConfig,
-    /// The mount.
-    #[serde(default)]
-    pub mount: Option<MountConfig>,
-    /// The views.
-    pub views: Vec<ViewConfig>,
+    /// The first unit's `[mirror]`, `[camera]`, `[mount]` and `[[views]]` (its name is
+    /// `service.unit_name`, its source `service.source`).
+    #[serde(flatten)]
+    pub optics: mirrorview_restore::Config,
     /// The service.
     pub service: ServiceSection,
     /// More cameras in the same service (`[[units]]`: a right unit beside the left one), each with
@@ -30,7 +29,7 @@ pub struct ServiceConfig {
     /// channel only).
     #[serde(default)]
     pub can: Option<mirrorview_can::CanConfig>,
-    /// The config file's folder (relative paths in `[can]` are taken from it).
+    /// The config file's folder (relative paths in `[can]` and `[service.tls]` are taken from it).
     #[serde(skip)]
     pub base: std::path::PathBuf,
 }
@@ -93,7 +92,8 @@ pub struct ServiceSection {
     pub allow_insecure_listen: bool,
 }
 
-/// `[[units]]`: another camera of the same service.
+/// A camera of the service: `[[units]]`, or the top level's (`service.unit_name`,
+/// `service.source` and the flattened optics) as [`ServiceConfig::unit_configs`] gives it.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct UnitConfig {
@@ -101,15 +101,10 @@ pub struct UnitConfig {
     pub name: String,
     /// Its frame source (as `service.source`).
     pub source: String,
-    /// Its mirror.
-    pub mirror: MirrorConfig,
-    /// Its camera.
-    pub camera: CameraConfig,
-    /// Its mount.
-    #[serde(default)]
-    pub mount: Option<MountConfig>,
-    /// Its views (names unique across the service).
-    pub views: Vec<ViewConfig>,
+    /// Its `[mirror]`, `[camera]`, `[mount]` and `[[views]]` (view names unique across the
+    /// service).
+    #[serde(flatten)]
+    pub optics: mirrorview_restore::Config,
 }
 
 /// `[service.tls]` (PEM files, relative to the config file).
@@ -156,6 +151,57 @@ fn max_rps() -> u32 {
     100
 }
 
+/// A validated service config: every unit's optics built and its source parsed, the views
+/// `auto` switches among checked, the CAN mapping resolved and the TLS files read. What
+/// [`crate::Service::new`] starts from (it builds the maps and opens the sources).
+#[derive(Debug)]
+pub struct Plan {
+    /// Every unit, the top-level one first.
+    pub units: Vec<PlannedUnit>,
+    /// The views `auto` switches among.
+    pub views: Views,
+    /// The signal policy (CAN's; without CAN, the input channel's values are taken as is).
+    pub policy: PolicyConfig,
+    /// The CAN source and mapping.
+    pub can: Option<(BusSource, Mapping)>,
+    /// `[service.tls]`, read.
+    pub tls: Option<tonic::transport::ServerTlsConfig>,
+    /// `[service]`, checked.
+    pub service: ServiceSection,
+}
+
+/// One unit of a [`Plan`].
+#[derive(Debug)]
+pub struct PlannedUnit {
+    /// Its name.
+    pub name: String,
+    /// Its source.
+    pub source: SourceSpec,
+    /// The key of its source in the config (`service.source`, `units[0].source`).
+    pub source_key: String,
+    /// Its optics, mount and views.
+    pub restorer: Restorer,
+}
+
+/// `service.source` and `[[units]]`' sources: a file path is taken from the config's folder (a
+/// camera is named by a device node, card or bus, left as is).
+fn source_from(base: &Path, source: &str) -> String {
+    match source.split_once(':') {
+        Some((kind @ ("still" | "dir" | "sim"), rest)) if Path::new(rest).is_relative() => {
+            format!("{kind}:{}", base.join(rest).display())
+        }
+        _ => source.to_owned(),
+    }
+}
+
+/// `key`'s value `v` must lie in `[lo, hi]` (`allowed` says so in words).
+fn check_range(key: &str, v: u64, lo: u64, hi: u64, allowed: &str) -> Result<()> {
+    if (lo..=hi).contains(&v) {
+        return Ok(());
+    }
+    Err(Error::Config { field: key.to_owned(), value: v.to_string(), allowed: allowed.to_owned() })
+}
+
 impl ServiceConfig {
     /// Reads a config file; relative source paths are taken from the file's folder.
     pub fn load(path: &Path) -> Result<Self> {
@@ -163,64 +209,149 @@ impl ServiceConfig {
             .map_err(|source| Error::Io { what: format!("reading {}", path.display()), source })?;
         let mut cfg: ServiceConfig = toml::from_str(&text)
             .map_err(|e| Error::ConfigSyntax { path: path.display().to_string(), source: e })?;
-        // Files are relative to the config; a camera is named by a device node, card or bus.
-        if let Some((kind @ ("still" | "dir" | "sim"), rest)) = cfg.service.source.split_once(':') {
-            let p = Path::new(rest);
-            if p.is_relative() {
-                let base = path.parent().unwrap_or(Path::new("."));
-                cfg.service.source = format!("{kind}:{}", base.join(p).display());
-            }
-        }
+        let base = path.parent().unwrap_or(Path::new("."));
+        cfg.service.source = source_from(base, &cfg.service.source);
         for u in &mut cfg.units {
-            if let Some((kind @ ("still" | "dir" | "sim"), rest)) = u.source.split_once(':') {
-                let p = Path::new(rest);
-                if p.is_relative() {
-                    let base = path.parent().unwrap_or(Path::new("."));
-                    u.source = format!("{kind}:{}", base.join(p).display());
-                }
-            }
+            u.source = source_from(base, &u.source);
         }
-        cfg.base = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        cfg.base = base.to_path_buf();
         Ok(cfg)
     }
 
-    /// Checks `[service]`'s ranges (views and optics are checked when built).
-    pub fn check(&self) -> Result<()> {
+    /// Every unit, the top-level one first (the status's `units[0]`), with the key path its
+    /// fields are under (`""` at the top level, `units[0].` for the first of `[[units]]`).
+    pub fn unit_configs(&self) -> Vec<(String, UnitConfig)> {
+        let top = UnitConfig {
+            name: self.service.unit_name.clone(),
+            source: self.service.source.clone(),
+            optics: self.optics.clone(),
+        };
+        std::iter::once((String::new(), top))
+            .chain(self.units.iter().enumerate().map(|(k, u)| (format!("units[{k}]."), u.clone())))
+            .collect()
+    }
+
+    /// Validates everything: `[service]`'s ranges, each unit's optics, mount and views (their
+    /// errors prefixed with the unit's key path), unique unit and view names, the views `auto`
+    /// switches among, each source's syntax, `[can]` and `[service.tls]`.
+    pub fn build(&self) -> Result<Plan> {
         let s = &self.service;
-        if !(1..=100).contains(&s.jpeg_quality) {
-            return Err(Error::Config {
-                field: "service.jpeg_quality",
-                value: s.jpeg_quality.to_string(),
-                allowed: "in [1, 100]".into(),
-            });
+        check_range("service.jpeg_quality", s.jpeg_quality.into(), 1, 100, "in [1, 100]")?;
+        check_range(
+            "service.max_message_bytes",
+            s.max_message_bytes as u64,
+            7 << 20,
+            256 << 20,
+            "in [7 MiB, 256 MiB] (a raw 1080p frame is 6.2 MB)",
+        )?;
+        check_range("service.max_clients", s.max_clients.into(), 1, 1024, "in [1, 1024]")?;
+        if s.max_client_fps != 0 {
+            check_range(
+                "service.max_client_fps",
+                s.max_client_fps.into(),
+                1,
+                240,
+                "in [1, 240], or 0 for no cap",
+            )?;
         }
-        if s.max_message_bytes < (7 << 20) || s.max_message_bytes > (256 << 20) {
-            return Err(Error::Config {
-                field: "service.max_message_bytes",
-                value: s.max_message_bytes.to_string(),
-                allowed: "in [7 MiB, 256 MiB] (a raw 1080p frame is 6.2 MB)".into(),
-            });
+        check_range("service.max_requests_per_s", s.max_requests_per_s.into(), 1, 10_000, "in [1, 10000]")?;
+        check_range(
+            "service.override_default_ms",
+            s.override_default_ms.into(),
+            1,
+            3_600_000,
+            "in [1, 3600000]",
+        )?;
+        let mut units: Vec<PlannedUnit> = Vec::new();
+        let mut names: Vec<String> = Vec::new();
+        for (at, u) in self.unit_configs() {
+            let name_key = if at.is_empty() { "service.unit_name".to_owned() } else { format!("{at}name") };
+            if units.iter().any(|p| p.name == u.name) {
+                return Err(Error::Config {
+                    field: name_key,
+                    value: format!("{:?}", u.name),
+                    allowed: "a name no other unit has (the top-level unit is service.unit_name)".into(),
+                });
+            }
+            let restorer =
+                u.optics.build().map_err(|e| Error::Unit { at: at.clone(), source: Box::new(e) })?;
+            for (k, v) in restorer.views.iter().enumerate() {
+                if names.contains(&v.name) {
+                    return Err(Error::Config {
+                        field: format!("{at}views[{k}].name"),
+                        value: format!("{:?}", v.name),
+                        allowed: "names unique across all units".into(),
+                    });
+                }
+                names.push(v.name.clone());
+            }
+            let source_key = if at.is_empty() { "service.source".to_owned() } else { format!("{at}source") };
+            let source = SourceSpec::parse(&u.source)
+                .map_err(|e| Error::Source { key: source_key.clone(), source: Box::new(e) })?;
+            units.push(PlannedUnit { name: u.name, source, source_key, restorer });
         }
-        let range = |field: &'static str, v: u32, lo: u32, hi: u32, zero_ok: bool| -> Result<()> {
-            if (zero_ok && v == 0) || (lo..=hi).contains(&v) {
+        let known = names.join(", ");
+        let check_view = |key: &str, name: &str| -> Result<()> {
+            if names.iter().any(|n| n == name) {
                 return Ok(());
             }
             Err(Error::Config {
-                field,
-                value: v.to_string(),
-                allowed: format!("in [{lo}, {hi}]{}", if zero_ok { ", or 0 for no cap" } else { "" }),
+                field: key.to_owned(),
+                value: format!("{name:?}"),
+                allowed: format!("one of the views: {known}"),
             })
         };
-        range("service.max_clients", s.max_clients, 1, 1024, false)?;
-        range("service.max_client_fps", s.max_client_fps, 1, 240, true)?;
-        range("service.max_requests_per_s", s.max_requests_per_s, 1, 10_000, false)?;
-        if !(1..=3_600_000).contains(&s.override_default_ms) {
-            return Err(Error::Config {
-                field: "service.override_default_ms",
-                value: s.override_default_ms.to_string(),
-                allowed: "in [1, 3600000]".into(),
+        let default_view = match &s.default_view {
+            Some(v) => v.clone(),
+            None => names.first().cloned().ok_or_else(|| Error::Config {
+                field: "views".into(),
+                value: "[]".into(),
+                allowed: "at least one view".into(),
+            })?,
+        };
+        check_view("service.default_view", &default_view)?;
+        check_view("service.turn_left_view", &s.turn_left_view)?;
+        check_view("service.turn_right_view", &s.turn_right_view)?;
+        check_view("service.reverse_view", &s.reverse_view)?;
+        let views = Views {
+            default: default_view,
+            left: s.turn_left_view.clone(),
+            right: s.turn_right_view.clone(),
+            reverse: s.reverse_view.clone(),
+        };
+        let can = match &self.can {
+            Some(c) => Some((BusSource::parse(&c.source, &self.base)?, c.resolve(&self.base)?)),
+            None => None,
+        };
+        // Without CAN, the input channel's values are taken as is (no blink hold, no time-out).
+        let policy = can
+            .as_ref()
+            .map_or(PolicyConfig { timeout: None, lamp: Vec::new(), ..PolicyConfig::default() }, |(_, m)| {
+                m.policy.clone()
             });
+        Ok(Plan { units, views, policy, can, tls: self.tls()?, service: s.clone() })
+    }
+
+    /// Reads `[service.tls]`'s PEM files.
+    fn tls(&self) -> Result<Option<tonic::transport::ServerTlsConfig>> {
+        let Some(t) = &self.service.tls else { return Ok(None) };
+        let read = |key: &str, p: &Path| -> Result<Vec<u8>> {
+            let path = self.base.join(p);
+            std::fs::read(&path).map_err(|e| Error::Config {
+                field: key.to_owned(),
+                value: path.display().to_string(),
+                allowed: format!("a readable PEM file ({e})"),
+            })
+        };
+        let identity = tonic::transport::Identity::from_pem(
+            read("service.tls.cert", &t.cert)?,
+            read("service.tls.key", &t.key)?,
+        );
+        let mut tls = tonic::transport::ServerTlsConfig::new().identity(identity);
+        if let Some(ca) = &t.client_ca {
+            tls = tls
+                .client_ca_root(tonic::transport::Certificate::from_pem(read("service.tls.client_ca", ca)?));
         }
-        Ok(())
+        Ok(Some(tls))
     }
 }

@@ -6,8 +6,8 @@ pub enum Error {
     /// A config value out of range (names the key).
     #[error("config: {field} = {value}: must be {allowed}")]
     Config {
-        /// The key, e.g. `service.jpeg_quality`.
-        field: &'static str,
+        /// The key path, e.g. `service.jpeg_quality`, `units[0].source`.
+        field: String,
         /// The rejected value.
         value: String,
         /// The allowed range.
@@ -34,6 +34,25 @@ pub enum Error {
     /// Restore (views, maps, images).
     #[error(transparent)]
     Restore(#[from] mirrorview_restore::Error),
+    /// A unit's optics, mount or views: the restore error under the unit's key path (empty for
+    /// the top-level unit), `units[1].views[2].hfov_deg = ...`.
+    #[error("config: {at}{source}")]
+    Unit {
+        /// `units[K].`, or empty for the top level.
+        at: String,
+        /// What is wrong, naming the key under the unit.
+        #[source]
+        source: Box<mirrorview_restore::Error>,
+    },
+    /// A unit's frame source that does not parse.
+    #[error("config: {key}: {source}")]
+    Source {
+        /// `service.source` or `units[K].source`.
+        key: String,
+        /// Why.
+        #[source]
+        source: Box<mirrorview_capture::Error>,
+    },
     /// Capture sources.
     #[error(transparent)]
     Capture(#[from] mirrorview_capture::Error),

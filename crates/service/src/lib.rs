@@ -13,16 +13,26 @@
 //! - **Errors**: an unknown view is `NOT_FOUND`; out-of-range arguments are `INVALID_ARGUMENT`,
 //!   with the field and the allowed range in the message.
 
+mod api;
+mod assembly;
+mod can_link;
+mod capture;
 mod config;
+mod encode;
 mod error;
+mod hub;
+mod limits;
 mod nosignal;
 mod notify;
-mod pipeline;
 pub mod proto;
 mod selection;
 mod server;
+mod stats;
+mod streams;
+mod sync;
+mod vehicle;
 
-pub use config::{ServiceConfig, ServiceSection, TlsSection, UnitConfig};
+pub use config::{Plan, PlannedUnit, ServiceConfig, ServiceSection, TlsSection, UnitConfig};
 pub use error::{Error, Result};
 pub use mirrorview_can as can;
 pub use selection::{Gear, VehicleInput};

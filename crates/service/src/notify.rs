@@ -8,7 +8,8 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use crate::pipeline::{lock, Hub};
+use crate::hub::Hub;
+use crate::sync::lock;
 
 /// A connection to `$NOTIFY_SOCKET`, if there is one.
 pub(crate) struct Notifier {
@@ -67,9 +68,9 @@ pub(crate) async fn run(hub: Arc<Hub>) {
     n.send("READY=1");
     let wd = watchdog_interval();
     let period = wd.map_or(Duration::from_secs(2), |w| (w / 2).max(Duration::from_millis(10)));
-    let mut shutdown = hub.shutdown.subscribe();
+    let mut shutdown = hub.on_shutdown();
     let loops_now = |hub: &Hub| -> Vec<u64> {
-        hub.units.iter().map(|u| u.capture_loops.load(Ordering::Relaxed)).collect()
+        hub.units().iter().map(|u| u.capture_loops.load(Ordering::Relaxed)).collect()
     };
     let mut last_loops = loops_now(&hub);
     let mut last_progress = Instant::now();
@@ -90,9 +91,8 @@ pub(crate) async fn run(hub: Arc<Hub>) {
         }
         let status = {
             let units: Vec<String> =
-                hub.units.iter().map(|u| format!("{} {}", u.name, lock(&u.capture).state)).collect();
-            let can = lock(&hub.can_bus).state.clone();
-            format!("capture {}; CAN {}", units.join(", "), if can.is_empty() { "none" } else { &can })
+                hub.units().iter().map(|u| format!("{} {}", u.name, lock(&u.capture).state())).collect();
+            format!("capture {}; CAN {}", units.join(", "), hub.vehicle().can().state())
         };
         if status != last_status {
             n.send(&format!("STATUS={status}"));

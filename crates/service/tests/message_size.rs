@@ -15,8 +15,8 @@ async fn a_frame_beyond_max_message_bytes_ends_the_stream_with_a_clear_error() {
     // A 4096×2048 RGB8 view is 25 MB: beyond 16 MiB. (2 fps: restoring 8 Mpx per frame must not
     // starve the tests running beside it.)
     let mut cfg = config(2);
-    cfg.views[0].width = 4096;
-    cfg.views[0].height = 2048;
+    cfg.optics.views[0].width = 4096;
+    cfg.optics.views[0].height = 2048;
     let mut s = start_with(&cfg).await;
     let req = proto::StreamFramesRequest {
         view: "panorama".into(),

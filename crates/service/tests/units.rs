@@ -100,9 +100,34 @@ fn unit_and_view_names_must_be_unique() {
     let mut cfg = two_units();
     cfg.units[0].name = "left".into();
     let e = mirrorview_service::Service::new(&cfg).err().unwrap().to_string();
-    assert!(e.contains("units.name") && e.contains("\"left\""), "{e}");
+    assert!(e.contains("units[0].name = \"left\""), "{e}");
     let mut cfg = two_units();
-    cfg.units[0].views[0].name = "left-panorama".into();
+    cfg.units[0].optics.views[0].name = "left-panorama".into();
     let e = mirrorview_service::Service::new(&cfg).err().unwrap().to_string();
-    assert!(e.contains("\"left-panorama\" (unit \"right\")") && e.contains("unique across all units"), "{e}");
+    assert!(
+        e.contains("units[0].views[0].name = \"left-panorama\"") && e.contains("unique across all units"),
+        "{e}"
+    );
+}
+
+/// Every unit is validated by one `build`, and its errors name the key path from the file's top.
+#[test]
+fn errors_name_the_key_path() {
+    let mut cfg = two_units();
+    let k = cfg.units[0].optics.views.len() - 1;
+    cfg.units[0].optics.views[k].width = 0;
+    let e = cfg.build().err().unwrap().to_string();
+    assert!(e.starts_with(&format!("config: units[0].views[{k}].width = 0 (view ")), "{e}");
+    let mut cfg = two_units();
+    cfg.optics.camera.focal_px = -1.0;
+    let e = cfg.build().err().unwrap().to_string();
+    assert!(e.starts_with("config: camera.focal_px = -1"), "{e}");
+    let mut cfg = two_units();
+    cfg.units[0].source = "nonsense:x".into();
+    let e = cfg.build().err().unwrap().to_string();
+    assert!(e.starts_with("config: units[0].source: "), "{e}");
+    let mut cfg = two_units();
+    cfg.service.max_clients = 0;
+    let e = cfg.build().err().unwrap().to_string();
+    assert!(e.contains("service.max_clients = 0: must be in [1, 1024]"), "{e}");
 }

@@ -1,0 +1,290 @@
+//! The `Mirrorview` RPCs: each request admitted by the rate limit, frame streams following
+//! their key's channel latest-frame-wins (a slow client skips frames, counted as missed), the
+//! vehicle state, overrides and the status.
+
+use std::pin::Pin;
+use std::sync::Arc;
+use std::time::Duration;
+
+use mirrorview_can::Override;
+use tokio::sync::mpsc;
+use tokio_stream::wrappers::ReceiverStream;
+use tokio_stream::Stream;
+use tonic::{Request, Response, Status};
+
+use crate::error::{Error, Result};
+use crate::hub::Hub;
+use crate::limits::{FrameGate, Limits, RateLimiter};
+use crate::proto;
+use crate::proto::mirrorview_server::Mirrorview;
+use crate::selection::{instant_in, unix_ns_in};
+use crate::streams::Key;
+
+/// The RPC handlers' state.
+pub(crate) struct Api {
+    hub: Arc<Hub>,
+    limits: Limits,
+    rates: Arc<RateLimiter>,
+}
+
+type FrameStream = Pin<Box<dyn Stream<Item = Result<proto::Frame, Status>> + Send>>;
+type StateStream = Pin<Box<dyn Stream<Item = Result<proto::VehicleState, Status>> + Send>>;
+
+impl Api {
+    pub fn new(hub: Arc<Hub>, limits: Limits) -> Self {
+        let rates = Arc::new(RateLimiter::new(limits.max_requests_per_s));
+        Api { hub, limits, rates }
+    }
+
+    /// RESOURCE_EXHAUSTED when this client address made more than `max_requests_per_s` requests
+    /// in the last second.
+    fn admit<T>(&self, req: &Request<T>) -> Result<(), Status> {
+        let Some(ip) = req.remote_addr().map(|a| a.ip()) else { return Ok(()) };
+        self.rates.admit(ip).map_err(Status::resource_exhausted)
+    }
+
+    /// `NOT_FOUND` unless `view` is a configured view (`auto` included when `auto_ok`).
+    fn check_view(&self, view: &str, auto_ok: bool) -> Result<()> {
+        if (auto_ok && view == "auto") || self.hub.catalog().map(view).is_some() {
+            return Ok(());
+        }
+        Err(Error::UnknownView { name: view.into(), known: self.hub.catalog().names() })
+    }
+
+    fn key(&self, view: &str, encoding: i32, jpeg_quality: u32) -> Result<Key> {
+        self.check_view(view, true)?;
+        let encoding = match proto::Encoding::try_from(encoding) {
+            Ok(proto::Encoding::Unspecified) => proto::Encoding::Jpeg,
+            Ok(e) => e,
+            Err(_) => {
+                return Err(Error::BadArgument {
+                    field: "encoding",
+                    value: encoding.to_string(),
+                    allowed: "ENCODING_JPEG (1) or ENCODING_RGB8 (2)".into(),
+                })
+            }
+        };
+        if jpeg_quality > 100 {
+            return Err(Error::BadArgument {
+                field: "jpeg_quality",
+                value: jpeg_quality.to_string(),
+                allowed: "in [1, 100], or 0 for the server's default".into(),
+            });
+        }
+        let quality = match encoding {
+            proto::Encoding::Rgb8 => 0,
+            _ if jpeg_quality == 0 => self.hub.catalog().default_quality(),
+            _ => jpeg_quality,
+        };
+        Ok(Key { view: view.into(), encoding, quality })
+    }
+}
+
+#[tonic::async_trait]
+impl Mirrorview for Api {
+    async fn list_views(
+        &self,
+        req_: Request<proto::ListViewsRequest>,
+    ) -> Result<Response<proto::ListViewsResponse>, Status> {
+        self.admit(&req_)?;
+        let views = self.hub.catalog().view_info().to_vec();
+        let default_view = self.hub.vehicle().views().default.clone();
+        Ok(Response::new(proto::ListViewsResponse { views, default_view }))
+    }
+
+    type StreamFramesStream = FrameStream;
+
+    async fn stream_frames(
+        &self,
+        req: Request<proto::StreamFramesRequest>,
+    ) -> Result<Response<FrameStream>, Status> {
+        self.admit(&req)?;
+        let peer = req.remote_addr().map_or_else(|| "?".into(), |a| a.to_string());
+        let r = req.into_inner();
+        let key = self.key(&r.view, r.encoding, r.jpeg_quality)?;
+        let hub = self.hub.clone();
+        let limits = self.limits;
+        let Some(id) = hub.clients().admit(limits.max_clients, &peer, &r.view) else {
+            return Err(Status::resource_exhausted(format!(
+                "service.max_clients = {} frame streams are open; close one or raise the limit",
+                limits.max_clients
+            )));
+        };
+        tracing::info!(
+            "client {id} ({peer}) opened a stream of {} ({:?}{})",
+            r.view,
+            key.encoding,
+            if key.quality > 0 { format!(", quality {}", key.quality) } else { String::new() }
+        );
+        let mut rx = hub.streams().subscribe(&key);
+        let mut shutdown = hub.on_shutdown();
+        let (tx, out) = mpsc::channel(1);
+        tokio::spawn(async move {
+            let mut last: Option<u64> = None;
+            let mut missed = 0u64;
+            let mut sent = 0u64;
+            let mut gate = FrameGate::new(&limits);
+            // The client went away while the stream was open (not a shutdown of ours).
+            let mut gone = false;
+            loop {
+                if *shutdown.borrow() {
+                    break;
+                }
+                tokio::select! {
+                    r = rx.changed() => if r.is_err() { break },
+                    _ = shutdown.changed() => break,
+                    _ = tx.closed() => {
+                        gone = true;
+                        break;
+                    }
+                }
+                let Some(p) = rx.borrow_and_update().clone() else { continue };
+                if let Some(l) = last {
+                    missed += p.index.saturating_sub(l + 1);
+                }
+                last = Some(p.index);
+                // The per-client frame-rate cap: frames inside the gap are skipped (missed).
+                if !gate.pass() {
+                    missed += 1;
+                    continue;
+                }
+                let mut f = p.frame.clone();
+                f.missed = missed;
+                // 64 bytes cover the other fields' encoding.
+                if f.data.len() + 64 > limits.max_message_bytes {
+                    let _ = tx
+                        .send(Err(Status::resource_exhausted(format!(
+                            "a {} frame of {} bytes exceeds service.max_message_bytes = {}; ask for JPEG or raise the limit",
+                            f.view,
+                            f.data.len(),
+                            limits.max_message_bytes
+                        ))))
+                        .await;
+                    break;
+                }
+                if tx.send(Ok(f)).await.is_err() {
+                    gone = true;
+                    break;
+                }
+                sent += 1;
+                hub.clients().progress(id, sent, missed);
+            }
+            hub.streams().unsubscribe(&key);
+            let info = hub.clients().remove(id);
+            if let Some(c) = &info {
+                tracing::info!(
+                    "client {id} ({}) closed its stream of {}: {} frames sent, {} skipped{}",
+                    c.peer,
+                    c.view,
+                    c.sent,
+                    c.dropped,
+                    if gone { " (went away)" } else { "" }
+                );
+            }
+            if gone {
+                if let Some(c) = info {
+                    hub.clients().gone(format!(
+                        "client {id} ({}) on {} went away mid-stream after {} frames",
+                        c.peer, c.view, c.sent
+                    ));
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(out))))
+    }
+
+    async fn get_snapshot(
+        &self,
+        req: Request<proto::SnapshotRequest>,
+    ) -> Result<Response<proto::Frame>, Status> {
+        self.admit(&req)?;
+        let r = req.into_inner();
+        let key = self.key(&r.view, r.encoding, r.jpeg_quality)?;
+        let mut rx = self.hub.streams().subscribe(&key);
+        let wait = async {
+            loop {
+                if let Some(p) = rx.borrow_and_update().clone() {
+                    return Some(p.frame.clone());
+                }
+                if rx.changed().await.is_err() {
+                    return None;
+                }
+            }
+        };
+        let got = tokio::time::timeout(Duration::from_secs(5), wait).await;
+        self.hub.streams().unsubscribe(&key);
+        match got {
+            Ok(Some(f)) => Ok(Response::new(f)),
+            _ => {
+                Err(Status::unavailable("no frame within 5 s: the source is not delivering (see GetStatus)"))
+            }
+        }
+    }
+
+    type StreamVehicleStateStream = StateStream;
+
+    async fn stream_vehicle_state(
+        &self,
+        req_: Request<proto::StreamVehicleStateRequest>,
+    ) -> Result<Response<StateStream>, Status> {
+        self.admit(&req_)?;
+        let mut shutdown = self.hub.on_shutdown();
+        let mut rx = self.hub.vehicle().watch();
+        let (tx, out) = mpsc::channel(4);
+        tokio::spawn(async move {
+            loop {
+                let state = rx.borrow_and_update().clone();
+                if *shutdown.borrow() || tx.send(Ok(state)).await.is_err() {
+                    break;
+                }
+                tokio::select! {
+                    r = rx.changed() => if r.is_err() { break },
+                    _ = shutdown.changed() => break,
+                    _ = tx.closed() => break,
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(out))))
+    }
+
+    async fn set_view_override(
+        &self,
+        req: Request<proto::SetViewOverrideRequest>,
+    ) -> Result<Response<proto::SetViewOverrideResponse>, Status> {
+        self.admit(&req)?;
+        let r = req.into_inner();
+        if r.view.is_empty() {
+            let (active, _) = self.hub.vehicle().set_override(None);
+            return Ok(Response::new(proto::SetViewOverrideResponse {
+                active_view: active,
+                expires_unix_ns: 0,
+            }));
+        }
+        self.check_view(&r.view, false)?;
+        if r.duration_ms > 3_600_000 {
+            return Err(Error::BadArgument {
+                field: "duration_ms",
+                value: r.duration_ms.to_string(),
+                allowed: "in [1, 3600000], or 0 for the server's default".into(),
+            }
+            .into());
+        }
+        let d = if r.duration_ms == 0 {
+            self.hub.vehicle().default_override()
+        } else {
+            Duration::from_millis(u64::from(r.duration_ms))
+        };
+        let o = Override { view: r.view.clone(), until: instant_in(d), until_unix_ns: unix_ns_in(d) };
+        let expires = o.until_unix_ns;
+        let (active, _) = self.hub.vehicle().set_override(Some(o));
+        Ok(Response::new(proto::SetViewOverrideResponse { active_view: active, expires_unix_ns: expires }))
+    }
+
+    async fn get_status(
+        &self,
+        req_: Request<proto::GetStatusRequest>,
+    ) -> Result<Response<proto::Status>, Status> {
+        self.admit(&req_)?;
+        Ok(Response::new(crate::stats::status(&self.hub)))
+    }
+}

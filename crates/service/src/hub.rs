@@ -1,0 +1,140 @@
+//! The state every client, capture thread and task shares, one part per concern: the catalogue
+//! of views and their maps (fixed at start), the units, the frame streams, the vehicle side, the
+//! clients, the latency figures and the shutdown signal.
+
+use std::collections::HashMap;
+use std::time::{Duration, Instant};
+
+use mirrorview_can::PolicyConfig;
+use mirrorview_restore::FixedMap;
+use tokio::sync::watch;
+
+use crate::proto;
+use crate::stats::{Clients, LatencyWindow, Unit};
+use crate::streams::Streams;
+use crate::vehicle::VehicleHub;
+
+/// Every view of every unit and how to restore and encode it: fixed once the service starts.
+pub(crate) struct Catalog {
+    /// Every view of every unit, for ListViews (in config order).
+    view_info: Vec<proto::ViewInfo>,
+    maps: HashMap<String, FixedMap>,
+    /// Colour where the mirror sees nothing.
+    fill: [u8; 3],
+    /// JPEG quality of a stream that asks for none.
+    default_quality: u32,
+}
+
+impl Catalog {
+    pub fn new(
+        view_info: Vec<proto::ViewInfo>,
+        maps: HashMap<String, FixedMap>,
+        fill: [u8; 3],
+        default_quality: u32,
+    ) -> Self {
+        Catalog { view_info, maps, fill, default_quality }
+    }
+
+    /// Every view, in config order.
+    pub fn view_info(&self) -> &[proto::ViewInfo] {
+        &self.view_info
+    }
+
+    /// The map of `view`, if it is one.
+    pub fn map(&self, view: &str) -> Option<&FixedMap> {
+        self.maps.get(view)
+    }
+
+    /// The configured views' names, sorted (for error messages).
+    pub fn names(&self) -> String {
+        let mut known: Vec<&str> = self.view_info.iter().map(|v| v.name.as_str()).collect();
+        known.sort_unstable();
+        known.join(", ")
+    }
+
+    pub fn fill(&self) -> [u8; 3] {
+        self.fill
+    }
+
+    pub fn default_quality(&self) -> u32 {
+        self.default_quality
+    }
+}
+
+/// Shared state.
+pub(crate) struct Hub {
+    catalog: Catalog,
+    /// The cameras: one capture thread each.
+    units: Vec<Unit>,
+    streams: Streams,
+    vehicle: VehicleHub,
+    clients: Clients,
+    /// Capture → publish (µs).
+    latency: LatencyWindow,
+    start: Instant,
+    shutdown: watch::Sender<bool>,
+}
+
+impl Hub {
+    /// The hub of `units` restoring `catalog`'s views; `auto` chooses among `views` under
+    /// `policy`, an override without a duration lasting `default_override`.
+    pub fn new(
+        catalog: Catalog,
+        units: Vec<Unit>,
+        views: mirrorview_can::Views,
+        policy: PolicyConfig,
+        default_override: Duration,
+    ) -> Self {
+        let vehicle = VehicleHub::new(units.len(), views, policy, default_override);
+        Hub {
+            catalog,
+            units,
+            streams: Streams::default(),
+            vehicle,
+            clients: Clients::default(),
+            latency: LatencyWindow::default(),
+            start: Instant::now(),
+            shutdown: watch::channel(false).0,
+        }
+    }
+
+    pub fn catalog(&self) -> &Catalog {
+        &self.catalog
+    }
+
+    pub fn units(&self) -> &[Unit] {
+        &self.units
+    }
+
+    pub fn streams(&self) -> &Streams {
+        &self.streams
+    }
+
+    pub fn vehicle(&self) -> &VehicleHub {
+        &self.vehicle
+    }
+
+    pub fn clients(&self) -> &Clients {
+        &self.clients
+    }
+
+    /// Capture → publish latencies (µs).
+    pub fn latency(&self) -> &LatencyWindow {
+        &self.latency
+    }
+
+    /// Since the hub was made.
+    pub fn uptime(&self) -> Duration {
+        self.start.elapsed()
+    }
+
+    /// Ends every stream and task that watches it.
+    pub fn shut_down(&self) {
+        self.shutdown.send_replace(true);
+    }
+
+    /// Follows the shutdown signal (`true` once [`Hub::shut_down`]).
+    pub fn on_shutdown(&self) -> watch::Receiver<bool> {
+        self.shutdown.subscribe()
+    }
+}
