@@ -27,6 +27,29 @@ pub(crate) struct Api {
     rates: Arc<RateLimiter>,
 }
 
+/// What a stream task woke up for.
+enum Wake {
+    /// A new value on the followed channel.
+    Changed,
+    /// The channel closed or the service is shutting down.
+    Ended,
+    /// The client went away.
+    ClientGone,
+}
+
+/// Waits for the next value on `rx`, the shutdown, or the client's going away.
+async fn wake<T, U>(
+    rx: &mut tokio::sync::watch::Receiver<T>,
+    shutdown: &mut tokio::sync::watch::Receiver<bool>,
+    tx: &mpsc::Sender<U>,
+) -> Wake {
+    tokio::select! {
+        r = rx.changed() => if r.is_err() { Wake::Ended } else { Wake::Changed },
+        _ = shutdown.changed() => Wake::Ended,
+        _ = tx.closed() => Wake::ClientGone,
+    }
+}
+
 type FrameStream = Pin<Box<dyn Stream<Item = Result<proto::Frame, Status>> + Send>>;
 type StateStream = Pin<Box<dyn Stream<Item = Result<proto::VehicleState, Status>> + Send>>;
 
@@ -130,10 +153,10 @@ impl Mirrorview for Api {
                 if *shutdown.borrow() {
                     break;
                 }
-                tokio::select! {
-                    r = rx.changed() => if r.is_err() { break },
-                    _ = shutdown.changed() => break,
-                    _ = tx.closed() => {
+                match wake(&mut rx, &mut shutdown, &tx).await {
+                    Wake::Changed => {}
+                    Wake::Ended => break,
+                    Wake::ClientGone => {
                         gone = true;
                         break;
                     }
@@ -237,10 +260,8 @@ impl Mirrorview for Api {
                 if *shutdown.borrow() || tx.send(Ok(state)).await.is_err() {
                     break;
                 }
-                tokio::select! {
-                    r = rx.changed() => if r.is_err() { break },
-                    _ = shutdown.changed() => break,
-                    _ = tx.closed() => break,
+                if !matches!(wake(&mut rx, &mut shutdown, &tx).await, Wake::Changed) {
+                    break;
                 }
             }
         });

@@ -14,16 +14,7 @@ use mirrorview_service::proto::{self, Encoding, Signal};
 async fn a_missing_camera_is_reported_and_clients_see_no_signal() {
     let cfg = config_with_source("v4l2:/dev/mirrorview-test-no-such-camera");
     let mut s = start_with(&cfg).await;
-    let mut st = s
-        .client
-        .stream_frames(proto::StreamFramesRequest {
-            view: "panorama".into(),
-            encoding: Encoding::Rgb8 as i32,
-            jpeg_quality: 0,
-        })
-        .await
-        .unwrap()
-        .into_inner();
+    let mut st = s.frames("panorama", Encoding::Rgb8).await;
     let f = until(&mut st, |_| true).await;
     assert_eq!(f.signal, Signal::NoCamera as i32, "{f:?}");
     assert_eq!((f.width, f.height), (640, 360));

@@ -92,16 +92,7 @@ async fn real_time_replay_switches_on_the_first_frame_after_the_deciding_can_fra
     let log = excerpt(6.4);
     let mut s = start_with(&can_config(&log, false, 30)).await;
     let t_start_unix = mirrorview_service_unix_now();
-    let mut frames = s
-        .client
-        .stream_frames(proto::StreamFramesRequest {
-            view: "auto".into(),
-            encoding: Encoding::Jpeg as i32,
-            jpeg_quality: 0,
-        })
-        .await
-        .unwrap()
-        .into_inner();
+    let mut frames = s.frames("auto", Encoding::Jpeg).await;
     let mut vs =
         s.client.stream_vehicle_state(proto::StreamVehicleStateRequest {}).await.unwrap().into_inner();
     let states = tokio::spawn(async move {

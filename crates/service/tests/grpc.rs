@@ -37,16 +37,7 @@ async fn streams_jpeg_frames_of_a_view() {
         assert_eq!((img.width(), img.height()), (480, 360));
     }
     // Raw RGB8 too, sized exactly.
-    let mut raw = s
-        .client
-        .stream_frames(proto::StreamFramesRequest {
-            view: "reverse".into(),
-            encoding: Encoding::Rgb8 as i32,
-            jpeg_quality: 0,
-        })
-        .await
-        .unwrap()
-        .into_inner();
+    let mut raw = s.frames("reverse", Encoding::Rgb8).await;
     let f = raw.message().await.unwrap().unwrap();
     assert_eq!(f.data.len(), 3 * 400 * 400);
     let snap = s
@@ -216,19 +207,15 @@ async fn errors_are_not_found_and_invalid_argument() {
         let e = s.client.stream_frames(bad).await.unwrap_err();
         assert_eq!(e.code(), tonic::Code::InvalidArgument, "{}", e.message());
     }
-    let e = s
-        .client
-        .set_view_override(proto::SetViewOverrideRequest { view: "panorama".into(), duration_ms: 4_000_000 })
-        .await
-        .unwrap_err();
-    assert_eq!(e.code(), tonic::Code::InvalidArgument);
-    assert!(e.message().contains("duration_ms"));
-    let e = s
-        .client
-        .set_view_override(proto::SetViewOverrideRequest { view: "elsewhere".into(), duration_ms: 10 })
-        .await
-        .unwrap_err();
-    assert_eq!(e.code(), tonic::Code::NotFound);
+    for (view, duration_ms, code, says) in [
+        ("panorama", 4_000_000, tonic::Code::InvalidArgument, "duration_ms"),
+        ("elsewhere", 10, tonic::Code::NotFound, "\"elsewhere\""),
+    ] {
+        let r = proto::SetViewOverrideRequest { view: view.into(), duration_ms };
+        let e = s.client.set_view_override(r).await.unwrap_err();
+        assert_eq!(e.code(), code);
+        assert!(e.message().contains(says), "{}", e.message());
+    }
     let e = s
         .client
         .get_snapshot(proto::SnapshotRequest { view: "nope".into(), encoding: 0, jpeg_quality: 0 })

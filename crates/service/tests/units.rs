@@ -57,16 +57,7 @@ async fn auto_shows_the_signalled_side_from_that_sides_camera() {
         "{units:?}"
     );
     assert_eq!(views.views.len(), 8);
-    let mut st = s
-        .client
-        .stream_frames(proto::StreamFramesRequest {
-            view: "auto".into(),
-            encoding: Encoding::Rgb8 as i32,
-            jpeg_quality: 0,
-        })
-        .await
-        .unwrap()
-        .into_inner();
+    let mut st = s.frames("auto", Encoding::Rgb8).await;
     let signal = |l: bool, r: bool| VehicleInput {
         turn_left: l,
         turn_right: r,

@@ -78,6 +78,12 @@ pub async fn start_with(cfg: &ServiceConfig) -> Running {
 }
 
 impl Running {
+    /// Opens a frame stream of `view` in `encoding` at the server's default quality.
+    pub async fn frames(&mut self, view: &str, encoding: Encoding) -> tonic::Streaming<proto::Frame> {
+        let r = proto::StreamFramesRequest { view: view.into(), encoding: encoding as i32, jpeg_quality: 0 };
+        self.client.stream_frames(r).await.unwrap().into_inner()
+    }
+
     /// Asks the server to stop and waits for the graceful shutdown (streams end, capture stops).
     pub async fn shutdown(mut self) {
         let _ = self.stop.take().unwrap().send(());
