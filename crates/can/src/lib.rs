@@ -5,23 +5,24 @@
 //!
 //! # Conventions
 //! - **Time**: every frame carries its arrival `Instant`; the policy is asked about an instant
-//!   and uses exactly the frames that arrived by then ([`policy::Tracker`]).
+//!   and uses exactly the frames that arrived by then ([`Tracker`]).
 //! - **IDs**: [`CanMsg::id`] is the bare 11/29-bit identifier; DBC-style IDs (bit 31 set for
 //!   29-bit) are [`CanMsg::dbc_id`].
 //! - **Counting**: frames of a listened-to message with a length other than the DBC's are not
 //!   decoded and are counted; error frames are counted; nothing is dropped silently.
 
-pub mod bus;
-pub mod candump;
-pub mod dbc;
+mod bus;
+mod candump;
+mod dbc;
 mod error;
-pub mod mapping;
-pub mod policy;
-pub mod throttle;
+mod mapping;
+mod policy;
+mod throttle;
 
-pub use bus::{BusEvent, BusSource, BusStatus, FrameQueue};
-pub use candump::{CanMsg, Kind, LogEntry};
-pub use dbc::Database;
+pub use bus::{BusEvent, BusSource, BusStatus, FrameQueue, QUEUE_FRAMES};
+pub use candump::{parse_frame, parse_line, parse_log, CanMsg, Kind, LogEntry, EFF_FLAG, ERR_FLAG, RTR_FLAG};
+pub use dbc::{put_raw, raw_value, Database, Decoded, MessageSpec, Reject, SignalSpec};
 pub use error::{Error, Result};
-pub use mapping::{CanConfig, Fed, Mapping, Observation};
-pub use policy::{decide, Override, PolicyConfig, Reason, Signal, States, Tracker, Tri, Views};
+pub use mapping::{CanConfig, Fed, Mapping, Observation, SignalMap, Value};
+pub use policy::{decide, Override, PolicyConfig, Reason, Signal, States, Tracker, Tri, Views, VIEW_SIGNALS};
+pub use throttle::Throttle;

@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 
-use mirrorview_can::candump::parse_frame;
+use mirrorview_can::parse_frame;
 use mirrorview_can::{CanConfig, Database, Fed, Observation, Signal};
 
 fn repo(rel: &str) -> PathBuf {
@@ -35,9 +35,9 @@ fn example_dbc_decodes_every_signal_kind() {
     let mut f = f;
     let mut data = f.data().to_vec();
     let lat = gear.signals.iter().find(|s| s.name == "LAT_ACCEL").unwrap();
-    mirrorview_can::dbc::put_raw(lat, -2, &mut data);
+    mirrorview_can::put_raw(lat, -2, &mut data);
     let temp = gear.signals.iter().find(|s| s.name == "ENGINE_TEMP").unwrap();
-    mirrorview_can::dbc::put_raw(temp, -10, &mut data);
+    mirrorview_can::put_raw(temp, -10, &mut data);
     f = mirrorview_can::CanMsg::new(f.id, false, mirrorview_can::Kind::Data, &data).unwrap();
     let d = gear.decode(&f).unwrap();
     let get = |n: &str| d.iter().find(|x| x.name == n).unwrap().clone();
@@ -117,13 +117,11 @@ fn a_wrong_mapping_names_the_key_and_what_the_dbc_has() {
         "{e}"
     );
     let e = with(&|c| {
-        c.signals.get_mut("reverse").unwrap().on =
-            vec![mirrorview_can::mapping::Value::Name("REVERSE".into())]
+        c.signals.get_mut("reverse").unwrap().on = vec![mirrorview_can::Value::Name("REVERSE".into())]
     });
     assert!(e.contains("\"REVERSE\" is not in GEAR_STATUS.GEAR_POS's value table: P (0), R (1), N (2), D (3), INVALID (15)"), "{e}");
-    let e = with(&|c| {
-        c.signals.get_mut("hazard").unwrap().on = vec![mirrorview_can::mapping::Value::Name("ON".into())]
-    });
+    let e =
+        with(&|c| c.signals.get_mut("hazard").unwrap().on = vec![mirrorview_can::Value::Name("ON".into())]);
     assert!(e.contains("BODY_LIGHTS.HAZARD_SWITCH has no value table; give raw integers"), "{e}");
     // Only what switches a view is required: speed alone does not.
     let e = with(&|c| c.signals.retain(|k, _| k == "speed"));

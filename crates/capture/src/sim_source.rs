@@ -2,7 +2,8 @@
 
 use std::path::{Path, PathBuf};
 
-use mirrorview_restore::{yuyv_from_rgb, PixelFormat};
+use mirrorview_restore::color::yuyv_from_rgb;
+use mirrorview_restore::PixelFormat;
 use mirrorview_sim::{Scene, SceneConfig};
 
 use crate::error::{Error, Result};

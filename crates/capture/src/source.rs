@@ -120,7 +120,7 @@ pub enum SourceSpec {
         /// Render every frame once up front (bounded by `MAX_PRELOAD_BYTES`) instead of live.
         prerender: bool,
         /// Deliver YUYV 4:2:2 frames, as a USB camera does (BT.601, the conversion
-        /// `mirrorview_restore::yuyv_from_rgb`), instead of RGB8.
+        /// `mirrorview_restore::color::yuyv_from_rgb`), instead of RGB8.
         yuyv: bool,
     },
     /// A V4L2 camera.

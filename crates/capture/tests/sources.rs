@@ -160,7 +160,7 @@ fn a_yuyv_sim_source_delivers_the_rgb_frames_as_a_yuyv_camera_would() {
     assert_eq!((b.width, b.height, b.format, b.stride), (w, h, PixelFormat::Yuyv, 2 * w as usize));
     // The same frame (sequence 0 of the same scene), in the camera's format.
     assert_eq!(b.sequence, 0);
-    assert_eq!(b.data, mirrorview_restore::yuyv_from_rgb(&rgb_bytes, w as usize).as_slice());
+    assert_eq!(b.data, mirrorview_restore::color::yuyv_from_rgb(&rgb_bytes, w as usize).as_slice());
 }
 
 #[cfg(feature = "sim")]

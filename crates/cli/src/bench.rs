@@ -5,10 +5,9 @@ use std::time::Instant;
 
 use anyhow::Context;
 use clap::{Args, Subcommand, ValueEnum};
-use mirrorview_restore::{
-    geometric_error, psnr_rgb, reference_bicubic, remap, yuyv_from_rgb, ImageMut, ImageRef, Interp, MapRef,
-    PixelFormat,
-};
+use mirrorview_restore::accuracy::{geometric_error, psnr_rgb, reference_bicubic};
+use mirrorview_restore::color::yuyv_from_rgb;
+use mirrorview_restore::{remap, ImageMut, ImageRef, Interp, MapRef, PixelFormat};
 use serde_json::json;
 
 use crate::restore_cmd::{BuiltMap, MapKind, ViewInput};
@@ -264,7 +263,7 @@ fn run_remap(a: &RemapArgs) -> anyhow::Result<ExitCode> {
         "map_build_ms": build_ms,
         "map_build_first_ms": first_build_ms,
         "map_bytes": map.bytes(),
-        "avx2": mirrorview_restore::avx2_available(),
+        "avx2": mirrorview_restore::cpu::avx2_available(),
     });
     println!("{v}");
     Ok(ExitCode::SUCCESS)

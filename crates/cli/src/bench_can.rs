@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use clap::Args;
-use mirrorview_service::can::candump::parse_log;
+use mirrorview_service::can::parse_log;
 use mirrorview_service::can::{decide, CanConfig, Fed, Tracker, Views};
 use mirrorview_service::proto::mirrorview_client::MirrorviewClient;
 use mirrorview_service::proto::{self, Encoding};

@@ -5,7 +5,8 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{bail, Context};
 #[cfg(feature = "sim")]
-use mirrorview_restore::{remap_rgb, yuyv_from_rgb, Config, Interp, MapRef};
+use mirrorview_restore::color::yuyv_from_rgb;
+use mirrorview_restore::{remap_rgb, Config, Interp, MapRef};
 use mirrorview_service::proto::mirrorview_client::MirrorviewClient;
 use mirrorview_service::proto::{self, Encoding};
 use mirrorview_service::{Service, ServiceConfig};

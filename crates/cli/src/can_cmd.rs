@@ -7,7 +7,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::{Args, Subcommand};
-use mirrorview_service::can::candump::parse_line;
+use mirrorview_service::can::parse_line;
 use mirrorview_service::can::Database;
 use mirrorview_service::ServiceConfig;
 use serde_json::json;
@@ -73,7 +73,7 @@ fn decode(a: &DecodeArgs) -> anyhow::Result<ExitCode> {
                             "name": d.name, "raw": d.raw, "physical": d.physical, "label": d.label,
                         })).collect::<Vec<_>>(),
                     }),
-                    Err(mirrorview_service::can::dbc::Reject::WrongLength { got, want }) => json!({
+                    Err(mirrorview_service::can::Reject::WrongLength { got, want }) => json!({
                         "line": n + 1, "t": e.t, "id": e.msg.dbc_id(), "message": m.name,
                         "error": format!("{got} data bytes, the DBC says {want}"),
                     }),

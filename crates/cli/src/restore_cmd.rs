@@ -5,9 +5,8 @@ use std::process::ExitCode;
 
 use anyhow::{bail, Context};
 use clap::Args;
-use mirrorview_restore::{
-    remap_rgb, write_npy_f32, FixedMap, FloatMap, Interp, MapBuilder, MapRef, Restorer, SubMap,
-};
+use mirrorview_restore::npy::write_npy_f32;
+use mirrorview_restore::{remap_rgb, FixedMap, FloatMap, Interp, MapBuilder, MapRef, Restorer, SubMap};
 
 use crate::config::load;
 use crate::image_io::{read_rgb, write, Rgb};

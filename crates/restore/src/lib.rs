@@ -16,8 +16,15 @@
 //! - **Invalid**: an output pixel the mirror does not see is −1 in both `f32` map coordinates
 //!   (OpenCV's convention), flagged in fixed-point maps, and written with the fill colour. No map
 //!   ever holds NaN or infinity.
+//!
+//! # The public surface
+//! What a user of the crate needs is at the root: configs and views, maps, images, `remap`. What
+//! measures, converts or exposes an internal format lives in a documented module, reachable only
+//! there: [`accuracy`] (PSNR, SSIM, geometric error), [`color`] (YUYV / YCbCr ↔ RGB),
+//! [`fixed`] (the fixed-point map format), [`cpu`] (which kernels this CPU runs),
+//! [`projection`] (the Mercator forms), [`npy`].
 
-mod accuracy;
+pub mod accuracy;
 mod config;
 mod error;
 mod fast;
@@ -25,27 +32,39 @@ mod frame;
 mod image;
 mod kernel;
 mod map;
-mod npy;
+pub mod npy;
 mod remap;
 mod simd;
 mod view;
 
-pub use accuracy::{geometric_error, psnr_rgb, reference_bicubic, ssim_rgb, GeometricError};
 pub use config::{Config, Restorer};
 pub use error::{Error, Result};
 pub use frame::{Mount, MountConfig, Rot3};
-pub use image::{
-    rgb_from_yuv_scaled, rgb_from_yuyv, yuv_from_rgb, yuyv_from_rgb, ImageMut, ImageRef, PixelFormat,
-};
-pub use kernel::{cubic_weights, Interp};
-pub use map::{
-    exact_source_pixel, fixed_cell, FixedMap, FloatMap, MapBuilder, MapGeometry, SubMap, FRAC_BITS, FRAC_ONE,
-    INTERPOLATED, INVALID,
-};
-pub use npy::write_npy_f32;
+pub use image::{ImageMut, ImageRef, PixelFormat};
+pub use kernel::Interp;
+pub use map::{FixedMap, FloatMap, MapBuilder, MapGeometry, SubMap};
 pub use remap::{remap, remap_rgb, remap_with, MapRef, Path};
-pub use simd::{avx2_available, avx2_groups_run};
-pub use view::{
-    build_views, mercator_lat, mercator_y, Prepared, Projection, Target, View, ViewConfig, ViewFrame,
-    MAX_VIEW_PX,
-};
+pub use view::{build_views, Prepared, Projection, View, ViewConfig, ViewFrame, MAX_VIEW_PX};
+
+/// Colour conversions: packed YUYV (4:2:2) and BT.601 YCbCr to and from RGB8, as the capture
+/// path and the tests use them.
+pub mod color {
+    pub use crate::image::{rgb_from_yuv_scaled, rgb_from_yuyv, yuv_from_rgb, yuyv_from_rgb};
+}
+
+/// The fixed-point map format ([`crate::FixedMap`]): source coordinates in 1/`FRAC_ONE` pixel,
+/// the flags of invalid and interpolated cells, and the exact source pixel a cell stands for.
+pub mod fixed {
+    pub use crate::map::{exact_source_pixel, fixed_cell, FRAC_BITS, FRAC_ONE, INTERPOLATED, INVALID};
+}
+
+/// Which remap kernels this CPU runs (chosen at run time), for tests and benchmarks that state
+/// the path they measured.
+pub mod cpu {
+    pub use crate::simd::{avx2_available, avx2_groups_run};
+}
+
+/// The Mercator projection's forms (latitude ↔ Mercator y), as the views use them.
+pub mod projection {
+    pub use crate::view::{mercator_lat, mercator_y};
+}

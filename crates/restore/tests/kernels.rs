@@ -2,9 +2,12 @@
 //! 8192-wide), border and fill behaviour, the fused YUYV path against convert-then-remap, errors.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the report
 
+use mirrorview_restore::color::{rgb_from_yuyv, yuyv_from_rgb};
+use mirrorview_restore::cpu::{avx2_available, avx2_groups_run};
+use mirrorview_restore::fixed::{fixed_cell, INVALID};
 use mirrorview_restore::{
-    avx2_available, avx2_groups_run, fixed_cell, remap_with, rgb_from_yuyv, yuyv_from_rgb, Config, FixedMap,
-    FloatMap, ImageMut, ImageRef, Interp, MapGeometry, MapRef, Path, PixelFormat, INVALID,
+    remap_with, Config, FixedMap, FloatMap, ImageMut, ImageRef, Interp, MapGeometry, MapRef, Path,
+    PixelFormat,
 };
 
 struct Rng(u64);

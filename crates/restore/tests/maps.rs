@@ -1,11 +1,11 @@
 //! Maps against the exact model, validity, NaN-freedom, and the Mercator/seam edge cases.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the report
 
+use mirrorview_optics::Target;
 use mirrorview_optics::Vec3;
-use mirrorview_restore::{
-    mercator_lat, mercator_y, Config, FixedMap, MapBuilder, Restorer, Target, ViewConfig, INTERPOLATED,
-    INVALID,
-};
+use mirrorview_restore::fixed::{INTERPOLATED, INVALID};
+use mirrorview_restore::projection::{mercator_lat, mercator_y};
+use mirrorview_restore::{Config, FixedMap, MapBuilder, Restorer, ViewConfig};
 
 fn deploy(name: &str) -> Restorer {
     let text = match name {
@@ -235,7 +235,7 @@ fn mercator_near_the_poles_is_finite_and_exact() {
     let p = b.prepared();
     let dy = (y1 - y0) / 4096.0;
     for (j, want_y) in [(0u32, y1 - 0.5 * dy), (4095, y0 + 0.5 * dy), (2048, y1 - 2048.5 * dy)] {
-        let mirrorview_restore::Target::Direction(d) = p.target(10, j) else { unreachable!() };
+        let Target::Direction(d) = p.target(10, j) else { unreachable!() };
         let lat = d.z.atan2(d.x.hypot(d.y));
         assert!((lat - mercator_lat(want_y)).abs() < 1e-12, "row {j}");
     }

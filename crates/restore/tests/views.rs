@@ -1,7 +1,8 @@
 //! View validation: every bad parameter is rejected with an error naming the view and the field.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the report
 
-use mirrorview_restore::{build_views, Config, Target, ViewConfig};
+use mirrorview_optics::Target;
+use mirrorview_restore::{build_views, Config, ViewConfig};
 
 fn persp() -> ViewConfig {
     ViewConfig {

@@ -14,7 +14,7 @@ use crate::sync::lock;
 /// The CAN tasks: the bus (SocketCAN or a replay) and the decoder feeding the policy.
 pub(crate) fn start(hub: Arc<Hub>, source: BusSource, mapping: Mapping) {
     // Bounded, newest kept: a flood drops (and counts) the oldest frames instead of growing.
-    let queue = FrameQueue::new(mirrorview_can::bus::QUEUE_FRAMES);
+    let queue = FrameQueue::new(mirrorview_can::QUEUE_FRAMES);
     let status = hub.vehicle().can().bus.clone();
     let stop = hub.on_shutdown();
     hub.vehicle().set_source(format!("can:{}", source.describe()));
@@ -29,7 +29,7 @@ pub(crate) fn start(hub: Arc<Hub>, source: BusSource, mapping: Mapping) {
         }
     });
     tokio::spawn(async move {
-        let bad = mirrorview_can::throttle::Throttle::new(Duration::from_secs(10));
+        let bad = mirrorview_can::Throttle::new(Duration::from_secs(10));
         while let Some(ev) = queue.pop().await {
             let vehicle = hub.vehicle();
             let _done = DoneGuard(vehicle.can());

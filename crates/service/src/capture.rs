@@ -131,7 +131,7 @@ pub(crate) fn run(hub: Arc<Hub>, unit: usize, mut source: Box<dyn FrameSource>, 
     let mut last_t: Option<Instant> = None;
     let mut no_signal = NoSignalFrames::default();
     let mut last_no_signal: Option<(proto::Signal, Instant)> = None;
-    let drop_warning = mirrorview_can::throttle::Throttle::new(Duration::from_secs(10));
+    let drop_warning = mirrorview_can::Throttle::new(Duration::from_secs(10));
     while !stop.load(Ordering::Relaxed) {
         use mirrorview_capture::Error as E;
         // The source's description changes as a camera connects; read it while not running.

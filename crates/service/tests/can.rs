@@ -32,7 +32,7 @@ fn can_config(log: &std::path::Path, fast: bool, fps: u32) -> ServiceConfig {
 /// The first `secs` of tests/can/timeline.log.
 fn excerpt(secs: f64) -> std::path::PathBuf {
     let text = std::fs::read_to_string(repo("tests/can/timeline.log")).unwrap();
-    let entries = mirrorview_service::can::candump::parse_log(&text).unwrap();
+    let entries = mirrorview_service::can::parse_log(&text).unwrap();
     let t0 = entries[0].t;
     let keep: Vec<&str> =
         text.lines().zip(&entries).filter(|(_, e)| e.t - t0 < secs).map(|(l, _)| l).collect();

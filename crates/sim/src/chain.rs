@@ -1,6 +1,7 @@
 //! The whole chain's accuracy: `restore(sim(scene))` against the ground truth rendered from F.
 
-use mirrorview_restore::{psnr_rgb, remap_rgb, ssim_rgb, Interp, MapRef, Restorer};
+use mirrorview_restore::accuracy::{psnr_rgb, ssim_rgb};
+use mirrorview_restore::{remap_rgb, Interp, MapRef, Restorer};
 
 use crate::error::Result;
 use crate::render::Image;

@@ -4,8 +4,8 @@
 
 use std::time::Instant;
 
+use mirrorview_optics::Target;
 use mirrorview_optics::Vec3;
-use mirrorview_restore::Target;
 use rayon::prelude::*;
 
 use crate::effects::{gaussian, hash_unit, Effect};
