@@ -15,8 +15,9 @@
 //!   own kind ([`Error::NoCamera`], [`Error::Lost`], [`Error::Stalled`], [`Error::BadFrame`]); the
 //!   source recovers by itself on later calls. A frozen image is a frame with `frozen` set.
 
-pub mod camera;
+mod camera;
 mod error;
+pub mod negotiate;
 mod pacer;
 #[cfg(feature = "sim")]
 mod sim_source;
@@ -24,7 +25,7 @@ mod source;
 #[cfg(all(target_os = "linux", feature = "v4l2"))]
 pub mod v4l2;
 
-pub use camera::{CameraSpec, CaptureFormat, DeviceSel};
+pub use camera::{decode_mjpeg, CameraSpec, CaptureFormat, DeviceSel};
 pub use error::{Error, Result};
 pub use pacer::Pacer;
 #[cfg(feature = "sim")]

@@ -16,11 +16,9 @@ use v4l::prelude::*;
 use v4l::video::Capture;
 use v4l::{Format, FourCC};
 
-use crate::camera::{
-    choose, decode_mjpeg, CameraSpec, CaptureFormat, Choice, DeviceSel, FreezeDetector, Interval, Mode,
-    Rates, SequenceMap,
-};
+use crate::camera::{decode_mjpeg, CameraSpec, CaptureFormat, DeviceSel};
 use crate::error::{Error, Result};
+use crate::negotiate::{choose, Choice, FreezeDetector, Interval, Mode, Rates, SequenceMap};
 use crate::source::{unix_ns, Frame, FrameSource};
 
 /// One camera as `mirrorview devices` lists it.

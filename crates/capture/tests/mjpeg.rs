@@ -2,7 +2,7 @@
 //! Huffman tables, and the errors for frames that are not what the stream promised.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the report
 
-use mirrorview_capture::camera::decode_mjpeg;
+use mirrorview_capture::decode_mjpeg;
 
 fn test_image(w: usize, h: usize) -> Vec<u8> {
     let mut rgb = vec![0u8; 3 * w * h];

@@ -8,7 +8,9 @@ use std::time::Instant;
 #[cfg(feature = "sim")]
 use mirrorview_capture::SimSource;
 use mirrorview_capture::{open, FrameSource, SequenceSource, SourceSpec, StillSource};
-use mirrorview_restore::{remap, Config, ImageMut, Interp, MapRef, PixelFormat};
+use mirrorview_restore::PixelFormat;
+#[cfg(feature = "sim")]
+use mirrorview_restore::{remap, Config, ImageMut, Interp, MapRef};
 
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("mirrorview-capture-{name}-{}", std::process::id()));
@@ -21,6 +23,7 @@ fn write_png(path: &PathBuf, w: u32, h: u32, v: u8) {
     image::save_buffer(path, &data, w, h, image::ExtendedColorType::Rgb8).unwrap();
 }
 
+#[cfg(feature = "sim")]
 fn repo(rel: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..").join(rel)
 }

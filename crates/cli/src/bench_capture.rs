@@ -9,7 +9,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context};
 use clap::Args;
-use mirrorview_capture::camera::decode_mjpeg;
+use mirrorview_capture::decode_mjpeg;
 use mirrorview_capture::Frame;
 use mirrorview_restore::{remap, ImageMut, Interp, MapRef, PixelFormat};
 use serde_json::json;

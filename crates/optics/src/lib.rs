@@ -50,4 +50,4 @@ pub use rig::{
     PRECISE_TOL_PX,
 };
 pub use rot3::Rot3;
-pub use vec3::{norm2, norm3, Vec3};
+pub use vec3::Vec3;
