@@ -104,6 +104,11 @@ pub fn bilinear_yuyv_row(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fill: &[u
 /// Unused-bit guard: the fraction index has 10 bits below the invalid flag.
 const _: () = assert!(FRAC_BITS == 5 && INVALID == 0x8000);
 
+/// One coordinate's fraction in a fixed-point cell's `frac` (the low [`FRAC_BITS`] bits).
+const FRAC_MASK: u16 = (FRAC_ONE - 1) as u16;
+/// Half a pixel in fractional steps: nearest rounds up from here.
+const FRAC_HALF: u16 = (FRAC_ONE / 2) as u16;
+
 /// `cubic_weights(k/32)` for the 32 fractional steps: the same `f32` values the oracle computes.
 fn cubic_table() -> &'static [[f32; 4]; 32] {
     static TABLE: std::sync::OnceLock<[[f32; 4]; 32]> = std::sync::OnceLock::new();
@@ -120,8 +125,8 @@ pub fn nearest_row<const C: usize>(
 ) {
     let (w, h, stride, data) = (src.w, src.h, src.stride, src.data);
     for (i, ((cell, &f), px)) in xy.iter().zip(frac).zip(out.chunks_exact_mut(C)).enumerate() {
-        let x = i32::from(cell[0]) + i32::from(f & 31 >= 16);
-        let y = i32::from(cell[1]) + i32::from((f >> FRAC_BITS) & 31 >= 16);
+        let x = i32::from(cell[0]) + i32::from(f & FRAC_MASK >= FRAC_HALF);
+        let y = i32::from(cell[1]) + i32::from((f >> FRAC_BITS) & FRAC_MASK >= FRAC_HALF);
         if f & INVALID != 0 || (x as u32) >= w as u32 || (y as u32) >= h as u32 {
             row_fixed(src, Interp::Nearest, &xy[i..=i], &frac[i..=i], fill, px);
             continue;
@@ -148,7 +153,7 @@ pub fn bicubic_row<const C: usize>(
             row_fixed(src, Interp::Bicubic, &xy[i..=i], &frac[i..=i], fill, px);
             continue;
         }
-        let (wx, wy) = (table[usize::from(f & 31)], table[usize::from((f >> FRAC_BITS) & 31)]);
+        let (wx, wy) = (table[usize::from(f & FRAC_MASK)], table[usize::from((f >> FRAC_BITS) & FRAC_MASK)]);
         let base = (y0 - 1) as usize * stride + (x0 - 1) as usize * C;
         let mut acc = [0f32; C];
         for (j, wyj) in wy.iter().enumerate() {

@@ -1,5 +1,5 @@
 //! AVX2 bilinear RGB8 (and fused YUYV → RGB8) from fixed-point cells, 8 output pixels per step
-//! with 8-byte gathers. Selected at
+//! with 8-byte gathers, one kernel body for both layouts. Selected at
 //! run time (`is_x86_feature_detected!`); `fast::bilinear_rgb_row` (and through it the scalar
 //! oracle) handles every other CPU, the tail and any group with a cell near the border.
 #![allow(unsafe_code)]
@@ -37,22 +37,55 @@ pub fn avx2_available() -> bool {
 
 /// Bilinear RGB8 row from fixed-point cells: AVX2 when available, else the portable path.
 pub fn bilinear_rgb_row(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fill: &[u8], out: &mut [u8]) {
+    bilinear_row::<false>(src, xy, frac, fill, out);
+}
+
+/// Fused bilinear YUYV → RGB8 row from fixed-point cells: AVX2 when available, else the
+/// portable path. The same bytes as `fast::bilinear_yuyv_row` (and the oracle).
+pub fn bilinear_yuyv_row(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fill: &[u8], out: &mut [u8]) {
+    bilinear_row::<true>(src, xy, frac, fill, out);
+}
+
+/// The AVX2 kernel for the source layout `YUYV` (or RGB8) when this CPU has AVX2, else the
+/// portable row.
+fn bilinear_row<const YUYV: bool>(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fill: &[u8], out: &mut [u8]) {
     #[cfg(target_arch = "x86_64")]
     if avx2_available() {
         // SAFETY: AVX2 is present (checked just above).
-        unsafe { bilinear_rgb_row_avx2(src, xy, frac, fill, out) };
+        unsafe { bilinear_row_avx2::<YUYV>(src, xy, frac, fill, out) };
         return;
     }
-    portable_row(src, xy, frac, fill, out);
+    if YUYV {
+        portable_yuyv_row(src, xy, frac, fill, out);
+    } else {
+        portable_row(src, xy, frac, fill, out);
+    }
 }
 
+/// The two AVX2 kernels' shared body, `YUYV` choosing the source layout (monomorphized: no
+/// per-group branch survives).
+///
+/// Per group of 8 output pixels: one 8-byte gather per row of taps, a byte shuffle to (left,
+/// right) pairs, a horizontal pass with 5-bit weights (maddubs: u8 × i8 → i16, ≤ 255·32), a
+/// vertical pass (madd: i16 × i16 → i32, ≤ 255·1024) — the oracle's Σ w_ij·p_ij with
+/// w_ij = (32−fx | fx)(32−fy | fy), the same integers exactly. Then:
+/// - RGB8: the qword holds the left and right tap (R G B R G B x x); + 512 >> 10, packed.
+/// - YUYV: the qword starts at the left tap's pixel pair (Y0 U0 Y1 V0 Y2 U1 Y3 V1 holds both
+///   taps' luma and chroma), the shuffle picks Y, U and V by the left tap's parity, and the Q10
+///   sums are converted to RGB by `rgb_from_yuv_q10_x8` (exact as well).
+///
+/// Groups with an invalid lane fill it; a group with a tap near the border, or whose reads would
+/// end past the data, goes to the portable row (the oracle's bytes).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn bilinear_rgb_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fill: &[u8], out: &mut [u8]) {
-    // Per group of 8 output pixels: one 8-byte gather per row of taps (a qword holds the left and
-    // right tap, R G B R G B x x), a horizontal pass with 5-bit weights (maddubs: u8 × i8 → i16,
-    // ≤ 255·32), a vertical pass (madd: i16 × i16 → i32, ≤ 255·1024), + 512 >> 10. This is the
-    // oracle's Σ w_ij·p_ij with w_ij = (32−fx | fx)(32−fy | fy), the same integers exactly.
+unsafe fn bilinear_row_avx2<const YUYV: bool>(
+    src: &Taps<3>,
+    xy: &[[i16; 2]],
+    frac: &[u16],
+    fill: &[u8],
+    out: &mut [u8],
+) {
+    let portable = if YUYV { portable_yuyv_row } else { portable_row };
     let n = xy.len().min(frac.len()).min(out.len() / 3);
     let (w, h, stride) = (src.w, src.h, src.stride);
     let data = src.data;
@@ -64,20 +97,38 @@ unsafe fn bilinear_rgb_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fi
     let wmax = _mm256_set1_epi32(w - 2);
     let hmax = _mm256_set1_epi32(h - 2);
     let zero = _mm256_setzero_si256();
+    let one = _mm256_set1_epi32(1);
+    let not_one = _mm256_set1_epi32(!1);
     let frac_mask = _mm256_set1_epi32(FRAC_ONE - 1);
     let frac_one = _mm256_set1_epi32(FRAC_ONE);
     let invalid = _mm256_set1_epi32(i32::from(INVALID));
-    let round = _mm256_set1_epi32(512);
+    // The weights' product is in units of FRAC_ONE²: round and drop 2·FRAC_BITS bits.
+    let round = _mm256_set1_epi32(1 << (2 * FRAC_BITS - 1));
     let low16 = _mm256_set1_epi64x(0xffff);
-    // Qword R0 G0 B0 R1 G1 B1 · · → byte pairs (R0 R1)(G0 G1)(B0 B1)(0 0), per 8-byte half.
+    // RGB8: qword R0 G0 B0 R1 G1 B1 · · → byte pairs (R0 R1)(G0 G1)(B0 B1)(0 0), per 8-byte half.
     let pairs = _mm256_setr_epi8(
         0, 3, 1, 4, 2, 5, -1, -1, 8, 11, 9, 12, 10, 13, -1, -1, //
         0, 3, 1, 4, 2, 5, -1, -1, 8, 11, 9, 12, 10, 13, -1, -1,
     );
-    // After the final pack each 128-bit lane holds 4 pixels as R G B 0: keep 12 RGB bytes.
+    // RGB8: after the final pack each 128-bit lane holds 4 pixels as R G B 0: keep 12 RGB bytes.
     let compact = _mm256_setr_epi8(
         0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1, //
         0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1,
+    );
+    // YUYV: even left tap: Y (b0, b2), U (b1, b1), V (b3, b3); odd: Y (b2, b4), U (b1, b5),
+    // V (b3, b7).
+    let even = _mm256_setr_epi8(
+        0, 2, 1, 1, 3, 3, -1, -1, 8, 10, 9, 9, 11, 11, -1, -1, //
+        0, 2, 1, 1, 3, 3, -1, -1, 8, 10, 9, 9, 11, 11, -1, -1,
+    );
+    let odd = _mm256_setr_epi8(
+        2, 4, 1, 5, 3, 7, -1, -1, 10, 12, 9, 13, 11, 15, -1, -1, //
+        2, 4, 1, 5, 3, 7, -1, -1, 10, 12, 9, 13, 11, 15, -1, -1,
+    );
+    // YUYV: R0..R3 G0..G3 B0..B3 (bytes, per lane) → R0 G0 B0 R1 G1 B1 ...
+    let interleave = _mm256_setr_epi8(
+        0, 4, 8, 1, 5, 9, 2, 6, 10, 3, 7, 11, -1, -1, -1, -1, //
+        0, 4, 8, 1, 5, 9, 2, 6, 10, 3, 7, 11, -1, -1, -1, -1,
     );
     // Gather groups: A = pixels 0 1 4 5, B = 2 3 6 7, so that after packing, 128-bit lane 0 holds
     // pixels 0–3 and lane 1 pixels 4–7.
@@ -114,17 +165,23 @@ unsafe fn bilinear_rgb_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fi
             _mm256_or_si256(_mm256_cmpgt_epi32(zero, y0), _mm256_cmpgt_epi32(y0, hmax)),
         );
         if _mm256_movemask_epi8(bad) != 0 {
-            portable_row(src, &xy[i..i + 8], &frac[i..i + 8], fill, &mut out[3 * i..3 * i + 24]);
+            portable(src, &xy[i..i + 8], &frac[i..i + 8], fill, &mut out[3 * i..3 * i + 24]);
             i += 8;
             continue;
         }
-        let off = _mm256_add_epi32(_mm256_mullo_epi32(y0, stride_v), _mm256_mullo_epi32(x0, three));
+        // The byte offset of the left tap's read: its pixel (RGB8), or its pixel pair (YUYV).
+        let col = if YUYV {
+            _mm256_slli_epi32(_mm256_and_si256(x0, not_one), 1)
+        } else {
+            _mm256_mullo_epi32(x0, three)
+        };
+        let off = _mm256_add_epi32(_mm256_mullo_epi32(y0, stride_v), col);
         // The largest offset of the group bounds every read (all lanes are ≥ 0 here).
         let m = _mm256_max_epi32(off, _mm256_permute2x128_si256(off, off, 1));
         let m = _mm256_max_epi32(m, _mm256_shuffle_epi32(m, 0b01_00_11_10));
         let m = _mm256_max_epi32(m, _mm256_shuffle_epi32(m, 0b10_11_00_01));
         if i64::from(_mm256_cvtsi256_si32(m)) > limit {
-            portable_row(src, &xy[i..i + 8], &frac[i..i + 8], fill, &mut out[3 * i..3 * i + 24]);
+            portable(src, &xy[i..i + 8], &frac[i..i + 8], fill, &mut out[3 * i..3 * i + 24]);
             i += 8;
             continue;
         }
@@ -141,6 +198,16 @@ unsafe fn bilinear_rgb_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fi
                 _mm256_i32gather_epi64::<1>(below, ob),
             )
         };
+        let (ctrl_a, ctrl_b) = if YUYV {
+            // Per-qword shuffle by the left tap's parity (all bytes of an odd pixel's qword set).
+            let parity = _mm256_cmpeq_epi32(_mm256_and_si256(x0, one), one);
+            (
+                _mm256_blendv_epi8(even, odd, _mm256_permutevar8x32_epi32(parity, spread_a)),
+                _mm256_blendv_epi8(even, odd, _mm256_permutevar8x32_epi32(parity, spread_b)),
+            )
+        } else {
+            (pairs, pairs)
+        };
         let fx = _mm256_and_si256(f, frac_mask);
         let fy = _mm256_and_si256(_mm256_srli_epi32(f, FRAC_BITS as i32), frac_mask);
         // Horizontal byte weights (32−fx, fx) as one i16 per pixel, then ×3 channels + 0 per qword.
@@ -150,25 +217,40 @@ unsafe fn bilinear_rgb_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fi
             _mm256_or_si256(_mm256_or_si256(v, _mm256_slli_epi64(v, 16)), _mm256_slli_epi64(v, 32))
         };
         let (wxa, wxb) = (wx3(spread_a), wx3(spread_b));
-        let ha_t = _mm256_maddubs_epi16(_mm256_shuffle_epi8(ta, pairs), wxa);
-        let ha_b = _mm256_maddubs_epi16(_mm256_shuffle_epi8(ba, pairs), wxa);
-        let hb_t = _mm256_maddubs_epi16(_mm256_shuffle_epi8(tb, pairs), wxb);
-        let hb_b = _mm256_maddubs_epi16(_mm256_shuffle_epi8(bb, pairs), wxb);
+        let ha_t = _mm256_maddubs_epi16(_mm256_shuffle_epi8(ta, ctrl_a), wxa);
+        let ha_b = _mm256_maddubs_epi16(_mm256_shuffle_epi8(ba, ctrl_a), wxa);
+        let hb_t = _mm256_maddubs_epi16(_mm256_shuffle_epi8(tb, ctrl_b), wxb);
+        let hb_b = _mm256_maddubs_epi16(_mm256_shuffle_epi8(bb, ctrl_b), wxb);
         // Vertical i16 weights (32−fy, fy) as one i32 per pixel.
         let wy = _mm256_or_si256(_mm256_sub_epi32(frac_one, fy), _mm256_slli_epi32(fy, 16));
+        // The weighted sums [c0, c1, c2, 0] of pixels (lo, hi) per 128-bit lane.
         let vert = |t: __m256i, b: __m256i, wlo: __m256i, whi: __m256i| {
-            let lo = _mm256_madd_epi16(_mm256_unpacklo_epi16(t, b), _mm256_permutevar8x32_epi32(wy, wlo));
-            let hi = _mm256_madd_epi16(_mm256_unpackhi_epi16(t, b), _mm256_permutevar8x32_epi32(wy, whi));
-            let lo = _mm256_srli_epi32(_mm256_add_epi32(lo, round), 10);
-            let hi = _mm256_srli_epi32(_mm256_add_epi32(hi, round), 10);
-            _mm256_packus_epi32(lo, hi)
+            (
+                _mm256_madd_epi16(_mm256_unpacklo_epi16(t, b), _mm256_permutevar8x32_epi32(wy, wlo)),
+                _mm256_madd_epi16(_mm256_unpackhi_epi16(t, b), _mm256_permutevar8x32_epi32(wy, whi)),
+            )
         };
         // Per 128-bit lane: group A → pixels (0, 1) and (4, 5); group B → (2, 3) and (6, 7).
-        let va = vert(ha_t, ha_b, wy_a_lo, wy_a_hi);
-        let vb = vert(hb_t, hb_b, wy_b_lo, wy_b_hi);
-        let bytes = _mm256_shuffle_epi8(_mm256_packus_epi16(va, vb), compact);
-        // packus16 puts va's pixels (0, 1 | 4, 5) then vb's (2, 3 | 6, 7) in each lane: lane 0 is
-        // pixels 0–3, lane 1 pixels 4–7.
+        let (p0, p1) = vert(ha_t, ha_b, wy_a_lo, wy_a_hi);
+        let (p2, p3) = vert(hb_t, hb_b, wy_b_lo, wy_b_hi);
+        let bytes = if YUYV {
+            // Transpose each lane's four [Y U V 0] into Y, U, V vectors (pixels 0–3 | 4–7).
+            let (a, b) = (_mm256_unpacklo_epi32(p0, p1), _mm256_unpackhi_epi32(p0, p1));
+            let (c, d) = (_mm256_unpacklo_epi32(p2, p3), _mm256_unpackhi_epi32(p2, p3));
+            let (yv, uv, vv) =
+                (_mm256_unpacklo_epi64(a, c), _mm256_unpackhi_epi64(a, c), _mm256_unpacklo_epi64(b, d));
+            let (r, g, bl) = rgb_from_yuv_q10_x8(yv, uv, vv);
+            let rg = _mm256_packus_epi32(r, g);
+            let b0 = _mm256_packus_epi32(bl, zero);
+            _mm256_shuffle_epi8(_mm256_packus_epi16(rg, b0), interleave)
+        } else {
+            let q = |v: __m256i| _mm256_srli_epi32(_mm256_add_epi32(v, round), 2 * FRAC_BITS as i32);
+            let va = _mm256_packus_epi32(q(p0), q(p1));
+            let vb = _mm256_packus_epi32(q(p2), q(p3));
+            // packus16 puts va's pixels (0, 1 | 4, 5) then vb's (2, 3 | 6, 7) in each lane: lane 0
+            // is pixels 0–3, lane 1 pixels 4–7.
+            _mm256_shuffle_epi8(_mm256_packus_epi16(va, vb), compact)
+        };
         let (l0, l1) = (_mm256_castsi256_si128(bytes), _mm256_extracti128_si256(bytes, 1));
         if 3 * i + 28 <= out.len() {
             // SAFETY: 3i + 28 ≤ out.len(): the 16-byte stores at 3i and 3i + 12 are in bounds. The
@@ -189,9 +271,8 @@ unsafe fn bilinear_rgb_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fi
             out[3 * i..3 * i + 12].copy_from_slice(&tmp[..12]);
             out[3 * i + 12..3 * i + 24].copy_from_slice(&tmp[16..28]);
         }
-        let dst = &mut out[3 * i..3 * i + 24];
         if inv_bits != 0 {
-            for (k, px) in dst.chunks_exact_mut(3).enumerate() {
+            for (k, px) in out[3 * i..3 * i + 24].chunks_exact_mut(3).enumerate() {
                 if inv_bits & (1 << k) != 0 {
                     px.copy_from_slice(&fill[..3]);
                 }
@@ -201,21 +282,9 @@ unsafe fn bilinear_rgb_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fi
         simd_groups += 1;
     }
     if i < n {
-        portable_row(src, &xy[i..n], &frac[i..n], fill, &mut out[3 * i..3 * n]);
+        portable(src, &xy[i..n], &frac[i..n], fill, &mut out[3 * i..3 * n]);
     }
     AVX2_GROUPS.fetch_add(simd_groups, std::sync::atomic::Ordering::Relaxed);
-}
-
-/// Fused bilinear YUYV → RGB8 row from fixed-point cells: AVX2 when available, else the
-/// portable path. The same bytes as `fast::bilinear_yuyv_row` (and the oracle).
-pub fn bilinear_yuyv_row(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fill: &[u8], out: &mut [u8]) {
-    #[cfg(target_arch = "x86_64")]
-    if avx2_available() {
-        // SAFETY: AVX2 is present (checked just above).
-        unsafe { bilinear_yuyv_row_avx2(src, xy, frac, fill, out) };
-        return;
-    }
-    portable_yuyv_row(src, xy, frac, fill, out);
 }
 
 /// `rgb_from_yuv_scaled(y, u, v, 10)` for 8 pixels in 32-bit lanes, exactly.
@@ -252,171 +321,6 @@ fn rgb_from_yuv_q10_x8(y: __m256i, u: __m256i, v: __m256i) -> (__m256i, __m256i,
     let g = finish(add(add(ych, mul(vh, cvg)), mul(uh, cug)), add(add(ycl, mul(vl, cvg)), mul(ul, cug)));
     let b = finish(add(ych, mul(uh, cub)), add(ycl, mul(ul, cub)));
     (r, g, b)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn bilinear_yuyv_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fill: &[u8], out: &mut [u8]) {
-    // Per group of 8 output pixels: one 8-byte gather per row of taps from the start of the left
-    // tap's pixel pair (Y0 U0 Y1 V0 Y2 U1 Y3 V1 holds both taps' luma and chroma), a shuffle to
-    // (left, right) byte pairs for Y, U and V chosen by the left tap's parity, then the RGB
-    // kernel's horizontal (maddubs) and vertical (madd) passes give the oracle's Q10 sums
-    // exactly, converted to RGB by `rgb_from_yuv_q10_x8` (exact as well).
-    let n = xy.len().min(frac.len()).min(out.len() / 3);
-    let (w, h, stride) = (src.w, src.h, src.stride);
-    let data = src.data;
-    let limit = data.len() as i64 - 8 - stride as i64;
-    let base = data.as_ptr() as *const i64;
-    let stride_v = _mm256_set1_epi32(stride as i32);
-    let wmax = _mm256_set1_epi32(w - 2);
-    let hmax = _mm256_set1_epi32(h - 2);
-    let zero = _mm256_setzero_si256();
-    let frac_mask = _mm256_set1_epi32(FRAC_ONE - 1);
-    let frac_one = _mm256_set1_epi32(FRAC_ONE);
-    let one = _mm256_set1_epi32(1);
-    let not_one = _mm256_set1_epi32(!1);
-    let invalid = _mm256_set1_epi32(i32::from(INVALID));
-    let low16 = _mm256_set1_epi64x(0xffff);
-    // Even left tap: Y (b0, b2), U (b1, b1), V (b3, b3); odd: Y (b2, b4), U (b1, b5), V (b3, b7).
-    let even = _mm256_setr_epi8(
-        0, 2, 1, 1, 3, 3, -1, -1, 8, 10, 9, 9, 11, 11, -1, -1, //
-        0, 2, 1, 1, 3, 3, -1, -1, 8, 10, 9, 9, 11, 11, -1, -1,
-    );
-    let odd = _mm256_setr_epi8(
-        2, 4, 1, 5, 3, 7, -1, -1, 10, 12, 9, 13, 11, 15, -1, -1, //
-        2, 4, 1, 5, 3, 7, -1, -1, 10, 12, 9, 13, 11, 15, -1, -1,
-    );
-    // R0..R3 G0..G3 B0..B3 (bytes, per lane) → R0 G0 B0 R1 G1 B1 ...
-    let interleave = _mm256_setr_epi8(
-        0, 4, 8, 1, 5, 9, 2, 6, 10, 3, 7, 11, -1, -1, -1, -1, //
-        0, 4, 8, 1, 5, 9, 2, 6, 10, 3, 7, 11, -1, -1, -1, -1,
-    );
-    let order = _mm256_setr_epi32(0, 1, 4, 5, 2, 3, 6, 7);
-    let spread_a = _mm256_setr_epi32(0, 0, 1, 1, 4, 4, 5, 5);
-    let spread_b = _mm256_setr_epi32(2, 2, 3, 3, 6, 6, 7, 7);
-    let wy_a_lo = _mm256_setr_epi32(0, 0, 0, 0, 4, 4, 4, 4);
-    let wy_a_hi = _mm256_setr_epi32(1, 1, 1, 1, 5, 5, 5, 5);
-    let wy_b_lo = _mm256_setr_epi32(2, 2, 2, 2, 6, 6, 6, 6);
-    let wy_b_hi = _mm256_setr_epi32(3, 3, 3, 3, 7, 7, 7, 7);
-    let mut i = 0;
-    let mut simd_groups = 0u64;
-    while i + 8 <= n {
-        // SAFETY: i + 8 ≤ n ≤ xy.len(), frac.len(): the 32- and 16-byte loads are in bounds.
-        let cells = unsafe { _mm256_loadu_si256(xy.as_ptr().add(i) as *const __m256i) };
-        let f = unsafe { _mm256_cvtepu16_epi32(_mm_loadu_si128(frac.as_ptr().add(i) as *const __m128i)) };
-        let inv = _mm256_cmpeq_epi32(_mm256_and_si256(f, invalid), invalid);
-        let inv_bits = _mm256_movemask_ps(_mm256_castsi256_ps(inv));
-        if inv_bits == 0xff {
-            for px in out[3 * i..3 * i + 24].chunks_exact_mut(3) {
-                px.copy_from_slice(&fill[..3]);
-            }
-            i += 8;
-            continue;
-        }
-        let x0 = _mm256_andnot_si256(inv, _mm256_srai_epi32(_mm256_slli_epi32(cells, 16), 16));
-        let y0 = _mm256_andnot_si256(inv, _mm256_srai_epi32(cells, 16));
-        let bad = _mm256_or_si256(
-            _mm256_or_si256(_mm256_cmpgt_epi32(zero, x0), _mm256_cmpgt_epi32(x0, wmax)),
-            _mm256_or_si256(_mm256_cmpgt_epi32(zero, y0), _mm256_cmpgt_epi32(y0, hmax)),
-        );
-        if _mm256_movemask_epi8(bad) != 0 {
-            portable_yuyv_row(src, &xy[i..i + 8], &frac[i..i + 8], fill, &mut out[3 * i..3 * i + 24]);
-            i += 8;
-            continue;
-        }
-        let off = _mm256_add_epi32(
-            _mm256_mullo_epi32(y0, stride_v),
-            _mm256_slli_epi32(_mm256_and_si256(x0, not_one), 1),
-        );
-        let m = _mm256_max_epi32(off, _mm256_permute2x128_si256(off, off, 1));
-        let m = _mm256_max_epi32(m, _mm256_shuffle_epi32(m, 0b01_00_11_10));
-        let m = _mm256_max_epi32(m, _mm256_shuffle_epi32(m, 0b10_11_00_01));
-        if i64::from(_mm256_cvtsi256_si32(m)) > limit {
-            portable_yuyv_row(src, &xy[i..i + 8], &frac[i..i + 8], fill, &mut out[3 * i..3 * i + 24]);
-            i += 8;
-            continue;
-        }
-        let offo = _mm256_permutevar8x32_epi32(off, order);
-        let (oa, ob) = (_mm256_castsi256_si128(offo), _mm256_extracti128_si256(offo, 1));
-        // SAFETY: every offset is ≥ 0 and off + stride + 8 ≤ data.len() (checked above).
-        let (ta, tb, ba, bb) = unsafe {
-            let below = (data.as_ptr().add(stride)) as *const i64;
-            (
-                _mm256_i32gather_epi64::<1>(base, oa),
-                _mm256_i32gather_epi64::<1>(base, ob),
-                _mm256_i32gather_epi64::<1>(below, oa),
-                _mm256_i32gather_epi64::<1>(below, ob),
-            )
-        };
-        // Per-qword shuffle by the left tap's parity (all bytes of an odd pixel's qword set).
-        let parity = _mm256_cmpeq_epi32(_mm256_and_si256(x0, one), one);
-        let ctrl_a = _mm256_blendv_epi8(even, odd, _mm256_permutevar8x32_epi32(parity, spread_a));
-        let ctrl_b = _mm256_blendv_epi8(even, odd, _mm256_permutevar8x32_epi32(parity, spread_b));
-        let fx = _mm256_and_si256(f, frac_mask);
-        let fy = _mm256_and_si256(_mm256_srli_epi32(f, FRAC_BITS as i32), frac_mask);
-        let wx = _mm256_or_si256(_mm256_sub_epi32(frac_one, fx), _mm256_slli_epi32(fx, 8));
-        let wx3 = |spread: __m256i| {
-            let v = _mm256_and_si256(_mm256_permutevar8x32_epi32(wx, spread), low16);
-            _mm256_or_si256(_mm256_or_si256(v, _mm256_slli_epi64(v, 16)), _mm256_slli_epi64(v, 32))
-        };
-        let (wxa, wxb) = (wx3(spread_a), wx3(spread_b));
-        let ha_t = _mm256_maddubs_epi16(_mm256_shuffle_epi8(ta, ctrl_a), wxa);
-        let ha_b = _mm256_maddubs_epi16(_mm256_shuffle_epi8(ba, ctrl_a), wxa);
-        let hb_t = _mm256_maddubs_epi16(_mm256_shuffle_epi8(tb, ctrl_b), wxb);
-        let hb_b = _mm256_maddubs_epi16(_mm256_shuffle_epi8(bb, ctrl_b), wxb);
-        let wy = _mm256_or_si256(_mm256_sub_epi32(frac_one, fy), _mm256_slli_epi32(fy, 16));
-        // Q10 sums [Y, U, V, 0] of one pixel per 128-bit lane.
-        let vert = |t: __m256i, b: __m256i, wlo: __m256i, whi: __m256i| {
-            (
-                _mm256_madd_epi16(_mm256_unpacklo_epi16(t, b), _mm256_permutevar8x32_epi32(wy, wlo)),
-                _mm256_madd_epi16(_mm256_unpackhi_epi16(t, b), _mm256_permutevar8x32_epi32(wy, whi)),
-            )
-        };
-        // Lane 0: pixels 0, 1 (group A) and 2, 3 (group B); lane 1: 4, 5 and 6, 7.
-        let (p0, p1) = vert(ha_t, ha_b, wy_a_lo, wy_a_hi);
-        let (p2, p3) = vert(hb_t, hb_b, wy_b_lo, wy_b_hi);
-        // Transpose each lane's four [Y U V 0] into Y, U, V vectors (pixels 0–3 | 4–7).
-        let (a, b) = (_mm256_unpacklo_epi32(p0, p1), _mm256_unpackhi_epi32(p0, p1));
-        let (c, d) = (_mm256_unpacklo_epi32(p2, p3), _mm256_unpackhi_epi32(p2, p3));
-        let (yv, uv, vv) =
-            (_mm256_unpacklo_epi64(a, c), _mm256_unpackhi_epi64(a, c), _mm256_unpacklo_epi64(b, d));
-        let (r, g, bl) = rgb_from_yuv_q10_x8(yv, uv, vv);
-        let rg = _mm256_packus_epi32(r, g);
-        let b0 = _mm256_packus_epi32(bl, zero);
-        let bytes = _mm256_shuffle_epi8(_mm256_packus_epi16(rg, b0), interleave);
-        let (l0, l1) = (_mm256_castsi256_si128(bytes), _mm256_extracti128_si256(bytes, 1));
-        if 3 * i + 28 <= out.len() {
-            // SAFETY: 3i + 28 ≤ out.len(): both 16-byte stores are in bounds; each store's last 4
-            // bytes are overwritten by the next store (or lie past this group, inside `out`).
-            unsafe {
-                let p = out.as_mut_ptr().add(3 * i);
-                _mm_storeu_si128(p as *mut __m128i, l0);
-                _mm_storeu_si128(p.add(12) as *mut __m128i, l1);
-            }
-        } else {
-            let mut tmp = [0u8; 32];
-            // SAFETY: tmp has 32 bytes; two 16-byte stores.
-            unsafe {
-                _mm_storeu_si128(tmp.as_mut_ptr() as *mut __m128i, l0);
-                _mm_storeu_si128(tmp.as_mut_ptr().add(16) as *mut __m128i, l1);
-            }
-            out[3 * i..3 * i + 12].copy_from_slice(&tmp[..12]);
-            out[3 * i + 12..3 * i + 24].copy_from_slice(&tmp[16..28]);
-        }
-        if inv_bits != 0 {
-            for (k, px) in out[3 * i..3 * i + 24].chunks_exact_mut(3).enumerate() {
-                if inv_bits & (1 << k) != 0 {
-                    px.copy_from_slice(&fill[..3]);
-                }
-            }
-        }
-        i += 8;
-        simd_groups += 1;
-    }
-    if i < n {
-        portable_yuyv_row(src, &xy[i..n], &frac[i..n], fill, &mut out[3 * i..3 * n]);
-    }
-    AVX2_GROUPS.fetch_add(simd_groups, std::sync::atomic::Ordering::Relaxed);
 }
 
 #[cfg(all(test, target_arch = "x86_64"))]
