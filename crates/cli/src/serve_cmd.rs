@@ -27,6 +27,9 @@ pub struct DemoArgs {
     /// Listen address.
     #[arg(long, default_value = "127.0.0.1:50051")]
     listen: String,
+    /// The web display's address (open it in a browser; docs/web.md).
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    web: String,
     /// A candump `-L` log to replay (looped) instead of the built-in drive
     /// (deploy/can/demo-drive.log: cruise, left turn, cruise, right turn, reverse; 4 s each),
     /// decoded with the example DBC (deploy/can/body.dbc).
@@ -93,11 +96,14 @@ async fn signal() {
     eprintln!("mirrorview: shutting down");
 }
 
-async fn serve_service(svc: Service, listen: &str) -> anyhow::Result<()> {
+async fn serve_service(svc: Service, listen: &str, web: Option<&str>) -> anyhow::Result<()> {
     let listener =
         tokio::net::TcpListener::bind(listen).await.with_context(|| format!("binding {listen}"))?;
     let addr = listener.local_addr()?;
     eprintln!("mirrorview: serving on {addr} (gRPC mirrorview.v1.Mirrorview, health, reflection)");
+    if let Some(web) = web {
+        eprintln!("  watch:   http://{web}/ (the web display, in a browser)");
+    }
     eprintln!("  connect: mirrorview view --server http://{addr} --view auto --frames 30 --out frames/");
     eprintln!("  or:      grpcurl -plaintext {addr} list");
     svc.serve(listener, signal()).await?;
@@ -108,7 +114,8 @@ pub fn serve(a: &ServeArgs) -> anyhow::Result<ExitCode> {
     let cfg = ServiceConfig::load(&a.config)?;
     let listen = a.listen.clone().unwrap_or_else(|| cfg.service.listen.clone());
     let svc = Service::new(&cfg).with_context(|| format!("config {}", a.config.display()))?;
-    runtime()?.block_on(serve_service(svc, &listen))?;
+    let web = cfg.service.web.as_ref().map(|w| w.listen.as_str());
+    runtime()?.block_on(serve_service(svc, &listen, web))?;
     Ok(ExitCode::SUCCESS)
 }
 
@@ -139,8 +146,9 @@ pub fn demo(a: &DemoArgs) -> anyhow::Result<ExitCode> {
     std::fs::write(
         &config,
         format!(
-            "{optics}\n[service]\nsource = \"sim:scenes/highway-blindspot.toml\"\nlisten = {:?}\n\n{}",
+            "{optics}\n[service]\nsource = \"sim:scenes/highway-blindspot.toml\"\nlisten = {:?}\n\n[service.web]\nlisten = {:?}\n\n{}",
             a.listen,
+            a.web,
             mapping
                 .replace("source = \"socketcan:vcan0\"", &format!("source = \"candump:{}\"", log.display()))
         ),
@@ -158,7 +166,7 @@ pub fn demo(a: &DemoArgs) -> anyhow::Result<ExitCode> {
         if a.can_log.is_some() { log.display().to_string() } else { "the built-in drive (cruise, left, cruise, right, reverse; 4 s each)".into() }
     );
     let rt = runtime()?;
-    rt.block_on(serve_service(svc, &a.listen))?;
+    rt.block_on(serve_service(svc, &a.listen, Some(&a.web)))?;
     let _ = std::fs::remove_dir_all(&dir);
     Ok(ExitCode::SUCCESS)
 }

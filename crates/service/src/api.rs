@@ -13,8 +13,9 @@ use tokio_stream::Stream;
 use tonic::{Request, Response, Status};
 
 use crate::error::{Error, Result};
+use crate::follow::{self, wake, Item, Wake};
 use crate::hub::Hub;
-use crate::limits::{FrameGate, Limits, RateLimiter};
+use crate::limits::{Limits, RateLimiter};
 use crate::proto;
 use crate::proto::mirrorview_server::Mirrorview;
 use crate::selection::{instant_in, unix_ns_in};
@@ -27,35 +28,12 @@ pub(crate) struct Api {
     rates: Arc<RateLimiter>,
 }
 
-/// What a stream task woke up for.
-enum Wake {
-    /// A new value on the followed channel.
-    Changed,
-    /// The channel closed or the service is shutting down.
-    Ended,
-    /// The client went away.
-    ClientGone,
-}
-
-/// Waits for the next value on `rx`, the shutdown, or the client's going away.
-async fn wake<T, U>(
-    rx: &mut tokio::sync::watch::Receiver<T>,
-    shutdown: &mut tokio::sync::watch::Receiver<bool>,
-    tx: &mpsc::Sender<U>,
-) -> Wake {
-    tokio::select! {
-        r = rx.changed() => if r.is_err() { Wake::Ended } else { Wake::Changed },
-        _ = shutdown.changed() => Wake::Ended,
-        _ = tx.closed() => Wake::ClientGone,
-    }
-}
-
 type FrameStream = Pin<Box<dyn Stream<Item = Result<proto::Frame, Status>> + Send>>;
 type StateStream = Pin<Box<dyn Stream<Item = Result<proto::VehicleState, Status>> + Send>>;
 
 impl Api {
-    pub fn new(hub: Arc<Hub>, limits: Limits) -> Self {
-        let rates = Arc::new(RateLimiter::new(limits.max_requests_per_s));
+    /// The RPCs over `hub`; `rates` is shared with the web display (one budget per address).
+    pub fn new(hub: Arc<Hub>, limits: Limits, rates: Arc<RateLimiter>) -> Self {
         Api { hub, limits, rates }
     }
 
@@ -139,79 +117,18 @@ impl Mirrorview for Api {
             key.encoding,
             if key.quality > 0 { format!(", quality {}", key.quality) } else { String::new() }
         );
-        let mut rx = hub.streams().subscribe(&key);
-        let mut shutdown = hub.on_shutdown();
         let (tx, out) = mpsc::channel(1);
-        tokio::spawn(async move {
-            let mut last: Option<u64> = None;
-            let mut missed = 0u64;
-            let mut sent = 0u64;
-            let mut gate = FrameGate::new(&limits);
-            // The client went away while the stream was open (not a shutdown of ours).
-            let mut gone = false;
-            loop {
-                if *shutdown.borrow() {
-                    break;
-                }
-                match wake(&mut rx, &mut shutdown, &tx).await {
-                    Wake::Changed => {}
-                    Wake::Ended => break,
-                    Wake::ClientGone => {
-                        gone = true;
-                        break;
-                    }
-                }
-                let Some(p) = rx.borrow_and_update().clone() else { continue };
-                if let Some(l) = last {
-                    missed += p.index.saturating_sub(l + 1);
-                }
-                last = Some(p.index);
-                // The per-client frame-rate cap: frames inside the gap are skipped (missed).
-                if !gate.pass() {
-                    missed += 1;
-                    continue;
-                }
-                let mut f = p.frame.clone();
-                f.missed = missed;
-                // 64 bytes cover the other fields' encoding.
-                if f.data.len() + 64 > limits.max_message_bytes {
-                    let _ = tx
-                        .send(Err(Status::resource_exhausted(format!(
-                            "a {} frame of {} bytes exceeds service.max_message_bytes = {}; ask for JPEG or raise the limit",
-                            f.view,
-                            f.data.len(),
-                            limits.max_message_bytes
-                        ))))
-                        .await;
-                    break;
-                }
-                if tx.send(Ok(f)).await.is_err() {
-                    gone = true;
-                    break;
-                }
-                sent += 1;
-                hub.clients().progress(id, sent, missed);
+        let max_bytes = limits.max_message_bytes;
+        follow::spawn(hub, key, id, limits, tx, move |f| {
+            // 64 bytes cover the other fields' encoding.
+            if f.data.len() + 64 > max_bytes {
+                return Item::Last(Err(Status::resource_exhausted(format!(
+                    "a {} frame of {} bytes exceeds service.max_message_bytes = {max_bytes}; ask for JPEG or raise the limit",
+                    f.view,
+                    f.data.len(),
+                ))));
             }
-            hub.streams().unsubscribe(&key);
-            let info = hub.clients().remove(id);
-            if let Some(c) = &info {
-                tracing::info!(
-                    "client {id} ({}) closed its stream of {}: {} frames sent, {} skipped{}",
-                    c.peer,
-                    c.view,
-                    c.sent,
-                    c.dropped,
-                    if gone { " (went away)" } else { "" }
-                );
-            }
-            if gone {
-                if let Some(c) = info {
-                    hub.clients().gone(format!(
-                        "client {id} ({}) on {} went away mid-stream after {} frames",
-                        c.peer, c.view, c.sent
-                    ));
-                }
-            }
+            Item::Send(Ok(f))
         });
         Ok(Response::new(Box::pin(ReceiverStream::new(out))))
     }

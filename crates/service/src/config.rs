@@ -87,9 +87,21 @@ pub struct ServiceSection {
     /// `source` describe (status, logs; default `main`).
     #[serde(default = "main_unit")]
     pub unit_name: String,
-    /// Listen on a non-loopback address without TLS (off: that is refused).
+    /// Listen on a non-loopback address without TLS (off: that is refused); the web display's
+    /// too.
     #[serde(default)]
     pub allow_insecure_listen: bool,
+    /// The web display (off unless set): the live views in a browser, docs/web.md.
+    #[serde(default)]
+    pub web: Option<WebSection>,
+}
+
+/// `[service.web]`: the browser display, under the same rules and limits as gRPC.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WebSection {
+    /// Address to listen on, e.g. `127.0.0.1:8080` (a non-loopback one needs `allow_insecure_listen`).
+    pub listen: String,
 }
 
 /// A camera of the service: `[[units]]`, or the top level's (`service.unit_name`,
@@ -166,8 +178,23 @@ pub struct Plan {
     pub can: Option<(BusSource, Mapping)>,
     /// `[service.tls]`, read.
     pub tls: Option<tonic::transport::ServerTlsConfig>,
+    /// `[service.web]`'s address.
+    pub web: Option<std::net::SocketAddr>,
+    /// `[service.tls]`'s PEM files, for the web display.
+    pub web_tls: Option<TlsFiles>,
     /// `[service]`, checked.
     pub service: ServiceSection,
+}
+
+/// `[service.tls]`'s PEM files, read.
+#[derive(Clone, Debug)]
+pub struct TlsFiles {
+    /// The certificate chain.
+    pub cert: Vec<u8>,
+    /// The private key.
+    pub key: Vec<u8>,
+    /// The CA client certificates must chain to (mutual TLS).
+    pub client_ca: Option<Vec<u8>>,
 }
 
 /// One unit of a [`Plan`].
@@ -262,6 +289,14 @@ impl ServiceConfig {
             3_600_000,
             "in [1, 3600000]",
         )?;
+        let web = match &s.web {
+            Some(w) => Some(w.listen.parse::<std::net::SocketAddr>().map_err(|e| Error::Config {
+                field: "service.web.listen".into(),
+                value: format!("{:?}", w.listen),
+                allowed: format!("an IP address and port, e.g. \"127.0.0.1:8080\" ({e})"),
+            })?),
+            None => None,
+        };
         let mut units: Vec<PlannedUnit> = Vec::new();
         let mut names: Vec<String> = Vec::new();
         for (at, u) in self.unit_configs() {
@@ -329,11 +364,15 @@ impl ServiceConfig {
             .map_or(PolicyConfig { timeout: None, lamp: Vec::new(), ..PolicyConfig::default() }, |(_, m)| {
                 m.policy.clone()
             });
-        Ok(Plan { units, views, policy, can, tls: self.tls()?, service: s.clone() })
+        let (tls, web_tls) = match self.tls()? {
+            Some((t, pems)) => (Some(t), Some(pems)),
+            None => (None, None),
+        };
+        Ok(Plan { units, views, policy, can, tls, web, web_tls, service: s.clone() })
     }
 
-    /// Reads `[service.tls]`'s PEM files.
-    fn tls(&self) -> Result<Option<tonic::transport::ServerTlsConfig>> {
+    /// Reads `[service.tls]`'s PEM files: tonic's config, and the files (for the web display).
+    fn tls(&self) -> Result<Option<(tonic::transport::ServerTlsConfig, TlsFiles)>> {
         let Some(t) = &self.service.tls else { return Ok(None) };
         let read = |key: &str, p: &Path| -> Result<Vec<u8>> {
             let path = self.base.join(p);
@@ -343,15 +382,13 @@ impl ServiceConfig {
                 allowed: format!("a readable PEM file ({e})"),
             })
         };
-        let identity = tonic::transport::Identity::from_pem(
-            read("service.tls.cert", &t.cert)?,
-            read("service.tls.key", &t.key)?,
-        );
+        let (cert, key) = (read("service.tls.cert", &t.cert)?, read("service.tls.key", &t.key)?);
+        let ca = t.client_ca.as_ref().map(|ca| read("service.tls.client_ca", ca)).transpose()?;
+        let identity = tonic::transport::Identity::from_pem(&cert, &key);
         let mut tls = tonic::transport::ServerTlsConfig::new().identity(identity);
-        if let Some(ca) = &t.client_ca {
-            tls = tls
-                .client_ca_root(tonic::transport::Certificate::from_pem(read("service.tls.client_ca", ca)?));
+        if let Some(ca) = &ca {
+            tls = tls.client_ca_root(tonic::transport::Certificate::from_pem(ca));
         }
-        Ok(Some(tls))
+        Ok(Some((tls, TlsFiles { cert, key, client_ca: ca })))
     }
 }

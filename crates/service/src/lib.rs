@@ -20,6 +20,7 @@ mod capture;
 mod config;
 mod encode;
 mod error;
+mod follow;
 mod hub;
 mod limits;
 mod nosignal;
@@ -31,8 +32,11 @@ mod stats;
 mod streams;
 mod sync;
 mod vehicle;
+mod web;
 
-pub use config::{Plan, PlannedUnit, ServiceConfig, ServiceSection, TlsSection, UnitConfig};
+pub use config::{
+    Plan, PlannedUnit, ServiceConfig, ServiceSection, TlsFiles, TlsSection, UnitConfig, WebSection,
+};
 pub use error::{Error, Result};
 pub use mirrorview_can as can;
 pub use selection::{Gear, VehicleInput};

@@ -14,7 +14,7 @@ use crate::api::Api;
 use crate::config::ServiceConfig;
 use crate::error::{Error, Result};
 use crate::hub::Hub;
-use crate::limits::Limits;
+use crate::limits::{Limits, RateLimiter};
 use crate::proto;
 use crate::proto::mirrorview_server::MirrorviewServer;
 use crate::selection::VehicleInput;
@@ -28,8 +28,13 @@ pub struct Service {
     vehicle_rx: Option<mpsc::Receiver<VehicleInput>>,
     can: Option<(BusSource, Mapping)>,
     limits: Limits,
+    rates: Arc<RateLimiter>,
     tls: Option<tonic::transport::ServerTlsConfig>,
     allow_insecure_listen: bool,
+    /// `[service.web]`'s address, and where it is bound once serving.
+    web: Option<std::net::SocketAddr>,
+    web_tls: Option<tokio_rustls::TlsAcceptor>,
+    web_bound: Arc<std::sync::OnceLock<std::net::SocketAddr>>,
 }
 
 impl Service {
@@ -40,6 +45,19 @@ impl Service {
         let limits = Limits::of(&plan.service);
         let allow_insecure_listen = plan.service.allow_insecure_listen;
         let tls = plan.tls.take();
+        let web = plan.web;
+        let web_tls = match (web, plan.web_tls.take()) {
+            (Some(_), Some(f)) => {
+                Some(crate::web::tls_acceptor(&f.cert, &f.key, f.client_ca.as_deref()).map_err(|why| {
+                    Error::Config {
+                        field: "service.tls".into(),
+                        value: "(the PEM files)".into(),
+                        allowed: format!("a certificate and key rustls accepts for the web display: {why}"),
+                    }
+                })?)
+            }
+            _ => None,
+        };
         let parts = crate::assembly::assemble(plan)?;
         let (vehicle_tx, vehicle_rx) = mpsc::channel(64);
         Ok(Service {
@@ -49,8 +67,12 @@ impl Service {
             vehicle_rx: Some(vehicle_rx),
             can: parts.can,
             limits,
+            rates: Arc::new(RateLimiter::new(limits.max_requests_per_s)),
             tls,
             allow_insecure_listen,
+            web,
+            web_tls,
+            web_bound: Arc::default(),
         })
     }
 
@@ -103,7 +125,7 @@ impl Service {
 
     /// A handle for tests and the CLI to inspect the running service.
     pub fn probe(&self) -> Probe {
-        Probe { hub: self.hub.clone() }
+        Probe { hub: self.hub.clone(), web: self.web_bound.clone() }
     }
 
     /// The configuration in a few info lines, at start.
@@ -174,6 +196,29 @@ impl Service {
         if self.sources.is_empty() {
             return Err(Error::AlreadyServed);
         }
+        // The web display: the same rule as gRPC (another interface only with TLS, or
+        // allow_insecure_listen), [service.tls]'s certificate.
+        let web = match self.web {
+            Some(at) => {
+                if !at.ip().is_loopback() && self.web_tls.is_none() && !self.allow_insecure_listen {
+                    return Err(Error::Config {
+                        field: "service.web.listen".into(),
+                        value: at.to_string(),
+                        allowed: "a loopback address, or [service.tls] for another interface (allow_insecure_listen = true to serve it in the clear)".into(),
+                    });
+                }
+                let l = TcpListener::bind(at).await.map_err(|source| Error::Io {
+                    what: format!("binding the web display to {at}"),
+                    source,
+                })?;
+                let bound = l
+                    .local_addr()
+                    .map_err(|source| Error::Io { what: "the web display's address".into(), source })?;
+                let _ = self.web_bound.set(bound);
+                Some(l)
+            }
+            None => None,
+        };
         self.log_summary(addr);
         let mut captures = Vec::new();
         // A capture thread that panics says so here, and the service stops with an error.
@@ -220,7 +265,18 @@ impl Service {
             .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
             .build_v1()
             .map_err(Error::Reflection)?;
-        let api = MirrorviewServer::new(Api::new(self.hub.clone(), self.limits))
+        if let Some(l) = web {
+            let scheme = if self.web_tls.is_some() { "https" } else { "http" };
+            tracing::info!("web display: {scheme}://{}/", self.web_bound.get().copied().unwrap_or(addr));
+            let (hub, limits, rates, tls) =
+                (self.hub.clone(), self.limits, self.rates.clone(), self.web_tls.take());
+            tokio::spawn(async move {
+                if let Err(e) = crate::web::serve(hub, l, tls, limits, rates).await {
+                    tracing::error!("web display: {e}");
+                }
+            });
+        }
+        let api = MirrorviewServer::new(Api::new(self.hub.clone(), self.limits, self.rates.clone()))
             .max_encoding_message_size(self.limits.max_message_bytes)
             .max_decoding_message_size(1 << 20);
         let hub = self.hub.clone();
@@ -278,12 +334,17 @@ fn panic_message(p: &(dyn std::any::Any + Send)) -> String {
 #[derive(Clone)]
 pub struct Probe {
     hub: Arc<Hub>,
+    web: Arc<std::sync::OnceLock<std::net::SocketAddr>>,
 }
 
 impl Probe {
     /// Open streaming channels.
     pub fn channel_count(&self) -> usize {
         self.hub.streams().channel_count()
+    }
+    /// Where the web display listens, once serving (`[service.web]`).
+    pub fn web_addr(&self) -> Option<std::net::SocketAddr> {
+        self.web.get().copied()
     }
     /// Connected streaming clients.
     pub fn client_count(&self) -> usize {

@@ -246,3 +246,94 @@ async fn concurrent_opens_never_exceed_max_clients() {
     }
     s.shutdown().await;
 }
+
+/// A GET of `path` over TLS trusting `ca_pem`; the status line and the body.
+async fn https_get(port: u16, ca_pem: &str, path: &str) -> Result<(String, String), String> {
+    use rustls_pki_types::pem::PemObject;
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    use tokio_rustls::rustls;
+    let mut roots = rustls::RootCertStore::empty();
+    for c in rustls_pki_types::CertificateDer::pem_slice_iter(ca_pem.as_bytes()) {
+        roots.add(c.unwrap()).unwrap();
+    }
+    #[allow(deprecated)] // ring, as the service uses it
+    let provider = std::sync::Arc::new(rustls::crypto::ring::default_provider());
+    let cfg = rustls::ClientConfig::builder_with_provider(provider)
+        .with_safe_default_protocol_versions()
+        .unwrap()
+        .with_root_certificates(roots)
+        .with_no_client_auth();
+    let tcp = tokio::net::TcpStream::connect(("127.0.0.1", port)).await.map_err(|e| e.to_string())?;
+    let name = rustls_pki_types::ServerName::try_from("localhost").unwrap();
+    let mut tls = tokio_rustls::TlsConnector::from(std::sync::Arc::new(cfg))
+        .connect(name, tcp)
+        .await
+        .map_err(|e| e.to_string())?;
+    let req = format!("GET {path} HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n");
+    tls.write_all(req.as_bytes()).await.map_err(|e| e.to_string())?;
+    let mut out = Vec::new();
+    tls.read_to_end(&mut out).await.map_err(|e| e.to_string())?;
+    let text = String::from_utf8_lossy(&out).into_owned();
+    let (head, body) = text.split_once("\r\n\r\n").unwrap_or((&text, ""));
+    Ok((head.lines().next().unwrap_or_default().to_owned(), body.to_owned()))
+}
+
+/// The web display speaks HTTPS with [service.tls]'s certificate: a browser that trusts the CA is
+/// served, one that does not (and a plain-HTTP request) is not.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_web_display_serves_https_with_the_service_certificate() {
+    let p = pki();
+    let mut cfg = tls_config(&p, false);
+    cfg.service.web = Some(mirrorview_service::WebSection { listen: "127.0.0.1:0".into() });
+    let svc = Service::new(&cfg).unwrap();
+    let probe = svc.probe();
+    let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    tokio::spawn(svc.serve(listener, async move {
+        let _ = rx.await;
+    }));
+    wait_until(|| probe.web_addr().is_some()).await;
+    let port = probe.web_addr().unwrap().port();
+    let mut got = Err(String::new());
+    for _ in 0..50 {
+        got = https_get(port, &p.ca_pem, "/api/views").await;
+        if got.is_ok() {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let (status, body) = got.unwrap();
+    assert!(status.starts_with("HTTP/1.1 200"), "{status}");
+    assert!(body.contains("\"default_view\":\"panorama\""), "{body}");
+    // Another CA's client refuses the certificate.
+    let other = pki();
+    assert!(https_get(port, &other.ca_pem, "/api/views").await.is_err(), "an untrusted certificate");
+    // Plain HTTP on the TLS port: no HTTP answer.
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut plain = tokio::net::TcpStream::connect(("127.0.0.1", port)).await.unwrap();
+    plain.write_all(b"GET /api/views HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n").await.unwrap();
+    let mut out = Vec::new();
+    let _ = tokio::time::timeout(Duration::from_secs(5), plain.read_to_end(&mut out)).await;
+    assert!(!String::from_utf8_lossy(&out).contains("200 OK"), "served in the clear");
+    let _ = tx.send(());
+}
+
+/// The web display on another interface: refused without TLS, naming the key and the ways out.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_web_display_on_another_interface_needs_tls() {
+    let mut cfg = config(10);
+    cfg.service.web = Some(mirrorview_service::WebSection { listen: "0.0.0.0:0".into() });
+    let svc = Service::new(&cfg).unwrap();
+    let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let e = svc.serve(listener, async {}).await.unwrap_err().to_string();
+    assert!(
+        e.contains("service.web.listen")
+            && e.contains("[service.tls]")
+            && e.contains("allow_insecure_listen"),
+        "{e}"
+    );
+    let mut cfg = config(10);
+    cfg.service.web = Some(mirrorview_service::WebSection { listen: "localhost:80".into() });
+    let e = Service::new(&cfg).err().unwrap().to_string();
+    assert!(e.contains("service.web.listen = \"localhost:80\""), "{e}");
+}

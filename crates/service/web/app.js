@@ -1,0 +1,203 @@
+// The mirrorview web display: pulls the newest frame of the chosen view, one request per frame
+// shown (a slow tab asks less often and skips frames), and follows the vehicle state and the
+// units' status as Server-Sent Events. `window.mirrorview` holds what it showed, for tests.
+'use strict';
+
+const mv = (window.mirrorview = {
+  view: 'auto', // what is asked for
+  frames: 0, // frames shown
+  last: null, // the shown frame's metadata (X-Mirrorview-Frame)
+  shownMs: [], // when frames were shown (ms since the epoch), the last 2 s
+  latencies: [], // capture → shown in this page (ms), the last 600 frames
+  vehicle: null,
+  status: null,
+  views: [],
+  error: '',
+  changes: [], // each change of the shown (view, reason, signal), with when it was shown
+  vehicleLog: [], // each vehicle state received, with when
+});
+const session = Array.from(crypto.getRandomValues(new Uint8Array(12)), (b) => b.toString(16).padStart(2, '0')).join('');
+const $ = (id) => document.getElementById(id);
+const canvas = $('frame');
+const ctx = canvas.getContext('2d');
+let after = 0; // index of the last frame shown of the current view
+
+const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
+const nowMs = () => performance.timeOrigin + performance.now();
+
+function quantile(values, q) {
+  if (!values.length) return NaN;
+  const v = [...values].sort((a, b) => a - b);
+  return v[Math.round((v.length - 1) * q)];
+}
+
+function setView(v) {
+  if (v === mv.view) return;
+  mv.view = v;
+  after = 0;
+  mv.latencies = [];
+  mv.shownMs = [];
+  for (const b of $('views').querySelectorAll('button')) b.setAttribute('aria-pressed', String(b.dataset.view === v));
+  history.replaceState(null, '', '#' + encodeURIComponent(v));
+}
+
+async function loadViews() {
+  for (;;) {
+    try {
+      const r = await fetch('/api/views', { cache: 'no-store' });
+      if (r.ok) {
+        mv.views = (await r.json()).views;
+        break;
+      }
+      showError(await r.text());
+    } catch (e) {
+      showError('the server does not answer: ' + e);
+    }
+    await sleep(1000);
+  }
+  const nav = $('views');
+  const names = ['auto', ...mv.views.map((v) => v.name)];
+  names.forEach((name, k) => {
+    const b = document.createElement('button');
+    b.dataset.view = name;
+    const v = mv.views[k - 1];
+    const key = k === 0 ? 'a' : k <= 9 ? String(k) : '';
+    b.textContent = v && mv.views.some((o) => o.unit !== v.unit) ? `${name} (${v.unit})` : name;
+    if (key) {
+      const kbd = document.createElement('kbd');
+      kbd.textContent = ' ' + key;
+      b.append(kbd);
+    }
+    b.setAttribute('aria-pressed', String(name === mv.view));
+    b.addEventListener('click', () => setView(name));
+    nav.append(b);
+  });
+}
+
+function showError(text) {
+  mv.error = text;
+  $('error').textContent = text;
+}
+
+function unitOf(view) {
+  const v = mv.views.find((x) => x.name === view);
+  return v ? v.unit : '';
+}
+
+function renderFrameFacts() {
+  const m = mv.last;
+  if (!m) return;
+  $('view-name').textContent = m.view;
+  $('reason').textContent = m.reason + (mv.vehicle && mv.vehicle.reason_detail && m.reason === mv.vehicle.reason ? ` (${mv.vehicle.reason_detail})` : '');
+  const sig = $('signal');
+  if (m.signal === 'live') {
+    sig.className = 'live';
+    sig.textContent = 'LIVE';
+  } else {
+    const unit = mv.status && mv.status.units.find((u) => u.name === unitOf(m.view));
+    sig.className = 'nosignal';
+    sig.textContent = `NO SIGNAL (${m.signal.replace('_', ' ')})` + (unit ? `: ${unit.capture_detail}` : '');
+  }
+  const t = nowMs();
+  mv.shownMs = mv.shownMs.filter((s) => t - s <= 2000);
+  $('fps').textContent = (mv.shownMs.length / 2).toFixed(1);
+  $('latency').textContent = `${quantile(mv.latencies, 0.5).toFixed(1)} / ${quantile(mv.latencies, 0.99).toFixed(1)} ms`;
+}
+
+function renderVehicle() {
+  const v = mv.vehicle;
+  if (!v) return;
+  const lamp = (id, label, state) => {
+    const el = $(id);
+    el.textContent = `${label}: ${state.replace('_', ' ')}`;
+    el.className = 'lamp' + (state === 'on' ? ' on' : '');
+  };
+  lamp('lamp-left', '◀ left', v.turn_left);
+  lamp('lamp-right', 'right ▶', v.turn_right);
+  lamp('lamp-hazard', 'hazard', v.hazard);
+  lamp('lamp-reverse', 'reverse', v.reverse);
+  const can = $('can');
+  const silent = v.reason === 'signal_timeout';
+  can.textContent = silent ? `CAN silent: ${v.reason_detail}` : `CAN: ${v.can_state || 'none'}`;
+  can.className = 'lamp' + (silent ? ' silent' : '');
+  renderFrameFacts();
+}
+
+function follow() {
+  const es = new EventSource('/api/events');
+  es.addEventListener('vehicle', (e) => {
+    mv.vehicle = JSON.parse(e.data);
+    mv.vehicleLog.push({ ...mv.vehicle, at: nowMs() });
+    if (mv.vehicleLog.length > 200) mv.vehicleLog.shift();
+    renderVehicle();
+  });
+  es.addEventListener('status', (e) => {
+    mv.status = JSON.parse(e.data);
+    renderFrameFacts();
+  });
+  es.onerror = () => showError('the event stream dropped; reconnecting');
+  es.onopen = () => showError('');
+}
+
+async function pump() {
+  for (;;) {
+    const view = mv.view;
+    let r;
+    try {
+      r = await fetch(`/api/frame?session=${session}&view=${encodeURIComponent(view)}&after=${after}`, { cache: 'no-store' });
+    } catch (e) {
+      showError('the server does not answer: ' + e);
+      await sleep(1000);
+      continue;
+    }
+    if (r.status === 204) continue; // no new frame within the server's wait: ask again
+    if (!r.ok) {
+      showError(`${r.status}: ${await r.text()}`);
+      await sleep(1000);
+      continue;
+    }
+    const meta = JSON.parse(r.headers.get('X-Mirrorview-Frame'));
+    const bitmap = await createImageBitmap(await r.blob());
+    if (view !== mv.view) {
+      bitmap.close();
+      continue; // the view changed while this frame was on its way
+    }
+    if (canvas.width !== bitmap.width || canvas.height !== bitmap.height) {
+      canvas.width = bitmap.width;
+      canvas.height = bitmap.height;
+    }
+    ctx.drawImage(bitmap, 0, 0);
+    bitmap.close();
+    const t = nowMs();
+    const prev = mv.last;
+    if (!prev || prev.view !== meta.view || prev.reason !== meta.reason || prev.signal !== meta.signal) {
+      mv.changes.push({ view: meta.view, reason: meta.reason, signal: meta.signal, sequence: meta.sequence, at: t });
+      if (mv.changes.length > 200) mv.changes.shift();
+    }
+    after = meta.index;
+    mv.frames += 1;
+    mv.last = meta;
+    mv.shownMs.push(t);
+    mv.latencies.push(t - meta.capture_unix_ns / 1e6);
+    if (mv.latencies.length > 600) mv.latencies.shift();
+    if (mv.error.startsWith('the server') || /^\d{3}:/.test(mv.error)) showError('');
+    renderFrameFacts();
+  }
+}
+
+// The shown frame as a PNG, with its metadata (tests compare it with a gRPC frame).
+mv.snapshot = () => ({ meta: mv.last, png: canvas.toDataURL('image/png') });
+
+document.addEventListener('keydown', (e) => {
+  if (e.ctrlKey || e.metaKey || e.altKey) return;
+  if (e.key === 'a') setView('auto');
+  const k = Number(e.key);
+  if (k >= 1 && k <= 9 && mv.views[k - 1]) setView(mv.views[k - 1].name);
+});
+
+const fromHash = decodeURIComponent(location.hash.slice(1));
+if (fromHash) mv.view = fromHash;
+loadViews().then(() => {
+  follow();
+  pump();
+});

@@ -1,0 +1,251 @@
+"""The web display (`[service.web]`) in a real browser: Debian's headless Chromium driven over the
+DevTools protocol (tests/python/cdp.py) against `mirrorview serve` with a simulated scene and a
+candump replay; and a throttled HTTP client (latest frame wins for a slow tab)."""
+
+import base64
+import http.client
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+import urllib.request
+
+import cv2
+import grpc
+import numpy as np
+import pytest
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import cdp  # noqa: E402
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+BIN = os.environ.get("MIRRORVIEW_BIN", os.path.join(ROOT, "target", "debug", "mirrorview"))
+sys.path.insert(0, os.path.join(ROOT, "clients", "python"))
+import mirrorview_client  # noqa: E402
+
+pytestmark = pytest.mark.skipif(cdp.chromium_path() is None, reason="no chromium (scripts/deps installs it)")
+
+# The drive the CAN test replays (the example DBC, deploy/can/body.dbc): cruise, then the left
+# lamp blinking from LEFT_AT for 4 s, cruise, reverse from REVERSE_AT for 4 s, cruise.
+LEFT_AT, REVERSE_AT, END = 6.0, 13.0, 20.0
+
+
+def drive_log(path):
+    t0 = 1765000000.0
+    lines = []
+    for k in range(int(END / 0.05)):
+        t = k * 0.05
+        reverse = REVERSE_AT <= t < REVERSE_AT + 4
+        gear = "1000019000006400" if reverse else "3000138800006400"
+        lines.append(f"({t0 + t:.6f}) vcan0 3E9#{gear} R")
+        if k % 2 == 0:
+            left = LEFT_AT <= t < LEFT_AT + 4 and (t - LEFT_AT) % 0.8 < 0.4
+            lines.append(f"({t0 + t + 0.001:.6f}) vcan0 3E8#{0x01 if left else 0:02X}{k // 2 % 256:02X} R")
+    path.write_text("\n".join(lines) + "\n")
+
+
+class Server:
+    def __init__(self, d, source, extra=""):
+        self.web_port, self.grpc_port = cdp.free_port(), cdp.free_port()
+        optics = open(os.path.join(ROOT, "deploy", "paper-table1.toml")).read()
+        cfg = d / "serve.toml"
+        cfg.write_text(optics + f'\n[service]\nsource = "{source}"\n\n[service.web]\nlisten = "127.0.0.1:{self.web_port}"\n{extra}')
+        self.log_path = d / "serve.log"
+        log = open(self.log_path, "w")
+        self.proc = subprocess.Popen([BIN, "serve", "--config", str(cfg), "--listen", f"127.0.0.1:{self.grpc_port}"],
+                                     stderr=log)
+        self.url = f"http://127.0.0.1:{self.web_port}/"
+        deadline = time.time() + 60
+        while True:
+            try:
+                with urllib.request.urlopen(self.url + "api/views", timeout=1) as r:
+                    self.views = json.load(r)
+                break
+            except OSError:
+                assert self.proc.poll() is None, self.log_path.read_text()
+                assert time.time() < deadline, "the web display did not come up: " + self.log_path.read_text()
+                time.sleep(0.1)
+
+    def status(self):
+        pb2, pb2_grpc = STUBS
+        stub = pb2_grpc.MirrorviewStub(grpc.insecure_channel(f"127.0.0.1:{self.grpc_port}"))
+        return stub.GetStatus(pb2.GetStatusRequest(), timeout=10)
+
+    def stop(self):
+        self.proc.terminate()
+        assert self.proc.wait(timeout=20) == 0, "graceful shutdown on SIGTERM exits 0"
+
+
+STUBS = mirrorview_client.load_stubs()
+
+
+@pytest.fixture(scope="module")
+def browser(tmp_path_factory):
+    b = cdp.Browser(str(tmp_path_factory.mktemp("chromium")))
+    yield b
+    b.close()
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    """The highway scene as the camera, the view following a replayed drive."""
+    d = tmp_path_factory.mktemp("web")
+    (d / "can").mkdir()
+    (d / "can" / "body.dbc").write_text(open(os.path.join(ROOT, "deploy", "can", "body.dbc")).read())
+    drive_log(d / "can" / "drive.log")
+    mapping = open(os.path.join(ROOT, "deploy", "can", "mapping.toml")).read()
+    mapping = mapping[mapping.index("\n[can]\n") + 1:].replace('source = "socketcan:vcan0"', 'source = "candump:can/drive.log"')
+    # The highway scene rendered once (10 frames, 1/30 s apart) and looped at 30 fps: the images
+    # change from frame to frame, and the capture costs the same on a debug build as on release.
+    scene = os.path.join(ROOT, "deploy", "scenes", "highway-blindspot.toml")
+    subprocess.run([BIN, "sim", "--scene", scene, "--frames", "10", "--out-dir", str(d / "frames")],
+                   check=True, capture_output=True)
+    (d / "frames" / "truth.json").unlink(missing_ok=True)
+    s = Server(d, f"dir:{d / 'frames'}@30", "\n" + mapping)
+    s.started = time.time()
+    yield s
+    s.stop()
+
+
+def png_rgb(data_url):
+    raw = base64.b64decode(data_url.split(",", 1)[1])
+    bgr = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_COLOR)
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def psnr(a, b):
+    mse = np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2)
+    return 99.0 if mse == 0 else 10 * np.log10(255.0 ** 2 / mse)
+
+
+def test_the_page_shows_the_live_view_and_follows_the_drive(live, browser, tmp_path):
+    tab = browser.new_tab()
+    tab.navigate(live.url)
+    tab.wait_for("window.mirrorview && window.mirrorview.frames > 5", what="frames shown")
+    # Live: the frames shown move on (sequence numbers from the capture), and the image changes.
+    a = tab.eval("window.mirrorview.snapshot()")
+    tab.wait_for(f"window.mirrorview.last.sequence > {a['meta']['sequence']} + 3", what="newer frames")
+    b = tab.eval("window.mirrorview.snapshot()")
+    assert a["meta"]["signal"] == "live" and b["meta"]["signal"] == "live"
+    assert not np.array_equal(png_rgb(a["png"]), png_rgb(b["png"])), "the simulated scene moves"
+    # The left turn: the page switches to the left blind-spot view with the reason shown,
+    # within 0.5 s of the CAN frame that decided it (the vehicle state's changed_unix_ns).
+    for view, reason in (("blindspot-left", "turn_left"), ("reverse", "reverse")):
+        shown = tab.wait_for(
+            f"window.mirrorview.changes.find(c => c.view === '{view}' && c.reason === '{reason}')",
+            timeout=END + 30, what=f"{view} shown for {reason}")
+        decided = tab.wait_for(
+            f"window.mirrorview.vehicleLog.find(v => v.reason === '{reason}')", what=f"vehicle state {reason}")
+        lag_ms = shown["at"] - decided["changed_unix_ns"] / 1e6
+        print(f"{reason}: shown {lag_ms:.0f} ms after the CAN frame")
+        assert 0 <= lag_ms <= 500, f"{reason}: {lag_ms:.0f} ms"
+        text = tab.eval("document.getElementById('reason').textContent + ' | ' + document.getElementById('view-name').textContent")
+        assert reason in text or "default" in text, text
+    tab.screenshot(str(tmp_path / "page.png"))
+    tab.close()
+
+
+def test_the_shown_frame_is_the_grpc_frame_of_the_same_capture(live, browser):
+    pb2, pb2_grpc = STUBS
+    stub = pb2_grpc.MirrorviewStub(grpc.insecure_channel(f"127.0.0.1:{live.grpc_port}",
+                                                         options=[("grpc.max_receive_message_length", 64 << 20)]))
+    frames, stop = {}, threading.Event()
+
+    def collect():
+        req = pb2.StreamFramesRequest(view="panorama", encoding=pb2.ENCODING_RGB8)
+        for f in stub.StreamFrames(req):
+            frames[f.sequence] = np.frombuffer(f.data, np.uint8).reshape(f.height, f.width, 3)
+            if stop.is_set():
+                return
+
+    t = threading.Thread(target=collect, daemon=True)
+    t.start()
+    tab = browser.new_tab()
+    tab.navigate(live.url + "#panorama")
+    tab.wait_for("window.mirrorview && window.mirrorview.frames > 5 && window.mirrorview.last.view === 'panorama'")
+    matched = []
+    for _ in range(5):
+        snap = tab.eval("window.mirrorview.snapshot()")
+        seq = snap["meta"]["sequence"]
+        deadline = time.time() + 5
+        while seq not in frames and time.time() < deadline:
+            time.sleep(0.05)
+        assert seq in frames, f"frame {seq} not seen over gRPC (have {sorted(frames)[-5:]})"
+        matched.append(psnr(png_rgb(snap["png"]), frames[seq]))
+        time.sleep(0.2)
+    stop.set()
+    tab.close()
+    print("page vs gRPC RGB8 of the same capture, PSNR dB:", [round(p, 1) for p in matched])
+    # JPEG at the server's default quality 80 of this content: ~35 dB; a different frame (the
+    # scene moves) or a wrong view scores far lower.
+    assert min(matched) >= 30.0, matched
+
+
+def test_a_second_tab_and_a_grpc_client_stream_at_full_rate(live, browser, tmp_path):
+    tabs = [browser.new_tab(), browser.new_tab()]
+    tabs[0].navigate(live.url + "#blindspot-right")
+    tabs[1].navigate(live.url + "#panorama")
+    for t in tabs:
+        t.wait_for("window.mirrorview && window.mirrorview.frames > 3")
+    seq0 = [t.eval("window.mirrorview.last.sequence") for t in tabs]
+    shown0 = [t.eval("window.mirrorview.frames") for t in tabs]
+    captured0 = live.status().units[0].frames_captured
+    out = tmp_path / "view"
+    r = subprocess.run([BIN, "view", "--server", f"http://127.0.0.1:{live.grpc_port}", "--view", "auto",
+                        "--frames", "60", "--out", str(out)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    captured = live.status().units[0].frames_captured - captured0
+    lines = [l for l in r.stdout.splitlines() if l.startswith("frame ")]
+    missed = [int(l.split("missed=")[1].split()[0]) for l in lines]
+    for t, s0, n0 in zip(tabs, seq0, shown0):
+        shown = t.eval("window.mirrorview.frames") - n0
+        span = t.eval("window.mirrorview.last.sequence") - s0
+        # Full rate: the tab showed (nearly) every frame the camera captured meanwhile, counted
+        # from the capture sequence numbers, not from wall-clock time.
+        assert shown >= 0.8 * span and span >= 0.8 * (captured - 5), (shown, span, captured)
+        t.close()
+    assert len(lines) == 60 and sum(missed) <= 6, (missed, r.stdout[-500:])
+
+
+def test_a_missing_camera_shows_no_signal(browser, tmp_path):
+    s = Server(tmp_path, "v4l2:/dev/mirrorview-test-no-such-camera")
+    try:
+        tab = browser.new_tab()
+        tab.navigate(s.url + "#panorama")
+        text = tab.wait_for(
+            "window.mirrorview && window.mirrorview.last && document.getElementById('signal').textContent.startsWith('NO SIGNAL') && document.getElementById('signal').textContent",
+            what="NO SIGNAL shown")
+        assert "no camera" in text and "does not exist" in text, text
+        assert tab.eval("window.mirrorview.last.signal") == "no_camera"
+        tab.close()
+    finally:
+        s.stop()
+
+
+def test_a_throttled_client_gets_the_newest_frame_and_the_server_queues_nothing(live):
+    """A page that asks slowly (here, every 0.5 s) gets the frame published last, not one queued
+    since its previous request, and the frames in between count as missed: told apart by the
+    capture sequence numbers (a queue would hand out consecutive frames), not by timing."""
+    conn = http.client.HTTPConnection("127.0.0.1", live.web_port, timeout=10)
+    after, seqs, missed, ages = 0, [], [], []
+    for _ in range(8):
+        conn.request("GET", f"/api/frame?session=throttled&view=panorama&after={after}")
+        r = conn.getresponse()
+        body = r.read()
+        assert r.status == 200 and body[:2] == b"\xff\xd8", (r.status, body[:200])
+        meta = json.loads(r.getheader("X-Mirrorview-Frame"))
+        ages.append((time.time_ns() - meta["capture_unix_ns"]) / 1e6)
+        seqs.append(meta["sequence"])
+        missed.append(meta["missed"])
+        after = meta["index"]
+        time.sleep(0.5)
+    conn.close()
+    print("sequence:", seqs, "missed:", missed, "age at arrival (ms):", [round(a) for a in ages])
+    for k in range(1, len(seqs)):
+        gap = seqs[k] - seqs[k - 1]
+        # The camera captured several frames during each 0.5 s pause; the client got the last.
+        assert gap > 1, seqs
+        # Every capture in between was published on the view's channel and counted as missed.
+        assert missed[k] - missed[k - 1] == gap - 1, (seqs, missed)
