@@ -36,6 +36,7 @@ class Browser:
         exe = chromium_path()
         if exe is None:
             raise RuntimeError("no chromium on PATH (scripts/deps installs Debian's chromium)")
+        os.makedirs(profile_dir, exist_ok=True)
         self.port = free_port()
         self.log = open(os.path.join(profile_dir, "chromium.log"), "w")
         args = [exe, "--headless=new", "--disable-gpu", "--no-first-run", "--no-default-browser-check",
