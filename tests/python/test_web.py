@@ -209,6 +209,48 @@ def test_a_second_tab_and_a_grpc_client_stream_at_full_rate(live, browser, tmp_p
     assert len(lines) == 60 and sum(missed) <= 6, (missed, r.stdout[-500:])
 
 
+def test_a_stalled_source_shows_no_signal_within_the_stall_time(browser, tmp_path):
+    """The camera stops after 60 frames (a file source's `stall_after`) and reports a stall every
+    `stall_ms` = 500: the page shows NO SIGNAL (stalled) with the capture's detail, within the
+    stall time (+ 0.5 s) of the last live frame's capture."""
+    scene = os.path.join(ROOT, "deploy", "scenes", "highway-blindspot.toml")
+    subprocess.run([BIN, "sim", "--scene", scene, "--time", "1", "--output", str(tmp_path / "cam.png")],
+                   check=True, capture_output=True)
+    s = Server(tmp_path, f"still:{tmp_path / 'cam.png'}@30,stall_after=60,stall_ms=500")
+    try:
+        tab = browser.new_tab()
+        tab.navigate(s.url + "#panorama")
+        stalled = tab.wait_for(
+            "window.mirrorview && window.mirrorview.changes.find(c => c.signal === 'stalled')", what="NO SIGNAL shown")
+        live = [c for c in tab.eval("window.mirrorview.changes") if c["signal"] == "live"]
+        assert live, "live frames first"
+        last_live_ns = tab.eval("window.mirrorview.lastLiveCaptureNs")
+        lag_ms = stalled["at"] - last_live_ns / 1e6
+        print(f"NO SIGNAL shown {lag_ms:.0f} ms after the last live frame's capture (stall_ms 500)")
+        assert 500 <= lag_ms <= 1000, lag_ms
+        text = tab.wait_for("document.getElementById('signal').textContent.includes('no frame for 500 ms') && document.getElementById('signal').textContent")
+        assert text.startswith("NO SIGNAL (stalled)"), text
+        tab.close()
+    finally:
+        s.stop()
+
+
+def test_keys_pick_the_views(live, browser):
+    tab = browser.new_tab()
+    tab.navigate(live.url)
+    tab.wait_for("window.mirrorview && window.mirrorview.frames > 2 && window.mirrorview.views.length > 2")
+    names = tab.eval("window.mirrorview.views.map(v => v.name)")
+    for key, view in (("2", names[1]), ("1", names[0])):
+        tab.key(key)
+        tab.wait_for(f"window.mirrorview.last.view === '{view}' && window.mirrorview.last.reason === 'fixed'",
+                     what=f"key {key} → {view}")
+        pressed = tab.eval(f"document.querySelector('button[data-view=\"{view}\"]').getAttribute('aria-pressed')")
+        assert pressed == "true"
+    tab.key("a")
+    tab.wait_for("window.mirrorview.view === 'auto' && window.mirrorview.last.reason !== 'fixed'", what="a → auto")
+    tab.close()
+
+
 def test_a_missing_camera_shows_no_signal(browser, tmp_path):
     s = Server(tmp_path, "v4l2:/dev/mirrorview-test-no-such-camera")
     try:

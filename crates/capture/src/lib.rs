@@ -30,4 +30,4 @@ pub use error::{Error, Result};
 pub use pacer::Pacer;
 #[cfg(feature = "sim")]
 pub use sim_source::SimSource;
-pub use source::{open, Frame, FrameSource, LoopedSource, SequenceSource, SourceSpec, StillSource};
+pub use source::{open, Frame, FrameSource, LoopedSource, SequenceSource, SourceSpec, Stall, StillSource};

@@ -95,7 +95,9 @@ fn read_rgb(path: &Path) -> Result<(u32, u32, Vec<u8>)> {
 }
 
 /// Where frames come from, as written in a config or on the command line:
-/// `still:PATH[@FPS]`, `dir:PATH[@FPS]` (PNG/JPEG files in name order), `sim:SCENE[@prerender][,yuyv]` (`@yuyv` alone too: YUYV frames, as a USB camera delivers),
+/// `still:PATH[@FPS][,stall_after=N[,stall_ms=MS]]`, `dir:PATH[@FPS][,…]` (PNG/JPEG files in
+/// name order; `stall_after`: a camera that stops after N frames, reporting a stall every
+/// `stall_ms`, default 1000 — for tests of what clients see), `sim:SCENE[@prerender][,yuyv]` (`@yuyv` alone too: YUYV frames, as a USB camera delivers),
 /// `v4l2:DEVICE[@KEY=VALUE,...]` (a camera; see [`CameraSpec`]).
 #[derive(Clone, Debug, PartialEq)]
 pub enum SourceSpec {
@@ -105,6 +107,8 @@ pub enum SourceSpec {
         path: PathBuf,
         /// Frames per second.
         fps: f64,
+        /// Stop after this many frames, as a stalled camera does.
+        stall: Option<Stall>,
     },
     /// The images of a directory, in name order, looped.
     Sequence {
@@ -112,6 +116,8 @@ pub enum SourceSpec {
         dir: PathBuf,
         /// Frames per second.
         fps: f64,
+        /// Stop after this many frames, as a stalled camera does.
+        stall: Option<Stall>,
     },
     /// A simulated scene at its own fps, looped over its duration.
     Sim {
@@ -125,6 +131,16 @@ pub enum SourceSpec {
     },
     /// A V4L2 camera.
     Camera(CameraSpec),
+}
+
+/// A simulated stall of a file source: after `after` frames no more come, and each call reports
+/// [`Error::Stalled`] after waiting `ms` (as a V4L2 source's `stall_ms` does).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Stall {
+    /// Frames delivered before the stall.
+    pub after: u64,
+    /// How long each call waits before reporting it (ms).
+    pub ms: u64,
 }
 
 impl SourceSpec {
@@ -144,18 +160,48 @@ impl SourceSpec {
         if path.is_empty() {
             return Err(bad("the path is empty"));
         }
-        let fps = |o: Option<&str>| -> Result<f64> {
-            match o {
-                None => Ok(30.0),
+        // A file source's options: FPS, then stall_after=N and stall_ms=MS.
+        let file_opts = |o: Option<&str>| -> Result<(f64, Option<Stall>)> {
+            let mut items = o.into_iter().flat_map(|o| o.split(','));
+            let fps = match items.next() {
+                None => 30.0,
                 Some(v) => match v.parse::<f64>() {
-                    Ok(f) if f.is_finite() && f > 0.0 && f <= 1000.0 => Ok(f),
-                    _ => Err(bad("the frame rate after @ must be a number in (0, 1000]")),
+                    Ok(f) if f.is_finite() && f > 0.0 && f <= 1000.0 => f,
+                    _ => return Err(bad("the frame rate after @ must be a number in (0, 1000]")),
                 },
+            };
+            let (mut after, mut ms) = (None, 1000u64);
+            for item in items {
+                let int = |v: &str, lo: u64, hi: u64, what: &str| -> Result<u64> {
+                    v.parse::<u64>()
+                        .ok()
+                        .filter(|n| (lo..=hi).contains(n))
+                        .ok_or_else(|| bad(&format!("{what} = {v:?}: must be an integer in {lo}..={hi}")))
+                };
+                match item.split_once('=') {
+                    Some(("stall_after", v)) => after = Some(int(v, 0, u64::MAX, "stall_after")?),
+                    Some(("stall_ms", v)) => ms = int(v, 50, 60_000, "stall_ms")?,
+                    _ => {
+                        return Err(bad(&format!(
+                        "unknown option {item:?} (a file source takes @FPS[,stall_after=N[,stall_ms=MS]])"
+                    )))
+                    }
+                }
             }
+            if after.is_none() && ms != 1000 {
+                return Err(bad("stall_ms needs stall_after"));
+            }
+            Ok((fps, after.map(|after| Stall { after, ms })))
         };
         match kind {
-            "still" => Ok(SourceSpec::Still { path: path.into(), fps: fps(opt)? }),
-            "dir" => Ok(SourceSpec::Sequence { dir: path.into(), fps: fps(opt)? }),
+            "still" => {
+                let (fps, stall) = file_opts(opt)?;
+                Ok(SourceSpec::Still { path: path.into(), fps, stall })
+            }
+            "dir" => {
+                let (fps, stall) = file_opts(opt)?;
+                Ok(SourceSpec::Sequence { dir: path.into(), fps, stall })
+            }
             "sim" => {
                 let (mut prerender, mut yuyv) = (false, false);
                 for o in opt.into_iter().flat_map(|o| o.split(',')) {
@@ -180,8 +226,12 @@ impl SourceSpec {
 /// a V4L2 source asks the camera for it unless its spec names a size.
 pub fn open(spec: &SourceSpec, camera_size: Option<(u32, u32)>) -> Result<Box<dyn FrameSource>> {
     Ok(match spec {
-        SourceSpec::Still { path, fps } => Box::new(LoopedSource::open(path, *fps)?),
-        SourceSpec::Sequence { dir, fps } => Box::new(LoopedSource::open_dir(dir, *fps)?),
+        SourceSpec::Still { path, fps, stall } => {
+            Box::new(LoopedSource::open(path, *fps)?.with_stall(*stall))
+        }
+        SourceSpec::Sequence { dir, fps, stall } => {
+            Box::new(LoopedSource::open_dir(dir, *fps)?.with_stall(*stall))
+        }
         #[cfg(feature = "sim")]
         SourceSpec::Sim { scene, prerender, yuyv } => {
             Box::new(crate::sim_source::SimSource::open_as(scene, *prerender, *yuyv)?)
@@ -217,6 +267,7 @@ pub struct LoopedSource {
     frames: Vec<Vec<u8>>,
     pacer: Pacer,
     sequence: u64,
+    stall: Option<Stall>,
 }
 
 /// One image looped at a frame rate.
@@ -226,7 +277,13 @@ pub type SequenceSource = LoopedSource;
 
 impl LoopedSource {
     fn new(desc: String, width: u32, height: u32, frames: Vec<Vec<u8>>, fps: f64) -> Self {
-        LoopedSource { desc, width, height, frames, pacer: Pacer::new(fps), sequence: 0 }
+        LoopedSource { desc, width, height, frames, pacer: Pacer::new(fps), sequence: 0, stall: None }
+    }
+
+    /// Stops after `stall.after` frames, as a stalled camera does (`None`: never).
+    pub fn with_stall(mut self, stall: Option<Stall>) -> Self {
+        self.stall = stall;
+        self
     }
 
     /// One image (PNG/JPEG) looped at `fps`.
@@ -305,6 +362,10 @@ impl FrameSource for LoopedSource {
         1.0 / self.pacer.period().as_secs_f64()
     }
     fn next_frame(&mut self) -> Result<Frame<'_>> {
+        if let Some(st) = self.stall.filter(|st| self.sequence >= st.after) {
+            std::thread::sleep(std::time::Duration::from_millis(st.ms));
+            return Err(Error::Stalled { device: self.desc.clone(), ms: st.ms });
+        }
         let t = stamp(self.pacer.wait());
         let seq = self.sequence;
         self.sequence += 1;

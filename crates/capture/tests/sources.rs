@@ -7,7 +7,7 @@ use std::time::Instant;
 
 #[cfg(feature = "sim")]
 use mirrorview_capture::SimSource;
-use mirrorview_capture::{open, FrameSource, SequenceSource, SourceSpec, StillSource};
+use mirrorview_capture::{open, FrameSource, SequenceSource, SourceSpec, Stall, StillSource};
 use mirrorview_restore::PixelFormat;
 #[cfg(feature = "sim")]
 use mirrorview_restore::{remap, Config, ImageMut, Interp, MapRef};
@@ -32,11 +32,15 @@ fn repo(rel: &str) -> PathBuf {
 fn specs_parse_and_bad_ones_say_why() {
     assert_eq!(
         SourceSpec::parse("still:a.png@15").unwrap(),
-        SourceSpec::Still { path: "a.png".into(), fps: 15.0 }
+        SourceSpec::Still { path: "a.png".into(), fps: 15.0, stall: None }
     );
     assert_eq!(
         SourceSpec::parse("dir:frames").unwrap(),
-        SourceSpec::Sequence { dir: "frames".into(), fps: 30.0 }
+        SourceSpec::Sequence { dir: "frames".into(), fps: 30.0, stall: None }
+    );
+    assert_eq!(
+        SourceSpec::parse("dir:frames@30,stall_after=90,stall_ms=500").unwrap(),
+        SourceSpec::Sequence { dir: "frames".into(), fps: 30.0, stall: Some(Stall { after: 90, ms: 500 }) }
     );
     assert_eq!(
         SourceSpec::parse("sim:s.toml@prerender").unwrap(),
@@ -56,6 +60,9 @@ fn specs_parse_and_bad_ones_say_why() {
         ("cam.png", "expected KIND:PATH"),
         ("still:a.png@0", "frame rate"),
         ("still:a.png@fast", "frame rate"),
+        ("still:a.png@30,stall_ms=500", "stall_ms needs stall_after"),
+        ("still:a.png@30,stall_after=5,stall_ms=10", "stall_ms = \"10\": must be an integer in 50..=60000"),
+        ("still:a.png@30,speed=2", "unknown option \"speed=2\""),
         ("tape:x", "KIND must be"),
         ("still:", "path is empty"),
         ("sim:s.toml@30", "@prerender"),
@@ -86,6 +93,27 @@ fn still_source_is_paced_and_sequenced() {
     }
     // Ten frames at 100 fps cannot come faster than nine periods.
     assert!(t0.elapsed().as_secs_f64() >= 9.0 / 100.0 - 1e-3);
+}
+
+/// `stall_after`: the source delivers that many frames, then reports a stall on every call, each
+/// after waiting `stall_ms` (a lower bound only), as a stalled V4L2 camera does.
+#[test]
+fn a_stalling_file_source_stops_after_its_frames() {
+    let d = tmp("stall");
+    let p = d.join("a.png");
+    write_png(&p, 32, 24, 9);
+    let spec = SourceSpec::parse(&format!("still:{}@200,stall_after=3,stall_ms=60", p.display())).unwrap();
+    let mut s = open(&spec, None).unwrap();
+    for k in 0..3u64 {
+        assert_eq!(s.next_frame().unwrap().sequence, k);
+    }
+    for _ in 0..2 {
+        let t0 = Instant::now();
+        let e = s.next_frame().err().unwrap();
+        assert!(matches!(e, mirrorview_capture::Error::Stalled { ms: 60, .. }), "{e}");
+        assert!(e.to_string().contains("no frame for 60 ms"), "{e}");
+        assert!(t0.elapsed().as_millis() >= 60);
+    }
 }
 
 #[test]

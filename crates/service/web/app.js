@@ -175,6 +175,7 @@ async function pump() {
       if (mv.changes.length > 200) mv.changes.shift();
     }
     after = meta.index;
+    if (meta.signal === 'live') mv.lastLiveCaptureNs = meta.capture_unix_ns;
     mv.frames += 1;
     mv.last = meta;
     mv.shownMs.push(t);
