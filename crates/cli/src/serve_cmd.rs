@@ -96,13 +96,14 @@ async fn signal() {
     eprintln!("mirrorview: shutting down");
 }
 
-async fn serve_service(svc: Service, listen: &str, web: Option<&str>) -> anyhow::Result<()> {
+/// `web`: the web display's URL, when it is on.
+async fn serve_service(svc: Service, listen: &str, web: Option<String>) -> anyhow::Result<()> {
     let listener =
         tokio::net::TcpListener::bind(listen).await.with_context(|| format!("binding {listen}"))?;
     let addr = listener.local_addr()?;
     eprintln!("mirrorview: serving on {addr} (gRPC mirrorview.v1.Mirrorview, health, reflection)");
     if let Some(web) = web {
-        eprintln!("  watch:   http://{web}/ (the web display, in a browser)");
+        eprintln!("  watch:   {web} (the web display, in a browser)");
     }
     eprintln!("  connect: mirrorview view --server http://{addr} --view auto --frames 30 --out frames/");
     eprintln!("  or:      grpcurl -plaintext {addr} list");
@@ -114,7 +115,8 @@ pub fn serve(a: &ServeArgs) -> anyhow::Result<ExitCode> {
     let cfg = ServiceConfig::load(&a.config)?;
     let listen = a.listen.clone().unwrap_or_else(|| cfg.service.listen.clone());
     let svc = Service::new(&cfg).with_context(|| format!("config {}", a.config.display()))?;
-    let web = cfg.service.web.as_ref().map(|w| w.listen.as_str());
+    let scheme = if cfg.service.tls.is_some() { "https" } else { "http" };
+    let web = cfg.service.web.as_ref().map(|w| format!("{scheme}://{}/", w.listen));
     runtime()?.block_on(serve_service(svc, &listen, web))?;
     Ok(ExitCode::SUCCESS)
 }
@@ -166,7 +168,7 @@ pub fn demo(a: &DemoArgs) -> anyhow::Result<ExitCode> {
         if a.can_log.is_some() { log.display().to_string() } else { "the built-in drive (cruise, left, cruise, right, reverse; 4 s each)".into() }
     );
     let rt = runtime()?;
-    rt.block_on(serve_service(svc, &a.listen, Some(&a.web)))?;
+    rt.block_on(serve_service(svc, &a.listen, Some(format!("http://{}/", a.web))))?;
     let _ = std::fs::remove_dir_all(&dir);
     Ok(ExitCode::SUCCESS)
 }
