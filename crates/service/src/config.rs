@@ -13,7 +13,7 @@ use crate::error::{Error, Result};
 
 /// A `mirrorview serve` config file.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(from = "RawServiceConfig")]
 pub struct ServiceConfig {
     /// The first unit's `[mirror]`, `[camera]`, `[mount]` and `[[views]]` (its name is
     /// `service.unit_name`, its source `service.source`).
@@ -104,10 +104,74 @@ pub struct WebSection {
     pub listen: String,
 }
 
+/// The file as read: the optics' keys spelled out, so that an error inside them keeps its place
+/// in the file (serde's `flatten` buffers the keys and loses it), unknown keys refused.
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawServiceConfig {
+    mirror: mirrorview_optics::MirrorConfig,
+    camera: mirrorview_optics::CameraConfig,
+    #[serde(default)]
+    mount: Option<mirrorview_restore::MountConfig>,
+    #[serde(default)]
+    views: Vec<mirrorview_restore::ViewConfig>,
+    service: ServiceSection,
+    #[serde(default)]
+    units: Vec<UnitConfig>,
+    #[serde(default)]
+    can: Option<mirrorview_can::CanConfig>,
+}
+
+impl From<RawServiceConfig> for ServiceConfig {
+    fn from(r: RawServiceConfig) -> Self {
+        ServiceConfig {
+            optics: mirrorview_restore::Config {
+                mirror: r.mirror,
+                camera: r.camera,
+                mount: r.mount,
+                views: r.views,
+            },
+            service: r.service,
+            units: r.units,
+            can: r.can,
+            base: std::path::PathBuf::new(),
+        }
+    }
+}
+
+/// `[[units]]` as read (see [`RawServiceConfig`]).
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawUnitConfig {
+    name: String,
+    source: String,
+    mirror: mirrorview_optics::MirrorConfig,
+    camera: mirrorview_optics::CameraConfig,
+    #[serde(default)]
+    mount: Option<mirrorview_restore::MountConfig>,
+    #[serde(default)]
+    views: Vec<mirrorview_restore::ViewConfig>,
+}
+
+impl From<RawUnitConfig> for UnitConfig {
+    fn from(r: RawUnitConfig) -> Self {
+        UnitConfig {
+            name: r.name,
+            source: r.source,
+            optics: mirrorview_restore::Config {
+                mirror: r.mirror,
+                camera: r.camera,
+                mount: r.mount,
+                views: r.views,
+            },
+        }
+    }
+}
+
 /// A camera of the service: `[[units]]`, or the top level's (`service.unit_name`,
 /// `service.source` and the flattened optics) as [`ServiceConfig::unit_configs`] gives it.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(from = "RawUnitConfig")]
 pub struct UnitConfig {
     /// Its name (status, logs), e.g. `right`.
     pub name: String,

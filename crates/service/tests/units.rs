@@ -121,4 +121,21 @@ fn errors_name_the_key_path() {
     cfg.service.max_clients = 0;
     let e = cfg.build().err().unwrap().to_string();
     assert!(e.contains("service.max_clients = 0: must be in [1, 1024]"), "{e}");
+    // A wrong value or an unknown key inside the optics keeps its place in the file (the first
+    // unit's optics are flattened into the top level; the parse does not lose the line).
+    let dir = std::env::temp_dir().join(format!("mirrorview-units-syntax-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let optics = std::fs::read_to_string(repo("deploy/paper-table1.toml")).unwrap();
+    for (from, to, says) in [
+        ("a_mm = 23.4125", "a_mm = \"x\"", "invalid type: string \"x\", expected f64"),
+        ("a_mm = 23.4125", "a_mmm = 23.4125", "unknown field `a_mmm`"),
+        ("[mirror]", "bogus = 1\n[mirror]", "unknown field `bogus`"),
+    ] {
+        let text = optics.replacen(from, to, 1) + "\n[service]\nsource = \"still:x.png\"\n";
+        let line = text.lines().position(|l| l.starts_with(to.lines().next().unwrap())).unwrap() + 1;
+        let p = dir.join("bad.toml");
+        std::fs::write(&p, &text).unwrap();
+        let e = ServiceConfig::load(&p).err().unwrap().to_string();
+        assert!(e.contains(says) && e.contains(&format!("line {line}")), "{from} -> {to}: {e}");
+    }
 }
