@@ -247,6 +247,27 @@ fn run_remap(a: &RemapArgs) -> anyhow::Result<ExitCode> {
     })?;
     times.sort_by(f64::total_cmp);
     let median = times[times.len() / 2];
+    // The floor (issue 17): a streaming copy that moves as many bytes as this remap must — the
+    // source image and the map read, the view written — split over the same threads as it.
+    let (read, written) = (src_data.len() + map.bytes(), out.len());
+    let half = (read + written).div_ceil(2);
+    let from = vec![1u8; half];
+    let mut to = vec![0u8; half];
+    let chunk = half.div_ceil(threads.max(1));
+    let mut floor = Vec::with_capacity(iters);
+    pool.install(|| {
+        use rayon::prelude::*;
+        for k in 0..iters + 3 {
+            let t = Instant::now();
+            to.par_chunks_mut(chunk).zip(from.par_chunks(chunk)).for_each(|(d, s)| d.copy_from_slice(s));
+            std::hint::black_box(&to);
+            if k >= 3 {
+                floor.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+    });
+    floor.sort_by(f64::total_cmp);
+    let floor_median = floor[floor.len() / 2];
     let pixels = f64::from(g.width) * f64::from(g.height);
     let v = json!({
         "view": a.src.view,
@@ -264,6 +285,12 @@ fn run_remap(a: &RemapArgs) -> anyhow::Result<ExitCode> {
         "map_build_first_ms": first_build_ms,
         "map_bytes": map.bytes(),
         "avx2": mirrorview_restore::cpu::avx2_available(),
+        "bytes_read": read,
+        "bytes_written": written,
+        "floor_ms_median": floor_median,
+        "floor_ms_min": floor[0],
+        "floor": "a copy of (bytes_read + bytes_written) / 2 bytes (as many bytes moved), same threads",
+        "times_floor": median / floor_median,
     });
     println!("{v}");
     Ok(ExitCode::SUCCESS)
