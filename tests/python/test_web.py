@@ -266,6 +266,27 @@ def test_a_missing_camera_shows_no_signal(browser, tmp_path):
         s.stop()
 
 
+def test_the_page_fits_a_phone_screen(live, browser, tmp_path):
+    """On a 390×844 phone screen the page needs no sideways scrolling, the image fits the width,
+    and the view, the reason and the signal state are on screen as text."""
+    tab = browser.new_tab()
+    tab.call("Emulation.setDeviceMetricsOverride", width=390, height=844, deviceScaleFactor=2, mobile=True)
+    tab.navigate(live.url)
+    tab.wait_for("window.mirrorview && window.mirrorview.frames > 3")
+    layout = tab.eval("""(() => {
+        const box = (id) => document.getElementById(id).getBoundingClientRect();
+        return { scroll: document.documentElement.scrollWidth, inner: window.innerWidth,
+                 canvas: box('frame').width, reason: box('reason').right, signal: box('signal').right,
+                 text: document.getElementById('view-name').textContent + ' ' + document.getElementById('reason').textContent };
+    })()""")
+    assert layout["inner"] == 390, layout
+    assert layout["scroll"] <= 390 and layout["canvas"] <= 390, layout
+    assert layout["reason"] <= 390 and layout["signal"] <= 390, layout
+    assert layout["text"].split()[0] in [v["name"] for v in live.views["views"]], layout
+    tab.screenshot(str(tmp_path / "phone.png"))
+    tab.close()
+
+
 def test_a_throttled_client_gets_the_newest_frame_and_the_server_queues_nothing(live):
     """A page that asks slowly (here, every 0.5 s) gets the frame published last, not one queued
     since its previous request, and the frames in between count as missed: told apart by the
