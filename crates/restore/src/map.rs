@@ -285,10 +285,33 @@ pub fn fixed_cell(u: f64, v: f64) -> ([i16; 2], u16) {
 #[inline]
 fn round_even_f32(x: f32) -> i32 {
     const MAGIC: f32 = 12_582_912.0; // 1.5 · 2^23
+                                     // x + MAGIC lies in [2^23, 2^24), where the float's mantissa is the integer itself: its bits
+                                     // less MAGIC's are the rounded x — no float → int conversion (whose saturating `as` kept the
+                                     // subsampled map's interpolation from vectorizing: half its time, by perf).
+    let r = (x + MAGIC).to_bits() as i32 - MAGIC.to_bits() as i32;
     if x.abs() < 4_000_000.0 {
-        ((x + MAGIC) - MAGIC) as i32
+        r
     } else {
         i32::MIN
+    }
+}
+
+/// The cells of one run inside an interpolated map cell: the pixel `ti + t` of the run at
+/// `left + d·(ti + t)` (scaled by 32), rounded half to even. Branch-free so that the compiler
+/// vectorizes it; `simd::interpolate_run` also compiles it for AVX2, chosen at run time (the same
+/// expressions, so the same cells: IEEE arithmetic in the same order, no contraction).
+#[inline(always)]
+pub(crate) fn interpolate_run_body(
+    left: [f32; 2],
+    d: [f32; 2],
+    ti: u32,
+    xy: &mut [[i16; 2]],
+    frac: &mut [u16],
+) {
+    for (t, (cxy, cf)) in xy.iter_mut().zip(frac.iter_mut()).enumerate() {
+        let tt = (ti as i32 + t as i32) as f32;
+        let (xs, ys) = (round_even_f32(left[0] + d[0] * tt), round_even_f32(left[1] + d[1] * tt));
+        (*cxy, *cf) = cell_from_scaled(xs, ys);
     }
 }
 
@@ -429,13 +452,80 @@ impl SubMap {
                 frac[i..i + run].copy_from_slice(&self.exact_frac[t..t + run]);
             } else {
                 let (left, d) = self.cell_edges(k, l, tj);
-                for (t, (cxy, cf)) in xy[i..i + run].iter_mut().zip(&mut frac[i..i + run]).enumerate() {
-                    let tt = (ti as usize + t) as f32;
-                    let (xs, ys) = (round_even_f32(left[0] + d[0] * tt), round_even_f32(left[1] + d[1] * tt));
-                    (*cxy, *cf) = cell_from_scaled(xs, ys);
-                }
+                crate::simd::interpolate_run(left, d, ti, &mut xy[i..i + run], &mut frac[i..i + run]);
             }
             i += run;
+        }
+    }
+}
+
+#[cfg(test)]
+mod interpolation_tests {
+    use super::*;
+
+    /// The old formula, for reference: the conversion through `as i32`.
+    fn round_even_f32_reference(x: f32) -> i32 {
+        const MAGIC: f32 = 12_582_912.0;
+        if x.abs() < 4_000_000.0 {
+            ((x + MAGIC) - MAGIC) as i32
+        } else {
+            i32::MIN
+        }
+    }
+
+    /// The bit trick gives the same integer as the conversion: ties to even, both signs, the
+    /// range's ends and beyond it, and a dense sweep.
+    #[test]
+    fn round_even_by_bits_equals_the_conversion() {
+        let mut xs: Vec<f32> = vec![0.0, -0.0, 0.5, 1.5, 2.5, -0.5, -1.5, -2.5, 3_999_999.5, -3_999_999.5];
+        xs.extend([
+            4_000_000.0,
+            -4_000_000.0,
+            1e9,
+            -1e9,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            0.5f32.next_down(),
+        ]);
+        let mut v = -70_000.0f32;
+        while v < 70_000.0 {
+            xs.push(v);
+            v += 0.173;
+        }
+        for x in xs {
+            assert_eq!(round_even_f32(x), round_even_f32_reference(x), "{x:e}");
+        }
+    }
+
+    /// The AVX2-compiled run (chosen at run time) equals the portable body on random runs.
+    #[test]
+    fn the_interpolated_run_is_the_same_on_every_path() {
+        let mut seed = 0x9E37_79B9_7F4A_7C15u64;
+        let mut unit = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f32 / (1u64 << 53) as f32
+        };
+        for _ in 0..2000 {
+            let left = [unit() * 60_000.0 - 10_000.0, unit() * 40_000.0 - 5_000.0];
+            let d = [unit() * 64.0 - 32.0, unit() * 64.0 - 32.0];
+            let ti = (unit() * 8.0) as u32;
+            let n = 1 + (unit() * 15.0) as usize;
+            let (mut a, mut fa) = (vec![[0i16; 2]; n], vec![0u16; n]);
+            let (mut b, mut fb) = (vec![[0i16; 2]; n], vec![0u16; n]);
+            interpolate_run_body(left, d, ti, &mut a, &mut fa);
+            crate::simd::interpolate_run(left, d, ti, &mut b, &mut fb);
+            assert!(a == b && fa == fb, "left {left:?} d {d:?} ti {ti} n {n}");
+            // And each cell is the reference formula's.
+            for (t, (c, f)) in a.iter().zip(&fa).enumerate() {
+                let tt = (ti as usize + t) as f32;
+                let want = cell_from_scaled(
+                    round_even_f32_reference(left[0] + d[0] * tt),
+                    round_even_f32_reference(left[1] + d[1] * tt),
+                );
+                assert_eq!((*c, *f), want);
+            }
         }
     }
 }

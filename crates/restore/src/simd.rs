@@ -35,6 +35,24 @@ pub fn avx2_available() -> bool {
     }
 }
 
+/// A subsampled map's interpolated run (`map::interpolate_run_body`), compiled for AVX2 when the
+/// CPU has it: the same Rust expressions, so the same cells.
+pub(crate) fn interpolate_run(left: [f32; 2], d: [f32; 2], ti: u32, xy: &mut [[i16; 2]], frac: &mut [u16]) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2_available() {
+        // SAFETY: AVX2 is present (checked just above).
+        unsafe { interpolate_run_avx2(left, d, ti, xy, frac) };
+        return;
+    }
+    crate::map::interpolate_run_body(left, d, ti, xy, frac);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn interpolate_run_avx2(left: [f32; 2], d: [f32; 2], ti: u32, xy: &mut [[i16; 2]], frac: &mut [u16]) {
+    crate::map::interpolate_run_body(left, d, ti, xy, frac);
+}
+
 /// Bilinear RGB8 row from fixed-point cells: AVX2 when available, else the portable path.
 pub fn bilinear_rgb_row(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fill: &[u8], out: &mut [u8]) {
     bilinear_row::<false>(src, xy, frac, fill, out);
