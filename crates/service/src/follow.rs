@@ -1,7 +1,8 @@
-//! One client's frame stream, whatever carries it (a gRPC stream, the web display's MJPEG): the
-//! task follows its key's channel latest-frame-wins into a one-slot channel the transport
-//! drains, so a slow client skips frames (counted as `missed`) and never makes the server queue
-//! them; the per-stream fps cap applies; the client is registered while its stream is open.
+//! One client's pushed frame stream (a gRPC `StreamFrames`): the task follows its key's channel
+//! latest-frame-wins into a one-slot channel the transport drains, so a slow client skips frames
+//! (counted as `missed`) and the server never queues them — what the transport and the client
+//! buffer beyond that slot is theirs (docs/web.md measures it; the web display pulls instead);
+//! the per-stream fps cap applies; the client is registered while its stream is open.
 
 use std::sync::Arc;
 
