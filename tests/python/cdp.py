@@ -120,4 +120,9 @@ class Tab:
             f.write(base64.b64decode(data))
 
     def close(self):
+        """Closes the page itself (a tab left open would go on pulling frames), then the socket."""
+        try:
+            self.call("Page.close")
+        except (RuntimeError, OSError, websocket.WebSocketException):
+            pass
         self.ws.close()
