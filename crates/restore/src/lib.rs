@@ -35,6 +35,7 @@ mod map;
 pub mod npy;
 mod remap;
 mod simd;
+mod simd_f32;
 mod view;
 
 pub use config::{Config, Restorer};

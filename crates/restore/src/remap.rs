@@ -11,7 +11,7 @@ use crate::error::{Error, Result};
 use crate::image::{yuv_from_rgb, ImageMut, ImageRef, PixelFormat};
 use crate::kernel::{row_fixed, row_float, Interp, Taps};
 use crate::map::{FixedMap, FloatMap, MapGeometry, SubMap};
-use crate::{fast, simd};
+use crate::{fast, simd, simd_f32};
 
 /// Output rows per parallel task.
 const ROWS_PER_TASK: usize = 4;
@@ -105,15 +105,15 @@ pub fn remap_with(
     match (src.format, dst.format) {
         (PixelFormat::Rgb8, PixelFormat::Rgb8) => {
             let taps = Taps::<3>::of(src, fill);
-            run(&taps, map, interp, &fill, dst, rgb_row_fn(interp, path), path)
+            run(&taps, map, &fill, dst, rgb_row_fn(interp, path), rgb_float_fn(interp, path))
         }
         (PixelFormat::Yuyv, PixelFormat::Rgb8) => {
             let taps = Taps::<3>::of(src, yuv_from_rgb(fill));
-            run(&taps, map, interp, &fill, dst, yuyv_row_fn(interp, path), path)
+            run(&taps, map, &fill, dst, yuyv_row_fn(interp, path), float_oracle_fn(interp))
         }
         (PixelFormat::Gray8, PixelFormat::Gray8) => {
             let taps = Taps::<1>::of(src, [fill[0]]);
-            run(&taps, map, interp, &fill[..1], dst, gray_row_fn(interp, path), path)
+            run(&taps, map, &fill[..1], dst, gray_row_fn(interp, path), gray_float_fn(interp, path))
         }
         (s, d) => Err(Error::BadImage {
             what: format!("cannot remap {s:?} into {d:?} (RGB8→RGB8, YUYV→RGB8, GRAY8→GRAY8)"),
@@ -147,7 +147,8 @@ fn rgb_row_fn(interp: Interp, path: Path) -> RowFn<3> {
         (Interp::Bilinear, Path::Best) => simd::bilinear_rgb_row,
         (Interp::Bilinear, Path::Portable) => fast::bilinear_rgb_row,
         (Interp::Nearest, _) => fast::nearest_row::<3>,
-        (Interp::Bicubic, _) => fast::bicubic_row::<3>,
+        (Interp::Bicubic, Path::Best) => simd_f32::bicubic_fixed_row,
+        (Interp::Bicubic, Path::Portable) => fast::bicubic_row::<3>,
     }
 }
 
@@ -172,24 +173,60 @@ fn gray_row_fn(interp: Interp, path: Path) -> RowFn<1> {
 
 type FloatRowFn<const C: usize> = fn(&Taps<C>, &[f32], &[f32], &[u8], &mut [u8]);
 
-/// Row kernel over `f32` coordinates: the fast bilinear for RGB8/GRAY8, else the oracle.
-fn float_row_fn<const C: usize>(interp: Interp, path: Path, yuyv: bool) -> Option<FloatRowFn<C>> {
-    (interp == Interp::Bilinear && path != Path::Scalar && !yuyv).then_some(fast::bilinear_float_row::<C>)
+fn float_oracle<const C: usize, const I: u8>(
+    t: &Taps<C>,
+    mx: &[f32],
+    my: &[f32],
+    fill: &[u8],
+    out: &mut [u8],
+) {
+    let interp = match I {
+        0 => Interp::Nearest,
+        1 => Interp::Bilinear,
+        _ => Interp::Bicubic,
+    };
+    row_float(t, interp, mx, my, fill, out);
+}
+
+fn float_oracle_fn<const C: usize>(interp: Interp) -> FloatRowFn<C> {
+    match interp {
+        Interp::Nearest => float_oracle::<C, 0>,
+        Interp::Bilinear => float_oracle::<C, 1>,
+        Interp::Bicubic => float_oracle::<C, 2>,
+    }
+}
+
+/// Row kernel over `f32` coordinates for an RGB8 source.
+fn rgb_float_fn(interp: Interp, path: Path) -> FloatRowFn<3> {
+    match (interp, path) {
+        (_, Path::Scalar) => float_oracle_fn::<3>(interp),
+        (Interp::Nearest, Path::Best) => simd_f32::nearest_float_row,
+        (Interp::Bilinear, Path::Best) => simd_f32::bilinear_float_row,
+        (Interp::Bicubic, Path::Best) => simd_f32::bicubic_float_row,
+        (Interp::Bilinear, Path::Portable) => fast::bilinear_float_row::<3>,
+        (_, Path::Portable) => float_oracle_fn::<3>(interp),
+    }
+}
+
+/// Row kernel over `f32` coordinates for a GRAY8 source.
+fn gray_float_fn(interp: Interp, path: Path) -> FloatRowFn<1> {
+    match (interp, path) {
+        (Interp::Bilinear, Path::Best | Path::Portable) => fast::bilinear_float_row::<1>,
+        _ => float_oracle_fn::<1>(interp),
+    }
 }
 
 fn run<const C: usize>(
     taps: &Taps<C>,
     map: MapRef,
-    interp: Interp,
     fill: &[u8],
     dst: &mut ImageMut,
     row_fn: RowFn<C>,
-    path: Path,
+    float_fn: FloatRowFn<C>,
 ) -> Result<()> {
     let (w, h) = (dst.width as usize, dst.height as usize);
     let bpp = dst.format.bytes_per_pixel();
     let stride = dst.stride;
-    let float_fn = float_row_fn::<C>(interp, path, taps.format == PixelFormat::Yuyv);
     let do_row = |j: usize, out: &mut [u8]| {
         let out = &mut out[..w * bpp];
         match map {
@@ -199,10 +236,7 @@ fn run<const C: usize>(
             }
             MapRef::Float(m) => {
                 let r = j * w..(j + 1) * w;
-                match float_fn {
-                    Some(f) => f(taps, &m.map_x[r.clone()], &m.map_y[r], fill, out),
-                    None => row_float(taps, interp, &m.map_x[r.clone()], &m.map_y[r], fill, out),
-                }
+                float_fn(taps, &m.map_x[r.clone()], &m.map_y[r], fill, out);
             }
             MapRef::Sub(m) => {
                 let mut xy = [[0i16; 2]; SUB_CHUNK];

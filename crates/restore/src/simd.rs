@@ -269,40 +269,63 @@ unsafe fn bilinear_row_avx2<const YUYV: bool>(
             // is pixels 0–3, lane 1 pixels 4–7.
             _mm256_shuffle_epi8(_mm256_packus_epi16(va, vb), compact)
         };
-        let (l0, l1) = (_mm256_castsi256_si128(bytes), _mm256_extracti128_si256(bytes, 1));
-        if 3 * i + 28 <= out.len() {
-            // SAFETY: 3i + 28 ≤ out.len(): the 16-byte stores at 3i and 3i + 12 are in bounds. The
-            // first store's last 4 bytes are overwritten by the second, whose last 4 are
-            // overwritten by the next group (or lie past this row's end, still inside `out`).
-            unsafe {
-                let p = out.as_mut_ptr().add(3 * i);
-                _mm_storeu_si128(p as *mut __m128i, l0);
-                _mm_storeu_si128(p.add(12) as *mut __m128i, l1);
-            }
-        } else {
-            let mut tmp = [0u8; 32];
-            // SAFETY: tmp has 32 bytes; two 16-byte stores.
-            unsafe {
-                _mm_storeu_si128(tmp.as_mut_ptr() as *mut __m128i, l0);
-                _mm_storeu_si128(tmp.as_mut_ptr().add(16) as *mut __m128i, l1);
-            }
-            out[3 * i..3 * i + 12].copy_from_slice(&tmp[..12]);
-            out[3 * i + 12..3 * i + 24].copy_from_slice(&tmp[16..28]);
-        }
-        if inv_bits != 0 {
-            for (k, px) in out[3 * i..3 * i + 24].chunks_exact_mut(3).enumerate() {
-                if inv_bits & (1 << k) != 0 {
-                    px.copy_from_slice(&fill[..3]);
-                }
-            }
-        }
+        // SAFETY: i + 8 ≤ n ≤ out.len() / 3.
+        unsafe { store_rgb_x8(out, 3 * i, bytes) };
+        fill_lanes(&mut out[3 * i..3 * i + 24], inv_bits, fill);
         i += 8;
         simd_groups += 1;
     }
     if i < n {
         portable(src, &xy[i..n], &frac[i..n], fill, &mut out[3 * i..3 * n]);
     }
-    AVX2_GROUPS.fetch_add(simd_groups, std::sync::atomic::Ordering::Relaxed);
+    count_groups(simd_groups);
+}
+
+/// Stores 8 RGB pixels held as 12 bytes at the start of each 128-bit lane of `bytes` (pixels 0–3,
+/// then 4–7) at `out[at..at + 24]`.
+///
+/// # Safety
+/// AVX2 must be present and `at + 24 ≤ out.len()`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+pub(crate) unsafe fn store_rgb_x8(out: &mut [u8], at: usize, bytes: __m256i) {
+    let (l0, l1) = (_mm256_castsi256_si128(bytes), _mm256_extracti128_si256(bytes, 1));
+    if at + 28 <= out.len() {
+        // SAFETY: at + 28 ≤ out.len(): the 16-byte stores at `at` and `at + 12` are in bounds. The
+        // first store's last 4 bytes are overwritten by the second, whose last 4 are overwritten
+        // by the next group (or lie past this row's end, still inside `out`).
+        unsafe {
+            let p = out.as_mut_ptr().add(at);
+            _mm_storeu_si128(p as *mut __m128i, l0);
+            _mm_storeu_si128(p.add(12) as *mut __m128i, l1);
+        }
+    } else {
+        let mut tmp = [0u8; 32];
+        // SAFETY: tmp has 32 bytes; two 16-byte stores.
+        unsafe {
+            _mm_storeu_si128(tmp.as_mut_ptr() as *mut __m128i, l0);
+            _mm_storeu_si128(tmp.as_mut_ptr().add(16) as *mut __m128i, l1);
+        }
+        out[at..at + 12].copy_from_slice(&tmp[..12]);
+        out[at + 12..at + 24].copy_from_slice(&tmp[16..28]);
+    }
+}
+
+/// Writes the fill colour over the pixels of an 8-pixel RGB group whose bit is set in `lanes`.
+#[inline]
+pub(crate) fn fill_lanes(group: &mut [u8], lanes: i32, fill: &[u8]) {
+    if lanes != 0 {
+        for (k, px) in group.chunks_exact_mut(3).enumerate() {
+            if lanes & (1 << k) != 0 {
+                px.copy_from_slice(&fill[..3]);
+            }
+        }
+    }
+}
+
+/// Counts `groups` 8-pixel groups computed by an AVX2 kernel (see [`avx2_groups_run`]).
+pub(crate) fn count_groups(groups: u64) {
+    AVX2_GROUPS.fetch_add(groups, std::sync::atomic::Ordering::Relaxed);
 }
 
 /// `rgb_from_yuv_scaled(y, u, v, 10)` for 8 pixels in 32-bit lanes, exactly.

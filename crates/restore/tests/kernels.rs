@@ -107,30 +107,114 @@ fn fast_paths_equal_the_oracle_on_real_maps_with_strided_source() {
     for view in ["panorama", "blindspot-left", "blindspot-right", "reverse"] {
         let b = r.builder(view).unwrap();
         let g = b.geometry();
+        let float = b.float_map();
         let fixed = b.fixed_map();
         let sub = b.sub_map(8);
         for src in [&rgb, &yuyv] {
-            for map in [MapRef::Fixed(&fixed), MapRef::Sub(&sub)] {
-                let oracle = run(src, map, Interp::Bilinear, Path::Scalar, g.width, g.height, false);
-                let before = avx2_groups_run();
-                let best = run(src, map, Interp::Bilinear, Path::Best, g.width, g.height, false);
-                let groups = avx2_groups_run() - before;
-                assert!(best == oracle, "{view} {:?}: SIMD differs from the oracle", src.format);
-                // The comparison means something only if the SIMD kernel did the work: where the
-                // CPU has AVX2 it must have computed most groups (the rest: borders, the row
-                // tails, groups the mirror does not see). Other tests running at the same time
-                // can only add to the count.
-                let all = u64::from(g.width / 8 * g.height);
-                if avx2_available() {
-                    assert!(
-                        groups * 4 >= all,
-                        "{view} {:?}: the AVX2 kernel computed {groups} of {all} groups",
-                        src.format
-                    );
-                } else {
-                    eprintln!("no AVX2 on this CPU: the portable path was compared");
+            for interp in [Interp::Nearest, Interp::Bilinear, Interp::Bicubic] {
+                for map in [MapRef::Float(&float), MapRef::Fixed(&fixed), MapRef::Sub(&sub)] {
+                    let oracle = run(src, map, interp, Path::Scalar, g.width, g.height, false);
+                    let before = avx2_groups_run();
+                    let best = run(src, map, interp, Path::Best, g.width, g.height, false);
+                    let groups = avx2_groups_run() - before;
+                    let what = format!("{view} {:?} {interp:?} {map:?}", src.format);
+                    let what = &what[..what.find('(').unwrap_or(what.len())];
+                    assert!(best == oracle, "{what}: the fast path differs from the oracle");
+                    // The comparison means something only if the SIMD kernel did the work: where
+                    // the CPU has AVX2 it must have computed most groups (the rest: borders, the
+                    // row tails, groups the mirror does not see). Other tests running at the same
+                    // time can only add to the count.
+                    if !has_avx2_kernel(src.format, interp, map) {
+                        continue;
+                    }
+                    let all = u64::from(g.width / 8 * g.height);
+                    if avx2_available() {
+                        assert!(
+                            groups * 4 >= all,
+                            "{what}: the AVX2 kernel computed {groups} of {all} groups"
+                        );
+                    } else {
+                        eprintln!("no AVX2 on this CPU: the portable path was compared");
+                    }
                 }
             }
+        }
+    }
+}
+
+/// The (source, kernel, map) combinations with an AVX2 kernel: bilinear from fixed and
+/// subsampled maps (RGB8 and YUYV), bicubic from those (RGB8), and every kernel from `f32` maps
+/// (RGB8). Nearest from fixed maps is a copy per pixel (no SIMD).
+fn has_avx2_kernel(format: PixelFormat, interp: Interp, map: MapRef) -> bool {
+    match (format, interp, map) {
+        (PixelFormat::Rgb8, Interp::Nearest, MapRef::Fixed(_) | MapRef::Sub(_)) => false,
+        (PixelFormat::Rgb8, _, _) => true,
+        (PixelFormat::Yuyv, Interp::Bilinear, MapRef::Fixed(_) | MapRef::Sub(_)) => true,
+        _ => false,
+    }
+}
+
+/// The `f32` kernels' rounding: coordinates on and next to every 1/64 of a pixel (half-way
+/// points of nearest, exact integers of floor), one ulp either side, around −0.5 and the far
+/// edges — so `floor`, round-half-away and the weights' rounding are tried where they can tip. The
+/// AVX2 kernels must give the oracle's bytes, and must have run.
+#[test]
+fn float_kernels_round_like_the_oracle_at_halves_and_integers() {
+    let (sw, sh) = (40u32, 30u32);
+    let rgb = noise(3 * 40 * 30, 9);
+    let src = ImageRef::packed(sw, sh, PixelFormat::Rgb8, &rgb).unwrap();
+    // Values on, and one ulp either side of, every 1/64 after the integers `ks`.
+    let around = |ks: &[i32]| -> Vec<f32> {
+        let mut v = Vec::new();
+        for &k in ks {
+            for m in 0..64 {
+                let c = k as f32 + m as f32 / 64.0;
+                v.extend([c, c.next_up(), c.next_down()]);
+            }
+        }
+        v
+    };
+    // Inside every kernel's reach (bicubic takes x0 in 1..=37; one ulp below 2 is still 1): the SIMD groups.
+    let (inner_x, inner_y) = (around(&[2, 17, 36]), around(&[2, 13, 26]));
+    // On and past the borders, the extremes: the groups handed to the portable path.
+    let mut edge = around(&[-1, 0, 1, 37, 38, 39, 40]);
+    edge.extend([-0.5, -0.49999997, -0.50000006, -4.5, 1e6, -1e6]);
+    let n = inner_x.len();
+    let mut rng = Rng(77);
+    let (mx, my): (Vec<f32>, Vec<f32>) = (0..8 * n)
+        .map(|i| {
+            let pick = |v: &[f32], r: u64| v[r as usize % v.len()];
+            if (i / 8) % 4 == 3 {
+                (pick(&edge, rng.next()), pick(&edge, rng.next()))
+            } else {
+                (inner_x[i % n], pick(&inner_y, rng.next()))
+            }
+        })
+        .unzip();
+    let (w, h) = (8 * n as u32 / 4, 4);
+    let float = FloatMap {
+        geometry: MapGeometry { width: w, height: h, src_width: sw, src_height: sh },
+        map_x: mx,
+        map_y: my,
+    };
+    for interp in [Interp::Nearest, Interp::Bilinear, Interp::Bicubic] {
+        let oracle = run(&src, MapRef::Float(&float), interp, Path::Scalar, w, h, false);
+        let before = avx2_groups_run();
+        let best = run(&src, MapRef::Float(&float), interp, Path::Best, w, h, false);
+        let groups = avx2_groups_run() - before;
+        let bad = best.iter().zip(&oracle).position(|(a, b)| a != b);
+        assert!(
+            bad.is_none(),
+            "{interp:?}: byte {bad:?} differs from the oracle (x {}, y {})",
+            float.map_x[bad.unwrap_or(0) / 3],
+            float.map_y[bad.unwrap_or(0) / 3]
+        );
+        if avx2_available() {
+            // Three groups in four are inside: all of them must have run in SIMD.
+            assert!(
+                groups * 4 >= 3 * u64::from(w * h / 8),
+                "{interp:?}: the AVX2 kernel computed only {groups} groups"
+            );
         }
     }
 }

@@ -1,0 +1,450 @@
+//! AVX2 kernels whose arithmetic is `f32`, for RGB8 sources, 8 output pixels per step (one
+//! pixel per 32-bit lane, taps read with 32-bit gathers): nearest and bilinear from `f32` maps,
+//! bicubic from `f32` and from fixed-point maps.
+//!
+//! Each lane does the oracle's (`kernel.rs`) operations in the oracle's order — separate
+//! multiplies and adds (no fused multiply-add), the same floor, the same round-half-away-from-zero,
+//! the same clamp — so the bytes are the oracle's exactly (tested against it). A group with a
+//! cell whose taps are not all inside the source, or whose reads would end past the data, goes to
+//! the portable row. Selected at run time; `fast.rs` (and through it the oracle) handles every
+//! other CPU and the tail. Groups computed here count in `simd::avx2_groups_run`.
+#![allow(unsafe_code)]
+
+#[cfg(target_arch = "x86_64")]
+use std::arch::x86_64::*;
+
+use crate::fast;
+use crate::kernel::Taps;
+#[cfg(target_arch = "x86_64")]
+use crate::map::{FRAC_BITS, FRAC_ONE, INVALID};
+use crate::simd::avx2_available;
+#[cfg(target_arch = "x86_64")]
+use crate::simd::{count_groups, fill_lanes, store_rgb_x8};
+
+/// Nearest RGB8 row from `f32` coordinates: AVX2 when available, else the oracle.
+pub fn nearest_float_row(src: &Taps<3>, map_x: &[f32], map_y: &[f32], fill: &[u8], out: &mut [u8]) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2_available() {
+        // SAFETY: AVX2 is present (checked just above).
+        unsafe { float_row_avx2::<NEAREST>(src, map_x, map_y, fill, out) };
+        return;
+    }
+    crate::kernel::row_float(src, crate::Interp::Nearest, map_x, map_y, fill, out);
+}
+
+/// Bilinear RGB8 row from `f32` coordinates: AVX2 when available, else the portable row.
+pub fn bilinear_float_row(src: &Taps<3>, map_x: &[f32], map_y: &[f32], fill: &[u8], out: &mut [u8]) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2_available() {
+        // SAFETY: AVX2 is present (checked just above).
+        unsafe { float_row_avx2::<BILINEAR>(src, map_x, map_y, fill, out) };
+        return;
+    }
+    fast::bilinear_float_row::<3>(src, map_x, map_y, fill, out);
+}
+
+/// Bicubic RGB8 row from `f32` coordinates: AVX2 when available, else the oracle.
+pub fn bicubic_float_row(src: &Taps<3>, map_x: &[f32], map_y: &[f32], fill: &[u8], out: &mut [u8]) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2_available() {
+        // SAFETY: AVX2 is present (checked just above).
+        unsafe { float_row_avx2::<BICUBIC>(src, map_x, map_y, fill, out) };
+        return;
+    }
+    crate::kernel::row_float(src, crate::Interp::Bicubic, map_x, map_y, fill, out);
+}
+
+/// Bicubic RGB8 row from fixed-point cells: AVX2 when available, else the portable row.
+pub fn bicubic_fixed_row(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fill: &[u8], out: &mut [u8]) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2_available() {
+        // SAFETY: AVX2 is present (checked just above).
+        unsafe { bicubic_fixed_row_avx2(src, xy, frac, fill, out) };
+        return;
+    }
+    fast::bicubic_row::<3>(src, xy, frac, fill, out);
+}
+
+const NEAREST: u8 = 0;
+const BILINEAR: u8 = 1;
+const BICUBIC: u8 = 2;
+
+/// Per-row constants of an RGB8 source.
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy)]
+struct Src {
+    base: *const i32,
+    /// The largest byte offset a 4-byte read may start at.
+    last: i32,
+    stride: __m256i,
+    three: __m256i,
+    w: i32,
+    h: i32,
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Src {
+    #[target_feature(enable = "avx2")]
+    fn of(src: &Taps<3>) -> Self {
+        Src {
+            base: src.data.as_ptr() as *const i32,
+            last: (src.data.len() as i64 - 4).clamp(-1, i64::from(i32::MAX)) as i32,
+            stride: _mm256_set1_epi32(src.stride as i32),
+            three: _mm256_set1_epi32(3),
+            w: src.w,
+            h: src.h,
+        }
+    }
+
+    /// Byte offsets of pixels `(x, y)`.
+    #[target_feature(enable = "avx2")]
+    fn offset(&self, x: __m256i, y: __m256i) -> __m256i {
+        _mm256_add_epi32(_mm256_mullo_epi32(y, self.stride), _mm256_mullo_epi32(x, self.three))
+    }
+
+    /// The 4 bytes at each lane's offset (R G B and the next byte).
+    ///
+    /// # Safety
+    /// AVX2 must be present and every offset in `0..=self.last`.
+    #[target_feature(enable = "avx2")]
+    unsafe fn gather(&self, off: __m256i) -> __m256i {
+        // SAFETY: the caller keeps every offset within the data (4-byte reads).
+        unsafe { _mm256_i32gather_epi32::<1>(self.base, off) }
+    }
+}
+
+/// The largest lane of `v`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn hmax(v: __m256i) -> i32 {
+    let m = _mm256_max_epi32(v, _mm256_permute2x128_si256(v, v, 1));
+    let m = _mm256_max_epi32(m, _mm256_shuffle_epi32(m, 0b01_00_11_10));
+    let m = _mm256_max_epi32(m, _mm256_shuffle_epi32(m, 0b10_11_00_01));
+    _mm256_cvtsi256_si32(m)
+}
+
+/// Any lane of `v` outside `lo..=hi`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn outside(v: __m256i, lo: i32, hi: i32) -> __m256i {
+    _mm256_or_si256(
+        _mm256_cmpgt_epi32(_mm256_set1_epi32(lo), v),
+        _mm256_cmpgt_epi32(v, _mm256_set1_epi32(hi)),
+    )
+}
+
+/// Channel `k` (0 R, 1 G, 2 B) of gathered RGB taps, as `f32`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn channel<const K: i32>(t: __m256i) -> __m256 {
+    let v = match K {
+        0 => _mm256_and_si256(t, _mm256_set1_epi32(0xff)),
+        1 => _mm256_and_si256(_mm256_srli_epi32(t, 8), _mm256_set1_epi32(0xff)),
+        _ => _mm256_and_si256(_mm256_srli_epi32(t, 16), _mm256_set1_epi32(0xff)),
+    };
+    _mm256_cvtepi32_ps(v)
+}
+
+/// `f32::round` (half away from zero) of each lane, as `i32`: the truncation plus a step where
+/// the (exact) remainder reaches ±0.5. Inputs are far below 2²³ in magnitude.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn round_half_away(v: __m256) -> __m256i {
+    let t = _mm256_round_ps::<{ _MM_FROUND_TO_ZERO | _MM_FROUND_NO_EXC }>(v);
+    let d = _mm256_sub_ps(v, t);
+    let up = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_GE_OQ>(d, _mm256_set1_ps(0.5)));
+    let down = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_LE_OQ>(d, _mm256_set1_ps(-0.5)));
+    // The masks are −1 where set: subtract `up`, add `down`.
+    _mm256_add_epi32(_mm256_sub_epi32(_mm256_cvttps_epi32(t), up), down)
+}
+
+/// `write_q10` for RGB: `clamp((q + 512) >> 10, 0, 255)` of three channels, as 8 pixels' 24
+/// bytes (12 at the start of each 128-bit lane), ready for `store_rgb_x8`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn pack_q10(r: __m256i, g: __m256i, b: __m256i) -> __m256i {
+    let half = _mm256_set1_epi32(512);
+    let q = |v: __m256i| _mm256_srai_epi32(_mm256_add_epi32(v, half), 10);
+    // packus saturates: below 0 → 0 (i32 → u16), above 255 → 255 (i16 → u8): the clamp.
+    let rg = _mm256_packus_epi32(q(r), q(g));
+    let b0 = _mm256_packus_epi32(q(b), _mm256_setzero_si256());
+    // Per lane: R0..R3 G0..G3 B0..B3 0… → R0 G0 B0 R1 G1 B1 …
+    let interleave = _mm256_setr_epi8(
+        0, 4, 8, 1, 5, 9, 2, 6, 10, 3, 7, 11, -1, -1, -1, -1, //
+        0, 4, 8, 1, 5, 9, 2, 6, 10, 3, 7, 11, -1, -1, -1, -1,
+    );
+    _mm256_shuffle_epi8(_mm256_packus_epi16(rg, b0), interleave)
+}
+
+/// The four bicubic weights of fraction `t` per lane: `kernel::cubic_weights`'s expressions in
+/// its order.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn cubic_weights_x8(t: __m256) -> [__m256; 4] {
+    let c = _mm256_set1_ps;
+    let (mul, add, sub) = (_mm256_mul_ps, _mm256_add_ps, _mm256_sub_ps);
+    let a = -0.75f32;
+    let one = c(1.0);
+    let t1 = add(t, one);
+    let w0 = sub(mul(add(mul(sub(mul(c(a), t1), c(5.0 * a)), t1), c(8.0 * a)), t1), c(4.0 * a));
+    let w1 = add(mul(mul(sub(mul(c(a + 2.0), t), c(a + 3.0)), t), t), one);
+    let s = sub(one, t);
+    let w2 = add(mul(mul(sub(mul(c(a + 2.0), s), c(a + 3.0)), s), s), one);
+    let w3 = sub(sub(sub(one, w0), w1), w2);
+    [w0, w1, w2, w3]
+}
+
+/// Bicubic Q10 sums of 8 pixels whose 4×4 taps start at byte offsets `base` (all inside), with
+/// weights `wx`, `wy`: the oracle's row-then-column `f32` accumulation.
+///
+/// # Safety
+/// AVX2 must be present; every tap's 4-byte read must be inside the data.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn bicubic_x8(s: &Src, base: __m256i, wx: &[__m256; 4], wy: &[__m256; 4]) -> [__m256i; 3] {
+    let (mul, add) = (_mm256_mul_ps, _mm256_add_ps);
+    let mut acc = [_mm256_setzero_ps(); 3];
+    let mut row_off = base;
+    for (j, wyj) in wy.iter().enumerate() {
+        let mut row = [_mm256_setzero_ps(); 3];
+        let mut off = row_off;
+        for (i, wxi) in wx.iter().enumerate() {
+            // SAFETY: the caller keeps every tap inside the data.
+            let t = unsafe { s.gather(off) };
+            let px = [channel::<0>(t), channel::<1>(t), channel::<2>(t)];
+            for k in 0..3 {
+                // 0 + w·t is w·t exactly: starting from the first product is the oracle's sum.
+                row[k] = if i == 0 { mul(*wxi, px[k]) } else { add(row[k], mul(*wxi, px[k])) };
+            }
+            off = _mm256_add_epi32(off, s.three);
+        }
+        for k in 0..3 {
+            acc[k] = if j == 0 { mul(*wyj, row[k]) } else { add(acc[k], mul(*wyj, row[k])) };
+        }
+        row_off = _mm256_add_epi32(row_off, s.stride);
+    }
+    let q10 = _mm256_set1_ps(1024.0);
+    acc.map(|v| round_half_away(mul(v, q10)))
+}
+
+/// The `f32`-map kernels' shared body, `I` choosing nearest, bilinear or bicubic.
+///
+/// Per group: the invalid marker (−1, −1) → the fill; the oracle's clamp of the coordinates to
+/// [−4, size + 4]; then
+/// - nearest: round half away; a tap outside the source is the border (the fill colour);
+/// - bilinear: floor and fraction; `a + (b − a)·tx` per row, then the rows by `ty`;
+/// - bicubic: floor and fraction, Keys' weights, the 4×4 accumulation.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn float_row_avx2<const I: u8>(
+    src: &Taps<3>,
+    map_x: &[f32],
+    map_y: &[f32],
+    fill: &[u8],
+    out: &mut [u8],
+) {
+    let n = map_x.len().min(map_y.len()).min(out.len() / 3);
+    let s = Src::of(src);
+    let (w, h) = (s.w, s.h);
+    let minus_one = _mm256_set1_ps(-1.0);
+    let (lo, hx, hy) = (_mm256_set1_ps(-4.0), _mm256_set1_ps(w as f32 + 4.0), _mm256_set1_ps(h as f32 + 4.0));
+    let fill_px = i32::from_le_bytes([fill[0], fill[1], fill[2], 0]);
+    let fill_v = _mm256_set1_epi32(fill_px);
+    let compact = _mm256_setr_epi8(
+        0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1, //
+        0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1,
+    );
+    let mut i = 0;
+    let mut groups = 0u64;
+    while i + 8 <= n {
+        // SAFETY: i + 8 ≤ n ≤ map_x.len(), map_y.len(): two 32-byte loads in bounds.
+        let (x, y) =
+            unsafe { (_mm256_loadu_ps(map_x.as_ptr().add(i)), _mm256_loadu_ps(map_y.as_ptr().add(i))) };
+        let inv = _mm256_and_ps(
+            _mm256_cmp_ps::<_CMP_EQ_OQ>(x, minus_one),
+            _mm256_cmp_ps::<_CMP_EQ_OQ>(y, minus_one),
+        );
+        let inv_bits = _mm256_movemask_ps(inv);
+        let group = 3 * i..3 * i + 24;
+        if inv_bits == 0xff {
+            fill_lanes(&mut out[group], 0xff, fill);
+            i += 8;
+            continue;
+        }
+        let inv = _mm256_castps_si256(inv);
+        // f32::clamp(lo, hi) of a non-NaN value (maps never hold NaN).
+        let x = _mm256_min_ps(_mm256_max_ps(x, lo), hx);
+        let y = _mm256_min_ps(_mm256_max_ps(y, lo), hy);
+        let bytes = if I == NEAREST {
+            let (ix, iy) = (round_half_away(x), round_half_away(y));
+            // A lane outside the source (or invalid) takes the fill colour: the border is the fill.
+            let off_src = _mm256_or_si256(outside(ix, 0, w - 1), outside(iy, 0, h - 1));
+            let skip = _mm256_or_si256(off_src, inv);
+            let off = _mm256_andnot_si256(skip, s.offset(ix, iy));
+            if hmax(off) > s.last {
+                fast_float::<I>(src, &map_x[i..i + 8], &map_y[i..i + 8], fill, &mut out[group]);
+                i += 8;
+                continue;
+            }
+            // SAFETY: lanes not skipped have offsets in 0..=last; skipped lanes read nothing.
+            let t = unsafe {
+                _mm256_mask_i32gather_epi32::<1>(
+                    fill_v,
+                    s.base,
+                    off,
+                    _mm256_xor_si256(skip, _mm256_set1_epi32(-1)),
+                )
+            };
+            _mm256_shuffle_epi8(_mm256_blendv_epi8(t, fill_v, skip), compact)
+        } else {
+            let (xf, yf) = (_mm256_floor_ps(x), _mm256_floor_ps(y));
+            // The taps' extent around (x0, y0): bilinear 0..=1, bicubic −1..=2.
+            let (before, after) = if I == BILINEAR { (0, 1) } else { (1, 2) };
+            // Invalid lanes sample (before, before), inside any source the kernel takes, and are
+            // filled after.
+            let inside = _mm256_set1_epi32(before);
+            let (x0, y0) = (
+                _mm256_blendv_epi8(_mm256_cvttps_epi32(xf), inside, inv),
+                _mm256_blendv_epi8(_mm256_cvttps_epi32(yf), inside, inv),
+            );
+            let (tx, ty) = (_mm256_sub_ps(x, xf), _mm256_sub_ps(y, yf));
+            let bad = _mm256_or_si256(outside(x0, before, w - 1 - after), outside(y0, before, h - 1 - after));
+            if _mm256_movemask_epi8(bad) != 0 {
+                fast_float::<I>(src, &map_x[i..i + 8], &map_y[i..i + 8], fill, &mut out[group]);
+                i += 8;
+                continue;
+            }
+            let first = s.offset(
+                _mm256_sub_epi32(x0, _mm256_set1_epi32(before)),
+                _mm256_sub_epi32(y0, _mm256_set1_epi32(before)),
+            );
+            let last = hmax(first) as i64 + (before + after) as i64 * (src.stride as i64 + 3);
+            if last > i64::from(s.last) {
+                fast_float::<I>(src, &map_x[i..i + 8], &map_y[i..i + 8], fill, &mut out[group]);
+                i += 8;
+                continue;
+            }
+            let [r, g, b] = if I == BILINEAR {
+                // SAFETY: every tap is inside the source and every read ends inside the data.
+                unsafe { bilinear_x8(&s, first, tx, ty) }
+            } else {
+                let (wx, wy) = (cubic_weights_x8(tx), cubic_weights_x8(ty));
+                // SAFETY: as above, for the 4×4 taps.
+                unsafe { bicubic_x8(&s, first, &wx, &wy) }
+            };
+            pack_q10(r, g, b)
+        };
+        // SAFETY: i + 8 ≤ n ≤ out.len() / 3.
+        unsafe { store_rgb_x8(out, 3 * i, bytes) };
+        fill_lanes(&mut out[group], inv_bits, fill);
+        i += 8;
+        groups += 1;
+    }
+    if i < n {
+        fast_float::<I>(src, &map_x[i..n], &map_y[i..n], fill, &mut out[3 * i..3 * n]);
+    }
+    count_groups(groups);
+}
+
+/// The portable row of kernel `I` for `f32` maps.
+fn fast_float<const I: u8>(src: &Taps<3>, map_x: &[f32], map_y: &[f32], fill: &[u8], out: &mut [u8]) {
+    match I {
+        BILINEAR => fast::bilinear_float_row::<3>(src, map_x, map_y, fill, out),
+        NEAREST => crate::kernel::row_float(src, crate::Interp::Nearest, map_x, map_y, fill, out),
+        _ => crate::kernel::row_float(src, crate::Interp::Bicubic, map_x, map_y, fill, out),
+    }
+}
+
+/// Bilinear Q10 sums of 8 pixels with top-left taps at byte offsets `off`: per channel
+/// `top = a + (b − a)·tx`, `bot = c + (d − c)·tx`, `round((top + (bot − top)·ty)·1024)`.
+///
+/// # Safety
+/// AVX2 must be present; the reads at `off`, `off + 3`, `off + stride`, `off + stride + 3` must be
+/// inside the data.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn bilinear_x8(s: &Src, off: __m256i, tx: __m256, ty: __m256) -> [__m256i; 3] {
+    let below = _mm256_add_epi32(off, s.stride);
+    // SAFETY: the caller keeps the four reads inside the data.
+    let (a, b, c, d) = unsafe {
+        (
+            s.gather(off),
+            s.gather(_mm256_add_epi32(off, s.three)),
+            s.gather(below),
+            s.gather(_mm256_add_epi32(below, s.three)),
+        )
+    };
+    let (mul, add, sub) = (_mm256_mul_ps, _mm256_add_ps, _mm256_sub_ps);
+    let q10 = _mm256_set1_ps(1024.0);
+    let lerp = |p: __m256, q: __m256, t: __m256| add(p, mul(sub(q, p), t));
+    let one = |pa: __m256, pb: __m256, pc: __m256, pd: __m256| {
+        // (b − a) as f32 of integers is exact either way: the oracle's i32 difference converted.
+        let top = lerp(pa, pb, tx);
+        let bot = lerp(pc, pd, tx);
+        round_half_away(mul(add(top, mul(sub(bot, top), ty)), q10))
+    };
+    [
+        one(channel::<0>(a), channel::<0>(b), channel::<0>(c), channel::<0>(d)),
+        one(channel::<1>(a), channel::<1>(b), channel::<1>(c), channel::<1>(d)),
+        one(channel::<2>(a), channel::<2>(b), channel::<2>(c), channel::<2>(d)),
+    ]
+}
+
+/// Bicubic from fixed-point cells: the fractions' weights (`cubic_weights(f / 32)`, computed per
+/// lane as the oracle's table holds them) and the same accumulation as the `f32` maps'.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn bicubic_fixed_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fill: &[u8], out: &mut [u8]) {
+    let n = xy.len().min(frac.len()).min(out.len() / 3);
+    let s = Src::of(src);
+    let (w, h) = (s.w, s.h);
+    let invalid = _mm256_set1_epi32(i32::from(INVALID));
+    let mask = _mm256_set1_epi32(FRAC_ONE - 1);
+    let steps = _mm256_set1_ps(FRAC_ONE as f32);
+    let one = _mm256_set1_epi32(1);
+    let mut i = 0;
+    let mut groups = 0u64;
+    while i + 8 <= n {
+        // SAFETY: i + 8 ≤ n ≤ xy.len(), frac.len(): 32- and 16-byte loads in bounds.
+        let cells = unsafe { _mm256_loadu_si256(xy.as_ptr().add(i) as *const __m256i) };
+        let f = unsafe { _mm256_cvtepu16_epi32(_mm_loadu_si128(frac.as_ptr().add(i) as *const __m128i)) };
+        let inv = _mm256_cmpeq_epi32(_mm256_and_si256(f, invalid), invalid);
+        let inv_bits = _mm256_movemask_ps(_mm256_castsi256_ps(inv));
+        let group = 3 * i..3 * i + 24;
+        if inv_bits == 0xff {
+            fill_lanes(&mut out[group], 0xff, fill);
+            i += 8;
+            continue;
+        }
+        // Invalid lanes sample (1, 1) (inside any source this kernel takes) and are filled after.
+        let x0 = _mm256_blendv_epi8(_mm256_srai_epi32(_mm256_slli_epi32(cells, 16), 16), one, inv);
+        let y0 = _mm256_blendv_epi8(_mm256_srai_epi32(cells, 16), one, inv);
+        let bad = _mm256_or_si256(outside(x0, 1, w - 3), outside(y0, 1, h - 3));
+        if _mm256_movemask_epi8(bad) != 0 {
+            fast::bicubic_row::<3>(src, &xy[i..i + 8], &frac[i..i + 8], fill, &mut out[group]);
+            i += 8;
+            continue;
+        }
+        let first = s.offset(_mm256_sub_epi32(x0, one), _mm256_sub_epi32(y0, one));
+        if hmax(first) as i64 + 3 * (src.stride as i64 + 3) > i64::from(s.last) {
+            fast::bicubic_row::<3>(src, &xy[i..i + 8], &frac[i..i + 8], fill, &mut out[group]);
+            i += 8;
+            continue;
+        }
+        let fx = _mm256_cvtepi32_ps(_mm256_and_si256(f, mask));
+        let fy = _mm256_cvtepi32_ps(_mm256_and_si256(_mm256_srli_epi32(f, FRAC_BITS as i32), mask));
+        let wx = cubic_weights_x8(_mm256_div_ps(fx, steps));
+        let wy = cubic_weights_x8(_mm256_div_ps(fy, steps));
+        // SAFETY: every tap is inside the source and every read ends inside the data.
+        let [r, g, b] = unsafe { bicubic_x8(&s, first, &wx, &wy) };
+        // SAFETY: i + 8 ≤ n ≤ out.len() / 3.
+        unsafe { store_rgb_x8(out, 3 * i, pack_q10(r, g, b)) };
+        fill_lanes(&mut out[group], inv_bits, fill);
+        i += 8;
+        groups += 1;
+    }
+    if i < n {
+        fast::bicubic_row::<3>(src, &xy[i..n], &frac[i..n], fill, &mut out[3 * i..3 * n]);
+    }
+    count_groups(groups);
+}
