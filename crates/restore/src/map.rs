@@ -284,22 +284,27 @@ pub fn fixed_cell(u: f64, v: f64) -> ([i16; 2], u16) {
 /// 1.5·2^23 trick; outside that, `i32::MIN` (an invalid cell).
 #[inline]
 fn round_even_f32(x: f32) -> i32 {
-    const MAGIC: f32 = 12_582_912.0; // 1.5 · 2^23
-                                     // x + MAGIC lies in [2^23, 2^24), where the float's mantissa is the integer itself: its bits
-                                     // less MAGIC's are the rounded x — no float → int conversion (whose saturating `as` kept the
-                                     // subsampled map's interpolation from vectorizing: half its time, by perf).
+    const MAGIC: f32 = ROUND_MAGIC;
+    // x + MAGIC lies in [2^23, 2^24), where the float's mantissa is the integer itself: its bits
+    // less MAGIC's are the rounded x — no float → int conversion (whose saturating `as` kept the
+    // subsampled map's interpolation from vectorizing: half its time, by perf).
     let r = (x + MAGIC).to_bits() as i32 - MAGIC.to_bits() as i32;
-    if x.abs() < 4_000_000.0 {
+    if x.abs() < ROUND_LIMIT {
         r
     } else {
         i32::MIN
     }
 }
 
+/// 1.5 · 2^23: `x + ROUND_MAGIC` holds round-half-even(x) in its mantissa for |x| < 2^22.
+pub(crate) const ROUND_MAGIC: f32 = 12_582_912.0;
+/// Beyond this magnitude `round_even_f32` gives `i32::MIN` (far outside any map).
+pub(crate) const ROUND_LIMIT: f32 = 4_000_000.0;
+
 /// The cells of one run inside an interpolated map cell: the pixel `ti + t` of the run at
 /// `left + d·(ti + t)` (scaled by 32), rounded half to even. Branch-free so that the compiler
-/// vectorizes it; `simd::interpolate_run` also compiles it for AVX2, chosen at run time (the same
-/// expressions, so the same cells: IEEE arithmetic in the same order, no contraction).
+/// vectorizes it; `simd::sub_row_range` does the same per lane with AVX2, chosen at run time (the
+/// same expressions, so the same cells: IEEE arithmetic in the same order, no contraction).
 #[inline(always)]
 pub(crate) fn interpolate_run_body(
     left: [f32; 2],
@@ -406,8 +411,8 @@ impl SubMap {
 
     /// Edges of cell `(k, l)` at row offset `tj`, in 1/32 px: left `(x, y)` and the step per
     /// output pixel along the row.
-    #[inline]
-    fn cell_edges(&self, k: usize, l: usize, tj: u32) -> ([f32; 2], [f32; 2]) {
+    #[inline(always)]
+    pub(crate) fn cell_edges(&self, k: usize, l: usize, tj: u32) -> ([f32; 2], [f32; 2]) {
         let nw = self.nodes_w as usize;
         let base = l * nw + k;
         let (a, b, c, d) =
@@ -436,6 +441,12 @@ impl SubMap {
     /// Interpolated cells: the cell's left and right edges at this row, then `x = left + t·step_x`
     /// per pixel in 1/32 px, rounded to nearest.
     pub fn fixed_row_range(&self, i0: u32, j: u32, xy: &mut [[i16; 2]], frac: &mut [u16]) {
+        crate::simd::sub_row_range(self, i0, j, xy, frac);
+    }
+
+    /// [`Self::fixed_row_range`] run by run, the interpolated runs by `interpolate_run_body`:
+    /// the portable form (and the reference of the AVX2 one).
+    pub(crate) fn fixed_row_range_portable(&self, i0: u32, j: u32, xy: &mut [[i16; 2]], frac: &mut [u16]) {
         let step = self.step;
         let (l, tj) = ((j / step) as usize, j % step);
         let cells_w = self.nodes_w as usize - 1;
@@ -452,7 +463,7 @@ impl SubMap {
                 frac[i..i + run].copy_from_slice(&self.exact_frac[t..t + run]);
             } else {
                 let (left, d) = self.cell_edges(k, l, tj);
-                crate::simd::interpolate_run(left, d, ti, &mut xy[i..i + run], &mut frac[i..i + run]);
+                interpolate_run_body(left, d, ti, &mut xy[i..i + run], &mut frac[i..i + run]);
             }
             i += run;
         }
@@ -501,21 +512,26 @@ mod interpolation_tests {
     #[test]
     fn the_interpolated_run_is_the_same_on_every_path() {
         let mut seed = 0x9E37_79B9_7F4A_7C15u64;
+        let mut invalid = 0;
         let mut unit = || {
             seed ^= seed << 13;
             seed ^= seed >> 7;
             seed ^= seed << 17;
             (seed >> 11) as f32 / (1u64 << 53) as f32
         };
-        for _ in 0..2000 {
-            let left = [unit() * 60_000.0 - 10_000.0, unit() * 40_000.0 - 5_000.0];
+        for it in 0..3000 {
+            // Two in three inside any source; the rest out to ±8·10⁶ (1/32 px): past the i16
+            // range (±32768 px) and past the rounding's limit, where cells turn invalid.
+            let span = if it % 3 == 2 { 16e6 } else { 60_000.0 };
+            let left = [unit() * span - span / 6.0, unit() * span * 0.7 - span / 12.0];
             let d = [unit() * 64.0 - 32.0, unit() * 64.0 - 32.0];
             let ti = (unit() * 8.0) as u32;
-            let n = 1 + (unit() * 15.0) as usize;
+            let n = 1 + (unit() * 23.0) as usize;
             let (mut a, mut fa) = (vec![[0i16; 2]; n], vec![0u16; n]);
             let (mut b, mut fb) = (vec![[0i16; 2]; n], vec![0u16; n]);
             interpolate_run_body(left, d, ti, &mut a, &mut fa);
-            crate::simd::interpolate_run(left, d, ti, &mut b, &mut fb);
+            crate::simd::interpolate_run_x8(left, d, ti, &mut b, &mut fb);
+            invalid += fa.iter().filter(|&&f| f == INVALID).count();
             assert!(a == b && fa == fb, "left {left:?} d {d:?} ti {ti} n {n}");
             // And each cell is the reference formula's.
             for (t, (c, f)) in a.iter().zip(&fa).enumerate() {
@@ -526,6 +542,43 @@ mod interpolation_tests {
                 );
                 assert_eq!((*c, *f), want);
             }
+        }
+        assert!(invalid > 1000, "the out-of-range branch was tried {invalid} times");
+    }
+
+    /// A subsampled map's rows, whole and in odd chunks at odd starts, are the same cells on the
+    /// AVX2 path (chosen at run time) as run by run — on a real view with stored cells at its
+    /// edge and the seam, for steps 4, 8, 16 and 5.
+    #[test]
+    fn sub_map_rows_are_the_same_on_every_path() {
+        let cfg: crate::Config = toml::from_str(include_str!("../../../deploy/paper-table1.toml")).unwrap();
+        let r = cfg.build().unwrap();
+        let b = r.builder("panorama").unwrap();
+        let w = b.geometry().width as usize;
+        for step in [4, 5, 8, 16] {
+            let m = b.sub_map(step);
+            let (mut stored, mut interpolated) = (0, 0);
+            for j in (0..m.geometry.height).step_by(7) {
+                for (i0, n) in [(0, w), (3, w - 3), (13, 29), (w - 9, 9), (1, 1)] {
+                    let (mut a, mut fa) = (vec![[0i16; 2]; n], vec![0u16; n]);
+                    let (mut c, mut fc) = (vec![[0i16; 2]; n], vec![0u16; n]);
+                    m.fixed_row_range(i0 as u32, j, &mut a, &mut fa);
+                    m.fixed_row_range_portable(i0 as u32, j, &mut c, &mut fc);
+                    assert!(a == c && fa == fc, "step {step} row {j} from {i0}, {n} cells");
+                }
+                let l = (j / step) as usize;
+                for k in 0..m.nodes_w as usize - 1 {
+                    if m.cells[l * (m.nodes_w as usize - 1) + k] == INTERPOLATED {
+                        interpolated += 1;
+                    } else {
+                        stored += 1;
+                    }
+                }
+            }
+            assert!(
+                stored > 0 && interpolated > stored,
+                "step {step}: {stored} stored, {interpolated} interpolated"
+            );
         }
     }
 }

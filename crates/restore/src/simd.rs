@@ -10,7 +10,7 @@ use std::arch::x86_64::*;
 use crate::fast::bilinear_rgb_row as portable_row;
 use crate::fast::bilinear_yuyv_row as portable_yuyv_row;
 use crate::kernel::Taps;
-use crate::map::{FRAC_BITS, FRAC_ONE, INVALID};
+use crate::map::{SubMap, FRAC_BITS, FRAC_ONE, INTERPOLATED, INVALID, ROUND_LIMIT, ROUND_MAGIC};
 
 /// Groups of 8 output pixels the AVX2 kernels computed with their gathers (not handed to the
 /// portable path at a border), since start: lets tests see that the SIMD path really ran.
@@ -35,21 +35,246 @@ pub fn avx2_available() -> bool {
     }
 }
 
-/// A subsampled map's interpolated run (`map::interpolate_run_body`), compiled for AVX2 when the
-/// CPU has it: the same Rust expressions, so the same cells.
-pub(crate) fn interpolate_run(left: [f32; 2], d: [f32; 2], ti: u32, xy: &mut [[i16; 2]], frac: &mut [u16]) {
+/// A subsampled map's fixed-point cells of output pixels `i0..i0 + xy.len()` of row `j`
+/// (`SubMap::fixed_row_range`): AVX2 when available (8 interpolated cells per vector), else run by
+/// run. The same cells either way (`map::interpolate_run_body`'s expressions, tested).
+pub(crate) fn sub_row_range(m: &SubMap, i0: u32, j: u32, xy: &mut [[i16; 2]], frac: &mut [u16]) {
     #[cfg(target_arch = "x86_64")]
     if avx2_available() {
         // SAFETY: AVX2 is present (checked just above).
-        unsafe { interpolate_run_avx2(left, d, ti, xy, frac) };
+        unsafe { sub_row_range_avx2(m, i0, j, xy, frac) };
         return;
     }
-    crate::map::interpolate_run_body(left, d, ti, xy, frac);
+    m.fixed_row_range_portable(i0, j, xy, frac);
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn interpolate_run_avx2(left: [f32; 2], d: [f32; 2], ti: u32, xy: &mut [[i16; 2]], frac: &mut [u16]) {
+unsafe fn sub_row_range_avx2(m: &SubMap, i0: u32, j: u32, xy: &mut [[i16; 2]], frac: &mut [u16]) {
+    let step = m.step;
+    let (l, tj) = ((j / step) as usize, j % step);
+    let nw = m.nodes_w as usize;
+    let cells_w = nw - 1;
+    let n = xy.len().min(frac.len());
+    // The edges of 8 cells at a time (`SubMap::cell_edges` per lane, on the nodes' interleaved
+    // (x, y) pairs: 4 cells per vector): left edge and step, in 1/32 px; and which cells stay
+    // inside ±SAFE at both ends (then no pixel of theirs can leave the i16 range or reach the
+    // rounding's limit, and the per-pixel checks are skipped).
+    let inv = 1.0 / step as f32;
+    let (ty, one, inv_v) =
+        (_mm256_set1_ps(tj as f32 * inv), _mm256_set1_ps(FRAC_ONE as f32), _mm256_set1_ps(inv));
+    let (steps, safe_v) = (_mm256_set1_ps(step as f32), _mm256_set1_ps(SAFE));
+    let abs = _mm256_castsi256_ps(_mm256_set1_epi32(i32::MAX));
+    let mut left = [0f32; 16];
+    let mut d = [0f32; 16];
+    let mut safe = 0u32;
+    let mut batch = usize::MAX;
+    let iota = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+    let pair_t = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 0.0, 1.0, 2.0, 3.0);
+    let row_cells = &m.cells[l * cells_w..(l + 1) * cells_w];
+    let mut i = 0usize;
+    // The cell and the offset in it of pixel i0 + i: the first by division, the next ones by
+    // counting (each run ends a cell).
+    let (mut k, mut ti) = ((i0 / step) as usize, i0 % step);
+    while i < n {
+        let run = ((step - ti) as usize).min(n - i);
+        let c = row_cells[k];
+        if c != INTERPOLATED {
+            let t = c as usize + (tj * step + ti) as usize;
+            let (src_xy, src_f) = (&m.exact_xy[t..t + run], &m.exact_frac[t..t + run]);
+            if run == 8 {
+                // SAFETY: 8 cells (32 + 16 bytes) on both sides, bounds checked by the slices.
+                unsafe {
+                    let v = _mm256_loadu_si256(src_xy.as_ptr() as *const __m256i);
+                    _mm256_storeu_si256(xy[i..i + 8].as_mut_ptr() as *mut __m256i, v);
+                    let f = _mm_loadu_si128(src_f.as_ptr() as *const __m128i);
+                    _mm_storeu_si128(frac[i..i + 8].as_mut_ptr() as *mut __m128i, f);
+                }
+            } else {
+                for (o, v) in xy[i..i + run].iter_mut().zip(src_xy) {
+                    *o = *v;
+                }
+                for (o, v) in frac[i..i + run].iter_mut().zip(src_f) {
+                    *o = *v;
+                }
+            }
+            i += run;
+            (k, ti) = (k + 1, 0);
+            continue;
+        }
+        if k / 8 != batch {
+            batch = k / 8;
+            let k0 = batch * 8;
+            let base = l * nw + k0;
+            if base + nw + 9 <= m.nodes.len() {
+                let p = m.nodes.as_ptr() as *const f32;
+                // SAFETY: nodes base .. base + 9 and base + nw .. base + nw + 9 are in bounds
+                // (checked above); each load reads 4 nodes (8 floats).
+                let ld = |at: usize| unsafe { _mm256_loadu_ps(p.add(2 * at)) };
+                safe = 0;
+                for h in 0..2 {
+                    let at = base + 4 * h;
+                    let (a, b, cc, dd) = (ld(at), ld(at + 1), ld(at + nw), ld(at + nw + 1));
+                    let lv = _mm256_mul_ps(_mm256_add_ps(a, _mm256_mul_ps(_mm256_sub_ps(cc, a), ty)), one);
+                    let rv = _mm256_mul_ps(_mm256_add_ps(b, _mm256_mul_ps(_mm256_sub_ps(dd, b), ty)), one);
+                    let dv = _mm256_mul_ps(_mm256_sub_ps(rv, lv), inv_v);
+                    let end = _mm256_add_ps(lv, _mm256_mul_ps(dv, steps));
+                    let inside = _mm256_and_ps(
+                        _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_and_ps(lv, abs), safe_v),
+                        _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_and_ps(end, abs), safe_v),
+                    );
+                    // Both coordinates of a cell (lanes 2q, 2q + 1) inside: bit q.
+                    let bits = _mm256_movemask_ps(inside) as u32;
+                    for q in 0..4 {
+                        if (bits >> (2 * q)) & 3 == 3 {
+                            safe |= 1 << (4 * h + q);
+                        }
+                    }
+                    // SAFETY: 8 floats at 8·h of 16-float arrays.
+                    unsafe {
+                        _mm256_storeu_ps(left.as_mut_ptr().add(8 * h), lv);
+                        _mm256_storeu_ps(d.as_mut_ptr().add(8 * h), dv);
+                    }
+                }
+            } else {
+                // The last cells of the map: node by node, with the per-pixel checks.
+                safe = 0;
+                for q in 0..8.min(cells_w - k0) {
+                    let (lq, dq) = m.cell_edges(k0 + q, l, tj);
+                    left[2 * q..2 * q + 2].copy_from_slice(&lq);
+                    d[2 * q..2 * q + 2].copy_from_slice(&dq);
+                }
+            }
+        }
+        let q = k % 8;
+        let lane = |a: &[f32; 16], c: usize| _mm256_set1_ps(a[2 * q + c]);
+        let is_safe = safe & (1 << q) != 0;
+        // Step 4: two neighbouring interpolated cells in one vector (lanes 0–3, 4–7).
+        if step == 4 && ti == 0 && q < 7 && i + 8 <= n && k + 1 < cells_w && row_cells[k + 1] == INTERPOLATED
+        {
+            let two = |a: &[f32; 16], c: usize| {
+                _mm256_setr_m128(_mm_set1_ps(a[2 * q + c]), _mm_set1_ps(a[2 * q + 2 + c]))
+            };
+            let x = _mm256_add_ps(two(&left, 0), _mm256_mul_ps(two(&d, 0), pair_t));
+            let y = _mm256_add_ps(two(&left, 1), _mm256_mul_ps(two(&d, 1), pair_t));
+            let both_safe = is_safe && safe & (2 << q) != 0;
+            // SAFETY: i + 8 ≤ n ≤ xy.len(), frac.len().
+            unsafe { store_cells_x8(x, y, both_safe, xy.as_mut_ptr().add(i), frac.as_mut_ptr().add(i)) };
+            i += 8;
+            k += 2;
+            continue;
+        }
+        // Whole vectors of 8 while they fit in the buffers: a vector may write cells past this
+        // run, which the next runs overwrite (left to right); the last few go portable.
+        let mut t = 0;
+        while t < run && i + t + 8 <= n {
+            let tv = _mm256_add_ps(_mm256_set1_ps((ti as usize + t) as f32), iota);
+            let x = _mm256_add_ps(lane(&left, 0), _mm256_mul_ps(lane(&d, 0), tv));
+            let y = _mm256_add_ps(lane(&left, 1), _mm256_mul_ps(lane(&d, 1), tv));
+            // SAFETY: i + t + 8 ≤ n ≤ xy.len(), frac.len().
+            unsafe {
+                store_cells_x8(x, y, is_safe, xy.as_mut_ptr().add(i + t), frac.as_mut_ptr().add(i + t))
+            };
+            t += 8;
+        }
+        if t < run {
+            let (lq, dq) = ([left[2 * q], left[2 * q + 1]], [d[2 * q], d[2 * q + 1]]);
+            crate::map::interpolate_run_body(
+                lq,
+                dq,
+                ti + t as u32,
+                &mut xy[i + t..i + run],
+                &mut frac[i + t..i + run],
+            );
+        }
+        i += run;
+        (k, ti) = (k + 1, 0);
+    }
+}
+
+/// A cell whose edges both lie within ±SAFE (1/32 px) keeps every pixel's coordinate inside
+/// ±32000 px (well inside the i16 range and the rounding's limit, with room for the few ulps of
+/// `left + d·t`'s rounding).
+const SAFE: f32 = 32_000.0 * FRAC_ONE as f32;
+
+/// The fixed-point cells of 8 pixels at coordinates `x`, `y` (1/32 px, already `left + d·t` as
+/// `interpolate_run_body` computes them): rounded half to even through the float's bits, split
+/// into integer part and fraction; with `safe` unset, invalid where the rounding's limit or the
+/// i16 range is passed (as `round_even_f32` and `cell_from_scaled`).
+///
+/// # Safety
+/// AVX2 must be present; `xy` and `frac` must have room for 8 cells.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn store_cells_x8(x: __m256, y: __m256, safe: bool, xy: *mut [i16; 2], frac: *mut u16) {
+    let magic = _mm256_set1_ps(ROUND_MAGIC);
+    let round = |v: __m256| {
+        _mm256_sub_epi32(_mm256_castps_si256(_mm256_add_ps(v, magic)), _mm256_castps_si256(magic))
+    };
+    let (mut xs, mut ys) = (round(x), round(y));
+    if !safe {
+        // |v| ≥ the limit (or NaN) → i32::MIN, as round_even_f32.
+        let (limit, abs) = (_mm256_set1_ps(ROUND_LIMIT), _mm256_castsi256_ps(_mm256_set1_epi32(i32::MAX)));
+        let big = |v: __m256| _mm256_castps_si256(_mm256_cmp_ps::<_CMP_NLT_UQ>(_mm256_and_ps(v, abs), limit));
+        xs = _mm256_blendv_epi8(xs, _mm256_set1_epi32(i32::MIN), big(x));
+        ys = _mm256_blendv_epi8(ys, _mm256_set1_epi32(i32::MIN), big(y));
+    }
+    let (x0, y0) = (_mm256_srai_epi32(xs, FRAC_BITS as i32), _mm256_srai_epi32(ys, FRAC_BITS as i32));
+    let mask = _mm256_set1_epi32(FRAC_ONE - 1);
+    let mut f = _mm256_or_si256(
+        _mm256_slli_epi32(_mm256_and_si256(ys, mask), FRAC_BITS as i32),
+        _mm256_and_si256(xs, mask),
+    );
+    // x0 in the low 16 bits, y0 in the high: [i16; 2] in memory.
+    let mut cells = _mm256_blend_epi16::<0b1010_1010>(x0, _mm256_slli_epi32(y0, 16));
+    if !safe {
+        // i16::try_from fails outside [−32768, 32767]: the cell is ([0, 0], INVALID).
+        let (lo, hi) = (_mm256_set1_epi32(i32::from(i16::MIN)), _mm256_set1_epi32(i32::from(i16::MAX)));
+        let out_of = |v: __m256i| _mm256_or_si256(_mm256_cmpgt_epi32(lo, v), _mm256_cmpgt_epi32(v, hi));
+        let bad = _mm256_or_si256(out_of(x0), out_of(y0));
+        cells = _mm256_andnot_si256(bad, cells);
+        f = _mm256_blendv_epi8(f, _mm256_set1_epi32(i32::from(INVALID)), bad);
+    }
+    // 8 × u32 → 8 × u16 (all ≤ 0x8000): pack within lanes, then gather the two low quads.
+    let f16 = _mm256_permute4x64_epi64::<0b11_01_10_00>(_mm256_packus_epi32(f, f));
+    // SAFETY: the caller gives room for 8 cells (32 bytes of xy, 16 of frac).
+    unsafe {
+        _mm256_storeu_si256(xy as *mut __m256i, cells);
+        _mm_storeu_si128(frac as *mut __m128i, _mm256_castsi256_si128(f16));
+    }
+}
+
+/// `store_cells_x8` (with its checks) over a run of any length (tests: the same cells as the portable body).
+#[cfg(test)]
+pub(crate) fn interpolate_run_x8(
+    left: [f32; 2],
+    d: [f32; 2],
+    ti: u32,
+    xy: &mut [[i16; 2]],
+    frac: &mut [u16],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2_available() {
+        let n = xy.len();
+        let (mut bx, mut bf) = (vec![[0i16; 2]; n + 8], vec![0u16; n + 8]);
+        let mut t = 0;
+        while t < n {
+            // SAFETY: AVX2 checked; the buffers have 8 spare cells past n.
+            unsafe {
+                let tv = _mm256_add_ps(
+                    _mm256_set1_ps((ti as usize + t) as f32),
+                    _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0),
+                );
+                let x = _mm256_add_ps(_mm256_set1_ps(left[0]), _mm256_mul_ps(_mm256_set1_ps(d[0]), tv));
+                let y = _mm256_add_ps(_mm256_set1_ps(left[1]), _mm256_mul_ps(_mm256_set1_ps(d[1]), tv));
+                store_cells_x8(x, y, false, bx.as_mut_ptr().add(t), bf.as_mut_ptr().add(t));
+            }
+            t += 8;
+        }
+        xy.copy_from_slice(&bx[..n]);
+        frac.copy_from_slice(&bf[..n]);
+        return;
+    }
     crate::map::interpolate_run_body(left, d, ti, xy, frac);
 }
 
