@@ -61,6 +61,11 @@ pub struct PipelineArgs {
     /// frame restores and encodes up to four views).
     #[arg(long)]
     pub same_view: Option<String>,
+    /// Cameras in the one service (1 or 2): with 2, a second unit with the same optics and
+    /// scene and its own copy of every view (`b-…`); clients spread over both units' views, and
+    /// each row reports both cameras' capture rates and the share of the machine's cores used.
+    #[arg(long, default_value_t = 1)]
+    pub cameras: usize,
 }
 
 #[derive(Args, Debug)]

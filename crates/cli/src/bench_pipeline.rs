@@ -9,7 +9,7 @@ use mirrorview_restore::color::yuyv_from_rgb;
 use mirrorview_restore::{remap_rgb, Config, Interp, MapRef};
 use mirrorview_service::proto::mirrorview_client::MirrorviewClient;
 use mirrorview_service::proto::{self, Encoding};
-use mirrorview_service::{Service, ServiceConfig};
+use mirrorview_service::{Service, ServiceConfig, UnitConfig};
 use serde_json::json;
 
 use crate::bench::PipelineArgs;
@@ -50,6 +50,9 @@ pub fn run(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
     if counts.iter().any(|&c| c == 0 || c > 256) || !(a.seconds > 0.0 && a.seconds <= 600.0) {
         bail!("--clients must be in [1, 256] each and --seconds in (0, 600]");
     }
+    if !(1..=2).contains(&a.cameras) {
+        bail!("--cameras = {}: must be 1 or 2", a.cameras);
+    }
     let optics =
         std::fs::read_to_string(&a.config).with_context(|| format!("reading {}", a.config.display()))?;
     let scene = std::fs::canonicalize(&a.scene).with_context(|| format!("{}", a.scene.display()))?;
@@ -57,10 +60,18 @@ pub fn run(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
     // service restores straight from YUYV, and the OpenCV side it is compared with starts from
     // the same bytes (scripts/bench-pipeline).
     let text = format!("{optics}\n[service]\nsource = \"sim:{}@prerender,yuyv\"\n", scene.display());
-    let cfg: ServiceConfig = toml::from_str(&text).context("building the service config")?;
+    let mut cfg: ServiceConfig = toml::from_str(&text).context("building the service config")?;
+    if a.cameras == 2 {
+        // The second camera: the same optics and scene, every view again under `b-…`.
+        let mut optics = cfg.optics.clone();
+        for v in &mut optics.views {
+            v.name = format!("b-{}", v.name);
+        }
+        cfg.units.push(UnitConfig { name: "b".into(), source: cfg.service.source.clone(), optics });
+    }
     let views: Vec<String> = match &a.same_view {
         Some(v) => vec![v.clone()],
-        None => cfg.optics.views.iter().map(|v| v.name.clone()).collect(),
+        None => cfg.unit_configs().iter().flat_map(|(_, u)| u.optics.views.iter().map(|v| v.name.clone())).collect(),
     };
     if let Some(dir) = &a.dump {
         dump(a, dir, &optics)?;
@@ -122,7 +133,8 @@ async fn measure(
     }
     // Let the clients warm up, then sample CPU and captured frames over the same window.
     tokio::time::sleep(Duration::from_millis(800)).await;
-    let cap0 = status.get_status(proto::GetStatusRequest {}).await?.into_inner().units[0].frames_captured;
+    let captured_now = |st: &proto::Status| st.units.iter().map(|u| u.frames_captured).collect::<Vec<_>>();
+    let cap0 = captured_now(&status.get_status(proto::GetStatusRequest {}).await?.into_inner());
     let (cpu0, t0) = (cpu_s(), Instant::now());
     let mut all = Vec::new();
     let mut server = Vec::new();
@@ -135,7 +147,10 @@ async fn measure(
     }
     let (cpu, secs) = (cpu_s() - cpu0, t0.elapsed().as_secs_f64());
     let st = status.get_status(proto::GetStatusRequest {}).await?.into_inner();
-    let captured = st.units[0].frames_captured - cap0;
+    let per_camera: Vec<f64> =
+        captured_now(&st).iter().zip(&cap0).map(|(now, before)| (now - before) as f64 / secs).collect();
+    let captured = captured_now(&st).iter().zip(&cap0).map(|(now, before)| now - before).sum::<u64>();
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let rss = rss_mib();
     let _ = stop.send(());
     server_task.await??;
@@ -148,7 +163,9 @@ async fn measure(
     Ok(json!({
         "clients": n,
         "seconds": secs,
-        "capture_fps": captured as f64 / secs,
+        "cameras": per_camera.len(),
+        "capture_fps": per_camera.iter().copied().fold(f64::INFINITY, f64::min),
+        "capture_fps_per_camera": per_camera,
         "min_client_fps": min_fps,
         "latency_p50_ms": q(0.5),
         "latency_p99_ms": q(0.99),
@@ -157,9 +174,10 @@ async fn measure(
         "server_latency_p99_ms": pick(&server, 0.99),
         "cpu_ms_per_frame": 1e3 * cpu / captured.max(1) as f64,
         "cpu_cores_busy": cpu / secs,
+        "cpu_share_of_machine": cpu / secs / cores as f64,
         "rss_mib": rss,
         "views": views.len().min(n),
-        "note": "CPU and RSS are the whole process: server and its in-process clients",
+        "note": "CPU and RSS are the whole process: server and its in-process clients; cpu_ms_per_frame is per captured frame of all cameras",
     }))
 }
 
