@@ -71,7 +71,11 @@ pub fn run(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
     }
     let views: Vec<String> = match &a.same_view {
         Some(v) => vec![v.clone()],
-        None => cfg.unit_configs().iter().flat_map(|(_, u)| u.optics.views.iter().map(|v| v.name.clone())).collect(),
+        None => cfg
+            .unit_configs()
+            .iter()
+            .flat_map(|(_, u)| u.optics.views.iter().map(|v| v.name.clone()))
+            .collect(),
     };
     if let Some(dir) = &a.dump {
         dump(a, dir, &optics)?;

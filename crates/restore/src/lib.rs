@@ -35,7 +35,7 @@ mod map;
 pub mod npy;
 mod remap;
 mod simd;
-mod simd_f32;
+mod simd_more;
 mod view;
 
 pub use config::{Config, Restorer};

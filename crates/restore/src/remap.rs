@@ -11,7 +11,7 @@ use crate::error::{Error, Result};
 use crate::image::{yuv_from_rgb, ImageMut, ImageRef, PixelFormat};
 use crate::kernel::{row_fixed, row_float, Interp, Taps};
 use crate::map::{FixedMap, FloatMap, MapGeometry, SubMap};
-use crate::{fast, simd, simd_f32};
+use crate::{fast, simd, simd_more};
 
 /// Output rows per parallel task.
 const ROWS_PER_TASK: usize = 4;
@@ -146,8 +146,9 @@ fn rgb_row_fn(interp: Interp, path: Path) -> RowFn<3> {
         (_, Path::Scalar) => oracle_fn::<3>(interp),
         (Interp::Bilinear, Path::Best) => simd::bilinear_rgb_row,
         (Interp::Bilinear, Path::Portable) => fast::bilinear_rgb_row,
-        (Interp::Nearest, _) => fast::nearest_row::<3>,
-        (Interp::Bicubic, Path::Best) => simd_f32::bicubic_fixed_row,
+        (Interp::Nearest, Path::Best) => simd_more::nearest_fixed_row,
+        (Interp::Nearest, Path::Portable) => fast::nearest_row::<3>,
+        (Interp::Bicubic, Path::Best) => simd_more::bicubic_fixed_row,
         (Interp::Bicubic, Path::Portable) => fast::bicubic_row::<3>,
     }
 }
@@ -200,9 +201,9 @@ fn float_oracle_fn<const C: usize>(interp: Interp) -> FloatRowFn<C> {
 fn rgb_float_fn(interp: Interp, path: Path) -> FloatRowFn<3> {
     match (interp, path) {
         (_, Path::Scalar) => float_oracle_fn::<3>(interp),
-        (Interp::Nearest, Path::Best) => simd_f32::nearest_float_row,
-        (Interp::Bilinear, Path::Best) => simd_f32::bilinear_float_row,
-        (Interp::Bicubic, Path::Best) => simd_f32::bicubic_float_row,
+        (Interp::Nearest, Path::Best) => simd_more::nearest_float_row,
+        (Interp::Bilinear, Path::Best) => simd_more::bilinear_float_row,
+        (Interp::Bicubic, Path::Best) => simd_more::bicubic_float_row,
         (Interp::Bilinear, Path::Portable) => fast::bilinear_float_row::<3>,
         (_, Path::Portable) => float_oracle_fn::<3>(interp),
     }

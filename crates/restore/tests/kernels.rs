@@ -142,12 +142,10 @@ fn fast_paths_equal_the_oracle_on_real_maps_with_strided_source() {
     }
 }
 
-/// The (source, kernel, map) combinations with an AVX2 kernel: bilinear from fixed and
-/// subsampled maps (RGB8 and YUYV), bicubic from those (RGB8), and every kernel from `f32` maps
-/// (RGB8). Nearest from fixed maps is a copy per pixel (no SIMD).
+/// The (source, kernel, map) combinations with an AVX2 kernel: every kernel on every map kind
+/// from RGB8; bilinear from fixed and subsampled maps from YUYV.
 fn has_avx2_kernel(format: PixelFormat, interp: Interp, map: MapRef) -> bool {
     match (format, interp, map) {
-        (PixelFormat::Rgb8, Interp::Nearest, MapRef::Fixed(_) | MapRef::Sub(_)) => false,
         (PixelFormat::Rgb8, _, _) => true,
         (PixelFormat::Yuyv, Interp::Bilinear, MapRef::Fixed(_) | MapRef::Sub(_)) => true,
         _ => false,

@@ -1,6 +1,6 @@
-//! AVX2 kernels whose arithmetic is `f32`, for RGB8 sources, 8 output pixels per step (one
-//! pixel per 32-bit lane, taps read with 32-bit gathers): nearest and bilinear from `f32` maps,
-//! bicubic from `f32` and from fixed-point maps.
+//! The AVX2 kernels beyond `simd.rs`'s bilinear from fixed-point maps, for RGB8 sources, 8
+//! output pixels per step (one pixel per 32-bit lane, taps read with 32-bit gathers): nearest,
+//! bilinear and bicubic from `f32` maps; nearest and bicubic from fixed-point maps.
 //!
 //! Each lane does the oracle's (`kernel.rs`) operations in the oracle's order — separate
 //! multiplies and adds (no fused multiply-add), the same floor, the same round-half-away-from-zero,
@@ -52,6 +52,17 @@ pub fn bicubic_float_row(src: &Taps<3>, map_x: &[f32], map_y: &[f32], fill: &[u8
         return;
     }
     crate::kernel::row_float(src, crate::Interp::Bicubic, map_x, map_y, fill, out);
+}
+
+/// Nearest RGB8 row from fixed-point cells: AVX2 when available, else the portable row.
+pub fn nearest_fixed_row(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fill: &[u8], out: &mut [u8]) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2_available() {
+        // SAFETY: AVX2 is present (checked just above).
+        unsafe { nearest_fixed_row_avx2(src, xy, frac, fill, out) };
+        return;
+    }
+    fast::nearest_row::<3>(src, xy, frac, fill, out);
 }
 
 /// Bicubic RGB8 row from fixed-point cells: AVX2 when available, else the portable row.
@@ -286,15 +297,8 @@ unsafe fn float_row_avx2<const I: u8>(
                 i += 8;
                 continue;
             }
-            // SAFETY: lanes not skipped have offsets in 0..=last; skipped lanes read nothing.
-            let t = unsafe {
-                _mm256_mask_i32gather_epi32::<1>(
-                    fill_v,
-                    s.base,
-                    off,
-                    _mm256_xor_si256(skip, _mm256_set1_epi32(-1)),
-                )
-            };
+            // SAFETY: every offset is in 0..=last (skipped lanes read offset 0, then take the fill).
+            let t = unsafe { s.gather(off) };
             _mm256_shuffle_epi8(_mm256_blendv_epi8(t, fill_v, skip), compact)
         } else {
             let (xf, yf) = (_mm256_floor_ps(x), _mm256_floor_ps(y));
@@ -445,6 +449,57 @@ unsafe fn bicubic_fixed_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], f
     }
     if i < n {
         fast::bicubic_row::<3>(src, &xy[i..n], &frac[i..n], fill, &mut out[3 * i..3 * n]);
+    }
+    count_groups(groups);
+}
+
+/// Nearest from fixed-point cells: the tap is the cell's integer part plus one where its fraction
+/// reaches half a pixel (the oracle's `fx ≥ 16`); a tap outside the source, or an invalid cell,
+/// takes the fill colour (the border is the fill).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn nearest_fixed_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fill: &[u8], out: &mut [u8]) {
+    let n = xy.len().min(frac.len()).min(out.len() / 3);
+    let s = Src::of(src);
+    let (w, h) = (s.w, s.h);
+    let invalid = _mm256_set1_epi32(i32::from(INVALID));
+    let mask = _mm256_set1_epi32(FRAC_ONE - 1);
+    let below_half = _mm256_set1_epi32(FRAC_ONE / 2 - 1);
+    let fill_v = _mm256_set1_epi32(i32::from_le_bytes([fill[0], fill[1], fill[2], 0]));
+    let compact = _mm256_setr_epi8(
+        0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1, //
+        0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1,
+    );
+    let mut i = 0;
+    let mut groups = 0u64;
+    while i + 8 <= n {
+        // SAFETY: i + 8 ≤ n ≤ xy.len(), frac.len(): 32- and 16-byte loads in bounds.
+        let cells = unsafe { _mm256_loadu_si256(xy.as_ptr().add(i) as *const __m256i) };
+        let f = unsafe { _mm256_cvtepu16_epi32(_mm_loadu_si128(frac.as_ptr().add(i) as *const __m128i)) };
+        let inv = _mm256_cmpeq_epi32(_mm256_and_si256(f, invalid), invalid);
+        // + 1 where the fraction is ≥ half: the compare's −1 subtracted.
+        let up_x = _mm256_cmpgt_epi32(_mm256_and_si256(f, mask), below_half);
+        let up_y =
+            _mm256_cmpgt_epi32(_mm256_and_si256(_mm256_srli_epi32(f, FRAC_BITS as i32), mask), below_half);
+        let x = _mm256_sub_epi32(_mm256_srai_epi32(_mm256_slli_epi32(cells, 16), 16), up_x);
+        let y = _mm256_sub_epi32(_mm256_srai_epi32(cells, 16), up_y);
+        let skip = _mm256_or_si256(inv, _mm256_or_si256(outside(x, 0, w - 1), outside(y, 0, h - 1)));
+        let off = _mm256_andnot_si256(skip, s.offset(x, y));
+        if hmax(off) > s.last {
+            fast::nearest_row::<3>(src, &xy[i..i + 8], &frac[i..i + 8], fill, &mut out[3 * i..3 * i + 24]);
+            i += 8;
+            continue;
+        }
+        // SAFETY: every offset is in 0..=last (skipped lanes read offset 0, then take the fill).
+        let t = unsafe { s.gather(off) };
+        let bytes = _mm256_shuffle_epi8(_mm256_blendv_epi8(t, fill_v, skip), compact);
+        // SAFETY: i + 8 ≤ n ≤ out.len() / 3.
+        unsafe { store_rgb_x8(out, 3 * i, bytes) };
+        i += 8;
+        groups += 1;
+    }
+    if i < n {
+        fast::nearest_row::<3>(src, &xy[i..n], &frac[i..n], fill, &mut out[3 * i..3 * n]);
     }
     count_groups(groups);
 }
