@@ -145,11 +145,10 @@ fn fast_paths_equal_the_oracle_on_real_maps_with_strided_source() {
 /// The (source, kernel, map) combinations with an AVX2 kernel: every kernel on every map kind
 /// from RGB8; bilinear from fixed and subsampled maps from YUYV.
 fn has_avx2_kernel(format: PixelFormat, interp: Interp, map: MapRef) -> bool {
-    match (format, interp, map) {
-        (PixelFormat::Rgb8, _, _) => true,
-        (PixelFormat::Yuyv, Interp::Bilinear, MapRef::Fixed(_) | MapRef::Sub(_)) => true,
-        _ => false,
-    }
+    matches!(
+        (format, interp, map),
+        (PixelFormat::Rgb8, _, _) | (PixelFormat::Yuyv, Interp::Bilinear, MapRef::Fixed(_) | MapRef::Sub(_))
+    )
 }
 
 /// The `f32` kernels' rounding: coordinates on and next to every 1/64 of a pixel (half-way
