@@ -220,11 +220,67 @@ fn dump(a: &PipelineArgs, dir: &std::path::Path, optics: &str) -> anyhow::Result
         std::hint::black_box(v);
     }
     times.sort_by(f64::total_cmp);
+    // The same image handed over as YUV 4:2:0 planes (what a restore straight into planes would
+    // give the encoder): libjpeg-turbo then skips its colour conversion and downsampling.
+    let planes = yuv420_planes(&out, g.width as usize, g.height as usize);
+    let mut yuv_times = Vec::new();
+    for k in 0..60 {
+        let img = turbojpeg::YuvImage {
+            pixels: planes.as_slice(),
+            width: g.width as usize,
+            align: 1,
+            height: g.height as usize,
+            subsamp: turbojpeg::Subsamp::Sub2x2,
+        };
+        let t = Instant::now();
+        let v = c.compress_yuv_to_vec(img)?;
+        if k >= 10 {
+            yuv_times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        std::hint::black_box(v);
+    }
+    yuv_times.sort_by(f64::total_cmp);
     println!(
         "{}",
-        json!({ "jpeg_encode_ms": times[times.len() / 2], "jpeg_size": format!("{}x{}", g.width, g.height), "quality": 80, "subsampling": "4:2:0", "encoder": "libjpeg-turbo (turbojpeg crate)" })
+        json!({
+            "jpeg_encode_ms": times[times.len() / 2],
+            "jpeg_encode_from_yuv420_planes_ms": yuv_times[yuv_times.len() / 2],
+            "jpeg_size": format!("{}x{}", g.width, g.height), "quality": 80, "subsampling": "4:2:0",
+            "encoder": "libjpeg-turbo (turbojpeg crate)",
+        })
     );
     Ok(())
+}
+
+/// JFIF YCbCr 4:2:0 planes (Y, then Cb, then Cr; chroma averaged over 2×2) of packed RGB8 —
+/// for timing the encoder on planes, not a bit-exact copy of libjpeg's own conversion.
+#[cfg(feature = "sim")]
+fn yuv420_planes(rgb: &[u8], w: usize, h: usize) -> Vec<u8> {
+    let (cw, ch) = (w.div_ceil(2), h.div_ceil(2));
+    let mut p = vec![0u8; w * h + 2 * cw * ch];
+    let px = |i: usize, j: usize| {
+        let o = 3 * (j.min(h - 1) * w + i.min(w - 1));
+        (f32::from(rgb[o]), f32::from(rgb[o + 1]), f32::from(rgb[o + 2]))
+    };
+    for j in 0..h {
+        for i in 0..w {
+            let (r, g, b) = px(i, j);
+            p[j * w + i] = (0.299 * r + 0.587 * g + 0.114 * b).round() as u8;
+        }
+    }
+    for j in 0..ch {
+        for i in 0..cw {
+            let (mut cb, mut cr) = (0.0, 0.0);
+            for (di, dj) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                let (r, g, b) = px(2 * i + di, 2 * j + dj);
+                cb += 128.0 - 0.168_736 * r - 0.331_264 * g + 0.5 * b;
+                cr += 128.0 + 0.5 * r - 0.418_688 * g - 0.081_312 * b;
+            }
+            p[w * h + j * cw + i] = (cb / 4.0).round().clamp(0.0, 255.0) as u8;
+            p[w * h + cw * ch + j * cw + i] = (cr / 4.0).round().clamp(0.0, 255.0) as u8;
+        }
+    }
+    p
 }
 
 /// Without the simulator, `--dump` cannot render the scene.
