@@ -2,8 +2,10 @@
 //!
 //! Formats: RGB8 → RGB8, GRAY8 → GRAY8, and YUYV → RGB8 fused (a crop never converts the whole
 //! source frame: only the taps it reads). Kernels: nearest, bilinear, bicubic, from an `f32`, a
-//! fixed-point or a subsampled map. Hot path (bilinear, fixed or subsampled): `simd.rs` / `fast.rs`;
-//! everything else and every fast path's oracle: `kernel.rs`. The per-frame path allocates nothing.
+//! fixed-point or a subsampled map. AVX2 (chosen at run time): bilinear from fixed and subsampled
+//! maps in `simd.rs` (RGB8 and YUYV), every other kernel × map kind for RGB8 in `simd_more.rs`;
+//! portable fast paths in `fast.rs`; every fast path's oracle, and what has no fast path, in
+//! `kernel.rs`. The per-frame path allocates nothing.
 
 use rayon::prelude::*;
 
@@ -174,6 +176,8 @@ fn gray_row_fn(interp: Interp, path: Path) -> RowFn<1> {
 
 type FloatRowFn<const C: usize> = fn(&Taps<C>, &[f32], &[f32], &[u8], &mut [u8]);
 
+/// The oracle over `f32` coordinates for kernel `I` (0 nearest, 1 bilinear, 2 bicubic), as a
+/// row function.
 fn float_oracle<const C: usize, const I: u8>(
     t: &Taps<C>,
     mx: &[f32],

@@ -1,7 +1,9 @@
 //! AVX2 bilinear RGB8 (and fused YUYV → RGB8) from fixed-point cells, 8 output pixels per step
 //! with 8-byte gathers, one kernel body for both layouts. Selected at
 //! run time (`is_x86_feature_detected!`); `fast::bilinear_rgb_row` (and through it the scalar
-//! oracle) handles every other CPU, the tail and any group with a cell near the border.
+//! oracle) handles every other CPU, the tail and any group with a cell near the border. Also the
+//! subsampled maps' per-row cell interpolation (`sub_row_range`), and the store and fill helpers
+//! `simd_more.rs` shares.
 #![allow(unsafe_code)]
 
 #[cfg(target_arch = "x86_64")]
