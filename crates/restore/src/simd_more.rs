@@ -87,6 +87,9 @@ struct Src {
     base: *const i32,
     /// The largest byte offset a 4-byte read may start at.
     last: i32,
+    /// The 4-byte read at any pixel of the source stays inside the data (a byte or more follows
+    /// the last pixel): a single-tap kernel needs no per-group bound.
+    roomy: bool,
     stride: __m256i,
     three: __m256i,
     w: i32,
@@ -100,6 +103,9 @@ impl Src {
         Src {
             base: src.data.as_ptr() as *const i32,
             last: (src.data.len() as i64 - 4).clamp(-1, i64::from(i32::MAX)) as i32,
+            roomy: src.w > 0
+                && src.h > 0
+                && src.data.len() > (src.h as usize - 1) * src.stride + 3 * src.w as usize,
             stride: _mm256_set1_epi32(src.stride as i32),
             three: _mm256_set1_epi32(3),
             w: src.w,
@@ -283,16 +289,15 @@ unsafe fn float_row_avx2<const I: u8>(
             continue;
         }
         let inv = _mm256_castps_si256(inv);
-        // f32::clamp(lo, hi) of a non-NaN value (maps never hold NaN).
-        let x = _mm256_min_ps(_mm256_max_ps(x, lo), hx);
-        let y = _mm256_min_ps(_mm256_max_ps(y, lo), hy);
         let bytes = if I == NEAREST {
+            // No clamp: beyond [−4, size + 4] the oracle's clamp only keeps the tap outside, and
+            // so does the conversion here (a coordinate past the i32 range converts to i32::MIN).
             let (ix, iy) = (round_half_away(x), round_half_away(y));
             // A lane outside the source (or invalid) takes the fill colour: the border is the fill.
             let off_src = _mm256_or_si256(outside(ix, 0, w - 1), outside(iy, 0, h - 1));
             let skip = _mm256_or_si256(off_src, inv);
             let off = _mm256_andnot_si256(skip, s.offset(ix, iy));
-            if hmax(off) > s.last {
+            if !s.roomy && hmax(off) > s.last {
                 fast_float::<I>(src, &map_x[i..i + 8], &map_y[i..i + 8], fill, &mut out[group]);
                 i += 8;
                 continue;
@@ -301,6 +306,9 @@ unsafe fn float_row_avx2<const I: u8>(
             let t = unsafe { s.gather(off) };
             _mm256_shuffle_epi8(_mm256_blendv_epi8(t, fill_v, skip), compact)
         } else {
+            // f32::clamp(lo, hi) of a non-NaN value (maps never hold NaN).
+            let x = _mm256_min_ps(_mm256_max_ps(x, lo), hx);
+            let y = _mm256_min_ps(_mm256_max_ps(y, lo), hy);
             let (xf, yf) = (_mm256_floor_ps(x), _mm256_floor_ps(y));
             // The taps' extent around (x0, y0): bilinear 0..=1, bicubic −1..=2.
             let (before, after) = if I == BILINEAR { (0, 1) } else { (1, 2) };
@@ -340,7 +348,10 @@ unsafe fn float_row_avx2<const I: u8>(
         };
         // SAFETY: i + 8 ≤ n ≤ out.len() / 3.
         unsafe { store_rgb_x8(out, 3 * i, bytes) };
-        fill_lanes(&mut out[group], inv_bits, fill);
+        if I != NEAREST {
+            // (Nearest blended the fill into its invalid lanes already.)
+            fill_lanes(&mut out[group], inv_bits, fill);
+        }
         i += 8;
         groups += 1;
     }
@@ -485,7 +496,7 @@ unsafe fn nearest_fixed_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], f
         let y = _mm256_sub_epi32(_mm256_srai_epi32(cells, 16), up_y);
         let skip = _mm256_or_si256(inv, _mm256_or_si256(outside(x, 0, w - 1), outside(y, 0, h - 1)));
         let off = _mm256_andnot_si256(skip, s.offset(x, y));
-        if hmax(off) > s.last {
+        if !s.roomy && hmax(off) > s.last {
             fast::nearest_row::<3>(src, &xy[i..i + 8], &frac[i..i + 8], fill, &mut out[3 * i..3 * i + 24]);
             i += 8;
             continue;
