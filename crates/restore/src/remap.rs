@@ -205,9 +205,9 @@ fn float_oracle_fn<const C: usize>(interp: Interp) -> FloatRowFn<C> {
 fn rgb_float_fn(interp: Interp, path: Path) -> FloatRowFn<3> {
     match (interp, path) {
         (_, Path::Scalar) => float_oracle_fn::<3>(interp),
-        (Interp::Nearest, Path::Best) => simd_more::nearest_float_row,
-        (Interp::Bilinear, Path::Best) => simd_more::bilinear_float_row,
-        (Interp::Bicubic, Path::Best) => simd_more::bicubic_float_row,
+        (Interp::Nearest, Path::Best) => simd_more::float_row::<{ simd_more::NEAREST }>,
+        (Interp::Bilinear, Path::Best) => simd_more::float_row::<{ simd_more::BILINEAR }>,
+        (Interp::Bicubic, Path::Best) => simd_more::float_row::<{ simd_more::BICUBIC }>,
         (Interp::Bilinear, Path::Portable) => fast::bilinear_float_row::<3>,
         (_, Path::Portable) => float_oracle_fn::<3>(interp),
     }

@@ -12,7 +12,9 @@ use std::arch::x86_64::*;
 use crate::fast::bilinear_rgb_row as portable_row;
 use crate::fast::bilinear_yuyv_row as portable_yuyv_row;
 use crate::kernel::Taps;
-use crate::map::{SubMap, FRAC_BITS, FRAC_ONE, INTERPOLATED, INVALID, ROUND_LIMIT, ROUND_MAGIC};
+use crate::map::SubMap;
+#[cfg(target_arch = "x86_64")]
+use crate::map::{FRAC_BITS, FRAC_ONE, INTERPOLATED, INVALID, ROUND_LIMIT, ROUND_MAGIC};
 
 /// Groups of 8 output pixels the AVX2 kernels computed with their gathers (not handed to the
 /// portable path at a border), since start: lets tests see that the SIMD path really ran.
@@ -197,6 +199,7 @@ unsafe fn sub_row_range_avx2(m: &SubMap, i0: u32, j: u32, xy: &mut [[i16; 2]], f
 /// A cell whose edges both lie within ±SAFE (1/32 px) keeps every pixel's coordinate inside
 /// ±32000 px (well inside the i16 range and the rounding's limit, with room for the few ulps of
 /// `left + d·t`'s rounding).
+#[cfg(target_arch = "x86_64")]
 const SAFE: f32 = 32_000.0 * FRAC_ONE as f32;
 
 /// The fixed-point cells of 8 pixels at coordinates `x`, `y` (1/32 px, already `left + d·t` as
@@ -539,6 +542,7 @@ pub(crate) unsafe fn store_rgb_x8(out: &mut [u8], at: usize, bytes: __m256i) {
 }
 
 /// Writes the fill colour over the pixels of an 8-pixel RGB group whose bit is set in `lanes`.
+#[cfg(target_arch = "x86_64")]
 #[inline]
 pub(crate) fn fill_lanes(group: &mut [u8], lanes: i32, fill: &[u8]) {
     if lanes != 0 {
@@ -551,6 +555,7 @@ pub(crate) fn fill_lanes(group: &mut [u8], lanes: i32, fill: &[u8]) {
 }
 
 /// Counts `groups` 8-pixel groups computed by an AVX2 kernel (see [`avx2_groups_run`]).
+#[cfg(target_arch = "x86_64")]
 pub(crate) fn count_groups(groups: u64) {
     AVX2_GROUPS.fetch_add(groups, std::sync::atomic::Ordering::Relaxed);
 }

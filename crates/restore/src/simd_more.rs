@@ -17,41 +17,19 @@ use crate::fast;
 use crate::kernel::Taps;
 #[cfg(target_arch = "x86_64")]
 use crate::map::{FRAC_BITS, FRAC_ONE, INVALID};
-use crate::simd::avx2_available;
 #[cfg(target_arch = "x86_64")]
-use crate::simd::{count_groups, fill_lanes, store_rgb_x8};
+use crate::simd::{avx2_available, count_groups, fill_lanes, store_rgb_x8};
 
-/// Nearest RGB8 row from `f32` coordinates: AVX2 when available, else the oracle.
-pub fn nearest_float_row(src: &Taps<3>, map_x: &[f32], map_y: &[f32], fill: &[u8], out: &mut [u8]) {
+/// RGB8 row from `f32` coordinates with kernel `I` ([`NEAREST`], [`BILINEAR`], [`BICUBIC`]):
+/// AVX2 when available, else the portable row (bilinear) or the oracle.
+pub fn float_row<const I: u8>(src: &Taps<3>, map_x: &[f32], map_y: &[f32], fill: &[u8], out: &mut [u8]) {
     #[cfg(target_arch = "x86_64")]
     if avx2_available() {
         // SAFETY: AVX2 is present (checked just above).
-        unsafe { float_row_avx2::<NEAREST>(src, map_x, map_y, fill, out) };
+        unsafe { float_row_avx2::<I>(src, map_x, map_y, fill, out) };
         return;
     }
-    crate::kernel::row_float(src, crate::Interp::Nearest, map_x, map_y, fill, out);
-}
-
-/// Bilinear RGB8 row from `f32` coordinates: AVX2 when available, else the portable row.
-pub fn bilinear_float_row(src: &Taps<3>, map_x: &[f32], map_y: &[f32], fill: &[u8], out: &mut [u8]) {
-    #[cfg(target_arch = "x86_64")]
-    if avx2_available() {
-        // SAFETY: AVX2 is present (checked just above).
-        unsafe { float_row_avx2::<BILINEAR>(src, map_x, map_y, fill, out) };
-        return;
-    }
-    fast::bilinear_float_row::<3>(src, map_x, map_y, fill, out);
-}
-
-/// Bicubic RGB8 row from `f32` coordinates: AVX2 when available, else the oracle.
-pub fn bicubic_float_row(src: &Taps<3>, map_x: &[f32], map_y: &[f32], fill: &[u8], out: &mut [u8]) {
-    #[cfg(target_arch = "x86_64")]
-    if avx2_available() {
-        // SAFETY: AVX2 is present (checked just above).
-        unsafe { float_row_avx2::<BICUBIC>(src, map_x, map_y, fill, out) };
-        return;
-    }
-    crate::kernel::row_float(src, crate::Interp::Bicubic, map_x, map_y, fill, out);
+    fast_float::<I>(src, map_x, map_y, fill, out);
 }
 
 /// Nearest RGB8 row from fixed-point cells: AVX2 when available, else the portable row.
@@ -76,9 +54,12 @@ pub fn bicubic_fixed_row(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fill: &[u
     fast::bicubic_row::<3>(src, xy, frac, fill, out);
 }
 
-const NEAREST: u8 = 0;
-const BILINEAR: u8 = 1;
-const BICUBIC: u8 = 2;
+/// Kernel `I` of [`float_row`]: nearest.
+pub const NEAREST: u8 = 0;
+/// Bilinear.
+pub const BILINEAR: u8 = 1;
+/// Bicubic.
+pub const BICUBIC: u8 = 2;
 
 /// Per-row constants of an RGB8 source.
 #[cfg(target_arch = "x86_64")]
