@@ -203,48 +203,49 @@ fn dump(a: &PipelineArgs, dir: &std::path::Path, optics: &str) -> anyhow::Result
     let mut c = turbojpeg::Compressor::new()?;
     c.set_quality(80)?;
     c.set_subsamp(turbojpeg::Subsamp::Sub2x2)?;
-    let mut times = Vec::new();
-    for k in 0..60 {
+    // Median of 50 encodes after 10 warm-up ones.
+    let median_ms = |encode: &mut dyn FnMut() -> anyhow::Result<Vec<u8>>| -> anyhow::Result<f64> {
+        let mut times = Vec::new();
+        for k in 0..60 {
+            let t = Instant::now();
+            let v = encode()?;
+            if k >= 10 {
+                times.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+            std::hint::black_box(v);
+        }
+        times.sort_by(f64::total_cmp);
+        Ok(times[times.len() / 2])
+    };
+    let (w, h) = (g.width as usize, g.height as usize);
+    let rgb_ms = median_ms(&mut || {
         let img = turbojpeg::Image {
             pixels: out.as_slice(),
-            width: g.width as usize,
-            pitch: 3 * g.width as usize,
-            height: g.height as usize,
+            width: w,
+            pitch: 3 * w,
+            height: h,
             format: turbojpeg::PixelFormat::RGB,
         };
-        let t = Instant::now();
-        let v = c.compress_to_vec(img)?;
-        if k >= 10 {
-            times.push(t.elapsed().as_secs_f64() * 1e3);
-        }
-        std::hint::black_box(v);
-    }
-    times.sort_by(f64::total_cmp);
+        Ok(c.compress_to_vec(img)?)
+    })?;
     // The same image handed over as YUV 4:2:0 planes (what a restore straight into planes would
     // give the encoder): libjpeg-turbo then skips its colour conversion and downsampling.
-    let planes = yuv420_planes(&out, g.width as usize, g.height as usize);
-    let mut yuv_times = Vec::new();
-    for k in 0..60 {
+    let planes = yuv420_planes(&out, w, h);
+    let yuv_ms = median_ms(&mut || {
         let img = turbojpeg::YuvImage {
             pixels: planes.as_slice(),
-            width: g.width as usize,
+            width: w,
             align: 1,
-            height: g.height as usize,
+            height: h,
             subsamp: turbojpeg::Subsamp::Sub2x2,
         };
-        let t = Instant::now();
-        let v = c.compress_yuv_to_vec(img)?;
-        if k >= 10 {
-            yuv_times.push(t.elapsed().as_secs_f64() * 1e3);
-        }
-        std::hint::black_box(v);
-    }
-    yuv_times.sort_by(f64::total_cmp);
+        Ok(c.compress_yuv_to_vec(img)?)
+    })?;
     println!(
         "{}",
         json!({
-            "jpeg_encode_ms": times[times.len() / 2],
-            "jpeg_encode_from_yuv420_planes_ms": yuv_times[yuv_times.len() / 2],
+            "jpeg_encode_ms": rgb_ms,
+            "jpeg_encode_from_yuv420_planes_ms": yuv_ms,
             "jpeg_size": format!("{}x{}", g.width, g.height), "quality": 80, "subsampling": "4:2:0",
             "encoder": "libjpeg-turbo (turbojpeg crate)",
         })

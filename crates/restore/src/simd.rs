@@ -343,7 +343,7 @@ unsafe fn bilinear_row_avx2<const YUYV: bool>(
     let stride_v = _mm256_set1_epi32(stride as i32);
     let three = _mm256_set1_epi32(3);
     let wmax = _mm256_set1_epi32(w - 2);
-    let hmax = _mm256_set1_epi32(h - 2);
+    let ymax = _mm256_set1_epi32(h - 2);
     let zero = _mm256_setzero_si256();
     let one = _mm256_set1_epi32(1);
     let not_one = _mm256_set1_epi32(!1);
@@ -410,7 +410,7 @@ unsafe fn bilinear_row_avx2<const YUYV: bool>(
         let y0 = _mm256_andnot_si256(inv, _mm256_srai_epi32(cells, 16));
         let bad = _mm256_or_si256(
             _mm256_or_si256(_mm256_cmpgt_epi32(zero, x0), _mm256_cmpgt_epi32(x0, wmax)),
-            _mm256_or_si256(_mm256_cmpgt_epi32(zero, y0), _mm256_cmpgt_epi32(y0, hmax)),
+            _mm256_or_si256(_mm256_cmpgt_epi32(zero, y0), _mm256_cmpgt_epi32(y0, ymax)),
         );
         if _mm256_movemask_epi8(bad) != 0 {
             portable(src, &xy[i..i + 8], &frac[i..i + 8], fill, &mut out[3 * i..3 * i + 24]);
@@ -425,10 +425,7 @@ unsafe fn bilinear_row_avx2<const YUYV: bool>(
         };
         let off = _mm256_add_epi32(_mm256_mullo_epi32(y0, stride_v), col);
         // The largest offset of the group bounds every read (all lanes are ≥ 0 here).
-        let m = _mm256_max_epi32(off, _mm256_permute2x128_si256(off, off, 1));
-        let m = _mm256_max_epi32(m, _mm256_shuffle_epi32(m, 0b01_00_11_10));
-        let m = _mm256_max_epi32(m, _mm256_shuffle_epi32(m, 0b10_11_00_01));
-        if i64::from(_mm256_cvtsi256_si32(m)) > limit {
+        if i64::from(hmax(off)) > limit {
             portable(src, &xy[i..i + 8], &frac[i..i + 8], fill, &mut out[3 * i..3 * i + 24]);
             i += 8;
             continue;
@@ -539,6 +536,16 @@ pub(crate) unsafe fn store_rgb_x8(out: &mut [u8], at: usize, bytes: __m256i) {
         out[at..at + 12].copy_from_slice(&tmp[..12]);
         out[at + 12..at + 24].copy_from_slice(&tmp[16..28]);
     }
+}
+
+/// The largest lane of `v`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+pub(crate) fn hmax(v: __m256i) -> i32 {
+    let m = _mm256_max_epi32(v, _mm256_permute2x128_si256(v, v, 1));
+    let m = _mm256_max_epi32(m, _mm256_shuffle_epi32(m, 0b01_00_11_10));
+    let m = _mm256_max_epi32(m, _mm256_shuffle_epi32(m, 0b10_11_00_01));
+    _mm256_cvtsi256_si32(m)
 }
 
 /// Writes the fill colour over the pixels of an 8-pixel RGB group whose bit is set in `lanes`.

@@ -18,7 +18,7 @@ use crate::kernel::Taps;
 #[cfg(target_arch = "x86_64")]
 use crate::map::{FRAC_BITS, FRAC_ONE, INVALID};
 #[cfg(target_arch = "x86_64")]
-use crate::simd::{avx2_available, count_groups, fill_lanes, store_rgb_x8};
+use crate::simd::{avx2_available, count_groups, fill_lanes, hmax, store_rgb_x8};
 
 /// RGB8 row from `f32` coordinates with kernel `I` ([`NEAREST`], [`BILINEAR`], [`BICUBIC`]):
 /// AVX2 when available, else the portable row (bilinear) or the oracle.
@@ -109,16 +109,6 @@ impl Src {
         // SAFETY: the caller keeps every offset within the data (4-byte reads).
         unsafe { _mm256_i32gather_epi32::<1>(self.base, off) }
     }
-}
-
-/// The largest lane of `v`.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn hmax(v: __m256i) -> i32 {
-    let m = _mm256_max_epi32(v, _mm256_permute2x128_si256(v, v, 1));
-    let m = _mm256_max_epi32(m, _mm256_shuffle_epi32(m, 0b01_00_11_10));
-    let m = _mm256_max_epi32(m, _mm256_shuffle_epi32(m, 0b10_11_00_01));
-    _mm256_cvtsi256_si32(m)
 }
 
 /// Any lane of `v` outside `lo..=hi`.
