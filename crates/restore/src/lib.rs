@@ -37,6 +37,7 @@ mod remap;
 mod simd;
 mod simd_more;
 mod view;
+mod yuv420;
 
 pub use config::{Config, Restorer};
 pub use error::{Error, Result};
@@ -46,6 +47,7 @@ pub use kernel::Interp;
 pub use map::{FixedMap, FloatMap, MapBuilder, MapGeometry, SubMap};
 pub use remap::{remap, remap_rgb, remap_with, MapRef, Path};
 pub use view::{build_views, Prepared, Projection, View, ViewConfig, ViewFrame, MAX_VIEW_PX};
+pub use yuv420::{remap_yuv420, remap_yuv420_with, yuv420_from_rgb, Yuv420Layout};
 
 /// Colour conversions: packed YUYV (4:2:2) and BT.601 YCbCr to and from RGB8, as the capture
 /// path and the tests use them.
@@ -63,6 +65,8 @@ pub mod fixed {
 /// the path they measured.
 pub mod cpu {
     pub use crate::simd::{avx2_available, avx2_groups_run};
+    /// 16-pixel steps of the YUV 4:2:0 conversion computed with AVX2 in this process.
+    pub use crate::yuv420::avx2_steps_run as yuv420_avx2_steps_run;
 }
 
 /// The Mercator projection's forms (latitude ↔ Mercator y), as the views use them.

@@ -87,15 +87,8 @@ pub fn remap_with(
     dst: &mut ImageMut,
     path: Path,
 ) -> Result<()> {
+    check_source(src, map)?;
     let g = map.geometry();
-    if (g.src_width, g.src_height) != (src.width, src.height) {
-        return Err(Error::SourceSize {
-            map_w: g.src_width,
-            map_h: g.src_height,
-            src_w: src.width,
-            src_h: src.height,
-        });
-    }
     if (g.width, g.height) != (dst.width, dst.height) {
         return Err(Error::BadImage {
             what: format!(
@@ -105,21 +98,103 @@ pub fn remap_with(
         });
     }
     match (src.format, dst.format) {
-        (PixelFormat::Rgb8, PixelFormat::Rgb8) => {
-            let taps = Taps::<3>::of(src, fill);
-            run(&taps, map, &fill, dst, rgb_row_fn(interp, path), rgb_float_fn(interp, path))
-        }
-        (PixelFormat::Yuyv, PixelFormat::Rgb8) => {
-            let taps = Taps::<3>::of(src, yuv_from_rgb(fill));
-            run(&taps, map, &fill, dst, yuyv_row_fn(interp, path), float_oracle_fn(interp))
+        (PixelFormat::Rgb8 | PixelFormat::Yuyv, PixelFormat::Rgb8) => {
+            run(&Rows::rgb(src, map, interp, fill, path), dst)
         }
         (PixelFormat::Gray8, PixelFormat::Gray8) => {
-            let taps = Taps::<1>::of(src, [fill[0]]);
-            run(&taps, map, &fill[..1], dst, gray_row_fn(interp, path), gray_float_fn(interp, path))
+            let rows = Rows {
+                taps: Taps::<1>::of(src, [fill[0]]),
+                map,
+                fill,
+                row_fn: gray_row_fn(interp, path),
+                float_fn: gray_float_fn(interp, path),
+            };
+            run(&rows, dst)
         }
         (s, d) => Err(Error::BadImage {
             what: format!("cannot remap {s:?} into {d:?} (RGB8→RGB8, YUYV→RGB8, GRAY8→GRAY8)"),
         }),
+    }
+}
+
+/// Checks that `map` was built for `src`'s size.
+pub(crate) fn check_source(src: &ImageRef, map: MapRef) -> Result<()> {
+    let g = map.geometry();
+    if (g.src_width, g.src_height) != (src.width, src.height) {
+        return Err(Error::SourceSize {
+            map_w: g.src_width,
+            map_h: g.src_height,
+            src_w: src.width,
+            src_h: src.height,
+        });
+    }
+    Ok(())
+}
+
+/// One source, one map and the row kernels chosen for them: writes any output row on demand.
+pub(crate) struct Rows<'a, const C: usize> {
+    taps: Taps<'a, C>,
+    map: MapRef<'a>,
+    /// The output's fill colour (its first `C` channels are used).
+    fill: [u8; 3],
+    row_fn: RowFn<C>,
+    float_fn: FloatRowFn<C>,
+}
+
+impl<'a> Rows<'a, 3> {
+    /// Rows of RGB8 output from an RGB8 or a YUYV source (the caller has checked the format).
+    pub(crate) fn rgb(
+        src: &ImageRef<'a>,
+        map: MapRef<'a>,
+        interp: Interp,
+        fill: [u8; 3],
+        path: Path,
+    ) -> Self {
+        if src.format == PixelFormat::Yuyv {
+            Rows {
+                taps: Taps::<3>::of(src, yuv_from_rgb(fill)),
+                map,
+                fill,
+                row_fn: yuyv_row_fn(interp, path),
+                float_fn: float_oracle_fn(interp),
+            }
+        } else {
+            Rows {
+                taps: Taps::<3>::of(src, fill),
+                map,
+                fill,
+                row_fn: rgb_row_fn(interp, path),
+                float_fn: rgb_float_fn(interp, path),
+            }
+        }
+    }
+}
+
+impl<const C: usize> Rows<'_, C> {
+    /// Output row `j` into `out` (at least `C` × the map's width bytes).
+    pub(crate) fn row(&self, j: usize, out: &mut [u8]) {
+        let w = self.map.geometry().width as usize;
+        let (taps, fill) = (&self.taps, &self.fill[..C]);
+        let out = &mut out[..w * C];
+        match self.map {
+            MapRef::Fixed(m) => {
+                let r = j * w..(j + 1) * w;
+                (self.row_fn)(taps, &m.xy[r.clone()], &m.frac[r], fill, out);
+            }
+            MapRef::Float(m) => {
+                let r = j * w..(j + 1) * w;
+                (self.float_fn)(taps, &m.map_x[r.clone()], &m.map_y[r], fill, out);
+            }
+            MapRef::Sub(m) => {
+                let mut xy = [[0i16; 2]; SUB_CHUNK];
+                let mut frac = [0u16; SUB_CHUNK];
+                for (k, chunk) in out.chunks_mut(SUB_CHUNK * C).enumerate() {
+                    let n = chunk.len() / C;
+                    m.fixed_row_range((k * SUB_CHUNK) as u32, j as u32, &mut xy[..n], &mut frac[..n]);
+                    (self.row_fn)(taps, &xy[..n], &frac[..n], fill, chunk);
+                }
+            }
+        }
     }
 }
 
@@ -221,46 +296,17 @@ fn gray_float_fn(interp: Interp, path: Path) -> FloatRowFn<1> {
     }
 }
 
-fn run<const C: usize>(
-    taps: &Taps<C>,
-    map: MapRef,
-    fill: &[u8],
-    dst: &mut ImageMut,
-    row_fn: RowFn<C>,
-    float_fn: FloatRowFn<C>,
-) -> Result<()> {
+/// Every output row of `rows` into `dst`, in parallel when the view is large enough.
+fn run<const C: usize>(rows: &Rows<C>, dst: &mut ImageMut) -> Result<()> {
     let (w, h) = (dst.width as usize, dst.height as usize);
-    let bpp = dst.format.bytes_per_pixel();
     let stride = dst.stride;
-    let do_row = |j: usize, out: &mut [u8]| {
-        let out = &mut out[..w * bpp];
-        match map {
-            MapRef::Fixed(m) => {
-                let r = j * w..(j + 1) * w;
-                row_fn(taps, &m.xy[r.clone()], &m.frac[r], fill, out);
-            }
-            MapRef::Float(m) => {
-                let r = j * w..(j + 1) * w;
-                float_fn(taps, &m.map_x[r.clone()], &m.map_y[r], fill, out);
-            }
-            MapRef::Sub(m) => {
-                let mut xy = [[0i16; 2]; SUB_CHUNK];
-                let mut frac = [0u16; SUB_CHUNK];
-                for (k, chunk) in out.chunks_mut(SUB_CHUNK * bpp).enumerate() {
-                    let n = chunk.len() / bpp;
-                    m.fixed_row_range((k * SUB_CHUNK) as u32, j as u32, &mut xy[..n], &mut frac[..n]);
-                    row_fn(taps, &xy[..n], &frac[..n], fill, chunk);
-                }
-            }
-        }
-    };
-    let need = stride * (h - 1) + w * bpp;
+    let need = stride * (h - 1) + w * C;
     if w * h < PARALLEL_MIN_PIXELS {
-        dst.data[..need].chunks_mut(stride).enumerate().for_each(|(j, out)| do_row(j, out));
+        dst.data[..need].chunks_mut(stride).enumerate().for_each(|(j, out)| rows.row(j, out));
     } else {
         dst.data[..need].par_chunks_mut(stride * ROWS_PER_TASK).enumerate().for_each(|(t, block)| {
             for (r, out) in block.chunks_mut(stride).enumerate() {
-                do_row(t * ROWS_PER_TASK + r, out);
+                rows.row(t * ROWS_PER_TASK + r, out);
             }
         });
     }
