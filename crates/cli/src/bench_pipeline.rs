@@ -6,6 +6,10 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use anyhow::{bail, Context};
 #[cfg(feature = "sim")]
 use mirrorview_restore::color::yuyv_from_rgb;
+#[cfg(feature = "sim")]
+use mirrorview_restore::{
+    remap, remap_yuv420, yuv420_from_rgb, ImageMut, ImageRef, PixelFormat, Yuv420Layout,
+};
 use mirrorview_restore::{remap_rgb, Config, Interp, MapRef};
 use mirrorview_service::proto::mirrorview_client::MirrorviewClient;
 use mirrorview_service::proto::{self, Encoding};
@@ -228,60 +232,77 @@ fn dump(a: &PipelineArgs, dir: &std::path::Path, optics: &str) -> anyhow::Result
         };
         Ok(c.compress_to_vec(img)?)
     })?;
-    // The same image handed over as YUV 4:2:0 planes (what a restore straight into planes would
-    // give the encoder): libjpeg-turbo then skips its colour conversion and downsampling.
-    let planes = yuv420_planes(&out, w, h);
-    let yuv_ms = median_ms(&mut || {
+    // The same image handed over as YUV 4:2:0 planes (exactly libjpeg's own: the JPEG is the
+    // same bytes): libjpeg-turbo then skips its colour conversion and downsampling.
+    let layout = Yuv420Layout { width: g.width, height: g.height };
+    let mut planes = vec![0u8; layout.len()];
+    yuv420_from_rgb(&out, g.width, g.height, &mut planes)?;
+    let from_planes = |c: &mut turbojpeg::Compressor, planes: &[u8]| -> anyhow::Result<Vec<u8>> {
         let img = turbojpeg::YuvImage {
-            pixels: planes.as_slice(),
+            pixels: planes,
             width: w,
             align: 1,
             height: h,
             subsamp: turbojpeg::Subsamp::Sub2x2,
         };
         Ok(c.compress_yuv_to_vec(img)?)
+    };
+    let yuv_ms = median_ms(&mut || from_planes(&mut c, &planes))?;
+    // The whole per-view cost on one thread, from the YUYV camera frame the service receives:
+    // restore + encode by the RGB8 route and by the planes route (what the service runs for JPEG
+    // clients at widths that are a multiple of 16).
+    let yuyv = yuyv_from_rgb(&cam.rgb, cam.width as usize);
+    let src = ImageRef::packed(cam.width, cam.height, PixelFormat::Yuyv, &yuyv)?;
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
+    let mut rgb = vec![0u8; 3 * w * h];
+    let rgb_route_ms = one.install(|| {
+        median_ms(&mut || {
+            let mut dst = ImageMut::packed(g.width, g.height, PixelFormat::Rgb8, &mut rgb)?;
+            remap(&src, MapRef::Fixed(&map), Interp::Bilinear, [0; 3], &mut dst)?;
+            let img = turbojpeg::Image {
+                pixels: rgb.as_slice(),
+                width: w,
+                pitch: 3 * w,
+                height: h,
+                format: turbojpeg::PixelFormat::RGB,
+            };
+            Ok(c.compress_to_vec(img)?)
+        })
+    })?;
+    let planes_route_ms = one.install(|| {
+        median_ms(&mut || {
+            remap_yuv420(&src, MapRef::Fixed(&map), Interp::Bilinear, [0; 3], &mut planes)?;
+            from_planes(&mut c, &planes)
+        })
+    })?;
+    let restore_ms = one.install(|| {
+        median_ms(&mut || {
+            remap_yuv420(&src, MapRef::Fixed(&map), Interp::Bilinear, [0; 3], &mut planes)?;
+            Ok(Vec::new())
+        })
+    })?;
+    let restore_rgb_ms = one.install(|| {
+        median_ms(&mut || {
+            let mut dst = ImageMut::packed(g.width, g.height, PixelFormat::Rgb8, &mut rgb)?;
+            remap(&src, MapRef::Fixed(&map), Interp::Bilinear, [0; 3], &mut dst)?;
+            Ok(Vec::new())
+        })
     })?;
     println!(
         "{}",
         json!({
+            "restore_into_rgb_ms": restore_rgb_ms,
             "jpeg_encode_ms": rgb_ms,
             "jpeg_encode_from_yuv420_planes_ms": yuv_ms,
+            "per_view_rgb_route_ms": rgb_route_ms,
+            "per_view_planes_route_ms": planes_route_ms,
+            "restore_into_planes_ms": restore_ms,
+            "per_view_note": "one thread, median of 50 after 10 warm-up: restore (fixed map, bilinear) from the YUYV camera frame + JPEG; the planes route writes libjpeg's own YUV 4:2:0 planes, so its JPEG is the RGB route's, byte for byte",
             "jpeg_size": format!("{}x{}", g.width, g.height), "quality": 80, "subsampling": "4:2:0",
             "encoder": "libjpeg-turbo (turbojpeg crate)",
         })
     );
     Ok(())
-}
-
-/// JFIF YCbCr 4:2:0 planes (Y, then Cb, then Cr; chroma averaged over 2×2) of packed RGB8 —
-/// for timing the encoder on planes, not a bit-exact copy of libjpeg's own conversion.
-#[cfg(feature = "sim")]
-fn yuv420_planes(rgb: &[u8], w: usize, h: usize) -> Vec<u8> {
-    let (cw, ch) = (w.div_ceil(2), h.div_ceil(2));
-    let mut p = vec![0u8; w * h + 2 * cw * ch];
-    let px = |i: usize, j: usize| {
-        let o = 3 * (j.min(h - 1) * w + i.min(w - 1));
-        (f32::from(rgb[o]), f32::from(rgb[o + 1]), f32::from(rgb[o + 2]))
-    };
-    for j in 0..h {
-        for i in 0..w {
-            let (r, g, b) = px(i, j);
-            p[j * w + i] = (0.299 * r + 0.587 * g + 0.114 * b).round() as u8;
-        }
-    }
-    for j in 0..ch {
-        for i in 0..cw {
-            let (mut cb, mut cr) = (0.0, 0.0);
-            for (di, dj) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
-                let (r, g, b) = px(2 * i + di, 2 * j + dj);
-                cb += 128.0 - 0.168_736 * r - 0.331_264 * g + 0.5 * b;
-                cr += 128.0 + 0.5 * r - 0.418_688 * g - 0.081_312 * b;
-            }
-            p[w * h + j * cw + i] = (cb / 4.0).round().clamp(0.0, 255.0) as u8;
-            p[w * h + cw * ch + j * cw + i] = (cr / 4.0).round().clamp(0.0, 255.0) as u8;
-        }
-    }
-    p
 }
 
 /// Without the simulator, `--dump` cannot render the scene.

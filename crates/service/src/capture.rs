@@ -10,10 +10,10 @@ use std::time::{Duration, Instant};
 
 use bytes::Bytes;
 use mirrorview_capture::FrameSource;
-use mirrorview_restore::{remap, ImageMut, Interp, MapRef, PixelFormat};
+use mirrorview_restore::{remap, remap_yuv420, ImageMut, Interp, MapRef, PixelFormat, Yuv420Layout};
 use rayon::prelude::*;
 
-use crate::encode::{encode_jpeg, frame_of, NoSignalFrames};
+use crate::encode::{encode_jpeg, encode_jpeg_yuv420, frame_of, NoSignalFrames};
 use crate::hub::Hub;
 use crate::proto;
 use crate::selection::unix_ns_now;
@@ -30,8 +30,8 @@ struct Captured<'a, 'f> {
     reason: &'a str,
 }
 
-/// One view to restore from a frame: the keys that show it, and its RGB buffer (reused frame
-/// after frame).
+/// One view to restore from a frame: the keys that show it, and its buffer (RGB8, or YUV 4:2:0
+/// planes when every key wants JPEG; reused frame after frame).
 struct ViewJob<'a> {
     name: &'a str,
     keys: Vec<&'a Key>,
@@ -44,10 +44,18 @@ fn restore_and_publish(hub: &Hub, c: &Captured, job: &mut ViewJob) {
     let (unit, frame, name, buf) = (c.unit, c.frame, job.name, &mut job.buf);
     let Some(map) = hub.catalog().map(name) else { return };
     let (w, h) = (map.geometry.width, map.geometry.height);
-    buf.resize(3 * (w * h) as usize, 0);
-    let ok = ImageMut::packed(w, h, PixelFormat::Rgb8, buf).and_then(|mut dst| {
-        remap(c.img, MapRef::Fixed(map), Interp::Bilinear, hub.catalog().fill(), &mut dst)
-    });
+    // JPEG only, at a width the planes give the RGB route's very bytes for: restore straight into
+    // YUV 4:2:0 planes (the encoder then converts and downsamples nothing).
+    let planes = w % 16 == 0 && job.keys.iter().all(|k| k.encoding != proto::Encoding::Rgb8);
+    let fill = hub.catalog().fill();
+    let ok = if planes {
+        buf.resize(Yuv420Layout { width: w, height: h }.len(), 0);
+        remap_yuv420(c.img, MapRef::Fixed(map), Interp::Bilinear, fill, buf)
+    } else {
+        buf.resize(3 * (w * h) as usize, 0);
+        ImageMut::packed(w, h, PixelFormat::Rgb8, buf)
+            .and_then(|mut dst| remap(c.img, MapRef::Fixed(map), Interp::Bilinear, fill, &mut dst))
+    };
     if let Err(e) = ok {
         lock(&unit.capture).set(CaptureState::Error, format!("restoring {name}: {e}"));
         return;
@@ -60,7 +68,11 @@ fn restore_and_publish(hub: &Hub, c: &Captured, job: &mut ViewJob) {
             None => {
                 let d = match key.encoding {
                     proto::Encoding::Rgb8 => Bytes::copy_from_slice(buf),
-                    _ => match encode_jpeg(buf, w, h, key.quality) {
+                    _ => match if planes {
+                        encode_jpeg_yuv420(buf, w, h, key.quality)
+                    } else {
+                        encode_jpeg(buf, w, h, key.quality)
+                    } {
                         Ok(d) => d,
                         Err(e) => {
                             lock(&unit.capture).set(CaptureState::Error, format!("JPEG: {e}"));

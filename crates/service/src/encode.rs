@@ -17,6 +17,45 @@ thread_local! {
 
 /// JPEG (4:2:0) of packed RGB8 with the calling thread's compressor.
 pub(crate) fn encode_jpeg(rgb: &[u8], w: u32, h: u32, quality: u32) -> Result<Bytes, turbojpeg::Error> {
+    with_compressor(quality, |comp| {
+        let image = turbojpeg::Image {
+            pixels: rgb,
+            width: w as usize,
+            pitch: 3 * w as usize,
+            height: h as usize,
+            format: turbojpeg::PixelFormat::RGB,
+        };
+        comp.compress_to_vec(image)
+    })
+}
+
+/// JPEG (4:2:0) of YUV 4:2:0 planes (TurboJPEG's layout, rows aligned to 1 byte, as
+/// `mirrorview_restore::remap_yuv420` writes them) with the calling thread's compressor: the
+/// bytes `encode_jpeg` gives for the RGB8 image the planes were computed from, when the width is
+/// a multiple of 16.
+pub(crate) fn encode_jpeg_yuv420(
+    planes: &[u8],
+    w: u32,
+    h: u32,
+    quality: u32,
+) -> Result<Bytes, turbojpeg::Error> {
+    with_compressor(quality, |comp| {
+        let image = turbojpeg::YuvImage {
+            pixels: planes,
+            width: w as usize,
+            align: 1,
+            height: h as usize,
+            subsamp: turbojpeg::Subsamp::Sub2x2,
+        };
+        comp.compress_yuv_to_vec(image)
+    })
+}
+
+/// Runs `f` with the calling thread's compressor set to `quality` and 4:2:0.
+fn with_compressor(
+    quality: u32,
+    f: impl FnOnce(&mut turbojpeg::Compressor) -> Result<Vec<u8>, turbojpeg::Error>,
+) -> Result<Bytes, turbojpeg::Error> {
     COMPRESSOR.with(|c| {
         let mut c = c.borrow_mut();
         if c.is_none() {
@@ -25,14 +64,7 @@ pub(crate) fn encode_jpeg(rgb: &[u8], w: u32, h: u32, quality: u32) -> Result<By
         let Some(comp) = c.as_mut() else { unreachable!("set above") };
         comp.set_quality(quality as i32)?;
         comp.set_subsamp(turbojpeg::Subsamp::Sub2x2)?;
-        let image = turbojpeg::Image {
-            pixels: rgb,
-            width: w as usize,
-            pitch: 3 * w as usize,
-            height: h as usize,
-            format: turbojpeg::PixelFormat::RGB,
-        };
-        Ok(Bytes::from(comp.compress_to_vec(image)?))
+        Ok(Bytes::from(f(comp)?))
     })
 }
 
