@@ -1,5 +1,5 @@
 //! AVX2 bilinear RGB8 (and fused YUYV → RGB8) from fixed-point cells, 8 output pixels per step
-//! with 8-byte gathers, one kernel body for both layouts. Selected at
+//! with 8-byte reads, one kernel body for both layouts. Selected at
 //! run time (`is_x86_feature_detected!`); `fast::bilinear_rgb_row` (and through it the scalar
 //! oracle) handles every other CPU, the tail and any group with a cell near the border. Also the
 //! subsampled maps' per-row cell interpolation (`sub_row_range`), and the store and fill helpers
@@ -16,7 +16,7 @@ use crate::map::SubMap;
 #[cfg(target_arch = "x86_64")]
 use crate::map::{FRAC_BITS, FRAC_ONE, INTERPOLATED, INVALID, ROUND_LIMIT, ROUND_MAGIC};
 
-/// Groups of 8 output pixels the AVX2 kernels computed with their gathers (not handed to the
+/// Groups of 8 output pixels the AVX2 kernels computed with their vector arithmetic (not handed to the
 /// portable path at a border), since start: lets tests see that the SIMD path really ran.
 static AVX2_GROUPS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
 
@@ -313,7 +313,7 @@ fn bilinear_row<const YUYV: bool>(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], 
 /// The two AVX2 kernels' shared body, `YUYV` choosing the source layout (monomorphized: no
 /// per-group branch survives).
 ///
-/// Per group of 8 output pixels: one 8-byte gather per row of taps, a byte shuffle to (left,
+/// Per group of 8 output pixels: one 8-byte read per row of taps, a byte shuffle to (left,
 /// right) pairs, a horizontal pass with 5-bit weights (maddubs: u8 × i8 → i16, ≤ 255·32), a
 /// vertical pass (madd: i16 × i16 → i32, ≤ 255·1024) — the oracle's Σ w_ij·p_ij with
 /// w_ij = (32−fx | fx)(32−fy | fy), the same integers exactly. Then:
@@ -339,7 +339,6 @@ unsafe fn bilinear_row_avx2<const YUYV: bool>(
     let data = src.data;
     // Every 8-byte read (at off and off + stride) must end inside `data`.
     let limit = data.len() as i64 - 8 - stride as i64;
-    let base = data.as_ptr() as *const i64;
     let stride_v = _mm256_set1_epi32(stride as i32);
     let three = _mm256_set1_epi32(3);
     let wmax = _mm256_set1_epi32(w - 2);
@@ -378,9 +377,8 @@ unsafe fn bilinear_row_avx2<const YUYV: bool>(
         0, 4, 8, 1, 5, 9, 2, 6, 10, 3, 7, 11, -1, -1, -1, -1, //
         0, 4, 8, 1, 5, 9, 2, 6, 10, 3, 7, 11, -1, -1, -1, -1,
     );
-    // Gather groups: A = pixels 0 1 4 5, B = 2 3 6 7, so that after packing, 128-bit lane 0 holds
+    // Read groups: A = pixels 0 1 4 5, B = 2 3 6 7, so that after packing, 128-bit lane 0 holds
     // pixels 0–3 and lane 1 pixels 4–7.
-    let order = _mm256_setr_epi32(0, 1, 4, 5, 2, 3, 6, 7);
     let spread_a = _mm256_setr_epi32(0, 0, 1, 1, 4, 4, 5, 5);
     let spread_b = _mm256_setr_epi32(2, 2, 3, 3, 6, 6, 7, 7);
     // Vertical weights for madd after unpacklo/hi: lo = pixels (0 | 4) of a group, hi = (1 | 5).
@@ -430,17 +428,23 @@ unsafe fn bilinear_row_avx2<const YUYV: bool>(
             i += 8;
             continue;
         }
-        let offo = _mm256_permutevar8x32_epi32(off, order);
-        let (oa, ob) = (_mm256_castsi256_si128(offo), _mm256_extracti128_si256(offo, 1));
+        // The 16 reads as plain 8-byte loads at offsets read back from the stack: on this
+        // generation of CPUs cheaper than four 4-element gathers (which the loads replace
+        // element for element: same bytes, same lanes).
+        let mut o = [0i32; 8];
+        // SAFETY: `o` has 8 lanes.
+        unsafe { _mm256_storeu_si256(o.as_mut_ptr() as *mut __m256i, off) };
+        let o = o.map(|v| v as usize);
         // SAFETY: every lane's offset is ≥ 0 and off + stride + 8 ≤ data.len() (checked above), so
         // the 8-byte reads at off and off + stride are in bounds.
         let (ta, tb, ba, bb) = unsafe {
-            let below = (data.as_ptr().add(stride)) as *const i64;
+            let top = data.as_ptr();
+            let below = top.add(stride);
             (
-                _mm256_i32gather_epi64::<1>(base, oa),
-                _mm256_i32gather_epi64::<1>(base, ob),
-                _mm256_i32gather_epi64::<1>(below, oa),
-                _mm256_i32gather_epi64::<1>(below, ob),
+                load_qwords(top, [o[0], o[1], o[4], o[5]]),
+                load_qwords(top, [o[2], o[3], o[6], o[7]]),
+                load_qwords(below, [o[0], o[1], o[4], o[5]]),
+                load_qwords(below, [o[2], o[3], o[6], o[7]]),
             )
         };
         let (ctrl_a, ctrl_b) = if YUYV {
@@ -506,6 +510,25 @@ unsafe fn bilinear_row_avx2<const YUYV: bool>(
         portable(src, &xy[i..n], &frac[i..n], fill, &mut out[3 * i..3 * n]);
     }
     count_groups(simd_groups);
+}
+
+/// The 8-byte reads at `p + o[k]` as the four qwords of a vector (k = 0, 1 in the low 128-bit
+/// lane, 2, 3 in the high one): what `_mm256_i32gather_epi64` gives for these offsets.
+///
+/// # Safety
+/// AVX2 must be present and every read in bounds.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn load_qwords(p: *const u8, o: [usize; 4]) -> __m256i {
+    // SAFETY: the caller guarantees the four 8-byte reads are in bounds.
+    unsafe {
+        let half = |a: usize, b: usize| {
+            let lo = _mm_castsi128_pd(_mm_loadl_epi64(p.add(a) as *const __m128i));
+            _mm_castpd_si128(_mm_loadh_pd(lo, p.add(b) as *const f64))
+        };
+        _mm256_inserti128_si256::<1>(_mm256_castsi128_si256(half(o[0], o[1])), half(o[2], o[3]))
+    }
 }
 
 /// Stores 8 RGB pixels held as 12 bytes at the start of each 128-bit lane of `bytes` (pixels 0–3,
