@@ -1,6 +1,10 @@
 //! The AVX2 kernels beyond `simd.rs`'s bilinear from fixed-point maps, for RGB8 sources, 8
-//! output pixels per step (one pixel per 32-bit lane, taps read with 32-bit gathers): nearest,
-//! bilinear and bicubic from `f32` maps; nearest and bicubic from fixed-point maps.
+//! output pixels per step (one pixel per 32-bit lane, 4 bytes read per tap): nearest, bilinear
+//! and bicubic from `f32` maps; nearest and bicubic from fixed-point maps. Nearest reads its one
+//! tap per lane with a 32-bit gather; bilinear and bicubic store the group's 8 offsets once and
+//! read their 4 or 16 taps with plain loads (measured faster than gathers on this AMD Zen 3:
+//! f32 bicubic 17 → 8.4 ms, fixed bicubic 13 → 8.1 ms, f32 bilinear 6.4 → 4.3 ms at 720p, one
+//! thread, the machine loaded; for nearest the loads were no faster).
 //!
 //! Each lane does the oracle's (`kernel.rs`) operations in the oracle's order — separate
 //! multiplies and adds (no fused multiply-add), the same floor, the same round-half-away-from-zero,
@@ -72,6 +76,8 @@ struct Src {
     /// the last pixel): a single-tap kernel needs no per-group bound.
     roomy: bool,
     stride: __m256i,
+    /// The row stride in bytes.
+    stride_bytes: usize,
     three: __m256i,
     w: i32,
     h: i32,
@@ -88,6 +94,7 @@ impl Src {
                 && src.h > 0
                 && src.data.len() > (src.h as usize - 1) * src.stride + 3 * src.w as usize,
             stride: _mm256_set1_epi32(src.stride as i32),
+            stride_bytes: src.stride,
             three: _mm256_set1_epi32(3),
             w: src.w,
             h: src.h,
@@ -108,6 +115,30 @@ impl Src {
     unsafe fn gather(&self, off: __m256i) -> __m256i {
         // SAFETY: the caller keeps every offset within the data (4-byte reads).
         unsafe { _mm256_i32gather_epi32::<1>(self.base, off) }
+    }
+
+    /// The lanes' byte offsets, for [`Src::load8`].
+    #[target_feature(enable = "avx2")]
+    fn offsets(&self, off: __m256i) -> [usize; 8] {
+        let mut o = [0i32; 8];
+        // SAFETY: `o` has 8 lanes.
+        unsafe { _mm256_storeu_si256(o.as_mut_ptr() as *mut __m256i, off) };
+        // Callers pass offsets ≥ 0 (checked against 0..=last).
+        o.map(|v| v as usize)
+    }
+
+    /// The 4 bytes at each `o[k] + delta`: what [`Src::gather`] reads for those offsets, as plain
+    /// loads (cheaper than a gather on this generation of CPUs where a group reads many taps from
+    /// the same offsets: bilinear 4, bicubic 16; nearest keeps the gather).
+    ///
+    /// # Safety
+    /// AVX2 must be present and every `o[k] + delta` in `0..=self.last`.
+    #[target_feature(enable = "avx2")]
+    unsafe fn load8(&self, o: &[usize; 8], delta: usize) -> __m256i {
+        let p = self.base as *const u8;
+        // SAFETY: the caller keeps every read within the data (4-byte reads).
+        let at = |k: usize| unsafe { (p.add(o[k] + delta) as *const i32).read_unaligned() };
+        _mm256_setr_epi32(at(0), at(1), at(2), at(3), at(4), at(5), at(6), at(7))
     }
 }
 
@@ -192,24 +223,21 @@ fn cubic_weights_x8(t: __m256) -> [__m256; 4] {
 unsafe fn bicubic_x8(s: &Src, base: __m256i, wx: &[__m256; 4], wy: &[__m256; 4]) -> [__m256i; 3] {
     let (mul, add) = (_mm256_mul_ps, _mm256_add_ps);
     let mut acc = [_mm256_setzero_ps(); 3];
-    let mut row_off = base;
+    let o = s.offsets(base);
     for (j, wyj) in wy.iter().enumerate() {
         let mut row = [_mm256_setzero_ps(); 3];
-        let mut off = row_off;
         for (i, wxi) in wx.iter().enumerate() {
             // SAFETY: the caller keeps every tap inside the data.
-            let t = unsafe { s.gather(off) };
+            let t = unsafe { s.load8(&o, j * s.stride_bytes + 3 * i) };
             let px = [channel::<0>(t), channel::<1>(t), channel::<2>(t)];
             for k in 0..3 {
                 // 0 + w·t is w·t exactly: starting from the first product is the oracle's sum.
                 row[k] = if i == 0 { mul(*wxi, px[k]) } else { add(row[k], mul(*wxi, px[k])) };
             }
-            off = _mm256_add_epi32(off, s.three);
         }
         for k in 0..3 {
             acc[k] = if j == 0 { mul(*wyj, row[k]) } else { add(acc[k], mul(*wyj, row[k])) };
         }
-        row_off = _mm256_add_epi32(row_off, s.stride);
     }
     let q10 = _mm256_set1_ps(1024.0);
     acc.map(|v| round_half_away(mul(v, q10)))
@@ -350,16 +378,9 @@ fn fast_float<const I: u8>(src: &Taps<3>, map_x: &[f32], map_y: &[f32], fill: &[
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn bilinear_x8(s: &Src, off: __m256i, tx: __m256, ty: __m256) -> [__m256i; 3] {
-    let below = _mm256_add_epi32(off, s.stride);
+    let (o, st) = (s.offsets(off), s.stride_bytes);
     // SAFETY: the caller keeps the four reads inside the data.
-    let (a, b, c, d) = unsafe {
-        (
-            s.gather(off),
-            s.gather(_mm256_add_epi32(off, s.three)),
-            s.gather(below),
-            s.gather(_mm256_add_epi32(below, s.three)),
-        )
-    };
+    let (a, b, c, d) = unsafe { (s.load8(&o, 0), s.load8(&o, 3), s.load8(&o, st), s.load8(&o, st + 3)) };
     let (mul, add, sub) = (_mm256_mul_ps, _mm256_add_ps, _mm256_sub_ps);
     let q10 = _mm256_set1_ps(1024.0);
     let lerp = |p: __m256, q: __m256, t: __m256| add(p, mul(sub(q, p), t));
