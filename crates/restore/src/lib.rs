@@ -1,7 +1,8 @@
 //! Restores the mirror camera's image into natural views: view definitions (Mercator — the
 //! paper's eq. 10 —, equirectangular, cylindrical, perspective blind-spot crops, a ground view for
 //! reversing), remap maps built from the exact forward model, and fast remap kernels (nearest,
-//! bilinear, bicubic; RGB8, GRAY8, and YUYV fused to RGB8).
+//! bilinear, bicubic; RGB8, GRAY8, and YUYV fused to RGB8), also straight into the YUV 4:2:0
+//! planes libjpeg-turbo would compute from the RGB8 view ([`remap_yuv420`]).
 //!
 //! # Conventions
 //! - **Frames**: a view is defined in the `mirror` frame (x across, y camera → mirror, z up, mm) or
