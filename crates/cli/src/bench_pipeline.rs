@@ -222,16 +222,17 @@ fn dump(a: &PipelineArgs, dir: &std::path::Path, optics: &str) -> anyhow::Result
         Ok(times[times.len() / 2])
     };
     let (w, h) = (g.width as usize, g.height as usize);
-    let rgb_ms = median_ms(&mut || {
+    let from_rgb = |c: &mut turbojpeg::Compressor, rgb: &[u8]| -> anyhow::Result<Vec<u8>> {
         let img = turbojpeg::Image {
-            pixels: out.as_slice(),
+            pixels: rgb,
             width: w,
             pitch: 3 * w,
             height: h,
             format: turbojpeg::PixelFormat::RGB,
         };
         Ok(c.compress_to_vec(img)?)
-    })?;
+    };
+    let rgb_ms = median_ms(&mut || from_rgb(&mut c, &out))?;
     // The same image handed over as YUV 4:2:0 planes (exactly libjpeg's own: the JPEG is the
     // same bytes): libjpeg-turbo then skips its colour conversion and downsampling.
     let layout = Yuv420Layout { width: g.width, height: g.height };
@@ -259,14 +260,7 @@ fn dump(a: &PipelineArgs, dir: &std::path::Path, optics: &str) -> anyhow::Result
         median_ms(&mut || {
             let mut dst = ImageMut::packed(g.width, g.height, PixelFormat::Rgb8, &mut rgb)?;
             remap(&src, MapRef::Fixed(&map), Interp::Bilinear, [0; 3], &mut dst)?;
-            let img = turbojpeg::Image {
-                pixels: rgb.as_slice(),
-                width: w,
-                pitch: 3 * w,
-                height: h,
-                format: turbojpeg::PixelFormat::RGB,
-            };
-            Ok(c.compress_to_vec(img)?)
+            from_rgb(&mut c, &rgb)
         })
     })?;
     let planes_route_ms = one.install(|| {
