@@ -44,9 +44,12 @@ fn restore_and_publish(hub: &Hub, c: &Captured, job: &mut ViewJob) {
     let (unit, frame, name, buf) = (c.unit, c.frame, job.name, &mut job.buf);
     let Some(map) = hub.catalog().map(name) else { return };
     let (w, h) = (map.geometry.width, map.geometry.height);
-    // JPEG only, at a width the planes give the RGB route's very bytes for: restore straight into
-    // YUV 4:2:0 planes (the encoder then converts and downsamples nothing).
-    let planes = w % 16 == 0 && job.keys.iter().all(|k| k.encoding != proto::Encoding::Rgb8);
+    // With `jpeg_from_planes`, JPEG only, at a width the planes give the RGB route's very bytes
+    // for: restore straight into YUV 4:2:0 planes (the encoder then converts and downsamples
+    // nothing).
+    let planes = hub.catalog().jpeg_from_planes()
+        && w % 16 == 0
+        && job.keys.iter().all(|k| k.encoding != proto::Encoding::Rgb8);
     let fill = hub.catalog().fill();
     let ok = if planes {
         buf.resize(Yuv420Layout { width: w, height: h }.len(), 0);

@@ -60,6 +60,12 @@ pub struct ServiceSection {
     /// Default JPEG quality, 1..=100.
     #[serde(default = "quality")]
     pub jpeg_quality: u32,
+    /// Restore JPEG-only views straight into YUV 4:2:0 planes and compress from them (off: from
+    /// RGB8). The JPEG bytes are the same either way (for view widths that are a multiple of 16;
+    /// other widths stay on RGB8); which is faster depends on the CPU: `mirrorview bench pipeline
+    /// --dump` times both (on the 2-core AMD Zen 3 VM of docs/pipeline.md, RGB8 was).
+    #[serde(default)]
+    pub jpeg_from_planes: bool,
     /// Largest gRPC message (bytes); the default fits a raw RGB8 1920×1080 frame.
     #[serde(default = "max_message")]
     pub max_message_bytes: usize,

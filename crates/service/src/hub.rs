@@ -23,6 +23,8 @@ pub(crate) struct Catalog {
     fill: [u8; 3],
     /// JPEG quality of a stream that asks for none.
     default_quality: u32,
+    /// Compress JPEG from YUV 4:2:0 planes restored directly (`[service] jpeg_from_planes`).
+    jpeg_from_planes: bool,
 }
 
 impl Catalog {
@@ -30,9 +32,15 @@ impl Catalog {
         view_info: Vec<proto::ViewInfo>,
         maps: HashMap<String, FixedMap>,
         fill: [u8; 3],
-        default_quality: u32,
+        (default_quality, jpeg_from_planes): (u32, bool),
     ) -> Self {
-        Catalog { view_info, maps, fill, default_quality }
+        Catalog { view_info, maps, fill, default_quality, jpeg_from_planes }
+    }
+
+    /// Whether JPEG-only views (of a width that is a multiple of 16) are restored into YUV 4:2:0
+    /// planes and compressed from them.
+    pub fn jpeg_from_planes(&self) -> bool {
+        self.jpeg_from_planes
     }
 
     /// Every view, in config order.

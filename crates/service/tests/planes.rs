@@ -1,12 +1,12 @@
-//! The service's JPEG frames come from YUV 4:2:0 planes (restored straight into them) and are
-//! byte for byte the JPEG of the RGB8 frame it serves for the same view and camera frame: the
-//! planes route changes the cost, not one decoded pixel. Its own test binary, so the process-wide
+//! With `[service] jpeg_from_planes = true` the service's JPEG frames come from YUV 4:2:0 planes
+//! (restored straight into them) and are byte for byte the JPEG of the RGB8 frame it serves for
+//! the same view and camera frame: the planes route changes the cost, not one decoded pixel. Its own test binary, so the process-wide
 //! count of AVX2 conversion steps belongs to this test alone.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the report
 
 mod common;
 
-use common::start;
+use common::{config, start_with};
 use mirrorview_restore::cpu::{avx2_available, yuv420_avx2_steps_run};
 use mirrorview_service::proto::{self, Encoding};
 
@@ -14,7 +14,20 @@ use mirrorview_service::proto::{self, Encoding};
 async fn jpeg_frames_from_planes_are_the_rgb_frames_jpeg() {
     // A still camera frame: every captured frame is the same image, so frames of different
     // sequences of one view are comparable.
-    let mut s = start(30).await;
+    let mut cfg = config(30);
+    assert!(!cfg.service.jpeg_from_planes, "off by default");
+    // Off: JPEG frames come from RGB8 (no plane conversion runs).
+    let mut s = start_with(&cfg).await;
+    let before = yuv420_avx2_steps_run();
+    let mut st = s.frames("panorama", Encoding::Jpeg).await;
+    for _ in 0..3 {
+        st.message().await.unwrap().expect("a frame");
+    }
+    drop(st);
+    assert_eq!(yuv420_avx2_steps_run(), before, "planes were computed with jpeg_from_planes off");
+    s.shutdown().await;
+    cfg.service.jpeg_from_planes = true;
+    let mut s = start_with(&cfg).await;
     for view in ["blindspot-right", "reverse", "panorama"] {
         for quality in [60, 80, 95] {
             let before = yuv420_avx2_steps_run();
