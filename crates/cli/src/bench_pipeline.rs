@@ -256,32 +256,27 @@ fn dump(a: &PipelineArgs, dir: &std::path::Path, optics: &str) -> anyhow::Result
     let src = ImageRef::packed(cam.width, cam.height, PixelFormat::Yuyv, &yuyv)?;
     let one = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
     let mut rgb = vec![0u8; 3 * w * h];
+    let into_rgb = |rgb: &mut [u8]| -> anyhow::Result<()> {
+        let mut dst = ImageMut::packed(g.width, g.height, PixelFormat::Rgb8, rgb)?;
+        Ok(remap(&src, MapRef::Fixed(&map), Interp::Bilinear, [0; 3], &mut dst)?)
+    };
+    let into_planes = |planes: &mut [u8]| -> anyhow::Result<()> {
+        Ok(remap_yuv420(&src, MapRef::Fixed(&map), Interp::Bilinear, [0; 3], planes)?)
+    };
     let rgb_route_ms = one.install(|| {
         median_ms(&mut || {
-            let mut dst = ImageMut::packed(g.width, g.height, PixelFormat::Rgb8, &mut rgb)?;
-            remap(&src, MapRef::Fixed(&map), Interp::Bilinear, [0; 3], &mut dst)?;
+            into_rgb(&mut rgb)?;
             from_rgb(&mut c, &rgb)
         })
     })?;
     let planes_route_ms = one.install(|| {
         median_ms(&mut || {
-            remap_yuv420(&src, MapRef::Fixed(&map), Interp::Bilinear, [0; 3], &mut planes)?;
+            into_planes(&mut planes)?;
             from_planes(&mut c, &planes)
         })
     })?;
-    let restore_ms = one.install(|| {
-        median_ms(&mut || {
-            remap_yuv420(&src, MapRef::Fixed(&map), Interp::Bilinear, [0; 3], &mut planes)?;
-            Ok(Vec::new())
-        })
-    })?;
-    let restore_rgb_ms = one.install(|| {
-        median_ms(&mut || {
-            let mut dst = ImageMut::packed(g.width, g.height, PixelFormat::Rgb8, &mut rgb)?;
-            remap(&src, MapRef::Fixed(&map), Interp::Bilinear, [0; 3], &mut dst)?;
-            Ok(Vec::new())
-        })
-    })?;
+    let restore_ms = one.install(|| median_ms(&mut || into_planes(&mut planes).map(|()| Vec::new())))?;
+    let restore_rgb_ms = one.install(|| median_ms(&mut || into_rgb(&mut rgb).map(|()| Vec::new())))?;
     println!(
         "{}",
         json!({

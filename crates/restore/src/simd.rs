@@ -431,10 +431,7 @@ unsafe fn bilinear_row_avx2<const YUYV: bool>(
         // The 16 reads as plain 8-byte loads at offsets read back from the stack: on this
         // generation of CPUs cheaper than four 4-element gathers (which the loads replace
         // element for element: same bytes, same lanes).
-        let mut o = [0i32; 8];
-        // SAFETY: `o` has 8 lanes.
-        unsafe { _mm256_storeu_si256(o.as_mut_ptr() as *mut __m256i, off) };
-        let o = o.map(|v| v as usize);
+        let o = offsets(off);
         // SAFETY: every lane's offset is ≥ 0 and off + stride + 8 ≤ data.len() (checked above), so
         // the 8-byte reads at off and off + stride are in bounds.
         let (ta, tb, ba, bb) = unsafe {
@@ -559,6 +556,16 @@ pub(crate) unsafe fn store_rgb_x8(out: &mut [u8], at: usize, bytes: __m256i) {
         out[at..at + 12].copy_from_slice(&tmp[..12]);
         out[at + 12..at + 24].copy_from_slice(&tmp[16..28]);
     }
+}
+
+/// The lanes of `v` (byte offsets, all ≥ 0) as `usize`, for plain loads at each.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+pub(crate) fn offsets(v: __m256i) -> [usize; 8] {
+    let mut o = [0i32; 8];
+    // SAFETY: `o` has 8 lanes.
+    unsafe { _mm256_storeu_si256(o.as_mut_ptr() as *mut __m256i, v) };
+    o.map(|v| v as usize)
 }
 
 /// The largest lane of `v`.

@@ -22,7 +22,7 @@ use crate::kernel::Taps;
 #[cfg(target_arch = "x86_64")]
 use crate::map::{FRAC_BITS, FRAC_ONE, INVALID};
 #[cfg(target_arch = "x86_64")]
-use crate::simd::{avx2_available, count_groups, fill_lanes, hmax, store_rgb_x8};
+use crate::simd::{avx2_available, count_groups, fill_lanes, hmax, offsets, store_rgb_x8};
 
 /// RGB8 row from `f32` coordinates with kernel `I` ([`NEAREST`], [`BILINEAR`], [`BICUBIC`]):
 /// AVX2 when available, else the portable row (bilinear) or the oracle.
@@ -115,16 +115,6 @@ impl Src {
     unsafe fn gather(&self, off: __m256i) -> __m256i {
         // SAFETY: the caller keeps every offset within the data (4-byte reads).
         unsafe { _mm256_i32gather_epi32::<1>(self.base, off) }
-    }
-
-    /// The lanes' byte offsets, for [`Src::load8`].
-    #[target_feature(enable = "avx2")]
-    fn offsets(&self, off: __m256i) -> [usize; 8] {
-        let mut o = [0i32; 8];
-        // SAFETY: `o` has 8 lanes.
-        unsafe { _mm256_storeu_si256(o.as_mut_ptr() as *mut __m256i, off) };
-        // Callers pass offsets ≥ 0 (checked against 0..=last).
-        o.map(|v| v as usize)
     }
 
     /// The 4 bytes at each `o[k] + delta`: what [`Src::gather`] reads for those offsets, as plain
@@ -223,7 +213,7 @@ fn cubic_weights_x8(t: __m256) -> [__m256; 4] {
 unsafe fn bicubic_x8(s: &Src, base: __m256i, wx: &[__m256; 4], wy: &[__m256; 4]) -> [__m256i; 3] {
     let (mul, add) = (_mm256_mul_ps, _mm256_add_ps);
     let mut acc = [_mm256_setzero_ps(); 3];
-    let o = s.offsets(base);
+    let o = offsets(base);
     for (j, wyj) in wy.iter().enumerate() {
         let mut row = [_mm256_setzero_ps(); 3];
         for (i, wxi) in wx.iter().enumerate() {
@@ -378,7 +368,7 @@ fn fast_float<const I: u8>(src: &Taps<3>, map_x: &[f32], map_y: &[f32], fill: &[
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn bilinear_x8(s: &Src, off: __m256i, tx: __m256, ty: __m256) -> [__m256i; 3] {
-    let (o, st) = (s.offsets(off), s.stride_bytes);
+    let (o, st) = (offsets(off), s.stride_bytes);
     // SAFETY: the caller keeps the four reads inside the data.
     let (a, b, c, d) = unsafe { (s.load8(&o, 0), s.load8(&o, 3), s.load8(&o, st), s.load8(&o, st + 3)) };
     let (mul, add, sub) = (_mm256_mul_ps, _mm256_add_ps, _mm256_sub_ps);

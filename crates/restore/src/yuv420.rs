@@ -121,21 +121,9 @@ fn cbcr_of(p: &[u8]) -> (i32, i32) {
 /// One pair of packed RGB8 rows (`r1` a copy of `r0` below the image's last row) into two Y rows
 /// and one row each of Cb and Cr, as libjpeg converts and downsamples them — the reference the
 /// AVX2 path equals. The rows' pixels are `r0.len() / 3`; `y0` and `y1` may be longer (the
-/// planes' even width: the last pixel repeated), `cb` and `cr` are `y0.len() / 2`.
-pub(crate) fn pair_scalar(r0: &[u8], r1: &[u8], y0: &mut [u8], y1: &mut [u8], cb: &mut [u8], cr: &mut [u8]) {
-    pair_scalar_from(0, r0, r1, y0, y1, cb, cr);
-}
-
-/// [`pair_scalar`] from chroma column `c0` on (pixel `2 c0`).
-fn pair_scalar_from(
-    c0: usize,
-    r0: &[u8],
-    r1: &[u8],
-    y0: &mut [u8],
-    y1: &mut [u8],
-    cb: &mut [u8],
-    cr: &mut [u8],
-) {
+/// planes' even width: the last pixel repeated), `cb` and `cr` are `y0.len() / 2`. Starts at
+/// chroma column `c0` (pixel `2 c0`): 0, or where the AVX2 steps stopped.
+fn pair_scalar(c0: usize, r0: &[u8], r1: &[u8], y0: &mut [u8], y1: &mut [u8], cb: &mut [u8], cr: &mut [u8]) {
     let w = r0.len() / 3;
     let px = |row: &[u8], i: usize| {
         let i = i.min(w - 1);
@@ -175,15 +163,15 @@ fn pair(path: Path, r0: &[u8], r1: &[u8], y0: &mut [u8], y1: &mut [u8], cb: &mut
     if path == Path::Best && crate::simd::avx2_available() {
         // SAFETY: AVX2 is present (checked above).
         let done = unsafe { pair_avx2(r0, r1, y0, y1, cb, cr) };
-        pair_scalar_from(done, r0, r1, y0, y1, cb, cr);
+        pair_scalar(done, r0, r1, y0, y1, cb, cr);
         return;
     }
     let _ = path;
-    pair_scalar(r0, r1, y0, y1, cb, cr);
+    pair_scalar(0, r0, r1, y0, y1, cb, cr);
 }
 
 /// The AVX2 conversion of whole 16-pixel steps from the start of the rows; returns the chroma
-/// columns done (the caller finishes the rest with [`pair_scalar_from`]). Each step reads 54
+/// columns done (the caller finishes the rest with [`pair_scalar`]). Each step reads 54
 /// bytes from its first pixel, so steps stop 18 pixels before the rows' end.
 ///
 /// Per 8 pixels, two 16-byte loads (pixels 0–3 and 4–7 in the two 128-bit lanes) are shuffled
@@ -303,12 +291,12 @@ fn check_planes(layout: Yuv420Layout, dst: &[u8]) -> Result<()> {
     Ok(())
 }
 
-/// Writes image rows `2k` and `2k + 1` as packed RGB8 into the two row buffers.
-type FillPair<'a> = dyn Fn(usize, &mut [u8], &mut [u8]) + Sync + 'a;
+/// Writes image row `j` as packed RGB8 into the buffer.
+type FillRow<'a> = dyn Fn(usize, &mut [u8]) + Sync + 'a;
 
-/// Runs `fill_pair(k, r0, r1)` (restore image rows `2k` and `2k + 1` into two RGB8 rows; `r1`
-/// is pre-filled by copying `r0` below the last row) and converts each pair into the planes.
-fn planes_by_pairs(layout: Yuv420Layout, dst: &mut [u8], path: Path, fill_pair: &FillPair) {
+/// Fills each pair of image rows `2k`, `2k + 1` with `fill_row` (below the last row, `r1` is a
+/// copy of `r0`, as libjpeg repeats the last row) and converts the pair into the planes.
+fn planes_by_pairs(layout: Yuv420Layout, dst: &mut [u8], path: Path, fill_row: &FillRow) {
     let (w, h) = (layout.width as usize, layout.height as usize);
     if w == 0 || h == 0 {
         return;
@@ -320,8 +308,10 @@ fn planes_by_pairs(layout: Yuv420Layout, dst: &mut [u8], path: Path, fill_pair: 
             let mut rows = rows.borrow_mut();
             rows.resize(6 * w, 0);
             let (r0, r1) = rows.split_at_mut(3 * w);
-            fill_pair(k, r0, r1);
-            if 2 * k + 1 >= h {
+            fill_row(2 * k, r0);
+            if 2 * k + 1 < h {
+                fill_row(2 * k + 1, r1);
+            } else {
                 r1.copy_from_slice(r0);
             }
             let (y0, y1) = y.split_at_mut(yw);
@@ -380,13 +370,7 @@ pub fn remap_yuv420_with(
     let layout = Yuv420Layout { width: g.width, height: g.height };
     check_planes(layout, dst)?;
     let rows = Rows::rgb(src, map, interp, fill, path);
-    let h = g.height as usize;
-    planes_by_pairs(layout, dst, path, &|k, r0, r1| {
-        rows.row(2 * k, r0);
-        if 2 * k + 1 < h {
-            rows.row(2 * k + 1, r1);
-        }
-    });
+    planes_by_pairs(layout, dst, path, &|j, out| rows.row(j, out));
     Ok(())
 }
 
@@ -401,11 +385,6 @@ pub fn yuv420_from_rgb(rgb: &[u8], width: u32, height: u32, dst: &mut [u8]) -> R
         });
     }
     check_planes(layout, dst)?;
-    planes_by_pairs(layout, dst, Path::Best, &|k, r0, r1| {
-        r0.copy_from_slice(&rgb[6 * k * w..(6 * k + 3) * w]);
-        if 2 * k + 1 < h {
-            r1.copy_from_slice(&rgb[(6 * k + 3) * w..(6 * k + 6) * w]);
-        }
-    });
+    planes_by_pairs(layout, dst, Path::Best, &|j, out| out.copy_from_slice(&rgb[3 * j * w..3 * (j + 1) * w]));
     Ok(())
 }
