@@ -118,19 +118,8 @@ async fn a_slow_client_does_not_slow_a_fast_one() {
     // client's window; a display client keeps it small, as this one does: 64 KiB) plus hyper's
     // per-stream send buffer on the server (~400 KiB), so a slow client first drains ~20 stale
     // frames (~21 KB each here: ~0.7 s at 30 fps), then skips.
-    // The camera's own rate, from its frames (sequence numbers over capture timestamps), first
-    // with the fast client alone: the baseline the rest is compared with, in the same run, so a
-    // busy machine moves both alike.
     let mut fast = fast_c.stream_frames(req("panorama")).await.unwrap().into_inner();
-    let rate = |a: &proto::Frame, b: &proto::Frame| {
-        (b.sequence - a.sequence) as f64 / ((b.capture_unix_ns - a.capture_unix_ns) as f64 * 1e-9)
-    };
-    let a0 = fast.message().await.unwrap().unwrap();
-    let mut a1 = a0.clone();
-    for _ in 0..30 {
-        a1 = fast.message().await.unwrap().unwrap();
-    }
-    let baseline = rate(&a0, &a1);
+    fast.message().await.unwrap().unwrap();
     let endpoint = Channel::from_shared(s.addr.clone()).unwrap().initial_stream_window_size(64 * 1024);
     let mut slow_c = MirrorviewClient::new(endpoint.connect().await.unwrap());
     let mut slow = slow_c.stream_frames(req("panorama")).await.unwrap().into_inner();
@@ -138,7 +127,11 @@ async fn a_slow_client_does_not_slow_a_fast_one() {
     let slow_task = tokio::spawn(async move {
         // One frame, then stall while the camera captures 90 more (counted by the server, not by
         // the wall clock: a busy machine captures slower; the transport's buffers hold ~20),
-        // then drain 40 frames.
+        // then drain 40 frames. This is also the check that the stalled client does not hold
+        // the camera back: a capture that waited for it would stop once its ~20 frames of buffer
+        // were full, and the 90 would never come. (Comparing the camera's rate before and
+        // during the stall measured the machine instead: other tests of this binary start and
+        // end meanwhile, and a debug build's simulated camera runs CPU-bound at 9-12 fps.)
         let first = slow.message().await.unwrap().unwrap().sequence;
         let captured = |st: proto::Status| st.units[0].frames_captured;
         let at_first = captured(status_c.get_status(proto::GetStatusRequest {}).await.unwrap().into_inner());
@@ -173,16 +166,8 @@ async fn a_slow_client_does_not_slow_a_fast_one() {
         n += 1;
     }
     let produced = last.sequence - first.sequence + 1;
-    // The fast client gets ≥ 95 % of the frames the camera produced meanwhile...
+    // The fast client gets ≥ 95 % of the frames the camera produced meanwhile.
     assert!(n as f64 >= 0.95 * produced as f64, "fast client got {n} of {produced}");
-    // ...and the camera kept its rate: a capture slowed by the stalled client would lower both
-    // the frames produced and the fast client's share of nothing. 0.8: the baseline and this
-    // window are each ~1 s on a shared machine.
-    let during = rate(&first, &last);
-    assert!(
-        during >= 0.8 * baseline,
-        "the camera ran at {during:.1} fps while a client stalled, {baseline:.1} fps before"
-    );
     let (seqs, missed) = slow_task.await.unwrap();
     // It skipped: 41 frames span far more than 41 sequence numbers (90 were captured during the
     // stall, ~20 fit in the buffers), and the server counted the frames it dropped for it: every
