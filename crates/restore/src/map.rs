@@ -548,15 +548,17 @@ mod interpolation_tests {
 
     /// A subsampled map's rows, whole and in odd chunks at odd starts, are the same cells on the
     /// AVX2 path (chosen at run time) as run by run — on a real view with stored cells at its
-    /// edge and the seam, for steps 4, 8, 16 and 5.
+    /// edge and the seam, for steps 4, 8, 16, 32 and 5; with AVX2, whole batches of 8 cells
+    /// took the batch path for each of the steps it serves (4 and multiples of 8).
     #[test]
     fn sub_map_rows_are_the_same_on_every_path() {
         let cfg: crate::Config = toml::from_str(include_str!("../../../deploy/paper-table1.toml")).unwrap();
         let r = cfg.build().unwrap();
         let b = r.builder("panorama").unwrap();
         let w = b.geometry().width as usize;
-        for step in [4, 5, 8, 16] {
+        for step in [4, 5, 8, 16, 32] {
             let m = b.sub_map(step);
+            let batches = crate::simd::SUB_BATCHES.load(std::sync::atomic::Ordering::Relaxed);
             let (mut stored, mut interpolated) = (0, 0);
             for j in (0..m.geometry.height).step_by(7) {
                 for (i0, n) in [(0, w), (3, w - 3), (13, 29), (w - 9, 9), (1, 1)] {
@@ -579,6 +581,10 @@ mod interpolation_tests {
                 stored > 0 && interpolated > stored,
                 "step {step}: {stored} stored, {interpolated} interpolated"
             );
+            let batched = crate::simd::SUB_BATCHES.load(std::sync::atomic::Ordering::Relaxed) > batches;
+            if crate::simd::avx2_available() && step != 5 {
+                assert!(batched, "step {step}: no whole batch of cells");
+            }
         }
     }
 }

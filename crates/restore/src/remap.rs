@@ -19,8 +19,9 @@ use crate::{fast, simd, simd_more};
 const ROWS_PER_TASK: usize = 4;
 /// Below this many output pixels the work stays on the calling thread.
 const PARALLEL_MIN_PIXELS: usize = 32 * 1024;
-/// Cells interpolated at a time from a subsampled map (stack buffer).
-const SUB_CHUNK: usize = 256;
+/// Cells interpolated at a time from a subsampled map (stack buffers: 6 KiB, L1-resident with the
+/// output row; fewer calls, each with its setup, than 256 at a time).
+const SUB_CHUNK: usize = 1024;
 
 /// A map of any kind.
 #[derive(Clone, Copy, Debug)]

@@ -27,6 +27,10 @@ pub fn avx2_groups_run() -> u64 {
     AVX2_GROUPS.load(std::sync::atomic::Ordering::Relaxed)
 }
 
+/// Whole batches of 8 interpolated cells `sub_row_range` wrote at once (tests: the fast path ran).
+#[cfg(test)]
+pub(crate) static SUB_BATCHES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
 /// `true` when this CPU runs the AVX2 path.
 pub fn avx2_available() -> bool {
     #[cfg(target_arch = "x86_64")]
@@ -127,13 +131,13 @@ unsafe fn sub_row_range_avx2(m: &SubMap, i0: u32, j: u32, xy: &mut [[i16; 2]], f
                         _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_and_ps(lv, abs), safe_v),
                         _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_and_ps(end, abs), safe_v),
                     );
-                    // Both coordinates of a cell (lanes 2q, 2q + 1) inside: bit q.
+                    // Both coordinates of a cell (lanes 2q, 2q + 1) inside: bit q (the pairs'
+                    // ANDs at the even bits, then the even bits packed together).
                     let bits = _mm256_movemask_ps(inside) as u32;
-                    for q in 0..4 {
-                        if (bits >> (2 * q)) & 3 == 3 {
-                            safe |= 1 << (4 * h + q);
-                        }
-                    }
+                    let mut b = bits & (bits >> 1) & 0x55;
+                    b = (b | (b >> 1)) & 0x33;
+                    b = (b | (b >> 2)) & 0x0F;
+                    safe |= b << (4 * h);
                     // SAFETY: 8 floats at 8·h of 16-float arrays.
                     unsafe {
                         _mm256_storeu_ps(left.as_mut_ptr().add(8 * h), lv);
@@ -153,6 +157,27 @@ unsafe fn sub_row_range_avx2(m: &SubMap, i0: u32, j: u32, xy: &mut [[i16; 2]], f
         let q = k % 8;
         let lane = |a: &[f32; 16], c: usize| _mm256_set1_ps(a[2 * q + c]);
         let is_safe = safe & (1 << q) != 0;
+        // A whole batch at once (the common case inside the mirror's image): 8 interpolated cells,
+        // all inside ±SAFE, from the first pixel of the first, for steps that fill whole vectors
+        // (4: two cells per vector, a multiple of 8: step / 8 vectors per cell). The same
+        // expressions as below (`ti + t` is exactly `t` here), without the per-cell checks.
+        let whole = 8 * step as usize;
+        if q == 0
+            && ti == 0
+            && safe == 0xFF
+            && (step == 4 || step % 8 == 0)
+            && i + whole <= n
+            && k + 8 <= cells_w
+            && row_cells[k..k + 8].iter().all(|&c| c == INTERPOLATED)
+        {
+            // SAFETY: i + 8·step ≤ n ≤ xy.len(), frac.len().
+            unsafe { batch_cells(&left, &d, step, xy.as_mut_ptr().add(i), frac.as_mut_ptr().add(i)) };
+            #[cfg(test)]
+            SUB_BATCHES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            i += whole;
+            k += 8;
+            continue;
+        }
         // Step 4: two neighbouring interpolated cells in one vector (lanes 0–3, 4–7).
         if step == 4 && ti == 0 && q < 7 && i + 8 <= n && k + 1 < cells_w && row_cells[k + 1] == INTERPOLATED
         {
@@ -193,6 +218,41 @@ unsafe fn sub_row_range_avx2(m: &SubMap, i0: u32, j: u32, xy: &mut [[i16; 2]], f
         }
         i += run;
         (k, ti) = (k + 1, 0);
+    }
+}
+
+/// The `8 · step` cells of 8 interpolated map cells in a row, all inside ±SAFE, whose left edges
+/// and steps (lanes `2q`, `2q + 1` of `left`, `d`) are given; `step` is 4 or a multiple of 8.
+///
+/// # Safety
+/// AVX2 must be present; `xy` and `frac` must have room for `8 · step` cells.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn batch_cells(left: &[f32; 16], d: &[f32; 16], step: u32, xy: *mut [i16; 2], frac: *mut u16) {
+    if step == 4 {
+        let pair_t = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 0.0, 1.0, 2.0, 3.0);
+        for h in 0..4 {
+            let two = |a: &[f32; 16], c: usize| {
+                _mm256_setr_m128(_mm_set1_ps(a[4 * h + c]), _mm_set1_ps(a[4 * h + 2 + c]))
+            };
+            let x = _mm256_add_ps(two(left, 0), _mm256_mul_ps(two(d, 0), pair_t));
+            let y = _mm256_add_ps(two(left, 1), _mm256_mul_ps(two(d, 1), pair_t));
+            // SAFETY: 8 cells at 8·h, inside the caller's 32.
+            unsafe { store_cells_x8(x, y, true, xy.add(8 * h), frac.add(8 * h)) };
+        }
+        return;
+    }
+    let iota = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+    let s = step as usize;
+    for q in 0..8 {
+        let (lx, ly) = (_mm256_set1_ps(left[2 * q]), _mm256_set1_ps(left[2 * q + 1]));
+        let (dx, dy) = (_mm256_set1_ps(d[2 * q]), _mm256_set1_ps(d[2 * q + 1]));
+        for t in (0..s).step_by(8) {
+            let tv = _mm256_add_ps(_mm256_set1_ps(t as f32), iota);
+            let (x, y) = (_mm256_add_ps(lx, _mm256_mul_ps(dx, tv)), _mm256_add_ps(ly, _mm256_mul_ps(dy, tv)));
+            // SAFETY: 8 cells at q·step + t, inside the caller's 8·step.
+            unsafe { store_cells_x8(x, y, true, xy.add(q * s + t), frac.add(q * s + t)) };
+        }
     }
 }
 

@@ -142,6 +142,42 @@ fn fast_paths_equal_the_oracle_on_real_maps_with_strided_source() {
     }
 }
 
+/// Bilinear from subsampled maps of every step kind (4 and multiples of 8: whole batches of
+/// cells interpolated at once; 5: cell by cell), from RGB8 and YUYV, on every view (seam, rim,
+/// the source's border): the oracle's bytes, and where the CPU has AVX2, the AVX2 kernel
+/// computed most groups.
+#[test]
+fn subsampled_bilinear_equals_the_oracle_at_every_step() {
+    let cfg: Config = toml::from_str(include_str!("../../../deploy/paper-table1.toml")).unwrap();
+    let r = cfg.build().unwrap();
+    let data = noise(3 * 640 * 480, 11);
+    let rgb = ImageRef::packed(640, 480, PixelFormat::Rgb8, &data).unwrap();
+    let yuyv = ImageRef::new(640, 480, 2 * 640, PixelFormat::Yuyv, &data).unwrap();
+    for view in ["panorama", "blindspot-left", "blindspot-right", "reverse"] {
+        let b = r.builder(view).unwrap();
+        let g = b.geometry();
+        for step in [4, 5, 8, 16, 32] {
+            let sub = b.sub_map(step);
+            for src in [&rgb, &yuyv] {
+                let map = MapRef::Sub(&sub);
+                let oracle = run(src, map, Interp::Bilinear, Path::Scalar, g.width, g.height, false);
+                let before = avx2_groups_run();
+                let best = run(src, map, Interp::Bilinear, Path::Best, g.width, g.height, false);
+                let groups = avx2_groups_run() - before;
+                assert!(best == oracle, "{view} {:?} step {step}: differs from the oracle", src.format);
+                // As in the test above: other tests running meanwhile can only add to the count.
+                let all = u64::from(g.width / 8 * g.height);
+                if avx2_available() {
+                    assert!(
+                        groups * 4 >= all,
+                        "{view} step {step}: the AVX2 kernel computed {groups} of {all} groups"
+                    );
+                }
+            }
+        }
+    }
+}
+
 /// The (source, kernel, map) combinations with an AVX2 kernel: every kernel on every map kind
 /// from RGB8; bilinear from fixed and subsampled maps from YUYV.
 fn has_avx2_kernel(format: PixelFormat, interp: Interp, map: MapRef) -> bool {
