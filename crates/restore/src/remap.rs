@@ -19,9 +19,17 @@ use crate::{fast, simd, simd_more};
 const ROWS_PER_TASK: usize = 4;
 /// Below this many output pixels the work stays on the calling thread.
 const PARALLEL_MIN_PIXELS: usize = 32 * 1024;
-/// Cells interpolated at a time from a subsampled map (stack buffers: 6 KiB, L1-resident with the
-/// output row; fewer calls, each with its setup, than 256 at a time).
+/// Cells interpolated at a time from a subsampled map (6 KiB: L1-resident with the output row;
+/// fewer calls, each with its setup, than 256 at a time).
 const SUB_CHUNK: usize = 1024;
+
+thread_local! {
+    /// Each thread's buffers for one chunk of a subsampled map's cells: allocated once, never
+    /// cleared (every cell a kernel reads was written for its row just before), so no 6 KiB
+    /// memset per output row.
+    static SUB_CELLS: std::cell::RefCell<(Vec<[i16; 2]>, Vec<u16>)> =
+        std::cell::RefCell::new((vec![[0; 2]; SUB_CHUNK], vec![0; SUB_CHUNK]));
+}
 
 /// A map of any kind.
 #[derive(Clone, Copy, Debug)]
@@ -186,15 +194,13 @@ impl<const C: usize> Rows<'_, C> {
                 let r = j * w..(j + 1) * w;
                 (self.float_fn)(taps, &m.map_x[r.clone()], &m.map_y[r], fill, out);
             }
-            MapRef::Sub(m) => {
-                let mut xy = [[0i16; 2]; SUB_CHUNK];
-                let mut frac = [0u16; SUB_CHUNK];
+            MapRef::Sub(m) => SUB_CELLS.with_borrow_mut(|(xy, frac)| {
                 for (k, chunk) in out.chunks_mut(SUB_CHUNK * C).enumerate() {
                     let n = chunk.len() / C;
                     m.fixed_row_range((k * SUB_CHUNK) as u32, j as u32, &mut xy[..n], &mut frac[..n]);
                     (self.row_fn)(taps, &xy[..n], &frac[..n], fill, chunk);
                 }
-            }
+            }),
         }
     }
 }
