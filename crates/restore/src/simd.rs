@@ -78,7 +78,6 @@ unsafe fn sub_row_range_avx2(m: &SubMap, i0: u32, j: u32, xy: &mut [[i16; 2]], f
     let mut safe = 0u32;
     let mut batch = usize::MAX;
     let iota = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
-    let pair_t = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 0.0, 1.0, 2.0, 3.0);
     let row_cells = &m.cells[l * cells_w..(l + 1) * cells_w];
     let mut i = 0usize;
     // The cell and the offset in it of pixel i0 + i: the first by division, the next ones by
@@ -181,11 +180,7 @@ unsafe fn sub_row_range_avx2(m: &SubMap, i0: u32, j: u32, xy: &mut [[i16; 2]], f
         // Step 4: two neighbouring interpolated cells in one vector (lanes 0–3, 4–7).
         if step == 4 && ti == 0 && q < 7 && i + 8 <= n && k + 1 < cells_w && row_cells[k + 1] == INTERPOLATED
         {
-            let two = |a: &[f32; 16], c: usize| {
-                _mm256_setr_m128(_mm_set1_ps(a[2 * q + c]), _mm_set1_ps(a[2 * q + 2 + c]))
-            };
-            let x = _mm256_add_ps(two(&left, 0), _mm256_mul_ps(two(&d, 0), pair_t));
-            let y = _mm256_add_ps(two(&left, 1), _mm256_mul_ps(two(&d, 1), pair_t));
+            let (x, y) = pair_xy(&left, &d, q);
             let both_safe = is_safe && safe & (2 << q) != 0;
             // SAFETY: i + 8 ≤ n ≤ xy.len(), frac.len().
             unsafe { store_cells_x8(x, y, both_safe, xy.as_mut_ptr().add(i), frac.as_mut_ptr().add(i)) };
@@ -230,13 +225,8 @@ unsafe fn sub_row_range_avx2(m: &SubMap, i0: u32, j: u32, xy: &mut [[i16; 2]], f
 #[target_feature(enable = "avx2")]
 unsafe fn batch_cells(left: &[f32; 16], d: &[f32; 16], step: u32, xy: *mut [i16; 2], frac: *mut u16) {
     if step == 4 {
-        let pair_t = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 0.0, 1.0, 2.0, 3.0);
         for h in 0..4 {
-            let two = |a: &[f32; 16], c: usize| {
-                _mm256_setr_m128(_mm_set1_ps(a[4 * h + c]), _mm_set1_ps(a[4 * h + 2 + c]))
-            };
-            let x = _mm256_add_ps(two(left, 0), _mm256_mul_ps(two(d, 0), pair_t));
-            let y = _mm256_add_ps(two(left, 1), _mm256_mul_ps(two(d, 1), pair_t));
+            let (x, y) = pair_xy(left, d, 2 * h);
             // SAFETY: 8 cells at 8·h, inside the caller's 32.
             unsafe { store_cells_x8(x, y, true, xy.add(8 * h), frac.add(8 * h)) };
         }
@@ -254,6 +244,20 @@ unsafe fn batch_cells(left: &[f32; 16], d: &[f32; 16], step: u32, xy: *mut [i16;
             unsafe { store_cells_x8(x, y, true, xy.add(q * s + t), frac.add(q * s + t)) };
         }
     }
+}
+
+/// Step 4: the coordinates (1/32 px) of the 4 pixels of cell `q` (lanes 0–3) and of cell `q + 1`
+/// (lanes 4–7) of a batch whose edges are `left`, `d`: `left + d·t`, t = 0..4.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn pair_xy(left: &[f32; 16], d: &[f32; 16], q: usize) -> (__m256, __m256) {
+    let pair_t = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 0.0, 1.0, 2.0, 3.0);
+    let two =
+        |a: &[f32; 16], c: usize| _mm256_setr_m128(_mm_set1_ps(a[2 * q + c]), _mm_set1_ps(a[2 * q + 2 + c]));
+    let x = _mm256_add_ps(two(left, 0), _mm256_mul_ps(two(d, 0), pair_t));
+    let y = _mm256_add_ps(two(left, 1), _mm256_mul_ps(two(d, 1), pair_t));
+    (x, y)
 }
 
 /// A cell whose edges both lie within ±SAFE (1/32 px) keeps every pixel's coordinate inside
