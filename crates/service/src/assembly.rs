@@ -72,7 +72,7 @@ pub(crate) fn assemble(plan: Plan) -> Result<Parts> {
         sources.push(source);
     }
     let s = &plan.service;
-    let catalog = Catalog::new(view_info, maps, s.fill, (s.jpeg_quality, s.jpeg_from_planes));
+    let catalog = Catalog::new(view_info, maps, s.fill, s.jpeg_quality, s.jpeg_from_planes);
     let default_override = Duration::from_millis(u64::from(s.override_default_ms));
     let hub = Hub::new(catalog, units, plan.views, plan.policy, default_override);
     Ok(Parts { hub, sources, can: plan.can })

@@ -32,7 +32,8 @@ impl Catalog {
         view_info: Vec<proto::ViewInfo>,
         maps: HashMap<String, FixedMap>,
         fill: [u8; 3],
-        (default_quality, jpeg_from_planes): (u32, bool),
+        default_quality: u32,
+        jpeg_from_planes: bool,
     ) -> Self {
         Catalog { view_info, maps, fill, default_quality, jpeg_from_planes }
     }
