@@ -79,6 +79,9 @@ unsafe fn sub_row_range_avx2(m: &SubMap, i0: u32, j: u32, xy: &mut [[i16; 2]], f
     let mut batch = usize::MAX;
     let iota = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
     let row_cells = &m.cells[l * cells_w..(l + 1) * cells_w];
+    // Steps whose batches of 8 cells fill whole vectors (4: two cells per vector, a multiple of
+    // 8: step / 8 vectors per cell), and the pixels of a batch.
+    let (batch_step, whole) = (step == 4 || step % 8 == 0, 8 * step as usize);
     let mut i = 0usize;
     // The cell and the offset in it of pixel i0 + i: the first by division, the next ones by
     // counting (each run ends a cell).
@@ -157,14 +160,12 @@ unsafe fn sub_row_range_avx2(m: &SubMap, i0: u32, j: u32, xy: &mut [[i16; 2]], f
         let lane = |a: &[f32; 16], c: usize| _mm256_set1_ps(a[2 * q + c]);
         let is_safe = safe & (1 << q) != 0;
         // A whole batch at once (the common case inside the mirror's image): 8 interpolated cells,
-        // all inside ±SAFE, from the first pixel of the first, for steps that fill whole vectors
-        // (4: two cells per vector, a multiple of 8: step / 8 vectors per cell). The same
+        // all inside ±SAFE, from the first pixel of the first, for the steps above. The same
         // expressions as below (`ti + t` is exactly `t` here), without the per-cell checks.
-        let whole = 8 * step as usize;
         if q == 0
             && ti == 0
             && safe == 0xFF
-            && (step == 4 || step % 8 == 0)
+            && batch_step
             && i + whole <= n
             && k + 8 <= cells_w
             && row_cells[k..k + 8].iter().all(|&c| c == INTERPOLATED)
