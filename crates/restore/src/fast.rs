@@ -3,7 +3,7 @@
 //! border-checking `Taps::tap`. A cell whose taps are not all inside the source (or that is
 //! invalid) goes through the oracle.
 
-use crate::image::rgb_from_yuv_scaled;
+use crate::image::rgb_from_yuv_q10;
 use crate::kernel::{cubic_weights, row_fixed, row_float, write_q10, Interp, Taps, BILINEAR_W};
 use crate::map::{FRAC_BITS, FRAC_ONE, INVALID};
 
@@ -97,7 +97,7 @@ pub fn bilinear_yuyv_row(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fill: &[u
             q[1] += u32::from(data[pair + 1]) * wt[k];
             q[2] += u32::from(data[pair + 3]) * wt[k];
         }
-        px.copy_from_slice(&rgb_from_yuv_scaled(q[0] as i32, q[1] as i32, q[2] as i32, 10));
+        px.copy_from_slice(&rgb_from_yuv_q10(q[0] as i32, q[1] as i32, q[2] as i32));
     }
 }
 

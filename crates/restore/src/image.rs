@@ -130,6 +130,35 @@ pub fn rgb_from_yuv_scaled(y: i32, u: i32, v: i32, in_bits: u32) -> [u8; 3] {
     [c(yy + CVR * vv), c(yy + CVG * vv + CUG * uu), c(yy + CUB * uu)]
 }
 
+/// The fused YUYV kernels' conversion: interpolated BT.601 limited-range YUV in Q10 (scaled by
+/// 2^10, as the bilinear and bicubic sums leave it) → RGB8, with `rgb_from_yuv_scaled`'s
+/// coefficients (each `c / 2^30` exactly, as an f32) in single precision: these f32 operations
+/// in this order, rounded half to even, then clamped. The AVX2 kernels compute the same
+/// operations (8 pixels at a time), so they give the same bytes.
+///
+/// Against the exact rational value of the coefficients' sum (what `rgb_from_yuv_scaled(y, u, v,
+/// 10)` rounds half up in 64-bit integers), f32 errs by < 2·10^-4 of an LSB over the whole Q10
+/// range: the two differ only at near-ties (the exact value within 2·10^-4 of a half), by 1
+/// (tested over a grid of the range against the integer version).
+#[inline]
+pub fn rgb_from_yuv_q10(y: i32, u: i32, v: i32) -> [u8; 3] {
+    let yf = (y - (16 << 10)).max(0) as f32;
+    let (uf, vf) = ((u - (128 << 10)) as f32, (v - (128 << 10)) as f32);
+    let ry = yf * Q10_KY;
+    let r = ry + vf * Q10_KVR;
+    let g = (ry + vf * Q10_KVG) + uf * Q10_KUG;
+    let b = ry + uf * Q10_KUB;
+    [r, g, b].map(|c| c.round_ties_even().clamp(0.0, 255.0) as u8)
+}
+
+/// `rgb_from_yuv_scaled`'s coefficients over 2^30 (20 fraction bits + 10 input bits): exact in
+/// f32 (each coefficient has ≤ 22 significant bits; dividing by a power of two is exact).
+pub(crate) const Q10_KY: f32 = 1_220_542.0 / (1u32 << 30) as f32;
+pub(crate) const Q10_KVR: f32 = 1_673_527.0 / (1u32 << 30) as f32;
+pub(crate) const Q10_KVG: f32 = -852_492.0 / (1u32 << 30) as f32;
+pub(crate) const Q10_KUG: f32 = -409_993.0 / (1u32 << 30) as f32;
+pub(crate) const Q10_KUB: f32 = 2_116_026.0 / (1u32 << 30) as f32;
+
 /// Converts a whole YUYV frame to RGB8 (the reference the fused path is checked against, and
 /// what OpenCV's `cvtColor(COLOR_YUV2RGB_YUYV)` computes).
 pub fn rgb_from_yuyv(src: &ImageRef, dst: &mut ImageMut) -> Result<()> {

@@ -7,7 +7,7 @@
 //! the output is written, so a YUYV source is interpolated in YUV and converted once per output
 //! pixel (the fused path).
 
-use crate::image::{rgb_from_yuv_scaled, PixelFormat};
+use crate::image::{rgb_from_yuv_q10, PixelFormat};
 use crate::map::{FRAC_BITS, INVALID};
 
 /// Interpolation kernels.
@@ -115,7 +115,7 @@ impl<'a, const C: usize> Taps<'a, C> {
 #[inline]
 pub fn write_q10<const C: usize>(q: [i32; C], format: PixelFormat, out: &mut [u8]) {
     if format == PixelFormat::Yuyv && C == 3 {
-        out[..3].copy_from_slice(&rgb_from_yuv_scaled(q[0], q[1], q[2], 10));
+        out[..3].copy_from_slice(&rgb_from_yuv_q10(q[0], q[1], q[2]));
     } else {
         for (o, v) in out.iter_mut().zip(q) {
             *o = ((v + 512) >> 10).clamp(0, 255) as u8;

@@ -53,7 +53,9 @@ pub use yuv420::{remap_yuv420, remap_yuv420_with, yuv420_from_rgb, Yuv420Layout}
 /// Colour conversions: packed YUYV (4:2:2) and BT.601 YCbCr to and from RGB8, as the capture
 /// path and the tests use them.
 pub mod color {
-    pub use crate::image::{rgb_from_yuv_scaled, rgb_from_yuyv, yuv_from_rgb, yuyv_from_rgb};
+    pub use crate::image::{
+        rgb_from_yuv_q10, rgb_from_yuv_scaled, rgb_from_yuyv, yuv_from_rgb, yuyv_from_rgb,
+    };
 }
 
 /// The fixed-point map format ([`crate::FixedMap`]): source coordinates in 1/`FRAC_ONE` pixel,

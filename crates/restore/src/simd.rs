@@ -385,7 +385,8 @@ fn bilinear_row<const YUYV: bool>(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], 
 /// - RGB8: the qword holds the left and right tap (R G B R G B x x); + 512 >> 10, packed.
 /// - YUYV: the qword starts at the left tap's pixel pair (Y0 U0 Y1 V0 Y2 U1 Y3 V1 holds both
 ///   taps' luma and chroma), the shuffle picks Y, U and V by the left tap's parity, and the Q10
-///   sums are converted to RGB by `rgb_from_yuv_q10_x8` (exact as well).
+///   sums are converted to RGB by `rgb_from_yuv_q10_x8` (`image::rgb_from_yuv_q10`'s f32
+///   operations, the same bytes).
 ///
 /// Groups with an invalid lane fill it; a group with a tap near the border, or whose reads would
 /// end past the data, goes to the portable row (the oracle's bytes).
@@ -662,57 +663,48 @@ pub(crate) fn count_groups(groups: u64) {
     AVX2_GROUPS.fetch_add(groups, std::sync::atomic::Ordering::Relaxed);
 }
 
-/// `rgb_from_yuv_scaled(y, u, v, 10)` for 8 pixels in 32-bit lanes, exactly.
-///
-/// The integer version computes `clamp((Σ c·x + 2^29) >> 30)` with 21-bit coefficients and
-/// 18-bit Q10 inputs in 64 bits. Here each input is split as `x = 512·xh + xl` (`xl` in
-/// [0, 512)), so `H = Σ c·xh` (|H| < 1.2·10^9) and `L = Σ c·xl` (|L| < 1.8·10^9) fit in i32, and
-/// `(512·H + L + 2^29) >> 30 = (H + 2^20 + (L >> 9)) >> 21`: with `L = 512·(L >> 9) + r`,
-/// 0 ≤ r < 512, the remainder is below one step of the outer floor and never changes it.
+/// `rgb_from_yuv_q10` for 8 pixels in 32-bit lanes: the same f32 operations in the same order,
+/// rounded half to even by `cvtps_epi32` (the default rounding mode), so the same values —
+/// except that they are not clamped: the caller's unsigned saturating packs (i32 → u16 → u8)
+/// clamp them to [0, 255], as `rgb_from_yuv_q10` does (every value lies in [−300, 600]).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn rgb_from_yuv_q10_x8(y: __m256i, u: __m256i, v: __m256i) -> (__m256i, __m256i, __m256i) {
-    let coef = |c: i32| _mm256_set1_epi32(c);
-    let (cy, cvr, cvg, cug, cub) =
-        (coef(1_220_542), coef(1_673_527), coef(-852_492), coef(-409_993), coef(2_116_026));
-    let yy = _mm256_max_epi32(_mm256_sub_epi32(y, coef(16 << 10)), _mm256_setzero_si256());
-    let uu = _mm256_sub_epi32(u, coef(128 << 10));
-    let vv = _mm256_sub_epi32(v, coef(128 << 10));
-    let low9 = coef(511);
-    let (yh, yl) = (_mm256_srai_epi32(yy, 9), _mm256_and_si256(yy, low9));
-    let (uh, ul) = (_mm256_srai_epi32(uu, 9), _mm256_and_si256(uu, low9));
-    let (vh, vl) = (_mm256_srai_epi32(vv, 9), _mm256_and_si256(vv, low9));
-    let half = coef(1 << 20);
-    let zero = _mm256_setzero_si256();
-    let max = coef(255);
-    let finish = |h: __m256i, l: __m256i| {
-        let r = _mm256_srai_epi32(_mm256_add_epi32(_mm256_add_epi32(h, half), _mm256_srai_epi32(l, 9)), 21);
-        _mm256_min_epi32(_mm256_max_epi32(r, zero), max)
-    };
-    let mul = _mm256_mullo_epi32;
-    let add = _mm256_add_epi32;
-    let (ych, ycl) = (mul(yh, cy), mul(yl, cy));
-    let r = finish(add(ych, mul(vh, cvr)), add(ycl, mul(vl, cvr)));
-    let g = finish(add(add(ych, mul(vh, cvg)), mul(uh, cug)), add(add(ycl, mul(vl, cvg)), mul(ul, cug)));
-    let b = finish(add(ych, mul(uh, cub)), add(ycl, mul(ul, cub)));
-    (r, g, b)
+    use crate::image::{Q10_KUB, Q10_KUG, Q10_KVG, Q10_KVR, Q10_KY};
+    let c = _mm256_set1_ps;
+    let (mul, add) = (_mm256_mul_ps, _mm256_add_ps);
+    let yy = _mm256_max_epi32(_mm256_sub_epi32(y, _mm256_set1_epi32(16 << 10)), _mm256_setzero_si256());
+    let yf = _mm256_cvtepi32_ps(yy);
+    let uf = _mm256_cvtepi32_ps(_mm256_sub_epi32(u, _mm256_set1_epi32(128 << 10)));
+    let vf = _mm256_cvtepi32_ps(_mm256_sub_epi32(v, _mm256_set1_epi32(128 << 10)));
+    let ry = mul(yf, c(Q10_KY));
+    let r = add(ry, mul(vf, c(Q10_KVR)));
+    let g = add(add(ry, mul(vf, c(Q10_KVG))), mul(uf, c(Q10_KUG)));
+    let b = add(ry, mul(uf, c(Q10_KUB)));
+    (_mm256_cvtps_epi32(r), _mm256_cvtps_epi32(g), _mm256_cvtps_epi32(b))
 }
 
 #[cfg(all(test, target_arch = "x86_64"))]
 mod tests {
     use super::*;
-    use crate::image::rgb_from_yuv_scaled;
+    use crate::image::{rgb_from_yuv_q10, rgb_from_yuv_scaled};
 
-    /// The split 32-bit conversion equals the 64-bit one over the whole Q10 range: a grid with
-    /// steps coprime to 1024 (every low-bit pattern occurs) plus both ends of each axis.
-    #[test]
-    fn q10_conversion_is_exact_over_the_range() {
-        if !avx2_available() {
-            return;
-        }
+    /// The Q10 range's test grid: steps coprime to 1024 (every low-bit pattern occurs) plus both
+    /// ends of each axis and the offsets' neighbours.
+    fn axis() -> Vec<i32> {
         let top = 255 * 1024;
         let mut axis: Vec<i32> = (0..=top).step_by(1021).collect();
         axis.extend([1, 511, 512, 513, 16 * 1024 - 1, 16 * 1024, 128 * 1024, top - 1, top]);
+        axis
+    }
+
+    /// The AVX2 conversion (after the packs' clamp) equals the scalar one over the grid.
+    #[test]
+    fn q10_conversion_x8_equals_the_scalar_one() {
+        if !avx2_available() {
+            return;
+        }
+        let axis = axis();
         let mut checked = 0u64;
         for &y in &axis {
             for &u in &axis {
@@ -733,13 +725,60 @@ mod tests {
                         (o[0], o[1], o[2])
                     };
                     for k in 0..v.len() {
-                        let want = rgb_from_yuv_scaled(y, u, vs[k], 10);
-                        assert_eq!([r[k], g[k], b[k]], want.map(i32::from), "y {y} u {u} v {}", vs[k]);
+                        let lanes = [r[k], g[k], b[k]];
+                        assert!(lanes.iter().all(|c| (-300..=600).contains(c)), "{lanes:?}");
+                        let want = rgb_from_yuv_q10(y, u, vs[k]);
+                        assert_eq!(lanes.map(|c| c.clamp(0, 255) as u8), want, "y {y} u {u} v {}", vs[k]);
                         checked += 1;
                     }
                 }
             }
         }
         assert!(checked > 200_000, "{checked}");
+    }
+
+    /// Against the exact value (64-bit integers, independent of f32): equal except at near-ties,
+    /// where the two differ by 1 and the exact value lies within 2·10^-4 of a half (the f32
+    /// sum's error is below 10^-4 LSB: ≤ 4 roundings of at most half an ulp of 600, 3·10^-5).
+    #[test]
+    fn q10_conversion_is_exact_but_at_near_ties() {
+        const C: [[i64; 3]; 3] =
+            [[1_220_542, 0, 1_673_527], [1_220_542, -409_993, -852_492], [1_220_542, 2_116_026, 0]];
+        let axis = axis();
+        let (mut checked, mut ties) = (0u64, 0u64);
+        for &y in &axis {
+            for &u in &axis {
+                // Every third v: 6·10^6 triples (the f32 error does not depend on v's low bits
+                // more than on y's or u's, which are all taken).
+                for &v in axis.iter().step_by(3) {
+                    let got = rgb_from_yuv_q10(y, u, v);
+                    let want = rgb_from_yuv_scaled(y, u, v, 10);
+                    let x = [
+                        i64::from((y - (16 << 10)).max(0)),
+                        i64::from(u - (128 << 10)),
+                        i64::from(v - (128 << 10)),
+                    ];
+                    for ch in 0..3 {
+                        checked += 1;
+                        if got[ch] == want[ch] {
+                            continue;
+                        }
+                        let s: i64 = (0..3).map(|k| C[ch][k] * x[k]).sum();
+                        // Distance of s / 2^30 from the nearest half-integer, in LSB.
+                        let frac = s.rem_euclid(1 << 30) as f64 / (1u64 << 30) as f64;
+                        let off = (frac - 0.5).abs();
+                        assert!(
+                            (i32::from(got[ch]) - i32::from(want[ch])).abs() == 1 && off < 2e-4,
+                            "y {y} u {u} v {v} channel {ch}: {} vs exact {} ({off:.2e} from a half)",
+                            got[ch],
+                            want[ch]
+                        );
+                        ties += 1;
+                    }
+                }
+            }
+        }
+        assert!(checked > 4_000_000, "{checked}");
+        assert!(ties * 10_000 < checked, "{ties} near-ties in {checked}");
     }
 }
