@@ -112,22 +112,22 @@ impl<'a> ImageMut<'a> {
     }
 }
 
-/// BT.601 limited-range YUV → RGB in 20-bit fixed point, OpenCV's `COLOR_YUV2RGB_YUYV`
-/// coefficients (1.164, 1.596, −0.813, −0.391, 2.018). Inputs scaled by `2^in_bits`.
+/// OpenCV's `COLOR_YUV2RGB_YUYV` coefficients in 20-bit fixed point (round(c · 2^20) of 1.164,
+/// 1.596, −0.813, −0.391, 2.018): Y→RGB, V→R, V→G, U→G, U→B.
+pub(crate) const YUV_RGB_Q20: [i32; 5] = [1_220_542, 1_673_527, -852_492, -409_993, 2_116_026];
+
+/// BT.601 limited-range YUV → RGB in 20-bit fixed point ([`YUV_RGB_Q20`]). Inputs scaled by
+/// `2^in_bits`.
 #[inline]
 pub fn rgb_from_yuv_scaled(y: i32, u: i32, v: i32, in_bits: u32) -> [u8; 3] {
-    const CY: i64 = 1_220_542;
-    const CVR: i64 = 1_673_527;
-    const CVG: i64 = -852_492;
-    const CUG: i64 = -409_993;
-    const CUB: i64 = 2_116_026;
+    let [cy, cvr, cvg, cug, cub] = YUV_RGB_Q20.map(i64::from);
     let one = 1i64 << in_bits;
-    let yy = (i64::from(y) - 16 * one).max(0) * CY;
+    let yy = (i64::from(y) - 16 * one).max(0) * cy;
     let (uu, vv) = (i64::from(u) - 128 * one, i64::from(v) - 128 * one);
     let shift = 20 + in_bits;
     let half = 1i64 << (shift - 1);
     let c = |x: i64| ((x + half) >> shift).clamp(0, 255) as u8;
-    [c(yy + CVR * vv), c(yy + CVG * vv + CUG * uu), c(yy + CUB * uu)]
+    [c(yy + cvr * vv), c(yy + cvg * vv + cug * uu), c(yy + cub * uu)]
 }
 
 /// The fused YUYV kernels' conversion: interpolated BT.601 limited-range YUV in Q10 (scaled by
@@ -151,13 +151,16 @@ pub fn rgb_from_yuv_q10(y: i32, u: i32, v: i32) -> [u8; 3] {
     [r, g, b].map(|c| c.round_ties_even().clamp(0.0, 255.0) as u8)
 }
 
-/// `rgb_from_yuv_scaled`'s coefficients over 2^30 (20 fraction bits + 10 input bits): exact in
-/// f32 (each coefficient has ≤ 22 significant bits; dividing by a power of two is exact).
-pub(crate) const Q10_KY: f32 = 1_220_542.0 / (1u32 << 30) as f32;
-pub(crate) const Q10_KVR: f32 = 1_673_527.0 / (1u32 << 30) as f32;
-pub(crate) const Q10_KVG: f32 = -852_492.0 / (1u32 << 30) as f32;
-pub(crate) const Q10_KUG: f32 = -409_993.0 / (1u32 << 30) as f32;
-pub(crate) const Q10_KUB: f32 = 2_116_026.0 / (1u32 << 30) as f32;
+/// `YUV_RGB_Q20` over 2^30 (20 fraction bits + 10 input bits): exact in f32 (each coefficient has
+/// ≤ 22 significant bits; dividing by a power of two is exact).
+const fn q10_k(i: usize) -> f32 {
+    YUV_RGB_Q20[i] as f32 / (1u32 << 30) as f32
+}
+pub(crate) const Q10_KY: f32 = q10_k(0);
+pub(crate) const Q10_KVR: f32 = q10_k(1);
+pub(crate) const Q10_KVG: f32 = q10_k(2);
+pub(crate) const Q10_KUG: f32 = q10_k(3);
+pub(crate) const Q10_KUB: f32 = q10_k(4);
 
 /// Converts a whole YUYV frame to RGB8 (the reference the fused path is checked against, and
 /// what OpenCV's `cvtColor(COLOR_YUV2RGB_YUYV)` computes).

@@ -742,8 +742,9 @@ mod tests {
     /// sum's error is below 10^-4 LSB: ≤ 4 roundings of at most half an ulp of 600, 3·10^-5).
     #[test]
     fn q10_conversion_is_exact_but_at_near_ties() {
-        const C: [[i64; 3]; 3] =
-            [[1_220_542, 0, 1_673_527], [1_220_542, -409_993, -852_492], [1_220_542, 2_116_026, 0]];
+        // Per channel, the coefficients of (Y, U, V).
+        let [cy, cvr, cvg, cug, cub] = crate::image::YUV_RGB_Q20.map(i64::from);
+        let c = [[cy, 0, cvr], [cy, cug, cvg], [cy, cub, 0]];
         let axis = axis();
         let (mut checked, mut ties) = (0u64, 0u64);
         for &y in &axis {
@@ -763,7 +764,7 @@ mod tests {
                         if got[ch] == want[ch] {
                             continue;
                         }
-                        let s: i64 = (0..3).map(|k| C[ch][k] * x[k]).sum();
+                        let s: i64 = (0..3).map(|k| c[ch][k] * x[k]).sum();
                         // Distance of s / 2^30 from the nearest half-integer, in LSB.
                         let frac = s.rem_euclid(1 << 30) as f64 / (1u64 << 30) as f64;
                         let off = (frac - 0.5).abs();
