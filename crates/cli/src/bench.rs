@@ -7,7 +7,9 @@ use anyhow::Context;
 use clap::{Args, Subcommand, ValueEnum};
 use mirrorview_restore::accuracy::{geometric_error, psnr_rgb, reference_bicubic};
 use mirrorview_restore::color::yuyv_from_rgb;
-use mirrorview_restore::{remap, ImageMut, ImageRef, Interp, MapRef, PixelFormat};
+use mirrorview_restore::{
+    remap, remap_yuv420, ImageMut, ImageRef, Interp, MapRef, PixelFormat, Yuv420Layout,
+};
 use serde_json::json;
 
 use crate::restore_cmd::{BuiltMap, MapKind, ViewInput};
@@ -85,6 +87,16 @@ pub enum SourceFormat {
     Gray,
 }
 
+/// What `bench remap` writes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Into {
+    /// The view as packed RGB8 (GRAY8 from a gray source).
+    Rgb,
+    /// libjpeg's YUV 4:2:0 planes of the view (the service's JPEG planes route; RGB8 and YUYV
+    /// sources).
+    Yuv420,
+}
+
 #[derive(Args, Debug)]
 pub struct RemapArgs {
     /// Config, view and camera image.
@@ -99,6 +111,10 @@ pub struct RemapArgs {
     /// Source format the image is converted to before timing (yuyv: the fused path).
     #[arg(long, value_enum, default_value = "rgb")]
     format: SourceFormat,
+    /// Output: the RGB8 view, or libjpeg's YUV 4:2:0 planes of it (what the JPEG planes route
+    /// restores into).
+    #[arg(long, value_enum, default_value = "rgb")]
+    into: Into,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -236,14 +252,30 @@ fn run_remap(a: &RemapArgs) -> anyhow::Result<ExitCode> {
     let src = ImageRef::packed(img.width, img.height, fmt, &src_data)?;
     let g = builder.geometry();
     let out_fmt = if fmt == PixelFormat::Gray8 { PixelFormat::Gray8 } else { PixelFormat::Rgb8 };
-    let mut out = vec![0u8; out_fmt.bytes_per_pixel() * (g.width * g.height) as usize];
+    if a.into == Into::Yuv420 && fmt == PixelFormat::Gray8 {
+        anyhow::bail!("--into yuv420 needs an RGB or YUYV source (--format rgb or yuyv), not gray");
+    }
+    let planes = Yuv420Layout { width: g.width, height: g.height };
+    let mut out = match a.into {
+        Into::Rgb => vec![0u8; out_fmt.bytes_per_pixel() * (g.width * g.height) as usize],
+        Into::Yuv420 => vec![0u8; planes.len()],
+    };
     let iters = a.iters.max(1);
     let mut times = Vec::with_capacity(iters);
     pool.install(|| -> anyhow::Result<()> {
         for k in 0..iters + 3 {
-            let mut dst = ImageMut::packed(g.width, g.height, out_fmt, &mut out)?;
             let t = Instant::now();
-            remap(&src, map.as_ref(), a.interp, [0, 0, 0], &mut dst)?;
+            if a.into == Into::Yuv420 {
+                remap_yuv420(&src, map.as_ref(), a.interp, [0, 0, 0], &mut out)?;
+            } else {
+                remap(
+                    &src,
+                    map.as_ref(),
+                    a.interp,
+                    [0, 0, 0],
+                    &mut ImageMut::packed(g.width, g.height, out_fmt, &mut out)?,
+                )?;
+            }
             if k >= 3 {
                 times.push(t.elapsed().as_secs_f64() * 1e3);
             }
@@ -281,6 +313,7 @@ fn run_remap(a: &RemapArgs) -> anyhow::Result<ExitCode> {
         "interp": format!("{:?}", a.interp).to_lowercase(),
         "map": format!("{:?}", a.map).to_lowercase(),
         "format": format!("{:?}", a.format).to_lowercase(),
+        "into": format!("{:?}", a.into).to_lowercase(),
         "threads": threads,
         "iters": iters,
         "ms_median": median,

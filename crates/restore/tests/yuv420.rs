@@ -133,22 +133,40 @@ fn planes_equal_libjpegs_own_at_every_size() {
 
 #[test]
 fn avx2_and_scalar_planes_are_the_same() {
+    // The AVX2 route (kernel and conversion) against the portable and the scalar ones, from RGB8
+    // and YUYV sources, fixed and subsampled maps; the paper's panorama has invalid cells (the
+    // fill colour) and groups at the source's border.
     let cfg: Config = toml::from_str(include_str!("../../../deploy/paper-table1.toml")).unwrap();
     let r = cfg.build().unwrap();
     let rgb = noise(3 * 640 * 480, 3);
-    let src = ImageRef::packed(640, 480, PixelFormat::Rgb8, &rgb).unwrap();
-    let map = r.builder("panorama").unwrap().fixed_map();
-    let g = map.geometry;
-    let mut planes = [Path::Best, Path::Portable, Path::Scalar]
-        .map(|_| vec![0u8; Yuv420Layout { width: g.width, height: g.height }.len()]);
-    let before = yuv420_avx2_steps_run();
-    for (p, out) in [Path::Best, Path::Portable, Path::Scalar].into_iter().zip(&mut planes) {
-        remap_yuv420_with(&src, MapRef::Fixed(&map), Interp::Bilinear, [9, 80, 200], out, p).unwrap();
-    }
-    assert!(planes[0] == planes[2] && planes[1] == planes[2]);
-    if mirrorview_restore::cpu::avx2_available() {
-        // One pair of rows per 16-pixel step: (640 − 18) / 16 + 1 = 39 steps per pair, 180 pairs.
-        assert!(yuv420_avx2_steps_run() - before >= 39 * 180, "the AVX2 conversion did not run");
+    let yuyv = yuyv_from_rgb(&rgb, 640);
+    let b = r.builder("panorama").unwrap();
+    let (fixed, sub) = (b.fixed_map(), b.sub_map(8));
+    let g = fixed.geometry;
+    let (w, h) = (g.width as usize, g.height as usize);
+    for src in [
+        ImageRef::packed(640, 480, PixelFormat::Rgb8, &rgb).unwrap(),
+        ImageRef::packed(640, 480, PixelFormat::Yuyv, &yuyv).unwrap(),
+    ] {
+        for map in [MapRef::Fixed(&fixed), MapRef::Sub(&sub)] {
+            let mut planes = [Path::Best, Path::Portable, Path::Scalar]
+                .map(|_| vec![0u8; Yuv420Layout { width: g.width, height: g.height }.len()]);
+            let before = yuv420_avx2_steps_run();
+            for (p, out) in [Path::Best, Path::Portable, Path::Scalar].into_iter().zip(&mut planes) {
+                remap_yuv420_with(&src, map, Interp::Bilinear, [9, 80, 200], out, p).unwrap();
+            }
+            let what = format!("{:?} {map:?}", src.format);
+            assert_eq!(first_difference(&planes[0], &planes[2], w, h), None, "{what}");
+            assert_eq!(first_difference(&planes[1], &planes[2], w, h), None, "{what}");
+            if mirrorview_restore::cpu::avx2_available() {
+                // One pair of rows per 16-pixel step: (640 − 18) / 16 + 1 = 39 steps per pair,
+                // 180 pairs.
+                assert!(
+                    yuv420_avx2_steps_run() - before >= 39 * 180,
+                    "the AVX2 conversion did not run: {what}"
+                );
+            }
+        }
     }
 }
 
@@ -221,11 +239,16 @@ fn restored_planes_give_the_rgb_routes_jpeg_byte_for_byte() {
     let my: Vec<f32> = noise(w * h, 6).iter().map(|&v| f32::from(v) * 1.9 - 3.0).collect();
     let geometry = MapGeometry { width: w as u32, height: h as u32, src_width: 640, src_height: 480 };
     let fixed = FloatMap { geometry, map_x: mx, map_y: my }.to_fixed();
-    let view = rgb_view(&sources[0], MapRef::Fixed(&fixed), Interp::Bilinear, fill);
     let mut planes = vec![0u8; Yuv420Layout { width: w as u32, height: h as u32 }.len()];
+    for src in &sources {
+        let view = rgb_view(src, MapRef::Fixed(&fixed), Interp::Bilinear, fill);
+        remap_yuv420_with(src, MapRef::Fixed(&fixed), Interp::Bilinear, fill, &mut planes, Path::Best)
+            .unwrap();
+        assert_eq!(first_difference(&planes, &libjpeg_planes(&view, w, h), w, h), None, "{:?}", src.format);
+    }
+    let view = rgb_view(&sources[0], MapRef::Fixed(&fixed), Interp::Bilinear, fill);
     remap_yuv420_with(&sources[0], MapRef::Fixed(&fixed), Interp::Bilinear, fill, &mut planes, Path::Best)
         .unwrap();
-    assert_eq!(first_difference(&planes, &libjpeg_planes(&view, w, h), w, h), None);
     // Why the service keeps such widths on the RGB route: libjpeg pads the last MCU column's
     // chroma differently on the two routes, so the JPEGs differ although the planes agree.
     assert!(jpeg_from_planes(&planes, w, h, 80) != jpeg_from_rgb(&view, w, h, 80));
