@@ -221,41 +221,63 @@ def rss_kib(pid):
     raise AssertionError(f"no VmRSS for {pid}")
 
 
-# A 30 s flood may raise the server's RSS by this much, at most: the decoder's queue is bounded
-# (1024 frames of ~100 bytes), the trackers' queues too (4096 observations each), and the rest is
-# the allocator's arenas and tokio's buffers settling under load (seen: +1–3 MiB). The unbounded
-# queue this replaced grew by ~28 MB in 30 s under the same flood.
+# A flood may raise the server's RSS by this much, at most: the decoder's queue is bounded (1024
+# frames of ~100 bytes), the trackers' queues too (4096 observations each), and the rest is the
+# allocator's arenas and tokio's buffers settling under load (seen: +1–3 MiB). The unbounded queue
+# this replaced grew by ~28 MB in 30 s under a flood of the same rate.
 FLOOD_RSS_BOUND_KIB = 8 * 1024
+# The flood is sampled this many times, this far apart (RSS and the server's status).
+FLOOD_WINDOWS = 6
+FLOOD_WINDOW_S = 5.0
+BODY_LIGHTS = 0x3E8
+# The server's kernel filter for an 11-bit ID: the ID's 11 bits and the EFF flag (11-bit only).
+SFF_FILTER_MASK = 0x800007FF
+
+
+def filter_matches(iface, can_id, mask):
+    """The kernel's count of frames delivered to each receive filter (iface, can_id, mask), from
+    /proc/net/can/rcvlist_fil: af_can's per-receiver `matches`, counted when the frame is handed to
+    the socket, so frames the socket then drops because its queue is full are in it."""
+    out = []
+    for line in open("/proc/net/can/rcvlist_fil"):
+        f = line.split()
+        if len(f) == 7 and f[0] == iface and f[1] == f"{can_id:03x}" and f[2] == f"{mask:08x}":
+            out.append(int(f[5]))
+    return out
 
 
 def test_a_can_flood_stays_bounded_and_a_turn_signal_right_after_it_switches_on_time(server):
-    """`cangen vcan0 -g 0 -I 3E8 -L 2 -D i` for 30 s: BODY_LIGHTS as fast as the guest can send,
-    its payload counting up, so the lamp bits change every frame. RSS is sampled every 5 s."""
+    """`cangen vcan0 -g 0 -I 3E8 -L 2 -D i`: BODY_LIGHTS as fast as the guest can send, its payload
+    counting up, so the lamp bits change every frame, for FLOOD_WINDOWS windows of RSS and status
+    samples. What makes it a flood is counted, not timed: the kernel's own count of the frames it
+    offered the server's socket against the frames the server read (the socket's queue drops the
+    rest; the decoder's queue drops its oldest, `frames_overflowed`) — not a frame rate, which
+    would depend on how fast the machine runs."""
     import can
 
     pid = server.proc.pid
+    before = filter_matches("vcan0", BODY_LIGHTS, SFF_FILTER_MASK)
+    assert len(before) == 1, f"expected the server's one filter for 0x3E8 on vcan0: {before}"
     st0 = server.GetStatus(pb2.GetStatusRequest())
     base = rss_kib(pid)
     gen = subprocess.Popen(["cangen", "vcan0", "-g", "0", "-I", "3E8", "-L", "2", "-D", "i"],
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     samples = [(base, st0)]
     try:
-        for _ in range(6):
-            time.sleep(5)
+        for _ in range(FLOOD_WINDOWS):
+            time.sleep(FLOOD_WINDOW_S)
             samples.append((rss_kib(pid), server.GetStatus(pb2.GetStatusRequest())))
     finally:
         gen.terminate()
         gen.wait(timeout=10)
-    print("flood: RSS KiB", [r for r, _ in samples], "frames", [s.can_bus.frames for _, s in samples],
-          "overflowed", samples[-1][1].can_bus.frames_overflowed)
-    flood = samples[-1][1].can_bus.frames - st0.can_bus.frames
-    assert flood > 50_000, f"only {flood} frames in 30 s: no flood"
+    # Final once cangen is gone: the kernel counts a frame as it delivers it, in the sender's call.
+    offered = filter_matches("vcan0", BODY_LIGHTS, SFF_FILTER_MASK)[0] - before[0]
     peak = max(r for r, _ in samples)
     assert peak - base <= FLOOD_RSS_BOUND_KIB, f"RSS {base} → {[r for r, _ in samples]} KiB"
-    # Decisions went on during the flood: every 5 s window decoded frames and captured camera
-    # frames, and the view was decided from what the flood says: its counting payload blinks
-    # both lamps (bits 0 and 1 of the first byte, each on every other frame, held through the
-    # off frames), which is hazard.
+    # Decisions went on during the flood: every window decoded frames and captured camera frames,
+    # and the view was decided from what the flood says: its counting payload blinks both lamps
+    # (bits 0 and 1 of the first byte, each on every other frame, held through the off frames),
+    # which is hazard.
     for (_, a), (_, b) in zip(samples, samples[1:]):
         assert b.can_bus.decoded > a.can_bus.decoded, (a.can_bus, b.can_bus)
         assert b.frames_captured > a.frames_captured
@@ -276,14 +298,17 @@ def test_a_can_flood_stays_bounded_and_a_turn_signal_right_after_it_switches_on_
     t = threading.Thread(target=watch, daemon=True)
     t.start()
     bus = can.Bus(interface="socketcan", channel="vcan0")
+    sent_after = 0
     try:
         t_off = time.time()
         while time.time() - t_off < 1.5:  # past the 800 ms blink hold
-            bus.send(can.Message(arbitration_id=0x3E8, is_extended_id=False, data=b"\x00\x00"))
+            bus.send(can.Message(arbitration_id=BODY_LIGHTS, is_extended_id=False, data=b"\x00\x00"))
+            sent_after += 1
             time.sleep(0.1)
         t_left = time.time()
         while time.time() - t_left < 1.0:
-            bus.send(can.Message(arbitration_id=0x3E8, is_extended_id=False, data=b"\x01\x00"))
+            bus.send(can.Message(arbitration_id=BODY_LIGHTS, is_extended_id=False, data=b"\x01\x00"))
+            sent_after += 1
             time.sleep(0.1)
         time.sleep(0.5)
     finally:
@@ -298,3 +323,15 @@ def test_a_can_flood_stays_bounded_and_a_turn_signal_right_after_it_switches_on_
     left = next((ts for ts, v in states if ts >= t_left and v.reason == "turn_left"), None)
     assert left is not None, [(round(ts - t_left, 2), v.reason) for ts, v in states]
     assert left - t_left <= TOL_S, f"turn_left {left - t_left:.2f} s after the first left frame"
+    # The accounting, now that the server has taken the left frames (so nothing of the flood is
+    # still queued): every frame it counted was offered by the kernel, and it was a flood — more
+    # was offered than read (the socket's queue dropped frames) or the decoder's queue overflowed.
+    last = server.GetStatus(pb2.GetStatusRequest()).can_bus
+    read = last.frames - st0.can_bus.frames - sent_after
+    overflowed = last.frames_overflowed - st0.can_bus.frames_overflowed
+    print(f"flood: offered {offered}, read {read} (socket queue dropped {offered - read}), decoder queue "
+          f"dropped {overflowed}; RSS KiB {[r for r, _ in samples]}")
+    assert 0 < read <= offered, (read, offered)
+    assert 0 <= overflowed <= read, (overflowed, read)
+    assert read < offered or overflowed > 0, \
+        f"no flood: the server read all {offered} frames cangen sent and its queue never overflowed"
