@@ -13,7 +13,8 @@ use mirrorview_restore::PixelFormat;
 use mirrorview_restore::{remap, Config, ImageMut, Interp, MapRef};
 
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("mirrorview-capture-{name}-{}", std::process::id()));
+    let d = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("mirrorview-capture-{name}-{}", std::process::id()));
     std::fs::create_dir_all(&d).unwrap();
     d
 }

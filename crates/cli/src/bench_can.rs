@@ -39,7 +39,8 @@ pub fn run(a: &CanBenchArgs) -> anyhow::Result<ExitCode> {
     let text = std::fs::read_to_string(&a.log).with_context(|| format!("reading {}", a.log.display()))?;
     let entries = parse_log(&text)?;
     anyhow::ensure!(!entries.is_empty(), "{}: no frames", a.log.display());
-    let dir = std::env::temp_dir().join(format!("mirrorview-bench-can-{}", std::process::id()));
+    let scratch = crate::scratch::Scratch::new("bench-can")?;
+    let dir = scratch.path();
     std::fs::create_dir_all(dir.join("can"))?;
     std::fs::write(dir.join("can/body.dbc"), include_str!("../../../deploy/can/body.dbc"))?;
     // A still camera frame of the paper's size.
@@ -148,7 +149,6 @@ pub fn run(a: &CanBenchArgs) -> anyhow::Result<ExitCode> {
         }
         Ok::<_, anyhow::Error>((out, st.can_decision_latency.unwrap_or_default()))
     })?;
-    let _ = std::fs::remove_dir_all(&dir);
     let delays: Vec<f64> = changes.iter().filter_map(|c| c["arrival_to_first_frame_ms"].as_f64()).collect();
     let worst_late = changes.iter().filter_map(|c| c["frames_late"].as_u64()).max().unwrap_or(0);
     println!(

@@ -8,9 +8,9 @@ use anyhow::{bail, Context};
 use mirrorview_restore::color::yuyv_from_rgb;
 #[cfg(feature = "sim")]
 use mirrorview_restore::{
-    remap, remap_yuv420, yuv420_from_rgb, ImageMut, ImageRef, PixelFormat, Yuv420Layout,
+    remap, remap_rgb, remap_yuv420, yuv420_from_rgb, Config, ImageMut, ImageRef, Interp, MapRef, PixelFormat,
+    Yuv420Layout,
 };
-use mirrorview_restore::{remap_rgb, Config, Interp, MapRef};
 use mirrorview_service::proto::mirrorview_client::MirrorviewClient;
 use mirrorview_service::proto::{self, Encoding};
 use mirrorview_service::{Service, ServiceConfig, UnitConfig};

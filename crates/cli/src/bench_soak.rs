@@ -69,8 +69,8 @@ pub fn run(a: &SoakArgs) -> anyhow::Result<ExitCode> {
             ),
         )
         .replace("fill = [0, 0, 0]", "fill = [0, 0, 0]\nmax_clients = 512\nmax_requests_per_s = 10000");
-    let dir = std::env::temp_dir().join(format!("mirrorview-soak-{}", std::process::id()));
-    std::fs::create_dir_all(&dir)?;
+    let scratch = crate::scratch::Scratch::new("soak")?;
+    let dir = scratch.path();
     let soak_cfg = dir.join("soak.toml");
     std::fs::write(&soak_cfg, text)?;
     let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
@@ -195,7 +195,6 @@ pub fn run(a: &SoakArgs) -> anyhow::Result<ExitCode> {
     });
     let _ = child.kill();
     let _ = child.wait();
-    let _ = std::fs::remove_dir_all(&dir);
     let (base, after, worst, max_rss, streams_left, captured, windows) = result?;
     // The first window is the clients' start-up: the rate is judged from the second on, and a
     // run too short for two windows has no data, which is no pass.

@@ -16,6 +16,7 @@ mod design;
 mod devices;
 mod image_io;
 mod restore_cmd;
+mod scratch;
 mod serve_cmd;
 #[cfg(feature = "sim")]
 mod sim_cmd;

@@ -124,7 +124,8 @@ pub fn serve(a: &ServeArgs) -> anyhow::Result<ExitCode> {
 #[cfg(feature = "sim")]
 pub fn demo(a: &DemoArgs) -> anyhow::Result<ExitCode> {
     // Embedded defaults, written where the service can read them.
-    let dir = std::env::temp_dir().join(format!("mirrorview-demo-{}", std::process::id()));
+    let scratch = crate::scratch::Scratch::new("demo")?;
+    let dir = scratch.path();
     std::fs::create_dir_all(dir.join("scenes")).with_context(|| format!("creating {}", dir.display()))?;
     std::fs::create_dir_all(dir.join("can"))?;
     let optics = include_str!("../../../deploy/paper-table1.toml");
@@ -169,7 +170,6 @@ pub fn demo(a: &DemoArgs) -> anyhow::Result<ExitCode> {
     );
     let rt = runtime()?;
     rt.block_on(serve_service(svc, &a.listen, Some(format!("http://{}/", a.web))))?;
-    let _ = std::fs::remove_dir_all(&dir);
     Ok(ExitCode::SUCCESS)
 }
 

@@ -160,7 +160,8 @@ fn trace_stdin_bad_line_is_reported_in_place_and_the_rest_go_on() {
 
 #[test]
 fn bad_config_field_is_named() {
-    let dir = std::env::temp_dir().join(format!("mirrorview-cli-{}", std::process::id()));
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("mirrorview-cli-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("tmp");
     let good = std::fs::read_to_string(repo_file("deploy/paper-table1.toml")).expect("config");
     for (from, to, expect) in [
@@ -191,7 +192,8 @@ fn trace_rejects_two_inputs_and_none() {
 
 #[test]
 fn sim_renders_reports_and_compares() {
-    let dir = std::env::temp_dir().join(format!("mirrorview-sim-cli-{}", std::process::id()));
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("mirrorview-sim-cli-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("tmp");
     let scene = repo_file("deploy/scenes/highway-blindspot.toml");
     let out = dir.join("f.png");
@@ -243,7 +245,8 @@ fn sim_renders_reports_and_compares() {
 
 #[test]
 fn sim_bad_scene_names_the_field() {
-    let dir = std::env::temp_dir().join(format!("mirrorview-sim-bad-{}", std::process::id()));
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("mirrorview-sim-bad-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("tmp");
     let text = std::fs::read_to_string(repo_file("deploy/scenes/parking-curb.toml"))
         .expect("scene")
@@ -270,7 +273,8 @@ fn sim_bad_scene_names_the_field() {
 
 #[test]
 fn restore_and_maps_commands() {
-    let dir = std::env::temp_dir().join(format!("mirrorview-restore-cli-{}", std::process::id()));
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("mirrorview-restore-cli-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("tmp");
     let cam = dir.join("cam.png");
     mirrorview()
@@ -362,7 +366,8 @@ fn restore_and_maps_commands() {
 
 #[test]
 fn capture_prints_one_json_line_per_frame_and_records_raw() {
-    let dir = std::env::temp_dir().join(format!("mirrorview-cli-capture-{}", std::process::id()));
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("mirrorview-cli-capture-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let png = dir.join("a.png");
     let rgb: Vec<u8> = (0..32 * 24 * 3).map(|i| (i % 251) as u8).collect();
@@ -411,7 +416,8 @@ fn capture_from_a_missing_camera_reports_and_gives_up_at_the_timeout() {
 #[test]
 fn demo_follows_its_can_replay() {
     // A 2 s drive, looped: gear D, then R from 1 s (BODY_LIGHTS quiet: lamps off).
-    let dir = std::env::temp_dir().join(format!("mirrorview-cli-demo-{}", std::process::id()));
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("mirrorview-cli-demo-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let log: String = (0..40)
         .flat_map(|k| {
@@ -445,10 +451,29 @@ fn demo_follows_its_can_replay() {
         }
         std::thread::sleep(std::time::Duration::from_millis(200));
     }
-    let _ = demo.kill();
-    let _ = demo.wait();
+    // Stopped as a user stops it (SIGTERM, as Ctrl-C's SIGINT): it shuts down and removes the
+    // folder it wrote its embedded config to.
+    let scratch = std::env::temp_dir().join(format!("mirrorview-demo-{}", demo.id()));
+    assert!(scratch.join("demo.toml").exists(), "the demo's config is not in {}", scratch.display());
+    let term = std::process::Command::new("kill").args(["-TERM", &demo.id().to_string()]).status().unwrap();
+    assert!(term.success());
+    // A hang guard: a demo that ignores SIGTERM is killed after 60 s (and the test fails below).
+    let mut status = None;
+    for _ in 0..600 {
+        status = demo.try_wait().unwrap();
+        if status.is_some() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    if status.is_none() {
+        let _ = demo.kill();
+        let _ = demo.wait();
+    }
     assert!(reasons.contains("view=reverse reason=reverse signal=live"), "{reasons}");
     assert!(reasons.contains("view=panorama reason=default"), "{reasons}");
+    assert!(status.is_some_and(|s| s.success()), "the demo did not exit cleanly on SIGTERM: {status:?}");
+    assert!(!scratch.exists(), "the demo left {} behind", scratch.display());
 }
 
 /// `mirrorview serve` from a camera that is not there says so in its log (stderr, plain lines:
@@ -456,7 +481,8 @@ fn demo_follows_its_can_replay() {
 #[test]
 fn serve_with_a_missing_camera_logs_no_camera_naming_the_device() {
     use std::io::{BufRead, BufReader};
-    let dir = std::env::temp_dir().join(format!("mirrorview-log-test-{}", std::process::id()));
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("mirrorview-log-test-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let optics = std::fs::read_to_string(repo_file("deploy/paper-table1.toml")).unwrap();
     let cfg = dir.join("serve.toml");
@@ -536,7 +562,8 @@ fn can_check_accepts_a_lamps_only_mapping_and_names_what_is_not_mapped() {
     let text = keep
         .join("\n")
         .replace("dbc = \"can/body.dbc\"", &format!("dbc = {:?}", repo_file("deploy/can/body.dbc")));
-    let dir = std::env::temp_dir().join(format!("mirrorview-can-check-{}", std::process::id()));
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("mirrorview-can-check-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let cfg = dir.join("lamps.toml");
     std::fs::write(&cfg, text).unwrap();
@@ -564,7 +591,8 @@ fn can_check_accepts_a_lamps_only_mapping_and_names_what_is_not_mapped() {
 /// board's pose per frame.
 #[test]
 fn sim_frames_write_the_truth_of_a_calibration_scene() {
-    let dir = std::env::temp_dir().join(format!("mirrorview-truth-{}", std::process::id()));
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("mirrorview-truth-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir); // a previous run's leftovers, if any
     mirrorview()
         .args([
@@ -597,7 +625,8 @@ fn sim_frames_write_the_truth_of_a_calibration_scene() {
 /// another command, `--fix` holding a parameter, and the errors (exit status 2, never a panic).
 #[test]
 fn calibrate_measures_a_unit_from_simulated_frames() {
-    let dir = std::env::temp_dir().join(format!("mirrorview-calibrate-{}", std::process::id()));
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("mirrorview-calibrate-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir); // a previous run's leftovers, if any
                                            // Frames 3..=8 of the 12 fps scene: three boards across the cylinder and the seam, three on the bowl.
     mirrorview()
@@ -695,7 +724,8 @@ fn calibrate_measures_a_unit_from_simulated_frames() {
 /// was held), the written config loading in another command, and the errors.
 #[test]
 fn calibrate_boundary_measures_the_outline_of_one_frame() {
-    let dir = std::env::temp_dir().join(format!("mirrorview-boundary-{}", std::process::id()));
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("mirrorview-boundary-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     let highway = std::fs::read_to_string(repo_file("deploy/scenes/highway-blindspot-720p.toml")).unwrap();

@@ -36,7 +36,8 @@ fn excerpt(secs: f64) -> std::path::PathBuf {
     let t0 = entries[0].t;
     let keep: Vec<&str> =
         text.lines().zip(&entries).filter(|(_, e)| e.t - t0 < secs).map(|(l, _)| l).collect();
-    let p = std::env::temp_dir().join(format!("mirrorview-can-{}-{secs}.log", std::process::id()));
+    let p = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("mirrorview-can-{}-{secs}.log", std::process::id()));
     std::fs::write(&p, keep.join("\n") + "\n").unwrap();
     p
 }
@@ -185,7 +186,8 @@ async fn a_lamps_only_mapping_switches_sides_and_shows_hazard_when_both_blink() 
         };
         lines.push(format!("({}.{:03}) vcan0 3E8#{byte:02X}00", 100 + ms / 1000, ms % 1000));
     }
-    let log = std::env::temp_dir().join(format!("mirrorview-lamps-{}.log", std::process::id()));
+    let log = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("mirrorview-lamps-{}.log", std::process::id()));
     std::fs::write(&log, lines.join("\n") + "\n").unwrap();
     let mut cfg = can_config(&log, false, 30);
     cfg.can.as_mut().unwrap().signals.retain(|k, _| k == "turn_left" || k == "turn_right");

@@ -37,7 +37,8 @@ fn pki() -> Pki {
     // A folder per PKI: the tests run in parallel in one process.
     static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
     let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let dir = std::env::temp_dir().join(format!("mirrorview-tls-{}-{n}", std::process::id()));
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("mirrorview-tls-{}-{n}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     Pki {
         ca_pem: ca.pem(),

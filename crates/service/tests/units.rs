@@ -10,7 +10,8 @@ use mirrorview_service::proto::{self, Encoding};
 use mirrorview_service::{Gear, ServiceConfig, VehicleInput};
 
 fn still(name: &str, level: u8) -> std::path::PathBuf {
-    let p = std::env::temp_dir().join(format!("mirrorview-units-{}-{name}.png", std::process::id()));
+    let p = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("mirrorview-units-{}-{name}.png", std::process::id()));
     // Written beside and renamed: the tests run in parallel.
     let part = p.with_extension(format!("{:?}.png", std::thread::current().id()).replace(['(', ')'], ""));
     image::save_buffer(&part, &vec![level; 640 * 480 * 3], 640, 480, image::ExtendedColorType::Rgb8).unwrap();
@@ -34,7 +35,7 @@ fn two_units() -> ServiceConfig {
         left.display(),
         right.display()
     );
-    let path = std::env::temp_dir().join(
+    let path = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join(
         format!("mirrorview-units-{}-{:?}.toml", std::process::id(), std::thread::current().id())
             .replace(['(', ')'], ""),
     );
@@ -123,7 +124,8 @@ fn errors_name_the_key_path() {
     assert!(e.contains("service.max_clients = 0: must be in [1, 1024]"), "{e}");
     // A wrong value or an unknown key inside the optics keeps its place in the file (the first
     // unit's optics are flattened into the top level; the parse does not lose the line).
-    let dir = std::env::temp_dir().join(format!("mirrorview-units-syntax-{}", std::process::id()));
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("mirrorview-units-syntax-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let optics = std::fs::read_to_string(repo("deploy/paper-table1.toml")).unwrap();
     for (from, to, says) in [

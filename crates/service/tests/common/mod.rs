@@ -17,7 +17,8 @@ pub fn repo(rel: &str) -> PathBuf {
 
 /// A config serving the paper's views from a still frame of the highway scene at `fps`.
 pub fn config(fps: u32) -> ServiceConfig {
-    let dir = std::env::temp_dir().join(format!("mirrorview-grpc-{}-{fps}", std::process::id()));
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("mirrorview-grpc-{}-{fps}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let cam = dir.join("cam.png");
     if !cam.exists() {
@@ -33,7 +34,8 @@ pub fn config(fps: u32) -> ServiceConfig {
 
 /// The paper's views fed by `source`.
 pub fn config_with_source(source: &str) -> ServiceConfig {
-    let dir = std::env::temp_dir().join(format!("mirrorview-grpc-{}", std::process::id()));
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("mirrorview-grpc-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let optics = std::fs::read_to_string(repo("deploy/paper-table1.toml")).unwrap();
     let text = format!("{optics}\n[service]\nsource = {source:?}\n");
