@@ -89,7 +89,7 @@ pub enum SourceFormat {
 
 /// What `bench remap` writes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum Into {
+pub enum OutputKind {
     /// The view as packed RGB8 (GRAY8 from a gray source).
     Rgb,
     /// libjpeg's YUV 4:2:0 planes of the view (the service's JPEG planes route; RGB8 and YUYV
@@ -114,7 +114,7 @@ pub struct RemapArgs {
     /// Output: the RGB8 view, or libjpeg's YUV 4:2:0 planes of it (what the JPEG planes route
     /// restores into).
     #[arg(long, value_enum, default_value = "rgb")]
-    into: Into,
+    into: OutputKind,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -252,30 +252,28 @@ fn run_remap(a: &RemapArgs) -> anyhow::Result<ExitCode> {
     let src = ImageRef::packed(img.width, img.height, fmt, &src_data)?;
     let g = builder.geometry();
     let out_fmt = if fmt == PixelFormat::Gray8 { PixelFormat::Gray8 } else { PixelFormat::Rgb8 };
-    if a.into == Into::Yuv420 && fmt == PixelFormat::Gray8 {
+    if a.into == OutputKind::Yuv420 && fmt == PixelFormat::Gray8 {
         anyhow::bail!("--into yuv420 needs an RGB or YUYV source (--format rgb or yuyv), not gray");
     }
     let planes = Yuv420Layout { width: g.width, height: g.height };
     let mut out = match a.into {
-        Into::Rgb => vec![0u8; out_fmt.bytes_per_pixel() * (g.width * g.height) as usize],
-        Into::Yuv420 => vec![0u8; planes.len()],
+        OutputKind::Rgb => vec![0u8; out_fmt.bytes_per_pixel() * (g.width * g.height) as usize],
+        OutputKind::Yuv420 => vec![0u8; planes.len()],
     };
     let iters = a.iters.max(1);
     let mut times = Vec::with_capacity(iters);
     pool.install(|| -> anyhow::Result<()> {
         for k in 0..iters + 3 {
-            let t = Instant::now();
-            if a.into == Into::Yuv420 {
+            let t = if a.into == OutputKind::Yuv420 {
+                let t = Instant::now();
                 remap_yuv420(&src, map.as_ref(), a.interp, [0, 0, 0], &mut out)?;
+                t
             } else {
-                remap(
-                    &src,
-                    map.as_ref(),
-                    a.interp,
-                    [0, 0, 0],
-                    &mut ImageMut::packed(g.width, g.height, out_fmt, &mut out)?,
-                )?;
-            }
+                let mut dst = ImageMut::packed(g.width, g.height, out_fmt, &mut out)?;
+                let t = Instant::now();
+                remap(&src, map.as_ref(), a.interp, [0, 0, 0], &mut dst)?;
+                t
+            };
             if k >= 3 {
                 times.push(t.elapsed().as_secs_f64() * 1e3);
             }

@@ -315,29 +315,6 @@ fn restore_and_maps_commands() {
         .stderr
         .clone();
     assert!(String::from_utf8_lossy(&err).contains("no view named \"nope\""));
-    let json = mirrorview()
-        .args([
-            "bench",
-            "remap",
-            "--config",
-            &cfg,
-            "--view",
-            "reverse",
-            "--input",
-            cam.to_str().expect("utf8"),
-            "--iters",
-            "3",
-            "--json",
-        ])
-        .assert()
-        .success()
-        .get_output()
-        .stdout
-        .clone();
-    let v: Value = serde_json::from_slice(&json).expect("json");
-    assert!(v["ms_median"].as_f64().expect("ms") > 0.0 && v["mpix_per_s"].as_f64().expect("rate") > 0.0);
-    // Into libjpeg's YUV 4:2:0 planes: the view's Y plane and two quarter-size chroma planes
-    // written; a gray source has no such route (an error naming the flags).
     let bench = |extra: &[&str]| {
         let mut c = mirrorview();
         c.args([
@@ -350,17 +327,29 @@ fn restore_and_maps_commands() {
             "--input",
             cam.to_str().expect("utf8"),
         ])
-        .args(["--iters", "2"])
         .args(extra);
         c.assert()
     };
-    let out = bench(&["--format", "yuyv", "--into", "yuv420"]).success().get_output().stdout.clone();
+    let json = bench(&["--iters", "3", "--json"]).success().get_output().stdout.clone();
+    let v: Value = serde_json::from_slice(&json).expect("json");
+    assert!(v["ms_median"].as_f64().expect("ms") > 0.0 && v["mpix_per_s"].as_f64().expect("rate") > 0.0);
+    // Into libjpeg's YUV 4:2:0 planes: the view's Y plane and two quarter-size chroma planes
+    // written; a gray source has no such route (an error naming the flags).
+    let out = bench(&["--iters", "2", "--format", "yuyv", "--into", "yuv420"])
+        .success()
+        .get_output()
+        .stdout
+        .clone();
     let v: Value = serde_json::from_slice(&out).expect("json");
     let even = |k: &str| v[k].as_u64().expect("size").next_multiple_of(2);
     let (w, h) = (even("width"), even("height"));
     assert_eq!(v["into"], "yuv420");
     assert_eq!(v["bytes_written"].as_u64(), Some(w * h + 2 * (w / 2) * (h / 2)), "{v}");
-    let err = bench(&["--format", "gray", "--into", "yuv420"]).failure().get_output().stderr.clone();
+    let err = bench(&["--iters", "2", "--format", "gray", "--into", "yuv420"])
+        .failure()
+        .get_output()
+        .stderr
+        .clone();
     assert!(String::from_utf8_lossy(&err).contains("--into yuv420 needs an RGB or YUYV source"));
 }
 
