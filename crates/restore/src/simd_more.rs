@@ -1,10 +1,11 @@
 //! The AVX2 kernels beyond `simd.rs`'s bilinear from fixed-point maps, for RGB8 sources, 8
 //! output pixels per step (one pixel per 32-bit lane, 4 bytes read per tap): nearest, bilinear
-//! and bicubic from `f32` maps; nearest and bicubic from fixed-point maps. Nearest reads its one
-//! tap per lane with a 32-bit gather; bilinear and bicubic store the group's 8 offsets once and
-//! read their 4 or 16 taps with plain loads (measured faster than gathers on this AMD Zen 3:
-//! f32 bicubic 17 → 8.4 ms, fixed bicubic 13 → 8.1 ms, f32 bilinear 6.4 → 4.3 ms at 720p, one
-//! thread, the machine loaded; for nearest the loads were no faster).
+//! and bicubic from `f32` maps; nearest and bicubic from fixed-point maps. Every kernel stores
+//! the group's 8 offsets once and reads its 1, 4 or 16 taps with plain loads, not gathers
+//! (measured faster on this AMD Zen 3: f32 bicubic 17 → 8.4 ms, fixed bicubic 13 → 8.1 ms, f32
+//! bilinear 6.4 → 4.3 ms at 720p, one thread, the machine loaded; nearest, measured later on the
+//! idle machine, alternated, min of 5: f32 1.017 → 0.972 ms, fixed 0.919 → 0.881, sub4 1.647 →
+//! 1.621).
 //!
 //! Each lane does the oracle's (`kernel.rs`) operations in the oracle's order — separate
 //! multiplies and adds (no fused multiply-add), the same floor, the same round-half-away-from-zero,
@@ -107,19 +108,9 @@ impl Src {
         _mm256_add_epi32(_mm256_mullo_epi32(y, self.stride), _mm256_mullo_epi32(x, self.three))
     }
 
-    /// The 4 bytes at each lane's offset (R G B and the next byte).
-    ///
-    /// # Safety
-    /// AVX2 must be present and every offset in `0..=self.last`.
-    #[target_feature(enable = "avx2")]
-    unsafe fn gather(&self, off: __m256i) -> __m256i {
-        // SAFETY: the caller keeps every offset within the data (4-byte reads).
-        unsafe { _mm256_i32gather_epi32::<1>(self.base, off) }
-    }
-
-    /// The 4 bytes at each `o[k] + delta`: what [`Src::gather`] reads for those offsets, as plain
-    /// loads (cheaper than a gather on this generation of CPUs where a group reads many taps from
-    /// the same offsets: bilinear 4, bicubic 16; nearest keeps the gather).
+    /// The 4 bytes at each `o[k] + delta` (R G B and the next byte), as plain loads: what
+    /// `_mm256_i32gather_epi32` reads for those offsets, cheaper on this generation of CPUs (module
+    /// docs).
     ///
     /// # Safety
     /// AVX2 must be present and every `o[k] + delta` in `0..=self.last`.
@@ -292,7 +283,7 @@ unsafe fn float_row_avx2<const I: u8>(
                 continue;
             }
             // SAFETY: every offset is in 0..=last (skipped lanes read offset 0, then take the fill).
-            let t = unsafe { s.gather(off) };
+            let t = unsafe { s.load8(&offsets(off), 0) };
             _mm256_shuffle_epi8(_mm256_blendv_epi8(t, fill_v, skip), compact)
         } else {
             // f32::clamp(lo, hi) of a non-NaN value (maps never hold NaN).
@@ -484,7 +475,7 @@ unsafe fn nearest_fixed_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], f
             continue;
         }
         // SAFETY: every offset is in 0..=last (skipped lanes read offset 0, then take the fill).
-        let t = unsafe { s.gather(off) };
+        let t = unsafe { s.load8(&offsets(off), 0) };
         let bytes = _mm256_shuffle_epi8(_mm256_blendv_epi8(t, fill_v, skip), compact);
         // SAFETY: i + 8 ≤ n ≤ out.len() / 3.
         unsafe { store_rgb_x8(out, 3 * i, bytes) };
