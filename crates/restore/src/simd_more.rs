@@ -5,7 +5,9 @@
 //! (measured faster on this AMD Zen 3: f32 bicubic 17 → 8.4 ms, fixed bicubic 13 → 8.1 ms, f32
 //! bilinear 6.4 → 4.3 ms at 720p, one thread, the machine loaded; nearest, measured later on the
 //! idle machine, alternated, min of 5: f32 1.017 → 0.972 ms, fixed 0.919 → 0.881, sub4 1.647 →
-//! 1.621).
+//! 1.621). Rounding half away from zero as one add and a truncation (`round_half_away`), and
+//! f32 nearest's single unsigned bounds compare per axis: f32 nearest 1.073 → 1.006 ms, bilinear
+//! 3.28 → 3.06, bicubic 7.26 → 7.11 (same measure, min of 6).
 //!
 //! Each lane does the oracle's (`kernel.rs`) operations in the oracle's order — separate
 //! multiplies and adds (no fused multiply-add), the same floor, the same round-half-away-from-zero,
@@ -133,6 +135,15 @@ fn outside(v: __m256i, lo: i32, hi: i32) -> __m256i {
     )
 }
 
+/// The lanes of `v` inside `0..=hi` (`hi ≥ 0`), all bits set: one unsigned compare (a negative
+/// lane is a large unsigned one).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn inside_u(v: __m256i, hi: i32) -> __m256i {
+    _mm256_cmpeq_epi32(_mm256_min_epu32(v, _mm256_set1_epi32(hi)), v)
+}
+
 /// Channel `k` (0 R, 1 G, 2 B) of gathered RGB taps, as `f32`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
@@ -145,17 +156,21 @@ fn channel<const K: i32>(t: __m256i) -> __m256 {
     _mm256_cvtepi32_ps(v)
 }
 
-/// `f32::round` (half away from zero) of each lane, as `i32`: the truncation plus a step where
-/// the (exact) remainder reaches ±0.5. Inputs are far below 2²³ in magnitude.
+/// The float just below one half (`0.5f32.next_down()`).
+const HALF_DOWN: f32 = f32::from_bits(0x3EFF_FFFF);
+
+/// `f32::round` (half away from zero) of each lane, as `i32`: `v + copysign(0.5⁻, v)` (0.5⁻ the
+/// float just below one half), truncated. The sum is exact or rounds (to nearest even) onto the
+/// right side of the next integer, so truncation gives `f32::round` for every finite `v` below
+/// 2³¹ in magnitude (checked for all 2.6·10⁹ such floats once, and in
+/// `round_half_away_equals_f32_round`); beyond that range and for NaN the conversion gives
+/// `i32::MIN`, as before.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
+#[inline]
 fn round_half_away(v: __m256) -> __m256i {
-    let t = _mm256_round_ps::<{ _MM_FROUND_TO_ZERO | _MM_FROUND_NO_EXC }>(v);
-    let d = _mm256_sub_ps(v, t);
-    let up = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_GE_OQ>(d, _mm256_set1_ps(0.5)));
-    let down = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_LE_OQ>(d, _mm256_set1_ps(-0.5)));
-    // The masks are −1 where set: subtract `up`, add `down`.
-    _mm256_add_epi32(_mm256_sub_epi32(_mm256_cvttps_epi32(t), up), down)
+    let sign = _mm256_and_ps(v, _mm256_set1_ps(-0.0));
+    _mm256_cvttps_epi32(_mm256_add_ps(v, _mm256_or_ps(sign, _mm256_set1_ps(HALF_DOWN))))
 }
 
 /// `write_q10` for RGB: `clamp((q + 512) >> 10, 0, 255)` of three channels, as 8 pixels' 24
@@ -243,6 +258,11 @@ unsafe fn float_row_avx2<const I: u8>(
     let n = map_x.len().min(map_y.len()).min(out.len() / 3);
     let s = Src::of(src);
     let (w, h) = (s.w, s.h);
+    if w <= 0 || h <= 0 {
+        // No pixel to take (`inside_u` needs a non-empty range): the portable row fills.
+        fast_float::<I>(src, map_x, map_y, fill, out);
+        return;
+    }
     let minus_one = _mm256_set1_ps(-1.0);
     let (lo, hx, hy) = (_mm256_set1_ps(-4.0), _mm256_set1_ps(w as f32 + 4.0), _mm256_set1_ps(h as f32 + 4.0));
     let fill_px = i32::from_le_bytes([fill[0], fill[1], fill[2], 0]);
@@ -257,35 +277,48 @@ unsafe fn float_row_avx2<const I: u8>(
         // SAFETY: i + 8 ≤ n ≤ map_x.len(), map_y.len(): two 32-byte loads in bounds.
         let (x, y) =
             unsafe { (_mm256_loadu_ps(map_x.as_ptr().add(i)), _mm256_loadu_ps(map_y.as_ptr().add(i))) };
+        let group = 3 * i..3 * i + 24;
+        if I == NEAREST {
+            // No clamp: beyond [−4, size + 4] the oracle's clamp only keeps the tap outside, and
+            // so does the conversion here (a coordinate past the i32 range converts to i32::MIN).
+            let (ix, iy) = (round_half_away(x), round_half_away(y));
+            // A lane outside the source takes the fill colour (the border is the fill), and so
+            // does an invalid one: its (−1, −1) rounds to (−1, −1), outside.
+            let inside = _mm256_and_si256(inside_u(ix, w - 1), inside_u(iy, h - 1));
+            let in_bits = _mm256_movemask_ps(_mm256_castsi256_ps(inside));
+            if in_bits == 0 {
+                fill_lanes(&mut out[group], 0xff, fill);
+                i += 8;
+                continue;
+            }
+            let off = _mm256_and_si256(inside, s.offset(ix, iy));
+            if !s.roomy && hmax(off) > s.last {
+                fast_float::<I>(src, &map_x[i..i + 8], &map_y[i..i + 8], fill, &mut out[group]);
+                i += 8;
+                continue;
+            }
+            // SAFETY: every offset is in 0..=last (lanes outside read offset 0, then take the
+            // fill).
+            let t = unsafe { s.load8(&offsets(off), 0) };
+            let bytes = _mm256_shuffle_epi8(_mm256_blendv_epi8(fill_v, t, inside), compact);
+            // SAFETY: i + 8 ≤ n ≤ out.len() / 3.
+            unsafe { store_rgb_x8(out, 3 * i, bytes) };
+            i += 8;
+            groups += 1;
+            continue;
+        }
         let inv = _mm256_and_ps(
             _mm256_cmp_ps::<_CMP_EQ_OQ>(x, minus_one),
             _mm256_cmp_ps::<_CMP_EQ_OQ>(y, minus_one),
         );
         let inv_bits = _mm256_movemask_ps(inv);
-        let group = 3 * i..3 * i + 24;
         if inv_bits == 0xff {
             fill_lanes(&mut out[group], 0xff, fill);
             i += 8;
             continue;
         }
         let inv = _mm256_castps_si256(inv);
-        let bytes = if I == NEAREST {
-            // No clamp: beyond [−4, size + 4] the oracle's clamp only keeps the tap outside, and
-            // so does the conversion here (a coordinate past the i32 range converts to i32::MIN).
-            let (ix, iy) = (round_half_away(x), round_half_away(y));
-            // A lane outside the source (or invalid) takes the fill colour: the border is the fill.
-            let off_src = _mm256_or_si256(outside(ix, 0, w - 1), outside(iy, 0, h - 1));
-            let skip = _mm256_or_si256(off_src, inv);
-            let off = _mm256_andnot_si256(skip, s.offset(ix, iy));
-            if !s.roomy && hmax(off) > s.last {
-                fast_float::<I>(src, &map_x[i..i + 8], &map_y[i..i + 8], fill, &mut out[group]);
-                i += 8;
-                continue;
-            }
-            // SAFETY: every offset is in 0..=last (skipped lanes read offset 0, then take the fill).
-            let t = unsafe { s.load8(&offsets(off), 0) };
-            _mm256_shuffle_epi8(_mm256_blendv_epi8(t, fill_v, skip), compact)
-        } else {
+        let bytes = {
             // f32::clamp(lo, hi) of a non-NaN value (maps never hold NaN).
             let x = _mm256_min_ps(_mm256_max_ps(x, lo), hx);
             let y = _mm256_min_ps(_mm256_max_ps(y, lo), hy);
@@ -328,10 +361,7 @@ unsafe fn float_row_avx2<const I: u8>(
         };
         // SAFETY: i + 8 ≤ n ≤ out.len() / 3.
         unsafe { store_rgb_x8(out, 3 * i, bytes) };
-        if I != NEAREST {
-            // (Nearest blended the fill into its invalid lanes already.)
-            fill_lanes(&mut out[group], inv_bits, fill);
-        }
+        fill_lanes(&mut out[group], inv_bits, fill);
         i += 8;
         groups += 1;
     }
@@ -474,7 +504,7 @@ unsafe fn nearest_fixed_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], f
             i += 8;
             continue;
         }
-        // SAFETY: every offset is in 0..=last (skipped lanes read offset 0, then take the fill).
+        // SAFETY: every offset is in 0..=last (other lanes read offset 0, then take the fill).
         let t = unsafe { s.load8(&offsets(off), 0) };
         let bytes = _mm256_shuffle_epi8(_mm256_blendv_epi8(t, fill_v, skip), compact);
         // SAFETY: i + 8 ≤ n ≤ out.len() / 3.
@@ -486,4 +516,91 @@ unsafe fn nearest_fixed_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], f
         fast::nearest_row::<3>(src, &xy[i..n], &frac[i..n], fill, &mut out[3 * i..3 * n]);
     }
     count_groups(groups);
+}
+
+#[cfg(all(test, target_arch = "x86_64"))]
+mod tests {
+    use super::*;
+    use crate::image::PixelFormat;
+
+    /// What `round_half_away` must give: `f32::round` as `i32` inside the i32 range, `i32::MIN`
+    /// (the conversion's "integer indefinite") for NaN and beyond it.
+    fn expected(v: f32) -> i32 {
+        if v.is_nan() || v.abs() >= 2_147_483_648.0 {
+            i32::MIN
+        } else {
+            v.round() as i32
+        }
+    }
+
+    /// The add-and-truncate rounding equals `f32::round` at and around every half and every
+    /// integer of several ranges (small, near 2²² … 2²⁴ where the float's step reaches ½ and 1,
+    /// near 2³¹), at the specials, and on a million random bit patterns of both signs.
+    #[test]
+    fn round_half_away_equals_f32_round() {
+        assert!(avx2_available(), "this test needs an AVX2 CPU (the project's CI machines have one)");
+        let mut xs = vec![0.0f32, -0.0, HALF_DOWN, -HALF_DOWN, f32::INFINITY, f32::NEG_INFINITY, f32::NAN];
+        xs.extend([f32::MIN_POSITIVE, -f32::MIN_POSITIVE, f32::from_bits(1), f32::MAX, f32::MIN]);
+        let mut around = |c: f32| {
+            let (mut up, mut down) = (c, c);
+            for _ in 0..4 {
+                xs.extend([up, down, -up, -down]);
+                (up, down) = (up.next_up(), down.next_down());
+            }
+        };
+        let starts =
+            [0.0f64, 4_194_304.0 - 40.0, 8_388_608.0 - 40.0, 16_777_216.0 - 40.0, 2_147_483_648.0 - 2000.0];
+        for s in starts {
+            for k in 0..400 {
+                let base = s + f64::from(k);
+                around(base as f32);
+                around((base + 0.5) as f32);
+            }
+        }
+        // A million random floats (xorshift), all exponents.
+        let mut r = 0x2545_F491_4F6C_DD1Du64;
+        for _ in 0..1_000_000 {
+            r ^= r << 13;
+            r ^= r >> 7;
+            r ^= r << 17;
+            xs.push(f32::from_bits(r as u32));
+        }
+        while xs.len() % 8 != 0 {
+            xs.push(0.5);
+        }
+        let mut wrong = 0;
+        for chunk in xs.chunks_exact(8) {
+            let mut got = [0i32; 8];
+            // SAFETY: AVX2 asserted above; 8 floats in, 8 lanes out.
+            unsafe {
+                let v = _mm256_loadu_ps(chunk.as_ptr());
+                _mm256_storeu_si256(got.as_mut_ptr() as *mut __m256i, round_half_away(v));
+            }
+            for (&v, &g) in chunk.iter().zip(&got) {
+                if g != expected(v) {
+                    wrong += 1;
+                    eprintln!("round_half_away({v:e}) = {g}, f32::round gives {}", expected(v));
+                }
+            }
+        }
+        assert_eq!(wrong, 0, "of {} values", xs.len());
+    }
+
+    /// An empty source (width or height 0) gives the fill everywhere on the AVX2 path, as the
+    /// oracle does: nothing is read.
+    #[test]
+    fn nearest_from_an_empty_source_is_the_fill() {
+        let data = [7u8; 64];
+        let fill = [1u8, 2, 3];
+        let (xs, ys): (Vec<f32>, Vec<f32>) = (0..40).map(|k| (k as f32 * 0.25, 0.0)).unzip();
+        for (w, h) in [(0, 4), (4, 0), (0, 0)] {
+            let taps = Taps { data: &data, stride: 12, w, h, format: PixelFormat::Rgb8, border: [1, 2, 3] };
+            let mut ours = vec![0u8; 3 * xs.len()];
+            let mut oracle = vec![0u8; 3 * xs.len()];
+            float_row::<NEAREST>(&taps, &xs, &ys, &fill, &mut ours);
+            crate::kernel::row_float(&taps, crate::Interp::Nearest, &xs, &ys, &fill, &mut oracle);
+            assert_eq!(ours, oracle, "{w}×{h}");
+            assert!(ours.chunks_exact(3).all(|p| p == fill), "{w}×{h}");
+        }
+    }
 }
