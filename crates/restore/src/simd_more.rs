@@ -1,13 +1,16 @@
 //! The AVX2 kernels beyond `simd.rs`'s bilinear from fixed-point maps, for RGB8 sources, 8
-//! output pixels per step (one pixel per 32-bit lane, 4 bytes read per tap): nearest, bilinear
-//! and bicubic from `f32` maps; nearest and bicubic from fixed-point maps. Every kernel stores
+//! output pixels per step (one pixel per 32-bit lane, 4 bytes read per tap, 16 per row of
+//! bicubic's 4): nearest, bilinear and bicubic from `f32` maps; nearest and bicubic from
+//! fixed-point maps. Every kernel stores
 //! the group's 8 offsets once and reads its 1, 4 or 16 taps with plain loads, not gathers
 //! (measured faster on this AMD Zen 3: f32 bicubic 17 → 8.4 ms, fixed bicubic 13 → 8.1 ms, f32
 //! bilinear 6.4 → 4.3 ms at 720p, one thread, the machine loaded; nearest, measured later on the
 //! idle machine, alternated, min of 5: f32 1.017 → 0.972 ms, fixed 0.919 → 0.881, sub4 1.647 →
 //! 1.621). Rounding half away from zero as one add and a truncation (`round_half_away`), and
 //! f32 nearest's single unsigned bounds compare per axis: f32 nearest 1.073 → 1.006 ms, bilinear
-//! 3.28 → 3.06, bicubic 7.26 → 7.11 (same measure, min of 6).
+//! 3.28 → 3.06, bicubic 7.26 → 7.11 (same measure, min of 6). Bicubic reads each row of 4
+//! taps as one 16-byte load per pixel, spread and transposed into the same lanes
+//! (`Src::load_row4`): fixed 7.28 → 6.38 ms, f32 7.14 → 6.61.
 //!
 //! Each lane does the oracle's (`kernel.rs`) operations in the oracle's order — separate
 //! multiplies and adds (no fused multiply-add), the same floor, the same round-half-away-from-zero,
@@ -123,6 +126,36 @@ impl Src {
         let at = |k: usize| unsafe { (p.add(o[k] + delta) as *const i32).read_unaligned() };
         _mm256_setr_epi32(at(0), at(1), at(2), at(3), at(4), at(5), at(6), at(7))
     }
+
+    /// `[load8(o, delta + 3·c) for c in 0..4]` — a row of 4 RGB taps of each of 8 pixels — from
+    /// one 16-byte read per pixel instead of four 4-byte ones: pixels k and k + 4 share a vector,
+    /// a byte shuffle spreads each pixel's 12 bytes into its 4 taps' dwords (each tap's R G B and
+    /// the next byte, as `load8` reads them), and a 4×4 dword transpose per 128-bit lane puts
+    /// tap c of pixels 0–3 | 4–7 into vector c. The same lanes, bit for bit.
+    ///
+    /// # Safety
+    /// AVX2 must be present and every `o[k] + delta + 16` at most the data's length.
+    #[target_feature(enable = "avx2")]
+    unsafe fn load_row4(&self, o: &[usize; 8], delta: usize) -> [__m256i; 4] {
+        let p = self.base as *const u8;
+        // SAFETY: the caller keeps every 16-byte read within the data.
+        let ld = |k: usize| unsafe { _mm_loadu_si128(p.add(o[k] + delta) as *const __m128i) };
+        let spread = _mm256_setr_epi8(
+            0, 1, 2, 3, 3, 4, 5, 6, 6, 7, 8, 9, 9, 10, 11, 12, //
+            0, 1, 2, 3, 3, 4, 5, 6, 6, 7, 8, 9, 9, 10, 11, 12,
+        );
+        // a_k: lane 0 = pixel k's taps 0..4, lane 1 = pixel k + 4's.
+        let a = |k: usize| _mm256_shuffle_epi8(_mm256_set_m128i(ld(k + 4), ld(k)), spread);
+        let (a0, a1, a2, a3) = (a(0), a(1), a(2), a(3));
+        let (t0, t1) = (_mm256_unpacklo_epi32(a0, a1), _mm256_unpackhi_epi32(a0, a1));
+        let (t2, t3) = (_mm256_unpacklo_epi32(a2, a3), _mm256_unpackhi_epi32(a2, a3));
+        [
+            _mm256_unpacklo_epi64(t0, t2),
+            _mm256_unpackhi_epi64(t0, t2),
+            _mm256_unpacklo_epi64(t1, t3),
+            _mm256_unpackhi_epi64(t1, t3),
+        ]
+    }
 }
 
 /// Any lane of `v` outside `lo..=hi`.
@@ -213,7 +246,8 @@ fn cubic_weights_x8(t: __m256) -> [__m256; 4] {
 /// weights `wx`, `wy`: the oracle's row-then-column `f32` accumulation.
 ///
 /// # Safety
-/// AVX2 must be present; every tap's 4-byte read must be inside the data.
+/// AVX2 must be present; each row of taps' 16-byte read (`Src::load_row4`) must be inside the
+/// data: `base + 3·stride + 16` at most its length, for every lane.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn bicubic_x8(s: &Src, base: __m256i, wx: &[__m256; 4], wy: &[__m256; 4]) -> [__m256i; 3] {
@@ -222,9 +256,10 @@ unsafe fn bicubic_x8(s: &Src, base: __m256i, wx: &[__m256; 4], wy: &[__m256; 4])
     let o = offsets(base);
     for (j, wyj) in wy.iter().enumerate() {
         let mut row = [_mm256_setzero_ps(); 3];
+        // SAFETY: the caller keeps every row's 16-byte reads inside the data.
+        let taps = unsafe { s.load_row4(&o, j * s.stride_bytes) };
         for (i, wxi) in wx.iter().enumerate() {
-            // SAFETY: the caller keeps every tap inside the data.
-            let t = unsafe { s.load8(&o, j * s.stride_bytes + 3 * i) };
+            let t = taps[i];
             let px = [channel::<0>(t), channel::<1>(t), channel::<2>(t)];
             for k in 0..3 {
                 // 0 + w·t is w·t exactly: starting from the first product is the oracle's sum.
@@ -343,7 +378,10 @@ unsafe fn float_row_avx2<const I: u8>(
                 _mm256_sub_epi32(x0, _mm256_set1_epi32(before)),
                 _mm256_sub_epi32(y0, _mm256_set1_epi32(before)),
             );
-            let last = hmax(first) as i64 + (before + after) as i64 * (src.stride as i64 + 3);
+            // The last byte any read touches, less 3 (`last` is the last 4-byte read's start):
+            // bilinear's 4-byte read at the last tap, bicubic's 16-byte row read.
+            let tail = if I == BILINEAR { 0 } else { 12 - 3 * (before + after) as i64 };
+            let last = hmax(first) as i64 + (before + after) as i64 * (src.stride as i64 + 3) + tail;
             if last > i64::from(s.last) {
                 fast_float::<I>(src, &map_x[i..i + 8], &map_y[i..i + 8], fill, &mut out[group]);
                 i += 8;
@@ -444,7 +482,8 @@ unsafe fn bicubic_fixed_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], f
             continue;
         }
         let first = s.offset(_mm256_sub_epi32(x0, one), _mm256_sub_epi32(y0, one));
-        if hmax(first) as i64 + 3 * (src.stride as i64 + 3) > i64::from(s.last) {
+        // Each row's 16-byte read (`Src::load_row4`) must end inside the data.
+        if hmax(first) as i64 + 3 * src.stride as i64 + 12 > i64::from(s.last) {
             fast::bicubic_row::<3>(src, &xy[i..i + 8], &frac[i..i + 8], fill, &mut out[group]);
             i += 8;
             continue;

@@ -10,6 +10,14 @@ use mirrorview_restore::{
     PixelFormat,
 };
 
+/// The AVX2 group counter is one per process: tests that run kernels take this lock, so a test
+/// that counts its own groups sees no other test's.
+static KERNELS: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    KERNELS.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 struct Rng(u64);
 impl Rng {
     fn next(&mut self) -> u64 {
@@ -66,6 +74,7 @@ fn run(src: &ImageRef, map: MapRef, interp: Interp, path: Path, w: u32, h: u32, 
 
 #[test]
 fn fast_paths_equal_the_scalar_oracle() {
+    let _serial = serial();
     let (sw, sh) = (64, 48);
     let rgb = noise(3 * 64 * 48, 1);
     let gray = noise(64 * 48, 2);
@@ -96,6 +105,7 @@ fn fast_paths_equal_the_scalar_oracle() {
 
 #[test]
 fn fast_paths_equal_the_oracle_on_real_maps_with_strided_source() {
+    let _serial = serial();
     let cfg: Config = toml::from_str(include_str!("../../../deploy/paper-table1.toml")).unwrap();
     let r = cfg.build().unwrap();
     let (sw, sh) = (640u32, 480u32);
@@ -148,6 +158,7 @@ fn fast_paths_equal_the_oracle_on_real_maps_with_strided_source() {
 /// computed most groups.
 #[test]
 fn subsampled_bilinear_equals_the_oracle_at_every_step() {
+    let _serial = serial();
     let cfg: Config = toml::from_str(include_str!("../../../deploy/paper-table1.toml")).unwrap();
     let r = cfg.build().unwrap();
     let data = noise(3 * 640 * 480, 11);
@@ -193,6 +204,7 @@ fn has_avx2_kernel(format: PixelFormat, interp: Interp, map: MapRef) -> bool {
 /// AVX2 kernels must give the oracle's bytes, and must have run.
 #[test]
 fn float_kernels_round_like_the_oracle_at_halves_and_integers() {
+    let _serial = serial();
     let (sw, sh) = (40u32, 30u32);
     let rgb = noise(3 * 40 * 30, 9);
     let src = ImageRef::packed(sw, sh, PixelFormat::Rgb8, &rgb).unwrap();
@@ -252,8 +264,56 @@ fn float_kernels_round_like_the_oracle_at_halves_and_integers() {
     }
 }
 
+/// Bicubic taps against the very end of a tightly packed source: each row of taps is one 16-byte
+/// read, so a group whose last tap row ends within 4 bytes of the data's end must go to the
+/// portable row, and every group must give the oracle's bytes — on f32 and fixed maps. Groups
+/// take x0 from sw − 8 to sw − 3 on the bottom rows (both sides of the cut-off), so some run in
+/// SIMD and some not.
+#[test]
+fn bicubic_reads_stop_at_the_end_of_the_data() {
+    let _serial = serial();
+    let (sw, sh) = (40u32, 30u32);
+    let rgb = noise(3 * 40 * 30, 21);
+    let src = ImageRef::packed(sw, sh, PixelFormat::Rgb8, &rgb).unwrap();
+    let mut rng = Rng(5);
+    let (w, h) = (64u32, 8u32);
+    let (mx, my): (Vec<f32>, Vec<f32>) = (0..w * h)
+        .map(|i| {
+            // All 8 lanes of a group share x0 (sw − 8 + group % 6) and y0 (sh − 3, the last that
+            // the kernel takes, or one row up), fractions random.
+            let g = i / 8;
+            let x0 = (sw - 8 + g % 6) as f32;
+            let y0 = (sh - 3 - (g / 6) % 2) as f32;
+            let t = |r: u64| (r % 32) as f32 / 32.0;
+            (x0 + t(rng.next()), y0 + t(rng.next()))
+        })
+        .unzip();
+    let float = FloatMap {
+        geometry: MapGeometry { width: w, height: h, src_width: sw, src_height: sh },
+        map_x: mx,
+        map_y: my,
+    };
+    let fixed = float.to_fixed();
+    // The bytes past a read's 13th are never used, so a read past the end would not change the
+    // output: the groups the kernel keeps are counted instead. On the last tap row (y0 = sh − 3)
+    // the read from column x0 − 1 ends at byte 3·(x0 − 1) + 16 of the row, past its 3·sw bytes
+    // for x0 ≥ sw − 4: those groups (g % 6 ∈ {4, 5}) must go portable, every other one stays.
+    let simd_expected = (0..w * h / 8).filter(|g| !((g / 6) % 2 == 0 && g % 6 >= 4)).count() as u64;
+    for (name, map) in [("f32", MapRef::Float(&float)), ("fixed", MapRef::Fixed(&fixed))] {
+        let oracle = run(&src, map, Interp::Bicubic, Path::Scalar, w, h, false);
+        let before = avx2_groups_run();
+        let best = run(&src, map, Interp::Bicubic, Path::Best, w, h, false);
+        let groups = avx2_groups_run() - before;
+        assert!(best == oracle, "{name}: differs from the oracle at the end of the data");
+        if avx2_available() {
+            assert_eq!(groups, simd_expected, "{name}: groups the AVX2 kernel computed");
+        }
+    }
+}
+
 #[test]
 fn invalid_pixels_take_the_fill_and_border_taps_blend_it() {
+    let _serial = serial();
     let src_data = vec![100u8; 3 * 4 * 4];
     let src = ImageRef::packed(4, 4, PixelFormat::Rgb8, &src_data).unwrap();
     let geometry = MapGeometry { width: 3, height: 1, src_width: 4, src_height: 4 };
@@ -277,6 +337,7 @@ fn invalid_pixels_take_the_fill_and_border_taps_blend_it() {
 
 #[test]
 fn fused_yuyv_matches_convert_then_remap() {
+    let _serial = serial();
     // YUYV → RGB then bilinear, against bilinear in YUV then → RGB: the conversion is affine, so
     // they differ only by rounding (each path rounds once) and by clamping of out-of-gamut YUV.
     // Tolerance: ±2 LSB, on ≥ 99.9 % of pixels within ±1.
@@ -312,6 +373,7 @@ fn fused_yuyv_matches_convert_then_remap() {
 
 #[test]
 fn wrong_sizes_and_formats_are_errors() {
+    let _serial = serial();
     let cfg: Config = toml::from_str(include_str!("../../../deploy/paper-table1.toml")).unwrap();
     let r = cfg.build().unwrap();
     let fixed = r.builder("reverse").unwrap().fixed_map();
