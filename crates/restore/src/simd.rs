@@ -583,7 +583,7 @@ unsafe fn bilinear_row_avx2<const YUYV: bool>(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 #[inline]
-unsafe fn load_qwords(p: *const u8, o: [usize; 4]) -> __m256i {
+pub(crate) unsafe fn load_qwords(p: *const u8, o: [usize; 4]) -> __m256i {
     // SAFETY: the caller guarantees the four 8-byte reads are in bounds.
     unsafe {
         let half = |a: usize, b: usize| {

@@ -1,8 +1,8 @@
 //! The AVX2 kernels beyond `simd.rs`'s bilinear from fixed-point maps, for RGB8 sources, 8
-//! output pixels per step (one pixel per 32-bit lane, 4 bytes read per tap, 16 per row of
-//! bicubic's 4): nearest, bilinear and bicubic from `f32` maps; nearest and bicubic from
-//! fixed-point maps. Every kernel stores
-//! the group's 8 offsets once and reads its 1, 4 or 16 taps with plain loads, not gathers
+//! output pixels per step (one pixel per 32-bit lane; 4 bytes read per nearest tap, 8 per row
+//! of bilinear's 2 taps, 16 per row of bicubic's 4): nearest, bilinear and bicubic from `f32`
+//! maps; nearest and bicubic from fixed-point maps. Every kernel stores the group's 8 offsets
+//! once and reads its 1, 4 or 16 taps with plain loads, not gathers
 //! (measured faster on this AMD Zen 3: f32 bicubic 17 → 8.4 ms, fixed bicubic 13 → 8.1 ms, f32
 //! bilinear 6.4 → 4.3 ms at 720p, one thread, the machine loaded; nearest, measured later on the
 //! idle machine, alternated, min of 5: f32 1.017 → 0.972 ms, fixed 0.919 → 0.881, sub4 1.647 →
@@ -10,7 +10,8 @@
 //! f32 nearest's single unsigned bounds compare per axis: f32 nearest 1.073 → 1.006 ms, bilinear
 //! 3.28 → 3.06, bicubic 7.26 → 7.11 (same measure, min of 6). Bicubic reads each row of 4
 //! taps as one 16-byte load per pixel, spread and transposed into the same lanes
-//! (`Src::load_row4`): fixed 7.28 → 6.38 ms, f32 7.14 → 6.61.
+//! (`Src::load_row4`): fixed 7.28 → 6.38 ms, f32 7.14 → 6.61; f32 bilinear each row of 2 as
+//! one 8-byte load (`Src::load_row2`): 3.27 → 3.01.
 //!
 //! Each lane does the oracle's (`kernel.rs`) operations in the oracle's order — separate
 //! multiplies and adds (no fused multiply-add), the same floor, the same round-half-away-from-zero,
@@ -125,6 +126,39 @@ impl Src {
         // SAFETY: the caller keeps every read within the data (4-byte reads).
         let at = |k: usize| unsafe { (p.add(o[k] + delta) as *const i32).read_unaligned() };
         _mm256_setr_epi32(at(0), at(1), at(2), at(3), at(4), at(5), at(6), at(7))
+    }
+
+    /// `[load8(o, delta), load8(o, delta + 3)]` — two neighbouring RGB taps of each of 8 pixels —
+    /// from one 8-byte read per pixel instead of two 4-byte ones: pixels (0, 1 | 4, 5) and
+    /// (2, 3 | 6, 7) as qwords, a byte shuffle spreading each qword into its two taps' dwords,
+    /// then the even and the odd dwords of both. The same lanes, bit for bit.
+    ///
+    /// # Safety
+    /// AVX2 must be present and every `o[k] + delta + 8` at most the data's length.
+    #[target_feature(enable = "avx2")]
+    unsafe fn load_row2(&self, o: &[usize; 8], delta: usize) -> [__m256i; 2] {
+        let p = self.base as *const u8;
+        // SAFETY: the caller keeps every 8-byte read within the data.
+        let (a, b) = unsafe {
+            let p = p.add(delta);
+            (
+                crate::simd::load_qwords(p, [o[0], o[1], o[4], o[5]]),
+                crate::simd::load_qwords(p, [o[2], o[3], o[6], o[7]]),
+            )
+        };
+        let spread = _mm256_setr_epi8(
+            0, 1, 2, 3, 3, 4, 5, 6, 8, 9, 10, 11, 11, 12, 13, 14, //
+            0, 1, 2, 3, 3, 4, 5, 6, 8, 9, 10, 11, 11, 12, 13, 14,
+        );
+        let (a, b) = (
+            _mm256_castsi256_ps(_mm256_shuffle_epi8(a, spread)),
+            _mm256_castsi256_ps(_mm256_shuffle_epi8(b, spread)),
+        );
+        // Per 128-bit lane: a = [p0t0 p0t1 p1t0 p1t1], b = [p2t0 p2t1 p3t0 p3t1].
+        [
+            _mm256_castps_si256(_mm256_shuffle_ps::<0b10_00_10_00>(a, b)),
+            _mm256_castps_si256(_mm256_shuffle_ps::<0b11_01_11_01>(a, b)),
+        ]
     }
 
     /// `[load8(o, delta + 3·c) for c in 0..4]` — a row of 4 RGB taps of each of 8 pixels — from
@@ -378,9 +412,9 @@ unsafe fn float_row_avx2<const I: u8>(
                 _mm256_sub_epi32(x0, _mm256_set1_epi32(before)),
                 _mm256_sub_epi32(y0, _mm256_set1_epi32(before)),
             );
-            // The last byte any read touches, less 3 (`last` is the last 4-byte read's start):
-            // bilinear's 4-byte read at the last tap, bicubic's 16-byte row read.
-            let tail = if I == BILINEAR { 0 } else { 12 - 3 * (before + after) as i64 };
+            // Past the last tap's 4-byte read (which `last` bounds), the row reads go further:
+            // bilinear's 8-byte one by 1 byte, bicubic's 16-byte one by 3.
+            let tail = if I == BILINEAR { 1 } else { 3 };
             let last = hmax(first) as i64 + (before + after) as i64 * (src.stride as i64 + 3) + tail;
             if last > i64::from(s.last) {
                 fast_float::<I>(src, &map_x[i..i + 8], &map_y[i..i + 8], fill, &mut out[group]);
@@ -422,14 +456,13 @@ fn fast_float<const I: u8>(src: &Taps<3>, map_x: &[f32], map_y: &[f32], fill: &[
 /// `top = a + (b − a)·tx`, `bot = c + (d − c)·tx`, `round((top + (bot − top)·ty)·1024)`.
 ///
 /// # Safety
-/// AVX2 must be present; the reads at `off`, `off + 3`, `off + stride`, `off + stride + 3` must be
-/// inside the data.
+/// AVX2 must be present; the 8-byte reads at `off` and `off + stride` must be inside the data.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn bilinear_x8(s: &Src, off: __m256i, tx: __m256, ty: __m256) -> [__m256i; 3] {
     let (o, st) = (offsets(off), s.stride_bytes);
-    // SAFETY: the caller keeps the four reads inside the data.
-    let (a, b, c, d) = unsafe { (s.load8(&o, 0), s.load8(&o, 3), s.load8(&o, st), s.load8(&o, st + 3)) };
+    // SAFETY: the caller keeps the two rows' 8-byte reads inside the data.
+    let ([a, b], [c, d]) = unsafe { (s.load_row2(&o, 0), s.load_row2(&o, st)) };
     let (mul, add, sub) = (_mm256_mul_ps, _mm256_add_ps, _mm256_sub_ps);
     let q10 = _mm256_set1_ps(1024.0);
     let lerp = |p: __m256, q: __m256, t: __m256| add(p, mul(sub(q, p), t));

@@ -264,49 +264,66 @@ fn float_kernels_round_like_the_oracle_at_halves_and_integers() {
     }
 }
 
-/// Bicubic taps against the very end of a tightly packed source: each row of taps is one 16-byte
-/// read, so a group whose last tap row ends within 4 bytes of the data's end must go to the
-/// portable row, and every group must give the oracle's bytes — on f32 and fixed maps. Groups
-/// take x0 from sw − 8 to sw − 3 on the bottom rows (both sides of the cut-off), so some run in
-/// SIMD and some not.
+/// Bilinear and bicubic taps against the very end of a tightly packed source: each row of taps
+/// is one read (bilinear 8 bytes, bicubic 16), so a group whose last tap row's read would pass
+/// the data's end must go to the portable row, and every group must give the oracle's bytes — on
+/// f32 and fixed maps. Groups take x0 from sw − 8 to sw − 2 on the last rows the kernel takes
+/// (both sides of the cut-off), so some run in SIMD and some not.
 #[test]
-fn bicubic_reads_stop_at_the_end_of_the_data() {
+fn row_reads_stop_at_the_end_of_the_data() {
     let _serial = serial();
     let (sw, sh) = (40u32, 30u32);
-    let rgb = noise(3 * 40 * 30, 21);
-    let src = ImageRef::packed(sw, sh, PixelFormat::Rgb8, &rgb).unwrap();
-    let mut rng = Rng(5);
     let (w, h) = (64u32, 8u32);
-    let (mx, my): (Vec<f32>, Vec<f32>) = (0..w * h)
-        .map(|i| {
-            // All 8 lanes of a group share x0 (sw − 8 + group % 6) and y0 (sh − 3, the last that
-            // the kernel takes, or one row up), fractions random.
-            let g = i / 8;
-            let x0 = (sw - 8 + g % 6) as f32;
-            let y0 = (sh - 3 - (g / 6) % 2) as f32;
-            let t = |r: u64| (r % 32) as f32 / 32.0;
-            (x0 + t(rng.next()), y0 + t(rng.next()))
-        })
-        .unzip();
-    let float = FloatMap {
-        geometry: MapGeometry { width: w, height: h, src_width: sw, src_height: sh },
-        map_x: mx,
-        map_y: my,
-    };
-    let fixed = float.to_fixed();
-    // The bytes past a read's 13th are never used, so a read past the end would not change the
-    // output: the groups the kernel keeps are counted instead. On the last tap row (y0 = sh − 3)
-    // the read from column x0 − 1 ends at byte 3·(x0 − 1) + 16 of the row, past its 3·sw bytes
-    // for x0 ≥ sw − 4: those groups (g % 6 ∈ {4, 5}) must go portable, every other one stays.
-    let simd_expected = (0..w * h / 8).filter(|g| !((g / 6) % 2 == 0 && g % 6 >= 4)).count() as u64;
-    for (name, map) in [("f32", MapRef::Float(&float)), ("fixed", MapRef::Fixed(&fixed))] {
-        let oracle = run(&src, map, Interp::Bicubic, Path::Scalar, w, h, false);
-        let before = avx2_groups_run();
-        let best = run(&src, map, Interp::Bicubic, Path::Best, w, h, false);
-        let groups = avx2_groups_run() - before;
-        assert!(best == oracle, "{name}: differs from the oracle at the end of the data");
-        if avx2_available() {
-            assert_eq!(groups, simd_expected, "{name}: groups the AVX2 kernel computed");
+    // The data ends right after the last pixel, or `pad` bytes later (the reads' extra bytes may
+    // then be in it).
+    for pad in [0u32, 1, 2, 3] {
+        let rgb = noise((3 * sw * sh + pad) as usize, 21);
+        let src = ImageRef::packed(sw, sh, PixelFormat::Rgb8, &rgb).unwrap();
+        // (kernel, taps left of x0 / after it, read length): the last tap row y0 + after = sh − 1.
+        for (interp, before, after, read) in
+            [(Interp::Bilinear, 0u32, 1u32, 8u32), (Interp::Bicubic, 1, 2, 16)]
+        {
+            let mut rng = Rng(5);
+            // All 8 lanes of group g share x0 = sw − 8 + g % 7 (up to sw − 1 − after, the last the
+            // kernel takes) and y0 (the last it takes, or one row up); fractions random.
+            let x0_of = |g: u32| sw - 1 - after - 6 + g % 7;
+            let last_row = |g: u32| (g / 7) % 2 == 0;
+            let (mx, my): (Vec<f32>, Vec<f32>) = (0..w * h)
+                .map(|i| {
+                    let g = i / 8;
+                    let y0 = sh - 1 - after - u32::from(!last_row(g));
+                    let t = |r: u64| (r % 32) as f32 / 32.0;
+                    (x0_of(g) as f32 + t(rng.next()), y0 as f32 + t(rng.next()))
+                })
+                .unzip();
+            let float = FloatMap {
+                geometry: MapGeometry { width: w, height: h, src_width: sw, src_height: sh },
+                map_x: mx,
+                map_y: my,
+            };
+            let fixed = float.to_fixed();
+            // The bytes past a read's 7th (bilinear) or 13th (bicubic) are never used, so a read
+            // past the end would not change the output: the groups the kernel keeps are counted
+            // instead. On the last tap row the read from column x0 − before ends at byte
+            // 3·(x0 − before) + read of the row: past its 3·sw bytes and the pad, the group goes portable.
+            let simd_expected = (0..w * h / 8)
+                .filter(|&g| !(last_row(g) && 3 * (x0_of(g) - before) + read > 3 * sw + pad))
+                .count() as u64;
+            // Without padding both kinds of group occur.
+            assert!(simd_expected > 0 && (pad > 0 || simd_expected < u64::from(w * h / 8)));
+            for (name, map) in [("f32", MapRef::Float(&float)), ("fixed", MapRef::Fixed(&fixed))] {
+                let oracle = run(&src, map, interp, Path::Scalar, w, h, false);
+                let before_run = avx2_groups_run();
+                let best = run(&src, map, interp, Path::Best, w, h, false);
+                let groups = avx2_groups_run() - before_run;
+                assert!(best == oracle, "{interp:?} {name} pad {pad}: differs from the oracle");
+                if avx2_available() {
+                    assert_eq!(
+                        groups, simd_expected,
+                        "{interp:?} {name} pad {pad}: groups the AVX2 kernel computed"
+                    );
+                }
+            }
         }
     }
 }
