@@ -576,7 +576,7 @@ unsafe fn nearest_fixed_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], f
             i += 8;
             continue;
         }
-        // SAFETY: every offset is in 0..=last (other lanes read offset 0, then take the fill).
+        // SAFETY: every offset is in 0..=last (skipped lanes read offset 0, then take the fill).
         let t = unsafe { s.load8(&offsets(off), 0) };
         let bytes = _mm256_shuffle_epi8(_mm256_blendv_epi8(t, fill_v, skip), compact);
         // SAFETY: i + 8 ≤ n ≤ out.len() / 3.
