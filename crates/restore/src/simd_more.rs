@@ -224,14 +224,16 @@ fn channel<const K: i32>(t: __m256i) -> __m256 {
 }
 
 /// The float just below one half (`0.5f32.next_down()`).
+#[cfg(target_arch = "x86_64")]
 const HALF_DOWN: f32 = f32::from_bits(0x3EFF_FFFF);
 
 /// `f32::round` (half away from zero) of each lane, as `i32`: `v + copysign(0.5⁻, v)` (0.5⁻ the
-/// float just below one half), truncated. The sum is exact or rounds (to nearest even) onto the
-/// right side of the next integer, so truncation gives `f32::round` for every finite `v` below
-/// 2³¹ in magnitude (checked for all 2.6·10⁹ such floats once, and in
-/// `round_half_away_equals_f32_round`); beyond that range and for NaN the conversion gives
-/// `i32::MIN`, as before.
+/// float just below one half), truncated toward zero. With 0.5 itself the addition would round
+/// 0.49999997 + 0.5 up to 1.0; with 0.5⁻ it cannot carry a value below a half past the next
+/// integer, and a half or more still reaches it. Equal to `f32::round` for every finite `v` below
+/// 2³¹ in magnitude: checked once over all 2.6·10⁹ such floats (33 s, too long for the suite)
+/// and tested at and around the halves and integers in `round_half_away_equals_f32_round`;
+/// beyond that range and for NaN the conversion gives `i32::MIN`, as before.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 #[inline]
