@@ -12,6 +12,13 @@ fn repo_file(rel: &str) -> String {
     format!("{}/../../{rel}", env!("CARGO_MANIFEST_DIR"))
 }
 
+/// `mirrorview-<name>-<pid>` under cargo's scratch folder for integration tests (target/tmp),
+/// not created.
+fn scratch_dir(name: &str) -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("mirrorview-{name}-{}", std::process::id()))
+}
+
 fn json_lines(out: &[u8]) -> Vec<Value> {
     String::from_utf8_lossy(out)
         .lines()
@@ -160,8 +167,7 @@ fn trace_stdin_bad_line_is_reported_in_place_and_the_rest_go_on() {
 
 #[test]
 fn bad_config_field_is_named() {
-    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join(format!("mirrorview-cli-{}", std::process::id()));
+    let dir = scratch_dir("cli");
     std::fs::create_dir_all(&dir).expect("tmp");
     let good = std::fs::read_to_string(repo_file("deploy/paper-table1.toml")).expect("config");
     for (from, to, expect) in [
@@ -192,8 +198,7 @@ fn trace_rejects_two_inputs_and_none() {
 
 #[test]
 fn sim_renders_reports_and_compares() {
-    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join(format!("mirrorview-sim-cli-{}", std::process::id()));
+    let dir = scratch_dir("sim-cli");
     std::fs::create_dir_all(&dir).expect("tmp");
     let scene = repo_file("deploy/scenes/highway-blindspot.toml");
     let out = dir.join("f.png");
@@ -245,8 +250,7 @@ fn sim_renders_reports_and_compares() {
 
 #[test]
 fn sim_bad_scene_names_the_field() {
-    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join(format!("mirrorview-sim-bad-{}", std::process::id()));
+    let dir = scratch_dir("sim-bad");
     std::fs::create_dir_all(&dir).expect("tmp");
     let text = std::fs::read_to_string(repo_file("deploy/scenes/parking-curb.toml"))
         .expect("scene")
@@ -273,8 +277,7 @@ fn sim_bad_scene_names_the_field() {
 
 #[test]
 fn restore_and_maps_commands() {
-    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join(format!("mirrorview-restore-cli-{}", std::process::id()));
+    let dir = scratch_dir("restore-cli");
     std::fs::create_dir_all(&dir).expect("tmp");
     let cam = dir.join("cam.png");
     mirrorview()
@@ -355,8 +358,7 @@ fn restore_and_maps_commands() {
 
 #[test]
 fn capture_prints_one_json_line_per_frame_and_records_raw() {
-    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join(format!("mirrorview-cli-capture-{}", std::process::id()));
+    let dir = scratch_dir("cli-capture");
     std::fs::create_dir_all(&dir).unwrap();
     let png = dir.join("a.png");
     let rgb: Vec<u8> = (0..32 * 24 * 3).map(|i| (i % 251) as u8).collect();
@@ -405,8 +407,7 @@ fn capture_from_a_missing_camera_reports_and_gives_up_at_the_timeout() {
 #[test]
 fn demo_follows_its_can_replay() {
     // A 2 s drive, looped: gear D, then R from 1 s (BODY_LIGHTS quiet: lamps off).
-    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join(format!("mirrorview-cli-demo-{}", std::process::id()));
+    let dir = scratch_dir("cli-demo");
     std::fs::create_dir_all(&dir).unwrap();
     let log: String = (0..40)
         .flat_map(|k| {
@@ -470,8 +471,7 @@ fn demo_follows_its_can_replay() {
 #[test]
 fn serve_with_a_missing_camera_logs_no_camera_naming_the_device() {
     use std::io::{BufRead, BufReader};
-    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join(format!("mirrorview-log-test-{}", std::process::id()));
+    let dir = scratch_dir("log-test");
     std::fs::create_dir_all(&dir).unwrap();
     let optics = std::fs::read_to_string(repo_file("deploy/paper-table1.toml")).unwrap();
     let cfg = dir.join("serve.toml");
@@ -551,8 +551,7 @@ fn can_check_accepts_a_lamps_only_mapping_and_names_what_is_not_mapped() {
     let text = keep
         .join("\n")
         .replace("dbc = \"can/body.dbc\"", &format!("dbc = {:?}", repo_file("deploy/can/body.dbc")));
-    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join(format!("mirrorview-can-check-{}", std::process::id()));
+    let dir = scratch_dir("can-check");
     std::fs::create_dir_all(&dir).unwrap();
     let cfg = dir.join("lamps.toml");
     std::fs::write(&cfg, text).unwrap();
@@ -580,8 +579,7 @@ fn can_check_accepts_a_lamps_only_mapping_and_names_what_is_not_mapped() {
 /// board's pose per frame.
 #[test]
 fn sim_frames_write_the_truth_of_a_calibration_scene() {
-    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join(format!("mirrorview-truth-{}", std::process::id()));
+    let dir = scratch_dir("truth");
     let _ = std::fs::remove_dir_all(&dir); // a previous run's leftovers, if any
     mirrorview()
         .args([
@@ -614,8 +612,7 @@ fn sim_frames_write_the_truth_of_a_calibration_scene() {
 /// another command, `--fix` holding a parameter, and the errors (exit status 2, never a panic).
 #[test]
 fn calibrate_measures_a_unit_from_simulated_frames() {
-    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join(format!("mirrorview-calibrate-{}", std::process::id()));
+    let dir = scratch_dir("calibrate");
     let _ = std::fs::remove_dir_all(&dir); // a previous run's leftovers, if any
                                            // Frames 3..=8 of the 12 fps scene: three boards across the cylinder and the seam, three on the bowl.
     mirrorview()
@@ -713,8 +710,7 @@ fn calibrate_measures_a_unit_from_simulated_frames() {
 /// was held), the written config loading in another command, and the errors.
 #[test]
 fn calibrate_boundary_measures_the_outline_of_one_frame() {
-    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join(format!("mirrorview-boundary-{}", std::process::id()));
+    let dir = scratch_dir("boundary");
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     let highway = std::fs::read_to_string(repo_file("deploy/scenes/highway-blindspot-720p.toml")).unwrap();
