@@ -68,6 +68,10 @@ pub struct PipelineArgs {
     /// each row reports both cameras' capture rates and the share of the machine's cores used.
     #[arg(long, default_value_t = 1)]
     pub cameras: usize,
+    /// The service's `[service] restore_threads` (1..=256; 0 = its default: one per core, one
+    /// more with one camera): each row reports the count used.
+    #[arg(long, default_value_t = 0)]
+    pub restore_threads: u32,
 }
 
 #[derive(Args, Debug)]

@@ -18,14 +18,37 @@ use serde_json::json;
 
 use crate::bench::PipelineArgs;
 
-/// Process CPU time (user + system) from /proc/self/stat, seconds.
-fn cpu_s() -> f64 {
-    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
-    // Fields after the ")" of the command name: state is field 3; utime, stime are 14, 15.
-    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
+/// The client runtime's thread name (15 bytes: Linux's limit), by which their CPU time is told
+/// apart from the server's.
+const CLIENT_THREADS: &str = "mv-bench-client";
+
+/// The name and CPU time (user + system, seconds) in a `/proc/…/stat` line: `pid (comm) state …`
+/// with utime, stime the 14th and 15th fields (the comm may hold spaces and parentheses: it ends
+/// at the last ")").
+fn stat_cpu_s(stat: &str) -> (&str, f64) {
+    let (head, rest) = stat.rsplit_once(')').unwrap_or(("", ""));
+    let name = head.split_once('(').map_or("", |(_, n)| n);
     let f: Vec<&str> = rest.split_whitespace().collect();
     let tick = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
-    (tick(11) + tick(12)) / 100.0 // CLK_TCK is 100 on Linux
+    (name, (tick(11) + tick(12)) / 100.0) // CLK_TCK is 100 on Linux
+}
+
+/// Process CPU time (user + system) from /proc/self/stat, seconds.
+fn cpu_s() -> f64 {
+    stat_cpu_s(&std::fs::read_to_string("/proc/self/stat").unwrap_or_default()).1
+}
+
+/// CPU time of this process's live threads named `name` (/proc/self/task/*/stat), seconds.
+fn threads_cpu_s(name: &str) -> f64 {
+    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else { return 0.0 };
+    tasks
+        .flatten()
+        .filter_map(|t| std::fs::read_to_string(t.path().join("stat")).ok())
+        .map(|stat| match stat_cpu_s(&stat) {
+            (n, s) if n == name => s,
+            _ => 0.0,
+        })
+        .sum()
 }
 
 fn rss_mib() -> f64 {
@@ -65,6 +88,7 @@ pub fn run(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
     // the same bytes (scripts/bench-pipeline).
     let text = format!("{optics}\n[service]\nsource = \"sim:{}@prerender,yuyv\"\n", scene.display());
     let mut cfg: ServiceConfig = toml::from_str(&text).context("building the service config")?;
+    cfg.service.restore_threads = a.restore_threads;
     if a.cameras == 2 {
         // The second camera: the same optics and scene, every view again under `b-…`.
         let mut optics = cfg.optics.clone();
@@ -85,9 +109,19 @@ pub fn run(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
         dump(a, dir, &optics)?;
     }
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+    // The clients on a runtime of their own, so that their CPU time can be told from the
+    // server's (in a vehicle the display clients are other machines).
+    let clients = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .thread_name(CLIENT_THREADS)
+        .enable_all()
+        .build()?;
     for &n in &counts {
         let svc = Service::new(&cfg)?;
-        let row = rt.block_on(measure(svc, n, &views, Duration::from_secs_f64(a.seconds)))?;
+        let threads = svc.restore_threads();
+        let mut row =
+            rt.block_on(measure(svc, n, &views, Duration::from_secs_f64(a.seconds), clients.handle()))?;
+        row["restore_threads"] = threads.into();
         println!("{row}");
     }
     Ok(ExitCode::SUCCESS)
@@ -98,6 +132,7 @@ async fn measure(
     n: usize,
     views: &[String],
     window: Duration,
+    clients: &tokio::runtime::Handle,
 ) -> anyhow::Result<serde_json::Value> {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
     let addr = format!("http://{}", listener.local_addr()?);
@@ -110,7 +145,7 @@ async fn measure(
     for k in 0..n {
         let addr = addr.clone();
         let view = views[k % views.len()].clone();
-        tasks.push(tokio::spawn(async move {
+        tasks.push(clients.spawn(async move {
             let ch = tonic::transport::Endpoint::from_shared(addr)?
                 .initial_stream_window_size(256 * 1024)
                 .connect()
@@ -143,7 +178,7 @@ async fn measure(
     tokio::time::sleep(Duration::from_millis(800)).await;
     let captured_now = |st: &proto::Status| st.units.iter().map(|u| u.frames_captured).collect::<Vec<_>>();
     let cap0 = captured_now(&status.get_status(proto::GetStatusRequest {}).await?.into_inner());
-    let (cpu0, t0) = (cpu_s(), Instant::now());
+    let (cpu0, client0, t0) = (cpu_s(), threads_cpu_s(CLIENT_THREADS), Instant::now());
     let mut all = Vec::new();
     let mut server = Vec::new();
     let mut min_fps = f64::INFINITY;
@@ -153,7 +188,11 @@ async fn measure(
         all.extend(lat);
         server.extend(srv);
     }
-    let (cpu, secs) = (cpu_s() - cpu0, t0.elapsed().as_secs_f64());
+    let (cpu, client_cpu, secs) =
+        (cpu_s() - cpu0, threads_cpu_s(CLIENT_THREADS) - client0, t0.elapsed().as_secs_f64());
+    // The server's share: the process less the client threads (a client thread that ended within
+    // the window would count as the server's: the split errs on the server's side).
+    let server_cpu = (cpu - client_cpu).max(0.0);
     let st = status.get_status(proto::GetStatusRequest {}).await?.into_inner();
     let per_camera: Vec<f64> =
         captured_now(&st).iter().zip(&cap0).map(|(now, before)| (now - before) as f64 / secs).collect();
@@ -183,9 +222,12 @@ async fn measure(
         "cpu_ms_per_frame": 1e3 * cpu / captured.max(1) as f64,
         "cpu_cores_busy": cpu / secs,
         "cpu_share_of_machine": cpu / secs / cores as f64,
+        "server_cpu_ms_per_frame": 1e3 * server_cpu / captured.max(1) as f64,
+        "server_cpu_share_of_machine": server_cpu / secs / cores as f64,
+        "client_cpu_share_of_machine": client_cpu / secs / cores as f64,
         "rss_mib": rss,
         "views": views.len().min(n),
-        "note": "CPU and RSS are the whole process: server and its in-process clients; cpu_ms_per_frame is per captured frame of all cameras",
+        "note": "cpu_* and RSS are the whole process: server and its in-process clients; server_cpu_* leaves out the clients' threads (their own runtime, threads mv-bench-client), client_cpu_* is theirs; per frame is per captured frame of all cameras",
     }))
 }
 
@@ -298,4 +340,52 @@ fn dump(a: &PipelineArgs, dir: &std::path::Path, optics: &str) -> anyhow::Result
 #[cfg(not(feature = "sim"))]
 fn dump(_: &PipelineArgs, _: &std::path::Path, _: &str) -> anyhow::Result<()> {
     anyhow::bail!("--dump renders the scene: this build has no simulator (the CLI's `sim` feature)")
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    /// The stat line's name and utime + stime, with a name that holds spaces and parentheses
+    /// (proc(5): the name ends at the last ")"); utime 250 and stime 75 ticks of 1/100 s.
+    #[test]
+    fn a_stat_line_gives_its_name_and_cpu_time() {
+        let line = "4242 (a (b) c) S 1 4242 4242 0 -1 4194560 10 0 0 0 250 75 0 0 20 0 3 0 100 0 0";
+        let (name, s) = stat_cpu_s(line);
+        assert_eq!(name, "a (b) c");
+        assert!((s - 3.25).abs() < 1e-12, "{s}");
+        assert_eq!(stat_cpu_s(""), ("", 0.0));
+    }
+
+    /// A thread of a given name is found among the process's threads and its CPU time counted;
+    /// another name counts nothing. The thread spins until its own stat (read through
+    /// /proc/thread-self, not the task list) shows 50 ms of CPU, then waits, alive, while its
+    /// time is summed.
+    #[test]
+    fn threads_are_told_apart_by_name() {
+        let (done, wait) = std::sync::mpsc::channel::<()>();
+        let (ready, spun) = std::sync::mpsc::channel::<f64>();
+        let t = std::thread::Builder::new()
+            .name("mv-test-spin".into())
+            .spawn(move || {
+                let own = || stat_cpu_s(&std::fs::read_to_string("/proc/thread-self/stat").unwrap()).1;
+                let mut x = 0u64;
+                while own() < 0.05 {
+                    for k in 0..100_000u64 {
+                        x = std::hint::black_box(x.wrapping_mul(31).wrapping_add(k));
+                    }
+                }
+                ready.send(own()).unwrap();
+                wait.recv().unwrap();
+            })
+            .unwrap();
+        let own = spun.recv().unwrap();
+        let found = threads_cpu_s("mv-test-spin");
+        done.send(()).unwrap();
+        t.join().unwrap();
+        // The thread is blocked between the two readings: they differ by at most a tick.
+        assert!(found >= 0.05 && (found - own).abs() <= 0.011, "found {found} s, the thread's own {own} s");
+        assert_eq!(threads_cpu_s("mv-no-such"), 0.0);
+    }
 }

@@ -136,8 +136,14 @@ const NO_SIGNAL_REPEAT: Duration = Duration::from_millis(100);
 
 /// The capture thread: runs until `stop` is set. Each frame: the demanded keys are grouped by the
 /// view they show (`auto` resolves to the active view), and the views are restored and encoded in
-/// parallel (rayon), each published as soon as it is ready.
-pub(crate) fn run(hub: Arc<Hub>, unit: usize, mut source: Box<dyn FrameSource>, stop: Arc<AtomicBool>) {
+/// parallel (on `pool`), each published as soon as it is ready.
+pub(crate) fn run(
+    hub: Arc<Hub>,
+    unit: usize,
+    mut source: Box<dyn FrameSource>,
+    stop: Arc<AtomicBool>,
+    pool: &rayon::ThreadPool,
+) {
     let u = &hub.units()[unit];
     // Restored RGB per view, reused frame after frame (the per-frame path allocates only the
     // encoded bytes it hands to clients).
@@ -256,7 +262,8 @@ pub(crate) fn run(hub: Arc<Hub>, unit: usize, mut source: Box<dyn FrameSource>, 
             }
         }
         let captured = Captured { unit: u, frame: &frame, img: &img, reason };
-        jobs.par_iter_mut().for_each(|job| restore_and_publish(&hub, &captured, job));
+        // On the service's pool (`[service] restore_threads`).
+        pool.install(|| jobs.par_iter_mut().for_each(|job| restore_and_publish(&hub, &captured, job)));
         for job in jobs {
             if let Some(slot) = scratch.get_mut(job.name) {
                 *slot = job.buf;

@@ -66,6 +66,14 @@ pub struct ServiceSection {
     /// --dump` times both (on the 2-core AMD Zen 3 VM of docs/pipeline.md, RGB8 was).
     #[serde(default)]
     pub jpeg_from_planes: bool,
+    /// Threads that restore and encode the views (the service's own pool; 1..=256; 0, the
+    /// default: one per core, plus one when the service has a single camera). Measured on the
+    /// 2-core VM of docs/pipeline.md (`mirrorview bench pipeline --restore-threads N`): with one
+    /// camera the extra thread cut the latency of 1 client from 5.5 to 4.2 ms (p50) and of 4
+    /// clients on 4 views from 15.5 to 12.7 ms (p99, medians of 5 runs); with two cameras it
+    /// lengthened the p99 of 8 clients on 8 views from 15.3 to 21.7 ms, so there it is left out.
+    #[serde(default)]
+    pub restore_threads: u32,
     /// Largest gRPC message (bytes); the default fits a raw RGB8 1920×1080 frame.
     #[serde(default = "max_message")]
     pub max_message_bytes: usize,
@@ -342,6 +350,15 @@ impl ServiceConfig {
             "in [7 MiB, 256 MiB] (a raw 1080p frame is 6.2 MB)",
         )?;
         check_range("service.max_clients", s.max_clients.into(), 1, 1024, "in [1, 1024]")?;
+        if s.restore_threads != 0 {
+            check_range(
+                "service.restore_threads",
+                s.restore_threads.into(),
+                1,
+                256,
+                "in [1, 256], or 0 for one per core (one more with a single camera)",
+            )?;
+        }
         if s.max_client_fps != 0 {
             check_range(
                 "service.max_client_fps",

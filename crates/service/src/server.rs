@@ -35,6 +35,27 @@ pub struct Service {
     web: Option<std::net::SocketAddr>,
     web_tls: Option<tokio_rustls::TlsAcceptor>,
     web_bound: Arc<std::sync::OnceLock<std::net::SocketAddr>>,
+    /// The threads that restore and encode the views (`[service] restore_threads`).
+    restore_pool: Arc<rayon::ThreadPool>,
+}
+
+/// The pool of `[service] restore_threads` threads, named `mirrorview-restore-K`; 0: one per
+/// core, and one more when the service has a single camera (`units`).
+fn restore_pool(threads: u32, units: usize) -> Result<Arc<rayon::ThreadPool>> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let n = match threads {
+        0 => cores + usize::from(units == 1),
+        t => t as usize,
+    };
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .thread_name(|k| format!("mirrorview-restore-{k}"))
+        .build()
+        .map(Arc::new)
+        .map_err(|e| Error::Io {
+            what: format!("starting {n} restore threads"),
+            source: std::io::Error::other(e),
+        })
 }
 
 impl Service {
@@ -44,6 +65,7 @@ impl Service {
         let mut plan = cfg.build()?;
         let limits = Limits::of(&plan.service);
         let allow_insecure_listen = plan.service.allow_insecure_listen;
+        let restore_threads = plan.service.restore_threads;
         let tls = plan.tls.take();
         let web = plan.web;
         let web_tls = match (web, plan.web_tls.take()) {
@@ -59,6 +81,7 @@ impl Service {
             _ => None,
         };
         let parts = crate::assembly::assemble(plan)?;
+        let restore_pool = restore_pool(restore_threads, parts.hub.units().len())?;
         let (vehicle_tx, vehicle_rx) = mpsc::channel(64);
         Ok(Service {
             hub: Arc::new(parts.hub),
@@ -73,6 +96,7 @@ impl Service {
             web,
             web_tls,
             web_bound: Arc::default(),
+            restore_pool,
         })
     }
 
@@ -118,6 +142,11 @@ impl Service {
         self.vehicle_tx.clone()
     }
 
+    /// The threads that restore and encode the views (`[service] restore_threads`, resolved).
+    pub fn restore_threads(&self) -> usize {
+        self.restore_pool.current_num_threads()
+    }
+
     /// Open streaming channels (tests: nothing leaks after clients leave).
     pub fn channel_count(&self) -> usize {
         self.hub.streams().channel_count()
@@ -132,8 +161,9 @@ impl Service {
     fn log_summary(&self, addr: std::net::SocketAddr) {
         let l = &self.limits;
         tracing::info!(
-            "serving on {addr} ({}); max_clients {}, max_client_fps {}, max_requests_per_s {}, max_message_bytes {}",
+            "serving on {addr} ({}); restore_threads {}, max_clients {}, max_client_fps {}, max_requests_per_s {}, max_message_bytes {}",
             if self.tls.is_some() { "TLS" } else { "plaintext" },
+            self.restore_pool.current_num_threads(),
             l.max_clients,
             if l.max_client_fps == 0 { "unlimited".to_string() } else { l.max_client_fps.to_string() },
             l.max_requests_per_s,
@@ -227,12 +257,14 @@ impl Service {
             let hub = self.hub.clone();
             let stop2 = stop.clone();
             let failed = failed_tx.clone();
+            let pool = self.restore_pool.clone();
             let unit = self.hub.units()[k].name.clone();
             let name = unit.clone();
             let thread = std::thread::Builder::new()
                 .name(format!("mirrorview-capture-{unit}"))
                 .spawn(move || {
-                    let run = std::panic::AssertUnwindSafe(|| crate::capture::run(hub, k, source, stop2));
+                    let run =
+                        std::panic::AssertUnwindSafe(|| crate::capture::run(hub, k, source, stop2, &pool));
                     std::panic::catch_unwind(run).map_err(|p| {
                         let message = panic_message(p.as_ref());
                         tracing::error!("capture thread of unit {name:?} panicked: {message}; stopping");

@@ -7,7 +7,7 @@ mod common;
 
 use common::*;
 use mirrorview_service::proto::{self, Encoding};
-use mirrorview_service::{Gear, ServiceConfig, VehicleInput};
+use mirrorview_service::{Gear, Service, ServiceConfig, VehicleInput};
 
 fn still(name: &str, level: u8) -> std::path::PathBuf {
     let p = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
@@ -140,4 +140,34 @@ fn errors_name_the_key_path() {
         let e = ServiceConfig::load(&p).err().unwrap().to_string();
         assert!(e.contains(says) && e.contains(&format!("line {line}")), "{from} -> {to}: {e}");
     }
+}
+
+/// `[service] restore_threads`: 0 (the default) gives one thread per core and one more with a
+/// single camera; a count is taken as is; out of range is refused naming the key and the range.
+/// On a single thread the service still streams two views at once.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn restore_threads_default_and_count() {
+    let cores = std::thread::available_parallelism().unwrap().get();
+    let mut one = config(20);
+    assert_eq!(one.service.restore_threads, 0, "the default");
+    assert_eq!(Service::new(&one).unwrap().restore_threads(), cores + 1, "one camera");
+    assert_eq!(Service::new(&two_units()).unwrap().restore_threads(), cores, "two cameras");
+    for bad in [257, 10_000] {
+        one.service.restore_threads = bad;
+        let e = one.build().err().unwrap().to_string();
+        assert!(e.contains(&format!("service.restore_threads = {bad}: must be in [1, 256]")), "{e}");
+    }
+    one.service.restore_threads = 1;
+    let mut s = start_with(&one).await;
+    let mut a = s.frames("panorama", Encoding::Jpeg).await;
+    let mut b = s.frames("blindspot-left", Encoding::Jpeg).await;
+    let (fa, fb) = (until(&mut a, |_| true).await, until(&mut b, |_| true).await);
+    let (ga, gb) = (
+        until(&mut a, |f| f.sequence > fa.sequence).await,
+        until(&mut b, |f| f.sequence > fb.sequence).await,
+    );
+    for f in [&fa, &fb, &ga, &gb] {
+        assert!(f.data.starts_with(&[0xFF, 0xD8]), "a JPEG");
+    }
+    s.shutdown().await;
 }
