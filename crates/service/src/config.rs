@@ -69,9 +69,11 @@ pub struct ServiceSection {
     /// Threads that restore and encode the views (the service's own pool; 1..=256; 0, the
     /// default: one per core, plus one when the service has a single camera). Measured on the
     /// 2-core VM of docs/pipeline.md (`mirrorview bench pipeline --restore-threads N`): with one
-    /// camera the extra thread cut the latency of 1 client from 5.5 to 4.2 ms (p50) and of 4
-    /// clients on 4 views from 15.5 to 12.7 ms (p99, medians of 5 runs); with two cameras it
-    /// lengthened the p99 of 8 clients on 8 views from 15.3 to 21.7 ms, so there it is left out.
+    /// camera the extra thread cut the latency of 1 client from 5.4–5.9 to 4.0–5.0 ms (p50, in
+    /// every run); the p99 of 4 clients on 4 views moved less than it varies between runs
+    /// (medians of 5 runs 15.5 → 12.7 ms, another run 16.3 vs 16.4); with two cameras the extra
+    /// thread lengthened the p99 of 8 clients in 9 runs of 10 (medians 15.3 → 21.7 ms), so there
+    /// it is left out.
     #[serde(default)]
     pub restore_threads: u32,
     /// Largest gRPC message (bytes); the default fits a raw RGB8 1920×1080 frame.
