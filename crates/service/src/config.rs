@@ -352,23 +352,19 @@ impl ServiceConfig {
             "in [7 MiB, 256 MiB] (a raw 1080p frame is 6.2 MB)",
         )?;
         check_range("service.max_clients", s.max_clients.into(), 1, 1024, "in [1, 1024]")?;
-        if s.restore_threads != 0 {
-            check_range(
+        // 0 (the default) or a count in range.
+        for (key, v, hi, zero) in [
+            (
                 "service.restore_threads",
-                s.restore_threads.into(),
-                1,
+                s.restore_threads,
                 256,
-                "in [1, 256], or 0 for one per core (one more with a single camera)",
-            )?;
-        }
-        if s.max_client_fps != 0 {
-            check_range(
-                "service.max_client_fps",
-                s.max_client_fps.into(),
-                1,
-                240,
-                "in [1, 240], or 0 for no cap",
-            )?;
+                "one per core (one more with a single camera)",
+            ),
+            ("service.max_client_fps", s.max_client_fps, 240, "no cap"),
+        ] {
+            if v != 0 {
+                check_range(key, v.into(), 1, hi, &format!("in [1, {hi}], or 0 for {zero}"))?;
+            }
         }
         check_range("service.max_requests_per_s", s.max_requests_per_s.into(), 1, 10_000, "in [1, 10000]")?;
         check_range(
