@@ -163,7 +163,7 @@ impl Service {
         tracing::info!(
             "serving on {addr} ({}); restore_threads {}, max_clients {}, max_client_fps {}, max_requests_per_s {}, max_message_bytes {}",
             if self.tls.is_some() { "TLS" } else { "plaintext" },
-            self.restore_pool.current_num_threads(),
+            self.restore_threads(),
             l.max_clients,
             if l.max_client_fps == 0 { "unlimited".to_string() } else { l.max_client_fps.to_string() },
             l.max_requests_per_s,
