@@ -68,10 +68,14 @@ pub struct PipelineArgs {
     /// each row reports both cameras' capture rates and the share of the machine's cores used.
     #[arg(long, default_value_t = 1)]
     pub cameras: usize,
-    /// The service's `[service] restore_threads` (1..=256; 0 = its default: one per core, one
-    /// more with one camera): each row reports the count used.
+    /// The service's `[service] restore_threads` (1..=256; 0 = its default: one per core;
+    /// unpinned with one camera, one more): each row reports the count used.
     #[arg(long, default_value_t = 0)]
     pub restore_threads: u32,
+    /// The service's `[service] pin_restore_threads` (true or false; absent: its default, true):
+    /// each restore thread bound to one CPU. Each row reports the choice.
+    #[arg(long)]
+    pub pin_restore_threads: Option<bool>,
 }
 
 #[derive(Args, Debug)]

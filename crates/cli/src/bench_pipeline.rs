@@ -89,6 +89,9 @@ pub fn run(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
     let text = format!("{optics}\n[service]\nsource = \"sim:{}@prerender,yuyv\"\n", scene.display());
     let mut cfg: ServiceConfig = toml::from_str(&text).context("building the service config")?;
     cfg.service.restore_threads = a.restore_threads;
+    if let Some(pin) = a.pin_restore_threads {
+        cfg.service.pin_restore_threads = pin;
+    }
     if a.cameras == 2 {
         // The second camera: the same optics and scene, every view again under `b-…`.
         let mut optics = cfg.optics.clone();
@@ -122,6 +125,7 @@ pub fn run(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
         let mut row =
             rt.block_on(measure(svc, n, &views, Duration::from_secs_f64(a.seconds), clients.handle()))?;
         row["restore_threads"] = threads.into();
+        row["pin_restore_threads"] = cfg.service.pin_restore_threads.into();
         println!("{row}");
     }
     Ok(ExitCode::SUCCESS)

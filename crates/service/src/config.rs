@@ -67,15 +67,22 @@ pub struct ServiceSection {
     #[serde(default)]
     pub jpeg_from_planes: bool,
     /// Threads that restore and encode the views (the service's own pool; 1..=256; 0, the
-    /// default: one per core, plus one when the service has a single camera). Measured on the
-    /// 2-core VM of docs/pipeline.md (`mirrorview bench pipeline --restore-threads N`): with one
-    /// camera the extra thread cut the latency of 1 client from 5.4–5.9 to 4.0–5.0 ms (p50, in
-    /// every run); the p99 of 4 clients on 4 views moved less than it varies between runs
-    /// (medians of 5 runs 15.5 → 12.7 ms, another run 16.3 vs 16.4); with two cameras the extra
-    /// thread lengthened the p99 of 8 clients in 9 runs of 10 (medians 15.3 → 21.7 ms), so there
-    /// it is left out.
+    /// default: one per core; unpinned (`pin_restore_threads = false`), one more when the
+    /// service has a single camera). Measured on the 2-core VM of docs/pipeline.md (`mirrorview
+    /// bench pipeline --restore-threads N --pin-restore-threads B`, 8 alternated rounds).
+    /// Unpinned, the kernel often ran both threads on one CPU while the other idled (`perf
+    /// sched`); one camera, 2 unpinned → 3 unpinned → 2 pinned: 1 client p50 7.0 → 5.3 → 5.1
+    /// ms, 4 clients on 4 views p99 16.4 → 16.9 → 15.2 ms (medians; single runs vary by ±2 ms).
+    /// Two cameras, 8 clients: p99 medians 18.8 (unpinned) vs 17.2 ms (pinned) over 10 rounds
+    /// each, within their spread (10–28 ms: how the two cameras' frames fall against each
+    /// other); a third thread there lengthened it (medians 15.3 → 21.7 ms in another hour).
     #[serde(default)]
     pub restore_threads: u32,
+    /// Bind each restore thread to one CPU of the process's allowed set (thread K to its K-th
+    /// CPU, cycling when there are more threads than CPUs); the default. Off: the kernel places
+    /// them (and may stack them on one CPU: see `restore_threads`).
+    #[serde(default = "yes")]
+    pub pin_restore_threads: bool,
     /// Largest gRPC message (bytes); the default fits a raw RGB8 1920×1080 frame.
     #[serde(default = "max_message")]
     pub max_message_bytes: usize,
@@ -224,6 +231,9 @@ fn right() -> String {
 fn reverse() -> String {
     "reverse".into()
 }
+fn yes() -> bool {
+    true
+}
 fn quality() -> u32 {
     80
 }
@@ -358,7 +368,7 @@ impl ServiceConfig {
                 "service.restore_threads",
                 s.restore_threads,
                 256,
-                "one per core (one more with a single camera)",
+                "one per core (unpinned with a single camera: one more)",
             ),
             ("service.max_client_fps", s.max_client_fps, 240, "no cap"),
         ] {

@@ -40,22 +40,70 @@ pub struct Service {
 }
 
 /// The pool of `[service] restore_threads` threads, named `mirrorview-restore-K`; 0: one per
-/// core, and one more when the service has a single camera (`units`).
-fn restore_pool(threads: u32, units: usize) -> Result<Arc<rayon::ThreadPool>> {
+/// core, and unpinned with a single camera (`units`) one more. With `pin`, thread K is bound to
+/// the K-th CPU of the allowed set the service started with (cycling).
+fn restore_pool(threads: u32, units: usize, pin: bool) -> Result<Arc<rayon::ThreadPool>> {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let n = match threads {
-        0 => cores + usize::from(units == 1),
+        0 => cores + usize::from(units == 1 && !pin),
         t => t as usize,
     };
+    let cpus = if pin { affinity::allowed()? } else { Vec::new() };
     rayon::ThreadPoolBuilder::new()
         .num_threads(n)
         .thread_name(|k| format!("mirrorview-restore-{k}"))
+        .start_handler(move |k| {
+            if let Some(&cpu) = cpus.get(k % cpus.len().max(1)) {
+                if let Err(e) = affinity::pin(cpu) {
+                    tracing::warn!("restore thread {k} left unpinned: binding it to CPU {cpu}: {e}");
+                }
+            }
+        })
         .build()
         .map(Arc::new)
         .map_err(|e| Error::Io {
             what: format!("starting {n} restore threads"),
             source: std::io::Error::other(e),
         })
+}
+
+/// CPU affinity of the calling thread (`sched_getaffinity` / `sched_setaffinity`).
+#[cfg(target_os = "linux")]
+mod affinity {
+    use rustix::thread::{sched_getaffinity, sched_setaffinity, CpuSet};
+
+    use crate::error::{Error, Result};
+
+    /// The CPUs the calling thread may run on, in order.
+    pub fn allowed() -> Result<Vec<usize>> {
+        let set = sched_getaffinity(None).map_err(|e| Error::Io {
+            what: "reading the CPUs the service may run on (service.pin_restore_threads)".into(),
+            source: e.into(),
+        })?;
+        Ok((0..CpuSet::MAX_CPU).filter(|&c| set.is_set(c)).collect())
+    }
+
+    /// Binds the calling thread to `cpu`.
+    pub fn pin(cpu: usize) -> std::io::Result<()> {
+        let mut set = CpuSet::new();
+        set.set(cpu);
+        Ok(sched_setaffinity(None, &set)?)
+    }
+}
+
+/// Elsewhere the threads are not pinned.
+#[cfg(not(target_os = "linux"))]
+mod affinity {
+    use crate::error::Result;
+
+    pub fn allowed() -> Result<Vec<usize>> {
+        tracing::warn!("service.pin_restore_threads: thread pinning is Linux-only; left unpinned");
+        Ok(Vec::new())
+    }
+
+    pub fn pin(_cpu: usize) -> std::io::Result<()> {
+        Ok(())
+    }
 }
 
 impl Service {
@@ -66,6 +114,7 @@ impl Service {
         let limits = Limits::of(&plan.service);
         let allow_insecure_listen = plan.service.allow_insecure_listen;
         let restore_threads = plan.service.restore_threads;
+        let pin_restore_threads = plan.service.pin_restore_threads;
         let tls = plan.tls.take();
         let web = plan.web;
         let web_tls = match (web, plan.web_tls.take()) {
@@ -81,7 +130,7 @@ impl Service {
             _ => None,
         };
         let parts = crate::assembly::assemble(plan)?;
-        let restore_pool = restore_pool(restore_threads, parts.hub.units().len())?;
+        let restore_pool = restore_pool(restore_threads, parts.hub.units().len(), pin_restore_threads)?;
         let (vehicle_tx, vehicle_rx) = mpsc::channel(64);
         Ok(Service {
             hub: Arc::new(parts.hub),

@@ -142,16 +142,24 @@ fn errors_name_the_key_path() {
     }
 }
 
-/// `[service] restore_threads`: 0 (the default) gives one thread per core and one more with a
-/// single camera; a count is taken as is; out of range is refused naming the key and the range.
-/// On a single thread the service still streams two views at once.
+/// `[service] restore_threads`: 0 (the default) gives one thread per core, and one more with a
+/// single camera when the threads are not pinned; a count is taken as is; out of range is
+/// refused naming the key and the range. On a single thread the service still streams two
+/// views at once.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn restore_threads_default_and_count() {
     let cores = std::thread::available_parallelism().unwrap().get();
     let mut one = config(20);
     assert_eq!(one.service.restore_threads, 0, "the default");
-    assert_eq!(Service::new(&one).unwrap().restore_threads(), cores + 1, "one camera");
-    assert_eq!(Service::new(&two_units()).unwrap().restore_threads(), cores, "two cameras");
+    assert!(one.service.pin_restore_threads, "pinned by default");
+    assert_eq!(Service::new(&one).unwrap().restore_threads(), cores, "one camera, pinned");
+    let mut two = two_units();
+    assert_eq!(Service::new(&two).unwrap().restore_threads(), cores, "two cameras, pinned");
+    one.service.pin_restore_threads = false;
+    two.service.pin_restore_threads = false;
+    assert_eq!(Service::new(&one).unwrap().restore_threads(), cores + 1, "one camera, unpinned");
+    assert_eq!(Service::new(&two).unwrap().restore_threads(), cores, "two cameras, unpinned");
+    one.service.pin_restore_threads = true;
     for bad in [257, 10_000] {
         one.service.restore_threads = bad;
         let e = one.build().err().unwrap().to_string();
