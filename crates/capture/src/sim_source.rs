@@ -1,6 +1,7 @@
 //! The simulated-scene source (`sim` feature): a scene rendered through the mirror at its fps.
 
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use mirrorview_restore::color::yuyv_from_rgb;
 use mirrorview_restore::PixelFormat;
@@ -21,6 +22,8 @@ pub struct SimSource {
     pacer: Pacer,
     sequence: u64,
     yuyv: bool,
+    /// Where in the frame period of the shared grid its frames fall (ms).
+    phase_ms: f64,
 }
 
 impl SimSource {
@@ -60,7 +63,7 @@ impl SimSource {
                 why: format!("YUYV needs an even width; the scene's camera is {width} wide"),
             });
         }
-        let pacer = Pacer::new(scene.fps);
+        let pacer = Pacer::on_grid(scene.fps, Duration::ZERO);
         Ok(SimSource {
             path: path.to_owned(),
             scene,
@@ -71,7 +74,27 @@ impl SimSource {
             pacer,
             sequence: 0,
             yuyv,
+            phase_ms: 0.0,
         })
+    }
+
+    /// Puts the frames `phase_ms` into the frame period of the process's shared grid (every
+    /// simulated camera's frames fall on it: at 0, two cameras of one rate deliver together).
+    /// `phase_ms` must be in [0, the period).
+    pub fn with_phase(mut self, phase_ms: f64) -> Result<Self> {
+        let period_ms = 1e3 / self.scene.fps;
+        if !(0.0..period_ms).contains(&phase_ms) {
+            return Err(Error::BadSpec {
+                spec: format!("sim:{}", self.path.display()),
+                why: format!(
+                    "phase_ms = {phase_ms}: must be in [0, {period_ms:.3}) (below the frame period at the scene's {} fps)",
+                    self.scene.fps
+                ),
+            });
+        }
+        self.pacer = Pacer::on_grid(self.scene.fps, Duration::from_secs_f64(phase_ms / 1e3));
+        self.phase_ms = phase_ms;
+        Ok(self)
     }
 
     /// The scene.
@@ -84,7 +107,12 @@ impl FrameSource for SimSource {
     fn describe(&self) -> String {
         let mode = if self.frames.is_empty() { "live" } else { "prerendered" };
         let format = if self.yuyv { ", YUYV" } else { "" };
-        format!("sim:{} ({mode}{format}, {} frames per loop)", self.path.display(), self.scene.frame_count())
+        let phase = if self.phase_ms > 0.0 { format!(", phase {} ms", self.phase_ms) } else { String::new() };
+        format!(
+            "sim:{} ({mode}{format}{phase}, {} frames per loop)",
+            self.path.display(),
+            self.scene.frame_count()
+        )
     }
     fn size(&self) -> (u32, u32) {
         (self.width, self.height)

@@ -97,7 +97,10 @@ fn read_rgb(path: &Path) -> Result<(u32, u32, Vec<u8>)> {
 /// Where frames come from, as written in a config or on the command line:
 /// `still:PATH[@FPS][,stall_after=N[,stall_ms=MS]]`, `dir:PATH[@FPS][,…]` (PNG/JPEG files in
 /// name order; `stall_after`: a camera that stops after N frames, reporting a stall every
-/// `stall_ms`, default 1000 — for tests of what clients see), `sim:SCENE[@prerender][,yuyv]` (`@yuyv` alone too: YUYV frames, as a USB camera delivers),
+/// `stall_ms`, default 1000 — for tests of what clients see), `sim:SCENE[@prerender][,yuyv][,phase_ms=P]`
+/// (`@yuyv` alone too: YUYV frames, as a USB camera delivers; `phase_ms`: where in the frame
+/// period its frames fall on the process's shared grid, so that two simulated cameras keep a
+/// known phase, default 0: aligned),
 /// `v4l2:DEVICE[@KEY=VALUE,...]` (a camera; see [`CameraSpec`]).
 #[derive(Clone, Debug, PartialEq)]
 pub enum SourceSpec {
@@ -128,6 +131,9 @@ pub enum SourceSpec {
         /// Deliver YUYV 4:2:2 frames, as a USB camera does (BT.601, the conversion
         /// `mirrorview_restore::color::yuyv_from_rgb`), instead of RGB8.
         yuyv: bool,
+        /// Where in the frame period the frames fall (ms, below the period): every simulated
+        /// camera's frames are on one grid of the process, shifted by this.
+        phase_ms: f64,
     },
     /// A V4L2 camera.
     Camera(CameraSpec),
@@ -203,19 +209,23 @@ impl SourceSpec {
                 Ok(SourceSpec::Sequence { dir: path.into(), fps, stall })
             }
             "sim" => {
-                let (mut prerender, mut yuyv) = (false, false);
+                let (mut prerender, mut yuyv, mut phase_ms) = (false, false, 0.0);
                 for o in opt.into_iter().flat_map(|o| o.split(',')) {
-                    match o {
-                        "prerender" => prerender = true,
-                        "yuyv" => yuyv = true,
+                    match o.split_once('=') {
+                        None if o == "prerender" => prerender = true,
+                        None if o == "yuyv" => yuyv = true,
+                        Some(("phase_ms", v)) => match v.parse::<f64>() {
+                            Ok(p) if (0.0..=1000.0).contains(&p) => phase_ms = p,
+                            _ => return Err(bad(&format!("phase_ms = {v:?}: must be a number of ms in [0, 1000]"))),
+                        },
                         _ => {
-                            return Err(bad(
-                                "a sim source takes @prerender, @yuyv, @prerender,yuyv or nothing",
-                            ))
+                            return Err(bad(&format!(
+                                "unknown option {o:?} (a sim source takes @prerender, yuyv and phase_ms=P, comma-separated, or nothing)"
+                            )))
                         }
                     }
                 }
-                Ok(SourceSpec::Sim { scene: path.into(), prerender, yuyv })
+                Ok(SourceSpec::Sim { scene: path.into(), prerender, yuyv, phase_ms })
             }
             _ => Err(bad("KIND must be still, dir, sim or v4l2")),
         }
@@ -233,8 +243,8 @@ pub fn open(spec: &SourceSpec, camera_size: Option<(u32, u32)>) -> Result<Box<dy
             Box::new(LoopedSource::open_dir(dir, *fps)?.with_stall(*stall))
         }
         #[cfg(feature = "sim")]
-        SourceSpec::Sim { scene, prerender, yuyv } => {
-            Box::new(crate::sim_source::SimSource::open_as(scene, *prerender, *yuyv)?)
+        SourceSpec::Sim { scene, prerender, yuyv, phase_ms } => {
+            Box::new(crate::sim_source::SimSource::open_as(scene, *prerender, *yuyv)?.with_phase(*phase_ms)?)
         }
         #[cfg(not(feature = "sim"))]
         SourceSpec::Sim { scene, .. } => return Err(Error::BadSpec {

@@ -45,18 +45,26 @@ fn specs_parse_and_bad_ones_say_why() {
     );
     assert_eq!(
         SourceSpec::parse("sim:s.toml@prerender").unwrap(),
-        SourceSpec::Sim { scene: "s.toml".into(), prerender: true, yuyv: false }
+        SourceSpec::Sim { scene: "s.toml".into(), prerender: true, yuyv: false, phase_ms: 0.0 }
     );
     assert_eq!(
         SourceSpec::parse("sim:s.toml@prerender,yuyv").unwrap(),
-        SourceSpec::Sim { scene: "s.toml".into(), prerender: true, yuyv: true }
+        SourceSpec::Sim { scene: "s.toml".into(), prerender: true, yuyv: true, phase_ms: 0.0 }
     );
     assert_eq!(
         SourceSpec::parse("sim:s.toml@yuyv").unwrap(),
-        SourceSpec::Sim { scene: "s.toml".into(), prerender: false, yuyv: true }
+        SourceSpec::Sim { scene: "s.toml".into(), prerender: false, yuyv: true, phase_ms: 0.0 }
+    );
+    assert_eq!(
+        SourceSpec::parse("sim:s.toml@prerender,yuyv,phase_ms=16.5").unwrap(),
+        SourceSpec::Sim { scene: "s.toml".into(), prerender: true, yuyv: true, phase_ms: 16.5 }
     );
     let e = SourceSpec::parse("sim:s.toml@prerender,nv12").unwrap_err().to_string();
-    assert!(e.contains("@prerender, @yuyv, @prerender,yuyv"), "{e}");
+    assert!(e.contains("unknown option \"nv12\"") && e.contains("@prerender, yuyv and phase_ms=P"), "{e}");
+    for bad in ["-1", "1000.5", "x", "NaN", ""] {
+        let e = SourceSpec::parse(&format!("sim:s.toml@phase_ms={bad}")).unwrap_err().to_string();
+        assert!(e.contains(&format!("phase_ms = {bad:?}: must be a number of ms in [0, 1000]")), "{e}");
+    }
     for (bad, why) in [
         ("cam.png", "expected KIND:PATH"),
         ("still:a.png@0", "frame rate"),
@@ -174,8 +182,25 @@ fn sim_source_live_equals_prerendered_and_feeds_restore_without_copy() {
     .unwrap();
     assert!(out.iter().any(|&v| v > 0));
     // The open() entry point and a description for status.
-    let s = open(&SourceSpec::Sim { scene: scene.clone(), prerender: false, yuyv: false }, None).unwrap();
+    let s =
+        open(&SourceSpec::Sim { scene: scene.clone(), prerender: false, yuyv: false, phase_ms: 0.0 }, None)
+            .unwrap();
     assert!(s.describe().contains("live") && (s.fps() - 30.0).abs() < 1e-9);
+    // A phase within the 33.3 ms period is taken and told; at or past it, refused naming it.
+    let s =
+        open(&SourceSpec::Sim { scene: scene.clone(), prerender: false, yuyv: false, phase_ms: 16.5 }, None)
+            .unwrap();
+    assert!(s.describe().contains("phase 16.5 ms"), "{}", s.describe());
+    for bad in [33.4, 500.0] {
+        let e = open(
+            &SourceSpec::Sim { scene: scene.clone(), prerender: false, yuyv: false, phase_ms: bad },
+            None,
+        )
+        .err()
+        .unwrap()
+        .to_string();
+        assert!(e.contains(&format!("phase_ms = {bad}: must be in [0, 33.333)")), "{e}");
+    }
 }
 
 #[cfg(feature = "sim")]
@@ -183,8 +208,10 @@ fn sim_source_live_equals_prerendered_and_feeds_restore_without_copy() {
 fn a_yuyv_sim_source_delivers_the_rgb_frames_as_a_yuyv_camera_would() {
     let scene = repo("deploy/scenes/highway-blindspot.toml");
     let mut rgb =
-        open(&SourceSpec::Sim { scene: scene.clone(), prerender: false, yuyv: false }, None).unwrap();
-    let mut yuyv = open(&SourceSpec::Sim { scene, prerender: false, yuyv: true }, None).unwrap();
+        open(&SourceSpec::Sim { scene: scene.clone(), prerender: false, yuyv: false, phase_ms: 0.0 }, None)
+            .unwrap();
+    let mut yuyv =
+        open(&SourceSpec::Sim { scene, prerender: false, yuyv: true, phase_ms: 0.0 }, None).unwrap();
     assert!(yuyv.describe().contains("YUYV"), "{}", yuyv.describe());
     let a = rgb.next_frame().unwrap();
     let (w, h, rgb_bytes) = (a.width, a.height, a.data.to_vec());

@@ -68,6 +68,11 @@ pub struct PipelineArgs {
     /// each row reports both cameras' capture rates and the share of the machine's cores used.
     #[arg(long, default_value_t = 1)]
     pub cameras: usize,
+    /// With 2 cameras: the second camera's frames this many ms after the first's (in [0, 33.3):
+    /// the simulated cameras share one frame grid; 0, the default, delivers both together, the
+    /// worst case for latency). Each row reports it.
+    #[arg(long, default_value_t = 0.0)]
+    pub camera_phase_ms: f64,
     /// The service's `[service] restore_threads` (1..=256; 0 = its default: one per core;
     /// unpinned with one camera, one more): each row reports the count used.
     #[arg(long, default_value_t = 0)]

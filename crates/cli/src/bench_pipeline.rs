@@ -80,6 +80,9 @@ pub fn run(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
     if !(1..=2).contains(&a.cameras) {
         bail!("--cameras = {}: must be 1 or 2", a.cameras);
     }
+    if a.cameras == 1 && a.camera_phase_ms != 0.0 {
+        bail!("--camera-phase-ms places the second camera's frames: it needs --cameras 2");
+    }
     let optics =
         std::fs::read_to_string(&a.config).with_context(|| format!("reading {}", a.config.display()))?;
     let scene = std::fs::canonicalize(&a.scene).with_context(|| format!("{}", a.scene.display()))?;
@@ -98,7 +101,8 @@ pub fn run(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
         for v in &mut optics.views {
             v.name = format!("b-{}", v.name);
         }
-        cfg.units.push(UnitConfig { name: "b".into(), source: cfg.service.source.clone(), optics });
+        let source = format!("{},phase_ms={}", cfg.service.source, a.camera_phase_ms);
+        cfg.units.push(UnitConfig { name: "b".into(), source, optics });
     }
     let views: Vec<String> = match &a.same_view {
         Some(v) => vec![v.clone()],
@@ -126,6 +130,9 @@ pub fn run(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
             rt.block_on(measure(svc, n, &views, Duration::from_secs_f64(a.seconds), clients.handle()))?;
         row["restore_threads"] = threads.into();
         row["pin_restore_threads"] = cfg.service.pin_restore_threads.into();
+        if a.cameras == 2 {
+            row["camera_phase_ms"] = a.camera_phase_ms.into();
+        }
         println!("{row}");
     }
     Ok(ExitCode::SUCCESS)
