@@ -72,10 +72,10 @@ pub struct ServiceSection {
     /// bench pipeline --restore-threads N --pin-restore-threads B`, 8 alternated rounds).
     /// Unpinned, the kernel often ran both threads on one CPU while the other idled (`perf
     /// sched`); one camera, 2 unpinned → 3 unpinned → 2 pinned: 1 client p50 7.0 → 5.3 → 5.1
-    /// ms, 4 clients on 4 views p99 16.4 → 16.9 → 15.2 ms (medians; single runs vary by ±2 ms).
-    /// Two cameras, 8 clients: p99 medians 18.8 (unpinned) vs 17.2 ms (pinned) over 10 rounds
-    /// each, within their spread (10–28 ms: how the two cameras' frames fall against each
-    /// other); a third thread there lengthened it (medians 15.3 → 21.7 ms in another hour).
+    /// ms, 4 clients on 4 views p99 16.4 → 16.9 → 15.2 ms (medians; single runs 13–20 ms).
+    /// Two cameras, 8 clients, pinned vs unpinned: within the runs' spread (p99 medians 17.2 vs
+    /// 18.8 ms at a random phase between the cameras; 14–22 ms either way half a frame period
+    /// apart, 28–38 ms aligned); a third thread there lengthened it (medians 15.3 → 21.7 ms).
     #[serde(default)]
     pub restore_threads: u32,
     /// Bind each restore thread to one CPU of the process's allowed set (thread K to its K-th
