@@ -37,6 +37,8 @@ pub struct Service {
     web_bound: Arc<std::sync::OnceLock<std::net::SocketAddr>>,
     /// The threads that restore and encode the views (`[service] restore_threads`).
     restore_pool: Arc<rayon::ThreadPool>,
+    /// Whether each restore thread is bound to a CPU (`[service] pin_restore_threads`).
+    pin_restore_threads: bool,
 }
 
 /// The pool of `[service] restore_threads` threads, named `mirrorview-restore-K`; 0: one per
@@ -146,6 +148,7 @@ impl Service {
             web_tls,
             web_bound: Arc::default(),
             restore_pool,
+            pin_restore_threads,
         })
     }
 
@@ -210,9 +213,10 @@ impl Service {
     fn log_summary(&self, addr: std::net::SocketAddr) {
         let l = &self.limits;
         tracing::info!(
-            "serving on {addr} ({}); restore_threads {}, max_clients {}, max_client_fps {}, max_requests_per_s {}, max_message_bytes {}",
+            "serving on {addr} ({}); restore_threads {} ({}), max_clients {}, max_client_fps {}, max_requests_per_s {}, max_message_bytes {}",
             if self.tls.is_some() { "TLS" } else { "plaintext" },
             self.restore_threads(),
+            if self.pin_restore_threads { "pinned, one CPU each" } else { "unpinned" },
             l.max_clients,
             if l.max_client_fps == 0 { "unlimited".to_string() } else { l.max_client_fps.to_string() },
             l.max_requests_per_s,
