@@ -389,7 +389,13 @@ fn bilinear_row<const YUYV: bool>(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], 
 ///   operations, the same bytes).
 ///
 /// Groups with an invalid lane fill it; a group with a tap near the border, or whose reads would
-/// end past the data, goes to the portable row (the oracle's bytes).
+/// end past the data, goes to the portable row (the oracle's bytes). The bounds are checked on
+/// the stored cells as they are (one unsigned 16-bit compare against `TapBox`'s safe box; the
+/// exact bound with the group's largest offset only near the data's end) and the read offsets
+/// come from one madd of the cells: against the previous per-lane 32-bit compares, two
+/// multiplies and a horizontal max per group (`mirrorview bench remap`, 720p panorama, one
+/// thread, min of 100, alternated rounds): RGB8 1.73–1.75 → 1.37–1.38 ms, YUYV 2.30–2.32 →
+/// 1.81–1.82 ms. A row stride over 32767 bytes (the madd's i16) takes the portable row.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn bilinear_row_avx2<const YUYV: bool>(
@@ -403,15 +409,23 @@ unsafe fn bilinear_row_avx2<const YUYV: bool>(
     let n = xy.len().min(frac.len()).min(out.len() / 3);
     let (w, h, stride) = (src.w, src.h, src.stride);
     let data = src.data;
+    let Some(b) = TapBox::of::<YUYV>(w, h, stride, data.len()) else {
+        // No cell can take the vector path (a source too small, or a stride past i16).
+        portable(src, &xy[..n], &frac[..n], fill, &mut out[..3 * n]);
+        return;
+    };
+    // The byte offset of the left tap's read as one madd of the cells (x, y): 3·x + stride·y
+    // (RGB8), 2·(x & !1) + stride·y (YUYV: its pixel pair).
+    let (col_mask, mul) = if YUYV {
+        (_mm256_set1_epi32(0xffff_fffe_u32 as i32), _mm256_set1_epi32((stride as i32) << 16 | 2))
+    } else {
+        (_mm256_set1_epi32(-1), _mm256_set1_epi32((stride as i32) << 16 | 3))
+    };
+    let (taps_lim, safe_lim) = (b.taps_lim(), b.safe_lim());
     // Every 8-byte read (at off and off + stride) must end inside `data`.
     let limit = data.len() as i64 - 8 - stride as i64;
-    let stride_v = _mm256_set1_epi32(stride as i32);
-    let three = _mm256_set1_epi32(3);
-    let wmax = _mm256_set1_epi32(w - 2);
-    let ymax = _mm256_set1_epi32(h - 2);
     let zero = _mm256_setzero_si256();
     let one = _mm256_set1_epi32(1);
-    let not_one = _mm256_set1_epi32(!1);
     let frac_mask = _mm256_set1_epi32(FRAC_ONE - 1);
     let frac_one = _mm256_set1_epi32(FRAC_ONE);
     let invalid = _mm256_set1_epi32(i32::from(INVALID));
@@ -470,26 +484,13 @@ unsafe fn bilinear_row_avx2<const YUYV: bool>(
             i += 8;
             continue;
         }
-        let x0 = _mm256_andnot_si256(inv, _mm256_srai_epi32(_mm256_slli_epi32(cells, 16), 16));
-        let y0 = _mm256_andnot_si256(inv, _mm256_srai_epi32(cells, 16));
-        let bad = _mm256_or_si256(
-            _mm256_or_si256(_mm256_cmpgt_epi32(zero, x0), _mm256_cmpgt_epi32(x0, wmax)),
-            _mm256_or_si256(_mm256_cmpgt_epi32(zero, y0), _mm256_cmpgt_epi32(y0, ymax)),
-        );
-        if _mm256_movemask_epi8(bad) != 0 {
-            portable(src, &xy[i..i + 8], &frac[i..i + 8], fill, &mut out[3 * i..3 * i + 24]);
-            i += 8;
-            continue;
-        }
-        // The byte offset of the left tap's read: its pixel (RGB8), or its pixel pair (YUYV).
-        let col = if YUYV {
-            _mm256_slli_epi32(_mm256_and_si256(x0, not_one), 1)
-        } else {
-            _mm256_mullo_epi32(x0, three)
-        };
-        let off = _mm256_add_epi32(_mm256_mullo_epi32(y0, stride_v), col);
-        // The largest offset of the group bounds every read (all lanes are ≥ 0 here).
-        if i64::from(hmax(off)) > limit {
+        // Every cell, invalid ones included (they sample where they point and are filled after),
+        // inside the box whose reads all end inside the data; else, near the data's end, the
+        // exact bound: the taps inside the source and the group's largest read inside the data.
+        let off = _mm256_madd_epi16(_mm256_and_si256(cells, col_mask), mul);
+        let fits = (b.safe && all_inside(cells, safe_lim))
+            || (all_inside(cells, taps_lim) && i64::from(hmax(off)) <= limit);
+        if !fits {
             portable(src, &xy[i..i + 8], &frac[i..i + 8], fill, &mut out[3 * i..3 * i + 24]);
             i += 8;
             continue;
@@ -512,7 +513,7 @@ unsafe fn bilinear_row_avx2<const YUYV: bool>(
         };
         let (ctrl_a, ctrl_b) = if YUYV {
             // Per-qword shuffle by the left tap's parity (all bytes of an odd pixel's qword set).
-            let parity = _mm256_cmpeq_epi32(_mm256_and_si256(x0, one), one);
+            let parity = _mm256_cmpeq_epi32(_mm256_and_si256(cells, one), one);
             (
                 _mm256_blendv_epi8(even, odd, _mm256_permutevar8x32_epi32(parity, spread_a)),
                 _mm256_blendv_epi8(even, odd, _mm256_permutevar8x32_epi32(parity, spread_b)),
@@ -573,6 +574,60 @@ unsafe fn bilinear_row_avx2<const YUYV: bool>(
         portable(src, &xy[i..n], &frac[i..n], fill, &mut out[3 * i..3 * n]);
     }
     count_groups(simd_groups);
+}
+
+/// Where `bilinear_row_avx2` may take a group's left-top taps `(x, y)` as stored cells: inside
+/// the source's taps box `[0, w − 2] × [0, h − 2]`, and for the group's 8-byte reads (at the tap's
+/// byte offset and the same in the row below) to end inside the data, either inside the safe box
+/// `[0, w − 2] × [0, safe_y]`, whose every read does (one compare; an unpadded last row leaves
+/// its row pair out), or with the group's largest offset checked.
+#[cfg(target_arch = "x86_64")]
+struct TapBox {
+    x: u16,
+    y: u16,
+    safe_y: u16,
+    /// The safe box is not empty.
+    safe: bool,
+}
+
+#[cfg(target_arch = "x86_64")]
+impl TapBox {
+    /// `None` when no tap fits (a source under 2 × 2) or when `stride` or a coordinate would not
+    /// fit the kernel's i16 arithmetic (a stride over 32767 bytes, a source over 32769 pixels).
+    fn of<const YUYV: bool>(w: i32, h: i32, stride: usize, len: usize) -> Option<TapBox> {
+        let x = u16::try_from(i64::from(w) - 2).ok().filter(|&x| x <= i16::MAX as u16)?;
+        let y = u16::try_from(i64::from(h) - 2).ok().filter(|&y| y <= i16::MAX as u16)?;
+        let stride = i64::try_from(stride).ok().filter(|&s| s > 0 && s <= i64::from(i16::MAX))?;
+        let x64 = i64::from(x);
+        let col = if YUYV { 2 * (x64 & !1) } else { 3 * x64 };
+        // The largest y·stride whose read at column x ends inside the data.
+        let room = i64::try_from(len).ok()? - 8 - stride - col;
+        let safe_y = if room < 0 { 0 } else { (room / stride).min(i64::from(y)) as u16 };
+        Some(TapBox { x, y, safe_y, safe: room >= 0 })
+    }
+
+    /// `[0, x] × [0, y]` as the (x, y) i16 pair of every 32-bit lane, for `all_inside`.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn taps_lim(&self) -> __m256i {
+        _mm256_set1_epi32(i32::from(self.y) << 16 | i32::from(self.x))
+    }
+
+    /// `[0, x] × [0, safe_y]`, the same way.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn safe_lim(&self) -> __m256i {
+        _mm256_set1_epi32(i32::from(self.safe_y) << 16 | i32::from(self.x))
+    }
+}
+
+/// Every i16 coordinate of `cells` in `[0, lim]` (the lanes of `lim` at most `i16::MAX`): one
+/// unsigned compare, a negative coordinate being a large unsigned one.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn all_inside(cells: __m256i, lim: __m256i) -> bool {
+    _mm256_movemask_epi8(_mm256_cmpeq_epi16(_mm256_min_epu16(cells, lim), cells)) == -1
 }
 
 /// The 8-byte reads at `p + o[k]` as the four qwords of a vector (k = 0, 1 in the low 128-bit
@@ -688,6 +743,53 @@ fn rgb_from_yuv_q10_x8(y: __m256i, u: __m256i, v: __m256i) -> (__m256i, __m256i,
 mod tests {
     use super::*;
     use crate::image::{rgb_from_yuv_q10, rgb_from_yuv_scaled};
+
+    /// `TapBox` against a brute force over every tap of small sources: a tap is in the taps box
+    /// iff its 2 × 2 neighbourhood is inside the source; every tap of the safe box reads (8
+    /// bytes at its offset and one row below) inside the data, and the safe box reaches the
+    /// last such row — for tight and padded strides, data ending at the last pixel or a few
+    /// bytes later, and sizes down to the degenerate ones (no box).
+    #[test]
+    fn tap_box_holds_exactly_the_reads_inside_the_data() {
+        for yuyv in [false, true] {
+            let bpp = if yuyv { 2 } else { 3 };
+            for (w, h) in [(0, 0), (1, 5), (5, 1), (2, 2), (3, 2), (2, 3), (4, 4), (16, 9), (40, 3)] {
+                for pad_row in [0usize, 1, 7] {
+                    let stride = bpp * w + pad_row;
+                    for extra in [0usize, 1, 2, 5, 8] {
+                        let len = if h == 0 { 0 } else { stride * (h - 1) + bpp * w + extra };
+                        let b = if yuyv {
+                            TapBox::of::<true>(w as i32, h as i32, stride, len)
+                        } else {
+                            TapBox::of::<false>(w as i32, h as i32, stride, len)
+                        };
+                        let off = |x: usize, y: usize| y * stride + if yuyv { 2 * (x & !1) } else { 3 * x };
+                        let fits = |x: usize, y: usize| off(x, y) + stride + 8 <= len;
+                        let case = format!("yuyv {yuyv} {w}x{h} stride {stride} len {len}");
+                        if w < 2 || h < 2 || stride == 0 {
+                            assert!(b.is_none(), "{case}: a box");
+                            continue;
+                        }
+                        let b = b.unwrap_or_else(|| panic!("{case}: no box"));
+                        assert_eq!((usize::from(b.x), usize::from(b.y)), (w - 2, h - 2), "{case}");
+                        // The last row every tap of which reads inside the data.
+                        let last = (0..=h - 2).rev().find(|&y| (0..=w - 2).all(|x| fits(x, y)));
+                        assert_eq!(b.safe, last.is_some(), "{case}: safe");
+                        if let Some(last) = last {
+                            assert_eq!(usize::from(b.safe_y), last, "{case}: safe_y");
+                            // Rows are monotone: every row above reads inside too.
+                            assert!((0..=last).all(|y| (0..=w - 2).all(|x| fits(x, y))), "{case}");
+                        }
+                    }
+                }
+            }
+        }
+        // A stride or a size past the i16 arithmetic: no box (the portable row takes it).
+        assert!(TapBox::of::<false>(100, 100, 32768, 32768 * 100).is_none());
+        assert!(TapBox::of::<false>(32770, 2, 98310, 98310 * 2).is_none());
+        assert!(TapBox::of::<false>(100, 32770, 300, 300 * 32770).is_none());
+        assert!(TapBox::of::<false>(100, 100, 32767, 32767 * 100).is_some());
+    }
 
     /// The Q10 range's test grid: steps coprime to 1024 (every low-bit pattern occurs) plus both
     /// ends of each axis and the offsets' neighbours.

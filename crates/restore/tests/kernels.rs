@@ -328,6 +328,77 @@ fn row_reads_stop_at_the_end_of_the_data() {
     }
 }
 
+/// The fused YUYV bilinear kernel against the very end of a tightly packed YUYV source: each row
+/// of taps is one 8-byte read from the left tap's pixel pair (byte 2·(x0 & !1)), so on the last
+/// tap row a group whose read would pass the data's end goes to the portable row, one row up
+/// every group runs in SIMD (the reads stay inside), and every group gives the oracle's bytes.
+#[test]
+fn yuyv_reads_stop_at_the_end_of_the_data() {
+    let _serial = serial();
+    let (sw, sh) = (40u32, 30u32);
+    let (w, h) = (64u32, 8u32);
+    for pad in [0u32, 1, 2, 3, 4, 5] {
+        let yuyv = noise((2 * sw * sh + pad) as usize, 23);
+        let src = ImageRef::packed(sw, sh, PixelFormat::Yuyv, &yuyv).unwrap();
+        let mut rng = Rng(9);
+        // Group g: x0 = sw − 8 + g % 7 (up to sw − 2), on the last tap row (sh − 2) or one up.
+        let x0_of = |g: u32| sw - 8 + g % 7;
+        let last_row = |g: u32| (g / 7) % 2 == 0;
+        let (mx, my): (Vec<f32>, Vec<f32>) = (0..w * h)
+            .map(|i| {
+                let g = i / 8;
+                let y0 = sh - 2 - u32::from(!last_row(g));
+                let t = |r: u64| (r % 32) as f32 / 32.0;
+                (x0_of(g) as f32 + t(rng.next()), y0 as f32 + t(rng.next()))
+            })
+            .unzip();
+        let geometry = MapGeometry { width: w, height: h, src_width: sw, src_height: sh };
+        let fixed = FloatMap { geometry, map_x: mx, map_y: my }.to_fixed();
+        let simd_expected = (0..w * h / 8)
+            .filter(|&g| !(last_row(g) && 2 * (x0_of(g) & !1) + 8 > 2 * sw + pad))
+            .count() as u64;
+        assert!(simd_expected > 0 && (pad > 3 || simd_expected < u64::from(w * h / 8)));
+        let map = MapRef::Fixed(&fixed);
+        let oracle = run(&src, map, Interp::Bilinear, Path::Scalar, w, h, false);
+        let before_run = avx2_groups_run();
+        let best = run(&src, map, Interp::Bilinear, Path::Best, w, h, false);
+        let groups = avx2_groups_run() - before_run;
+        assert!(best == oracle, "pad {pad}: differs from the oracle");
+        if avx2_available() {
+            assert_eq!(groups, simd_expected, "pad {pad}: groups the AVX2 kernel computed");
+        }
+    }
+}
+
+/// A source row stride past the fixed-point kernel's i16 offset arithmetic (32767 bytes) takes
+/// the portable row: the oracle's bytes, RGB8 and YUYV, and no group counted as SIMD.
+#[test]
+fn a_stride_past_i16_gives_the_oracle_bytes() {
+    let _serial = serial();
+    let (sw, sh, w, h) = (64u32, 6u32, 48u32, 4u32);
+    let (_, fixed) = random_maps(w, h, sw, sh, 77);
+    for (fmt, stride) in [(PixelFormat::Rgb8, 40_000usize), (PixelFormat::Yuyv, 32_768)] {
+        let data = noise(stride * sh as usize, 5);
+        let src = ImageRef::new(sw, sh, stride, fmt, &data).unwrap();
+        let map = MapRef::Fixed(&fixed);
+        let oracle = run(&src, map, Interp::Bilinear, Path::Scalar, w, h, false);
+        let before_run = avx2_groups_run();
+        let best = run(&src, map, Interp::Bilinear, Path::Best, w, h, false);
+        assert!(best == oracle, "{fmt:?} stride {stride}: differs from the oracle");
+        assert_eq!(avx2_groups_run() - before_run, 0, "{fmt:?} stride {stride}: SIMD groups");
+    }
+    // One byte less: the vector path runs again (and still gives the oracle's bytes).
+    let data = noise(32_767 * sh as usize, 6);
+    let src = ImageRef::new(sw, sh, 32_767, PixelFormat::Rgb8, &data).unwrap();
+    let map = MapRef::Fixed(&fixed);
+    let oracle = run(&src, map, Interp::Bilinear, Path::Scalar, w, h, false);
+    let before_run = avx2_groups_run();
+    assert!(run(&src, map, Interp::Bilinear, Path::Best, w, h, false) == oracle);
+    if avx2_available() {
+        assert!(avx2_groups_run() > before_run, "stride 32767: no SIMD group");
+    }
+}
+
 #[test]
 fn invalid_pixels_take_the_fill_and_border_taps_blend_it() {
     let _serial = serial();
