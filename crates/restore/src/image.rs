@@ -25,7 +25,7 @@ impl PixelFormat {
     }
 }
 
-fn check(width: u32, height: u32, stride: usize, format: PixelFormat, len: usize) -> Result<()> {
+pub(crate) fn check(width: u32, height: u32, stride: usize, format: PixelFormat, len: usize) -> Result<()> {
     let row = width as usize * format.bytes_per_pixel();
     if width == 0 || height == 0 {
         return Err(Error::BadImage { what: format!("size {width}x{height} must be at least 1x1") });

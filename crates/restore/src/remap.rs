@@ -51,6 +51,58 @@ impl MapRef<'_> {
             MapRef::Sub(m) => m.geometry,
         }
     }
+
+    /// Checks that the map's arrays hold what its geometry says (their fields are public, so a
+    /// map assembled by hand may not): one entry per output pixel, and for a subsampled map
+    /// its node grid and cell table at their sizes for its step.
+    fn check_storage(&self) -> Result<()> {
+        let g = self.geometry();
+        let n = g.width as usize * g.height as usize;
+        let bad = |what: String| Err(Error::BadImage { what: format!("map: {what}") });
+        let lens = |name: &str, a: usize, b: usize| {
+            if a == n && b == n {
+                Ok(())
+            } else {
+                bad(format!("{name} hold {a} and {b} entries; a {}x{} map needs {n}", g.width, g.height))
+            }
+        };
+        match self {
+            MapRef::Float(m) => lens("map_x and map_y", m.map_x.len(), m.map_y.len()),
+            MapRef::Fixed(m) => lens("xy and frac", m.xy.len(), m.frac.len()),
+            MapRef::Sub(m) => {
+                if m.step == 0 {
+                    return bad("step = 0: must be at least 1".into());
+                }
+                let nw = g.width.saturating_sub(1) / m.step + 2;
+                let nh = g.height.saturating_sub(1) / m.step + 2;
+                let (nodes, cells) = (nw as usize * nh as usize, (nw as usize - 1) * (nh as usize - 1));
+                if (m.nodes_w, m.nodes_h) != (nw, nh) || m.nodes.len() != nodes || m.cells.len() != cells {
+                    return bad(format!(
+                        "{}x{} nodes ({} stored) and {} cells for a {}x{} map at step {}; it needs {nw}x{nh}, {cells} cells",
+                        m.nodes_w,
+                        m.nodes_h,
+                        m.nodes.len(),
+                        m.cells.len(),
+                        g.width,
+                        g.height,
+                        m.step
+                    ));
+                }
+                let per = m.step as usize * m.step as usize;
+                let stored = m.cells.iter().filter(|&&c| c != crate::map::INTERPOLATED);
+                if m.exact_xy.len() != m.exact_frac.len()
+                    || stored.clone().any(|&c| c as usize + per > m.exact_xy.len())
+                {
+                    return bad(format!(
+                        "a stored cell's {per} exact entries lie past exact_xy ({}) or exact_frac ({})",
+                        m.exact_xy.len(),
+                        m.exact_frac.len()
+                    ));
+                }
+                Ok(())
+            }
+        }
+    }
 }
 
 /// Which row kernel to use; `Scalar` forces the oracle (tests, benchmarks).
@@ -97,6 +149,7 @@ pub fn remap_with(
     path: Path,
 ) -> Result<()> {
     check_source(src, map)?;
+    crate::image::check(dst.width, dst.height, dst.stride, dst.format, dst.data.len())?;
     let g = map.geometry();
     if (g.width, g.height) != (dst.width, dst.height) {
         return Err(Error::BadImage {
@@ -126,8 +179,12 @@ pub fn remap_with(
     }
 }
 
-/// Checks that `map` was built for `src`'s size.
+/// Checks that `src` is a consistent image (its fields are public: an `ImageRef` assembled by
+/// hand may have a stride shorter than a row or fewer bytes than its rows need), that `map`'s
+/// arrays hold what its geometry says, and that `map` was built for `src`'s size.
 pub(crate) fn check_source(src: &ImageRef, map: MapRef) -> Result<()> {
+    crate::image::check(src.width, src.height, src.stride, src.format, src.data.len())?;
+    map.check_storage()?;
     let g = map.geometry();
     if (g.src_width, g.src_height) != (src.width, src.height) {
         return Err(Error::SourceSize {

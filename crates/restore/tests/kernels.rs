@@ -4,10 +4,10 @@
 
 use mirrorview_restore::color::{rgb_from_yuyv, yuyv_from_rgb};
 use mirrorview_restore::cpu::{avx2_available, avx2_groups_run};
-use mirrorview_restore::fixed::{fixed_cell, INVALID};
+use mirrorview_restore::fixed::{fixed_cell, INTERPOLATED, INVALID};
 use mirrorview_restore::{
     remap_with, Config, FixedMap, FloatMap, ImageMut, ImageRef, Interp, MapGeometry, MapRef, Path,
-    PixelFormat,
+    PixelFormat, SubMap,
 };
 
 /// The AVX2 group counter is one per process: tests that run kernels take this lock, so a test
@@ -477,4 +477,86 @@ fn wrong_sizes_and_formats_are_errors() {
         .unwrap_err()
         .to_string()
         .contains("need 300"));
+}
+
+/// Images and maps assembled by hand (their fields are public) that do not hold what their sizes
+/// say are errors naming what is wrong, on every path and into RGB8 or planes — never a read past
+/// the data or a panic.
+#[test]
+fn inconsistent_images_and_maps_are_errors() {
+    let _serial = serial();
+    let (sw, sh, w, h) = (16u32, 8u32, 12u32, 4u32);
+    let (float, fixed) = random_maps(w, h, sw, sh, 3);
+    let data = noise(3 * (sw * sh) as usize, 4);
+    let good = ImageRef::packed(sw, sh, PixelFormat::Rgb8, &data).unwrap();
+    let mut out = vec![0u8; 3 * (w * h) as usize];
+    let short = ImageRef { data: &data[..data.len() - 1], ..good };
+    let narrow = ImageRef { stride: 3 * sw as usize - 1, ..good };
+    let odd_yuyv = ImageRef { width: 15, stride: 30, format: PixelFormat::Yuyv, ..good };
+    let cut_fixed = FixedMap { xy: fixed.xy[..fixed.xy.len() - 1].to_vec(), ..fixed.clone() };
+    let cut_float = FloatMap { map_y: float.map_y[..3].to_vec(), ..float.clone() };
+    let cases: [(&ImageRef, MapRef, &str); 5] = [
+        (&short, MapRef::Fixed(&fixed), "383 bytes"),
+        (&narrow, MapRef::Fixed(&fixed), "stride 47 < 48"),
+        (&odd_yuyv, MapRef::Fixed(&fixed), "YUYV width 15 must be even"),
+        (&good, MapRef::Fixed(&cut_fixed), "xy and frac hold 47 and 48 entries; a 12x4 map needs 48"),
+        (&good, MapRef::Float(&cut_float), "map_x and map_y hold 48 and 3 entries"),
+    ];
+    for (src, map, want) in cases {
+        for path in [Path::Best, Path::Portable, Path::Scalar] {
+            for interp in [Interp::Nearest, Interp::Bilinear, Interp::Bicubic] {
+                let mut dst = ImageMut::packed(w, h, PixelFormat::Rgb8, &mut out).unwrap();
+                let err = remap_with(src, map, interp, [0; 3], &mut dst, path).unwrap_err().to_string();
+                assert!(err.contains(want), "{path:?} {interp:?}: {err} (wanted {want:?})");
+            }
+        }
+    }
+    // Into YUV 4:2:0 planes the same checks hold.
+    let mut planes = vec![0u8; mirrorview_restore::Yuv420Layout { width: w, height: h }.len()];
+    let err = mirrorview_restore::remap_yuv420_with(
+        &short,
+        MapRef::Fixed(&fixed),
+        Interp::Bilinear,
+        [0; 3],
+        &mut planes,
+        Path::Best,
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("383 bytes"), "{err}");
+    // A hand-made output image with too few bytes.
+    let mut few = vec![0u8; 3 * (w * h) as usize - 2];
+    let mut dst = ImageMut::packed(w, h, PixelFormat::Rgb8, &mut out).unwrap();
+    dst.data = &mut few;
+    let err =
+        remap_with(&good, MapRef::Fixed(&fixed), Interp::Bilinear, [0; 3], &mut dst, Path::Best).unwrap_err();
+    assert!(err.to_string().contains("142 bytes"), "{err}");
+    // Subsampled maps: a zero step, a node grid or cell table of the wrong size, a stored cell
+    // whose exact entries lie past the arrays.
+    let cfg: Config = toml::from_str(include_str!("../../../deploy/paper-table1.toml")).unwrap();
+    let r = cfg.build().unwrap();
+    let b = r.builder("reverse").unwrap();
+    let g = b.geometry();
+    let sub = b.sub_map(8);
+    let data = noise(3 * (g.src_width * g.src_height) as usize, 5);
+    let src = ImageRef::packed(g.src_width, g.src_height, PixelFormat::Rgb8, &data).unwrap();
+    let mut out = vec![0u8; 3 * (g.width * g.height) as usize];
+    let stored = sub.cells.iter().position(|&c| c != INTERPOLATED).expect("a stored cell");
+    let mut past = sub.clone();
+    past.cells[stored] = past.exact_xy.len() as u32 - 63;
+    let bad_subs = [
+        (SubMap { step: 0, ..sub.clone() }, "step = 0"),
+        (SubMap { nodes: sub.nodes[1..].to_vec(), ..sub.clone() }, "nodes"),
+        (SubMap { cells: sub.cells[1..].to_vec(), ..sub.clone() }, "cells"),
+        (SubMap { exact_frac: sub.exact_frac[1..].to_vec(), ..sub.clone() }, "exact entries"),
+        (past, "exact entries lie past"),
+    ];
+    for (bad, want) in &bad_subs {
+        let mut dst = ImageMut::packed(g.width, g.height, PixelFormat::Rgb8, &mut out).unwrap();
+        let err = remap_with(&src, MapRef::Sub(bad), Interp::Bilinear, [0; 3], &mut dst, Path::Best)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains(want), "{err} (wanted {want:?})");
+    }
+    let mut dst = ImageMut::packed(g.width, g.height, PixelFormat::Rgb8, &mut out).unwrap();
+    remap_with(&src, MapRef::Sub(&sub), Interp::Bilinear, [0; 3], &mut dst, Path::Best).unwrap();
 }
