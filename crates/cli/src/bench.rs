@@ -81,6 +81,10 @@ pub struct PipelineArgs {
     /// each restore thread bound to one CPU. Each row reports the choice.
     #[arg(long)]
     pub pin_restore_threads: Option<bool>,
+    /// The service's `[service] map_step` (0, the default: fixed-point maps; 2..=64: subsampled
+    /// maps with a node every N output pixels): each row reports it.
+    #[arg(long, default_value_t = 0)]
+    pub map_step: u32,
 }
 
 #[derive(Args, Debug)]

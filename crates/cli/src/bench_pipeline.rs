@@ -92,6 +92,7 @@ pub fn run(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
     let text = format!("{optics}\n[service]\nsource = \"sim:{}@prerender,yuyv\"\n", scene.display());
     let mut cfg: ServiceConfig = toml::from_str(&text).context("building the service config")?;
     cfg.service.restore_threads = a.restore_threads;
+    cfg.service.map_step = a.map_step;
     if let Some(pin) = a.pin_restore_threads {
         cfg.service.pin_restore_threads = pin;
     }
@@ -130,6 +131,7 @@ pub fn run(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
             rt.block_on(measure(svc, n, &views, Duration::from_secs_f64(a.seconds), clients.handle()))?;
         row["restore_threads"] = threads.into();
         row["pin_restore_threads"] = cfg.service.pin_restore_threads.into();
+        row["map_step"] = cfg.service.map_step.into();
         if a.cameras == 2 {
             row["camera_phase_ms"] = a.camera_phase_ms.into();
         }

@@ -607,14 +607,12 @@ impl TapBox {
     }
 
     /// `[0, x] × [0, y]` as the (x, y) i16 pair of every 32-bit lane, for `all_inside`.
-    #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     fn taps_lim(&self) -> __m256i {
         _mm256_set1_epi32(i32::from(self.y) << 16 | i32::from(self.x))
     }
 
     /// `[0, x] × [0, safe_y]`, the same way.
-    #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     fn safe_lim(&self) -> __m256i {
         _mm256_set1_epi32(i32::from(self.safe_y) << 16 | i32::from(self.x))

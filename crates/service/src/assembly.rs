@@ -10,7 +10,7 @@ use mirrorview_restore::MapBuilder;
 
 use crate::config::Plan;
 use crate::error::{Error, Result};
-use crate::hub::{Catalog, Hub};
+use crate::hub::{Catalog, Hub, ViewMap};
 use crate::proto;
 use crate::stats::Unit;
 
@@ -51,13 +51,19 @@ pub(crate) fn assemble(plan: Plan) -> Result<Parts> {
     let mut maps = HashMap::new();
     let mut units = Vec::new();
     let mut sources = Vec::new();
+    let map_step = plan.service.map_step;
     for u in plan.units {
         let r = &u.restorer;
         let mut own = Vec::new();
         for v in &r.views {
             own.push(v.name.clone());
             view_info.push(view_info_of(v, &u.name));
-            maps.insert(v.name.clone(), MapBuilder::new(&r.rig, v, &r.mount).fixed_map());
+            let b = MapBuilder::new(&r.rig, v, &r.mount);
+            let map = match map_step {
+                0 => ViewMap::Fixed(b.fixed_map()),
+                step => ViewMap::Sub(b.sub_map(step)),
+            };
+            maps.insert(v.name.clone(), map);
         }
         let cam = r.rig.camera();
         let source = open(&u.source, Some((cam.width(), cam.height())))?;

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use bytes::Bytes;
 use mirrorview_capture::FrameSource;
-use mirrorview_restore::{remap, remap_yuv420, ImageMut, Interp, MapRef, PixelFormat, Yuv420Layout};
+use mirrorview_restore::{remap, remap_yuv420, ImageMut, Interp, PixelFormat, Yuv420Layout};
 use rayon::prelude::*;
 
 use crate::encode::{encode_jpeg, encode_jpeg_yuv420, frame_of, NoSignalFrames};
@@ -43,7 +43,7 @@ struct ViewJob<'a> {
 fn restore_and_publish(hub: &Hub, c: &Captured, job: &mut ViewJob) {
     let (unit, frame, name, buf) = (c.unit, c.frame, job.name, &mut job.buf);
     let Some(map) = hub.catalog().map(name) else { return };
-    let (w, h) = (map.geometry.width, map.geometry.height);
+    let (w, h) = (map.geometry().width, map.geometry().height);
     // With `jpeg_from_planes`, JPEG only, at a width the planes give the RGB route's very bytes
     // for: restore straight into YUV 4:2:0 planes (the encoder then converts and downsamples
     // nothing).
@@ -53,11 +53,11 @@ fn restore_and_publish(hub: &Hub, c: &Captured, job: &mut ViewJob) {
     let fill = hub.catalog().fill();
     let ok = if planes {
         buf.resize(Yuv420Layout { width: w, height: h }.len(), 0);
-        remap_yuv420(c.img, MapRef::Fixed(map), Interp::Bilinear, fill, buf)
+        remap_yuv420(c.img, map.as_ref(), Interp::Bilinear, fill, buf)
     } else {
         buf.resize(3 * (w * h) as usize, 0);
         ImageMut::packed(w, h, PixelFormat::Rgb8, buf)
-            .and_then(|mut dst| remap(c.img, MapRef::Fixed(map), Interp::Bilinear, fill, &mut dst))
+            .and_then(|mut dst| remap(c.img, map.as_ref(), Interp::Bilinear, fill, &mut dst))
     };
     if let Err(e) = ok {
         lock(&unit.capture).set(CaptureState::Error, format!("restoring {name}: {e}"));
@@ -118,7 +118,7 @@ fn publish_no_signal(
             continue;
         }
         let Some(map) = hub.catalog().map(name) else { continue };
-        let (w, h) = (map.geometry.width, map.geometry.height);
+        let (w, h) = (map.geometry().width, map.geometry().height);
         let Some(data) = frames.get(name, signal, &key, w, h) else { continue };
         hub.streams().publish(
             &key,

@@ -66,6 +66,16 @@ pub struct ServiceSection {
     /// --dump` times both (on the 2-core AMD Zen 3 VM of docs/pipeline.md, RGB8 was).
     #[serde(default)]
     pub jpeg_from_planes: bool,
+    /// The views' maps: 0 (the default), fixed-point cells for every output pixel (6 bytes a
+    /// pixel: 5.5 MB for a 1280×720 view); 2..=64, subsampled maps with a node every `map_step`
+    /// output pixels, the cells interpolated per frame (`MapBuilder::sub_map`: cells whose
+    /// corners see different parts of the mirror are stored exact; at 8, 0.5–0.9 MB a 720p
+    /// view). Memory for CPU: on the 2-core VM of docs/pipeline.md a subsampled view costs more
+    /// to restore than a fixed one (`mirrorview bench remap --map sub8`, docs/accuracy-vs-time.md);
+    /// two cameras × 8 views took 54–56 % of both cores with fixed maps, 58–60 % at step 8 (RSS
+    /// 312 → 272 MiB; `mirrorview bench pipeline --cameras 2 --clients 8 --map-step N`).
+    #[serde(default)]
+    pub map_step: u32,
     /// Threads that restore and encode the views (the service's own pool; 1..=256; 0, the
     /// default: one per core; unpinned (`pin_restore_threads = false`), one more when the
     /// service has a single camera). Measured on the 2-core VM of docs/pipeline.md (`mirrorview
@@ -362,6 +372,15 @@ impl ServiceConfig {
             "in [7 MiB, 256 MiB] (a raw 1080p frame is 6.2 MB)",
         )?;
         check_range("service.max_clients", s.max_clients.into(), 1, 1024, "in [1, 1024]")?;
+        if s.map_step != 0 {
+            check_range(
+                "service.map_step",
+                s.map_step.into(),
+                2,
+                64,
+                "in [2, 64] (a subsampled map), or 0 for fixed-point maps",
+            )?;
+        }
         // 0 (the default) or a count in range.
         for (key, v, hi, zero) in [
             (

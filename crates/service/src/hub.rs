@@ -6,7 +6,7 @@ use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
 use mirrorview_can::PolicyConfig;
-use mirrorview_restore::FixedMap;
+use mirrorview_restore::{FixedMap, MapGeometry, MapRef, SubMap};
 use tokio::sync::watch;
 
 use crate::proto;
@@ -14,11 +14,40 @@ use crate::stats::{Clients, LatencyWindow, Unit};
 use crate::streams::Streams;
 use crate::vehicle::VehicleHub;
 
+/// A view's map, as `[service] map_step` chose: fixed-point cells for every output pixel, or
+/// subsampled (nodes every `step` pixels, the cells interpolated per frame: a tenth of the
+/// memory at step 8, within `MapBuilder::sub_map`'s bound of the exact map).
+pub(crate) enum ViewMap {
+    Fixed(FixedMap),
+    Sub(SubMap),
+}
+
+impl ViewMap {
+    pub fn as_ref(&self) -> MapRef<'_> {
+        match self {
+            ViewMap::Fixed(m) => MapRef::Fixed(m),
+            ViewMap::Sub(m) => MapRef::Sub(m),
+        }
+    }
+
+    pub fn geometry(&self) -> MapGeometry {
+        self.as_ref().geometry()
+    }
+
+    /// Bytes the map holds.
+    pub fn bytes(&self) -> usize {
+        match self {
+            ViewMap::Fixed(m) => m.bytes(),
+            ViewMap::Sub(m) => m.bytes(),
+        }
+    }
+}
+
 /// Every view of every unit and how to restore and encode it: fixed once the service starts.
 pub(crate) struct Catalog {
     /// Every view of every unit, for ListViews (in config order).
     view_info: Vec<proto::ViewInfo>,
-    maps: HashMap<String, FixedMap>,
+    maps: HashMap<String, ViewMap>,
     /// Colour where the mirror sees nothing.
     fill: [u8; 3],
     /// JPEG quality of a stream that asks for none.
@@ -30,7 +59,7 @@ pub(crate) struct Catalog {
 impl Catalog {
     pub fn new(
         view_info: Vec<proto::ViewInfo>,
-        maps: HashMap<String, FixedMap>,
+        maps: HashMap<String, ViewMap>,
         fill: [u8; 3],
         default_quality: u32,
         jpeg_from_planes: bool,
@@ -50,8 +79,19 @@ impl Catalog {
     }
 
     /// The map of `view`, if it is one.
-    pub fn map(&self, view: &str) -> Option<&FixedMap> {
+    pub fn map(&self, view: &str) -> Option<&ViewMap> {
         self.maps.get(view)
+    }
+
+    /// The maps' kind and the memory they hold, for the start-up log: "fixed-point, 16.6 MiB
+    /// for 4 views" or "subsampled (step 8), 2.3 MiB for 4 views".
+    pub fn maps_summary(&self) -> String {
+        let bytes: usize = self.maps.values().map(ViewMap::bytes).sum();
+        let kind = match self.maps.values().next() {
+            Some(ViewMap::Sub(m)) => format!("subsampled (step {})", m.step),
+            _ => "fixed-point".to_string(),
+        };
+        format!("{kind}, {:.1} MiB for {} views", bytes as f64 / f64::from(1 << 20), self.maps.len())
     }
 
     /// The configured views' names, sorted (for error messages).

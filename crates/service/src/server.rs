@@ -222,6 +222,7 @@ impl Service {
             l.max_requests_per_s,
             l.max_message_bytes
         );
+        tracing::info!("view maps: {}", self.hub.catalog().maps_summary());
         for (u, src) in self.hub.units().iter().zip(&self.sources) {
             let (w, h) = src.size();
             tracing::info!(
