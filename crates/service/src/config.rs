@@ -69,8 +69,8 @@ pub struct ServiceSection {
     /// The views' maps: 0 (the default), fixed-point cells for every output pixel (6 bytes a
     /// pixel: 5.5 MB for a 1280×720 view); 2..=64, subsampled maps with a node every `map_step`
     /// output pixels, the cells interpolated per frame (`MapBuilder::sub_map`: cells whose
-    /// corners see different parts of the mirror are stored exact; at 8, 0.5–0.9 MB a 720p
-    /// view). Memory for CPU: on the 2-core VM of docs/pipeline.md a subsampled view costs more
+    /// corners see different parts of the mirror are stored exact; at 8, 0.41 MB for the 720p
+    /// panorama; the start-up log gives the maps' total). Memory for CPU: on the 2-core VM of docs/pipeline.md a subsampled view costs more
     /// to restore than a fixed one (`mirrorview bench remap --map sub8`, docs/accuracy-vs-time.md);
     /// two cameras × 8 views took 54–56 % of both cores with fixed maps, 58–60 % at step 8 (RSS
     /// 312 → 272 MiB; `mirrorview bench pipeline --cameras 2 --clients 8 --map-step N`).

@@ -15,8 +15,9 @@ use crate::streams::Streams;
 use crate::vehicle::VehicleHub;
 
 /// A view's map, as `[service] map_step` chose: fixed-point cells for every output pixel, or
-/// subsampled (nodes every `step` pixels, the cells interpolated per frame: a tenth of the
-/// memory at step 8, within `MapBuilder::sub_map`'s bound of the exact map).
+/// subsampled (nodes every `step` pixels, the cells interpolated per frame: at step 8 the 720p
+/// panorama's 0.41 MB against 5.5 MB; its cells within `MapBuilder::sub_map`'s bound of the
+/// exact map's, tests/maps.rs of the restore crate).
 pub(crate) enum ViewMap {
     Fixed(FixedMap),
     Sub(SubMap),
