@@ -9,7 +9,7 @@ mod common;
 
 use common::{config, start_with};
 use mirrorview_restore::{remap, ImageMut, ImageRef, Interp, MapBuilder, MapRef, PixelFormat};
-use mirrorview_service::proto::Encoding;
+use mirrorview_service::proto::{Encoding, StreamFramesRequest};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn frames_come_from_the_configured_map() {
@@ -51,6 +51,46 @@ async fn frames_come_from_the_configured_map() {
         }
         s.shutdown().await;
     }
+}
+
+/// Subsampled maps on the planes route (`jpeg_from_planes`: restored straight into YUV 4:2:0
+/// planes): the served JPEG is byte for byte the JPEG of the offline restore through
+/// `sub_map(8)`.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn subsampled_maps_on_the_planes_route() {
+    let mut cfg = config(30);
+    cfg.service.map_step = 8;
+    cfg.service.jpeg_from_planes = true;
+    let path = cfg.service.source.strip_prefix("still:").unwrap().rsplit_once('@').unwrap().0.to_owned();
+    let cam = image::open(&path).unwrap().to_rgb8();
+    let src = ImageRef::packed(cam.width(), cam.height(), PixelFormat::Rgb8, cam.as_raw()).unwrap();
+    let r = cfg.optics.build().unwrap();
+    let v = r.views.iter().find(|v| v.name == "panorama").unwrap();
+    let b = MapBuilder::new(&r.rig, v, &r.mount);
+    let (w, h) = (b.geometry().width, b.geometry().height);
+    assert_eq!(w % 16, 0, "the planes route needs a width that is a multiple of 16");
+    let mut rgb = vec![0u8; 3 * (w * h) as usize];
+    let mut dst = ImageMut::packed(w, h, PixelFormat::Rgb8, &mut rgb).unwrap();
+    remap(&src, MapRef::Sub(&b.sub_map(8)), Interp::Bilinear, cfg.service.fill, &mut dst).unwrap();
+    let mut c = turbojpeg::Compressor::new().unwrap();
+    c.set_quality(80).unwrap();
+    c.set_subsamp(turbojpeg::Subsamp::Sub2x2).unwrap();
+    let img = turbojpeg::Image {
+        pixels: &rgb[..],
+        width: w as usize,
+        pitch: 3 * w as usize,
+        height: h as usize,
+        format: turbojpeg::PixelFormat::RGB,
+    };
+    let want = c.compress_to_vec(img).unwrap();
+    let mut s = start_with(&cfg).await;
+    let req =
+        StreamFramesRequest { view: "panorama".into(), encoding: Encoding::Jpeg as i32, jpeg_quality: 80 };
+    let mut st = s.client.stream_frames(req).await.unwrap().into_inner();
+    let f = st.message().await.unwrap().expect("a frame");
+    drop(st);
+    assert!(f.data[..] == want[..], "the served JPEG is not the sub8 restore's JPEG");
+    s.shutdown().await;
 }
 
 /// A `map_step` outside 0 and 2..=64 is refused at start, naming the key and the range.
