@@ -1,10 +1,11 @@
 //! Portable fast paths for the kernels, checked against the scalar oracle in `kernel.rs` bit for
-//! bit: the same arithmetic in the same order, taps read directly instead of through the
+//! bit: the same arithmetic in the same order (integer sums, where the oracle's are integer, in
+//! any order), taps read directly instead of through the
 //! border-checking `Taps::tap`. A cell whose taps are not all inside the source (or that is
 //! invalid) goes through the oracle.
 
 use crate::image::rgb_from_yuv_q10;
-use crate::kernel::{cubic_weights, row_fixed, row_float, write_q10, Interp, Taps, BILINEAR_W};
+use crate::kernel::{row_fixed, row_float, write_q10, Interp, Taps, BICUBIC_W, BILINEAR_W};
 use crate::map::{FRAC_BITS, FRAC_ONE, INVALID};
 
 /// Spreads packed `R G B x` bytes into three 21-bit lanes of a `u64` (bits 0, 21, 42), so one
@@ -109,12 +110,6 @@ const FRAC_MASK: u16 = (FRAC_ONE - 1) as u16;
 /// Half a pixel in fractional steps: nearest rounds up from here.
 const FRAC_HALF: u16 = (FRAC_ONE / 2) as u16;
 
-/// `cubic_weights(k/32)` for the 32 fractional steps: the same `f32` values the oracle computes.
-fn cubic_table() -> &'static [[f32; 4]; 32] {
-    static TABLE: std::sync::OnceLock<[[f32; 4]; 32]> = std::sync::OnceLock::new();
-    TABLE.get_or_init(|| std::array::from_fn(|k| cubic_weights(k as f32 / FRAC_ONE as f32)))
-}
-
 /// Nearest from fixed-point cells (RGB8 or GRAY8 sources): a copy per interior pixel.
 pub fn nearest_row<const C: usize>(
     src: &Taps<C>,
@@ -136,8 +131,9 @@ pub fn nearest_row<const C: usize>(
     }
 }
 
-/// Bicubic from fixed-point cells (RGB8 or GRAY8 sources): the oracle's `f32` arithmetic in the
-/// same order (so the same bytes), with the 4×4 taps read directly for interior pixels.
+/// Bicubic from fixed-point cells (RGB8 or GRAY8 sources): the oracle's Q14 sums over
+/// [`BICUBIC_W`] (integer, so any order gives the same bytes), with the 4×4 taps read directly for
+/// interior pixels.
 pub fn bicubic_row<const C: usize>(
     src: &Taps<C>,
     xy: &[[i16; 2]],
@@ -146,30 +142,24 @@ pub fn bicubic_row<const C: usize>(
     out: &mut [u8],
 ) {
     let (w, h, stride, data) = (src.w, src.h, src.stride, src.data);
-    let table = cubic_table();
     for (i, ((cell, &f), px)) in xy.iter().zip(frac).zip(out.chunks_exact_mut(C)).enumerate() {
         let (x0, y0) = (i32::from(cell[0]), i32::from(cell[1]));
         if f & INVALID != 0 || x0 < 1 || y0 < 1 || x0 + 2 >= w || y0 + 2 >= h {
             row_fixed(src, Interp::Bicubic, &xy[i..=i], &frac[i..=i], fill, px);
             continue;
         }
-        let (wx, wy) = (table[usize::from(f & FRAC_MASK)], table[usize::from((f >> FRAC_BITS) & FRAC_MASK)]);
+        let wt = &BICUBIC_W[usize::from(f & 1023)];
         let base = (y0 - 1) as usize * stride + (x0 - 1) as usize * C;
-        let mut acc = [0f32; C];
-        for (j, wyj) in wy.iter().enumerate() {
+        let mut acc = [0i32; C];
+        for (j, wj) in wt.chunks_exact(4).enumerate() {
             let r = &data[base + j * stride..base + j * stride + 4 * C];
-            let mut row = [0f32; C];
-            for (ii, wxi) in wx.iter().enumerate() {
+            for (t, &wi) in r.chunks_exact(C).zip(wj) {
                 for k in 0..C {
-                    row[k] += wxi * f32::from(r[ii * C + k]);
+                    acc[k] += i32::from(wi) * i32::from(t[k]);
                 }
             }
-            for k in 0..C {
-                acc[k] += wyj * row[k];
-            }
         }
-        let q: [i32; C] = acc.map(|v| (v * 1024.0).round() as i32);
-        write_q10(q, src.format, px);
+        write_q10(acc.map(|v| v >> 4), src.format, px);
     }
 }
 

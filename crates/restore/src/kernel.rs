@@ -5,7 +5,9 @@
 //! Border: a tap outside the source takes the fill colour (OpenCV's `BORDER_CONSTANT`); an invalid
 //! map cell writes the fill colour. Channel values are carried in Q10 fixed point (`× 1024`) until
 //! the output is written, so a YUYV source is interpolated in YUV and converted once per output
-//! pixel (the fused path).
+//! pixel (the fused path). From fixed-point cells the weights are integer tables of the 32 × 32
+//! fraction pairs (bilinear Q10 `BILINEAR_W`, bicubic Q14 `BICUBIC_W`), so those sums are exact
+//! in any order; from `f32` coordinates they are `f32`, computed per pixel.
 
 use crate::image::{rgb_from_yuv_q10, PixelFormat};
 use crate::map::{FRAC_BITS, INVALID};
@@ -45,6 +47,52 @@ pub fn cubic_weights(t: f32) -> [f32; 4] {
     let w2 = ((a + 2.0) * (1.0 - t) - (a + 3.0)) * (1.0 - t) * (1.0 - t) + 1.0;
     [w0, w1, w2, 1.0 - w0 - w1 - w2]
 }
+
+/// Keys' four weights (`a = −0.75`) at `t ∈ [0, 1)` in `f64`: the expressions of
+/// [`cubic_weights`], for the fixed-point table below.
+const fn keys_f64(t: f64) -> [f64; 4] {
+    let a = CUBIC_A as f64;
+    let (t1, s) = (t + 1.0, 1.0 - t);
+    let w0 = ((a * t1 - 5.0 * a) * t1 + 8.0 * a) * t1 - 4.0 * a;
+    let w1 = ((a + 2.0) * t - (a + 3.0)) * t * t + 1.0;
+    let w2 = ((a + 2.0) * s - (a + 3.0)) * s * s + 1.0;
+    [w0, w1, w2, 1.0 - w0 - w1 - w2]
+}
+
+/// The fixed-point bicubic weights' scale: Q14 (`2^14` = one).
+pub const BICUBIC_ONE: i32 = 1 << 14;
+
+/// Bicubic weights from fixed-point cells, in Q14, of fraction index `fy·32 + fx`: entry
+/// `4·j + i` weighs tap `(x0 − 1 + i, y0 − 1 + j)`. Each is `wy_j · wx_i · 2^14` (Keys' weights
+/// at `fx / 32`, `fy / 32`, in `f64`) rounded half away from zero; the largest of the 16 then
+/// takes the rounding's remainder so that they sum to exactly `2^14` (a flat source stays flat).
+/// Rounding moves a weight by at most ½ (plus the remainder, at most 8 in a table entry, checked
+/// in the tests), so a sum moves by at most 255 · (16 · ½ + 8) / 2^14 < 0.25 of an output level
+/// from the exact product of the `f64` weights. The weights are products of 1-D weights at most
+/// 1, so each fits an `i16` (the largest is `2^14`, at fraction 0).
+pub static BICUBIC_W: [[i16; 16]; 1024] = {
+    let mut t = [[0i16; 16]; 1024];
+    let mut f = 0;
+    while f < 1024 {
+        let wx = keys_f64((f & 31) as f64 / 32.0);
+        let wy = keys_f64((f >> 5) as f64 / 32.0);
+        let (mut sum, mut big) = (0i32, 0usize);
+        let mut k = 0;
+        while k < 16 {
+            let v = wy[k / 4] * wx[k % 4] * BICUBIC_ONE as f64;
+            let q = if v >= 0.0 { (v + 0.5) as i32 } else { -((0.5 - v) as i32) };
+            t[f][k] = q as i16;
+            sum += q;
+            if q > t[f][big] as i32 {
+                big = k;
+            }
+            k += 1;
+        }
+        t[f][big] += (BICUBIC_ONE - sum) as i16;
+        f += 1;
+    }
+    t
+};
 
 /// Bilinear weights `[w00, w01, w10, w11]` (sum 1024) of fraction index `fy·32 + fx`.
 pub(crate) static BILINEAR_W: [[u32; 4]; 1024] = {
@@ -135,7 +183,7 @@ pub fn sample_fixed<const C: usize>(
         return None;
     }
     let (x0, y0) = (i32::from(xy[0]), i32::from(xy[1]));
-    let (fx, fy) = (i32::from(frac & 31), i32::from((frac >> FRAC_BITS) & 31));
+    let (fx, fy) = (frac & 31, (frac >> FRAC_BITS) & 31);
     Some(match interp {
         Interp::Nearest => {
             let t = src.tap(x0 + i32::from(fx >= 16), y0 + i32::from(fy >= 16));
@@ -148,8 +196,17 @@ pub fn sample_fixed<const C: usize>(
             std::array::from_fn(|k| a[k] * w[0] + b[k] * w[1] + c[k] * w[2] + d[k] * w[3])
         }
         Interp::Bicubic => {
-            let one = (1 << FRAC_BITS) as f32;
-            bicubic(src, x0, y0, fx as f32 / one, fy as f32 / one)
+            // Q14 sums; `>> 4` (a floor) to Q10 keeps the rounding exact: `write_q10`'s
+            // `(⌊s / 16⌋ + 512) >> 10` is `⌊(s + 2^13) / 2^14⌋`, the sum rounded half up.
+            let w = &BICUBIC_W[usize::from(frac & 1023)];
+            let mut acc = [0i32; C];
+            for (k, &wk) in w.iter().enumerate() {
+                let t = src.tap(x0 - 1 + (k % 4) as i32, y0 - 1 + (k / 4) as i32);
+                for c in 0..C {
+                    acc[c] += i32::from(wk) * t[c];
+                }
+            }
+            acc.map(|v| v >> 4)
         }
     })
 }
@@ -258,6 +315,37 @@ mod tests {
             assert!((w.iter().sum::<f32>() - 1.0).abs() < 1e-6);
         }
         assert_eq!(cubic_weights(0.0), [0.0, 1.0, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn bicubic_fixed_weights_are_the_products_rounded() {
+        for (f, w) in BICUBIC_W.iter().enumerate() {
+            assert_eq!(w.iter().map(|&v| i32::from(v)).sum::<i32>(), BICUBIC_ONE, "fraction {f}");
+            // An independent evaluation: Keys' kernel as a function of the tap distance.
+            let keys = |d: f64| {
+                let (a, d) = (-0.75, d.abs());
+                if d < 1.0 {
+                    (a + 2.0) * d * d * d - (a + 3.0) * d * d + 1.0
+                } else if d < 2.0 {
+                    a * d * d * d - 5.0 * a * d * d + 8.0 * a * d - 4.0 * a
+                } else {
+                    0.0
+                }
+            };
+            let (tx, ty) = ((f & 31) as f64 / 32.0, (f >> 5) as f64 / 32.0);
+            let mut moved = 0.0;
+            for (k, &v) in w.iter().enumerate() {
+                let exact = keys(tx + 1.0 - (k % 4) as f64) * keys(ty + 1.0 - (k / 4) as f64) * 16384.0;
+                let d = (f64::from(v) - exact).abs();
+                moved += d;
+                // Rounding (½) plus the remainder that the largest weight took (at most 8).
+                assert!(d <= 8.5, "fraction {f} tap {k}: {v} against {exact}");
+            }
+            // What a sum of taps up to 255 can move, in output levels: under a quarter.
+            assert!(moved * 255.0 / 16384.0 < 0.25, "fraction {f}: weights moved by {moved} in all");
+        }
+        // Fraction 0 is the tap itself.
+        assert_eq!(BICUBIC_W[0][5], 16384);
     }
 
     #[test]

@@ -11,11 +11,14 @@
 //! 3.28 → 3.06, bicubic 7.26 → 7.11 (same measure, min of 6). Bicubic reads each row of 4
 //! taps as one 16-byte load per pixel, spread and transposed into the same lanes
 //! (`Src::load_row4`): fixed 7.28 → 6.38 ms, f32 7.14 → 6.61; f32 bilinear each row of 2 as
-//! one 8-byte load (`Src::load_row2`): 3.27 → 3.01.
+//! one 8-byte load (`Src::load_row2`): 3.27 → 3.01. Fixed-point bicubic later moved to integer
+//! Q14 weights per fraction pair (`kernel::BICUBIC_W`, the oracle's too), one pixel per vector
+//! with `pshufb` + `madd` (`bicubic_fixed_row_avx2`): 6.2–6.4 → 3.6–3.9 ms, 2.4–2.7× bilinear.
 //!
-//! Each lane does the oracle's (`kernel.rs`) operations in the oracle's order — separate
-//! multiplies and adds (no fused multiply-add), the same floor, the same round-half-away-from-zero,
-//! the same clamp — so the bytes are the oracle's exactly (tested against it). A group with a
+//! The float kernels' lanes do the oracle's (`kernel.rs`) operations in the oracle's order —
+//! separate multiplies and adds (no fused multiply-add), the same floor, the same
+//! round-half-away-from-zero, the same clamp — and the integer kernels its integer sums (exact in
+//! any order), so the bytes are the oracle's exactly (tested against it). A group with a
 //! cell whose taps are not all inside the source, or whose reads would end past the data, goes to
 //! the portable row. Selected at run time; `fast.rs` (and through it the oracle) handles every
 //! other CPU and the tail. Groups computed here count in `simd::avx2_groups_run`.
@@ -26,6 +29,8 @@ use std::arch::x86_64::*;
 
 use crate::fast;
 use crate::kernel::Taps;
+#[cfg(target_arch = "x86_64")]
+use crate::kernel::BICUBIC_W;
 #[cfg(target_arch = "x86_64")]
 use crate::map::{FRAC_BITS, FRAC_ONE, INVALID};
 #[cfg(target_arch = "x86_64")]
@@ -481,8 +486,38 @@ unsafe fn bilinear_x8(s: &Src, off: __m256i, tx: __m256, ty: __m256) -> [__m256i
     ]
 }
 
-/// Bicubic from fixed-point cells: the fractions' weights (`cubic_weights(f / 32)`, computed per
-/// lane as the oracle's table holds them) and the same accumulation as the `f32` maps'.
+/// [`BICUBIC_W`] laid out for [`bicubic_fixed_row_avx2`]: per fraction index four vectors of 16
+/// `i16`, each lane one row of taps (vectors 0, 1: rows 0 | 1; vectors 2, 3: rows 2 | 3). A row's
+/// first vector pairs taps 0, 1 of each channel — `(w₀, w₁)` three times, then `(0, 0)` — and its
+/// second taps 2, 3, matching the words `pshufb` makes of the row's 12 bytes (`R₀ R₁ G₀ G₁ B₀ B₁ 0
+/// 0` and `R₂ R₃ G₂ G₃ B₂ B₃ 0 0`), so one `madd` per half-row gives a row's R, G, B partial sums.
+#[cfg(target_arch = "x86_64")]
+#[repr(C, align(32))]
+struct LaneWeights([[i16; 64]; 1024]);
+
+#[cfg(target_arch = "x86_64")]
+static BICUBIC_LANES: LaneWeights = {
+    let mut t = [[0i16; 64]; 1024];
+    let mut f = 0;
+    while f < 1024 {
+        let mut e = 0;
+        while e < 64 {
+            let (v, lane, m) = (e / 16, (e / 8) % 2, e % 8);
+            let row = (v / 2) * 2 + lane;
+            let tap = (v % 2) * 2 + m % 2;
+            t[f][e] = if m < 6 { BICUBIC_W[f][row * 4 + tap] } else { 0 };
+            e += 1;
+        }
+        f += 1;
+    }
+    LaneWeights(t)
+};
+
+/// Bicubic from fixed-point cells, the oracle's integer Q14 sums ([`BICUBIC_W`]) one pixel per
+/// 256-bit vector: two rows of taps per vector (one 16-byte read per row), spread into 16-bit
+/// channel pairs by `pshufb`, four `madd`s against the pixel's four weight vectors
+/// ([`BICUBIC_LANES`]), then 8 pixels' R G B sums packed together. Integer sums do not depend on
+/// the order, so the bytes are the oracle's.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn bicubic_fixed_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], fill: &[u8], out: &mut [u8]) {
@@ -490,9 +525,26 @@ unsafe fn bicubic_fixed_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], f
     let s = Src::of(src);
     let (w, h) = (s.w, s.h);
     let invalid = _mm256_set1_epi32(i32::from(INVALID));
-    let mask = _mm256_set1_epi32(FRAC_ONE - 1);
-    let steps = _mm256_set1_ps(FRAC_ONE as f32);
     let one = _mm256_set1_epi32(1);
+    let z = -1i8;
+    // Words R₀ R₁ G₀ G₁ B₀ B₁ 0 0 and R₂ R₃ G₂ G₃ B₂ B₃ 0 0 of a row's 12 bytes (R G B per tap).
+    let lo = _mm256_setr_epi8(
+        0, z, 3, z, 1, z, 4, z, 2, z, 5, z, z, z, z, z, //
+        0, z, 3, z, 1, z, 4, z, 2, z, 5, z, z, z, z, z,
+    );
+    let hi = _mm256_setr_epi8(
+        6, z, 9, z, 7, z, 10, z, 8, z, 11, z, z, z, z, z, //
+        6, z, 9, z, 7, z, 10, z, 8, z, 11, z, z, z, z, z,
+    );
+    // Per lane: pixels' R G B 0 bytes → R G B of 4 pixels in the lane's first 12 bytes.
+    let squeeze = _mm256_setr_epi8(
+        0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, z, z, z, z, //
+        0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, z, z, z, z,
+    );
+    let half = _mm256_set1_epi32(1 << 13);
+    let table = &BICUBIC_LANES.0;
+    let data = src.data.as_ptr();
+    let stride = src.stride;
     let mut i = 0;
     let mut groups = 0u64;
     while i + 8 <= n {
@@ -517,20 +569,51 @@ unsafe fn bicubic_fixed_row_avx2(src: &Taps<3>, xy: &[[i16; 2]], frac: &[u16], f
             continue;
         }
         let first = s.offset(_mm256_sub_epi32(x0, one), _mm256_sub_epi32(y0, one));
-        // Each row's 16-byte read (`Src::load_row4`) must end inside the data.
-        if hmax(first) as i64 + 3 * src.stride as i64 + 12 > i64::from(s.last) {
+        // Each row's 16-byte read must end inside the data.
+        if hmax(first) as i64 + 3 * stride as i64 + 12 > i64::from(s.last) {
             fast::bicubic_row::<3>(src, &xy[i..i + 8], &frac[i..i + 8], fill, &mut out[group]);
             i += 8;
             continue;
         }
-        let fx = _mm256_cvtepi32_ps(_mm256_and_si256(f, mask));
-        let fy = _mm256_cvtepi32_ps(_mm256_and_si256(_mm256_srli_epi32(f, FRAC_BITS as i32), mask));
-        let wx = cubic_weights_x8(_mm256_div_ps(fx, steps));
-        let wy = cubic_weights_x8(_mm256_div_ps(fy, steps));
-        // SAFETY: every tap is inside the source and every read ends inside the data.
-        let [r, g, b] = unsafe { bicubic_x8(&s, first, &wx, &wy) };
+        let o = offsets(first);
+        // The Q14 sums of pixel k: lanes rows 0 + 2 | 1 + 3, each R G B 0.
+        let pixel = |k: usize| {
+            let wt = &table[usize::from(frac[i + k] & 1023)];
+            // SAFETY: rows 0–3 of the taps start at o[k] + j·stride, and the check above keeps each
+            // 16-byte read inside the data; `wt` is 32-byte aligned (`LaneWeights`), 4 vectors.
+            unsafe {
+                let p = data.add(o[k]);
+                let t01 = _mm256_loadu2_m128i(p.add(stride) as *const __m128i, p as *const __m128i);
+                let t23 = _mm256_loadu2_m128i(
+                    p.add(3 * stride) as *const __m128i,
+                    p.add(2 * stride) as *const __m128i,
+                );
+                let wv = wt.as_ptr() as *const __m256i;
+                let a = _mm256_add_epi32(
+                    _mm256_madd_epi16(_mm256_shuffle_epi8(t01, lo), _mm256_load_si256(wv)),
+                    _mm256_madd_epi16(_mm256_shuffle_epi8(t01, hi), _mm256_load_si256(wv.add(1))),
+                );
+                let b = _mm256_add_epi32(
+                    _mm256_madd_epi16(_mm256_shuffle_epi8(t23, lo), _mm256_load_si256(wv.add(2))),
+                    _mm256_madd_epi16(_mm256_shuffle_epi8(t23, hi), _mm256_load_si256(wv.add(3))),
+                );
+                _mm256_add_epi32(a, b)
+            }
+        };
+        // Pixels k and k + 4 into one vector (lane 0 | lane 1), both lanes of each summed; then
+        // `write_q10`'s rounding: (s + 2^13) >> 14, saturated to 0..=255 by the packs.
+        let pair = |k: usize| {
+            let (a, b) = (pixel(k), pixel(k + 4));
+            let s = _mm256_add_epi32(
+                _mm256_permute2x128_si256(a, b, 0x20),
+                _mm256_permute2x128_si256(a, b, 0x31),
+            );
+            _mm256_srai_epi32(_mm256_add_epi32(s, half), 14)
+        };
+        let (p0, p1, p2, p3) = (pair(0), pair(1), pair(2), pair(3));
+        let bytes = _mm256_packus_epi16(_mm256_packs_epi32(p0, p1), _mm256_packs_epi32(p2, p3));
         // SAFETY: i + 8 ≤ n ≤ out.len() / 3.
-        unsafe { store_rgb_x8(out, 3 * i, pack_q10(r, g, b)) };
+        unsafe { store_rgb_x8(out, 3 * i, _mm256_shuffle_epi8(bytes, squeeze)) };
         fill_lanes(&mut out[group], inv_bits, fill);
         i += 8;
         groups += 1;

@@ -399,6 +399,67 @@ fn a_stride_past_i16_gives_the_oracle_bytes() {
     }
 }
 
+/// Fixed-point bicubic (integer Q14 weights, every path) against Keys' kernel (`a = −0.75`)
+/// evaluated in `f64` at the cells' fractions, here, from the kernel's definition as a function of
+/// the tap distance: within 1 level everywhere (the weights' rounding moves a sum by under a
+/// quarter level, so a 1 appears only where the exact value lies near a half), and almost all
+/// pixels exact.
+#[test]
+fn fixed_bicubic_is_keys_in_f64_within_one_level() {
+    let _serial = serial();
+    let keys = |d: f64| {
+        let (a, d) = (-0.75, d.abs());
+        if d < 1.0 {
+            (a + 2.0) * d * d * d - (a + 3.0) * d * d + 1.0
+        } else if d < 2.0 {
+            a * d * d * d - 5.0 * a * d * d + 8.0 * a * d - 4.0 * a
+        } else {
+            0.0
+        }
+    };
+    let (sw, sh, w, h) = (64u32, 48u32, 640u32, 40u32);
+    // Smooth content plus noise, the full 0..=255 range (overshoot gets clamped).
+    let data: Vec<u8> = (0..3 * sw * sh)
+        .map(|k| {
+            let (x, y, c) = (k / 3 % sw, k / 3 / sw, k % 3);
+            let v = 128.0 + 127.0 * (f64::from(x) * 0.4 + f64::from(c)).sin() * (f64::from(y) * 0.3).cos();
+            (v as i32 + (k as i32 * 7919 % 31) - 15).clamp(0, 255) as u8
+        })
+        .collect();
+    let src = ImageRef::packed(sw, sh, PixelFormat::Rgb8, &data).unwrap();
+    let (_, fixed) = random_maps(w, h, sw, sh, 77);
+    let (mut checked, mut off) = (0usize, 0usize);
+    for path in [Path::Scalar, Path::Portable, Path::Best] {
+        let out = run(&src, MapRef::Fixed(&fixed), Interp::Bicubic, path, w, h, false);
+        for (i, (xy, &f)) in fixed.xy.iter().zip(&fixed.frac).enumerate() {
+            let (x0, y0) = (i32::from(xy[0]), i32::from(xy[1]));
+            // Interior cells only: every tap inside the source.
+            if f & INVALID != 0 || x0 < 1 || y0 < 1 || x0 + 2 >= sw as i32 || y0 + 2 >= sh as i32 {
+                continue;
+            }
+            let (tx, ty) = (f64::from(f & 31) / 32.0, f64::from((f >> 5) & 31) / 32.0);
+            for c in 0..3 {
+                let mut acc = 0.0;
+                for j in 0..4 {
+                    for k in 0..4 {
+                        let at = ((y0 - 1 + j) as usize * sw as usize + (x0 - 1 + k) as usize) * 3 + c;
+                        acc += keys(tx + 1.0 - f64::from(k))
+                            * keys(ty + 1.0 - f64::from(j))
+                            * f64::from(data[at]);
+                    }
+                }
+                let want = (acc + 0.5).floor().clamp(0.0, 255.0);
+                let d = (f64::from(out[3 * i + c]) - want).abs();
+                assert!(d <= 1.0, "{path:?} pixel {i} channel {c}: {} against {acc}", out[3 * i + c]);
+                checked += 1;
+                off += usize::from(d > 0.0);
+            }
+        }
+    }
+    assert!(checked > 150_000, "only {checked} interior samples");
+    assert!(off * 100 < checked, "{off} of {checked} samples off by one");
+}
+
 #[test]
 fn invalid_pixels_take_the_fill_and_border_taps_blend_it() {
     let _serial = serial();
