@@ -546,6 +546,31 @@ mod interpolation_tests {
         assert!(invalid > 1000, "the out-of-range branch was tried {invalid} times");
     }
 
+    /// Exact halves (ties) and their neighbours, near 0, near the i16 edge and near the rounding's
+    /// limit: the AVX2 run (its own rounding instruction) rounds them to even as the portable body.
+    #[test]
+    fn the_interpolated_run_rounds_ties_like_the_portable_body() {
+        let mut lefts = Vec::new();
+        for base in [0.0f32, 7.0, -7.0, 1_048_575.0, -1_048_577.0, 3_999_990.0, -3_999_990.0] {
+            for k in 0..6 {
+                let v = base + k as f32 + 0.5;
+                lefts.extend([v, v.next_up(), v.next_down()]);
+            }
+        }
+        for &lx in &lefts {
+            for &ly in lefts.iter().step_by(5) {
+                for d in [[0.0, 0.0], [1.0, -1.0], [0.5, 0.25]] {
+                    let n = 17;
+                    let (mut a, mut fa) = (vec![[0i16; 2]; n], vec![0u16; n]);
+                    let (mut b, mut fb) = (vec![[0i16; 2]; n], vec![0u16; n]);
+                    interpolate_run_body([lx, ly], d, 0, &mut a, &mut fa);
+                    crate::simd::interpolate_run_x8([lx, ly], d, 0, &mut b, &mut fb);
+                    assert!(a == b && fa == fb, "left ({lx}, {ly}) d {d:?}");
+                }
+            }
+        }
+    }
+
     /// A subsampled map's rows, whole and in odd chunks at odd starts, are the same cells on the
     /// AVX2 path (chosen at run time) as run by run — on a real view with stored cells at its
     /// edge and the seam, for steps 4, 8, 16, 32 and 5; with AVX2, whole batches of 8 cells

@@ -14,7 +14,7 @@ use crate::fast::bilinear_yuyv_row as portable_yuyv_row;
 use crate::kernel::Taps;
 use crate::map::SubMap;
 #[cfg(target_arch = "x86_64")]
-use crate::map::{FRAC_BITS, FRAC_ONE, INTERPOLATED, INVALID, ROUND_LIMIT, ROUND_MAGIC};
+use crate::map::{FRAC_BITS, FRAC_ONE, INTERPOLATED, INVALID, ROUND_LIMIT};
 
 /// Groups of 8 output pixels the AVX2 kernels computed with their vector arithmetic (not handed to the
 /// portable path at a border), since start: lets tests see that the SIMD path really ran.
@@ -235,6 +235,18 @@ unsafe fn batch_cells(left: &[f32; 16], d: &[f32; 16], step: u32, xy: *mut [i16;
     }
     let iota = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
     let s = step as usize;
+    if s == 8 {
+        // One vector per cell, t = 0..8: `iota` itself.
+        for q in 0..8 {
+            let (lx, ly) = (_mm256_set1_ps(left[2 * q]), _mm256_set1_ps(left[2 * q + 1]));
+            let (dx, dy) = (_mm256_set1_ps(d[2 * q]), _mm256_set1_ps(d[2 * q + 1]));
+            let (x, y) =
+                (_mm256_add_ps(lx, _mm256_mul_ps(dx, iota)), _mm256_add_ps(ly, _mm256_mul_ps(dy, iota)));
+            // SAFETY: 8 cells at q·8, inside the caller's 64.
+            unsafe { store_cells_x8(x, y, true, xy.add(q * 8), frac.add(q * 8)) };
+        }
+        return;
+    }
     for q in 0..8 {
         let (lx, ly) = (_mm256_set1_ps(left[2 * q]), _mm256_set1_ps(left[2 * q + 1]));
         let (dx, dy) = (_mm256_set1_ps(d[2 * q]), _mm256_set1_ps(d[2 * q + 1]));
@@ -277,11 +289,9 @@ const SAFE: f32 = 32_000.0 * FRAC_ONE as f32;
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn store_cells_x8(x: __m256, y: __m256, safe: bool, xy: *mut [i16; 2], frac: *mut u16) {
-    let magic = _mm256_set1_ps(ROUND_MAGIC);
-    let round = |v: __m256| {
-        _mm256_sub_epi32(_mm256_castps_si256(_mm256_add_ps(v, magic)), _mm256_castps_si256(magic))
-    };
-    let (mut xs, mut ys) = (round(x), round(y));
+    // cvtps_epi32 rounds half to even (the default rounding mode): what the magic-number add of
+    // `round_even_f32` gives wherever that is used (|v| < ROUND_LIMIT); beyond, both are replaced.
+    let (mut xs, mut ys) = (_mm256_cvtps_epi32(x), _mm256_cvtps_epi32(y));
     if !safe {
         // |v| ≥ the limit (or NaN) → i32::MIN, as round_even_f32.
         let (limit, abs) = (_mm256_set1_ps(ROUND_LIMIT), _mm256_castsi256_ps(_mm256_set1_epi32(i32::MAX)));
@@ -295,8 +305,9 @@ unsafe fn store_cells_x8(x: __m256, y: __m256, safe: bool, xy: *mut [i16; 2], fr
         _mm256_slli_epi32(_mm256_and_si256(ys, mask), FRAC_BITS as i32),
         _mm256_and_si256(xs, mask),
     );
-    // x0 in the low 16 bits, y0 in the high: [i16; 2] in memory.
-    let mut cells = _mm256_blend_epi16::<0b1010_1010>(x0, _mm256_slli_epi32(y0, 16));
+    // x0 in the low 16 bits, y0 in the high: [i16; 2] in memory (ys << 11 holds y0's low 16 bits
+    // in its high half).
+    let mut cells = _mm256_blend_epi16::<0b1010_1010>(x0, _mm256_slli_epi32(ys, 16 - FRAC_BITS as i32));
     if !safe {
         // i16::try_from fails outside [−32768, 32767]: the cell is ([0, 0], INVALID).
         let (lo, hi) = (_mm256_set1_epi32(i32::from(i16::MIN)), _mm256_set1_epi32(i32::from(i16::MAX)));
