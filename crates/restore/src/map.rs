@@ -304,7 +304,8 @@ pub(crate) const ROUND_LIMIT: f32 = 4_000_000.0;
 /// The cells of one run inside an interpolated map cell: the pixel `ti + t` of the run at
 /// `left + d·(ti + t)` (scaled by 32), rounded half to even. Branch-free so that the compiler
 /// vectorizes it; `simd::sub_row_range` does the same per lane with AVX2, chosen at run time (the
-/// same expressions, so the same cells: IEEE arithmetic in the same order, no contraction).
+/// same expressions, so the same cells: IEEE arithmetic in the same order, no contraction, and
+/// the same rounding by its own instruction).
 #[inline(always)]
 pub(crate) fn interpolate_run_body(
     left: [f32; 2],

@@ -280,7 +280,7 @@ fn pair_xy(left: &[f32; 16], d: &[f32; 16], q: usize) -> (__m256, __m256) {
 const SAFE: f32 = 32_000.0 * FRAC_ONE as f32;
 
 /// The fixed-point cells of 8 pixels at coordinates `x`, `y` (1/32 px, already `left + d·t` as
-/// `interpolate_run_body` computes them): rounded half to even through the float's bits, split
+/// `interpolate_run_body` computes them): rounded half to even (`cvtps_epi32`), split
 /// into integer part and fraction; with `safe` unset, invalid where the rounding's limit or the
 /// i16 range is passed (as `round_even_f32` and `cell_from_scaled`).
 ///
