@@ -242,6 +242,28 @@ fn run_accuracy(a: &AccuracyArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// The largest CPU cache's size from sysfs (`/sys/devices/system/cpu/cpu0/cache/index*/size`,
+/// e.g. `32768K`); 32 MiB where it cannot be read.
+fn last_level_cache_bytes() -> usize {
+    let parse = |t: &str| {
+        let t = t.trim();
+        let (num, mul) = match t.as_bytes().last() {
+            Some(b'K') => (&t[..t.len() - 1], 1 << 10),
+            Some(b'M') => (&t[..t.len() - 1], 1 << 20),
+            Some(b'G') => (&t[..t.len() - 1], 1 << 30),
+            _ => (t, 1),
+        };
+        num.parse::<usize>().ok().map(|n| n * mul)
+    };
+    let sizes = std::fs::read_dir("/sys/devices/system/cpu/cpu0/cache")
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|e| std::fs::read_to_string(e.path().join("size")).ok())
+        .filter_map(|t| parse(&t));
+    sizes.max().unwrap_or(32 << 20)
+}
+
 fn run_remap(a: &RemapArgs) -> anyhow::Result<ExitCode> {
     let (r, img) = a.src.load()?;
     let builder = r.builder(&a.src.view)?;
@@ -320,6 +342,28 @@ fn run_remap(a: &RemapArgs) -> anyhow::Result<ExitCode> {
     });
     floor.sort_by(f64::total_cmp);
     let floor_median = floor[floor.len() / 2];
+    // The same copy out of cache: each time a different pair from a ring of buffers twice the
+    // last-level cache's size, so every byte comes from and goes to DRAM (the streaming rate the
+    // issue's ~0.7 ms for a 720p remap's bytes assumed), each pair touched once before timing.
+    let llc = last_level_cache_bytes();
+    let pairs = (2 * llc).div_ceil(2 * half).max(2) + 1;
+    let mut ring: Vec<(Vec<u8>, Vec<u8>)> = (0..pairs).map(|_| (vec![1u8; half], vec![2u8; half])).collect();
+    let mut uncached = Vec::with_capacity(iters);
+    pool.install(|| {
+        use rayon::prelude::*;
+        for k in 0..pairs + iters {
+            let (from, to) = &mut ring[k % pairs];
+            let t = Instant::now();
+            to.par_chunks_mut(chunk).zip(from.par_chunks(chunk)).for_each(|(d, s)| d.copy_from_slice(s));
+            std::hint::black_box(&to);
+            if k >= pairs {
+                uncached.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+    });
+    drop(ring);
+    uncached.sort_by(f64::total_cmp);
+    let uncached_median = uncached[uncached.len() / 2];
     let pixels = f64::from(g.width) * f64::from(g.height);
     let v = json!({
         "view": a.src.view,
@@ -344,6 +388,14 @@ fn run_remap(a: &RemapArgs) -> anyhow::Result<ExitCode> {
         "floor_ms_min": floor[0],
         "floor": "a copy of (bytes_read + bytes_written) / 2 bytes (as many bytes moved), same threads",
         "times_floor": median / floor_median,
+        "floor_uncached_ms_median": uncached_median,
+        "floor_uncached_ms_min": uncached[0],
+        "floor_uncached": format!(
+            "the same copy, each time through another of {pairs} buffer pairs ({} MiB, twice the {} MiB last-level cache)",
+            (2 * half * pairs) >> 20,
+            llc >> 20
+        ),
+        "times_floor_uncached": median / uncached_median,
     });
     println!("{v}");
     Ok(ExitCode::SUCCESS)

@@ -336,6 +336,11 @@ fn restore_and_maps_commands() {
     let json = bench(&["--iters", "3", "--json"]).success().get_output().stdout.clone();
     let v: Value = serde_json::from_slice(&json).expect("json");
     assert!(v["ms_median"].as_f64().expect("ms") > 0.0 && v["mpix_per_s"].as_f64().expect("rate") > 0.0);
+    // Both floors measured (in cache and out of it), each with its ratio.
+    for k in ["floor_ms_median", "floor_uncached_ms_median", "times_floor", "times_floor_uncached"] {
+        assert!(v[k].as_f64().is_some_and(|x| x > 0.0 && x.is_finite()), "{k}: {v}");
+    }
+    assert!(v["floor_uncached"].as_str().is_some_and(|d| d.contains("last-level cache")), "{v}");
     // Into libjpeg's YUV 4:2:0 planes: the view's Y plane and two quarter-size chroma planes
     // written; a gray source has no such route (an error naming the flags).
     let out = bench(&["--iters", "2", "--format", "yuyv", "--into", "yuv420"])
