@@ -318,37 +318,6 @@ mod tests {
     }
 
     #[test]
-    fn bicubic_fixed_weights_are_the_products_rounded() {
-        for (f, w) in BICUBIC_W.iter().enumerate() {
-            assert_eq!(w.iter().map(|&v| i32::from(v)).sum::<i32>(), BICUBIC_ONE, "fraction {f}");
-            // An independent evaluation: Keys' kernel as a function of the tap distance.
-            let keys = |d: f64| {
-                let (a, d) = (-0.75, d.abs());
-                if d < 1.0 {
-                    (a + 2.0) * d * d * d - (a + 3.0) * d * d + 1.0
-                } else if d < 2.0 {
-                    a * d * d * d - 5.0 * a * d * d + 8.0 * a * d - 4.0 * a
-                } else {
-                    0.0
-                }
-            };
-            let (tx, ty) = ((f & 31) as f64 / 32.0, (f >> 5) as f64 / 32.0);
-            let mut moved = 0.0;
-            for (k, &v) in w.iter().enumerate() {
-                let exact = keys(tx + 1.0 - (k % 4) as f64) * keys(ty + 1.0 - (k / 4) as f64) * 16384.0;
-                let d = (f64::from(v) - exact).abs();
-                moved += d;
-                // Rounding (½) plus the remainder that the largest weight took (at most 8).
-                assert!(d <= 8.5, "fraction {f} tap {k}: {v} against {exact}");
-            }
-            // What a sum of taps up to 255 can move, in output levels: under a quarter.
-            assert!(moved * 255.0 / 16384.0 < 0.25, "fraction {f}: weights moved by {moved} in all");
-        }
-        // Fraction 0 is the tap itself.
-        assert_eq!(BICUBIC_W[0][5], 16384);
-    }
-
-    #[test]
     fn bilinear_weights_sum_to_1024() {
         assert!(BILINEAR_W.iter().all(|w| w.iter().sum::<u32>() == 1024));
     }

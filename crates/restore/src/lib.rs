@@ -59,8 +59,10 @@ pub mod color {
 }
 
 /// The fixed-point map format ([`crate::FixedMap`]): source coordinates in 1/`FRAC_ONE` pixel,
-/// the flags of invalid and interpolated cells, and the exact source pixel a cell stands for.
+/// the flags of invalid and interpolated cells, the exact source pixel a cell stands for, and the
+/// bicubic weights of its fractions.
 pub mod fixed {
+    pub use crate::kernel::{BICUBIC_ONE, BICUBIC_W};
     pub use crate::map::{exact_source_pixel, fixed_cell, FRAC_BITS, FRAC_ONE, INTERPOLATED, INVALID};
 }
 

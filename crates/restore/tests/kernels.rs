@@ -1,10 +1,11 @@
 //! Remap kernels: every fast path equals the scalar oracle exactly (widths with tails, 1×1,
-//! 8192-wide), border and fill behaviour, the fused YUYV path against convert-then-remap, errors.
+//! 8192-wide), border and fill behaviour, the fused YUYV path against convert-then-remap, the
+//! fixed-point bicubic weights and results against Keys' kernel in f64, errors.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the report
 
 use mirrorview_restore::color::{rgb_from_yuyv, yuyv_from_rgb};
 use mirrorview_restore::cpu::{avx2_available, avx2_groups_run};
-use mirrorview_restore::fixed::{fixed_cell, INTERPOLATED, INVALID};
+use mirrorview_restore::fixed::{fixed_cell, BICUBIC_ONE, BICUBIC_W, INTERPOLATED, INVALID};
 use mirrorview_restore::{
     remap_with, Config, FixedMap, FloatMap, ImageMut, ImageRef, Interp, MapGeometry, MapRef, Path,
     PixelFormat, SubMap,
@@ -399,6 +400,40 @@ fn a_stride_past_i16_gives_the_oracle_bytes() {
     }
 }
 
+/// Keys' cubic convolution kernel (`a = −0.75`, OpenCV's `INTER_CUBIC`) as a function of the tap
+/// distance, in `f64`: written here from its definition, independently of the library's weights.
+fn keys(d: f64) -> f64 {
+    let (a, d) = (-0.75, d.abs());
+    if d < 1.0 {
+        (a + 2.0) * d * d * d - (a + 3.0) * d * d + 1.0
+    } else if d < 2.0 {
+        a * d * d * d - 5.0 * a * d * d + 8.0 * a * d - 4.0 * a
+    } else {
+        0.0
+    }
+}
+
+/// The fixed-point bicubic table: every fraction pair's 16 weights sum to exactly 2^14, each is
+/// the product of Keys' 1-D weights × 2^14 within rounding (½) plus the remainder the largest one
+/// took (at most 8), and all together they move a sum of 0..=255 taps by under a quarter level.
+#[test]
+fn bicubic_fixed_weights_are_the_products_rounded() {
+    for (f, w) in BICUBIC_W.iter().enumerate() {
+        assert_eq!(w.iter().map(|&v| i32::from(v)).sum::<i32>(), BICUBIC_ONE, "fraction {f}");
+        let (tx, ty) = ((f & 31) as f64 / 32.0, (f >> 5) as f64 / 32.0);
+        let mut moved = 0.0;
+        for (k, &v) in w.iter().enumerate() {
+            let exact = keys(tx + 1.0 - (k % 4) as f64) * keys(ty + 1.0 - (k / 4) as f64) * 16384.0;
+            let d = (f64::from(v) - exact).abs();
+            moved += d;
+            assert!(d <= 8.5, "fraction {f} tap {k}: {v} against {exact}");
+        }
+        assert!(moved * 255.0 / 16384.0 < 0.25, "fraction {f}: weights moved by {moved} in all");
+    }
+    // Fraction 0 is the tap itself.
+    assert_eq!(BICUBIC_W[0][5], 16384);
+}
+
 /// Fixed-point bicubic (integer Q14 weights, every path) against Keys' kernel (`a = −0.75`)
 /// evaluated in `f64` at the cells' fractions, here, from the kernel's definition as a function of
 /// the tap distance: within 1 level everywhere (the weights' rounding moves a sum by under a
@@ -407,16 +442,6 @@ fn a_stride_past_i16_gives_the_oracle_bytes() {
 #[test]
 fn fixed_bicubic_is_keys_in_f64_within_one_level() {
     let _serial = serial();
-    let keys = |d: f64| {
-        let (a, d) = (-0.75, d.abs());
-        if d < 1.0 {
-            (a + 2.0) * d * d * d - (a + 3.0) * d * d + 1.0
-        } else if d < 2.0 {
-            a * d * d * d - 5.0 * a * d * d + 8.0 * a * d - 4.0 * a
-        } else {
-            0.0
-        }
-    };
     let (sw, sh, w, h) = (64u32, 48u32, 640u32, 40u32);
     // Smooth content plus noise, the full 0..=255 range (overshoot gets clamped).
     let data: Vec<u8> = (0..3 * sw * sh)
