@@ -242,6 +242,25 @@ fn run_accuracy(a: &AccuracyArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// Times `warm + iters` parallel copies (`chunk` bytes per task), each from and to the next pair
+/// of `ring` in turn, and returns the last `iters` in ms, sorted.
+fn copy_times_ms(ring: &mut [(Vec<u8>, Vec<u8>)], chunk: usize, warm: usize, iters: usize) -> Vec<f64> {
+    use rayon::prelude::*;
+    let n = ring.len();
+    let mut times = Vec::with_capacity(iters);
+    for k in 0..warm + iters {
+        let (from, to) = &mut ring[k % n];
+        let t = Instant::now();
+        to.par_chunks_mut(chunk).zip(from.par_chunks(chunk)).for_each(|(d, s)| d.copy_from_slice(s));
+        std::hint::black_box(&to);
+        if k >= warm {
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    times
+}
+
 /// The largest CPU cache's size from sysfs (`/sys/devices/system/cpu/cpu0/cache/index*/size`,
 /// e.g. `32768K`); 32 MiB where it cannot be read.
 fn last_level_cache_bytes() -> usize {
@@ -325,22 +344,10 @@ fn run_remap(a: &RemapArgs) -> anyhow::Result<ExitCode> {
     // source image and the map read, the view written — split over the same threads as it.
     let (read, written) = (src_data.len() + map.bytes(), out.len());
     let half = (read + written).div_ceil(2);
-    let from = vec![1u8; half];
-    let mut to = vec![0u8; half];
     let chunk = half.div_ceil(threads.max(1));
-    let mut floor = Vec::with_capacity(iters);
-    pool.install(|| {
-        use rayon::prelude::*;
-        for k in 0..iters + 3 {
-            let t = Instant::now();
-            to.par_chunks_mut(chunk).zip(from.par_chunks(chunk)).for_each(|(d, s)| d.copy_from_slice(s));
-            std::hint::black_box(&to);
-            if k >= 3 {
-                floor.push(t.elapsed().as_secs_f64() * 1e3);
-            }
-        }
-    });
-    floor.sort_by(f64::total_cmp);
+    let mut hot = vec![(vec![1u8; half], vec![0u8; half])];
+    let floor = pool.install(|| copy_times_ms(&mut hot, chunk, 3, iters));
+    drop(hot);
     let floor_median = floor[floor.len() / 2];
     // The same copy out of cache: each time a different pair from a ring of buffers twice the
     // last-level cache's size, so every byte comes from and goes to DRAM (the streaming rate the
@@ -348,21 +355,8 @@ fn run_remap(a: &RemapArgs) -> anyhow::Result<ExitCode> {
     let llc = last_level_cache_bytes();
     let pairs = (2 * llc).div_ceil(2 * half).max(2) + 1;
     let mut ring: Vec<(Vec<u8>, Vec<u8>)> = (0..pairs).map(|_| (vec![1u8; half], vec![2u8; half])).collect();
-    let mut uncached = Vec::with_capacity(iters);
-    pool.install(|| {
-        use rayon::prelude::*;
-        for k in 0..pairs + iters {
-            let (from, to) = &mut ring[k % pairs];
-            let t = Instant::now();
-            to.par_chunks_mut(chunk).zip(from.par_chunks(chunk)).for_each(|(d, s)| d.copy_from_slice(s));
-            std::hint::black_box(&to);
-            if k >= pairs {
-                uncached.push(t.elapsed().as_secs_f64() * 1e3);
-            }
-        }
-    });
+    let uncached = pool.install(|| copy_times_ms(&mut ring, chunk, pairs, iters));
     drop(ring);
-    uncached.sort_by(f64::total_cmp);
     let uncached_median = uncached[uncached.len() / 2];
     let pixels = f64::from(g.width) * f64::from(g.height);
     let v = json!({

@@ -1,8 +1,7 @@
 //! Portable fast paths for the kernels, checked against the scalar oracle in `kernel.rs` bit for
 //! bit: the same arithmetic in the same order (integer sums, where the oracle's are integer, in
-//! any order), taps read directly instead of through the
-//! border-checking `Taps::tap`. A cell whose taps are not all inside the source (or that is
-//! invalid) goes through the oracle.
+//! any order), taps read directly instead of through the border-checking `Taps::tap`. A cell whose
+//! taps are not all inside the source (or that is invalid) goes through the oracle.
 
 use crate::image::rgb_from_yuv_q10;
 use crate::kernel::{row_fixed, row_float, write_q10, Interp, Taps, BICUBIC_W, BILINEAR_W};

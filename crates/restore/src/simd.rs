@@ -236,7 +236,9 @@ unsafe fn batch_cells(left: &[f32; 16], d: &[f32; 16], step: u32, xy: *mut [i16;
     let iota = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
     let s = step as usize;
     if s == 8 {
-        // One vector per cell, t = 0..8: `iota` itself.
+        // One vector per cell, t = 0..8: `iota` itself. The general loop below with step 8 (or
+        // with t counted up from `iota`) measured ~10 % slower for the whole row's cells: its
+        // run-time trip count keeps it rolled.
         for q in 0..8 {
             let (lx, ly) = (_mm256_set1_ps(left[2 * q]), _mm256_set1_ps(left[2 * q + 1]));
             let (dx, dy) = (_mm256_set1_ps(d[2 * q]), _mm256_set1_ps(d[2 * q + 1]));
