@@ -47,8 +47,8 @@ def drive_log(path):
 
 
 class Server:
-    def __init__(self, d, source, extra=""):
-        self.web_port, self.grpc_port = cdp.free_port(), cdp.free_port()
+    def __init__(self, d, source, extra="", ports=None):
+        self.web_port, self.grpc_port = ports or (cdp.free_port(), cdp.free_port())
         optics = open(os.path.join(ROOT, "deploy", "paper-table1.toml")).read()
         cfg = d / "serve.toml"
         cfg.write_text(optics + f'\n[service]\nsource = "{source}"\n\n[service.web]\nlisten = "127.0.0.1:{self.web_port}"\n{extra}')
@@ -292,9 +292,13 @@ def test_a_throttled_client_gets_the_newest_frame_and_the_server_queues_nothing(
     since its previous request, and the frames in between count as missed: told apart by the
     capture sequence numbers (a queue would hand out consecutive frames), not by timing."""
     conn = http.client.HTTPConnection("127.0.0.1", live.web_port, timeout=10)
-    after, seqs, missed, ages = 0, [], [], []
+    conn.request("POST", "/api/session")
+    r = conn.getresponse()
+    assert r.status == 201, r.read()
+    session = json.loads(r.read())["session"]
+    after, seqs, missed, ages = "", [], [], []
     for _ in range(8):
-        conn.request("GET", f"/api/frame?session=throttled&view=panorama&after={after}")
+        conn.request("GET", f"/api/frame?session={session}&view=panorama&after={after}")
         r = conn.getresponse()
         body = r.read()
         assert r.status == 200 and body[:2] == b"\xff\xd8", (r.status, body[:200])
@@ -302,7 +306,7 @@ def test_a_throttled_client_gets_the_newest_frame_and_the_server_queues_nothing(
         ages.append((time.time_ns() - meta["capture_unix_ns"]) / 1e6)
         seqs.append(meta["sequence"])
         missed.append(meta["missed"])
-        after = meta["index"]
+        after = meta["token"]
         time.sleep(0.5)
     conn.close()
     print("sequence:", seqs, "missed:", missed, "age at arrival (ms):", [round(a) for a in ages])
@@ -312,3 +316,59 @@ def test_a_throttled_client_gets_the_newest_frame_and_the_server_queues_nothing(
         assert gap > 1, seqs
         # Every capture in between was published on the view's channel and counted as missed.
         assert missed[k] - missed[k - 1] == gap - 1, (seqs, missed)
+
+
+def test_a_page_survives_a_restart_and_never_shows_the_old_frame_as_live(browser, tmp_path):
+    """The service restarts behind an open page (same ports, a new process): the page marks its
+    image STALE within stale_ms + 100 ms of the last frame it drew, keeps the mark while the
+    server is away and after it is back until a frame captured after the restart is drawn, then
+    shows live frames again — its old session and frame token are not the new server's, and do
+    not make it wait (before, a page that had watched for an hour waited about an hour)."""
+    scene = os.path.join(ROOT, "deploy", "scenes", "highway-blindspot.toml")
+    subprocess.run([BIN, "sim", "--scene", scene, "--frames", "4", "--out-dir", str(tmp_path / "frames")],
+                   check=True, capture_output=True)
+    (tmp_path / "frames" / "truth.json").unlink(missing_ok=True)
+    source = f"dir:{tmp_path / 'frames'}@30"
+    first = Server(tmp_path, source)
+    ports = (first.web_port, first.grpc_port)
+    tab = browser.new_tab()
+    try:
+        tab.navigate(first.url + "#panorama")
+        tab.wait_for("window.mirrorview && window.mirrorview.frames > 20 && !window.mirrorview.stale", what="live frames")
+        stale_ms = tab.eval("window.mirrorview.staleMs")
+        assert stale_ms == 300, stale_ms
+        before = tab.eval("window.mirrorview.frames")
+        first.stop()
+        stopped_at = time.time() * 1000
+        # Marked STALE, in text over the image, within stale_ms + 100 ms of the last frame drawn.
+        mark = tab.wait_for("window.mirrorview.staleLog.filter(e => e.stale).pop()", what="STALE shown")
+        last_drawn = tab.eval("window.mirrorview.lastFrameAt")
+        assert mark["at"] > last_drawn, (mark, last_drawn)
+        assert mark["at"] - last_drawn <= stale_ms + 100, (mark["at"] - last_drawn, stale_ms)
+        text = tab.eval("document.getElementById('stale').className + ' ' + document.getElementById('stale').textContent")
+        assert text.startswith("on STALE"), text
+        # While the server is away: still marked, the old image under the mark.
+        time.sleep(1.0)
+        assert tab.eval("window.mirrorview.stale") is True
+        again = Server(tmp_path, source, ports=ports)
+        try:
+            restarted_at = time.time() * 1000
+            # Every sample until the page is live again: marked, or showing a new capture.
+            deadline = time.time() + 30
+            while True:
+                st = tab.eval("({stale: window.mirrorview.stale, capture: window.mirrorview.last.capture_unix_ns / 1e6,"
+                              " frames: window.mirrorview.frames})")
+                if not st["stale"]:
+                    assert st["capture"] > stopped_at, f"an old frame shown unmarked: {st}"
+                    break
+                assert time.time() < deadline, "no live frame after the restart"
+                time.sleep(0.02)
+            tab.wait_for(f"window.mirrorview.frames > {before} + 20", what="live frames after the restart")
+            cleared = [e for e in tab.eval("window.mirrorview.staleLog") if not e["stale"]][-1]
+            assert cleared["at"] >= restarted_at, (cleared, restarted_at)
+            print(f"STALE {mark['at'] - last_drawn:.0f} ms after the last frame; live again "
+                  f"{cleared['at'] - restarted_at:.0f} ms after the new server started")
+        finally:
+            again.stop()
+    finally:
+        tab.close()

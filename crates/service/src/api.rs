@@ -26,6 +26,8 @@ pub(crate) struct Api {
     hub: Arc<Hub>,
     limits: Limits,
     rates: Arc<RateLimiter>,
+    /// `[service] allow_remote_override`.
+    allow_remote_override: bool,
 }
 
 type FrameStream = Pin<Box<dyn Stream<Item = Result<proto::Frame, Status>> + Send>>;
@@ -33,8 +35,22 @@ type StateStream = Pin<Box<dyn Stream<Item = Result<proto::VehicleState, Status>
 
 impl Api {
     /// The RPCs over `hub`; `rates` is shared with the web display (one budget per address).
-    pub fn new(hub: Arc<Hub>, limits: Limits, rates: Arc<RateLimiter>) -> Self {
-        Api { hub, limits, rates }
+    pub fn new(hub: Arc<Hub>, limits: Limits, rates: Arc<RateLimiter>, allow_remote_override: bool) -> Self {
+        Api { hub, limits, rates, allow_remote_override }
+    }
+
+    /// PERMISSION_DENIED unless the caller may change state (`what`): a loopback client, one that
+    /// presented a client certificate (`[service.tls] client_ca` verified it in the handshake),
+    /// or anyone with `service.allow_remote_override`.
+    fn authorize<T>(&self, req: &Request<T>, what: &str) -> Result<(), Status> {
+        let has_cert = req.peer_certs().is_some_and(|c| !c.is_empty());
+        if may_change_state(self.allow_remote_override, req.remote_addr(), has_cert) {
+            return Ok(());
+        }
+        let from = req.remote_addr().map_or_else(|| "an unknown address".into(), |a| a.to_string());
+        Err(Status::permission_denied(format!(
+            "{what} from {from}: state-changing calls need a loopback client or a client certificate from service.tls.client_ca (service.allow_remote_override = true opens them to any client)"
+        )))
     }
 
     /// RESOURCE_EXHAUSTED when this client address made more than `max_requests_per_s` requests
@@ -79,6 +95,12 @@ impl Api {
         };
         Ok(Key { view: view.into(), encoding, quality })
     }
+}
+
+/// Whether a caller may change state: anyone with `allow_remote`, else a loopback address or a
+/// verified client certificate. An unknown address (no TCP peer) is not loopback.
+fn may_change_state(allow_remote: bool, remote: Option<std::net::SocketAddr>, has_cert: bool) -> bool {
+    allow_remote || has_cert || remote.is_some_and(|a| a.ip().is_loopback())
 }
 
 #[tonic::async_trait]
@@ -140,7 +162,9 @@ impl Mirrorview for Api {
         self.admit(&req)?;
         let r = req.into_inner();
         let key = self.key(&r.view, r.encoding, r.jpeg_quality)?;
-        let mut rx = self.hub.streams().subscribe(&key);
+        // Dropped on every way out, the client's deadline cancelling this future included.
+        let mut sub = self.hub.streams().subscribe(&key);
+        let rx = sub.rx();
         let wait = async {
             loop {
                 if let Some(p) = rx.borrow_and_update().clone() {
@@ -152,7 +176,7 @@ impl Mirrorview for Api {
             }
         };
         let got = tokio::time::timeout(Duration::from_secs(5), wait).await;
-        self.hub.streams().unsubscribe(&key);
+        drop(sub);
         match got {
             Ok(Some(f)) => Ok(Response::new(f)),
             _ => {
@@ -171,7 +195,7 @@ impl Mirrorview for Api {
         let mut shutdown = self.hub.on_shutdown();
         let mut rx = self.hub.vehicle().watch();
         let (tx, out) = mpsc::channel(4);
-        tokio::spawn(async move {
+        self.hub.tasks().spawn(async move {
             loop {
                 let state = rx.borrow_and_update().clone();
                 if *shutdown.borrow() || tx.send(Ok(state)).await.is_err() {
@@ -190,6 +214,7 @@ impl Mirrorview for Api {
         req: Request<proto::SetViewOverrideRequest>,
     ) -> Result<Response<proto::SetViewOverrideResponse>, Status> {
         self.admit(&req)?;
+        self.authorize(&req, "SetViewOverride")?;
         let r = req.into_inner();
         if r.view.is_empty() {
             let (active, _) = self.hub.vehicle().set_override(None);
@@ -223,6 +248,28 @@ impl Mirrorview for Api {
         req_: Request<proto::GetStatusRequest>,
     ) -> Result<Response<proto::Status>, Status> {
         self.admit(&req_)?;
-        Ok(Response::new(crate::stats::status(&self.hub)))
+        Ok(Response::new(crate::report::status(&self.hub)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::may_change_state;
+
+    #[test]
+    fn only_loopback_or_a_client_certificate_changes_state_unless_opened() {
+        let at = |s: &str| Some(s.parse().unwrap());
+        assert!(may_change_state(false, at("127.0.0.1:5000"), false));
+        assert!(may_change_state(false, at("127.8.9.10:5000"), false));
+        assert!(may_change_state(false, at("[::1]:5000"), false));
+        assert!(
+            !may_change_state(false, at("192.0.2.7:5000"), false),
+            "a remote client without a certificate"
+        );
+        assert!(!may_change_state(false, at("[2001:db8::1]:5000"), false));
+        assert!(!may_change_state(false, None, false), "no peer address: not loopback");
+        assert!(may_change_state(false, at("192.0.2.7:5000"), true), "a verified client certificate");
+        assert!(may_change_state(true, at("192.0.2.7:5000"), false), "service.allow_remote_override");
     }
 }

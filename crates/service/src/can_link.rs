@@ -21,16 +21,23 @@ pub(crate) fn start(hub: Arc<Hub>, source: BusSource, mapping: Mapping) {
     hub.vehicle().set_speed_unit(mapping.speed_unit().unwrap_or_default());
     let ids = mapping.ids.clone();
     let tx = queue.clone();
-    tokio::spawn(async move {
+    let tasks = hub.tasks().clone();
+    tasks.spawn(async move {
         let st = status.clone();
         if let Err(e) = source.run(ids, tx, status, stop).await {
             tracing::error!("CAN: {e}");
             lock(&st).state = format!("error: {e}");
         }
     });
-    tokio::spawn(async move {
+    let mut shutdown = hub.on_shutdown();
+    tasks.spawn(async move {
         let bad = mirrorview_can::Throttle::new(Duration::from_secs(10));
-        while let Some(ev) = queue.pop().await {
+        loop {
+            let ev = tokio::select! {
+                ev = queue.pop() => ev,
+                () = Hub::stopped(&mut shutdown) => None,
+            };
+            let Some(ev) = ev else { break };
             let vehicle = hub.vehicle();
             let _done = DoneGuard(vehicle.can());
             match mapping.feed(&ev.msg) {

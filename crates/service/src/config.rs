@@ -127,6 +127,11 @@ pub struct ServiceSection {
     /// The web display (off unless set): the live views in a browser, docs/web.md.
     #[serde(default)]
     pub web: Option<WebSection>,
+    /// Let any client that reaches the service change state (`SetViewOverride`). Off (the
+    /// default): only a loopback client, or one that presented a certificate from
+    /// `[service.tls] client_ca`, may; others get PERMISSION_DENIED naming this key.
+    #[serde(default)]
+    pub allow_remote_override: bool,
 }
 
 /// `[service.web]`: the browser display, under the same rules and limits as gRPC.
@@ -135,6 +140,172 @@ pub struct ServiceSection {
 pub struct WebSection {
     /// Address to listen on, e.g. `127.0.0.1:8080` (a non-loopback one needs `allow_insecure_listen`).
     pub listen: String,
+    /// The page marks its image STALE when no new frame has come for this long (ms, 50..=10000).
+    #[serde(default = "stale_ms")]
+    pub stale_ms: u32,
+    /// Web sessions open at once, from all addresses (1..=256, and fewer than
+    /// `service.max_clients`: the rest of those slots stay for gRPC displays).
+    #[serde(default = "web_sessions")]
+    pub max_sessions: u32,
+    /// Web sessions one client address may hold (1..=64).
+    #[serde(default = "per_addr")]
+    pub max_sessions_per_addr: u32,
+    /// Event streams (`/api/events`) open at once (1..=256).
+    #[serde(default = "web_sessions")]
+    pub max_event_streams: u32,
+    /// Event streams one client address may hold (1..=64).
+    #[serde(default = "per_addr")]
+    pub max_event_streams_per_addr: u32,
+    /// The JPEG qualities a page may ask for (each 1..=100; empty, the default: only
+    /// `service.jpeg_quality`). Each (view, quality) watched costs one encode per frame.
+    #[serde(default)]
+    pub qualities: Vec<u32>,
+    /// Host names (`name` or `name:port`) the page may be reached under besides the listening
+    /// address, `localhost` and the loopback addresses; any other Host header is refused (403,
+    /// DNS rebinding).
+    #[serde(default)]
+    pub allowed_hosts: Vec<String>,
+    /// Open connections at once (1..=4096); more are closed at once.
+    #[serde(default = "web_connections")]
+    pub max_connections: u32,
+    /// Open connections from one client address (1..=1024).
+    #[serde(default = "web_connections_per_addr")]
+    pub max_connections_per_addr: u32,
+    /// A request's headers must arrive within this (ms, 100..=60000), and so must the next
+    /// request's on a kept-alive connection.
+    #[serde(default = "header_timeout_ms")]
+    pub header_timeout_ms: u32,
+    /// A connection on which no byte moved for this long is closed (ms, 10000..=3600000: above
+    /// the frame request's 5 s wait and the event stream's 5 s keep-alive).
+    #[serde(default = "idle_timeout_ms")]
+    pub idle_timeout_ms: u32,
+    /// A TLS handshake must finish within this (ms, 100..=60000); handshakes run concurrently.
+    #[serde(default = "header_timeout_ms")]
+    pub tls_handshake_timeout_ms: u32,
+}
+
+fn stale_ms() -> u32 {
+    300
+}
+fn web_sessions() -> u32 {
+    8
+}
+fn per_addr() -> u32 {
+    2
+}
+fn web_connections() -> u32 {
+    64
+}
+fn web_connections_per_addr() -> u32 {
+    16
+}
+fn header_timeout_ms() -> u32 {
+    5000
+}
+fn idle_timeout_ms() -> u32 {
+    30_000
+}
+
+impl WebSection {
+    /// A web display on `listen` with every other setting at its default.
+    pub fn on(listen: &str) -> Self {
+        WebSection {
+            listen: listen.to_owned(),
+            stale_ms: stale_ms(),
+            max_sessions: web_sessions(),
+            max_sessions_per_addr: per_addr(),
+            max_event_streams: web_sessions(),
+            max_event_streams_per_addr: per_addr(),
+            qualities: Vec::new(),
+            allowed_hosts: Vec::new(),
+            max_connections: web_connections(),
+            max_connections_per_addr: web_connections_per_addr(),
+            header_timeout_ms: header_timeout_ms(),
+            idle_timeout_ms: idle_timeout_ms(),
+            tls_handshake_timeout_ms: header_timeout_ms(),
+        }
+    }
+
+    /// Checks every range (keys named `service.web.…`); `max_clients` bounds `max_sessions`.
+    fn check(&self, max_clients: u32) -> Result<()> {
+        let w = "service.web.";
+        check_range(&format!("{w}stale_ms"), self.stale_ms.into(), 50, 10_000, "in [50, 10000] ms")?;
+        let hi = 256.min(max_clients.saturating_sub(1));
+        if hi == 0 {
+            return Err(Error::Config {
+                field: "service.max_clients".into(),
+                value: max_clients.to_string(),
+                allowed: "at least 2 with [service.web] (web sessions take fewer slots than max_clients, the rest stay for gRPC displays)".into(),
+            });
+        }
+        check_range(
+            &format!("{w}max_sessions"),
+            self.max_sessions.into(),
+            1,
+            hi.into(),
+            &format!("in [1, {hi}] (fewer than service.max_clients = {max_clients}: the rest stay for gRPC displays)"),
+        )?;
+        check_range(
+            &format!("{w}max_sessions_per_addr"),
+            self.max_sessions_per_addr.into(),
+            1,
+            64,
+            "in [1, 64]",
+        )?;
+        check_range(&format!("{w}max_event_streams"), self.max_event_streams.into(), 1, 256, "in [1, 256]")?;
+        check_range(
+            &format!("{w}max_event_streams_per_addr"),
+            self.max_event_streams_per_addr.into(),
+            1,
+            64,
+            "in [1, 64]",
+        )?;
+        for (k, q) in self.qualities.iter().enumerate() {
+            check_range(&format!("{w}qualities[{k}]"), (*q).into(), 1, 100, "in [1, 100]")?;
+        }
+        for (k, h) in self.allowed_hosts.iter().enumerate() {
+            let ok = !h.is_empty()
+                && h.len() <= 255
+                && h.bytes().all(|b| b.is_ascii_alphanumeric() || b".-:[]".contains(&b));
+            if !ok {
+                return Err(Error::Config {
+                    field: format!("{w}allowed_hosts[{k}]"),
+                    value: format!("{h:?}"),
+                    allowed: "a host name or address, optionally with :port (letters, digits, . - : [ ])"
+                        .into(),
+                });
+            }
+        }
+        check_range(&format!("{w}max_connections"), self.max_connections.into(), 1, 4096, "in [1, 4096]")?;
+        check_range(
+            &format!("{w}max_connections_per_addr"),
+            self.max_connections_per_addr.into(),
+            1,
+            1024,
+            "in [1, 1024]",
+        )?;
+        check_range(
+            &format!("{w}header_timeout_ms"),
+            self.header_timeout_ms.into(),
+            100,
+            60_000,
+            "in [100, 60000] ms",
+        )?;
+        check_range(
+            &format!("{w}idle_timeout_ms"),
+            self.idle_timeout_ms.into(),
+            10_000,
+            3_600_000,
+            "in [10000, 3600000] ms (above the frame request's 5 s wait)",
+        )?;
+        check_range(
+            &format!("{w}tls_handshake_timeout_ms"),
+            self.tls_handshake_timeout_ms.into(),
+            100,
+            60_000,
+            "in [100, 60000] ms",
+        )
+    }
 }
 
 /// The file as read: the optics' keys spelled out, so that an error inside them keeps its place
@@ -286,8 +457,8 @@ pub struct Plan {
     pub service: ServiceSection,
 }
 
-/// `[service.tls]`'s PEM files, read.
-#[derive(Clone, Debug)]
+/// `[service.tls]`'s PEM files, read. Its `Debug` leaves the private key out.
+#[derive(Clone)]
 pub struct TlsFiles {
     /// The certificate chain.
     pub cert: Vec<u8>,
@@ -295,6 +466,16 @@ pub struct TlsFiles {
     pub key: Vec<u8>,
     /// The CA client certificates must chain to (mutual TLS).
     pub client_ca: Option<Vec<u8>>,
+}
+
+impl std::fmt::Debug for TlsFiles {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TlsFiles")
+            .field("cert", &format_args!("{} bytes of PEM", self.cert.len()))
+            .field("key", &format_args!("(redacted)"))
+            .field("client_ca", &self.client_ca.as_ref().map(|c| format!("{} bytes of PEM", c.len())))
+            .finish()
+    }
 }
 
 /// One unit of a [`Plan`].
@@ -404,11 +585,15 @@ impl ServiceConfig {
             "in [1, 3600000]",
         )?;
         let web = match &s.web {
-            Some(w) => Some(w.listen.parse::<std::net::SocketAddr>().map_err(|e| Error::Config {
-                field: "service.web.listen".into(),
-                value: format!("{:?}", w.listen),
-                allowed: format!("an IP address and port, e.g. \"127.0.0.1:8080\" ({e})"),
-            })?),
+            Some(w) => {
+                let at = w.listen.parse::<std::net::SocketAddr>().map_err(|e| Error::Config {
+                    field: "service.web.listen".into(),
+                    value: format!("{:?}", w.listen),
+                    allowed: format!("an IP address and port, e.g. \"127.0.0.1:8080\" ({e})"),
+                })?;
+                w.check(s.max_clients)?;
+                Some(at)
+            }
             None => None,
         };
         let mut units: Vec<PlannedUnit> = Vec::new();

@@ -55,9 +55,11 @@ pub(crate) fn spawn<T: Send + 'static>(
     tx: mpsc::Sender<T>,
     make: impl Fn(proto::Frame) -> Item<T> + Send + 'static,
 ) {
-    let mut rx = hub.streams().subscribe(&key);
+    let mut sub = hub.streams().subscribe(&key);
     let mut shutdown = hub.on_shutdown();
-    tokio::spawn(async move {
+    let tasks = hub.tasks().clone();
+    tasks.spawn(async move {
+        let rx = sub.rx();
         let mut last: Option<u64> = None;
         let mut missed = 0u64;
         let mut sent = 0u64;
@@ -68,7 +70,7 @@ pub(crate) fn spawn<T: Send + 'static>(
             if *shutdown.borrow() {
                 break;
             }
-            match wake(&mut rx, &mut shutdown, &tx).await {
+            match wake(rx, &mut shutdown, &tx).await {
                 Wake::Changed => {}
                 Wake::Ended => break,
                 Wake::ClientGone => {
@@ -102,7 +104,7 @@ pub(crate) fn spawn<T: Send + 'static>(
             sent += 1;
             hub.clients().progress(id, sent, missed);
         }
-        hub.streams().unsubscribe(&key);
+        drop(sub);
         let info = hub.clients().remove(id);
         if let Some(c) = &info {
             tracing::info!(

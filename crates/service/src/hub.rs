@@ -3,11 +3,13 @@
 //! clients, the latency figures and the shutdown signal.
 
 use std::collections::HashMap;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use mirrorview_can::PolicyConfig;
 use mirrorview_restore::{FixedMap, MapGeometry, MapRef, SubMap};
 use tokio::sync::watch;
+use tokio_util::task::TaskTracker;
 
 use crate::proto;
 use crate::stats::{Clients, LatencyWindow, Unit};
@@ -116,13 +118,16 @@ pub(crate) struct Hub {
     catalog: Catalog,
     /// The cameras: one capture thread each.
     units: Vec<Unit>,
-    streams: Streams,
+    streams: Arc<Streams>,
     vehicle: VehicleHub,
     clients: Clients,
     /// Capture → publish (µs).
     latency: LatencyWindow,
     start: Instant,
     shutdown: watch::Sender<bool>,
+    /// Every task the service spawns (client streams, web connections and sessions, CAN, the
+    /// notifier): `serve` waits for them after the shutdown.
+    tasks: TaskTracker,
 }
 
 impl Hub {
@@ -139,12 +144,13 @@ impl Hub {
         Hub {
             catalog,
             units,
-            streams: Streams::default(),
+            streams: Arc::default(),
             vehicle,
             clients: Clients::default(),
             latency: LatencyWindow::default(),
             start: Instant::now(),
             shutdown: watch::channel(false).0,
+            tasks: TaskTracker::new(),
         }
     }
 
@@ -156,7 +162,7 @@ impl Hub {
         &self.units
     }
 
-    pub fn streams(&self) -> &Streams {
+    pub fn streams(&self) -> &Arc<Streams> {
         &self.streams
     }
 
@@ -181,6 +187,17 @@ impl Hub {
     /// Ends every stream and task that watches it.
     pub fn shut_down(&self) {
         self.shutdown.send_replace(true);
+    }
+
+    /// Where the service's tasks are spawned (`hub.tasks().spawn(..)`), to be waited for.
+    pub fn tasks(&self) -> &TaskTracker {
+        &self.tasks
+    }
+
+    /// Resolves once the service shuts down (`rx` from [`Hub::on_shutdown`]; at once if it has).
+    pub async fn stopped(rx: &mut watch::Receiver<bool>) {
+        // An error: the hub is gone, which is a shutdown too.
+        let _ = rx.wait_for(|s| *s).await;
     }
 
     /// Follows the shutdown signal (`true` once [`Hub::shut_down`]).

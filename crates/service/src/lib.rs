@@ -26,6 +26,8 @@ mod limits;
 mod nosignal;
 mod notify;
 pub mod proto;
+mod random;
+mod report;
 mod selection;
 mod server;
 mod stats;

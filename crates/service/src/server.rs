@@ -5,6 +5,7 @@
 use std::future::Future;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use std::time::Duration;
 
 use mirrorview_can::{BusSource, Mapping};
 use tokio::net::TcpListener;
@@ -31,14 +32,16 @@ pub struct Service {
     rates: Arc<RateLimiter>,
     tls: Option<tonic::transport::ServerTlsConfig>,
     allow_insecure_listen: bool,
-    /// `[service.web]`'s address, and where it is bound once serving.
-    web: Option<std::net::SocketAddr>,
+    /// `[service.web]`'s address and settings, and where it is bound once serving.
+    web: Option<(std::net::SocketAddr, crate::config::WebSection)>,
     web_tls: Option<tokio_rustls::TlsAcceptor>,
     web_bound: Arc<std::sync::OnceLock<std::net::SocketAddr>>,
     /// The threads that restore and encode the views (`[service] restore_threads`).
     restore_pool: Arc<rayon::ThreadPool>,
     /// Whether each restore thread is bound to a CPU (`[service] pin_restore_threads`).
     pin_restore_threads: bool,
+    /// `[service] allow_remote_override`.
+    allow_remote_override: bool,
 }
 
 /// The pool of `[service] restore_threads` threads, named `mirrorview-restore-K`; 0: one per
@@ -118,8 +121,9 @@ impl Service {
         let restore_threads = plan.service.restore_threads;
         let pin_restore_threads = plan.service.pin_restore_threads;
         let tls = plan.tls.take();
-        let web = plan.web;
-        let web_tls = match (web, plan.web_tls.take()) {
+        let web = plan.web.zip(plan.service.web.clone());
+        let allow_remote_override = plan.service.allow_remote_override;
+        let web_tls = match (web.as_ref().map(|w| w.0), plan.web_tls.take()) {
             (Some(_), Some(f)) => {
                 Some(crate::web::tls_acceptor(&f.cert, &f.key, f.client_ca.as_deref()).map_err(|why| {
                     Error::Config {
@@ -149,6 +153,7 @@ impl Service {
             web_bound: Arc::default(),
             restore_pool,
             pin_restore_threads,
+            allow_remote_override,
         })
     }
 
@@ -259,7 +264,9 @@ impl Service {
         }
     }
 
-    /// Serves on `listener` until `shutdown` resolves; then ends every stream, stops capture and
+    /// Serves on `listener` until `shutdown` resolves; then ends every stream, stops capture,
+    /// waits for the service's tasks and returns. Everything that can fail is set up before the
+    /// capture threads start; an error after that (the server's own) stops them before it
     /// returns.
     pub async fn serve(
         mut self,
@@ -276,14 +283,13 @@ impl Service {
                 allowed: "a loopback address, or [service.tls] for another interface (allow_insecure_listen = true to serve it in the clear)".into(),
             });
         }
-        let stop = Arc::new(AtomicBool::new(false));
         if self.sources.is_empty() {
             return Err(Error::AlreadyServed);
         }
         // The web display: the same rule as gRPC (another interface only with TLS, or
         // allow_insecure_listen), [service.tls]'s certificate.
-        let web = match self.web {
-            Some(at) => {
+        let web = match self.web.take() {
+            Some((at, cfg)) => {
                 if !at.ip().is_loopback() && self.web_tls.is_none() && !self.allow_insecure_listen {
                     return Err(Error::Config {
                         field: "service.web.listen".into(),
@@ -292,24 +298,35 @@ impl Service {
                     });
                 }
                 let l = TcpListener::bind(at).await.map_err(|source| Error::Io {
-                    what: format!("binding the web display to {at}"),
+                    what: format!("binding the web display to {at} (service.web.listen)"),
                     source,
                 })?;
                 let bound = l
                     .local_addr()
                     .map_err(|source| Error::Io { what: "the web display's address".into(), source })?;
                 let _ = self.web_bound.set(bound);
-                Some(l)
+                Some((l, cfg))
             }
             None => None,
         };
+        let (health_reporter, health) = tonic_health::server::health_reporter();
+        health_reporter.set_serving::<MirrorviewServer<Api>>().await;
+        let reflection = tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+            .build_v1()
+            .map_err(Error::Reflection)?;
+        let mut builder = tonic::transport::Server::builder();
+        if let Some(tls) = self.tls.take() {
+            builder = builder.tls_config(tls).map_err(Error::Tls)?;
+        }
         self.log_summary(addr);
-        let mut captures = Vec::new();
         // A capture thread that panics says so here, and the service stops with an error.
         let (failed_tx, mut failed_rx) = mpsc::unbounded_channel::<()>();
+        let mut captures = CaptureThreads::default();
         for (k, source) in std::mem::take(&mut self.sources).into_iter().enumerate() {
             let hub = self.hub.clone();
-            let stop2 = stop.clone();
+            let stop = captures.stop.clone();
             let failed = failed_tx.clone();
             let pool = self.restore_pool.clone();
             let unit = self.hub.units()[k].name.clone();
@@ -318,7 +335,7 @@ impl Service {
                 .name(format!("mirrorview-capture-{unit}"))
                 .spawn(move || {
                     let run =
-                        std::panic::AssertUnwindSafe(|| crate::capture::run(hub, k, source, stop2, &pool));
+                        std::panic::AssertUnwindSafe(|| crate::capture::run(hub, k, source, stop, &pool));
                     std::panic::catch_unwind(run).map_err(|p| {
                         let message = panic_message(p.as_ref());
                         tracing::error!("capture thread of unit {name:?} panicked: {message}; stopping");
@@ -328,43 +345,48 @@ impl Service {
                     })
                 })
                 .map_err(|source| Error::Io { what: "starting the capture thread".into(), source })?;
-            captures.push((unit, thread));
+            captures.threads.push((unit, thread));
         }
         drop(failed_tx);
         if let Some((source, mapping)) = self.can.take() {
             crate::can_link::start(self.hub.clone(), source, mapping);
         }
+        let tasks = self.hub.tasks().clone();
         // Listening already (the listener is bound): tell systemd, and keep its watchdog fed.
-        tokio::spawn(crate::notify::run(self.hub.clone()));
+        tasks.spawn(crate::notify::run(self.hub.clone()));
         if let Some(mut rx) = self.vehicle_rx.take() {
             let hub = self.hub.clone();
-            tokio::spawn(async move {
-                while let Some(input) = rx.recv().await {
+            let mut stop = self.hub.on_shutdown();
+            tasks.spawn(async move {
+                loop {
+                    let input = tokio::select! {
+                        i = rx.recv() => i,
+                        () = Hub::stopped(&mut stop) => None,
+                    };
+                    let Some(input) = input else { break };
                     hub.vehicle().set_input(input);
                 }
             });
         }
-        let (health_reporter, health) = tonic_health::server::health_reporter();
-        health_reporter.set_serving::<MirrorviewServer<Api>>().await;
-        let reflection = tonic_reflection::server::Builder::configure()
-            .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
-            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-            .build_v1()
-            .map_err(Error::Reflection)?;
-        if let Some(l) = web {
+        if let Some((l, cfg)) = web {
             let scheme = if self.web_tls.is_some() { "https" } else { "http" };
             tracing::info!("web display: {scheme}://{}/", self.web_bound.get().copied().unwrap_or(addr));
             let (hub, limits, rates, tls) =
                 (self.hub.clone(), self.limits, self.rates.clone(), self.web_tls.take());
-            tokio::spawn(async move {
-                if let Err(e) = crate::web::serve(hub, l, tls, limits, rates).await {
+            tasks.spawn(async move {
+                if let Err(e) = crate::web::serve(hub, l, tls, &cfg, limits, rates).await {
                     tracing::error!("web display: {e}");
                 }
             });
         }
-        let api = MirrorviewServer::new(Api::new(self.hub.clone(), self.limits, self.rates.clone()))
-            .max_encoding_message_size(self.limits.max_message_bytes)
-            .max_decoding_message_size(1 << 20);
+        let api = MirrorviewServer::new(Api::new(
+            self.hub.clone(),
+            self.limits,
+            self.rates.clone(),
+            self.allow_remote_override,
+        ))
+        .max_encoding_message_size(self.limits.max_message_bytes)
+        .max_decoding_message_size(1 << 20);
         let hub = self.hub.clone();
         let shutdown = async move {
             tokio::select! {
@@ -374,10 +396,6 @@ impl Service {
             // End the streams so the graceful shutdown does not wait on them.
             hub.shut_down();
         };
-        let mut builder = tonic::transport::Server::builder();
-        if let Some(tls) = self.tls.take() {
-            builder = builder.tls_config(tls).map_err(Error::Tls)?;
-        }
         let result = builder
             .add_service(health)
             .add_service(reflection)
@@ -388,23 +406,59 @@ impl Service {
                 shutdown,
             )
             .await;
-        stop.store(true, Ordering::Relaxed);
-        let joined = tokio::task::spawn_blocking(move || {
-            captures
-                .into_iter()
-                .map(|(unit, c)| match c.join() {
-                    Ok(Ok(())) => Ok(()),
-                    Ok(Err(message)) => Err(Error::CapturePanicked { unit, message }),
-                    Err(p) => Err(Error::CapturePanicked { unit, message: panic_message(p.as_ref()) }),
-                })
-                .collect::<Vec<_>>()
-        })
-        .await
-        .map_err(Error::Join)?;
+        // However tonic returned: every task and thread is told to stop.
+        self.hub.shut_down();
+        let joined =
+            tokio::task::spawn_blocking(move || captures.stop_and_join()).await.map_err(Error::Join)?;
+        tasks.close();
+        if tokio::time::timeout(TASKS_GRACE, tasks.wait()).await.is_err() {
+            tracing::warn!(
+                "{} of the service's tasks still running {} s after the shutdown; leaving them",
+                tasks.len(),
+                TASKS_GRACE.as_secs()
+            );
+        }
         for r in joined {
             r?;
         }
         result.map_err(Error::from)
+    }
+}
+
+/// How long `serve` waits for its tasks after the shutdown.
+const TASKS_GRACE: Duration = Duration::from_secs(3);
+
+/// The capture threads and their stop flag; dropped without [`CaptureThreads::stop_and_join`]
+/// (an early return), it stops and joins them itself.
+#[derive(Default)]
+struct CaptureThreads {
+    stop: Arc<AtomicBool>,
+    threads: Vec<(String, std::thread::JoinHandle<std::result::Result<(), String>>)>,
+}
+
+impl CaptureThreads {
+    /// Stops every thread and waits for it: each unit's result.
+    fn stop_and_join(mut self) -> Vec<Result<()>> {
+        self.stop.store(true, Ordering::Relaxed);
+        std::mem::take(&mut self.threads)
+            .into_iter()
+            .map(|(unit, c)| match c.join() {
+                Ok(Ok(())) => Ok(()),
+                Ok(Err(message)) => Err(Error::CapturePanicked { unit, message }),
+                Err(p) => Err(Error::CapturePanicked { unit, message: panic_message(p.as_ref()) }),
+            })
+            .collect()
+    }
+}
+
+impl Drop for CaptureThreads {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for (unit, t) in self.threads.drain(..) {
+            if t.join().is_err() {
+                tracing::error!("capture thread of unit {unit:?} panicked while stopping");
+            }
+        }
     }
 }
 

@@ -7,7 +7,6 @@ use std::sync::{Arc, Mutex};
 
 use mirrorview_can::BusStatus;
 
-use crate::hub::Hub;
 use crate::proto;
 use crate::selection::unix_ns_now;
 use crate::sync::lock;
@@ -211,14 +210,17 @@ impl Unit {
     }
 
     /// The unit as `GetStatus` reports it.
-    fn status(&self) -> proto::UnitStatus {
+    pub fn status(&self) -> proto::UnitStatus {
+        // Each lock alone (docs/ARCHITECTURE.md): the two small ones first, then the state.
+        let source = lock(&self.source_desc).clone();
+        let capture_fps = *lock(&self.capture_fps);
         let c = lock(&self.capture);
         proto::UnitStatus {
             name: self.name.clone(),
-            source: lock(&self.source_desc).clone(),
+            source,
             capture_state: c.state.as_str().into(),
             capture_detail: c.detail.clone(),
-            capture_fps: *lock(&self.capture_fps),
+            capture_fps,
             frames_captured: self.frames_captured.load(Ordering::Relaxed),
             frames_dropped_by_source: self.source_dropped.load(Ordering::Relaxed),
             capture_faults: c.faults,
@@ -268,6 +270,37 @@ impl Clients {
             c.sent = sent;
             c.dropped = dropped;
         }
+    }
+
+    /// Client `id` now follows `view` (a web session that changed views).
+    pub fn retarget(&self, id: u64, view: &str) {
+        if let Some(c) = lock(&self.open).get_mut(&id) {
+            view.clone_into(&mut c.view);
+        }
+    }
+
+    /// The open streams, for the status.
+    pub fn list(&self) -> Vec<proto::ClientStatus> {
+        lock(&self.open)
+            .iter()
+            .map(|(id, c)| proto::ClientStatus {
+                id: *id,
+                peer: c.peer.clone(),
+                view: c.view.clone(),
+                frames_sent: c.sent,
+                frames_dropped: c.dropped,
+            })
+            .collect()
+    }
+
+    /// The client faults kept, oldest first.
+    pub fn events(&self) -> Vec<proto::CaptureEvent> {
+        lock(&self.events).iter().cloned().collect()
+    }
+
+    /// Clients that went away mid-stream.
+    pub fn gone_count(&self) -> u64 {
+        self.gone.load(Ordering::Relaxed)
     }
 
     /// Client `id`'s stream ended; what it was.
@@ -342,45 +375,5 @@ impl CanCounters {
             decoded: self.decoded.load(Ordering::Relaxed),
             last_frame_unix_ns: b.last_frame_unix_ns,
         }
-    }
-}
-
-/// `GetStatus`'s answer.
-pub(crate) fn status(h: &Hub) -> proto::Status {
-    let clients = lock(&h.clients().open)
-        .iter()
-        .map(|(id, c)| proto::ClientStatus {
-            id: *id,
-            peer: c.peer.clone(),
-            view: c.view.clone(),
-            frames_sent: c.sent,
-            frames_dropped: c.dropped,
-        })
-        .collect();
-    let units: Vec<proto::UnitStatus> = h.units().iter().map(Unit::status).collect();
-    let u0 = units.first().cloned().unwrap_or_default();
-    let can = h.vehicle().can();
-    // The deprecated top-level fields are the first unit's, still filled for v1 clients.
-    #[allow(deprecated)]
-    proto::Status {
-        source: u0.source,
-        capture_state: u0.capture_state,
-        capture_detail: u0.capture_detail,
-        capture_events: u0.capture_events,
-        capture_faults: u0.capture_faults,
-        frames_bad: u0.frames_bad,
-        capture_fps: u0.capture_fps,
-        frames_captured: u0.frames_captured,
-        frames_dropped_by_source: u0.frames_dropped_by_source,
-        units,
-        client_events: lock(&h.clients().events).iter().cloned().collect(),
-        clients_gone: h.clients().gone.load(Ordering::Relaxed),
-        clients,
-        can_state: can.state(),
-        can_bus: Some(can.proto()),
-        can_decision_latency: Some(can.latency.stats()),
-        vehicle: Some(h.vehicle().state()),
-        latency: Some(h.latency().stats()),
-        uptime_ms: h.uptime().as_millis() as u64,
     }
 }

@@ -13,11 +13,12 @@ use mirrorview_service::proto::mirrorview_client::MirrorviewClient;
 use mirrorview_service::{Error, Service};
 use tokio::net::TcpListener;
 
-/// The configured source, until its `left`-th frame: then the capture code panics, as a bug in
-/// a source or a kernel would.
+/// The configured source; once armed, `left` more frames, then the capture code panics, as a
+/// bug in a source or a kernel would.
 struct PanicsAfter {
     inner: Box<dyn FrameSource>,
     left: u32,
+    armed: std::sync::Arc<std::sync::atomic::AtomicBool>,
 }
 
 impl FrameSource for PanicsAfter {
@@ -31,10 +32,12 @@ impl FrameSource for PanicsAfter {
         self.inner.fps()
     }
     fn next_frame(&mut self) -> mirrorview_capture::Result<Frame<'_>> {
-        if self.left == 0 {
-            panic!("injected fault in the source");
+        if self.armed.load(std::sync::atomic::Ordering::Relaxed) {
+            if self.left == 0 {
+                panic!("injected fault in the source");
+            }
+            self.left -= 1;
         }
-        self.left -= 1;
         self.inner.next_frame()
     }
 }
@@ -46,18 +49,24 @@ async fn a_capture_thread_panic_stops_the_service_with_an_error() {
     let source =
         mirrorview_capture::open(&mirrorview_capture::SourceSpec::parse(&cfg.service.source).unwrap(), None)
             .unwrap();
-    svc.set_source(0, Box::new(PanicsAfter { inner: source, left: 10 })).unwrap();
+    let armed = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    svc.set_source(0, Box::new(PanicsAfter { inner: source, left: 10, armed: armed.clone() })).unwrap();
     let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = format!("http://{}", listener.local_addr().unwrap());
     // The caller never asks to stop: the panic alone must end `serve`.
     let task = tokio::spawn(svc.serve(listener, std::future::pending()));
     let mut client = MirrorviewClient::connect(addr).await.unwrap();
     let mut stream = client.stream_frames(req("panorama")).await.unwrap().into_inner();
-    let mut frames = 0;
+    // A frame first (the stream works), then the fault is armed: 10 more frames, then the panic.
+    assert!(stream.message().await.unwrap().is_some(), "a frame before the fault");
+    armed.store(true, std::sync::atomic::Ordering::Relaxed);
+    let mut frames = 1;
     while let Ok(Some(_)) = stream.message().await {
         frames += 1;
     }
-    assert!(frames <= 10, "{frames} frames from a source that panics at its 11th");
+    assert!(frames >= 1, "the stream served the source's frames before the panic");
+    // The first frame, at most one captured before arming was seen, then at most the 10 armed.
+    assert!(frames <= 12, "{frames} frames from a source that panics 10 frames after arming");
     // A guard against a hang, not a speed assumption: the service stops on its own at once.
     let result = tokio::time::timeout(Duration::from_secs(60), task).await.expect("serve returned").unwrap();
     match result {

@@ -285,7 +285,7 @@ async fn https_get(port: u16, ca_pem: &str, path: &str) -> Result<(String, Strin
 async fn the_web_display_serves_https_with_the_service_certificate() {
     let p = pki();
     let mut cfg = tls_config(&p, false);
-    cfg.service.web = Some(mirrorview_service::WebSection { listen: "127.0.0.1:0".into() });
+    cfg.service.web = Some(mirrorview_service::WebSection::on("127.0.0.1:0"));
     let svc = Service::new(&cfg).unwrap();
     let probe = svc.probe();
     let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
@@ -323,7 +323,7 @@ async fn the_web_display_serves_https_with_the_service_certificate() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_web_display_on_another_interface_needs_tls() {
     let mut cfg = config(10);
-    cfg.service.web = Some(mirrorview_service::WebSection { listen: "0.0.0.0:0".into() });
+    cfg.service.web = Some(mirrorview_service::WebSection::on("0.0.0.0:0"));
     let svc = Service::new(&cfg).unwrap();
     let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
     let e = svc.serve(listener, async {}).await.unwrap_err().to_string();
@@ -334,7 +334,69 @@ async fn the_web_display_on_another_interface_needs_tls() {
         "{e}"
     );
     let mut cfg = config(10);
-    cfg.service.web = Some(mirrorview_service::WebSection { listen: "localhost:80".into() });
+    cfg.service.web = Some(mirrorview_service::WebSection::on("localhost:80"));
     let e = Service::new(&cfg).err().unwrap().to_string();
     assert!(e.contains("service.web.listen = \"localhost:80\""), "{e}");
+}
+
+/// 50 TCP connections that never start their TLS handshake delay nobody: a real HTTPS client
+/// from another address is served while they wait (handshakes run concurrently; before, the
+/// listener awaited each for up to 10 s in turn). They are closed when the handshake timeout
+/// runs out, and the server goes on serving.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn silent_tls_connections_do_not_hold_up_a_page() {
+    let p = pki();
+    let mut cfg = tls_config(&p, false);
+    let mut web = mirrorview_service::WebSection::on("127.0.0.1:0");
+    web.tls_handshake_timeout_ms = 3000;
+    web.max_connections_per_addr = 64;
+    cfg.service.web = Some(web);
+    let svc = Service::new(&cfg).unwrap();
+    let probe = svc.probe();
+    let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    tokio::spawn(svc.serve(listener, async move {
+        let _ = rx.await;
+    }));
+    wait_until(|| probe.web_addr().is_some()).await;
+    let at = probe.web_addr().unwrap();
+    let mut silent = Vec::new();
+    for _ in 0..50 {
+        let s = tokio::net::TcpSocket::new_v4().unwrap();
+        s.bind("127.0.0.3:0".parse().unwrap()).unwrap();
+        silent.push(s.connect(at).await.unwrap());
+    }
+    let t0 = Instant::now();
+    let (status, _) = https_get(at.port(), &p.ca_pem, "/api/views").await.unwrap();
+    let took = t0.elapsed();
+    assert!(status.starts_with("HTTP/1.1 200"), "{status}");
+    // Served before any silent connection's handshake time-out ran out (3 s): it did not wait
+    // behind them. (The bound is the configured time-out, not this machine's speed.)
+    assert!(took < Duration::from_millis(3000), "the page waited {took:?} behind silent connections");
+    // The server closes them after the time-out, and still serves.
+    use tokio::io::AsyncReadExt;
+    for mut s in silent {
+        let mut b = [0u8; 16];
+        let r = tokio::time::timeout(Duration::from_secs(15), s.read(&mut b)).await;
+        assert!(matches!(r, Ok(Ok(0)) | Ok(Err(_))), "a silent connection left open: {r:?}");
+    }
+    let (status, _) = https_get(at.port(), &p.ca_pem, "/api/views").await.unwrap();
+    assert!(status.starts_with("HTTP/1.1 200"), "{status}");
+    let _ = tx.send(());
+}
+
+/// The plan's Debug output (what a log line or a panic message would show) never holds the
+/// private key.
+#[test]
+fn the_private_key_never_appears_in_debug_output() {
+    let p = pki();
+    let cfg = tls_config(&p, true);
+    let plan = cfg.build().unwrap();
+    let shown = format!("{plan:?} {:?}", plan.web_tls);
+    let key_body: Vec<&str> = p.server.1.lines().filter(|l| !l.starts_with("-----")).collect();
+    assert!(!key_body.is_empty());
+    for line in key_body {
+        assert!(!shown.contains(line), "a line of the key in: {shown}");
+    }
+    assert!(shown.contains("(redacted)"), "{shown}");
 }

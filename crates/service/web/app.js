@@ -1,6 +1,9 @@
 // The mirrorview web display: pulls the newest frame of the chosen view, one request per frame
 // shown (a slow tab asks less often and skips frames), and follows the vehicle state and the
-// units' status as Server-Sent Events. `window.mirrorview` holds what it showed, for tests.
+// units' status as Server-Sent Events. The image is marked STALE, in text over it, whenever no
+// new frame has come for `stale_ms` (the server's setting), and the mark goes only with a new
+// frame: a frozen image is never shown as live. `window.mirrorview` holds what it showed, for
+// tests.
 'use strict';
 
 const mv = (window.mirrorview = {
@@ -15,12 +18,16 @@ const mv = (window.mirrorview = {
   error: '',
   changes: [], // each change of the shown (view, reason, signal), with when it was shown
   vehicleLog: [], // each vehicle state received, with when
+  staleMs: 300, // the server's service.web.stale_ms, once /api/views answered
+  stale: true, // whether the image is marked STALE now
+  staleLog: [], // each change of the mark: {stale, at}
+  lastFrameAt: null, // when the last new frame was drawn (ms since the epoch)
+  session: '', // the server-issued session id
 });
-const session = Array.from(crypto.getRandomValues(new Uint8Array(12)), (b) => b.toString(16).padStart(2, '0')).join('');
 const $ = (id) => document.getElementById(id);
 const canvas = $('frame');
 const ctx = canvas.getContext('2d');
-let after = 0; // index of the last frame shown of the current view
+let after = ''; // token of the last frame shown of the current view ('' = none yet)
 
 const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
 const nowMs = () => performance.timeOrigin + performance.now();
@@ -34,7 +41,7 @@ function quantile(values, q) {
 function setView(v) {
   if (v === mv.view) return;
   mv.view = v;
-  after = 0;
+  after = '';
   mv.latencies = [];
   mv.shownMs = [];
   for (const b of $('views').querySelectorAll('button')) b.setAttribute('aria-pressed', String(b.dataset.view === v));
@@ -46,7 +53,9 @@ async function loadViews() {
     try {
       const r = await fetch('/api/views', { cache: 'no-store' });
       if (r.ok) {
-        mv.views = (await r.json()).views;
+        const j = await r.json();
+        mv.views = j.views;
+        if (j.stale_ms) mv.staleMs = j.stale_ms;
         break;
       }
       showError(await r.text());
@@ -139,18 +148,63 @@ function follow() {
   es.onopen = () => showError('');
 }
 
+// The STALE mark: on when no new frame came for staleMs, off only when one does (drawFrame).
+function setStale(on, why) {
+  if (on !== mv.stale) {
+    mv.stale = on;
+    mv.staleLog.push({ stale: on, at: nowMs() });
+    if (mv.staleLog.length > 200) mv.staleLog.shift();
+  }
+  $('stale').className = on ? 'on' : '';
+  if (on) $('stale-why').textContent = why;
+}
+
+function watchStale() {
+  const t = nowMs();
+  if (mv.lastFrameAt === null) {
+    setStale(true, 'no frame yet');
+  } else if (t - mv.lastFrameAt > mv.staleMs) {
+    setStale(true, `no new frame for ${((t - mv.lastFrameAt) / 1000).toFixed(1)} s`);
+  }
+  if (mv.last) $('age').textContent = `${Math.max(0, t - mv.last.capture_unix_ns / 1e6).toFixed(0)} ms`;
+}
+
+// A session issued by the server (POST /api/session); again whenever the server no longer
+// knows ours (410: idle too long, or the server restarted).
+async function openSession() {
+  for (;;) {
+    try {
+      const r = await fetch('/api/session', { method: 'POST', cache: 'no-store' });
+      if (r.status === 201) {
+        mv.session = (await r.json()).session;
+        after = '';
+        return;
+      }
+      showError(`${r.status}: ${await r.text()}`);
+    } catch (e) {
+      showError('the server does not answer: ' + e);
+    }
+    await sleep(1000);
+  }
+}
+
 async function pump() {
   for (;;) {
+    if (!mv.session) await openSession();
     const view = mv.view;
     let r;
     try {
-      r = await fetch(`/api/frame?session=${session}&view=${encodeURIComponent(view)}&after=${after}`, { cache: 'no-store' });
+      r = await fetch(`/api/frame?session=${mv.session}&view=${encodeURIComponent(view)}&after=${encodeURIComponent(after)}`, { cache: 'no-store' });
     } catch (e) {
       showError('the server does not answer: ' + e);
-      await sleep(1000);
+      await sleep(500);
       continue;
     }
     if (r.status === 204) continue; // no new frame within the server's wait: ask again
+    if (r.status === 410) {
+      mv.session = ''; // the server does not know this session (any more): a new one
+      continue;
+    }
     if (!r.ok) {
       showError(`${r.status}: ${await r.text()}`);
       await sleep(1000);
@@ -169,12 +223,14 @@ async function pump() {
     ctx.drawImage(bitmap, 0, 0);
     bitmap.close();
     const t = nowMs();
+    mv.lastFrameAt = t;
+    setStale(false, '');
     const prev = mv.last;
     if (!prev || prev.view !== meta.view || prev.reason !== meta.reason || prev.signal !== meta.signal) {
       mv.changes.push({ view: meta.view, reason: meta.reason, signal: meta.signal, sequence: meta.sequence, at: t });
       if (mv.changes.length > 200) mv.changes.shift();
     }
-    after = meta.index;
+    after = meta.token;
     if (meta.signal === 'live') mv.lastLiveCaptureNs = meta.capture_unix_ns;
     mv.frames += 1;
     mv.last = meta;
@@ -198,6 +254,7 @@ document.addEventListener('keydown', (e) => {
 
 const fromHash = decodeURIComponent(location.hash.slice(1));
 if (fromHash) mv.view = fromHash;
+setInterval(watchStale, 50);
 loadViews().then(() => {
   follow();
   pump();

@@ -1,152 +1,41 @@
-//! The web display (`[service.web]`): a page embedded in the binary that shows any view live
-//! (`auto` or one picked), the reason it is shown, the vehicle's signals, capture faults, fps and
-//! latency. docs/web.md.
-//!
-//! Transport (docs/web.md says why): the page *pulls* each frame — `GET /api/frame?session=S&
-//! view=V&after=N` answers with the newest JPEG of the view published after the page's last one
-//! (waiting for it), so a slow tab asks less often and skips frames, and nothing ever queues on
-//! the server or in a socket; the frame's metadata rides in the `X-Mirrorview-Frame` header
-//! (JSON). The vehicle state and the units' status come as Server-Sent Events (`/api/events`).
-//! A session (the page's random id) holds its subscription between requests, counts against
-//! `max_clients` like a gRPC stream, and ends after [`SESSION_IDLE`] without a request.
+//! The web display's routes: the page and its script, the views, sessions, frames (pulled) and
+//! events (Server-Sent Events), each request first checked for where it comes from (Host,
+//! Origin, `Sec-Fetch-Site`) and admitted by the per-address rate limit.
 
-use std::collections::HashMap;
 use std::convert::Infallible;
-use std::net::SocketAddr;
-use std::sync::{Arc, Mutex};
+use std::net::{IpAddr, SocketAddr};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use axum::body::Body;
 use axum::extract::{ConnectInfo, Query, State};
-use axum::http::{header, HeaderValue, StatusCode};
+use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
-use axum::routing::get;
-use axum::Router;
-use tokio::net::TcpListener;
 
-use crate::hub::Hub;
-use crate::limits::{FrameGate, Limits, RateLimiter};
+use super::sessions::{LeaseError, SessionId, SESSION_IDLE};
+use super::Web;
 use crate::proto;
-use crate::streams::{Key, Latest};
-use crate::sync::lock;
+use crate::streams::{Key, Token};
 
 /// The page, its script and style (no CDN, nothing fetched from elsewhere).
-const INDEX_HTML: &str = include_str!("../web/index.html");
-const APP_JS: &str = include_str!("../web/app.js");
+const INDEX_HTML: &str = include_str!("../../web/index.html");
+const APP_JS: &str = include_str!("../../web/app.js");
 
-/// A session without a request for this long is closed (its subscription and client slot freed).
-pub(crate) const SESSION_IDLE: Duration = Duration::from_secs(5);
 /// How long one frame request waits for a new frame before answering 204 (the page asks again).
 const FRAME_WAIT: Duration = Duration::from_secs(5);
 /// How often the status event is sent.
 const STATUS_PERIOD: Duration = Duration::from_millis(500);
+/// The event stream's keep-alive comment (below `service.web.idle_timeout_ms`'s least, 10 s).
+const EVENT_KEEP_ALIVE: Duration = Duration::from_secs(5);
+/// An event the client does not take within this ends its stream (its slot freed).
+const EVENT_SEND_TIMEOUT: Duration = Duration::from_secs(10);
 
-/// One page's subscription.
-struct Session {
-    id: u64,
-    key: Key,
-    rx: Latest,
-    gate: FrameGate,
-    /// Publication index of the last frame sent.
-    last: Option<u64>,
-    missed: u64,
-    sent: u64,
-    seen: Instant,
-}
+/// The connecting address (inserted by the listener into every request).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Peer(pub SocketAddr);
 
-/// The web display's state.
-#[derive(Clone)]
-struct Web {
-    hub: Arc<Hub>,
-    limits: Limits,
-    rates: Arc<RateLimiter>,
-    sessions: Arc<Mutex<HashMap<String, Arc<tokio::sync::Mutex<Session>>>>>,
-}
-
-/// Serves the web display on `listener` (through TLS with `tls`) until the hub shuts down.
-pub(crate) async fn serve(
-    hub: Arc<Hub>,
-    listener: TcpListener,
-    tls: Option<tokio_rustls::TlsAcceptor>,
-    limits: Limits,
-    rates: Arc<RateLimiter>,
-) -> std::io::Result<()> {
-    let web = Web { hub: hub.clone(), limits, rates, sessions: Arc::default() };
-    tokio::spawn(reap(web.clone()));
-    let app = Router::new()
-        .route("/", get(index))
-        .route("/app.js", get(app_js))
-        .route("/api/views", get(views))
-        .route("/api/frame", get(frame))
-        .route("/api/events", get(events))
-        .with_state(web);
-    let mut shutdown = hub.on_shutdown();
-    let stop = async move {
-        let _ = shutdown.wait_for(|s| *s).await;
-    };
-    match tls {
-        Some(acceptor) => {
-            let l = TlsListener { tcp: listener, acceptor };
-            axum::serve(l, app.into_make_service_with_connect_info::<Peer>())
-                .with_graceful_shutdown(stop)
-                .await
-        }
-        None => {
-            let l = PlainListener(listener);
-            axum::serve(l, app.into_make_service_with_connect_info::<Peer>())
-                .with_graceful_shutdown(stop)
-                .await
-        }
-    }
-}
-
-/// Closes sessions idle for [`SESSION_IDLE`].
-async fn reap(web: Web) {
-    let mut shutdown = web.hub.on_shutdown();
-    loop {
-        tokio::select! {
-            _ = tokio::time::sleep(SESSION_IDLE / 5) => {}
-            _ = shutdown.changed() => {}
-        }
-        let ending = *shutdown.borrow();
-        let idle: Vec<(String, Arc<tokio::sync::Mutex<Session>>)> = {
-            let mut m = lock(&web.sessions);
-            let gone: Vec<String> = m
-                .iter()
-                .filter(|(_, s)| ending || s.try_lock().is_ok_and(|s| s.seen.elapsed() > SESSION_IDLE))
-                .map(|(k, _)| k.clone())
-                .collect();
-            gone.into_iter().filter_map(|k| m.remove(&k).map(|s| (k, s))).collect()
-        };
-        for (_, s) in idle {
-            let s = s.lock().await;
-            web.hub.streams().unsubscribe(&s.key);
-            if let Some(c) = web.hub.clients().remove(s.id) {
-                tracing::info!(
-                    "web client {} ({}) closed its session on {}: {} frames sent, {} skipped",
-                    s.id,
-                    c.peer,
-                    c.view,
-                    c.sent,
-                    c.dropped
-                );
-            }
-        }
-        if ending {
-            return;
-        }
-    }
-}
-
-impl Web {
-    /// 429 when this address made more than `max_requests_per_s` requests in the last second.
-    fn admit(&self, peer: SocketAddr) -> Result<(), Response> {
-        self.rates.admit(peer.ip()).map_err(|m| text(StatusCode::TOO_MANY_REQUESTS, m))
-    }
-}
-
-fn text(code: StatusCode, body: String) -> Response {
+pub(super) fn text(code: StatusCode, body: String) -> Response {
     (code, [(header::CONTENT_TYPE, "text/plain; charset=utf-8")], body).into_response()
 }
 
@@ -155,8 +44,79 @@ fn no_store(mut r: Response) -> Response {
     r
 }
 
-async fn index(State(w): State<Web>, ConnectInfo(Peer(peer)): ConnectInfo<Peer>) -> Response {
-    if let Err(r) = w.admit(peer) {
+fn json(code: StatusCode, v: &serde_json::Value) -> Response {
+    no_store((code, [(header::CONTENT_TYPE, "application/json")], v.to_string()).into_response())
+}
+
+/// Whether `host` (a Host header, or an Origin's host) names this display: an IP address
+/// literal (a rebinding attack needs a name), `localhost`, or a configured name — each with the
+/// listening port (or none, for a name in `allowed_hosts` given without one).
+pub(super) fn host_allowed(host: &str, port: u16, allowed: &[String]) -> bool {
+    let host = host.to_ascii_lowercase();
+    let (name, p) = match host.rsplit_once(':') {
+        // `[::1]:8080`, `127.0.0.1:8080`, `name:8080`; a bare `[::1]` or IPv6 without brackets
+        // has no port.
+        Some((n, p)) if !n.is_empty() && (n.ends_with(']') || !n.contains(':')) => (n, p.parse::<u16>().ok()),
+        _ => (host.as_str(), None),
+    };
+    let port_ok = p.is_none_or(|p| p == port);
+    let bare = name.trim_start_matches('[').trim_end_matches(']');
+    if port_ok && (bare.parse::<IpAddr>().is_ok() || bare == "localhost") {
+        return true;
+    }
+    allowed.iter().any(|a| {
+        let a = a.to_ascii_lowercase();
+        a == host || (port_ok && a == name)
+    })
+}
+
+/// 403 unless the request comes from this display's own page (or a user typing its address):
+/// the Host header names this display, and on the API an Origin (when sent) is this display's
+/// and `Sec-Fetch-Site` (when sent) is `same-origin` or `none`.
+fn guard(w: &Web, headers: &HeaderMap, api: bool) -> Result<(), Response> {
+    let forbid = |what: String| Err(text(StatusCode::FORBIDDEN, what));
+    let host = headers.get(header::HOST).and_then(|h| h.to_str().ok()).unwrap_or("");
+    if !host_allowed(host, w.port, &w.allowed_hosts) {
+        return forbid(format!(
+            "host: {host:?} is not this display's address (an IP address, localhost, or a name in service.web.allowed_hosts)"
+        ));
+    }
+    if !api {
+        return Ok(());
+    }
+    if let Some(origin) = headers.get(header::ORIGIN) {
+        let origin = origin.to_str().unwrap_or("");
+        let scheme = if w.tls { "https://" } else { "http://" };
+        let ok = origin.strip_prefix(scheme).is_some_and(|h| host_allowed(h, w.port, &w.allowed_hosts));
+        if !ok {
+            return forbid(format!("origin: requests from {origin:?} are refused (not this display's page)"));
+        }
+    }
+    if let Some(site) = headers.get("sec-fetch-site") {
+        let site = site.to_str().unwrap_or("");
+        if site != "same-origin" && site != "none" {
+            return forbid(format!(
+                "sec-fetch-site: {site:?} requests are refused (only this display's page may call the API)"
+            ));
+        }
+    }
+    Ok(())
+}
+
+impl Web {
+    /// The checks every request passes: where it comes from, then the rate limit (429).
+    fn admit(&self, peer: SocketAddr, headers: &HeaderMap, api: bool) -> Result<(), Response> {
+        guard(self, headers, api)?;
+        self.rates.admit(peer.ip()).map_err(|m| text(StatusCode::TOO_MANY_REQUESTS, m))
+    }
+}
+
+pub(super) async fn index(
+    State(w): State<Web>,
+    ConnectInfo(Peer(peer)): ConnectInfo<Peer>,
+    headers: HeaderMap,
+) -> Response {
+    if let Err(r) = w.admit(peer, &headers, false) {
         return r;
     }
     let mut r = ([(header::CONTENT_TYPE, "text/html; charset=utf-8")], INDEX_HTML).into_response();
@@ -164,22 +124,32 @@ async fn index(State(w): State<Web>, ConnectInfo(Peer(peer)): ConnectInfo<Peer>)
     r.headers_mut().insert(
         header::CONTENT_SECURITY_POLICY,
         HeaderValue::from_static(
-            "default-src 'none'; script-src 'self'; style-src 'unsafe-inline'; img-src 'self' blob:; connect-src 'self'",
+            "default-src 'none'; script-src 'self'; style-src 'unsafe-inline'; img-src 'self' blob:; connect-src 'self'; frame-ancestors 'none'",
         ),
     );
+    r.headers_mut().insert(header::X_FRAME_OPTIONS, HeaderValue::from_static("DENY"));
     no_store(r)
 }
 
-async fn app_js(State(w): State<Web>, ConnectInfo(Peer(peer)): ConnectInfo<Peer>) -> Response {
-    if let Err(r) = w.admit(peer) {
+pub(super) async fn app_js(
+    State(w): State<Web>,
+    ConnectInfo(Peer(peer)): ConnectInfo<Peer>,
+    headers: HeaderMap,
+) -> Response {
+    if let Err(r) = w.admit(peer, &headers, false) {
         return r;
     }
     no_store(([(header::CONTENT_TYPE, "text/javascript; charset=utf-8")], APP_JS).into_response())
 }
 
-/// `{"views": [{name, kind, width, height, unit}], "default_view": s}`.
-async fn views(State(w): State<Web>, ConnectInfo(Peer(peer)): ConnectInfo<Peer>) -> Response {
-    if let Err(r) = w.admit(peer) {
+/// `{"views": [{name, kind, width, height, unit}], "default_view": s, "stale_ms": n,
+/// "qualities": [q]}`.
+pub(super) async fn views(
+    State(w): State<Web>,
+    ConnectInfo(Peer(peer)): ConnectInfo<Peer>,
+    headers: HeaderMap,
+) -> Response {
+    if let Err(r) = w.admit(peer, &headers, true) {
         return r;
     }
     let views: Vec<serde_json::Value> = w
@@ -191,34 +161,56 @@ async fn views(State(w): State<Web>, ConnectInfo(Peer(peer)): ConnectInfo<Peer>)
             serde_json::json!({"name": v.name, "kind": v.kind, "width": v.width, "height": v.height, "unit": v.unit})
         })
         .collect();
-    let body = serde_json::json!({"views": views, "default_view": w.hub.vehicle().views().default});
-    json(&body)
+    let body = serde_json::json!({
+        "views": views,
+        "default_view": w.hub.vehicle().views().default,
+        "stale_ms": w.stale_ms,
+        "qualities": w.qualities.as_slice(),
+    });
+    json(StatusCode::OK, &body)
 }
 
-fn json(v: &serde_json::Value) -> Response {
-    no_store(([(header::CONTENT_TYPE, "application/json")], v.to_string()).into_response())
+/// `POST /api/session`: a new session for this address, `{"session": id, "idle_ms": n,
+/// "stale_ms": n}` (201); 503 naming the cap when this address or all hold as many as allowed.
+pub(super) async fn new_session(
+    State(w): State<Web>,
+    ConnectInfo(Peer(peer)): ConnectInfo<Peer>,
+    headers: HeaderMap,
+) -> Response {
+    if let Err(r) = w.admit(peer, &headers, true) {
+        return r;
+    }
+    match w.sessions.open(peer.ip()) {
+        Ok(id) => json(
+            StatusCode::CREATED,
+            &serde_json::json!({"session": id.to_string(), "idle_ms": SESSION_IDLE.as_millis() as u64, "stale_ms": w.stale_ms}),
+        ),
+        Err(why) => text(StatusCode::SERVICE_UNAVAILABLE, why),
+    }
 }
 
 #[derive(serde::Deserialize)]
-struct FrameQuery {
+pub(super) struct FrameQuery {
     session: String,
     view: String,
-    /// The `index` of the last frame the page has (0: none yet).
+    /// The `token` of the last frame the page has (absent or empty: none yet). A token this
+    /// server did not issue for the view's current channel counts as none.
     #[serde(default)]
-    after: u64,
-    /// JPEG quality, 1..=100 (0 or absent: the server's default).
+    after: String,
+    /// JPEG quality: one of `service.web.qualities` (0 or absent: the server's default).
     #[serde(default)]
     quality: u32,
 }
 
 /// The frame's metadata as the page reads it (`X-Mirrorview-Frame`).
-fn frame_meta(f: &proto::Frame, index: u64) -> serde_json::Value {
+fn frame_meta(f: &proto::Frame, token: Token) -> serde_json::Value {
     let signal = proto::Signal::try_from(f.signal)
         .map_or("unspecified", |s| s.as_str_name())
         .trim_start_matches("SIGNAL_")
         .to_ascii_lowercase();
     serde_json::json!({
-        "index": index,
+        "token": token.to_string(),
+        "index": token.index,
         "view": f.view,
         "reason": f.reason,
         "signal": signal,
@@ -231,18 +223,17 @@ fn frame_meta(f: &proto::Frame, index: u64) -> serde_json::Value {
     })
 }
 
-/// The newest frame of the session's view published after `after` (waiting up to
-/// [`FRAME_WAIT`]); 204 when none came.
-async fn frame(
+/// `GET /api/frame`: the newest frame of the view published after the page's `after` (waiting up
+/// to [`FRAME_WAIT`]); 204 when none came. 410 for a session the server does not hold (the page
+/// opens a new one), 409 while another request of the session is in progress.
+pub(super) async fn frame(
     State(w): State<Web>,
     ConnectInfo(Peer(peer)): ConnectInfo<Peer>,
+    headers: HeaderMap,
     Query(q): Query<FrameQuery>,
 ) -> Response {
-    if let Err(r) = w.admit(peer) {
+    if let Err(r) = w.admit(peer, &headers, true) {
         return r;
-    }
-    if q.session.is_empty() || q.session.len() > 64 {
-        return text(StatusCode::BAD_REQUEST, "session: must be 1 to 64 characters".into());
     }
     if q.view != "auto" && w.hub.catalog().map(&q.view).is_none() {
         return text(
@@ -250,37 +241,50 @@ async fn frame(
             format!("no view named {:?} (configured: {}; or \"auto\")", q.view, w.hub.catalog().names()),
         );
     }
-    if q.quality > 100 {
+    let quality = if q.quality == 0 { w.hub.catalog().default_quality() } else { q.quality };
+    if !w.qualities.contains(&quality) {
         return text(
             StatusCode::BAD_REQUEST,
-            format!("quality = {}: must be in [1, 100], or 0 for the server's default", q.quality),
+            format!(
+                "quality = {}: must be one of service.web.qualities = {:?}, or 0 for the server's default",
+                q.quality, w.qualities
+            ),
         );
     }
-    let quality = if q.quality == 0 { w.hub.catalog().default_quality() } else { q.quality };
-    let key = Key { view: q.view.clone(), encoding: proto::Encoding::Jpeg, quality };
-    let session = match session(&w, &q.session, &key, peer) {
-        Ok(s) => s,
-        Err(r) => return r,
+    let Some(id) = SessionId::parse(&q.session) else {
+        return text(
+            StatusCode::GONE,
+            "session: not one this server issued (POST /api/session for one)".into(),
+        );
     };
-    let mut s = session.lock().await;
+    let mut s = match w.sessions.lease(id, peer.ip()) {
+        Ok(s) => s,
+        Err(LeaseError::Unknown) => {
+            return text(
+                StatusCode::GONE,
+                "session: unknown or closed (idle for 5 s, or the server restarted); POST /api/session for a new one"
+                    .into(),
+            )
+        }
+        Err(LeaseError::Busy) => {
+            return text(StatusCode::CONFLICT, "session: another frame request of this session is in progress".into())
+        }
+    };
+    let key = Key { view: q.view.clone(), encoding: proto::Encoding::Jpeg, quality };
     s.seen = Instant::now();
-    if s.key != key {
-        // Another view for this page: its subscription moves, its client slot stays.
-        w.hub.streams().unsubscribe(&s.key);
-        s.rx = w.hub.streams().subscribe(&key);
-        s.key = key;
-    }
-    // The page's `after` is authoritative (0: it has no frame of this view yet).
-    s.last = (q.after > 0).then_some(q.after);
+    let sub = s.follow(&key);
+    // The page's `after` counts only if this channel issued it: after a restart, or with the
+    // channel made again, the page's old index means nothing here — it gets the newest frame.
+    let after = Token::parse(&q.after).filter(|t| sub.issued(*t));
     let mut shutdown = w.hub.on_shutdown();
     let deadline = tokio::time::Instant::now() + FRAME_WAIT;
     let published = loop {
-        let newest = s.rx.borrow_and_update().clone();
-        if let Some(p) = newest.filter(|p| s.last.is_none_or(|l| p.index > l)) {
+        let newest = sub.rx().borrow_and_update().clone();
+        if let Some(p) = newest.filter(|p| after.is_none_or(|a| p.index > a.index)) {
             break Some(p);
         }
         let changed = tokio::select! {
-            r = s.rx.changed() => r.is_ok(),
+            r = sub.rx().changed() => r.is_ok(),
             _ = shutdown.changed() => false,
             _ = tokio::time::sleep_until(deadline) => false,
         };
@@ -289,24 +293,28 @@ async fn frame(
         }
     };
     let Some(p) = published else {
-        s.seen = Instant::now();
         return no_store(StatusCode::NO_CONTENT.into_response());
     };
     // The per-stream fps cap: a page asking faster waits for its turn, then gets the newest.
     while !s.gate.pass() {
         tokio::time::sleep(Duration::from_millis(2)).await;
     }
-    let p = s.rx.borrow().clone().filter(|n| n.index > p.index).unwrap_or(p);
-    if let Some(l) = s.last {
-        s.missed += p.index.saturating_sub(l + 1);
+    let p = s
+        .sub
+        .as_mut()
+        .and_then(|sub| sub.rx().borrow().clone())
+        .filter(|n| n.epoch == p.epoch && n.index > p.index)
+        .unwrap_or(p);
+    if let Some(l) = s.last.filter(|l| l.epoch == p.epoch) {
+        s.missed += p.index.saturating_sub(l.index + 1);
     }
-    s.last = Some(p.index);
+    s.last = Some(p.token());
     s.sent += 1;
-    s.seen = Instant::now();
-    w.hub.clients().progress(s.id, s.sent, s.missed);
+    w.hub.clients().progress(s.client, s.sent, s.missed);
     let mut f = p.frame.clone();
     f.missed = s.missed;
-    let meta = frame_meta(&f, p.index).to_string();
+    let meta = frame_meta(&f, p.token()).to_string();
+    drop(s);
     let mut r = Response::new(Body::from(f.data));
     let h = r.headers_mut();
     h.insert(header::CONTENT_TYPE, HeaderValue::from_static("image/jpeg"));
@@ -316,52 +324,26 @@ async fn frame(
     no_store(r)
 }
 
-/// The session `name`, made on first use: admitted under `max_clients`, subscribed to `key`.
-fn session(
-    w: &Web,
-    name: &str,
-    key: &Key,
-    peer: SocketAddr,
-) -> Result<Arc<tokio::sync::Mutex<Session>>, Response> {
-    let mut m = lock(&w.sessions);
-    if let Some(s) = m.get(name) {
-        return Ok(s.clone());
-    }
-    let peer = format!("web {peer}");
-    let Some(id) = w.hub.clients().admit(w.limits.max_clients, &peer, &key.view) else {
-        return Err(text(
-            StatusCode::SERVICE_UNAVAILABLE,
-            format!(
-                "service.max_clients = {} frame streams are open; close one or raise the limit",
-                w.limits.max_clients
-            ),
-        ));
-    };
-    tracing::info!("web client {id} ({peer}) opened a session on {}", key.view);
-    let s = Session {
-        id,
-        key: key.clone(),
-        rx: w.hub.streams().subscribe(key),
-        gate: FrameGate::new(&w.limits),
-        last: None,
-        missed: 0,
-        sent: 0,
-        seen: Instant::now(),
-    };
-    let s = Arc::new(tokio::sync::Mutex::new(s));
-    m.insert(name.to_owned(), s.clone());
-    Ok(s)
-}
-
-/// Server-Sent Events: `vehicle` (the vehicle state, on every change) and `status` (the units'
-/// capture state, fps and the latency figures, every [`STATUS_PERIOD`]).
-async fn events(State(w): State<Web>, ConnectInfo(Peer(peer)): ConnectInfo<Peer>) -> Response {
-    if let Err(r) = w.admit(peer) {
+/// `GET /api/events`, Server-Sent Events: `vehicle` (the vehicle state, on every change) and
+/// `status` (the units' capture state, fps and the latency figures, every [`STATUS_PERIOD`]);
+/// counted under `service.web.max_event_streams` (and per address), 503 past them.
+pub(super) async fn events(
+    State(w): State<Web>,
+    ConnectInfo(Peer(peer)): ConnectInfo<Peer>,
+    headers: HeaderMap,
+) -> Response {
+    if let Err(r) = w.admit(peer, &headers, true) {
         return r;
     }
+    let held = match w.event_streams.take(peer.ip()) {
+        Ok(h) => h,
+        Err(why) => return text(StatusCode::SERVICE_UNAVAILABLE, why),
+    };
     let hub = w.hub.clone();
+    let status = w.status.clone();
     let (tx, rx) = tokio::sync::mpsc::channel::<Result<Event, Infallible>>(8);
-    tokio::spawn(async move {
+    w.hub.tasks().spawn(async move {
+        let _held = held;
         let mut vehicle = hub.vehicle().watch();
         let mut shutdown = hub.on_shutdown();
         let mut tick = tokio::time::interval(STATUS_PERIOD);
@@ -372,20 +354,25 @@ async fn events(State(w): State<Web>, ConnectInfo(Peer(peer)): ConnectInfo<Peer>
                     Ok(()) => Event::default().event("vehicle").data(vehicle_json(&vehicle.borrow_and_update()).to_string()),
                     Err(_) => break,
                 },
-                _ = tick.tick() => Event::default().event("status").data(status_json(&hub).to_string()),
+                _ = tick.tick() => Event::default().event("status").data(status.get(&hub).as_str()),
                 _ = shutdown.changed() => break,
                 () = std::future::ready(()), if first => {
                     first = false;
                     Event::default().event("vehicle").data(vehicle_json(&vehicle.borrow_and_update()).to_string())
                 }
             };
-            if *shutdown.borrow() || tx.send(Ok(event)).await.is_err() {
+            if *shutdown.borrow() {
                 break;
+            }
+            match tokio::time::timeout(EVENT_SEND_TIMEOUT, tx.send(Ok(event))).await {
+                Ok(Ok(())) => {}
+                // The client went away, or does not read: the stream ends, its slot is freed.
+                _ => break,
             }
         }
     });
     let stream = tokio_stream::wrappers::ReceiverStream::new(rx);
-    no_store(Sse::new(stream).keep_alive(KeepAlive::default()).into_response())
+    no_store(Sse::new(stream).keep_alive(KeepAlive::new().interval(EVENT_KEEP_ALIVE)).into_response())
 }
 
 fn tri(s: i32) -> &'static str {
@@ -413,8 +400,25 @@ fn vehicle_json(v: &proto::VehicleState) -> serde_json::Value {
     })
 }
 
-fn status_json(h: &Hub) -> serde_json::Value {
-    let st = crate::stats::status(h);
+/// The status event's JSON, built at most once per half [`STATUS_PERIOD`] for every event stream.
+#[derive(Default)]
+pub(super) struct StatusCache(std::sync::Mutex<Option<(Instant, Arc<String>)>>);
+
+impl StatusCache {
+    fn get(&self, hub: &crate::hub::Hub) -> Arc<String> {
+        if let Some((at, s)) = crate::sync::lock(&self.0).as_ref() {
+            if at.elapsed() < STATUS_PERIOD / 2 {
+                return s.clone();
+            }
+        }
+        let s = Arc::new(status_json(hub).to_string());
+        *crate::sync::lock(&self.0) = Some((Instant::now(), s.clone()));
+        s
+    }
+}
+
+fn status_json(h: &crate::hub::Hub) -> serde_json::Value {
+    let st = crate::report::status(h);
     let units: Vec<serde_json::Value> = st
         .units
         .iter()
@@ -435,121 +439,39 @@ fn status_json(h: &Hub) -> serde_json::Value {
     })
 }
 
-/// The connecting address, over TCP or TLS.
-#[derive(Clone, Copy, Debug)]
-struct Peer(SocketAddr);
+#[cfg(test)]
+mod tests {
+    use super::host_allowed;
 
-impl axum::extract::connect_info::Connected<axum::serve::IncomingStream<'_, PlainListener>> for Peer {
-    fn connect_info(s: axum::serve::IncomingStream<'_, PlainListener>) -> Self {
-        Peer(*s.remote_addr())
-    }
-}
-
-/// Plain TCP connections, with TCP_NODELAY (a frame goes out at once, not after a delayed ACK).
-pub(crate) struct PlainListener(TcpListener);
-
-impl axum::serve::Listener for PlainListener {
-    type Io = tokio::net::TcpStream;
-    type Addr = SocketAddr;
-
-    async fn accept(&mut self) -> (Self::Io, Self::Addr) {
-        loop {
-            match self.0.accept().await {
-                Ok((tcp, addr)) => {
-                    let _ = tcp.set_nodelay(true);
-                    return (tcp, addr);
-                }
-                Err(e) => {
-                    tracing::warn!("web display: accept: {e}");
-                    tokio::time::sleep(Duration::from_millis(50)).await;
-                }
-            }
+    #[test]
+    fn hosts_are_addresses_localhost_or_configured_names() {
+        let none: Vec<String> = Vec::new();
+        for ok in [
+            "127.0.0.1:8080",
+            "127.0.0.2:8080",
+            "[::1]:8080",
+            "localhost:8080",
+            "LOCALHOST:8080",
+            "10.1.2.3:8080",
+            "127.0.0.1",
+        ] {
+            assert!(host_allowed(ok, 8080, &none), "{ok}");
         }
-    }
-
-    fn local_addr(&self) -> std::io::Result<SocketAddr> {
-        self.0.local_addr()
-    }
-}
-
-impl axum::extract::connect_info::Connected<axum::serve::IncomingStream<'_, TlsListener>> for Peer {
-    fn connect_info(s: axum::serve::IncomingStream<'_, TlsListener>) -> Self {
-        Peer(*s.remote_addr())
-    }
-}
-
-/// TCP connections through a TLS handshake (`[service.tls]`'s certificate; with `client_ca`,
-/// a client certificate is required as for gRPC). A failed handshake is logged and dropped.
-pub(crate) struct TlsListener {
-    tcp: TcpListener,
-    acceptor: tokio_rustls::TlsAcceptor,
-}
-
-impl axum::serve::Listener for TlsListener {
-    type Io = tokio_rustls::server::TlsStream<tokio::net::TcpStream>;
-    type Addr = SocketAddr;
-
-    async fn accept(&mut self) -> (Self::Io, Self::Addr) {
-        loop {
-            let (tcp, addr) = match self.tcp.accept().await {
-                Ok(c) => c,
-                Err(e) => {
-                    tracing::warn!("web display: accept: {e}");
-                    tokio::time::sleep(Duration::from_millis(50)).await;
-                    continue;
-                }
-            };
-            let _ = tcp.set_nodelay(true);
-            match tokio::time::timeout(Duration::from_secs(10), self.acceptor.accept(tcp)).await {
-                Ok(Ok(s)) => return (s, addr),
-                Ok(Err(e)) => tracing::info!("web display: TLS handshake with {addr} failed: {e}"),
-                Err(_) => tracing::info!("web display: TLS handshake with {addr} timed out"),
-            }
+        for bad in [
+            "evil.example:8080",
+            "evil.example",
+            "127.0.0.1:9999",
+            "localhost.evil.example:8080",
+            "",
+            "[::1]:80",
+        ] {
+            assert!(!host_allowed(bad, 8080, &none), "{bad}");
         }
+        let named = vec!["mirror.local".to_string(), "display.car:9000".to_string()];
+        assert!(host_allowed("mirror.local:8080", 8080, &named));
+        assert!(host_allowed("mirror.local", 8080, &named));
+        assert!(!host_allowed("mirror.local:8081", 8080, &named));
+        assert!(host_allowed("display.car:9000", 8080, &named));
+        assert!(!host_allowed("display.car:8080", 8080, &named));
     }
-
-    fn local_addr(&self) -> std::io::Result<SocketAddr> {
-        self.tcp.local_addr()
-    }
-}
-
-/// `[service.tls]`'s PEM files as a rustls server config for the web display.
-pub(crate) fn tls_acceptor(
-    cert_pem: &[u8],
-    key_pem: &[u8],
-    client_ca_pem: Option<&[u8]>,
-) -> Result<tokio_rustls::TlsAcceptor, String> {
-    use rustls_pki_types::pem::PemObject;
-    use rustls_pki_types::{CertificateDer, PrivateKeyDer};
-    use tokio_rustls::rustls;
-    let certs: Vec<CertificateDer<'static>> = CertificateDer::pem_slice_iter(cert_pem)
-        .collect::<Result<_, _>>()
-        .map_err(|e| format!("service.tls.cert: {e}"))?;
-    let key = PrivateKeyDer::from_pem_slice(key_pem).map_err(|e| format!("service.tls.key: {e}"))?;
-    // ring, the provider tonic's tls-ring builds (rustls 0.23.48 deprecates this constructor for
-    // its lack of post-quantum key exchange; aws-lc-rs would add its C build).
-    #[allow(deprecated)]
-    let provider = Arc::new(rustls::crypto::ring::default_provider());
-    let builder = rustls::ServerConfig::builder_with_provider(provider.clone())
-        .with_safe_default_protocol_versions()
-        .map_err(|e| e.to_string())?;
-    let builder = match client_ca_pem {
-        Some(ca) => {
-            let mut roots = rustls::RootCertStore::empty();
-            for c in CertificateDer::pem_slice_iter(ca) {
-                roots
-                    .add(c.map_err(|e| format!("service.tls.client_ca: {e}"))?)
-                    .map_err(|e| e.to_string())?;
-            }
-            let verifier =
-                rustls::server::WebPkiClientVerifier::builder_with_provider(Arc::new(roots), provider)
-                    .build()
-                    .map_err(|e| format!("service.tls.client_ca: {e}"))?;
-            builder.with_client_cert_verifier(verifier)
-        }
-        None => builder.with_no_client_auth(),
-    };
-    let mut config = builder.with_single_cert(certs, key).map_err(|e| format!("service.tls: {e}"))?;
-    config.alpn_protocols = vec![b"http/1.1".to_vec()];
-    Ok(tokio_rustls::TlsAcceptor::from(Arc::new(config)))
 }
