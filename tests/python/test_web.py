@@ -341,9 +341,10 @@ def test_a_page_survives_a_restart_and_never_shows_the_old_frame_as_live(browser
         first.stop()
         stopped_at = time.time() * 1000
         # Marked STALE, in text over the image, within stale_ms + 100 ms of the last frame drawn.
-        mark = tab.wait_for("window.mirrorview.staleLog.filter(e => e.stale).pop()", what="STALE shown")
-        last_drawn = tab.eval("window.mirrorview.lastFrameAt")
-        assert mark["at"] > last_drawn, (mark, last_drawn)
+        mark = tab.wait_for("(() => { const m = window.mirrorview;"
+                            " const e = m.staleLog.filter(x => x.stale && x.at > m.lastFrameAt).pop();"
+                            " return e && {at: e.at, last: m.lastFrameAt}; })()", what="STALE shown")
+        last_drawn = mark["last"]
         assert mark["at"] - last_drawn <= stale_ms + 100, (mark["at"] - last_drawn, stale_ms)
         text = tab.eval("document.getElementById('stale').className + ' ' + document.getElementById('stale').textContent")
         assert text.startswith("on STALE"), text

@@ -191,7 +191,7 @@ fn web_sessions() -> u32 {
     8
 }
 fn per_addr() -> u32 {
-    2
+    4
 }
 fn web_connections() -> u32 {
     64

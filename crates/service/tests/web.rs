@@ -157,9 +157,19 @@ async fn sessions_are_the_servers_and_an_after_it_did_not_issue_counts_as_none()
     if busy.status == 409 {
         assert!(busy.text().contains("in progress"), "{}", busy.text());
     }
-    // A session is its address's: from another it is unknown.
+    // A session is its address's: from another it is unknown, and cannot be closed.
     let r =
         request("127.0.0.2", at, "GET", &format!("/api/frame?session={id}&view=panorama"), None, &[]).await;
+    assert_eq!(r.status, 410);
+    let r = request("127.0.0.2", at, "DELETE", &format!("/api/session?session={id}"), None, &[]).await;
+    assert_eq!(r.status, 410);
+    // Its page closes it: the client slot and the subscription go at once.
+    let r = request("127.0.0.1", at, "DELETE", &format!("/api/session?session={id}"), None, &[]).await;
+    assert_eq!(r.status, 204, "{}", r.text());
+    assert_eq!(s.probe.client_count(), 0);
+    assert_eq!(s.probe.channel_count(), 0);
+    let r =
+        request("127.0.0.1", at, "GET", &format!("/api/frame?session={id}&view=panorama"), None, &[]).await;
     assert_eq!(r.status, 410);
     s.shutdown().await;
 }

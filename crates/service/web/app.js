@@ -255,6 +255,10 @@ document.addEventListener('keydown', (e) => {
 const fromHash = decodeURIComponent(location.hash.slice(1));
 if (fromHash) mv.view = fromHash;
 setInterval(watchStale, 50);
+// A closed or reloaded page gives its session back now rather than after the server's idle time.
+addEventListener('pagehide', () => {
+  if (mv.session) fetch(`/api/session?session=${mv.session}`, { method: 'DELETE', keepalive: true });
+});
 loadViews().then(() => {
   follow();
   pump();

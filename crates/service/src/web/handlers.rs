@@ -190,6 +190,33 @@ pub(super) async fn new_session(
 }
 
 #[derive(serde::Deserialize)]
+pub(super) struct SessionQuery {
+    session: String,
+}
+
+/// `DELETE /api/session?session=S`: the page went away; its session closes now (204).
+pub(super) async fn close_session(
+    State(w): State<Web>,
+    ConnectInfo(Peer(peer)): ConnectInfo<Peer>,
+    headers: HeaderMap,
+    Query(q): Query<SessionQuery>,
+) -> Response {
+    if let Err(r) = w.admit(peer, &headers, true) {
+        return r;
+    }
+    let closed = SessionId::parse(&q.session)
+        .ok_or(LeaseError::Unknown)
+        .and_then(|id| w.sessions.close(id, peer.ip()));
+    match closed {
+        Ok(()) => no_store(StatusCode::NO_CONTENT.into_response()),
+        Err(LeaseError::Unknown) => text(StatusCode::GONE, "session: unknown or closed".into()),
+        Err(LeaseError::Busy) => {
+            text(StatusCode::CONFLICT, "session: a frame request of this session is in progress".into())
+        }
+    }
+}
+
+#[derive(serde::Deserialize)]
 pub(super) struct FrameQuery {
     session: String,
     view: String,

@@ -91,7 +91,7 @@ pub(crate) async fn serve(
         .route("/", get(handlers::index))
         .route("/app.js", get(handlers::app_js))
         .route("/api/views", get(handlers::views))
-        .route("/api/session", post(handlers::new_session))
+        .route("/api/session", post(handlers::new_session).delete(handlers::close_session))
         .route("/api/frame", get(handlers::frame))
         .route("/api/events", get(handlers::events))
         .with_state(web.clone());

@@ -206,6 +206,21 @@ impl Sessions {
         }
     }
 
+    /// Closes session `id` of `from` now (the page went away).
+    pub fn close(&self, id: SessionId, from: IpAddr) -> Result<(), LeaseError> {
+        let gone = {
+            let mut t = lock(&self.table);
+            match t.get(&id) {
+                Some((owner, Slot::Idle(_))) if *owner == from => t.remove(&id),
+                Some((owner, Slot::Leased)) if *owner == from => return Err(LeaseError::Busy),
+                _ => return Err(LeaseError::Unknown),
+            }
+        };
+        // Dropped outside the table's lock.
+        drop(gone);
+        Ok(())
+    }
+
     /// Closes the sessions idle for [`SESSION_IDLE`] (every one with `all`); how many.
     pub fn reap(&self, all: bool) -> usize {
         let gone: Vec<Box<Session>> = {
