@@ -137,6 +137,8 @@ async fn mutual_tls_needs_a_client_certificate_from_the_ca() {
             Ok(mut c) => c.get_status(proto::GetStatusRequest {}).await.is_err(),
         };
     assert!(refused, "a client certificate of another CA is refused");
+    // The refusals were the server's, and it goes on serving: the same client as before, again.
+    c.get_status(proto::GetStatusRequest {}).await.unwrap();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -250,6 +252,16 @@ async fn concurrent_opens_never_exceed_max_clients() {
 
 /// A GET of `path` over TLS trusting `ca_pem`; the status line and the body.
 async fn https_get(port: u16, ca_pem: &str, path: &str) -> Result<(String, String), String> {
+    https_get_as(port, ca_pem, None, path).await
+}
+
+/// [`https_get`] presenting `client` (certificate and key PEM) when given.
+async fn https_get_as(
+    port: u16,
+    ca_pem: &str,
+    client: Option<&(String, String)>,
+    path: &str,
+) -> Result<(String, String), String> {
     use rustls_pki_types::pem::PemObject;
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
     use tokio_rustls::rustls;
@@ -259,11 +271,20 @@ async fn https_get(port: u16, ca_pem: &str, path: &str) -> Result<(String, Strin
     }
     #[allow(deprecated)] // ring, as the service uses it
     let provider = std::sync::Arc::new(rustls::crypto::ring::default_provider());
-    let cfg = rustls::ClientConfig::builder_with_provider(provider)
+    let builder = rustls::ClientConfig::builder_with_provider(provider)
         .with_safe_default_protocol_versions()
         .unwrap()
-        .with_root_certificates(roots)
-        .with_no_client_auth();
+        .with_root_certificates(roots);
+    let cfg = match client {
+        Some((cert, key)) => {
+            let certs = rustls_pki_types::CertificateDer::pem_slice_iter(cert.as_bytes())
+                .map(|c| c.unwrap())
+                .collect();
+            let key = rustls_pki_types::PrivateKeyDer::from_pem_slice(key.as_bytes()).unwrap();
+            builder.with_client_auth_cert(certs, key).unwrap()
+        }
+        None => builder.with_no_client_auth(),
+    };
     let tcp = tokio::net::TcpStream::connect(("127.0.0.1", port)).await.map_err(|e| e.to_string())?;
     let name = rustls_pki_types::ServerName::try_from("localhost").unwrap();
     let mut tls = tokio_rustls::TlsConnector::from(std::sync::Arc::new(cfg))
@@ -316,6 +337,51 @@ async fn the_web_display_serves_https_with_the_service_certificate() {
     let mut out = Vec::new();
     let _ = tokio::time::timeout(Duration::from_secs(5), plain.read_to_end(&mut out)).await;
     assert!(!String::from_utf8_lossy(&out).contains("200 OK"), "served in the clear");
+    // The server refused those and is still serving.
+    let (status, _) = https_get(port, &p.ca_pem, "/api/views").await.unwrap();
+    assert!(status.starts_with("HTTP/1.1 200"), "{status}");
+    let _ = tx.send(());
+}
+
+/// The web display with `client_ca`: the server refuses a browser without a client certificate
+/// or with one of another CA (the handshake or the first read fails from the server's side), serves
+/// one with a certificate from the CA, and goes on serving after the refusals.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_web_display_with_client_ca_needs_a_client_certificate() {
+    let p = pki();
+    let mut cfg = tls_config(&p, true);
+    cfg.service.web = Some(mirrorview_service::WebSection::on("127.0.0.1:0"));
+    let svc = Service::new(&cfg).unwrap();
+    let probe = svc.probe();
+    let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    tokio::spawn(svc.serve(listener, async move {
+        let _ = rx.await;
+    }));
+    wait_until(|| probe.web_addr().is_some()).await;
+    let port = probe.web_addr().unwrap().port();
+    let mut got = Err(String::new());
+    for _ in 0..50 {
+        got = https_get_as(port, &p.ca_pem, Some(&p.client), "/api/views").await;
+        if got.is_ok() {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    assert!(got.unwrap().0.starts_with("HTTP/1.1 200"), "a client certificate from the CA is served");
+    let none = https_get_as(port, &p.ca_pem, None, "/api/views").await;
+    assert!(
+        none.as_ref().map_or(true, |(s, _)| !s.contains("200")),
+        "served without a client certificate: {none:?}"
+    );
+    let other = pki();
+    let foreign = https_get_as(port, &p.ca_pem, Some(&other.client), "/api/views").await;
+    assert!(
+        foreign.as_ref().map_or(true, |(s, _)| !s.contains("200")),
+        "served another CA's client: {foreign:?}"
+    );
+    let (status, _) = https_get_as(port, &p.ca_pem, Some(&p.client), "/api/views").await.unwrap();
+    assert!(status.starts_with("HTTP/1.1 200"), "still serving after the refusals: {status}");
     let _ = tx.send(());
 }
 

@@ -392,3 +392,19 @@ async fn unfinished_headers_are_cut_off_and_others_served() {
     }
     s.shutdown().await;
 }
+
+/// Past `service.max_requests_per_s` from one address: 429 naming the setting; another address
+/// is not affected.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn too_many_requests_from_one_address_are_429() {
+    let (s, at) = start_web(&web_config(10, |c, _| c.service.max_requests_per_s = 2)).await;
+    let mut codes = Vec::new();
+    for _ in 0..8 {
+        codes.push(request("127.0.0.2", at, "GET", "/api/views", None, &[]).await);
+    }
+    let limited: Vec<&Reply> = codes.iter().filter(|r| r.status == 429).collect();
+    assert!(!limited.is_empty(), "{:?}", codes.iter().map(|r| r.status).collect::<Vec<_>>());
+    assert!(limited[0].text().contains("service.max_requests_per_s = 2"), "{}", limited[0].text());
+    assert_eq!(request("127.0.0.3", at, "GET", "/api/views", None, &[]).await.status, 200);
+    s.shutdown().await;
+}
