@@ -19,11 +19,15 @@ async fn a_taken_web_port_is_a_named_error_and_leaves_no_thread() {
     cfg.service.web = Some(mirrorview_service::WebSection::on(&taken.local_addr().unwrap().to_string()));
     let svc = Service::new(&cfg).unwrap();
     let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let t0 = std::time::Instant::now();
     let e = tokio::time::timeout(Duration::from_secs(10), svc.serve(listener, std::future::pending()))
         .await
         .expect("serve returned")
         .unwrap_err()
         .to_string();
+    // The bound: the failed bind is the first thing serve does after its checks, so this
+    // measures no work (microseconds), only that nothing waits before giving up.
+    assert!(t0.elapsed() < Duration::from_secs(1), "serve took {:?} to give up", t0.elapsed());
     assert!(e.contains("service.web.listen") && e.contains("binding the web display"), "{e}");
     let capture_threads = std::fs::read_dir("/proc/self/task")
         .unwrap()
