@@ -4,9 +4,12 @@ log's spacing.
 
 Usage: python can_smoke.py LOG [CHANNEL]
 
-Spacing tolerance: ±25 ms per gap. The guest runs under TCG, whose scheduling jitter is the limit
-(docs/DESIGN.md §5 saw ±2 ms; the tolerance leaves room for a loaded CI machine). What is tested is
-behaviour — every frame, in order, paced rather than dumped at once — not timing accuracy.
+Schedule tolerance: each frame within ±50 ms of the log's time since the first frame (after the
+median offset: the first frame's own delay), and the whole replay spanning at least 80 % of the
+log's. The guest runs under TCG, whose scheduling jitter is the limit (docs/DESIGN.md §5 saw ±2 ms;
+a CI run saw one gap 25.4 ms short where the player caught up after a late frame — why single gaps
+are not checked). What is tested is behaviour — every frame, in order, paced on the log's
+schedule rather than dumped at once — not timing accuracy.
 """
 
 import subprocess
@@ -15,7 +18,7 @@ import threading
 
 import can
 
-GAP_TOL_S = 0.025
+SCHEDULE_TOL_S = 0.050
 
 
 def main() -> int:
@@ -64,17 +67,26 @@ def main() -> int:
             bytes(got.data),
         ):
             failures.append(f"frame {i}: want {want} got {got}")
-    worst = 0.0
-    for i in range(1, min(len(expected), len(received))):
-        want_gap = expected[i].timestamp - expected[i - 1].timestamp
-        got_gap = received[i].timestamp - received[i - 1].timestamp
-        worst = max(worst, abs(got_gap - want_gap))
-        if abs(got_gap - want_gap) > GAP_TOL_S:
-            failures.append(f"gap {i}: want {want_gap * 1e3:.1f} ms, got {got_gap * 1e3:.1f} ms")
+    # The schedule, not each gap: can.player sends each frame at its time since the first, so a
+    # frame the guest delayed is followed by a shorter gap (it catches up). Each frame's time
+    # since the first, against the log's, less the median of those errors (the first frame's
+    # own lateness), must be within the tolerance.
+    n = min(len(expected), len(received))
+    errors = [(received[i].timestamp - received[0].timestamp) - (expected[i].timestamp - expected[0].timestamp)
+              for i in range(n)]
+    median = sorted(errors)[n // 2] if n else 0.0
+    worst = max((abs(e - median) for e in errors), default=0.0)
+    for i, e in enumerate(errors):
+        if abs(e - median) > SCHEDULE_TOL_S:
+            failures.append(f"frame {i}: {(e - median) * 1e3:+.1f} ms off the log's schedule")
+    want_span = expected[n - 1].timestamp - expected[0].timestamp if n else 0.0
     span = received[-1].timestamp - received[0].timestamp if received else 0.0
+    if n > 1 and span < 0.8 * want_span:
+        failures.append(f"span {span:.3f} s for the log's {want_span:.3f} s: not paced")
     print(
         f"can_smoke: {len(received)}/{len(expected)} frames on {channel}, in order; "
-        f"span {span:.3f} s; worst gap error {worst * 1e3:.2f} ms (tolerance {GAP_TOL_S * 1e3:.0f} ms)"
+        f"span {span:.3f} s (the log's {want_span:.3f} s); worst schedule error {worst * 1e3:.2f} ms "
+        f"(tolerance {SCHEDULE_TOL_S * 1e3:.0f} ms)"
     )
     for f in failures:
         print(f"can_smoke: FAIL {f}", file=sys.stderr)
