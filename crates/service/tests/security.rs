@@ -250,6 +250,20 @@ async fn concurrent_opens_never_exceed_max_clients() {
     s.shutdown().await;
 }
 
+/// Serves `cfg` (with `[service.web]`) on loopback; the web display's address once it is bound,
+/// and the sender that stops the service.
+async fn serve_web(cfg: &ServiceConfig) -> (std::net::SocketAddr, tokio::sync::oneshot::Sender<()>) {
+    let svc = Service::new(cfg).unwrap();
+    let probe = svc.probe();
+    let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    tokio::spawn(svc.serve(listener, async move {
+        let _ = rx.await;
+    }));
+    wait_until(|| probe.web_addr().is_some()).await;
+    (probe.web_addr().unwrap(), tx)
+}
+
 /// A GET of `path` over TLS trusting `ca_pem`; the status line and the body.
 async fn https_get(port: u16, ca_pem: &str, path: &str) -> Result<(String, String), String> {
     https_get_as(port, ca_pem, None, path).await
@@ -307,15 +321,8 @@ async fn the_web_display_serves_https_with_the_service_certificate() {
     let p = pki();
     let mut cfg = tls_config(&p, false);
     cfg.service.web = Some(mirrorview_service::WebSection::on("127.0.0.1:0"));
-    let svc = Service::new(&cfg).unwrap();
-    let probe = svc.probe();
-    let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-    tokio::spawn(svc.serve(listener, async move {
-        let _ = rx.await;
-    }));
-    wait_until(|| probe.web_addr().is_some()).await;
-    let port = probe.web_addr().unwrap().port();
+    let (at, tx) = serve_web(&cfg).await;
+    let port = at.port();
     let mut got = Err(String::new());
     for _ in 0..50 {
         got = https_get(port, &p.ca_pem, "/api/views").await;
@@ -351,15 +358,8 @@ async fn the_web_display_with_client_ca_needs_a_client_certificate() {
     let p = pki();
     let mut cfg = tls_config(&p, true);
     cfg.service.web = Some(mirrorview_service::WebSection::on("127.0.0.1:0"));
-    let svc = Service::new(&cfg).unwrap();
-    let probe = svc.probe();
-    let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-    tokio::spawn(svc.serve(listener, async move {
-        let _ = rx.await;
-    }));
-    wait_until(|| probe.web_addr().is_some()).await;
-    let port = probe.web_addr().unwrap().port();
+    let (at, tx) = serve_web(&cfg).await;
+    let port = at.port();
     let mut got = Err(String::new());
     for _ in 0..50 {
         got = https_get_as(port, &p.ca_pem, Some(&p.client), "/api/views").await;
@@ -417,15 +417,7 @@ async fn silent_tls_connections_do_not_hold_up_a_page() {
     web.tls_handshake_timeout_ms = 3000;
     web.max_connections_per_addr = 64;
     cfg.service.web = Some(web);
-    let svc = Service::new(&cfg).unwrap();
-    let probe = svc.probe();
-    let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-    tokio::spawn(svc.serve(listener, async move {
-        let _ = rx.await;
-    }));
-    wait_until(|| probe.web_addr().is_some()).await;
-    let at = probe.web_addr().unwrap();
+    let (at, tx) = serve_web(&cfg).await;
     let mut silent = Vec::new();
     for _ in 0..50 {
         let s = tokio::net::TcpSocket::new_v4().unwrap();
