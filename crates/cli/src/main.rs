@@ -15,6 +15,8 @@ mod config;
 mod design;
 mod devices;
 mod image_io;
+#[cfg(feature = "sim")]
+mod monitor_cmd;
 mod restore_cmd;
 mod scratch;
 mod serve_cmd;
@@ -57,6 +59,10 @@ enum Command {
     /// truth seen directly from the mirror's focus.
     #[cfg(feature = "sim")]
     Sim(sim_cmd::SimArgs),
+    /// The blind-spot monitor offline on a simulated scene: every frame's per-side state
+    /// (clear, occupied, closing, alert, unavailable) and tracked objects, beside the truth.
+    #[cfg(feature = "sim")]
+    Monitor(monitor_cmd::MonitorArgs),
     /// Measure a unit: its lens (focal, principal point, distortion) and mirror pose from images
     /// of a checkerboard seen through the mirror; writes the config with what was measured.
     Calibrate(calibrate_cmd::CalibrateArgs),
@@ -110,6 +116,8 @@ fn main() -> ExitCode {
         Command::Bench(cmd) => bench::run(&cmd),
         #[cfg(feature = "sim")]
         Command::Sim(args) => sim_cmd::run(&args),
+        #[cfg(feature = "sim")]
+        Command::Monitor(args) => monitor_cmd::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Calibrate(args) => calibrate_cmd::run(&args),
         Command::Serve(args) => serve_cmd::serve(&args),
         #[cfg(feature = "sim")]

@@ -7,9 +7,10 @@ use crate::error::{Error, Result};
 #[serde(deny_unknown_fields)]
 pub struct EffectConfig {
     /// `self_occlusion`, `vignetting`, `noise`, `defocus`, `motion_blur`, `exposure`,
-    /// `lens_distortion`, `misalignment`, `antialias`.
+    /// `lens_distortion`, `misalignment`, `antialias`, `contact_shadow`.
     pub kind: String,
-    /// vignetting: darkening at the image circle's edge, [0, 1].
+    /// vignetting: darkening at the image circle's edge, [0, 1]; contact_shadow: darkening of
+    /// the ground under a vehicle, [0, 1].
     #[serde(default)]
     pub strength: Option<f64>,
     /// noise: shot-noise gain (variance = gain · signal, in DN), ≥ 0.
@@ -113,6 +114,12 @@ pub enum Effect {
         /// The pose.
         pose: mirrorview_optics::MirrorPose,
     },
+    /// Each vehicle darkens the ground under it: `1 − strength` inside its footprint, fading
+    /// linearly to none [`SHADOW_FADE_M`] beyond it (ambient occlusion, no sun direction).
+    ContactShadow {
+        /// Darkening inside the footprint.
+        strength: f64,
+    },
     /// Supersampling, `samples × samples` per pixel, over every pixel the mirror's image reaches
     /// (those its outline crosses included).
     Antialias {
@@ -134,13 +141,17 @@ impl Effect {
             Effect::LensDistortion { .. } => "lens_distortion",
             Effect::Misalignment { .. } => "misalignment",
             Effect::Antialias { .. } => "antialias",
+            Effect::ContactShadow { .. } => "contact_shadow",
         }
     }
 }
 
 /// Every effect kind, for messages.
 pub const KINDS: &str =
-    "self_occlusion, vignetting, noise, defocus, motion_blur, exposure, lens_distortion, misalignment, antialias";
+    "self_occlusion, vignetting, noise, defocus, motion_blur, exposure, lens_distortion, misalignment, antialias, contact_shadow";
+
+/// How far a contact shadow reaches beyond a vehicle's footprint (m).
+pub const SHADOW_FADE_M: f64 = 0.3;
 
 impl EffectConfig {
     /// Validates entry `i`: its kind, its parameters in range, no parameter of another kind.
@@ -175,6 +186,7 @@ impl EffectConfig {
             "lens_distortion" => &["k1", "k2"],
             "misalignment" => &["tilt_deg", "rotation_deg", "decenter_mm"],
             "antialias" => &["samples"],
+            "contact_shadow" => &["strength"],
             other => return Err(bad("kind", format!("{other:?}"), &format!("one of {KINDS}"))),
         };
         let given = [
@@ -260,6 +272,9 @@ impl EffectConfig {
                     )
                 })?;
                 Effect::Misalignment { pose }
+            }
+            "contact_shadow" => {
+                Effect::ContactShadow { strength: range("strength", self.strength, 0.6, 0.0, 1.0, false)? }
             }
             _ => Effect::Antialias { samples: samples(2, 8, 3)? },
         })

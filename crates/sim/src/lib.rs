@@ -10,6 +10,10 @@
 //!   file's).
 //! - **Pixels**: the camera's, centres at integer coordinates; pixels that see no mirror are black.
 //! - **Time**: seconds from the scene's start; objects move linearly with `velocity_mps`.
+//! - **Ego motion** (`[ego]`): the road and what stands on it (ground, lane marks, boxes, walls,
+//!   poles) move at −speed along x in the vehicle frame — in the road's own frame, which is the
+//!   vehicle frame at time 0, they stand still (or move at their `velocity_mps`); vehicles'
+//!   `velocity_mps` is relative to the ego.
 //! - **Determinism**: every random number is a hash of (seed, frame, pixel): the same bytes for
 //!   any thread count.
 
@@ -25,8 +29,10 @@ pub use effects::{Effect, EffectConfig, KINDS as EFFECT_KINDS};
 pub use error::{Error, Result};
 pub use render::{Image, Report, Stage};
 pub use scene::{
-    BoxConfig, Ground, GroundConfig, PoleConfig, Scene, SceneConfig, SkyConfig, TimeConfig, WallConfig,
+    BoxConfig, EgoMotion, EgoMotionConfig, Ground, GroundConfig, PoleConfig, Scene, SceneConfig, SkyConfig,
+    TimeConfig, VehicleBox, WallConfig,
 };
 pub use target::{
-    Board, BoardPoseConfig, TargetConfig, Truth, TruthBoard, TruthCamera, TruthFrame, TruthPose,
+    Board, BoardPoseConfig, TargetConfig, Truth, TruthBoard, TruthCamera, TruthFrame, TruthPose, TruthSide,
+    TruthVehicle, TruthZones,
 };

@@ -8,7 +8,7 @@ use mirrorview_optics::Target;
 use mirrorview_optics::Vec3;
 use rayon::prelude::*;
 
-use crate::effects::{gaussian, hash_unit, Effect};
+use crate::effects::{gaussian, hash_unit, Effect, SHADOW_FADE_M};
 use crate::error::Result;
 use crate::scene::{Face, Ground, Scene, Texture};
 
@@ -76,6 +76,25 @@ impl Scene {
         self.effects.iter().copied().find(|e| e.name() == name)
     }
 
+    /// The unit as rendered — the optics with the `lens_distortion` and `misalignment` effects
+    /// this scene lists — as a calibration would find it: what a detector reading these frames
+    /// through the unit's exact model must use.
+    pub fn unit_as_rendered(&self) -> Result<mirrorview_restore::Restorer> {
+        let mut unit = self.restorer.clone();
+        let mut rig = self.posed_rig.clone().unwrap_or_else(|| unit.rig.clone());
+        if let Some(Effect::LensDistortion { k1, k2 }) = self.effect("lens_distortion") {
+            let d = mirrorview_optics::Distortion { k1, k2, p1: 0.0, p2: 0.0 };
+            let cam = rig
+                .camera()
+                .clone()
+                .with_distortion(d)
+                .map_err(|e| crate::Error::Load { what: format!("lens_distortion: {e}") })?;
+            rig = mirrorview_optics::Rig::new(rig.mirror().clone(), cam).with_pose(*rig.pose());
+        }
+        unit.rig = rig;
+        Ok(unit)
+    }
+
     /// The world ray (vehicle frame, metres) of camera pixel `(u, v)`, or `None` where the camera
     /// sees no mirror. Applies lens distortion, misalignment and self-occlusion when listed;
     /// `Err(colour)` when the camera body blocks the ray.
@@ -124,6 +143,8 @@ impl Scene {
     /// Colour of the scene along a ray at time `t` (s), and the object hit (for motion blur).
     fn shade(&self, ray: &Ray, t: f64) -> [f64; 3] {
         let (o, d) = (ray.o, ray.d);
+        // The road has moved back by the ego's travel: road-frame x = vehicle-frame x + ego_m.
+        let ego_m = self.ego.displacement_m(t);
         let mut best = f64::INFINITY;
         let mut colour = None;
         if let Some(g) = &self.ground {
@@ -132,12 +153,19 @@ impl Scene {
                 if s > T_MIN_M && s < best {
                     best = s;
                     let p = o + d * s;
-                    colour = Some(ground_colour(g, p.x, p.y));
+                    let c = ground_colour(g, p.x + ego_m, p.y);
+                    colour = Some(match self.effect("contact_shadow") {
+                        Some(Effect::ContactShadow { strength }) => {
+                            let k = 1.0 - strength * self.shadow_at(p.x, p.y, t);
+                            c.map(|v| v * k)
+                        }
+                        _ => c,
+                    });
                 }
             }
         }
         for face in &self.faces {
-            if let Some((s, c)) = hit_face(face, o, d, t) {
+            if let Some((s, c)) = hit_face(face, o, d, t, if face.road { ego_m } else { 0.0 }) {
                 if s < best {
                     best = s;
                     colour = Some(c);
@@ -156,7 +184,7 @@ impl Scene {
             }
         }
         for p in &self.poles {
-            let (ox, oy) = (o.x - p.base[0] - p.velocity[0] * t, o.y - p.base[1] - p.velocity[1] * t);
+            let (ox, oy) = (o.x + ego_m - p.base[0] - p.velocity[0] * t, o.y - p.base[1] - p.velocity[1] * t);
             let a = d.x * d.x + d.y * d.y;
             if a <= 0.0 {
                 continue;
@@ -181,6 +209,24 @@ impl Scene {
         colour.unwrap_or_else(|| self.sky_colour(d))
     }
 
+    /// Contact shadow at ground point `(x, y)` (vehicle frame) at time `t`, in [0, 1]: 1 inside a
+    /// vehicle's footprint, falling linearly to 0 at [`SHADOW_FADE_M`] outside it.
+    fn shadow_at(&self, x: f64, y: f64, t: f64) -> f64 {
+        self.vehicles
+            .iter()
+            .map(|v| {
+                let c = v.center_m + v.velocity_mps * t;
+                let (s, co) = v.yaw_rad.sin_cos();
+                let (dx, dy) = (x - c.x, y - c.y);
+                // In the vehicle's own axes: distance outside its rectangle.
+                let (a, b) = (co * dx + s * dy, -s * dx + co * dy);
+                let ox = (a.abs() - v.size_m[0] / 2.0).max(0.0);
+                let oy = (b.abs() - v.size_m[1] / 2.0).max(0.0);
+                (1.0 - ox.hypot(oy) / SHADOW_FADE_M).max(0.0)
+            })
+            .fold(0.0, f64::max)
+    }
+
     fn sky_colour(&self, d: Vec3) -> [f64; 3] {
         let len = d.length();
         let e = if len > 0.0 { (d.z / len).clamp(-1.0, 1.0).asin() } else { 0.0 };
@@ -193,12 +239,14 @@ impl Scene {
     /// Whether the ray of camera pixel `(u, v)` can meet a moving object during `[t0, t1]`
     /// (slab test against each mover's swept box): motion blur resamples only those pixels.
     fn may_see_motion(&self, ray: &Ray, t0: f64, t1: f64) -> bool {
-        self.movers.iter().any(|&(_, lo, hi, v)| {
-            let (a, b) = (v * t0, v * t1);
-            let lo = Vec3::new(lo.x + a.x.min(b.x), lo.y + a.y.min(b.y), lo.z + a.z.min(b.z));
-            let hi = Vec3::new(hi.x + a.x.max(b.x), hi.y + a.y.max(b.y), hi.z + a.z.max(b.z));
-            slab(ray, lo, hi)
-        })
+        // A moving ego moves the whole road: every pixel may blur.
+        self.ego.moves()
+            || self.movers.iter().any(|&(_, lo, hi, v)| {
+                let (a, b) = (v * t0, v * t1);
+                let lo = Vec3::new(lo.x + a.x.min(b.x), lo.y + a.y.min(b.y), lo.z + a.z.min(b.z));
+                let hi = Vec3::new(hi.x + a.x.max(b.x), hi.y + a.y.max(b.y), hi.z + a.z.max(b.z));
+                slab(ray, lo, hi)
+            })
     }
 
     /// Renders the camera image at time `t` (s), frame number `frame` (for the noise), with the
@@ -430,12 +478,14 @@ fn slab(ray: &Ray, lo: Vec3, hi: Vec3) -> bool {
     t0 <= t1
 }
 
-fn hit_face(face: &Face, o: Vec3, d: Vec3, t: f64) -> Option<(f64, [f64; 3])> {
+/// The ray `o + s·d` against `face` at time `t`, the face moved back by `back_m` along x (the
+/// ego's travel, for the road's faces).
+fn hit_face(face: &Face, o: Vec3, d: Vec3, t: f64, back_m: f64) -> Option<(f64, [f64; 3])> {
     let den = d.dot(face.n);
     if den.abs() < 1e-12 {
         return None;
     }
-    let c = face.center + face.velocity * t;
+    let c = face.center + face.velocity * t - Vec3::new(back_m, 0.0, 0.0);
     let s = (c - o).dot(face.n) / den;
     if !(s > T_MIN_M) {
         return None;

@@ -50,6 +50,156 @@ pub struct SceneConfig {
     /// Planar calibration targets (checkerboards) at poses near the mirror.
     #[serde(default)]
     pub targets: Vec<crate::target::TargetConfig>,
+    /// The ego vehicle's motion (absent: standing still).
+    #[serde(default)]
+    pub ego: Option<EgoMotionConfig>,
+    /// The blind-spot zones the truth's occupancy is stated for (absent: the defaults, which
+    /// are also the monitor's).
+    #[serde(default)]
+    pub monitor: Option<mirrorview_monitor::MonitorConfig>,
+}
+
+/// `[ego]`: the ego vehicle's speed along its x axis. The road and everything on it (ground,
+/// lane marks, boxes, walls, poles) move at −speed in the vehicle frame; vehicles' velocities
+/// stay relative to the ego. Give `speed_mps` or `profile`, not both.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EgoMotionConfig {
+    /// A constant speed (m/s), [-20, 70].
+    #[serde(default)]
+    pub speed_mps: Option<f64>,
+    /// A speed profile: `[[t_s, speed_mps], …]`, times strictly increasing from ≥ 0, linear in
+    /// between, constant before the first and after the last point.
+    #[serde(default)]
+    pub profile: Option<Vec<[f64; 2]>>,
+}
+
+/// The ego's validated motion: a piecewise-linear speed over time.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct EgoMotion {
+    /// `(t_s, speed_mps)` points (empty: standing still).
+    points: Vec<(f64, f64)>,
+}
+
+impl EgoMotion {
+    /// Speed at `t` (m/s).
+    pub fn speed_mps(&self, t: f64) -> f64 {
+        let p = &self.points;
+        match p.len() {
+            0 => 0.0,
+            _ if t <= p[0].0 => p[0].1,
+            _ => {
+                for w in p.windows(2) {
+                    let ((t0, v0), (t1, v1)) = (w[0], w[1]);
+                    if t <= t1 {
+                        return v0 + (v1 - v0) * (t - t0) / (t1 - t0);
+                    }
+                }
+                p[p.len() - 1].1
+            }
+        }
+    }
+
+    /// Distance travelled from time 0 to `t` (m): the integral of the speed (exact for the
+    /// piecewise-linear profile: trapezoids).
+    pub fn displacement_m(&self, t: f64) -> f64 {
+        let p = &self.points;
+        if p.is_empty() {
+            return 0.0;
+        }
+        // ∫_0^t v: walk the segments, with the constant extensions before and after.
+        let integral_to = |t: f64| {
+            let mut acc = 0.0;
+            let mut last = (f64::NEG_INFINITY, p[0].1);
+            let first = p[0].0;
+            // From 0 (or t) to the first point: constant v0.
+            if t <= first {
+                return t * p[0].1;
+            }
+            acc += first * p[0].1;
+            last.0 = first;
+            for w in p.windows(2) {
+                let ((t0, v0), (t1, v1)) = (w[0], w[1]);
+                let end = t.min(t1);
+                let v_end = v0 + (v1 - v0) * (end - t0) / (t1 - t0);
+                acc += (end - t0) * (v0 + v_end) / 2.0;
+                last = (end, v_end);
+                if t <= t1 {
+                    return acc;
+                }
+            }
+            acc + (t - last.0) * p[p.len() - 1].1
+        };
+        integral_to(t)
+    }
+
+    /// Whether the ego moves at any time.
+    pub fn moves(&self) -> bool {
+        self.points.iter().any(|p| p.1 != 0.0)
+    }
+}
+
+impl EgoMotionConfig {
+    fn build(&self) -> Result<EgoMotion> {
+        let speed = |field: String, v: f64| {
+            if v.is_finite() && (-20.0..=70.0).contains(&v) {
+                Ok(v)
+            } else {
+                Err(bad(field, v, "in [-20, 70] m/s"))
+            }
+        };
+        match (self.speed_mps, &self.profile) {
+            (Some(_), Some(_)) => Err(bad("ego.profile", "(set)", "absent when ego.speed_mps is given")),
+            (None, None) => Ok(EgoMotion::default()),
+            (Some(v), None) => Ok(EgoMotion { points: vec![(0.0, speed("ego.speed_mps".into(), v)?)] }),
+            (None, Some(pts)) => {
+                if pts.is_empty() {
+                    return Err(bad("ego.profile", "[]", "at least one [t_s, speed_mps] point"));
+                }
+                let mut out: Vec<(f64, f64)> = Vec::with_capacity(pts.len());
+                for (i, [t, v]) in pts.iter().copied().enumerate() {
+                    let after = out.last().map_or(0.0, |l| l.0);
+                    if !(t.is_finite() && t >= 0.0 && (out.is_empty() || t > after)) {
+                        return Err(bad(
+                            format!("ego.profile[{i}][0]"),
+                            t,
+                            "finite, ≥ 0, after the previous point's time",
+                        ));
+                    }
+                    out.push((t, speed(format!("ego.profile[{i}][1]"), v)?));
+                }
+                Ok(EgoMotion { points: out })
+            }
+        }
+    }
+}
+
+/// A vehicle as the truth states it at time 0.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct VehicleBox {
+    /// Index in `[[vehicles]]`.
+    pub index: usize,
+    /// Centre at time 0 (m).
+    pub center_m: Vec3,
+    /// Size (m).
+    pub size_m: [f64; 3],
+    /// Heading (rad).
+    pub yaw_rad: f64,
+    /// Velocity relative to the ego (m/s).
+    pub velocity_mps: Vec3,
+}
+
+impl VehicleBox {
+    /// The footprint at time `t` (s).
+    pub fn footprint(&self, t: f64) -> mirrorview_monitor::Footprint {
+        let c = self.center_m + self.velocity_mps * t;
+        mirrorview_monitor::Footprint {
+            center_m: [c.x, c.y],
+            size_m: [self.size_m[0], self.size_m[1]],
+            yaw_rad: self.yaw_rad,
+            velocity_mps: [self.velocity_mps.x, self.velocity_mps.y],
+        }
+    }
 }
 
 /// `[time]`.
@@ -219,6 +369,9 @@ pub struct Face {
     pub velocity: Vec3,
     /// Index of the object the face belongs to (motion blur groups faces by object).
     pub object: usize,
+    /// Part of the road (boxes, walls): moves at −ego speed on top of `velocity`; vehicles' faces
+    /// are not (their velocity is relative to the ego).
+    pub road: bool,
 }
 
 /// A vertical cylinder.
@@ -300,6 +453,12 @@ pub struct Scene {
     /// The rig as rendered when the `misalignment` effect poses the mirror (built once here, not
     /// per pixel).
     pub(crate) posed_rig: Option<mirrorview_optics::Rig>,
+    /// The ego's motion.
+    pub ego: EgoMotion,
+    /// The vehicles, for the truth and their contact shadows.
+    pub vehicles: Vec<VehicleBox>,
+    /// The zones the truth's occupancy is stated for.
+    pub zones: mirrorview_monitor::Zones,
 }
 
 fn bad(field: impl Into<String>, value: impl std::fmt::Debug, allowed: impl Into<String>) -> Error {
@@ -343,9 +502,15 @@ fn texture(
 impl SceneConfig {
     /// Reads a scene file and the optics config it names (relative to the scene's folder).
     pub fn load(path: &Path) -> Result<Scene> {
+        Self::load_with_effects(path, &[])
+    }
+
+    /// [`Self::load`], with `extra` effects appended to the scene's own (a scene re-run with
+    /// noise, defocus or an exposure change).
+    pub fn load_with_effects(path: &Path, extra: &[EffectConfig]) -> Result<Scene> {
         let text = std::fs::read_to_string(path)
             .map_err(|e| Error::Load { what: format!("reading {}: {e}", path.display()) })?;
-        let cfg: SceneConfig = toml::from_str(&text)
+        let mut cfg: SceneConfig = toml::from_str(&text)
             .map_err(|e| Error::Load { what: format!("parsing {}: {e}", path.display()) })?;
         let optics_path = path.parent().unwrap_or(Path::new(".")).join(&cfg.optics);
         let optics_text = std::fs::read_to_string(&optics_path).map_err(|e| Error::Load {
@@ -353,6 +518,7 @@ impl SceneConfig {
         })?;
         let optics: Config = toml::from_str(&optics_text)
             .map_err(|e| Error::Load { what: format!("parsing {}: {e}", optics_path.display()) })?;
+        cfg.effects.extend_from_slice(extra);
         cfg.build(optics)
     }
 
@@ -425,6 +591,7 @@ impl SceneConfig {
             }),
         };
         let mut faces = Vec::new();
+        let mut vehicles = Vec::new();
         let mut movers = Vec::new();
         let mut object = 0usize;
         for (list, name, default_tex) in
@@ -475,8 +642,18 @@ impl SceneConfig {
                             texture: tex,
                             velocity: vel,
                             object,
+                            road: name == "boxes",
                         });
                     }
+                }
+                if name == "vehicles" {
+                    vehicles.push(VehicleBox {
+                        index: i,
+                        center_m: c,
+                        size_m: size,
+                        yaw_rad: b.yaw_deg.to_radians(),
+                        velocity_mps: vel,
+                    });
                 }
                 if vel != Vec3::ZERO {
                     let r = half[0].hypot(half[1]);
@@ -508,6 +685,7 @@ impl SceneConfig {
                 texture: texture(f, w.texture.as_deref(), Texture::Solid, w.square_m, 0.25)?,
                 velocity: Vec3::ZERO,
                 object,
+                road: true,
             });
             object += 1;
         }
@@ -550,7 +728,13 @@ impl SceneConfig {
             Effect::Misalignment { pose } => Some(restorer.rig.with_pose(*pose)),
             _ => None,
         });
+        let ego = self.ego.as_ref().map(EgoMotionConfig::build).transpose()?.unwrap_or_default();
+        let monitor = self.monitor.unwrap_or_default();
+        let zones = monitor.zones.build(&monitor.ego).map_err(|e| Error::Load { what: e.to_string() })?;
         Ok(Scene {
+            ego,
+            vehicles,
+            zones,
             posed_rig,
             targets,
             restorer,
@@ -568,6 +752,52 @@ impl SceneConfig {
 }
 
 impl Scene {
+    /// Every vehicle's box at time `t` (s).
+    pub fn truth_vehicles(&self, t: f64) -> Vec<crate::target::TruthVehicle> {
+        self.vehicles
+            .iter()
+            .map(|v| {
+                let c = v.center_m + v.velocity_mps * t;
+                let fp = v.footprint(t);
+                crate::target::TruthVehicle {
+                    vehicle: v.index,
+                    center_m: [c.x, c.y, c.z],
+                    size_m: v.size_m,
+                    yaw_deg: v.yaw_rad.to_degrees(),
+                    velocity_mps: v.velocity_mps.to_array(),
+                    front_x_m: fp.front_x_m(),
+                    ttc_s: self.zones.ttc_s(fp.front_x_m(), v.velocity_mps.x),
+                }
+            })
+            .collect()
+    }
+
+    /// What each side's zones hold at time `t` (s).
+    pub fn truth_zones(&self, t: f64) -> crate::target::TruthZones {
+        use mirrorview_monitor::Side;
+        let side = |s: Side| {
+            let mut out = crate::target::TruthSide::default();
+            for v in &self.vehicles {
+                let o = self.zones.occupancy(s, &v.footprint(t));
+                if o.in_blind {
+                    out.blind.push(v.index);
+                }
+                if o.closing {
+                    out.closing.push(v.index);
+                }
+            }
+            out.state = if !out.blind.is_empty() {
+                "occupied"
+            } else if !out.closing.is_empty() {
+                "closing"
+            } else {
+                "clear"
+            };
+            out
+        };
+        crate::target::TruthZones { left: side(Side::Left), right: side(Side::Right) }
+    }
+
     /// Number of frames of the sequence (at least 1).
     pub fn frame_count(&self) -> u64 {
         ((self.duration_s * self.fps).round() as u64).max(1)
@@ -603,6 +833,10 @@ impl Scene {
                 .map(|(k, file)| TruthFrame {
                     file: file.clone(),
                     time_s: *k as f64 / self.fps,
+                    ego_speed_mps: self.ego.speed_mps(*k as f64 / self.fps),
+                    ego_travel_m: self.ego.displacement_m(*k as f64 / self.fps),
+                    vehicles: self.truth_vehicles(*k as f64 / self.fps),
+                    zones: self.truth_zones(*k as f64 / self.fps),
                     boards: self
                         .targets
                         .iter()

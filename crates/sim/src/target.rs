@@ -184,6 +184,54 @@ pub struct TruthFrame {
     pub time_s: f64,
     /// Each board and its pose in this frame.
     pub boards: Vec<TruthBoard>,
+    /// The ego's speed (m/s) and its travel since time 0 (m).
+    pub ego_speed_mps: f64,
+    /// The ego's travel since time 0 (m).
+    pub ego_travel_m: f64,
+    /// Every vehicle's box in the vehicle frame.
+    pub vehicles: Vec<TruthVehicle>,
+    /// What the zones hold, per side.
+    pub zones: TruthZones,
+}
+
+/// One vehicle in one frame (vehicle frame, ISO 8855).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct TruthVehicle {
+    /// Index in `[[vehicles]]`.
+    pub vehicle: usize,
+    /// Box centre (m).
+    pub center_m: [f64; 3],
+    /// Box size (m).
+    pub size_m: [f64; 3],
+    /// Heading (degrees).
+    pub yaw_deg: f64,
+    /// Velocity relative to the ego (m/s).
+    pub velocity_mps: [f64; 3],
+    /// Its front (largest x of its footprint, m).
+    pub front_x_m: f64,
+    /// Time-to-contact with the rear bumper line (s), when closing.
+    pub ttc_s: Option<f64>,
+}
+
+/// Both sides' zones in one frame.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct TruthZones {
+    /// Left (+y).
+    pub left: TruthSide,
+    /// Right (−y).
+    pub right: TruthSide,
+}
+
+/// One side's zones in one frame.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct TruthSide {
+    /// Vehicles (indices) overlapping the blind-spot zone.
+    pub blind: Vec<usize>,
+    /// Vehicles in the closing zone with a time-to-contact within the limit.
+    pub closing: Vec<usize>,
+    /// The state a perfect monitor reports without a turn signal: `occupied` when the blind
+    /// list is not empty, else `closing` when that list is not, else `clear`.
+    pub state: &'static str,
 }
 
 /// One board in one frame.

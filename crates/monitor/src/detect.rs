@@ -1,0 +1,495 @@
+//! The detector of one side: structure that does not move with the road.
+//!
+//! Each frame the side's ground grid ([`crate::grid::Grid`]) is sampled. The road moves backward
+//! in the vehicle frame by the ego's displacement `Δ = ∫ v dt`, so the road seen at cell `x` now
+//! was at `x + Δ` in an earlier frame: the earlier grid shifted by `Δ` (linear interpolation
+//! along x) predicts the current one wherever the cell shows road. Where it does not — a
+//! vehicle moving relative to the road, anything standing above it (which the ground mapping
+//! smears radially away from the camera and which moves by a different amount) — the residual
+//! `|G_now − shift(G_then)|` is large. The residual takes the best of the shifts `Δ ± 1 cell`,
+//! so a sharp road edge (a lane dash) misregistered by a fraction of a cell leaves nothing.
+//!
+//! Cells above `max(MIN_THRESHOLD_DN, K_SIGMA · 1.4826 · median residual)` form a mask, closed
+//! along x (fragments of one vehicle's textured parts) and y, then split into connected blobs;
+//! a blob too small, too thin across or too short is dropped. Each blob gives a measurement:
+//! its largest x (the front of a vehicle behind the camera: the ground mapping smears all of a
+//! vehicle's body backward and outward, never forward of its front bottom edge), its smallest
+//! x, and its nearest y to the ego.
+//!
+//! The ego displacement comes from the speed signal when one is mapped and plausible, else from
+//! the ground itself: the shift that best aligns the two grids (median residual, searched over
+//! ±`MAX_SPEED_MPS`), refined to a fraction of a cell by a parabola through the best three.
+
+use crate::grid::{Grid, CELL_M};
+
+/// Lowest residual that counts as structure (DN of luma): above the simulator's road aggregate
+/// (±8 DN on 5 cm) averaged over a cell and misregistered, which stays under 12 DN.
+pub const MIN_THRESHOLD_DN: f32 = 22.0;
+/// The threshold in robust standard deviations of the frame's residual (noise adapts it).
+pub const K_SIGMA: f32 = 5.0;
+/// Gaps closed along x (cells): the textured parts of one vehicle (front, window edges,
+/// wheels, rear) are separated by uniform paint up to ~2 m long.
+pub const CLOSE_X_CELLS: usize = 20;
+/// Gaps closed along y (cells).
+pub const CLOSE_Y_CELLS: usize = 2;
+/// A blob needs this many cells (0.3 m²).
+pub const MIN_BLOB_CELLS: usize = 30;
+/// … and this extent across (m): more than a lane line (0.15 m) smeared by a cell either side.
+pub const MIN_BLOB_WIDTH_M: f64 = 0.45;
+/// … and along x (m).
+pub const MIN_BLOB_LENGTH_M: f64 = 0.4;
+/// Fastest ego speed searched for by the ground estimate (m/s, 252 km/h).
+pub const MAX_SPEED_MPS: f64 = 70.0;
+/// A speed signal that changes faster than this is not believed for that frame (m/s²; a car
+/// brakes at ~10).
+pub const MAX_ACCEL_MPS2: f64 = 15.0;
+/// Compared frames are at least this far apart in time (s) where the road moves slowly, so a
+/// slow vehicle's motion exceeds the ±1 cell tolerance.
+pub const MIN_LAG_S: f64 = 0.2;
+/// … and the road's shift between them reaches at least this (m) before the lag grows.
+pub const MIN_SHIFT_M: f64 = 0.8;
+/// History kept (frames).
+pub const HISTORY: usize = 16;
+
+/// One blob: what the detector saw in one frame.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct Blob {
+    /// Largest x (m): a vehicle's front when behind the camera.
+    pub front_x_m: f64,
+    /// Smallest x (m).
+    pub rear_x_m: f64,
+    /// Nearest y to the ego (m, signed).
+    pub near_y_m: f64,
+    /// Cells.
+    pub cells: usize,
+    /// Cells in the blind-spot zone.
+    pub blind_cells: usize,
+}
+
+/// How the ego's displacement between the compared frames was found.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SpeedSource {
+    /// The mapped speed signal.
+    Can,
+    /// The ground's own motion.
+    Ground,
+}
+
+/// The detector's result for one frame.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct Detection {
+    /// The blobs.
+    pub blobs: Vec<Blob>,
+    /// The ego speed used (m/s).
+    pub speed_mps: f64,
+    /// Where it came from.
+    pub speed_source: SpeedSource,
+    /// The residual threshold used (DN).
+    pub threshold_dn: f32,
+    /// Median residual over the seen cells (DN): how well the road was predicted.
+    pub median_residual_dn: f32,
+}
+
+/// Why a side's detector could not run on a frame.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Blind {
+    /// No earlier frame far enough back yet.
+    Starting,
+    /// The road is too dark to see (mean luma below the limit).
+    TooDark,
+    /// The road is saturated.
+    TooBright,
+    /// The road shows no texture (defocus, fog, a covered lens).
+    NoContrast,
+    /// The road's motion matches neither the speed signal nor any shift.
+    NoGroundMatch,
+}
+
+impl Blind {
+    /// A short name for logs and the wire.
+    pub fn name(self) -> &'static str {
+        match self {
+            Blind::Starting => "starting",
+            Blind::TooDark => "too_dark",
+            Blind::TooBright => "too_bright",
+            Blind::NoContrast => "no_contrast",
+            Blind::NoGroundMatch => "no_ground_match",
+        }
+    }
+}
+
+/// Mean luma below this: too dark (DN).
+pub const MIN_MEAN_DN: f32 = 25.0;
+/// Mean luma above this: saturated (DN).
+pub const MAX_MEAN_DN: f32 = 235.0;
+/// Mean absolute difference between neighbouring cells along x below this: no texture (DN).
+pub const MIN_CONTRAST_DN: f32 = 0.5;
+/// The best ground shift's median residual above this: no match (DN).
+pub const MAX_MATCH_DN: f32 = 10.0;
+
+/// One side's detector: the grid and its history.
+#[derive(Clone, Debug)]
+pub struct Detector {
+    grid: Grid,
+    /// Past grids, newest last: (time s, luma).
+    history: std::collections::VecDeque<(f64, Vec<f32>)>,
+    /// The last speed used (m/s) and when.
+    last_speed: Option<(f64, f64)>,
+    scratch: Scratch,
+}
+
+#[derive(Clone, Debug, Default)]
+struct Scratch {
+    residual: Vec<f32>,
+    values: Vec<f32>,
+    mask: Vec<bool>,
+    label: Vec<u32>,
+    stack: Vec<usize>,
+}
+
+impl Detector {
+    /// A detector on `grid`.
+    pub fn new(grid: Grid) -> Detector {
+        Detector { grid, history: Default::default(), last_speed: None, scratch: Scratch::default() }
+    }
+
+    /// The grid.
+    pub fn grid(&self) -> &Grid {
+        &self.grid
+    }
+
+    /// Runs on the grid `now` sampled at `t_s`; `speed_mps` is the speed signal's value, if any.
+    pub fn run(&mut self, t_s: f64, now: Vec<f32>, speed_mps: Option<f64>) -> Result<Detection, Blind> {
+        let health = self.health(&now);
+        // The speed signal, where it is plausible (finite, within range, not jumping).
+        let dt_prev = self.history.back().map(|h| t_s - h.0).filter(|d| *d > 0.0);
+        let can = speed_mps.filter(|v| v.is_finite() && v.abs() <= MAX_SPEED_MPS).filter(|v| {
+            match (self.last_speed, dt_prev) {
+                (Some((_, last)), Some(dt)) => (v - last).abs() <= MAX_ACCEL_MPS2 * dt.max(1e-3) + 0.5,
+                _ => true,
+            }
+        });
+        let result = match health {
+            Err(b) => Err(b),
+            Ok(()) => self.detect(t_s, &now, can),
+        };
+        // The speed used (or the signal, or the last one) is the next frame's prior.
+        let v = match &result {
+            Ok(d) => Some(d.speed_mps),
+            Err(_) => can.or(self.last_speed.map(|s| s.1)),
+        };
+        if let Some(v) = v {
+            self.last_speed = Some((t_s, v));
+        }
+        if self.history.len() == HISTORY {
+            self.history.pop_front();
+        }
+        self.history.push_back((t_s, now));
+        result
+    }
+
+    fn health(&self, g: &[f32]) -> Result<(), Blind> {
+        let grid = &self.grid;
+        let (mut sum, mut n) = (0f64, 0usize);
+        for (v, &ok) in g.iter().zip(&grid.valid) {
+            if ok {
+                sum += f64::from(*v);
+                n += 1;
+            }
+        }
+        if n == 0 {
+            return Err(Blind::NoContrast);
+        }
+        let mean = (sum / n as f64) as f32;
+        if mean < MIN_MEAN_DN {
+            return Err(Blind::TooDark);
+        }
+        if mean > MAX_MEAN_DN {
+            return Err(Blind::TooBright);
+        }
+        let mut diffs = Vec::with_capacity(n);
+        for j in 0..grid.ny {
+            for i in 1..grid.nx {
+                let (a, b) = (j * grid.nx + i - 1, j * grid.nx + i);
+                if grid.valid[a] && grid.valid[b] {
+                    diffs.push((g[a] - g[b]).abs());
+                }
+            }
+        }
+        let contrast = diffs.iter().sum::<f32>() / diffs.len().max(1) as f32;
+        if diffs.is_empty() || contrast < MIN_CONTRAST_DN {
+            return Err(Blind::NoContrast);
+        }
+        Ok(())
+    }
+
+    /// The earlier frame to compare with: the newest one at least `MIN_LAG_S` back or whose
+    /// road shift reaches `MIN_SHIFT_M` (at the speed `v`), the oldest kept otherwise.
+    fn reference(&self, t_s: f64, v: f64) -> Option<usize> {
+        let mut pick = None;
+        for (k, (t, _)) in self.history.iter().enumerate().rev() {
+            let lag = t_s - t;
+            if lag <= 0.0 {
+                continue;
+            }
+            pick = Some(k);
+            if lag >= MIN_LAG_S || (v * lag).abs() >= MIN_SHIFT_M {
+                break;
+            }
+        }
+        pick
+    }
+
+    fn detect(&mut self, t_s: f64, now: &[f32], can: Option<f64>) -> Result<Detection, Blind> {
+        let guess = can.or(self.last_speed.map(|s| s.1)).unwrap_or(0.0);
+        let Some(k) = self.reference(t_s, guess) else { return Err(Blind::Starting) };
+        if t_s - self.history[k].0 < MIN_LAG_S * 0.5
+            && (guess * (t_s - self.history[k].0)).abs() < MIN_SHIFT_M
+        {
+            return Err(Blind::Starting);
+        }
+        let (t_ref, ref_grid) = &self.history[k];
+        let lag = t_s - t_ref;
+        let ref_grid = ref_grid.clone();
+        let (speed_mps, speed_source, shift_m) = match can {
+            Some(v) => {
+                let shift = v * lag;
+                let m = self.median_residual(now, &ref_grid, shift);
+                // Believe the signal unless the ground disagrees clearly.
+                let (g_shift, g_m) = self.ground_shift(now, &ref_grid, lag);
+                if m.is_some_and(|m| m <= MAX_MATCH_DN) || g_m.is_none_or(|g| m.is_some_and(|m| m <= g * 1.5))
+                {
+                    (v, SpeedSource::Can, shift)
+                } else if g_m.is_some_and(|g| g <= MAX_MATCH_DN) {
+                    (g_shift / lag, SpeedSource::Ground, g_shift)
+                } else {
+                    return Err(Blind::NoGroundMatch);
+                }
+            }
+            None => {
+                let (g_shift, g_m) = self.ground_shift(now, &ref_grid, lag);
+                if g_m.is_some_and(|g| g <= MAX_MATCH_DN) {
+                    (g_shift / lag, SpeedSource::Ground, g_shift)
+                } else {
+                    return Err(Blind::NoGroundMatch);
+                }
+            }
+        };
+        self.residual(now, &ref_grid, shift_m);
+        let s = &mut self.scratch;
+        s.values.clear();
+        s.values.extend(s.residual.iter().copied().filter(|r| r.is_finite()));
+        let med = median(&mut s.values).unwrap_or(0.0);
+        let threshold_dn = MIN_THRESHOLD_DN.max(K_SIGMA * 1.4826 * med);
+        let blobs = self.blobs(threshold_dn);
+        Ok(Detection { blobs, speed_mps, speed_source, threshold_dn, median_residual_dn: med })
+    }
+
+    /// `G_then` at `x + shift` for cell `(i, j)`, linear along x; `None` off the grid or unseen.
+    #[inline]
+    fn shifted(&self, then: &[f32], i: usize, j: usize, shift_cells: f64) -> Option<f32> {
+        let g = &self.grid;
+        let pos = i as f64 + shift_cells;
+        if !(pos >= 0.0) || pos > (g.nx - 1) as f64 {
+            return None;
+        }
+        let i0 = (pos.floor() as usize).min(g.nx - 1);
+        let i1 = (i0 + 1).min(g.nx - 1);
+        let f = (pos - i0 as f64) as f32;
+        let (a, b) = (j * g.nx + i0, j * g.nx + i1);
+        (g.valid[a] && g.valid[b]).then(|| then[a] * (1.0 - f) + then[b] * f)
+    }
+
+    /// Residual per cell at the road shift `shift_m` (NaN where it cannot be computed).
+    fn residual(&mut self, now: &[f32], then: &[f32], shift_m: f64) {
+        let g = &self.grid;
+        let sc = shift_m / CELL_M;
+        let mut out = std::mem::take(&mut self.scratch.residual);
+        out.clear();
+        out.resize(g.nx * g.ny, f32::NAN);
+        for j in 0..g.ny {
+            for i in 0..g.nx {
+                let c = j * g.nx + i;
+                if !g.valid[c] {
+                    continue;
+                }
+                let best = [-1.0, 0.0, 1.0]
+                    .iter()
+                    .filter_map(|d| self.shifted(then, i, j, sc + d))
+                    .map(|p| (now[c] - p).abs())
+                    .fold(f32::INFINITY, f32::min);
+                if best.is_finite() {
+                    out[c] = best;
+                }
+            }
+        }
+        self.scratch.residual = out;
+    }
+
+    /// Median of the plain residual at `shift_m` (no tolerance) over cells with data; on a
+    /// sparse subset (every 2nd row and column) for speed.
+    fn median_residual(&self, now: &[f32], then: &[f32], shift_m: f64) -> Option<f32> {
+        let g = &self.grid;
+        let sc = shift_m / CELL_M;
+        let mut v = Vec::with_capacity(g.nx * g.ny / 4);
+        for j in (0..g.ny).step_by(2) {
+            for i in (0..g.nx).step_by(2) {
+                let c = j * g.nx + i;
+                if g.valid[c] {
+                    if let Some(p) = self.shifted(then, i, j, sc) {
+                        v.push((now[c] - p).abs());
+                    }
+                }
+            }
+        }
+        if v.len() < 50 {
+            return None;
+        }
+        median(&mut v)
+    }
+
+    /// The shift (m) that best predicts `now` from `then`, searched over ±`MAX_SPEED_MPS·lag`
+    /// in cells, refined by a parabola; and its median residual.
+    fn ground_shift(&self, now: &[f32], then: &[f32], lag: f64) -> (f64, Option<f32>) {
+        let max_cells = ((MAX_SPEED_MPS * lag / CELL_M).ceil() as i64).min(self.grid.nx as i64 / 2);
+        let mut best: Option<(i64, f32)> = None;
+        let mut scores = std::collections::HashMap::new();
+        for k in -max_cells..=max_cells {
+            if let Some(m) = self.median_residual(now, then, k as f64 * CELL_M) {
+                scores.insert(k, m);
+                if best.is_none_or(|(_, b)| m < b) {
+                    best = Some((k, m));
+                }
+            }
+        }
+        let Some((k, m)) = best else { return (0.0, None) };
+        let mut shift = k as f64;
+        if let (Some(&a), Some(&c)) = (scores.get(&(k - 1)), scores.get(&(k + 1))) {
+            let den = f64::from(a) - 2.0 * f64::from(m) + f64::from(c);
+            if den > 0.0 {
+                shift += (0.5 * (f64::from(a) - f64::from(c)) / den).clamp(-0.5, 0.5);
+            }
+        }
+        let refined = self.median_residual(now, then, shift * CELL_M).map_or(m, |r| r.min(m));
+        (shift * CELL_M, Some(refined))
+    }
+
+    fn blobs(&mut self, threshold: f32) -> Vec<Blob> {
+        let g = &self.grid;
+        let (nx, ny) = (g.nx, g.ny);
+        let s = &mut self.scratch;
+        s.mask.clear();
+        s.mask.extend(s.residual.iter().map(|&r| r > threshold));
+        close(&mut s.mask, nx, ny, 1, nx, CLOSE_X_CELLS);
+        close(&mut s.mask, ny, nx, nx, 1, CLOSE_Y_CELLS);
+        s.label.clear();
+        s.label.resize(nx * ny, 0);
+        let mut blobs = Vec::new();
+        let mut next = 1u32;
+        for start in 0..nx * ny {
+            if !s.mask[start] || s.label[start] != 0 {
+                continue;
+            }
+            s.stack.clear();
+            s.stack.push(start);
+            s.label[start] = next;
+            let (mut i_min, mut i_max, mut near) = (usize::MAX, 0usize, f64::INFINITY);
+            let (mut j_min, mut j_max) = (usize::MAX, 0usize);
+            let (mut cells, mut blind_cells) = (0usize, 0usize);
+            while let Some(c) = s.stack.pop() {
+                let (i, j) = (c % nx, c / nx);
+                cells += 1;
+                blind_cells += usize::from(g.in_blind[c]);
+                i_min = i_min.min(i);
+                i_max = i_max.max(i);
+                j_min = j_min.min(j);
+                j_max = j_max.max(j);
+                near = near.min(g.y_m(j).abs());
+                let mut push = |n: usize| {
+                    if s.mask[n] && s.label[n] == 0 {
+                        s.label[n] = next;
+                        s.stack.push(n);
+                    }
+                };
+                if i > 0 {
+                    push(c - 1);
+                }
+                if i + 1 < nx {
+                    push(c + 1);
+                }
+                if j > 0 {
+                    push(c - nx);
+                }
+                if j + 1 < ny {
+                    push(c + nx);
+                }
+            }
+            next += 1;
+            let length = (i_max - i_min + 1) as f64 * CELL_M;
+            let width = (j_max - j_min + 1) as f64 * CELL_M;
+            if cells < MIN_BLOB_CELLS || width < MIN_BLOB_WIDTH_M || length < MIN_BLOB_LENGTH_M {
+                continue;
+            }
+            blobs.push(Blob {
+                front_x_m: g.x_m(i_max) + CELL_M / 2.0,
+                rear_x_m: g.x_m(i_min) - CELL_M / 2.0,
+                near_y_m: g.side.sign() * (near - CELL_M / 2.0),
+                cells,
+                blind_cells,
+            });
+        }
+        blobs
+    }
+}
+
+/// Fills runs of false of at most `gap` between two true cells along lines of `mask`: `lines`
+/// lines of `len` cells, cell `k` of line `l` at `l * line_stride + k * step`.
+fn close(mask: &mut [bool], len: usize, lines: usize, step: usize, line_stride: usize, gap: usize) {
+    for l in 0..lines {
+        let at = |k: usize| l * line_stride + k * step;
+        let mut last: Option<usize> = None;
+        for k in 0..len {
+            if mask[at(k)] {
+                if let Some(p) = last {
+                    if k - p > 1 && k - p - 1 <= gap {
+                        for q in p + 1..k {
+                            mask[at(q)] = true;
+                        }
+                    }
+                }
+                last = Some(k);
+            }
+        }
+    }
+}
+
+/// Median (upper of the two middle values) of `v`, reordering it; `None` when empty.
+pub(crate) fn median(v: &mut [f32]) -> Option<f32> {
+    if v.is_empty() {
+        return None;
+    }
+    let mid = v.len() / 2;
+    let (_, m, _) = v.select_nth_unstable_by(mid, f32::total_cmp);
+    Some(*m)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn close_fills_short_gaps_only() {
+        let mut m = vec![true, false, false, true, false, false, false, true];
+        close(&mut m, 8, 1, 1, 8, 2);
+        assert_eq!(m, [true, true, true, true, false, false, false, true]);
+    }
+
+    #[test]
+    fn median_of_odd_and_even() {
+        assert_eq!(median(&mut [3.0, 1.0, 2.0]), Some(2.0));
+        assert_eq!(median(&mut [4.0, 1.0, 3.0, 2.0]), Some(3.0));
+        assert_eq!(median(&mut []), None);
+    }
+}

@@ -1,0 +1,142 @@
+//! The ground grid of one side: cells on the road (`z = 0`, vehicle frame) covering the side's
+//! blind-spot and closing zones, each cell's sample points mapped to camera pixels once through
+//! the unit's exact forward model (`Rig::solve_target`: the calibrated, posed, distorted unit),
+//! then sampled from every frame (bilinear, luma).
+
+use mirrorview_optics::{Target, Vec3, Warm};
+use mirrorview_restore::Restorer;
+
+use crate::frame::FrameRef;
+use crate::zones::{Side, Zones};
+
+/// Cell side along x and y (m). 0.1 m resolves a lane line (0.15 m) and keeps the grid of a
+/// side (35 m × 2.5 m) at 8750 cells.
+pub const CELL_M: f64 = 0.1;
+/// Sample points per cell along each axis (2 × 2): a cell is the mean of four bilinear
+/// samples, which keeps the road's 5 cm aggregate from aliasing into frame-to-frame residual.
+pub const SUB: usize = 2;
+/// How far the grid reaches ahead of the blind-spot zone (m): the road that slides back into
+/// the zone between two compared frames comes from there (2.5 m is 0.1 s at 25 m/s).
+pub const AHEAD_M: f64 = 2.5;
+
+/// One side's grid.
+#[derive(Clone, Debug)]
+pub struct Grid {
+    /// The side.
+    pub side: Side,
+    /// x of the first column's lower edge (m).
+    pub x0_m: f64,
+    /// y of the first row's lower edge (m).
+    pub y0_m: f64,
+    /// Columns (along x).
+    pub nx: usize,
+    /// Rows (along y).
+    pub ny: usize,
+    /// Per cell, `SUB²` camera pixels `[u, v]` (row-major cells: `j * nx + i`).
+    samples: Vec<[f32; 2]>,
+    /// Whether every sample of a cell lands on the sensor through the mirror.
+    pub valid: Vec<bool>,
+    /// Cells whose centre lies in the blind-spot zone.
+    pub in_blind: Vec<bool>,
+    /// Cells whose centre lies in the closing zone.
+    pub in_closing: Vec<bool>,
+}
+
+impl Grid {
+    /// Maps the grid of `side` through the unit `unit` (rig and mount).
+    pub fn new(unit: &Restorer, zones: &Zones, side: Side) -> Grid {
+        let z = zones.side(side);
+        let x0_m = z.closing.x_m[0];
+        let x1_m = z.blind.x_m[1] + AHEAD_M;
+        let (y0_m, y1_m) = (z.blind.y_m[0], z.blind.y_m[1]);
+        let nx = ((x1_m - x0_m) / CELL_M).round().max(1.0) as usize;
+        let ny = ((y1_m - y0_m) / CELL_M).round().max(1.0) as usize;
+        let cam = unit.rig.camera();
+        let (w, h) = (f64::from(cam.width()), f64::from(cam.height()));
+        let mount = &unit.mount;
+        let mut samples = vec![[0f32; 2]; nx * ny * SUB * SUB];
+        let mut valid = vec![true; nx * ny];
+        for j in 0..ny {
+            for sj in 0..SUB {
+                let mut warm = Warm::default();
+                for i in 0..nx {
+                    for si in 0..SUB {
+                        let x = x0_m + (i as f64 + (si as f64 + 0.5) / SUB as f64) * CELL_M;
+                        let y = y0_m + (j as f64 + (sj as f64 + 0.5) / SUB as f64) * CELL_M;
+                        let p = Vec3::new(x, y, 0.0) - mount.position_m;
+                        let p_mirror_mm = mount.mirror_from_vehicle.apply(p) * 1e3;
+                        let px = unit.rig.solve_target(Target::Point(p_mirror_mm), &mut warm).pixel();
+                        let cell = j * nx + i;
+                        let k = cell * SUB * SUB + sj * SUB + si;
+                        match px {
+                            // Bilinear needs the pixel and its right/lower neighbours.
+                            Some([u, v]) if u >= 0.0 && v >= 0.0 && u < w - 1.0 && v < h - 1.0 => {
+                                samples[k] = [u as f32, v as f32];
+                            }
+                            _ => valid[cell] = false,
+                        }
+                    }
+                }
+            }
+        }
+        let centre =
+            |c: usize| (x0_m + ((c % nx) as f64 + 0.5) * CELL_M, y0_m + ((c / nx) as f64 + 0.5) * CELL_M);
+        let in_blind = (0..nx * ny)
+            .map(|c| {
+                let (x, y) = centre(c);
+                z.blind.contains(x, y)
+            })
+            .collect();
+        let in_closing = (0..nx * ny)
+            .map(|c| {
+                let (x, y) = centre(c);
+                z.closing.contains(x, y)
+            })
+            .collect();
+        Grid { side, x0_m, y0_m, nx, ny, samples, valid, in_blind, in_closing }
+    }
+
+    /// Centre x of column `i` (m).
+    pub fn x_m(&self, i: usize) -> f64 {
+        self.x0_m + (i as f64 + 0.5) * CELL_M
+    }
+
+    /// Centre y of row `j` (m).
+    pub fn y_m(&self, j: usize) -> f64 {
+        self.y0_m + (j as f64 + 0.5) * CELL_M
+    }
+
+    /// Fraction of the blind-spot zone's cells the unit sees, in [0, 1].
+    pub fn blind_coverage(&self) -> f64 {
+        coverage(&self.valid, &self.in_blind)
+    }
+
+    /// Fraction of the closing zone's cells the unit sees, in [0, 1].
+    pub fn closing_coverage(&self) -> f64 {
+        coverage(&self.valid, &self.in_closing)
+    }
+
+    /// Samples `frame` into `out` (luma, one value per cell; invalid cells 0). The frame must
+    /// have the camera's size (the caller checks).
+    pub fn sample(&self, frame: &FrameRef<'_>, out: &mut Vec<f32>) {
+        out.clear();
+        out.resize(self.nx * self.ny, 0.0);
+        let n = (SUB * SUB) as f32;
+        for (c, o) in out.iter_mut().enumerate() {
+            if !self.valid[c] {
+                continue;
+            }
+            let s = &self.samples[c * SUB * SUB..(c + 1) * SUB * SUB];
+            *o = s.iter().map(|&[u, v]| frame.luma_bilinear(u, v)).sum::<f32>() / n;
+        }
+    }
+}
+
+fn coverage(valid: &[bool], zone: &[bool]) -> f64 {
+    let total = zone.iter().filter(|&&z| z).count();
+    if total == 0 {
+        return 0.0;
+    }
+    let seen = valid.iter().zip(zone).filter(|(&v, &z)| v && z).count();
+    seen as f64 / total as f64
+}
