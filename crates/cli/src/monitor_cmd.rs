@@ -32,6 +32,49 @@ pub struct MonitorArgs {
     /// `defocus:radius_px=2`, `exposure:gain=0.1`); repeatable.
     #[arg(long = "add-effect", value_name = "EFFECT")]
     add_effect: Vec<String>,
+    /// Write each frame's detector pictures into DIR (side_NNNNN.png: the road grid as sampled,
+    /// its residual against the ego-motion-compensated earlier frame ×4, the closed mask; x to
+    /// the right from the closing zone's rear to ahead of the blind-spot zone, one pixel per
+    /// 0.1 m cell, scaled ×2).
+    #[arg(long, value_name = "DIR")]
+    dump: Option<PathBuf>,
+}
+
+fn dump(dir: &std::path::Path, k: u64, monitor: &Monitor) -> anyhow::Result<()> {
+    for side in mirrorview_monitor::Side::BOTH {
+        let Some(det) = monitor.detector(side) else { continue };
+        let Some((g, r, m)) = det.last() else { continue };
+        let grid = det.grid();
+        let (nx, ny) = (grid.nx, grid.ny);
+        let scale = 2usize;
+        let (w, h) = (nx * scale, (3 * ny + 2) * scale);
+        let mut img = image::RgbImage::new(w as u32, h as u32);
+        for y in 0..h {
+            for x in 0..w {
+                let (i, band) = (x / scale, y / scale);
+                let (panel, row) = (band / (ny + 1), band % (ny + 1));
+                if row == ny {
+                    continue;
+                }
+                // Rows from the far side down to the ego, as seen from above with x to the right.
+                let j = if side == mirrorview_monitor::Side::Left { ny - 1 - row } else { row };
+                let c = j * nx + i;
+                let px = match panel {
+                    0 if grid.valid[c] => [g[c].clamp(0.0, 255.0) as u8; 3],
+                    1 if r.get(c).is_some_and(|v| v.is_finite()) => {
+                        [(r[c] * 4.0).clamp(0.0, 255.0) as u8, 0, 0]
+                    }
+                    2 if m.get(c).copied().unwrap_or(false) => [255, 255, 0],
+                    0 => [0, 0, 60],
+                    _ => [0, 0, 0],
+                };
+                img.put_pixel(x as u32, y as u32, image::Rgb(px));
+            }
+        }
+        let path = dir.join(format!("{}_{k:05}.png", side.name()));
+        img.save(&path).with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
 }
 
 /// `KIND[:key=value,…]` → an effect entry (values as TOML: numbers, arrays).
@@ -110,6 +153,10 @@ pub fn run(a: &MonitorArgs) -> anyhow::Result<()> {
             turn_right: a.turn == Some(TurnArg::Right),
         };
         let report = monitor.process(t, &frame, &vehicle)?;
+        if let Some(dir) = &a.dump {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+            dump(dir, k, &monitor)?;
+        }
         let truth = scene.truth_zones(t);
         let states = (report.left.state, report.right.state);
         if !a.json && last_states != Some(states) {

@@ -6,8 +6,9 @@
 //! along x) predicts the current one wherever the cell shows road. Where it does not — a
 //! vehicle moving relative to the road, anything standing above it (which the ground mapping
 //! smears radially away from the camera and which moves by a different amount) — the residual
-//! `|G_now − shift(G_then)|` is large. The residual takes the best of the shifts `Δ ± 1 cell`,
-//! so a sharp road edge (a lane dash) misregistered by a fraction of a cell leaves nothing.
+//! `|G_now − shift(G_then)|` is large. The residual takes the best of the shifts within
+//! `Δ ± tolerance` (one cell, or one camera pixel's footprint where that is larger: far away),
+//! so a sharp road edge (a lane dash) misregistered by a fraction of a pixel leaves nothing.
 //!
 //! Cells above `max(MIN_THRESHOLD_DN, K_SIGMA · 1.4826 · median residual)` form a mask, closed
 //! along x (fragments of one vehicle's textured parts) and y, then split into connected blobs;
@@ -48,8 +49,10 @@ pub const MAX_ACCEL_MPS2: f64 = 15.0;
 pub const MIN_LAG_S: f64 = 0.2;
 /// … and the road's shift between them reaches at least this (m) before the lag grows.
 pub const MIN_SHIFT_M: f64 = 0.8;
-/// History kept (frames).
-pub const HISTORY: usize = 16;
+/// The second, longer comparison's lag (s).
+pub const LONG_LAG_S: f64 = 0.2;
+/// History kept (frames): 2·LONG_LAG_S at 30 fps and then some.
+pub const HISTORY: usize = 20;
 
 /// One blob: what the detector saw in one frame.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
@@ -160,6 +163,13 @@ impl Detector {
         &self.grid
     }
 
+    /// What the last frame showed, for pictures of the detector's work: the sampled grid
+    /// (luma), the residual (DN, NaN where none) and the closed mask, row-major `ny × nx`.
+    pub fn last(&self) -> Option<(&[f32], &[f32], &[bool])> {
+        let (_, g) = self.history.back()?;
+        Some((g, &self.scratch.residual, &self.scratch.mask))
+    }
+
     /// Runs on the grid `now` sampled at `t_s`; `speed_mps` is the speed signal's value, if any.
     pub fn run(&mut self, t_s: f64, now: Vec<f32>, speed_mps: Option<f64>) -> Result<Detection, Blind> {
         let health = self.health(&now);
@@ -242,6 +252,14 @@ impl Detector {
         pick
     }
 
+    /// The frame about `lag_s` back (within [0.75, 1.5]·lag_s), older than frame `short`.
+    fn reference_at(&self, t_s: f64, lag_s: f64, short: usize) -> Option<usize> {
+        (0..short)
+            .rev()
+            .find(|&k| t_s - self.history[k].0 >= lag_s * 0.75)
+            .filter(|&k| t_s - self.history[k].0 <= lag_s * 1.5)
+    }
+
     fn detect(&mut self, t_s: f64, now: &[f32], can: Option<f64>) -> Result<Detection, Blind> {
         let guess = can.or(self.last_speed.map(|s| s.1)).unwrap_or(0.0);
         let Some(k) = self.reference(t_s, guess) else { return Err(Blind::Starting) };
@@ -278,6 +296,33 @@ impl Detector {
             }
         };
         self.residual(now, &ref_grid, shift_m);
+        // Two longer looks back: a far vehicle is a few pixels wide and blurred over many cells,
+        // and its motion in one frame hides inside the misregistration tolerance; over
+        // LONG_LAG_S it has moved far enough to stand out. A long comparison also marks a
+        // ghost — where the vehicle was, carried along with the road — a different place for
+        // each lag: a cell counts only when it differs from both (three-frame differencing),
+        // and each cell keeps the larger of that and the short comparison.
+        if let (Some(k1), Some(k2)) =
+            (self.reference_at(t_s, LONG_LAG_S, k), self.reference_at(t_s, 2.0 * LONG_LAG_S, k))
+        {
+            let short = std::mem::take(&mut self.scratch.residual);
+            let mut long = [Vec::new(), Vec::new()];
+            for (out, kk) in long.iter_mut().zip([k1, k2]) {
+                let (tk, gk) = &self.history[kk];
+                let (lag_k, gk) = (t_s - tk, gk.clone());
+                self.residual(now, &gk, speed_mps * lag_k);
+                *out = std::mem::take(&mut self.scratch.residual);
+            }
+            self.scratch.residual = short;
+            for (c, r) in self.scratch.residual.iter_mut().enumerate() {
+                // Both must exist (f32::min would return the one that does: a ghost).
+                let (a, b) = (long[0][c], long[1][c]);
+                let l = if a.is_finite() && b.is_finite() { a.min(b) } else { f32::NAN };
+                if l.is_finite() && (!r.is_finite() || l > *r) {
+                    *r = l;
+                }
+            }
+        }
         let s = &mut self.scratch;
         s.values.clear();
         s.values.extend(s.residual.iter().copied().filter(|r| r.is_finite()));
@@ -315,9 +360,9 @@ impl Detector {
                 if !g.valid[c] {
                     continue;
                 }
-                let best = [-1.0, 0.0, 1.0]
-                    .iter()
-                    .filter_map(|d| self.shifted(then, i, j, sc + d))
+                let tol = i64::from(g.tolerance_cells[c]);
+                let best = (-tol..=tol)
+                    .filter_map(|d| self.shifted(then, i, j, sc + d as f64))
                     .map(|p| (now[c] - p).abs())
                     .fold(f32::INFINITY, f32::min);
                 if best.is_finite() {

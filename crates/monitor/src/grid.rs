@@ -40,7 +40,14 @@ pub struct Grid {
     pub in_blind: Vec<bool>,
     /// Cells whose centre lies in the closing zone.
     pub in_closing: Vec<bool>,
+    /// Per cell, how far (cells, ≥ 1) a road edge may appear misregistered between two frames:
+    /// one camera pixel's footprint along x, where a pixel covers more than a cell (far away),
+    /// else one cell.
+    pub tolerance_cells: Vec<u8>,
 }
+
+/// Largest misregistration tolerance (cells).
+pub const MAX_TOLERANCE_CELLS: u8 = 8;
 
 impl Grid {
     /// Maps the grid of `side` through the unit `unit` (rig and mount).
@@ -81,6 +88,19 @@ impl Grid {
         }
         let centre =
             |c: usize| (x0_m + ((c % nx) as f64 + 0.5) * CELL_M, y0_m + ((c / nx) as f64 + 0.5) * CELL_M);
+        // Footprint of a pixel along x: the two sub-samples along x of a cell are CELL_M / SUB
+        // apart on the ground; their distance in pixels gives metres per pixel.
+        let tolerance_cells = (0..nx * ny)
+            .map(|c| {
+                if !valid[c] {
+                    return 1;
+                }
+                let s = &samples[c * SUB * SUB..c * SUB * SUB + 2];
+                let d_px = f64::from((s[1][0] - s[0][0]).hypot(s[1][1] - s[0][1]));
+                let m_per_px = if d_px > 0.0 { CELL_M / SUB as f64 / d_px } else { f64::INFINITY };
+                (m_per_px / CELL_M).ceil().clamp(1.0, f64::from(MAX_TOLERANCE_CELLS)) as u8
+            })
+            .collect();
         let in_blind = (0..nx * ny)
             .map(|c| {
                 let (x, y) = centre(c);
@@ -93,7 +113,7 @@ impl Grid {
                 z.closing.contains(x, y)
             })
             .collect();
-        Grid { side, x0_m, y0_m, nx, ny, samples, valid, in_blind, in_closing }
+        Grid { side, x0_m, y0_m, nx, ny, samples, valid, in_blind, in_closing, tolerance_cells }
     }
 
     /// Centre x of column `i` (m).

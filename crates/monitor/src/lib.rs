@@ -24,7 +24,7 @@ mod state;
 mod track;
 mod zones;
 
-pub use detect::{Blind, Blob, Detection, SpeedSource};
+pub use detect::{Blind, Blob, Detection, Detector, SpeedSource};
 pub use error::{Error, Result};
 pub use frame::{Format, FrameRef};
 pub use grid::{Grid, CELL_M};
@@ -38,10 +38,11 @@ pub use zones::{EgoConfig, Footprint, Occupancy, Rect, Side, SideZones, Zones, Z
 /// The detector's and tracker's constants, for docs and tests that state them.
 pub mod tuning {
     pub use crate::detect::{
-        CLOSE_X_CELLS, CLOSE_Y_CELLS, K_SIGMA, MAX_ACCEL_MPS2, MAX_MATCH_DN, MAX_MEAN_DN, MAX_SPEED_MPS,
-        MIN_BLOB_CELLS, MIN_BLOB_LENGTH_M, MIN_BLOB_WIDTH_M, MIN_CONTRAST_DN, MIN_LAG_S, MIN_MEAN_DN,
-        MIN_SHIFT_M, MIN_THRESHOLD_DN,
+        CLOSE_X_CELLS, CLOSE_Y_CELLS, K_SIGMA, LONG_LAG_S, MAX_ACCEL_MPS2, MAX_MATCH_DN, MAX_MEAN_DN,
+        MAX_SPEED_MPS, MIN_BLOB_CELLS, MIN_BLOB_LENGTH_M, MIN_BLOB_WIDTH_M, MIN_CONTRAST_DN, MIN_LAG_S,
+        MIN_MEAN_DN, MIN_SHIFT_M, MIN_THRESHOLD_DN,
     };
+    pub use crate::grid::{AHEAD_M, MAX_TOLERANCE_CELLS, SUB};
     pub use crate::state::{CLOSING_RELEASE_S, RECOVER_FRAMES, RELEASE_S};
-    pub use crate::track::{CONFIRM_HITS, DROP_AFTER_S, GATE_M, WINDOW};
+    pub use crate::track::{CONFIRM_HITS, DROP_AFTER_S, GATE_M, SPEED_HITS, WINDOW};
 }

@@ -189,6 +189,11 @@ impl Monitor {
         self.sides[side as usize].coverage
     }
 
+    /// The detector of `side`, when the unit watches it (its grid, its last residual).
+    pub fn detector(&self, side: Side) -> Option<&Detector> {
+        self.sides[side as usize].detector.as_ref()
+    }
+
     /// The grid of `side`, when the unit watches it.
     pub fn grid(&self, side: Side) -> Option<&Grid> {
         self.sides[side as usize].detector.as_ref().map(Detector::grid)
@@ -234,6 +239,7 @@ impl Monitor {
                                 let ttc_s = zones.ttc_s(e.front_x_m, e.vx_mps);
                                 let in_blind = e.front_x_m >= z.blind.x_m[0] && e.rear_x_m <= z.blind.x_m[1];
                                 let closing = !in_blind
+                                    && tr.speed_known()
                                     && (z.closing.x_m[0]..=z.closing.x_m[1]).contains(&e.front_x_m)
                                     && e.vx_mps >= MIN_CLOSING_MPS
                                     && ttc_s.is_some_and(|t| t <= zones.config.closing_ttc_s);

@@ -17,7 +17,7 @@
 /// Hold of `occupied` after the vehicle was last seen in the zone (s).
 pub const RELEASE_S: f64 = 0.2;
 /// Hold of `closing` (s).
-pub const CLOSING_RELEASE_S: f64 = 0.3;
+pub const CLOSING_RELEASE_S: f64 = 0.5;
 /// Good frames in a row before an unavailable side says anything else.
 pub const RECOVER_FRAMES: u32 = 3;
 
@@ -142,5 +142,8 @@ mod tests {
         assert_eq!(s.step(0.51, RAN, true), State::Clear);
         assert_eq!(s.step(0.6, Seen::Ran { occupied: false, closing: true }, false), State::Closing);
         assert_eq!(s.step(0.7, OCC, false), State::Occupied);
+        // Closing holds CLOSING_RELEASE_S after 0.6 once occupied has released (0.7 + 0.2).
+        assert_eq!(s.step(1.0, RAN, false), State::Closing);
+        assert_eq!(s.step(1.11, RAN, false), State::Clear);
     }
 }

@@ -9,6 +9,9 @@ use crate::detect::Blob;
 pub const WINDOW: usize = 12;
 /// Hits before a track is confirmed (at 30 fps: 100 ms).
 pub const CONFIRM_HITS: u32 = 3;
+/// Hits before a track's speed is trusted for a closing warning (at 30 fps: 267 ms): the line
+/// through fewer points scatters by several m/s.
+pub const SPEED_HITS: u32 = 8;
 /// A track not seen for this long is dropped (s).
 pub const DROP_AFTER_S: f64 = 0.25;
 /// Association gate on the front position (m), plus the prediction's own travel.
@@ -44,6 +47,11 @@ impl Track {
     /// Confirmed: seen at least [`CONFIRM_HITS`] times.
     pub fn confirmed(&self) -> bool {
         self.hits >= CONFIRM_HITS
+    }
+
+    /// Seen often enough for its speed to count ([`SPEED_HITS`]).
+    pub fn speed_known(&self) -> bool {
+        self.hits >= SPEED_HITS
     }
 
     /// The least-squares line's value and slope at `t_s`.
