@@ -49,6 +49,11 @@ pub const MAX_ACCEL_MPS2: f64 = 15.0;
 pub const MIN_LAG_S: f64 = 0.2;
 /// … and the road's shift between them reaches at least this (m) before the lag grows.
 pub const MIN_SHIFT_M: f64 = 0.8;
+/// The speed signal is believed while the road's residual at its shift is within this factor of
+/// the best shift's.
+pub const CAN_AGREE: f32 = 1.5;
+/// Weight of a frame's ground speed estimate in the smoothed one.
+pub const GROUND_SMOOTHING: f64 = 0.3;
 /// The second, longer comparison's lag (s).
 pub const LONG_LAG_S: f64 = 0.2;
 /// History kept (frames): 2·LONG_LAG_S at 30 fps and then some.
@@ -127,6 +132,10 @@ impl Blind {
 pub const MIN_MEAN_DN: f32 = 25.0;
 /// Mean luma above this: saturated (DN).
 pub const MAX_MEAN_DN: f32 = 235.0;
+/// A cell this bright is saturated (DN).
+pub const SATURATED_DN: f32 = 250.0;
+/// More than this fraction of the cells saturated: too bright.
+pub const MAX_SATURATED: f64 = 0.5;
 /// Mean absolute difference between neighbouring cells along x below this: no texture (DN).
 pub const MIN_CONTRAST_DN: f32 = 0.5;
 /// The best ground shift's median residual above this: no match (DN).
@@ -140,6 +149,11 @@ pub struct Detector {
     history: std::collections::VecDeque<(f64, Vec<f32>)>,
     /// The last speed used (m/s) and when.
     last_speed: Option<(f64, f64)>,
+    /// The last speed a detection used (time s, m/s): the ground estimate's prior.
+    last_ground: Option<(f64, f64)>,
+    /// The previous frame's closed mask: its cells are not road, and the ground estimate skips
+    /// them (a car covering the near road would pull the estimate toward its own speed).
+    prev_mask: Vec<bool>,
     scratch: Scratch,
 }
 
@@ -155,7 +169,14 @@ struct Scratch {
 impl Detector {
     /// A detector on `grid`.
     pub fn new(grid: Grid) -> Detector {
-        Detector { grid, history: Default::default(), last_speed: None, scratch: Scratch::default() }
+        Detector {
+            grid,
+            history: Default::default(),
+            last_speed: None,
+            last_ground: None,
+            prev_mask: Vec::new(),
+            scratch: Scratch::default(),
+        }
     }
 
     /// The grid.
@@ -216,7 +237,8 @@ impl Detector {
         if mean < MIN_MEAN_DN {
             return Err(Blind::TooDark);
         }
-        if mean > MAX_MEAN_DN {
+        let saturated = g.iter().zip(&grid.valid).filter(|(v, &ok)| ok && **v >= SATURATED_DN).count();
+        if mean > MAX_MEAN_DN || saturated as f64 > MAX_SATURATED * n as f64 {
             return Err(Blind::TooBright);
         }
         let mut diffs = Vec::with_capacity(n);
@@ -271,30 +293,20 @@ impl Detector {
         let (t_ref, ref_grid) = &self.history[k];
         let lag = t_s - t_ref;
         let ref_grid = ref_grid.clone();
-        let (speed_mps, speed_source, shift_m) = match can {
-            Some(v) => {
-                let shift = v * lag;
-                let m = self.median_residual(now, &ref_grid, shift);
-                // Believe the signal unless the ground disagrees clearly.
-                let (g_shift, g_m) = self.ground_shift(now, &ref_grid, lag);
-                if m.is_some_and(|m| m <= MAX_MATCH_DN) || g_m.is_none_or(|g| m.is_some_and(|m| m <= g * 1.5))
-                {
-                    (v, SpeedSource::Can, shift)
-                } else if g_m.is_some_and(|g| g <= MAX_MATCH_DN) {
-                    (g_shift / lag, SpeedSource::Ground, g_shift)
-                } else {
-                    return Err(Blind::NoGroundMatch);
-                }
-            }
-            None => {
-                let (g_shift, g_m) = self.ground_shift(now, &ref_grid, lag);
-                if g_m.is_some_and(|g| g <= MAX_MATCH_DN) {
-                    (g_shift / lag, SpeedSource::Ground, g_shift)
-                } else {
-                    return Err(Blind::NoGroundMatch);
-                }
-            }
+        let ground = self.ground_speed(t_s, now, &ref_grid, lag);
+        let (speed_mps, speed_source, shift_m) = match (can, ground) {
+            // Believe the signal unless the ground clearly disagrees (its residual more than
+            // CAN_AGREE times the best shift's, plus 0.5 DN for the noise floor).
+            (Some(v), Some((gv, g_m))) => match self.median_residual(now, &ref_grid, v * lag) {
+                Some(m) if m > g_m * CAN_AGREE + 0.5 => (gv, SpeedSource::Ground, gv * lag),
+                _ => (v, SpeedSource::Can, v * lag),
+            },
+            (Some(v), None) => (v, SpeedSource::Can, v * lag),
+            (None, Some((gv, _))) => (gv, SpeedSource::Ground, gv * lag),
+            (None, None) => return Err(Blind::NoGroundMatch),
         };
+        // The prior of the next ground estimate: the speed used, from either source.
+        self.last_ground = Some((t_s, speed_mps));
         self.residual(now, &ref_grid, shift_m);
         // Two longer looks back: a far vehicle is a few pixels wide and blurred over many cells,
         // and its motion in one frame hides inside the misregistration tolerance; over
@@ -329,7 +341,28 @@ impl Detector {
         let med = median(&mut s.values).unwrap_or(0.0);
         let threshold_dn = MIN_THRESHOLD_DN.max(K_SIGMA * 1.4826 * med);
         let blobs = self.blobs(threshold_dn);
+        self.prev_mask.clone_from(&self.scratch.mask);
         Ok(Detection { blobs, speed_mps, speed_source, threshold_dn, median_residual_dn: med })
+    }
+
+    /// The ego speed from the ground between `then` (`lag` s earlier) and `now`, smoothed over
+    /// frames, and the best shift's median residual; `None` when the road matches at no shift
+    /// within [`MAX_MATCH_DN`].
+    fn ground_speed(&self, t_s: f64, now: &[f32], then: &[f32], lag: f64) -> Option<(f64, f32)> {
+        let (g_shift, g_m) = self.ground_shift(now, then, lag);
+        let g_m = g_m.filter(|g| *g <= MAX_MATCH_DN)?;
+        // Smoothed (a frame's estimate scatters by ~1 m/s; the ego's speed does not):
+        // exponential, GROUND_SMOOTHING per frame; a frame far from the recent ones (occlusion)
+        // moves it by at most MAX_ACCEL_MPS2 over the frame.
+        let raw = g_shift / lag;
+        let v = match self.last_ground {
+            Some((t0, v0)) if t_s - t0 <= 0.5 => {
+                let step = (MAX_ACCEL_MPS2 * (t_s - t0)).max(0.1);
+                v0 + (GROUND_SMOOTHING * (raw - v0)).clamp(-step, step)
+            }
+            _ => raw,
+        };
+        Some((v, g_m))
     }
 
     /// `G_then` at `x + shift` for cell `(i, j)`, linear along x; `None` off the grid or unseen.
@@ -373,8 +406,9 @@ impl Detector {
         self.scratch.residual = out;
     }
 
-    /// Median of the plain residual at `shift_m` (no tolerance) over cells with data; on a
-    /// sparse subset (every 2nd row and column) for speed.
+    /// Median of the plain residual at `shift_m` (no tolerance) over the cells with data that
+    /// the camera resolves (a pixel smaller than a cell: near the camera; far away the road is
+    /// smooth and matches at any shift), on every 2nd row and column.
     fn median_residual(&self, now: &[f32], then: &[f32], shift_m: f64) -> Option<f32> {
         let g = &self.grid;
         let sc = shift_m / CELL_M;
@@ -382,7 +416,8 @@ impl Detector {
         for j in (0..g.ny).step_by(2) {
             for i in (0..g.nx).step_by(2) {
                 let c = j * g.nx + i;
-                if g.valid[c] {
+                if g.valid[c] && g.tolerance_cells[c] == 1 && !self.prev_mask.get(c).copied().unwrap_or(false)
+                {
                     if let Some(p) = self.shifted(then, i, j, sc) {
                         v.push((now[c] - p).abs());
                     }
@@ -399,9 +434,21 @@ impl Detector {
     /// in cells, refined by a parabola; and its median residual.
     fn ground_shift(&self, now: &[f32], then: &[f32], lag: f64) -> (f64, Option<f32>) {
         let max_cells = ((MAX_SPEED_MPS * lag / CELL_M).ceil() as i64).min(self.grid.nx as i64 / 2);
+        // Around the last ground estimate where there is a recent one (a car's speed changes by
+        // at most MAX_ACCEL_MPS2), else the whole range.
+        let (lo, hi) = match self.last_ground {
+            Some((t0, v0)) if self.history.back().is_some_and(|h| h.0 - t0 <= 0.5) => {
+                let dv = MAX_ACCEL_MPS2 * 0.5 + 2.0;
+                (
+                    (((v0 - dv) * lag / CELL_M).floor() as i64).max(-max_cells),
+                    (((v0 + dv) * lag / CELL_M).ceil() as i64).min(max_cells),
+                )
+            }
+            _ => (-max_cells, max_cells),
+        };
         let mut best: Option<(i64, f32)> = None;
         let mut scores = std::collections::HashMap::new();
-        for k in -max_cells..=max_cells {
+        for k in lo..=hi {
             if let Some(m) = self.median_residual(now, then, k as f64 * CELL_M) {
                 scores.insert(k, m);
                 if best.is_none_or(|(_, b)| m < b) {

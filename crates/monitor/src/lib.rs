@@ -38,9 +38,9 @@ pub use zones::{EgoConfig, Footprint, Occupancy, Rect, Side, SideZones, Zones, Z
 /// The detector's and tracker's constants, for docs and tests that state them.
 pub mod tuning {
     pub use crate::detect::{
-        CLOSE_X_CELLS, CLOSE_Y_CELLS, K_SIGMA, LONG_LAG_S, MAX_ACCEL_MPS2, MAX_MATCH_DN, MAX_MEAN_DN,
-        MAX_SPEED_MPS, MIN_BLOB_CELLS, MIN_BLOB_LENGTH_M, MIN_BLOB_WIDTH_M, MIN_CONTRAST_DN, MIN_LAG_S,
-        MIN_MEAN_DN, MIN_SHIFT_M, MIN_THRESHOLD_DN,
+        CAN_AGREE, CLOSE_X_CELLS, CLOSE_Y_CELLS, K_SIGMA, LONG_LAG_S, MAX_ACCEL_MPS2, MAX_MATCH_DN,
+        MAX_MEAN_DN, MAX_SPEED_MPS, MIN_BLOB_CELLS, MIN_BLOB_LENGTH_M, MIN_BLOB_WIDTH_M, MIN_CONTRAST_DN,
+        MIN_LAG_S, MIN_MEAN_DN, MIN_SHIFT_M, MIN_THRESHOLD_DN,
     };
     pub use crate::grid::{AHEAD_M, MAX_TOLERANCE_CELLS, SUB};
     pub use crate::state::{CLOSING_RELEASE_S, RECOVER_FRAMES, RELEASE_S};

@@ -91,7 +91,7 @@ impl Tracker {
     pub fn update(&mut self, t_s: f64, blobs: &[Blob]) {
         let mut taken = vec![false; self.tracks.len()];
         let mut order: Vec<&Blob> = blobs.iter().collect();
-        order.sort_by(|a, b| b.cells.cmp(&a.cells));
+        order.sort_by_key(|b| std::cmp::Reverse(b.cells));
         for b in order {
             let best = self
                 .tracks

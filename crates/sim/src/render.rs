@@ -81,15 +81,13 @@ impl Scene {
     /// through the unit's exact model must use.
     pub fn unit_as_rendered(&self) -> Result<mirrorview_restore::Restorer> {
         let mut unit = self.restorer.clone();
-        let mut rig = self.posed_rig.clone().unwrap_or_else(|| unit.rig.clone());
+        let mut rig = self.posed_rig.unwrap_or(unit.rig);
         if let Some(Effect::LensDistortion { k1, k2 }) = self.effect("lens_distortion") {
             let d = mirrorview_optics::Distortion { k1, k2, p1: 0.0, p2: 0.0 };
-            let cam = rig
-                .camera()
-                .clone()
+            let cam = (*rig.camera())
                 .with_distortion(d)
                 .map_err(|e| crate::Error::Load { what: format!("lens_distortion: {e}") })?;
-            rig = mirrorview_optics::Rig::new(rig.mirror().clone(), cam).with_pose(*rig.pose());
+            rig = mirrorview_optics::Rig::new(*rig.mirror(), cam).with_pose(*rig.pose());
         }
         unit.rig = rig;
         Ok(unit)
