@@ -116,6 +116,12 @@ impl Grid {
         Grid { side, x0_m, y0_m, nx, ny, samples, valid, in_blind, in_closing, tolerance_cells }
     }
 
+    /// The camera pixels `[u, v]` a cell is the mean of (`SUB²` of them; meaningless for an
+    /// invalid cell).
+    pub fn samples(&self, cell: usize) -> &[[f32; 2]] {
+        &self.samples[cell * SUB * SUB..(cell + 1) * SUB * SUB]
+    }
+
     /// Centre x of column `i` (m).
     pub fn x_m(&self, i: usize) -> f64 {
         self.x0_m + (i as f64 + 0.5) * CELL_M
@@ -159,4 +165,102 @@ fn coverage(valid: &[bool], zone: &[bool]) -> f64 {
     }
     let seen = valid.iter().zip(zone).filter(|(&v, &z)| v && z).count();
     seen as f64 / total as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::zones::{EgoConfig, ZonesConfig};
+    use mirrorview_optics::PoseConfig;
+    use mirrorview_restore::{Config, MountConfig};
+
+    /// The left unit of the monitor scenes, nominal or as a real unit: posed 1.5° / 0.8 mm and
+    /// distorted (k1 = −0.08, k2 = 0.01, p1 = 2e-4).
+    fn unit(real: bool) -> Restorer {
+        let mut c = Config::paper_table1();
+        c.mount =
+            Some(MountConfig { position_m: [2.0, 1.0, 1.0], yaw_deg: 180.0, pitch_deg: 0.0, roll_deg: 0.0 });
+        if real {
+            c.mirror.pose =
+                Some(PoseConfig { rotation_deg: [1.5, -0.7, 0.9], decenter_mm: [0.8, -0.5, 0.3] });
+            (c.camera.k1, c.camera.k2, c.camera.p1) = (-0.08, 0.01, 2e-4);
+        }
+        c.build().unwrap()
+    }
+
+    /// Each sample pixel, traced *backward* through the unit (`Rig::trace_pixel`: undistort,
+    /// the posed mirror's reflection — not the forward solver that built the grid) and through
+    /// the mount, points at the ground point it stands for: the angle between the world ray
+    /// and the direction to the point is within 2e-5 rad (the forward solver stops at
+    /// FORWARD_TOL_PX; the samples are stored as f32, 6e-5 px at u ≈ 640).
+    #[test]
+    fn every_sample_sees_its_ground_point_through_the_backward_model() {
+        let zones = ZonesConfig::default().build(&EgoConfig::default()).unwrap();
+        for real in [false, true] {
+            let u = unit(real);
+            let g = Grid::new(&u, &zones, Side::Left);
+            let (mut worst, mut checked) = (0f64, 0usize);
+            for c in (0..g.nx * g.ny).filter(|&c| g.valid[c]) {
+                for (k, &[pu, pv]) in g.samples(c).iter().enumerate() {
+                    assert!(pu.is_finite() && pv.is_finite());
+                    let (si, sj) = (k % SUB, k / SUB);
+                    let x = g.x0_m + ((c % g.nx) as f64 + (si as f64 + 0.5) / SUB as f64) * CELL_M;
+                    let y = g.y0_m + ((c / g.nx) as f64 + (sj as f64 + 0.5) / SUB as f64) * CELL_M;
+                    let t = u.rig.trace_pixel(f64::from(pu), f64::from(pv)).expect("a valid sample traces");
+                    let origin =
+                        u.mount.vehicle_from_mirror.apply(t.world_origin_mm * 1e-3) + u.mount.position_m;
+                    let dir = u.mount.vehicle_from_mirror.apply(t.world_dir);
+                    let to = (Vec3::new(x, y, 0.0) - origin).normalized().unwrap();
+                    worst = worst.max(dir.normalized().unwrap().cross(to).length());
+                    checked += 1;
+                }
+            }
+            assert!(checked > 20_000, "{checked} samples");
+            assert!(worst < 2e-5, "real = {real}: worst angle {worst} rad");
+        }
+    }
+
+    /// The left unit sees its whole blind-spot zone and none of the right side's; far away, a
+    /// pixel covers several cells.
+    #[test]
+    fn coverage_and_tolerance() {
+        let zones = ZonesConfig::default().build(&EgoConfig::default()).unwrap();
+        let u = unit(true);
+        let left = Grid::new(&u, &zones, Side::Left);
+        assert!(left.blind_coverage() > 0.99, "{}", left.blind_coverage());
+        assert!(left.closing_coverage() > 0.9, "{}", left.closing_coverage());
+        assert_eq!(Grid::new(&u, &zones, Side::Right).blind_coverage(), 0.0);
+        let far = left.tolerance_cells[0];
+        let near = left.tolerance_cells[(left.ny / 2) * left.nx + left.nx - 30];
+        assert!(far > 1 && near == 1, "far {far}, near {near}");
+    }
+
+    /// Up to the image circle's edge (cells whose samples leave it are invalid), a frame of
+    /// constant luma reads back exactly.
+    #[test]
+    fn sampling_a_flat_frame_is_exact_up_to_the_rim_and_the_road_is_all_bowl() {
+        let zones = ZonesConfig::default().build(&EgoConfig::default()).unwrap();
+        let u = unit(true);
+        let g = Grid::new(&u, &zones, Side::Left);
+        let data = vec![77u8; 640 * 480];
+        let f = FrameRef::new(crate::frame::Format::Gray8, 640, 480, &data).unwrap();
+        let mut out = Vec::new();
+        g.sample(&f, &mut out);
+        for (c, v) in out.iter().enumerate() {
+            if g.valid[c] {
+                assert!((v - 77.0).abs() < 1e-4, "cell {c}: {v}");
+            } else {
+                assert_eq!(*v, 0.0);
+            }
+        }
+        // The road is below the focus' horizon: every sample reflects off the bowl, so the seam
+        // (elevation 0, the horizon) never crosses the grid — a vehicle's body above the
+        // camera's height does, and the ground mapping never sees it (it has no ground point).
+        for c in (0..g.nx * g.ny).filter(|&c| g.valid[c]) {
+            for p in g.samples(c) {
+                let t = u.rig.trace_pixel(f64::from(p[0]), f64::from(p[1])).unwrap();
+                assert_eq!(t.section, mirrorview_optics::Section::Bowl, "cell {c}");
+            }
+        }
+    }
 }

@@ -104,33 +104,24 @@ impl EgoMotion {
     /// piecewise-linear profile: trapezoids).
     pub fn displacement_m(&self, t: f64) -> f64 {
         let p = &self.points;
-        if p.is_empty() {
-            return 0.0;
+        let Some(&(t_first, v_first)) = p.first() else { return 0.0 };
+        // Constant v_first up to the first point.
+        if t <= t_first {
+            return t * v_first;
         }
-        // ∫_0^t v: walk the segments, with the constant extensions before and after.
-        let integral_to = |t: f64| {
-            let mut acc = 0.0;
-            let mut last = (f64::NEG_INFINITY, p[0].1);
-            let first = p[0].0;
-            // From 0 (or t) to the first point: constant v0.
-            if t <= first {
-                return t * p[0].1;
+        let mut acc = t_first * v_first;
+        for w in p.windows(2) {
+            let ((t0, v0), (t1, v1)) = (w[0], w[1]);
+            let end = t.min(t1);
+            let v_end = v0 + (v1 - v0) * (end - t0) / (t1 - t0);
+            acc += (end - t0) * (v0 + v_end) / 2.0;
+            if t <= t1 {
+                return acc;
             }
-            acc += first * p[0].1;
-            last.0 = first;
-            for w in p.windows(2) {
-                let ((t0, v0), (t1, v1)) = (w[0], w[1]);
-                let end = t.min(t1);
-                let v_end = v0 + (v1 - v0) * (end - t0) / (t1 - t0);
-                acc += (end - t0) * (v0 + v_end) / 2.0;
-                last = (end, v_end);
-                if t <= t1 {
-                    return acc;
-                }
-            }
-            acc + (t - last.0) * p[p.len() - 1].1
-        };
-        integral_to(t)
+        }
+        // Constant after the last point.
+        let (t_last, v_last) = p[p.len() - 1];
+        acc + (t - t_last) * v_last
     }
 
     /// Whether the ego moves at any time.

@@ -411,3 +411,146 @@ fn bad_targets_name_the_field() {
         assert!(err.contains(want), "expected {want:?} in {err:?}");
     }
 }
+
+/// A scene from TOML text, its optics the paper's (deploy/paper-table1.toml).
+fn from_text(text: &str) -> Scene {
+    let cfg: SceneConfig = toml::from_str(text).unwrap();
+    let optics =
+        std::fs::read_to_string(scene_path("x").parent().unwrap().join("../paper-table1.toml")).unwrap();
+    cfg.build(toml::from_str(&optics).unwrap()).unwrap()
+}
+
+const ROAD: &str = r#"
+optics = "unused"
+[mount]
+position_m = [2.0, 1.0, 1.0]
+yaw_deg = 180.0
+[ground]
+kind = "checkerboard"
+square_m = 1.0
+"#;
+
+/// The ego's motion moves the road, not the vehicles: at 8 m/s, 0.5 s in, the road (ground,
+/// a pole, a box, a wall) looks as if placed 4.0 m further back (an even number of 1 m
+/// squares, so the checkerboard matches) at time 0 — rendered independently — while a
+/// vehicle stays where its own velocity puts it.
+#[test]
+fn ego_speed_moves_the_road_back_and_leaves_vehicles_relative() {
+    let things = |dx: f64| {
+        format!(
+            "[[poles]]\nbase_m = [{p}, 4.0]\nradius_m = 0.1\nheight_m = 1.5\ncolor = [200, 30, 30]\n\
+             [[boxes]]\ncenter_m = [{b}, 3.0, 0.4]\nsize_m = [1.0, 0.6, 0.8]\ncolor = [30, 160, 30]\n\
+             [[walls]]\nfrom_m = [{w0}, 6.0]\nto_m = [{w1}, 6.0]\nheight_m = 1.0\ncolor = [90, 90, 200]\n\
+             [[vehicles]]\ncenter_m = [-3.0, 3.5, 0.75]\nsize_m = [4.5, 1.8, 1.5]\ncolor = [180, 30, 30]\n\
+             velocity_mps = [1.0, 0.0, 0.0]\n",
+            p = -5.0 - dx,
+            b = -2.0 - dx,
+            w0 = -20.0 - dx,
+            w1 = 10.0 - dx
+        )
+    };
+    let moving = from_text(&format!("{ROAD}[ego]\nspeed_mps = 8.0\n{}", things(0.0)));
+    // The reference: still, the road 4 m back; the vehicle where it is at 0.5 s.
+    let still = from_text(&format!(
+        "{ROAD}{}",
+        things(4.0)
+            .replace("[-3.0, 3.5, 0.75]", "[-2.5, 3.5, 0.75]")
+            .replace("velocity_mps = [1.0, 0.0, 0.0]", "")
+    ));
+    let (a, _) = moving.render(0.5, 15);
+    let (b, _) = still.render(0.0, 0);
+    // Square edges at exactly representable x: p.x + 4.0 and p.x round alike except within an
+    // ulp of an edge; allow 0.05 % of the pixels.
+    let differ = a.rgb.chunks(3).zip(b.rgb.chunks(3)).filter(|(p, q)| p != q).count();
+    assert!(differ * 2000 <= a.rgb.len() / 3, "{differ} pixels differ");
+    // And the motion is really there: 1 m of travel (0.125 s) flips every square's colour.
+    let (c, _) = moving.render(0.125, 4);
+    let moved = a.rgb.chunks(3).zip(c.rgb.chunks(3)).filter(|(p, q)| p != q).count();
+    assert!(moved * 10 > a.rgb.len() / 3, "only {moved} pixels moved");
+}
+
+/// The ego's travel is the integral of its profile: against a trapezoidal sum on 10⁵ steps
+/// (an independent integration), within 1e-6 m; before the first point and after the last the
+/// speed holds.
+#[test]
+fn ego_profile_travel_is_the_integral_of_its_speed() {
+    let s =
+        from_text(&format!("{ROAD}[ego]\nprofile = [[1.0, 10.0], [3.0, 20.0], [4.0, 0.0], [6.0, 5.0]]\n"));
+    for t_end in [0.0, 0.5, 1.0, 2.2, 3.0, 3.7, 5.0, 8.0] {
+        let n = 100_000;
+        let h = t_end / n as f64;
+        let numeric: f64 = (0..n)
+            .map(|i| h * (s.ego.speed_mps(i as f64 * h) + s.ego.speed_mps((i + 1) as f64 * h)) / 2.0)
+            .sum();
+        let exact = s.ego.displacement_m(t_end);
+        assert!((exact - numeric).abs() < 1e-6, "t = {t_end}: {exact} vs {numeric}");
+    }
+    assert_eq!(s.ego.speed_mps(0.2), 10.0);
+    assert_eq!(s.ego.speed_mps(2.0), 15.0);
+    assert_eq!(s.ego.speed_mps(9.0), 5.0);
+    // At speed 0 nothing moves and the travel is 0.
+    let still = from_text(ROAD);
+    assert_eq!(still.ego.displacement_m(5.0), 0.0);
+    assert!(!still.ego.moves());
+}
+
+#[test]
+fn bad_ego_motion_names_the_field() {
+    for (toml, field) in [
+        ("[ego]\nspeed_mps = 90.0\n", "ego.speed_mps"),
+        ("[ego]\nspeed_mps = 10.0\nprofile = [[0.0, 1.0]]\n", "ego.profile"),
+        ("[ego]\nprofile = []\n", "ego.profile"),
+        ("[ego]\nprofile = [[1.0, 5.0], [1.0, 6.0]]\n", "ego.profile[1][0]"),
+        ("[ego]\nprofile = [[0.0, 5.0], [2.0, -30.0]]\n", "ego.profile[1][1]"),
+    ] {
+        let cfg: SceneConfig = toml::from_str(&format!("{ROAD}{toml}")).unwrap();
+        let optics =
+            std::fs::read_to_string(scene_path("x").parent().unwrap().join("../paper-table1.toml")).unwrap();
+        let e = cfg.build(toml::from_str(&optics).unwrap()).unwrap_err().to_string();
+        assert!(e.contains(field), "{toml}: {e}");
+    }
+}
+
+/// The truth per frame: the vehicles' boxes and the zones' occupancy (deploy/scenes/monitor's
+/// overtaking car: front enters the zone at 2.92 s, rear leaves at 6.25 s).
+#[test]
+fn truth_states_vehicles_and_zone_occupancy() {
+    let s = SceneConfig::load(&scene_path("monitor/overtake-left")).unwrap();
+    let v = s.truth_vehicles(3.0);
+    assert_eq!(v.len(), 1);
+    assert!((v[0].center_m[0] - (-15.0 + 9.0)).abs() < 1e-12);
+    assert!((v[0].front_x_m - (-3.75)).abs() < 1e-12);
+    assert_eq!(s.truth_zones(2.9).left.state, "closing");
+    assert_eq!(s.truth_zones(2.95).left.state, "occupied");
+    assert_eq!(s.truth_zones(6.2).left.state, "occupied");
+    assert_eq!(s.truth_zones(6.3).left.state, "clear");
+    assert_eq!(s.truth_zones(4.0).right.state, "clear");
+    let truth = s.truth(&[(90, "f90".into())]);
+    assert_eq!(truth.frames[0].ego_speed_mps, 25.0);
+    assert!((truth.frames[0].ego_travel_m - 75.0).abs() < 1e-9);
+}
+
+/// The contact shadow darkens the ground under a vehicle only, and only when listed.
+#[test]
+fn contact_shadow_darkens_only_under_vehicles() {
+    let plain = SceneConfig::load(&scene_path("monitor/hold-left")).unwrap();
+    let shadow = SceneConfig::load_with_effects(
+        &scene_path("monitor/hold-left"),
+        &[EffectConfig { kind: "contact_shadow".into(), strength: Some(0.6), ..Default::default() }],
+    )
+    .unwrap();
+    let (a, _) = plain.render(1.0, 30);
+    let (b, r) = shadow.render(1.0, 30);
+    assert!(!r.stages.iter().any(|s| s.name == "contact_shadow" && s.ms.is_some()));
+    let (mut darker, mut lighter) = (0, 0);
+    for (p, q) in a.rgb.chunks(3).zip(b.rgb.chunks(3)) {
+        let (lp, lq) =
+            (p.iter().map(|&v| u32::from(v)).sum::<u32>(), q.iter().map(|&v| u32::from(v)).sum::<u32>());
+        darker += usize::from(lq < lp);
+        lighter += usize::from(lq > lp);
+    }
+    // The strip of ground the camera sees around the tyres and behind the car (the body hides
+    // the rest of the footprint): a few hundred pixels at 640×480; none elsewhere, none lighter.
+    assert_eq!(lighter, 0);
+    assert!(darker > 100, "{darker} pixels darker");
+}
