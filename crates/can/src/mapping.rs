@@ -254,6 +254,8 @@ impl CanConfig {
             timeout: Some(std::time::Duration::from_millis(u64::from(self.signal_timeout_ms))),
             lamp: watches.iter().filter(|(_, l)| *l).map(|(w, _)| w.signal).collect(),
             blind_spot_switch: self.switch_on_blind_spot_warning,
+            // Set by the service from `[monitor] switch_view`.
+            camera_switch: false,
             mapped: watches.iter().map(|(w, _)| w.signal).filter(|&s| s != Signal::Speed).collect(),
         };
         Ok(Mapping { db: db.clone(), watches: watches.into_iter().map(|(w, _)| w).collect(), policy, ids })

@@ -85,6 +85,9 @@ pub struct PolicyConfig {
     pub lamp: Vec<Signal>,
     /// Show a side while the vehicle's blind-spot warning for it is on.
     pub blind_spot_switch: bool,
+    /// Show a side while the camera's own blind-spot monitor warns for it (`[monitor]
+    /// switch_view`), after the vehicle's (radar) warning.
+    pub camera_switch: bool,
     /// The flags the vehicle provides (the `[can]` mapping's); the others are `NotMapped`.
     pub mapped: Vec<Signal>,
 }
@@ -99,6 +102,7 @@ impl Default for PolicyConfig {
             timeout: None,
             lamp: vec![Signal::TurnLeft, Signal::TurnRight],
             blind_spot_switch: false,
+            camera_switch: false,
             mapped: FLAGS.to_vec(),
         }
     }
@@ -118,6 +122,9 @@ pub struct States {
     pub flags: [Tri; 6],
     /// Last speed heard within the time-out.
     pub speed: Option<f64>,
+    /// The camera's own blind-spot monitor warns for the left, the right side (set by the
+    /// service from its monitor, not from CAN; false otherwise).
+    pub camera_warns: [bool; 2],
 }
 
 impl States {
@@ -217,7 +224,7 @@ impl Tracker {
             flags[i] = if tr.on || held { Tri::On } else { Tri::Off };
         }
         let speed = self.speed.filter(|(_, at)| self.fresh(Some(*at), t)).map(|(v, _)| v);
-        States { flags, speed }
+        States { flags, speed, camera_warns: [false; 2] }
     }
 
     /// The first instant after `after` and by `t` at which the states may have changed: the
@@ -313,6 +320,10 @@ pub enum Reason {
     BlindSpotLeft,
     /// The vehicle's right blind-spot warning.
     BlindSpotRight,
+    /// The camera's own monitor warns for the left side.
+    CameraBlindSpotLeft,
+    /// The camera's own monitor warns for the right side.
+    CameraBlindSpotRight,
     /// A mapped turn, hazard or reverse signal is unknown: the default view.
     SignalTimeout,
     /// Nothing selected.
@@ -330,6 +341,8 @@ impl Reason {
             Reason::TurnRight => "turn_right",
             Reason::BlindSpotLeft => "blind_spot_left",
             Reason::BlindSpotRight => "blind_spot_right",
+            Reason::CameraBlindSpotLeft => "camera_blind_spot_left",
+            Reason::CameraBlindSpotRight => "camera_blind_spot_right",
             Reason::SignalTimeout => "signal_timeout",
             Reason::Default => "default",
         }
@@ -367,6 +380,13 @@ pub fn decide(
             _ => {}
         }
     }
+    if cfg.camera_switch {
+        match s.camera_warns {
+            [true, false] => return (views.left.clone(), Reason::CameraBlindSpotLeft),
+            [false, true] => return (views.right.clone(), Reason::CameraBlindSpotRight),
+            _ => {}
+        }
+    }
     // `NotMapped` is not `Unknown`: a signal the vehicle does not have never times out.
     if cfg.timeout.is_some() && VIEW_SIGNALS.iter().any(|&f| s.get(f) == Tri::Unknown) {
         return (views.default.clone(), Reason::SignalTimeout);
@@ -394,6 +414,29 @@ mod tests {
         for f in [Signal::TurnLeft, Signal::TurnRight, Signal::Hazard, Signal::Reverse] {
             tr.push(at, Observation::Flag(f, false));
         }
+    }
+
+    #[test]
+    fn the_cameras_warning_switches_only_when_asked_and_after_the_turn_signals() {
+        let t0 = Instant::now();
+        let mut tr = Tracker::new(cfg());
+        all_off(&mut tr, t0);
+        let mut s = tr.at(t0);
+        s.camera_warns = [true, false];
+        let v = views();
+        assert_eq!(decide(&s, None, &v, &cfg(), t0).1, Reason::Default, "switch_view off");
+        let on = PolicyConfig { camera_switch: true, ..cfg() };
+        assert_eq!(decide(&s, None, &v, &on, t0), ("left".into(), Reason::CameraBlindSpotLeft));
+        s.camera_warns = [false, true];
+        assert_eq!(decide(&s, None, &v, &on, t0), ("right".into(), Reason::CameraBlindSpotRight));
+        // Both sides: neither is chosen.
+        s.camera_warns = [true, true];
+        assert_eq!(decide(&s, None, &v, &on, t0).1, Reason::Default);
+        // A turn signal comes first.
+        tr.push(t0, Observation::Flag(Signal::TurnRight, true));
+        let mut s = tr.at(t0);
+        s.camera_warns = [true, false];
+        assert_eq!(decide(&s, None, &v, &on, t0).1, Reason::TurnRight);
     }
 
     #[test]

@@ -131,8 +131,8 @@ pub fn demo(a: &DemoArgs) -> anyhow::Result<ExitCode> {
     let optics = include_str!("../../../deploy/paper-table1.toml");
     std::fs::write(dir.join("paper-table1.toml"), optics)?;
     std::fs::write(
-        dir.join("scenes/highway-blindspot.toml"),
-        include_str!("../../../deploy/scenes/highway-blindspot.toml"),
+        dir.join("scenes/demo-drive.toml"),
+        include_str!("../../../deploy/scenes/demo-drive.toml"),
     )?;
     std::fs::write(dir.join("can/body.dbc"), include_str!("../../../deploy/can/body.dbc"))?;
     let log = match &a.can_log {
@@ -149,7 +149,7 @@ pub fn demo(a: &DemoArgs) -> anyhow::Result<ExitCode> {
     std::fs::write(
         &config,
         format!(
-            "{optics}\n[service]\nsource = \"sim:scenes/highway-blindspot.toml\"\nlisten = {:?}\n\n[service.web]\nlisten = {:?}\n\n{}",
+            "{optics}\n# The unit at the left mirror, as the scene renders it (the monitor reads the road through it).\n[mount]\nposition_m = [2.0, 1.0, 1.0]\nyaw_deg = 180.0\n\n[service]\nsource = \"sim:scenes/demo-drive.toml\"\nlisten = {:?}\n\n[service.web]\nlisten = {:?}\n\n[monitor]\n\n{}",
             a.listen,
             a.web,
             mapping
@@ -165,7 +165,7 @@ pub fn demo(a: &DemoArgs) -> anyhow::Result<ExitCode> {
         looped: true,
     })?;
     eprintln!(
-        "mirrorview demo: highway-blindspot simulated live at 30 fps; the view follows CAN frames replayed from {} (looped), decoded with the example DBC",
+        "mirrorview demo: the demo-drive scene (highway-blindspot at 50 km/h) simulated live at 30 fps, its blind spots monitored; the view follows CAN frames replayed from {} (looped), decoded with the example DBC",
         if a.can_log.is_some() { log.display().to_string() } else { "the built-in drive (cruise, left, cruise, right, reverse; 4 s each)".into() }
     );
     let rt = runtime()?;

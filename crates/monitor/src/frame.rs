@@ -9,6 +9,8 @@ pub struct FrameRef<'a> {
     format: Format,
     width: usize,
     height: usize,
+    /// Bytes from one row to the next.
+    stride: usize,
     data: &'a [u8],
 }
 
@@ -45,7 +47,35 @@ impl<'a> FrameRef<'a> {
         if data.len() != need {
             return Err(bad("frame.bytes", data.len(), format!("{need} for {width}×{height} {format:?}")));
         }
-        Ok(FrameRef { format, width: w, height: h, data })
+        Ok(FrameRef { format, width: w, height: h, stride: w * format.bytes_per_pixel(), data })
+    }
+
+    /// [`Self::new`] with rows `stride` bytes apart (at least a row's bytes; the last row needs
+    /// only its own).
+    pub fn with_stride(
+        format: Format,
+        width: u32,
+        height: u32,
+        stride: usize,
+        data: &'a [u8],
+    ) -> Result<Self> {
+        let (w, h) = (width as usize, height as usize);
+        let row = w * format.bytes_per_pixel();
+        if w < 2 || h < 2 || (format == Format::Yuyv && w % 2 != 0) {
+            return Err(bad("frame.size", (width, height), "at least 2 × 2 (an even width for YUYV)"));
+        }
+        if stride < row {
+            return Err(bad("frame.stride", stride, format!("at least a row's {row} bytes")));
+        }
+        let need = stride * (h - 1) + row;
+        if data.len() < need {
+            return Err(bad(
+                "frame.bytes",
+                data.len(),
+                format!("at least {need} for {width}×{height}, stride {stride}"),
+            ));
+        }
+        Ok(FrameRef { format, width: w, height: h, stride, data })
     }
 
     /// Width (px).
@@ -66,14 +96,14 @@ impl<'a> FrameRef<'a> {
     /// Luma at integer pixel `(x, y)`, in DN (0–255).
     #[inline(always)]
     fn luma(&self, x: usize, y: usize) -> f32 {
-        let p = y * self.width + x;
+        let row = y * self.stride;
         match self.format {
             Format::Rgb8 => {
-                let s = &self.data[3 * p..3 * p + 3];
+                let s = &self.data[row + 3 * x..row + 3 * x + 3];
                 0.299 * f32::from(s[0]) + 0.587 * f32::from(s[1]) + 0.114 * f32::from(s[2])
             }
-            Format::Yuyv => f32::from(self.data[2 * p]),
-            Format::Gray8 => f32::from(self.data[p]),
+            Format::Yuyv => f32::from(self.data[row + 2 * x]),
+            Format::Gray8 => f32::from(self.data[row + x]),
         }
     }
 

@@ -32,6 +32,7 @@ pub(crate) struct Api {
 
 type FrameStream = Pin<Box<dyn Stream<Item = Result<proto::Frame, Status>> + Send>>;
 type StateStream = Pin<Box<dyn Stream<Item = Result<proto::VehicleState, Status>> + Send>>;
+type BlindSpotStream = Pin<Box<dyn Stream<Item = Result<proto::BlindSpotStatus, Status>> + Send>>;
 
 impl Api {
     /// The RPCs over `hub`; `rates` is shared with the web display (one budget per address).
@@ -241,6 +242,30 @@ impl Mirrorview for Api {
         let expires = o.until_unix_ns;
         let (active, _) = self.hub.vehicle().set_override(Some(o));
         Ok(Response::new(proto::SetViewOverrideResponse { active_view: active, expires_unix_ns: expires }))
+    }
+
+    type StreamBlindSpotStream = BlindSpotStream;
+
+    async fn stream_blind_spot(
+        &self,
+        req_: Request<proto::StreamBlindSpotRequest>,
+    ) -> Result<Response<BlindSpotStream>, Status> {
+        self.admit(&req_)?;
+        let mut shutdown = self.hub.on_shutdown();
+        let mut rx = self.hub.monitor().watch();
+        let (tx, out) = mpsc::channel(4);
+        self.hub.tasks().spawn(async move {
+            loop {
+                let state = rx.borrow_and_update().clone();
+                if *shutdown.borrow() || tx.send(Ok(state)).await.is_err() {
+                    break;
+                }
+                if !matches!(wake(&mut rx, &mut shutdown, &tx).await, Wake::Changed) {
+                    break;
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(out))))
     }
 
     async fn get_status(

@@ -52,7 +52,16 @@ pub(crate) fn assemble(plan: Plan) -> Result<Parts> {
     let mut units = Vec::new();
     let mut sources = Vec::new();
     let map_step = plan.service.map_step;
+    let mut monitors = Vec::new();
     for u in plan.units {
+        if let Some(m) = &plan.monitor {
+            // The ground grids through the unit's exact model: built once, like the maps.
+            let monitor =
+                mirrorview_monitor::Monitor::new(&u.restorer, &m.monitor_config()).map_err(|e| {
+                    Error::Config { field: "monitor".into(), value: String::new(), allowed: e.to_string() }
+                })?;
+            monitors.push((u.name.clone(), monitor));
+        }
         let r = &u.restorer;
         let mut own = Vec::new();
         for v in &r.views {
@@ -80,6 +89,10 @@ pub(crate) fn assemble(plan: Plan) -> Result<Parts> {
     let s = &plan.service;
     let catalog = Catalog::new(view_info, maps, s.fill, s.jpeg_quality, s.jpeg_from_planes);
     let default_override = Duration::from_millis(u64::from(s.override_default_ms));
-    let hub = Hub::new(catalog, units, plan.views, plan.policy, default_override);
+    let monitor = match &plan.monitor {
+        Some(m) => crate::monitoring::MonitorHub::new(monitors, Duration::from_millis(u64::from(m.stale_ms))),
+        None => crate::monitoring::MonitorHub::disabled(units.len()),
+    };
+    let hub = Hub::new(catalog, units, plan.views, plan.policy, default_override, monitor);
     Ok(Parts { hub, sources, can: plan.can })
 }

@@ -131,6 +131,27 @@ fn publish_no_signal(
     }
 }
 
+/// Runs the unit's blind-spot monitor on `frame` with the vehicle's signals as of its capture.
+fn monitor_frame(hub: &Hub, unit: usize, frame: &mirrorview_capture::Frame<'_>) {
+    use mirrorview_monitor::{Format, FrameRef};
+    let Ok(img) = frame.image() else { return };
+    let format = match img.format {
+        PixelFormat::Rgb8 => Format::Rgb8,
+        PixelFormat::Yuyv => Format::Yuyv,
+        PixelFormat::Gray8 => Format::Gray8,
+    };
+    let fr = match FrameRef::with_stride(format, img.width, img.height, img.stride, img.data) {
+        Ok(f) => f,
+        Err(e) => {
+            tracing::debug!("blind-spot monitor: frame {}: {e}", frame.sequence);
+            return;
+        }
+    };
+    let v = hub.vehicle().monitor_input(unit, frame.captured);
+    hub.monitor().process(unit, frame.captured, frame.sequence, frame.capture_unix_ns, &fr, &v);
+    hub.monitor_changed();
+}
+
 /// Shortest time between two no-signal publications of the same state.
 const NO_SIGNAL_REPEAT: Duration = Duration::from_millis(100);
 
@@ -192,6 +213,11 @@ pub(crate) fn run(
                 last_seq = Some(f.sequence);
             }
             lock(&u.capture).set(state, detail);
+            // The monitor cannot see either: its sides turn unavailable now, not after stale_ms.
+            if hub.monitor().enabled() {
+                hub.monitor().no_signal(unit, last_seq.unwrap_or(0));
+                hub.monitor_changed();
+            }
             let due = last_no_signal.is_none_or(|(s, t)| s != signal || t.elapsed() >= NO_SIGNAL_REPEAT);
             if due {
                 publish_no_signal(&hub, unit, &mut no_signal, signal, last_seq.unwrap_or(0));
@@ -234,6 +260,10 @@ pub(crate) fn run(
             lock(&u.capture).set(CaptureState::Running, desc);
         }
         let (active, reason) = hub.vehicle().active_at(unit, frame.captured);
+        // The blind-spot monitor reads every frame, watched or not.
+        if hub.monitor().enabled() {
+            monitor_frame(&hub, unit, &frame);
+        }
         let keys = hub.streams().demanded();
         if keys.is_empty() {
             continue;

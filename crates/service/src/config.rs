@@ -29,6 +29,10 @@ pub struct ServiceConfig {
     /// channel only).
     #[serde(default)]
     pub can: Option<mirrorview_can::CanConfig>,
+    /// The camera's own blind-spot monitor (optional; absent: off, both sides `unavailable`,
+    /// reason `disabled`).
+    #[serde(default)]
+    pub monitor: Option<MonitorSection>,
     /// The config file's folder (relative paths in `[can]` and `[service.tls]` are taken from it).
     #[serde(skip)]
     pub base: std::path::PathBuf,
@@ -324,6 +328,91 @@ struct RawServiceConfig {
     units: Vec<UnitConfig>,
     #[serde(default)]
     can: Option<mirrorview_can::CanConfig>,
+    #[serde(default)]
+    monitor: Option<MonitorSection>,
+}
+
+/// `[monitor]`: the camera's own blind-spot monitor, run on every frame of every unit whose
+/// camera sees a side's blind-spot zone (docs/monitoring.md).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MonitorSection {
+    /// Run it (default true when the table is present).
+    #[serde(default = "yes")]
+    pub enabled: bool,
+    /// A side whose camera's monitor has not reported for this long is `unavailable`
+    /// (`stale`), [50, 5000] ms.
+    #[serde(default = "monitor_stale_ms")]
+    pub stale_ms: u32,
+    /// `auto` shows a side while the camera warns for it, the way `[can]
+    /// switch_on_blind_spot_warning` takes a radar's warning (after turn signals and reverse).
+    #[serde(default)]
+    pub switch_view: bool,
+    /// Bit-identical frames in a row after which a camera counts as frozen, [2, 1000].
+    #[serde(default = "frozen_frames")]
+    pub frozen_frames: u32,
+    /// The ego vehicle's outline (`[monitor.ego]`).
+    #[serde(default)]
+    pub ego: mirrorview_monitor::EgoConfig,
+    /// The zones (`[monitor.zones]`).
+    #[serde(default)]
+    pub zones: mirrorview_monitor::ZonesConfig,
+    /// Send the warning on the CAN bus (`[monitor.can_tx]`).
+    #[serde(default)]
+    pub can_tx: Option<CanTxSection>,
+}
+
+/// `[monitor.can_tx]`: the warning as a DBC message sent at a fixed cycle on `[can] source`'s
+/// bus (SocketCAN).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CanTxSection {
+    /// The message's name in `[can] dbc`.
+    pub message: String,
+    /// Its signal for the left side: 0 clear, 1 occupied, 2 closing, 3 alert, 15 unavailable
+    /// (the DBC's value table should say so; a signal of fewer bits gets the value clipped to
+    /// its range).
+    pub left_signal: String,
+    /// Its signal for the right side.
+    pub right_signal: String,
+    /// The cycle, [10, 1000] ms.
+    #[serde(default = "can_tx_cycle_ms")]
+    pub cycle_ms: u32,
+}
+
+fn monitor_stale_ms() -> u32 {
+    300
+}
+fn frozen_frames() -> u32 {
+    10
+}
+fn can_tx_cycle_ms() -> u32 {
+    100
+}
+
+impl MonitorSection {
+    /// The monitor's own config.
+    pub fn monitor_config(&self) -> mirrorview_monitor::MonitorConfig {
+        mirrorview_monitor::MonitorConfig {
+            ego: self.ego,
+            zones: self.zones,
+            frozen_frames: self.frozen_frames,
+        }
+    }
+
+    fn check(&self) -> Result<()> {
+        check_range("monitor.stale_ms", self.stale_ms.into(), 50, 5000, "in [50, 5000] ms")?;
+        check_range("monitor.frozen_frames", self.frozen_frames.into(), 2, 1000, "in [2, 1000]")?;
+        if let Some(tx) = &self.can_tx {
+            check_range("monitor.can_tx.cycle_ms", tx.cycle_ms.into(), 10, 1000, "in [10, 1000] ms")?;
+        }
+        self.zones.build(&self.ego).map_err(|e| Error::Config {
+            field: "monitor".into(),
+            value: String::new(),
+            allowed: e.to_string(),
+        })?;
+        Ok(())
+    }
 }
 
 impl From<RawServiceConfig> for ServiceConfig {
@@ -338,6 +427,7 @@ impl From<RawServiceConfig> for ServiceConfig {
             service: r.service,
             units: r.units,
             can: r.can,
+            monitor: r.monitor,
             base: std::path::PathBuf::new(),
         }
     }
@@ -455,6 +545,8 @@ pub struct Plan {
     pub web_tls: Option<TlsFiles>,
     /// `[service]`, checked.
     pub service: ServiceSection,
+    /// `[monitor]`, checked, when enabled.
+    pub monitor: Option<MonitorSection>,
 }
 
 /// `[service.tls]`'s PEM files, read. Its `Debug` leaves the private key out.
@@ -658,16 +750,31 @@ impl ServiceConfig {
             None => None,
         };
         // Without CAN, the input channel's values are taken as is (no blink hold, no time-out).
-        let policy = can
+        let mut policy = can
             .as_ref()
             .map_or(PolicyConfig { timeout: None, lamp: Vec::new(), ..PolicyConfig::default() }, |(_, m)| {
                 m.policy.clone()
             });
+        let monitor = match &self.monitor {
+            Some(m) if m.enabled => {
+                m.check()?;
+                policy.camera_switch = m.switch_view;
+                if m.can_tx.is_some() && can.is_none() {
+                    return Err(Error::Config {
+                        field: "monitor.can_tx".into(),
+                        value: "(set)".into(),
+                        allowed: "absent without [can] (it sends on [can] source's bus, with its dbc)".into(),
+                    });
+                }
+                Some(m.clone())
+            }
+            _ => None,
+        };
         let (tls, web_tls) = match self.tls()? {
             Some((t, pems)) => (Some(t), Some(pems)),
             None => (None, None),
         };
-        Ok(Plan { units, views, policy, can, tls, web, web_tls, service: s.clone() })
+        Ok(Plan { units, views, policy, can, tls, web, web_tls, service: s.clone(), monitor })
     }
 
     /// Reads `[service.tls]`'s PEM files: tonic's config, and the files (for the web display).

@@ -120,6 +120,8 @@ pub(crate) struct Hub {
     units: Vec<Unit>,
     streams: Arc<Streams>,
     vehicle: VehicleHub,
+    /// The camera's blind-spot monitor.
+    monitor: crate::monitoring::MonitorHub,
     clients: Clients,
     /// Capture → publish (µs).
     latency: LatencyWindow,
@@ -139,9 +141,11 @@ impl Hub {
         views: mirrorview_can::Views,
         policy: PolicyConfig,
         default_override: Duration,
+        monitor: crate::monitoring::MonitorHub,
     ) -> Self {
         let vehicle = VehicleHub::new(units.len(), views, policy, default_override);
         Hub {
+            monitor,
             catalog,
             units,
             streams: Arc::default(),
@@ -168,6 +172,17 @@ impl Hub {
 
     pub fn vehicle(&self) -> &VehicleHub {
         &self.vehicle
+    }
+
+    pub fn monitor(&self) -> &crate::monitoring::MonitorHub {
+        &self.monitor
+    }
+
+    /// The monitor's states after a change, handed to the vehicle side (for `auto` and the
+    /// vehicle state).
+    pub fn monitor_changed(&self) {
+        let states = self.monitor.states(Instant::now());
+        self.vehicle.set_camera(states);
     }
 
     pub fn clients(&self) -> &Clients {

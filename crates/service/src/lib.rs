@@ -23,6 +23,7 @@ mod error;
 mod follow;
 mod hub;
 mod limits;
+mod monitoring;
 mod nosignal;
 mod notify;
 pub mod proto;
@@ -37,7 +38,8 @@ mod vehicle;
 mod web;
 
 pub use config::{
-    Plan, PlannedUnit, ServiceConfig, ServiceSection, TlsFiles, TlsSection, UnitConfig, WebSection,
+    CanTxSection, MonitorSection, Plan, PlannedUnit, ServiceConfig, ServiceSection, TlsFiles, TlsSection,
+    UnitConfig, WebSection,
 };
 pub use error::{Error, Result};
 pub use mirrorview_can as can;

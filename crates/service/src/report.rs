@@ -44,5 +44,6 @@ pub(crate) fn status(h: &Hub) -> proto::Status {
         latency: Some(h.latency().stats()),
         uptime_ms: h.uptime().as_millis() as u64,
         streams,
+        blind_spot: Some(h.monitor().status(std::time::Instant::now())),
     }
 }

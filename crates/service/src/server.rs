@@ -354,6 +354,25 @@ impl Service {
         let tasks = self.hub.tasks().clone();
         // Listening already (the listener is bound): tell systemd, and keep its watchdog fed.
         tasks.spawn(crate::notify::run(self.hub.clone()));
+        // The blind-spot monitor's watchdog: a side whose camera stopped reporting turns
+        // unavailable (stale) even when no frame comes to say so.
+        if self.hub.monitor().enabled() {
+            let hub = self.hub.clone();
+            let mut stop = self.hub.on_shutdown();
+            tasks.spawn(async move {
+                let mut tick = tokio::time::interval(crate::monitoring::REFRESH);
+                tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+                loop {
+                    tokio::select! {
+                        _ = tick.tick() => {
+                            hub.monitor().publish(std::time::Instant::now());
+                            hub.monitor_changed();
+                        }
+                        () = Hub::stopped(&mut stop) => break,
+                    }
+                }
+            });
+        }
         if let Some(mut rx) = self.vehicle_rx.take() {
             let hub = self.hub.clone();
             let mut stop = self.hub.on_shutdown();

@@ -52,6 +52,8 @@ pub(crate) struct VehicleHub {
     default_override: Duration,
     tx: watch::Sender<proto::VehicleState>,
     can: CanCounters,
+    /// The camera monitor's states (left, right), innermost lock (after `vehicle`).
+    camera: Mutex<[proto::MonitorState; 2]>,
 }
 
 fn tri(t: Tri) -> i32 {
@@ -103,6 +105,7 @@ impl VehicleHub {
             default_override,
             tx: watch::channel(initial).0,
             can: CanCounters::default(),
+            camera: Mutex::new([proto::MonitorState::Unavailable; 2]),
         }
     }
 
@@ -129,6 +132,37 @@ impl VehicleHub {
     /// Follows the published vehicle state.
     pub fn watch(&self) -> watch::Receiver<proto::VehicleState> {
         self.tx.subscribe()
+    }
+
+    /// The camera monitor's states changed: decide again (its warnings may switch `auto`) and
+    /// publish them.
+    pub fn set_camera(&self, states: [proto::MonitorState; 2]) {
+        let changed = {
+            let mut c = lock(&self.camera);
+            let changed = *c != states;
+            *c = states;
+            changed
+        };
+        if changed {
+            self.active_now();
+        }
+    }
+
+    /// What the monitor of `unit` needs from the vehicle for a frame captured at `t`: the turn
+    /// signals (on = held on; hazard counts as both) and the speed in m/s (the speed signal in
+    /// its DBC unit, converted; none when the unit is not km/h, m/s or mph).
+    pub fn monitor_input(&self, unit: usize, t: Instant) -> mirrorview_monitor::Vehicle {
+        let v = lock(&self.vehicle);
+        let Some(tr) = v.trackers.get(unit) else { return Default::default() };
+        let s = tr.states(t);
+        let on = |f: Signal| s.get(f) == Tri::On;
+        // A speed signal is a magnitude: backward in reverse gear.
+        let sign = if on(Signal::Reverse) { -1.0 } else { 1.0 };
+        mirrorview_monitor::Vehicle {
+            speed_mps: s.speed.and_then(|x| crate::monitoring::mps_from(x, &v.speed_unit)).map(|x| sign * x),
+            turn_left: on(Signal::TurnLeft) || on(Signal::Hazard),
+            turn_right: on(Signal::TurnRight) || on(Signal::Hazard),
+        }
     }
 
     /// The active view and why for a frame captured at `t`: applies the vehicle signals that
@@ -175,6 +209,16 @@ impl VehicleHub {
     ) -> (String, &'static str) {
         let ovr = lock(&self.override_).clone();
         let cfg = v.trackers[0].config();
+        let camera = *lock(&self.camera);
+        let warns = |s: proto::MonitorState| {
+            matches!(
+                s,
+                proto::MonitorState::Occupied | proto::MonitorState::Closing | proto::MonitorState::Alert
+            )
+        };
+        let mut with_camera = states.clone();
+        with_camera.camera_warns = camera.map(warns);
+        let states = &with_camera;
         let (view, reason) = decide(states, ovr.as_ref(), &self.views, cfg, t);
         let live_ovr = ovr.as_ref().filter(|o| o.until > t);
         let on = |s: Signal| states.get(s) == Tri::On;
@@ -232,6 +276,8 @@ impl VehicleHub {
                 has_speed: states.speed.is_some(),
                 speed: states.speed.unwrap_or(0.0),
                 speed_unit: v.speed_unit.clone(),
+                monitor_left: camera[0] as i32,
+                monitor_right: camera[1] as i32,
                 // Counters change with every frame: compared as the old ones, sent fresh.
                 bus: s.bus.clone(),
                 decided_unix_ns: v.decided_unix_ns,
