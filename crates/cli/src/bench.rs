@@ -39,6 +39,11 @@ pub enum BenchCmd {
     /// sensor noise, with its time and the highway panorama restored from each result. JSON lines.
     #[cfg(feature = "sim")]
     Calibration(crate::bench_calibration::CalibrationBenchArgs),
+    /// The blind-spot monitor's cost per frame on one core (grids sampled, detector, tracker,
+    /// states of each watched side) on a scene's frames, RGB8 and YUYV, with and without a
+    /// speed signal. JSON lines.
+    #[cfg(feature = "sim")]
+    Monitor(crate::bench_monitor::MonitorBenchArgs),
 }
 
 #[derive(Args, Debug)]
@@ -153,6 +158,8 @@ pub fn run(cmd: &BenchCmd) -> anyhow::Result<ExitCode> {
         BenchCmd::Soak(a) => crate::bench_soak::run(a),
         #[cfg(feature = "sim")]
         BenchCmd::Calibration(a) => crate::bench_calibration::run(a),
+        #[cfg(feature = "sim")]
+        BenchCmd::Monitor(a) => crate::bench_monitor::run(a).map(|()| ExitCode::SUCCESS),
     }
 }
 

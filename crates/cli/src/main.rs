@@ -7,6 +7,8 @@ mod bench;
 mod bench_calibration;
 mod bench_can;
 mod bench_capture;
+#[cfg(feature = "sim")]
+mod bench_monitor;
 mod bench_pipeline;
 mod bench_soak;
 mod calibrate_cmd;

@@ -52,12 +52,18 @@ pub const MIN_SHIFT_M: f64 = 0.8;
 /// The speed signal is believed while the road's residual at its shift is within this factor of
 /// the best shift's.
 pub const CAN_AGREE: f32 = 1.5;
+/// A speed signal that agreed with the ground's full search is re-checked against it this often
+/// (s); in between, only its own residual is (one median instead of a search).
+pub const CAN_RECHECK_S: f64 = 0.5;
 /// Weight of a frame's ground speed estimate in the smoothed one.
 pub const GROUND_SMOOTHING: f64 = 0.3;
 /// The second, longer comparison's lag (s).
 pub const LONG_LAG_S: f64 = 0.2;
 /// History kept (frames): 2·LONG_LAG_S at 30 fps and then some.
 pub const HISTORY: usize = 20;
+
+/// Past grids, newest last: (time s, luma per cell).
+type History = std::collections::VecDeque<(f64, Vec<f32>)>;
 
 /// One blob: what the detector saw in one frame.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
@@ -145,10 +151,13 @@ pub const MAX_MATCH_DN: f32 = 10.0;
 #[derive(Clone, Debug)]
 pub struct Detector {
     grid: Grid,
-    /// Past grids, newest last: (time s, luma).
-    history: std::collections::VecDeque<(f64, Vec<f32>)>,
+    /// Past grids, newest last.
+    history: History,
     /// The last speed used (m/s) and when.
     last_speed: Option<(f64, f64)>,
+    /// When the speed signal last agreed with the ground's full search: (time s, its value,
+    /// its median residual then).
+    can_verified: Option<(f64, f64, f32)>,
     /// The last speed a detection used (time s, m/s): the ground estimate's prior.
     last_ground: Option<(f64, f64)>,
     /// The previous frame's closed mask: its cells are not road, and the ground estimate skips
@@ -160,6 +169,9 @@ pub struct Detector {
 #[derive(Clone, Debug, Default)]
 struct Scratch {
     residual: Vec<f32>,
+    short: Vec<f32>,
+    long: [Vec<f32>; 2],
+    row: Vec<f32>,
     values: Vec<f32>,
     mask: Vec<bool>,
     label: Vec<u32>,
@@ -174,6 +186,7 @@ impl Detector {
             history: Default::default(),
             last_speed: None,
             last_ground: None,
+            can_verified: None,
             prev_mask: Vec::new(),
             scratch: Scratch::default(),
         }
@@ -192,7 +205,24 @@ impl Detector {
     }
 
     /// Runs on the grid `now` sampled at `t_s`; `speed_mps` is the speed signal's value, if any.
-    pub fn run(&mut self, t_s: f64, now: Vec<f32>, speed_mps: Option<f64>) -> Result<Detection, Blind> {
+    ///
+    /// `now` is kept as history; it comes back holding the oldest grid's buffer (recycled: the
+    /// per-frame path allocates nothing once the history is full).
+    pub fn run(&mut self, t_s: f64, now: &mut Vec<f32>, speed_mps: Option<f64>) -> Result<Detection, Blind> {
+        let now_grid = std::mem::take(now);
+        let (result, recycled) = self.run_owned(t_s, now_grid, speed_mps);
+        if let Some(r) = recycled {
+            *now = r;
+        }
+        result
+    }
+
+    fn run_owned(
+        &mut self,
+        t_s: f64,
+        now: Vec<f32>,
+        speed_mps: Option<f64>,
+    ) -> (Result<Detection, Blind>, Option<Vec<f32>>) {
         let health = self.health(&now);
         // The speed signal, where it is plausible (finite, within range, not jumping).
         let dt_prev = self.history.back().map(|h| t_s - h.0).filter(|d| *d > 0.0);
@@ -214,11 +244,10 @@ impl Detector {
         if let Some(v) = v {
             self.last_speed = Some((t_s, v));
         }
-        if self.history.len() == HISTORY {
-            self.history.pop_front();
-        }
+        let recycled =
+            if self.history.len() == HISTORY { self.history.pop_front().map(|h| h.1) } else { None };
         self.history.push_back((t_s, now));
-        result
+        (result, recycled)
     }
 
     fn health(&self, g: &[f32]) -> Result<(), Blind> {
@@ -241,17 +270,17 @@ impl Detector {
         if mean > MAX_MEAN_DN || saturated as f64 > MAX_SATURATED * n as f64 {
             return Err(Blind::TooBright);
         }
-        let mut diffs = Vec::with_capacity(n);
+        let (mut sum_d, mut n_d) = (0f32, 0usize);
         for j in 0..grid.ny {
             for i in 1..grid.nx {
                 let (a, b) = (j * grid.nx + i - 1, j * grid.nx + i);
                 if grid.valid[a] && grid.valid[b] {
-                    diffs.push((g[a] - g[b]).abs());
+                    sum_d += (g[a] - g[b]).abs();
+                    n_d += 1;
                 }
             }
         }
-        let contrast = diffs.iter().sum::<f32>() / diffs.len().max(1) as f32;
-        if diffs.is_empty() || contrast < MIN_CONTRAST_DN {
+        if n_d == 0 || sum_d / (n_d as f32) < MIN_CONTRAST_DN {
             return Err(Blind::NoContrast);
         }
         Ok(())
@@ -259,9 +288,9 @@ impl Detector {
 
     /// The earlier frame to compare with: the newest one at least `MIN_LAG_S` back or whose
     /// road shift reaches `MIN_SHIFT_M` (at the speed `v`), the oldest kept otherwise.
-    fn reference(&self, t_s: f64, v: f64) -> Option<usize> {
+    fn reference(history: &History, t_s: f64, v: f64) -> Option<usize> {
         let mut pick = None;
-        for (k, (t, _)) in self.history.iter().enumerate().rev() {
+        for (k, (t, _)) in history.iter().enumerate().rev() {
             let lag = t_s - t;
             if lag <= 0.0 {
                 continue;
@@ -274,40 +303,74 @@ impl Detector {
         pick
     }
 
-    /// The frame about `lag_s` back (within [0.75, 1.5]·lag_s), older than frame `short`.
-    fn reference_at(&self, t_s: f64, lag_s: f64, short: usize) -> Option<usize> {
-        (0..short)
-            .rev()
-            .find(|&k| t_s - self.history[k].0 >= lag_s * 0.75)
-            .filter(|&k| t_s - self.history[k].0 <= lag_s * 1.5)
+    fn detect(&mut self, t_s: f64, now: &[f32], can: Option<f64>) -> Result<Detection, Blind> {
+        // Moved out while the earlier grids are read (no copy), put back after.
+        let history = std::mem::take(&mut self.history);
+        let r = self.detect_with(&history, t_s, now, can);
+        self.history = history;
+        r
     }
 
-    fn detect(&mut self, t_s: f64, now: &[f32], can: Option<f64>) -> Result<Detection, Blind> {
+    fn detect_with(
+        &mut self,
+        history: &History,
+        t_s: f64,
+        now: &[f32],
+        can: Option<f64>,
+    ) -> Result<Detection, Blind> {
         let guess = can.or(self.last_speed.map(|s| s.1)).unwrap_or(0.0);
-        let Some(k) = self.reference(t_s, guess) else { return Err(Blind::Starting) };
-        if t_s - self.history[k].0 < MIN_LAG_S * 0.5
-            && (guess * (t_s - self.history[k].0)).abs() < MIN_SHIFT_M
-        {
+        let Some(k) = Self::reference(history, t_s, guess) else { return Err(Blind::Starting) };
+        if t_s - history[k].0 < MIN_LAG_S * 0.5 && (guess * (t_s - history[k].0)).abs() < MIN_SHIFT_M {
             return Err(Blind::Starting);
         }
-        let (t_ref, ref_grid) = &self.history[k];
+        let (t_ref, ref_grid) = &history[k];
         let lag = t_s - t_ref;
-        let ref_grid = ref_grid.clone();
-        let ground = self.ground_speed(t_s, now, &ref_grid, lag);
+        // The full ground search runs when the signal has not been checked against the road in
+        // the last CAN_RECHECK_S, or changed since by more than 1 m/s, or fits the road worse
+        // than it did then (the signal's own residual, one median, every frame).
+        if let (Some(v), Some((t0, v0, m0))) = (can, self.can_verified) {
+            if t_s - t0 <= CAN_RECHECK_S && (v - v0).abs() <= 1.0 {
+                if let Some(m) = self.median_residual(now, ref_grid, v * lag) {
+                    if m <= m0 * CAN_AGREE + 0.5 {
+                        return self.finish(history, t_s, now, ref_grid, k, v, SpeedSource::Can, v * lag);
+                    }
+                }
+            }
+        }
+        let ground = self.ground_speed(t_s, now, ref_grid, lag);
         let (speed_mps, speed_source, shift_m) = match (can, ground) {
             // Believe the signal unless the ground clearly disagrees (its residual more than
             // CAN_AGREE times the best shift's, plus 0.5 DN for the noise floor).
-            (Some(v), Some((gv, g_m))) => match self.median_residual(now, &ref_grid, v * lag) {
+            (Some(v), Some((gv, g_m))) => match self.median_residual(now, ref_grid, v * lag) {
                 Some(m) if m > g_m * CAN_AGREE + 0.5 => (gv, SpeedSource::Ground, gv * lag),
-                _ => (v, SpeedSource::Can, v * lag),
+                m => {
+                    self.can_verified = m.map(|m| (t_s, v, m));
+                    (v, SpeedSource::Can, v * lag)
+                }
             },
             (Some(v), None) => (v, SpeedSource::Can, v * lag),
             (None, Some((gv, _))) => (gv, SpeedSource::Ground, gv * lag),
             (None, None) => return Err(Blind::NoGroundMatch),
         };
+        self.finish(history, t_s, now, ref_grid, k, speed_mps, speed_source, shift_m)
+    }
+
+    /// The residuals at the chosen speed, the threshold and the blobs.
+    #[allow(clippy::too_many_arguments)]
+    fn finish(
+        &mut self,
+        history: &History,
+        t_s: f64,
+        now: &[f32],
+        ref_grid: &[f32],
+        k: usize,
+        speed_mps: f64,
+        speed_source: SpeedSource,
+        shift_m: f64,
+    ) -> Result<Detection, Blind> {
         // The prior of the next ground estimate: the speed used, from either source.
         self.last_ground = Some((t_s, speed_mps));
-        self.residual(now, &ref_grid, shift_m);
+        self.residual(now, ref_grid, shift_m);
         // Two longer looks back: a far vehicle is a few pixels wide and blurred over many cells,
         // and its motion in one frame hides inside the misregistration tolerance; over
         // LONG_LAG_S it has moved far enough to stand out. A long comparison also marks a
@@ -315,20 +378,21 @@ impl Detector {
         // each lag: a cell counts only when it differs from both (three-frame differencing),
         // and each cell keeps the larger of that and the short comparison.
         if let (Some(k1), Some(k2)) =
-            (self.reference_at(t_s, LONG_LAG_S, k), self.reference_at(t_s, 2.0 * LONG_LAG_S, k))
+            (reference_at(history, t_s, LONG_LAG_S, k), reference_at(history, t_s, 2.0 * LONG_LAG_S, k))
         {
-            let short = std::mem::take(&mut self.scratch.residual);
-            let mut long = [Vec::new(), Vec::new()];
-            for (out, kk) in long.iter_mut().zip([k1, k2]) {
-                let (tk, gk) = &self.history[kk];
-                let (lag_k, gk) = (t_s - tk, gk.clone());
-                self.residual(now, &gk, speed_mps * lag_k);
-                *out = std::mem::take(&mut self.scratch.residual);
+            // The buffers rotate (short → its slot, each long one into its own, short back):
+            // nothing is allocated per frame.
+            std::mem::swap(&mut self.scratch.residual, &mut self.scratch.short);
+            for (slot, kk) in [k1, k2].into_iter().enumerate() {
+                let (tk, gk) = &history[kk];
+                self.residual(now, gk, speed_mps * (t_s - tk));
+                std::mem::swap(&mut self.scratch.residual, &mut self.scratch.long[slot]);
             }
-            self.scratch.residual = short;
-            for (c, r) in self.scratch.residual.iter_mut().enumerate() {
+            std::mem::swap(&mut self.scratch.residual, &mut self.scratch.short);
+            let s = &mut self.scratch;
+            for (c, r) in s.residual.iter_mut().enumerate() {
                 // Both must exist (f32::min would return the one that does: a ghost).
-                let (a, b) = (long[0][c], long[1][c]);
+                let (a, b) = (s.long[0][c], s.long[1][c]);
                 let l = if a.is_finite() && b.is_finite() { a.min(b) } else { f32::NAN };
                 if l.is_finite() && (!r.is_finite() || l > *r) {
                     *r = l;
@@ -349,7 +413,7 @@ impl Detector {
     /// frames, and the best shift's median residual; `None` when the road matches at no shift
     /// within [`MAX_MATCH_DN`].
     fn ground_speed(&self, t_s: f64, now: &[f32], then: &[f32], lag: f64) -> Option<(f64, f32)> {
-        let (g_shift, g_m) = self.ground_shift(now, then, lag);
+        let (g_shift, g_m) = self.ground_shift(t_s, now, then, lag);
         let g_m = g_m.filter(|g| *g <= MAX_MATCH_DN)?;
         // Smoothed (a frame's estimate scatters by ~1 m/s; the ego's speed does not):
         // exponential, GROUND_SMOOTHING per frame; a frame far from the recent ones (occlusion)
@@ -380,30 +444,46 @@ impl Detector {
         (g.valid[a] && g.valid[b]).then(|| then[a] * (1.0 - f) + then[b] * f)
     }
 
-    /// Residual per cell at the road shift `shift_m` (NaN where it cannot be computed).
+    /// Residual per cell at the road shift `shift_m` (NaN where it cannot be computed): per row,
+    /// the earlier grid shifted once (`P[k] = G_then(k + shift)`, NaN off the grid or unseen),
+    /// then for each cell the best of `|G_now[i] − P[i + d]|` over `|d| ≤ tolerance`.
     fn residual(&mut self, now: &[f32], then: &[f32], shift_m: f64) {
         let g = &self.grid;
         let sc = shift_m / CELL_M;
         let mut out = std::mem::take(&mut self.scratch.residual);
+        let mut row = std::mem::take(&mut self.scratch.row);
         out.clear();
         out.resize(g.nx * g.ny, f32::NAN);
+        row.resize(g.nx, f32::NAN);
         for j in 0..g.ny {
+            for (i, p) in row.iter_mut().enumerate() {
+                *p = self.shifted(then, i, j, sc).unwrap_or(f32::NAN);
+            }
+            let base = j * g.nx;
             for i in 0..g.nx {
-                let c = j * g.nx + i;
+                let c = base + i;
                 if !g.valid[c] {
                     continue;
                 }
-                let tol = i64::from(g.tolerance_cells[c]);
-                let best = (-tol..=tol)
-                    .filter_map(|d| self.shifted(then, i, j, sc + d as f64))
-                    .map(|p| (now[c] - p).abs())
-                    .fold(f32::INFINITY, f32::min);
+                let tol = usize::from(g.tolerance_cells[c]);
+                let (lo, hi) = (i.saturating_sub(tol), (i + tol).min(g.nx - 1));
+                let v = now[c];
+                // NaN compares false: unseen neighbours never win.
+                let best = row[lo..=hi].iter().fold(f32::INFINITY, |b, &p| {
+                    let d = (v - p).abs();
+                    if d < b {
+                        d
+                    } else {
+                        b
+                    }
+                });
                 if best.is_finite() {
                     out[c] = best;
                 }
             }
         }
         self.scratch.residual = out;
+        self.scratch.row = row;
     }
 
     /// Median of the plain residual at `shift_m` (no tolerance) over the cells with data that
@@ -432,12 +512,12 @@ impl Detector {
 
     /// The shift (m) that best predicts `now` from `then`, searched over ±`MAX_SPEED_MPS·lag`
     /// in cells, refined by a parabola; and its median residual.
-    fn ground_shift(&self, now: &[f32], then: &[f32], lag: f64) -> (f64, Option<f32>) {
+    fn ground_shift(&self, t_s: f64, now: &[f32], then: &[f32], lag: f64) -> (f64, Option<f32>) {
         let max_cells = ((MAX_SPEED_MPS * lag / CELL_M).ceil() as i64).min(self.grid.nx as i64 / 2);
         // Around the last ground estimate where there is a recent one (a car's speed changes by
         // at most MAX_ACCEL_MPS2), else the whole range.
         let (lo, hi) = match self.last_ground {
-            Some((t0, v0)) if self.history.back().is_some_and(|h| h.0 - t0 <= 0.5) => {
+            Some((t0, v0)) if t_s - t0 <= 0.5 => {
                 let dv = MAX_ACCEL_MPS2 * 0.5 + 2.0;
                 (
                     (((v0 - dv) * lag / CELL_M).floor() as i64).max(-max_cells),
@@ -534,6 +614,14 @@ impl Detector {
         }
         blobs
     }
+}
+
+/// The frame about `lag_s` back (within [0.75, 1.5]·lag_s), older than frame `short`.
+fn reference_at(history: &History, t_s: f64, lag_s: f64, short: usize) -> Option<usize> {
+    (0..short)
+        .rev()
+        .find(|&k| t_s - history[k].0 >= lag_s * 0.75)
+        .filter(|&k| t_s - history[k].0 <= lag_s * 1.5)
 }
 
 /// Fills runs of false of at most `gap` between two true cells along lines of `mask`: `lines`

@@ -136,6 +136,8 @@ struct SideMonitor {
     tracker: Tracker,
     state: SideState,
     coverage: f64,
+    /// This frame's grid, sampled before the detector runs.
+    buf: Vec<f32>,
 }
 
 /// The monitor of one camera.
@@ -146,7 +148,6 @@ pub struct Monitor {
     sides: [SideMonitor; 2],
     last_hash: Option<u64>,
     same_frames: u32,
-    grid_buf: Vec<f32>,
 }
 
 impl Monitor {
@@ -165,6 +166,7 @@ impl Monitor {
                 tracker: Tracker::default(),
                 state: SideState::default(),
                 coverage,
+                buf: Vec::new(),
             }
         };
         let cam = unit.rig.camera();
@@ -175,7 +177,6 @@ impl Monitor {
             size: (cam.width(), cam.height()),
             last_hash: None,
             same_frames: 0,
-            grid_buf: Vec::new(),
         })
     }
 
@@ -208,7 +209,19 @@ impl Monitor {
                 format!("the camera's {}×{}", self.size.0, self.size.1),
             ));
         }
-        let hash = xxhash_rust::xxh3::xxh3_64(frame.data());
+        // Every watched side's grid sampled first: the freeze check hashes what the monitor reads
+        // (35 k samples), not the whole frame (2.8 MB at 720p); identical frames give identical
+        // grids, and a live sensor's noise changes them.
+        let mut hasher = xxhash_rust::xxh3::Xxh3::new();
+        for sm in &mut self.sides {
+            if let Some(det) = &sm.detector {
+                det.grid().sample(frame, &mut sm.buf);
+                for v in &sm.buf {
+                    hasher.update(&v.to_bits().to_le_bytes());
+                }
+            }
+        }
+        let hash = hasher.digest();
         self.same_frames = if self.last_hash == Some(hash) { self.same_frames + 1 } else { 0 };
         self.last_hash = Some(hash);
         let frozen = self.same_frames + 1 >= self.config.frozen_frames;
@@ -222,52 +235,48 @@ impl Monitor {
             let report = match &mut sm.detector {
                 None => blind(sm, t_s, Reason::NotCovered),
                 Some(_) if frozen => blind(sm, t_s, Reason::Frozen),
-                Some(det) => {
-                    det.grid().sample(frame, &mut self.grid_buf);
-                    let grid = std::mem::take(&mut self.grid_buf);
-                    match det.run(t_s, grid, vehicle.speed_mps) {
-                        Err(b) => blind(sm, t_s, Reason::Detector(b)),
-                        Ok(d) => {
-                            sm.tracker.update(t_s, &d.blobs);
-                            let z = zones.side(sm.side);
-                            let mut objects = Vec::new();
-                            for tr in sm.tracker.tracks().iter().filter(|t| t.confirmed()) {
-                                let e = tr.estimate(t_s);
-                                if is_static(e.vx_mps, d.speed_mps) {
-                                    continue;
-                                }
-                                let ttc_s = zones.ttc_s(e.front_x_m, e.vx_mps);
-                                let in_blind = e.front_x_m >= z.blind.x_m[0] && e.rear_x_m <= z.blind.x_m[1];
-                                let closing = !in_blind
-                                    && tr.speed_known()
-                                    && (z.closing.x_m[0]..=z.closing.x_m[1]).contains(&e.front_x_m)
-                                    && e.vx_mps >= MIN_CLOSING_MPS
-                                    && ttc_s.is_some_and(|t| t <= zones.config.closing_ttc_s);
-                                objects.push(Object {
-                                    id: tr.id,
-                                    x_m: e.front_x_m,
-                                    y_m: e.near_y_m,
-                                    vx_mps: e.vx_mps,
-                                    ttc_s,
-                                    in_blind,
-                                    closing,
-                                });
+                Some(det) => match det.run(t_s, &mut sm.buf, vehicle.speed_mps) {
+                    Err(b) => blind(sm, t_s, Reason::Detector(b)),
+                    Ok(d) => {
+                        sm.tracker.update(t_s, &d.blobs);
+                        let z = zones.side(sm.side);
+                        let mut objects = Vec::new();
+                        for tr in sm.tracker.tracks().iter().filter(|t| t.confirmed()) {
+                            let e = tr.estimate(t_s);
+                            if is_static(e.vx_mps, d.speed_mps) {
+                                continue;
                             }
-                            let seen = Seen::Ran {
-                                occupied: objects.iter().any(|o| o.in_blind),
-                                closing: objects.iter().any(|o| o.closing),
-                            };
-                            let state = sm.state.step(t_s, seen, turn);
-                            SideReport {
-                                state,
-                                reason: (state == State::Unavailable).then_some(Reason::Recovering),
-                                objects: if state == State::Unavailable { Vec::new() } else { objects },
-                                speed_mps: Some(d.speed_mps),
-                                speed_source: Some(d.speed_source),
-                            }
+                            let ttc_s = zones.ttc_s(e.front_x_m, e.vx_mps);
+                            let in_blind = e.front_x_m >= z.blind.x_m[0] && e.rear_x_m <= z.blind.x_m[1];
+                            let closing = !in_blind
+                                && tr.speed_known()
+                                && (z.closing.x_m[0]..=z.closing.x_m[1]).contains(&e.front_x_m)
+                                && e.vx_mps >= MIN_CLOSING_MPS
+                                && ttc_s.is_some_and(|t| t <= zones.config.closing_ttc_s);
+                            objects.push(Object {
+                                id: tr.id,
+                                x_m: e.front_x_m,
+                                y_m: e.near_y_m,
+                                vx_mps: e.vx_mps,
+                                ttc_s,
+                                in_blind,
+                                closing,
+                            });
+                        }
+                        let seen = Seen::Ran {
+                            occupied: objects.iter().any(|o| o.in_blind),
+                            closing: objects.iter().any(|o| o.closing),
+                        };
+                        let state = sm.state.step(t_s, seen, turn);
+                        SideReport {
+                            state,
+                            reason: (state == State::Unavailable).then_some(Reason::Recovering),
+                            objects: if state == State::Unavailable { Vec::new() } else { objects },
+                            speed_mps: Some(d.speed_mps),
+                            speed_source: Some(d.speed_source),
                         }
                     }
-                }
+                },
             };
             reports.push(report);
         }
