@@ -55,6 +55,8 @@ pub const CAN_AGREE: f32 = 1.5;
 /// A speed signal that agreed with the ground's full search is re-checked against it this often
 /// (s); in between, only its own residual is (one median instead of a search).
 pub const CAN_RECHECK_S: f64 = 0.5;
+/// The fraction of the band's rows, nearest the ego, the road's own motion is read from.
+pub const GROUND_ROWS: f64 = 0.4;
 /// Weight of a frame's ground speed estimate in the smoothed one.
 pub const GROUND_SMOOTHING: f64 = 0.3;
 /// The second, longer comparison's lag (s).
@@ -318,40 +320,47 @@ impl Detector {
         now: &[f32],
         can: Option<f64>,
     ) -> Result<Detection, Blind> {
-        let guess = can.or(self.last_speed.map(|s| s.1)).unwrap_or(0.0);
-        let Some(k) = Self::reference(history, t_s, guess) else { return Err(Blind::Starting) };
-        if t_s - history[k].0 < MIN_LAG_S * 0.5 && (guess * (t_s - history[k].0)).abs() < MIN_SHIFT_M {
+        // The speed from the newest earlier frame (one frame back: the road's shift is small, so
+        // nearly every cell has a prediction and a vehicle covers few of them).
+        let Some((t_new, new_grid)) = history.back() else { return Err(Blind::Starting) };
+        let lag1 = t_s - t_new;
+        if !(lag1 > 0.0) {
             return Err(Blind::Starting);
         }
-        let (t_ref, ref_grid) = &history[k];
-        let lag = t_s - t_ref;
         // The full ground search runs when the signal has not been checked against the road in
         // the last CAN_RECHECK_S, or changed since by more than 1 m/s, or fits the road worse
         // than it did then (the signal's own residual, one median, every frame).
-        if let (Some(v), Some((t0, v0, m0))) = (can, self.can_verified) {
-            if t_s - t0 <= CAN_RECHECK_S && (v - v0).abs() <= 1.0 {
-                if let Some(m) = self.median_residual(now, ref_grid, v * lag) {
-                    if m <= m0 * CAN_AGREE + 0.5 {
-                        return self.finish(history, t_s, now, ref_grid, k, v, SpeedSource::Can, v * lag);
-                    }
-                }
+        let verified = match (can, self.can_verified) {
+            (Some(v), Some((t0, v0, m0))) if t_s - t0 <= CAN_RECHECK_S && (v - v0).abs() <= 1.0 => {
+                self.median_residual(now, new_grid, v * lag1).is_some_and(|m| m <= m0 * CAN_AGREE + 0.5)
             }
-        }
-        let ground = self.ground_speed(t_s, now, ref_grid, lag);
-        let (speed_mps, speed_source, shift_m) = match (can, ground) {
-            // Believe the signal unless the ground clearly disagrees (its residual more than
-            // CAN_AGREE times the best shift's, plus 0.5 DN for the noise floor).
-            (Some(v), Some((gv, g_m))) => match self.median_residual(now, ref_grid, v * lag) {
-                Some(m) if m > g_m * CAN_AGREE + 0.5 => (gv, SpeedSource::Ground, gv * lag),
-                m => {
-                    self.can_verified = m.map(|m| (t_s, v, m));
-                    (v, SpeedSource::Can, v * lag)
-                }
-            },
-            (Some(v), None) => (v, SpeedSource::Can, v * lag),
-            (None, Some((gv, _))) => (gv, SpeedSource::Ground, gv * lag),
-            (None, None) => return Err(Blind::NoGroundMatch),
+            _ => false,
         };
+        let (speed_mps, speed_source) = match (can, verified) {
+            (Some(v), true) => (v, SpeedSource::Can),
+            _ => match (can, self.ground_speed(t_s, now, new_grid, lag1)) {
+                // Believe the signal unless the ground clearly disagrees (its residual more than
+                // CAN_AGREE times the best shift's, plus 0.5 DN for the noise floor).
+                (Some(v), Some((gv, g_m))) => match self.median_residual(now, new_grid, v * lag1) {
+                    Some(m) if m > g_m * CAN_AGREE + 0.5 => (gv, SpeedSource::Ground),
+                    m => {
+                        self.can_verified = m.map(|m| (t_s, v, m));
+                        (v, SpeedSource::Can)
+                    }
+                },
+                (Some(v), None) => (v, SpeedSource::Can),
+                (None, Some((gv, _))) => (gv, SpeedSource::Ground),
+                (None, None) => return Err(Blind::NoGroundMatch),
+            },
+        };
+        // The frame the residual compares with, far enough back for a slow vehicle's motion.
+        let Some(k) = Self::reference(history, t_s, speed_mps) else { return Err(Blind::Starting) };
+        let lag = t_s - history[k].0;
+        if lag < MIN_LAG_S * 0.5 && (speed_mps * lag).abs() < MIN_SHIFT_M {
+            return Err(Blind::Starting);
+        }
+        let ref_grid = &history[k].1;
+        let shift_m = speed_mps * lag;
         self.finish(history, t_s, now, ref_grid, k, speed_mps, speed_source, shift_m)
     }
 
@@ -403,6 +412,11 @@ impl Detector {
         s.values.clear();
         s.values.extend(s.residual.iter().copied().filter(|r| r.is_finite()));
         let med = median(&mut s.values).unwrap_or(0.0);
+        // The road was not predicted (a wrong speed, a scene change): the residual says nothing
+        // about structure, and a threshold raised to match it would see nothing — blind.
+        if med > MAX_MATCH_DN {
+            return Err(Blind::NoGroundMatch);
+        }
         let threshold_dn = MIN_THRESHOLD_DN.max(K_SIGMA * 1.4826 * med);
         let blobs = self.blobs(threshold_dn);
         self.prev_mask.clone_from(&self.scratch.mask);
@@ -486,17 +500,25 @@ impl Detector {
         self.scratch.row = row;
     }
 
-    /// Median of the plain residual at `shift_m` (no tolerance) over the cells with data that
-    /// the camera resolves (a pixel smaller than a cell: near the camera; far away the road is
-    /// smooth and matches at any shift), on every 2nd row and column.
+    /// Median of the plain residual at `shift_m` (no tolerance) over the road cells it can
+    /// trust: the camera resolves them (a pixel at most two cells: far away the road is smooth
+    /// and matches at any shift), they lie in the [`GROUND_ROWS`] of the band nearest the ego
+    /// (a vehicle in the zone stands further out and its body, mapped to the ground, smears
+    /// outward over the rest), and the last frame did not mark them; every 2nd column.
     fn median_residual(&self, now: &[f32], then: &[f32], shift_m: f64) -> Option<f32> {
         let g = &self.grid;
         let sc = shift_m / CELL_M;
-        let mut v = Vec::with_capacity(g.nx * g.ny / 4);
-        for j in (0..g.ny).step_by(2) {
+        let near = ((g.ny as f64 * GROUND_ROWS).ceil() as usize).clamp(1, g.ny);
+        // Row 0 is the band's smallest y: nearest the ego on the left, farthest on the right.
+        let rows = match g.side {
+            crate::zones::Side::Left => 0..near,
+            crate::zones::Side::Right => g.ny - near..g.ny,
+        };
+        let mut v = Vec::with_capacity(near * g.nx / 2);
+        for j in rows {
             for i in (0..g.nx).step_by(2) {
                 let c = j * g.nx + i;
-                if g.valid[c] && g.tolerance_cells[c] == 1 && !self.prev_mask.get(c).copied().unwrap_or(false)
+                if g.valid[c] && g.tolerance_cells[c] <= 2 && !self.prev_mask.get(c).copied().unwrap_or(false)
                 {
                     if let Some(p) = self.shifted(then, i, j, sc) {
                         v.push((now[c] - p).abs());

@@ -181,8 +181,9 @@ impl Hub {
     /// The monitor's states after a change, handed to the vehicle side (for `auto` and the
     /// vehicle state).
     pub fn monitor_changed(&self) {
-        let states = self.monitor.states(Instant::now());
-        self.vehicle.set_camera(states);
+        let status = self.monitor.status(Instant::now());
+        self.vehicle.set_camera(crate::monitoring::MonitorHub::states(&status));
+        self.monitor.publish(status);
     }
 
     pub fn clients(&self) -> &Clients {

@@ -132,7 +132,7 @@ impl MonitorHub {
             );
         }
         let hub = MonitorHub { enabled: true, stale, units, tx: watch::channel(Self::off()).0 };
-        hub.publish(Instant::now());
+        hub.publish(hub.status(Instant::now()));
         hub
     }
 
@@ -164,8 +164,10 @@ impl MonitorHub {
                 }
             }
         };
-        *lock(&slot.latest) = Some(Latest { report, at, sequence, capture_unix_ns });
-        self.publish(Instant::now());
+        // Aged from when the monitor reported (the frame's own age is in capture_unix_ns): a
+        // slow render or a loaded machine delays a report, and stale_ms says how long silence
+        // is tolerated.
+        *lock(&slot.latest) = Some(Latest { report, at: Instant::now(), sequence, capture_unix_ns });
     }
 
     /// `unit` has no frame (no camera, no signal, stalled, frozen): its sides are unavailable.
@@ -177,7 +179,6 @@ impl MonitorHub {
             None => return,
         };
         *lock(&slot.latest) = Some(Latest { report, at: now, sequence, capture_unix_ns: unix_ns_now() });
-        self.publish(now);
     }
 
     /// The combined status as of `now` (staleness applied).
@@ -253,10 +254,11 @@ impl MonitorHub {
         }
     }
 
-    /// Publishes the status as of `now` when it changed (the capture threads after each frame,
-    /// the watchdog every [`REFRESH`]).
-    pub fn publish(&self, now: Instant) {
-        let next = self.status(now);
+    /// Publishes `next` (a [`Self::status`]) when it changed: through `Hub::monitor_changed`
+    /// (after each frame a capture thread hands in, and from the watchdog every [`REFRESH`]),
+    /// which tells the vehicle side first, so a client that sees a state here finds it in the
+    /// vehicle state too.
+    pub fn publish(&self, next: proto::BlindSpotStatus) {
         self.tx.send_if_modified(|s| {
             let same = s.left == next.left && s.right == next.right && s.enabled == next.enabled;
             if !same {
@@ -271,11 +273,11 @@ impl MonitorHub {
         self.tx.subscribe()
     }
 
-    /// Each side's state now (left, right).
-    pub fn states(&self, now: Instant) -> [proto::MonitorState; 2] {
-        let s = self.status(now);
-        [s.left, s.right].map(|x| {
-            x.and_then(|x| proto::MonitorState::try_from(x.state).ok())
+    /// Each side's state in `s` (left, right).
+    pub fn states(s: &proto::BlindSpotStatus) -> [proto::MonitorState; 2] {
+        [&s.left, &s.right].map(|x| {
+            x.as_ref()
+                .and_then(|x| proto::MonitorState::try_from(x.state).ok())
                 .unwrap_or(proto::MonitorState::Unavailable)
         })
     }

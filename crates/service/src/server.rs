@@ -365,7 +365,6 @@ impl Service {
                 loop {
                     tokio::select! {
                         _ = tick.tick() => {
-                            hub.monitor().publish(std::time::Instant::now());
                             hub.monitor_changed();
                         }
                         () = Hub::stopped(&mut stop) => break,
