@@ -47,11 +47,11 @@ def drive_log(path):
 
 
 class Server:
-    def __init__(self, d, source, extra="", ports=None):
+    def __init__(self, d, source, extra="", ports=None, pre=""):
         self.web_port, self.grpc_port = ports or (cdp.free_port(), cdp.free_port())
         optics = open(os.path.join(ROOT, "deploy", "paper-table1.toml")).read()
         cfg = d / "serve.toml"
-        cfg.write_text(optics + f'\n[service]\nsource = "{source}"\n\n[service.web]\nlisten = "127.0.0.1:{self.web_port}"\n{extra}')
+        cfg.write_text(optics + pre + f'\n[service]\nsource = "{source}"\n\n[service.web]\nlisten = "127.0.0.1:{self.web_port}"\n{extra}')
         self.log_path = d / "serve.log"
         log = open(self.log_path, "w")
         self.proc = subprocess.Popen([BIN, "serve", "--config", str(cfg), "--listen", f"127.0.0.1:{self.grpc_port}"],
@@ -373,3 +373,48 @@ def test_a_page_survives_a_restart_and_never_shows_the_old_frame_as_live(browser
             again.stop()
     finally:
         tab.close()
+
+
+def test_the_page_shows_each_sides_blind_spot_state_and_outlines_the_car(browser, tmp_path):
+    """The camera's blind-spot monitor on the page: a car holding in the left blind spot
+    (deploy/scenes/monitor/hold-left.toml, rendered live) is OCCUPIED in words and outlined on the
+    view; the right side, which this unit does not see, says UNAVAILABLE (not covered); when the
+    service goes away the page stops claiming anything (NO DATA) instead of keeping the warning."""
+    scene = os.path.join(ROOT, "deploy", "scenes", "monitor", "hold-left.toml")
+    # The unit mounted as the scene renders it (the monitor reads the road through it).
+    mount = "\n[mount]\nposition_m = [2.0, 1.0, 1.0]\nyaw_deg = 180.0\n"
+    s = Server(tmp_path, f"sim:{scene}", "\n[monitor]\n", pre=mount)
+    try:
+        tab = browser.new_tab()
+        tab.navigate(s.url)
+        tab.wait_for("window.mirrorview && window.mirrorview.frames > 2", what="frames shown")
+        tab.wait_for("window.mirrorview.shownBlindSpot.left === 'occupied'", timeout=90, what="left occupied")
+        left = tab.eval("document.getElementById('bsm-left').textContent")
+        right = tab.eval("document.getElementById('bsm-right').textContent")
+        assert "OCCUPIED" in left, left
+        assert "UNAVAILABLE" in right and "not covered" in right, right
+        # Never CLEAR on the left while the car is there (it is from the first frame).
+        log = tab.eval("window.mirrorview.blindSpotLog.filter(e => e.side === 'left').map(e => e.state)")
+        assert "clear" not in log, log
+        # The outline: the server's box for the shown view, drawn in the page's canvas.
+        box = tab.wait_for(
+            "(() => { const b = window.mirrorview.blindSpot; const v = window.mirrorview.last && window.mirrorview.last.view;"
+            " const o = b && b.left && b.left.objects.find(o => o.boxes[v]); return o ? {view: v, box: o.boxes[v]} : null; })()",
+            timeout=30, what="an outline on the shown view")
+        x0, y0, x1, y1 = box["box"]
+        assert 0 <= x0 < x1 and 0 <= y0 < y1, box
+        tab.wait_for(f"window.mirrorview.frames > {tab.eval('window.mirrorview.frames')} + 2", what="a frame drawn with it")
+        img = png_rgb(tab.eval("window.mirrorview.snapshot()")["png"])
+        # The outline's top edge, in the warning colour (#fc0, or #f00 for an alert): some of
+        # its pixels along the rectangle's top.
+        row = img[int(round(y0)) if y0 >= 1 else 1, int(x0):int(x1)]
+        amber = np.sum((row[:, 0] > 200) & (row[:, 1] > 150) & (row[:, 2] < 80))
+        assert amber >= 0.3 * len(row), f"{amber} of {len(row)} pixels of the outline's top edge are amber"
+        s.proc.kill()
+        s.proc.wait(timeout=10)
+        tab.wait_for("document.getElementById('bsm-left').textContent.includes('NO DATA')", timeout=10,
+                     what="the page drops the warning when the monitor goes silent")
+        tab.close()
+    finally:
+        if s.proc.poll() is None:
+            s.stop()

@@ -397,6 +397,24 @@ impl PanoramaAxes {
         lon[0] + (i + 0.5) * (lon[1] - lon[0]) / f64::from(self.width)
     }
 
+    /// The (continuous) column and row of azimuth `az` and latitude `lat`: the inverses of
+    /// [`Self::col_angle`] and [`Self::row_angle`].
+    fn pixel_of(&self, az: f64, lat: f64) -> Option<[f64; 2]> {
+        let (lon, coord, range) = match self.projection {
+            Projection::Mercator { lon, lat: l, .. } => {
+                (lon, mercator_y(lat), [mercator_y(l[0]), mercator_y(l[1])])
+            }
+            Projection::Cylindrical { lon, lat: l } => (lon, lat.tan(), [l[0].tan(), l[1].tan()]),
+            Projection::Equirectangular { lon, lat: l } => (lon, lat, l),
+            _ => return None,
+        };
+        let (w, h) = (f64::from(self.width), f64::from(self.height));
+        let ii = (az - lon[0]) * w / (lon[1] - lon[0]) - 0.5;
+        let i = if self.mirror_image { ii } else { w - 1.0 - ii };
+        let j = (range[1] - coord) * h / (range[1] - range[0]) - 0.5;
+        (i.is_finite() && j.is_finite()).then_some([i, j])
+    }
+
     fn row_angle(&self, j: u32) -> f64 {
         let h = self.height;
         match self.projection {
@@ -489,6 +507,49 @@ impl Prepared {
     /// Output width.
     pub fn width(&self) -> u32 {
         self.width
+    }
+
+    /// The inverse of [`Self::target`]: the output pixel `[i, j]` (centres at integers, not
+    /// clipped to the image) that looks at the mirror-frame point `p_mm` — seen from `focus_mm`
+    /// (the mirror's focus F) for the direction views, straight down onto the view's plane for
+    /// ground views. `None` behind a perspective view's camera or for a degenerate direction.
+    ///
+    /// Perspective: `s = |f|² / (d·f)`, `x = s·(d·r)`, `y = s·(d·u)` in the view's basis,
+    /// `i = x + W/2 − ½`, `j = H/2 − y − ½`. Panoramas: azimuth `atan2(d_left, d_fwd)` and
+    /// latitude `atan2(d_up, hypot)` through the column and row functions inverted. Ground: the
+    /// 2 × 2 system `p00 + i·step_col + j·step_row = p` on the plane's two axes.
+    pub fn pixel_of(&self, p_mm: Vec3, focus_mm: Vec3) -> Option<[f64; 2]> {
+        let view_from_mirror = self.mirror_from_view.transpose();
+        match &self.kind {
+            PreparedKind::Perspective { f, r, u, half_w, half_h } => {
+                let d = view_from_mirror.apply(p_mm - focus_mm);
+                let df = d.dot(*f);
+                if !(df > 0.0) {
+                    return None;
+                }
+                let s = f.dot(*f) / df;
+                Some([s * d.dot(*r) + half_w - 0.5, half_h - s * d.dot(*u) - 0.5])
+            }
+            PreparedKind::Panorama { axes, .. } => {
+                let d = view_from_mirror.apply(p_mm - focus_mm);
+                let rho = d.x.hypot(d.y);
+                if !(rho > 0.0 || d.z != 0.0) {
+                    return None;
+                }
+                let (az, lat) = (d.y.atan2(d.x), d.z.atan2(rho));
+                axes.pixel_of(az, lat)
+            }
+            PreparedKind::Ground { p00, step_col, step_row, .. } => {
+                // Undo `mirror_from_view · (in_view − origin)`: in_view = Mᵀ·p + origin (mm).
+                let in_view = view_from_mirror.apply(p_mm) + self.origin_mm;
+                let (px, py) = (in_view.x / 1000.0 - p00.x, in_view.y / 1000.0 - p00.y);
+                let det = step_col.x * step_row.y - step_col.y * step_row.x;
+                if det == 0.0 {
+                    return None;
+                }
+                Some([(px * step_row.y - py * step_row.x) / det, (step_col.x * py - step_col.y * px) / det])
+            }
+        }
     }
 
     /// What output pixel `(i, j)` looks at, in the mirror frame.

@@ -159,3 +159,58 @@ fn perspective_boresight_and_mirror_image() {
         assert!(lat_top > lat, "row 0 is the top");
     }
 }
+
+/// `Prepared::pixel_of` inverts `Prepared::target` for every projection, both mirror settings,
+/// both frames (the deploy configs' views and a rolled, pitched perspective): each output pixel's
+/// target (a direction, or a ground point) put through the inverse returns the pixel within
+/// 1e-7 px (f64 round trips through atan2/asinh/tan, far below the map's 1/256 px resolution).
+#[test]
+fn pixel_of_inverts_target_for_every_projection() {
+    let text =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../deploy/hd-720p.toml")).unwrap();
+    let mut cfg: Config = toml::from_str(&text).unwrap();
+    cfg.mount = Some(mirrorview_restore::MountConfig {
+        position_m: [2.0, 1.0, 1.0],
+        yaw_deg: 180.0,
+        pitch_deg: 3.0,
+        roll_deg: -2.0,
+    });
+    let mut extra = vec![
+        ViewConfig { roll_deg: Some(12.0), pitch_deg: Some(-25.0), yaw_deg: Some(40.0), ..persp() },
+        ViewConfig { mirror_image: Some(false), ..persp() },
+        ViewConfig { name: "p2".into(), mirror_image: Some(false), ..pano() },
+        ViewConfig { name: "eq".into(), kind: "equirectangular".into(), ..pano() },
+        ViewConfig { name: "cyl".into(), kind: "cylindrical".into(), ..pano() },
+        ViewConfig { name: "g2".into(), mirror_image: Some(false), heading_deg: Some(30.0), ..ground() },
+        ViewConfig {
+            name: "gv".into(),
+            frame: Some("vehicle".into()),
+            height_m: None,
+            center_m: Some([-3.0, 3.0]),
+            ..ground()
+        },
+    ];
+    for (k, v) in extra.iter_mut().enumerate() {
+        v.name = format!("extra{k}");
+    }
+    cfg.views.extend(extra);
+    let r = cfg.build().unwrap();
+    let focus = r.rig.mirror().focus();
+    for v in &r.views {
+        let p = v.prepare(&r.mount);
+        let mut worst: f64 = 0.0;
+        for j in (0..v.height).step_by(7) {
+            for i in (0..v.width).step_by(7) {
+                let point = match p.target(i, j) {
+                    Target::Direction(d) => focus + d * 5000.0,
+                    Target::Point(q) => q,
+                };
+                let [u, w] = p
+                    .pixel_of(point, focus)
+                    .unwrap_or_else(|| panic!("{}: ({i}, {j}) has no inverse", v.name));
+                worst = worst.max((u - f64::from(i)).abs()).max((w - f64::from(j)).abs());
+            }
+        }
+        assert!(worst < 1e-7, "{}: worst {worst} px", v.name);
+    }
+}

@@ -60,7 +60,7 @@ pub(crate) fn assemble(plan: Plan) -> Result<Parts> {
                 mirrorview_monitor::Monitor::new(&u.restorer, &m.monitor_config()).map_err(|e| {
                     Error::Config { field: "monitor".into(), value: String::new(), allowed: e.to_string() }
                 })?;
-            monitors.push((u.name.clone(), monitor));
+            monitors.push((u.name.clone(), monitor, u.restorer.clone()));
         }
         let r = &u.restorer;
         let mut own = Vec::new();

@@ -31,6 +31,10 @@ struct Latest {
 
 struct UnitSlot {
     name: String,
+    /// Its views prepared, its mount and the mirror's focus: where a tracked object is drawn.
+    views: Vec<(String, mirrorview_restore::Prepared, u32, u32)>,
+    mount: mirrorview_restore::Mount,
+    focus_mm: mirrorview_optics::Vec3,
     /// Whether this unit's camera sees each side's blind-spot zone (left, right).
     covers: [bool; 2],
     monitor: Mutex<Option<Monitor>>,
@@ -106,10 +110,17 @@ impl MonitorHub {
 
     /// One monitor per unit (`(name, monitor)` in unit order); `stale`: the age after which a
     /// unit's last report no longer counts.
-    pub fn new(units: Vec<(String, Monitor)>, stale: Duration) -> Self {
+    pub fn new(units: Vec<(String, Monitor, mirrorview_restore::Restorer)>, stale: Duration) -> Self {
         let units: Vec<UnitSlot> = units
             .into_iter()
-            .map(|(name, m)| UnitSlot {
+            .map(|(name, m, r)| UnitSlot {
+                views: r
+                    .views
+                    .iter()
+                    .map(|v| (v.name.clone(), v.prepare(&r.mount), v.width, v.height))
+                    .collect(),
+                mount: r.mount,
+                focus_mm: r.rig.mirror().focus(),
                 covers: Side::BOTH.map(|s| m.coverage(s) >= mirrorview_monitor::MIN_COVERAGE),
                 name,
                 monitor: Mutex::new(Some(m)),
@@ -280,6 +291,49 @@ impl MonitorHub {
                 .and_then(|x| proto::MonitorState::try_from(x.state).ok())
                 .unwrap_or(proto::MonitorState::Unavailable)
         })
+    }
+}
+
+/// A tracked vehicle's assumed box (m): it is tracked by its front and its side nearest the ego;
+/// the page outlines a car of this size behind and beyond those.
+pub(crate) const OUTLINE_BOX_M: [f64; 3] = [4.5, 1.8, 1.5];
+
+impl MonitorHub {
+    /// Where `unit`'s views show a tracked object: per view, the bounding rectangle
+    /// `[i0, j0, i1, j1]` (output pixels, clipped to the image) of a car-sized box
+    /// ([`OUTLINE_BOX_M`]) with its front at `x_m` and its near side at `y_m` (vehicle frame),
+    /// through each view's exact inverse; views that do not show it are left out.
+    pub fn outlines(&self, unit: &str, x_m: f64, y_m: f64) -> Vec<(String, [f64; 4])> {
+        let Some(u) = self.units.iter().find(|u| u.name == unit) else { return Vec::new() };
+        let [l, w, h] = OUTLINE_BOX_M;
+        let far = if y_m >= 0.0 { y_m + w } else { y_m - w };
+        let mut corners = Vec::with_capacity(8);
+        for x in [x_m, x_m - l] {
+            for y in [y_m, far] {
+                for z in [0.0, h] {
+                    let p = mirrorview_optics::Vec3::new(x, y, z) - u.mount.position_m;
+                    corners.push(u.mount.mirror_from_vehicle.apply(p) * 1e3);
+                }
+            }
+        }
+        let mut out = Vec::new();
+        for (name, prepared, vw, vh) in &u.views {
+            let px: Option<Vec<[f64; 2]>> =
+                corners.iter().map(|c| prepared.pixel_of(*c, u.focus_mm)).collect();
+            let Some(px) = px else { continue };
+            let (mut i0, mut j0, mut i1, mut j1) =
+                (f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY);
+            for [i, j] in px {
+                (i0, j0, i1, j1) = (i0.min(i), j0.min(j), i1.max(i), j1.max(j));
+            }
+            let (wf, hf) = (f64::from(*vw), f64::from(*vh));
+            // A box wider than the view (a panorama's seam between corners) says nothing useful.
+            if i1 < 0.0 || j1 < 0.0 || i0 > wf || j0 > hf || i1 - i0 > wf * 0.9 {
+                continue;
+            }
+            out.push((name.clone(), [i0.max(0.0), j0.max(0.0), i1.min(wf), j1.min(hf)]));
+        }
+        out
     }
 }
 

@@ -23,7 +23,14 @@ const mv = (window.mirrorview = {
   staleLog: [], // each change of the mark: {stale, at}
   lastFrameAt: null, // when the last new frame was drawn (ms since the epoch)
   session: '', // the server-issued session id
+  blindSpot: null, // the camera monitor's last status (the `blindspot` event)
+  blindSpotAt: null, // when it came (ms since the epoch)
+  blindSpotLog: [], // each change of a side's shown state: {side, state, at}
+  shownBlindSpot: { left: '', right: '' }, // what the page shows per side now
 });
+// The monitor's states are shown as such only while they keep coming (the service sends one
+// per camera frame); after this long without one the page says it has none.
+const BLIND_SPOT_STALE_MS = 1000;
 const $ = (id) => document.getElementById(id);
 const canvas = $('frame');
 const ctx = canvas.getContext('2d');
@@ -132,6 +139,55 @@ function renderVehicle() {
   renderFrameFacts();
 }
 
+// Each side's state in words, coloured; `unavailable` (or no recent status) struck through.
+function renderBlindSpot() {
+  const b = mv.blindSpot;
+  const fresh = b && mv.blindSpotAt !== null && nowMs() - mv.blindSpotAt <= BLIND_SPOT_STALE_MS;
+  for (const [side, label] of [['left', '◀ blind spot'], ['right', 'blind spot ▶']]) {
+    const s = fresh && b[side] ? b[side] : null;
+    const state = s ? s.state : 'unavailable';
+    let text = `${label}: ${state.toUpperCase()}`;
+    if (!b) text = `${label}: no data yet`;
+    else if (!fresh) text = `${label}: NO DATA (monitor silent)`;
+    else if (state === 'unavailable' && s.reason) text += ` (${s.reason.replace(/_/g, ' ')})`;
+    else if (s.objects.length) {
+      const o = s.objects.reduce((a, c) => (c.x_m > a.x_m ? c : a));
+      text += ` — ${o.x_m.toFixed(1)} m, ${o.vx_mps >= 0 ? '+' : ''}${o.vx_mps.toFixed(1)} m/s`;
+      if (o.ttc_s !== null && o.closing) text += `, ${o.ttc_s.toFixed(1)} s`;
+    }
+    const el = $(`bsm-${side}`);
+    el.textContent = text;
+    el.className = `bsm ${state}`;
+    el.dataset.state = state;
+    if (mv.shownBlindSpot[side] !== state) {
+      mv.shownBlindSpot[side] = state;
+      mv.blindSpotLog.push({ side, state, at: nowMs() });
+      if (mv.blindSpotLog.length > 200) mv.blindSpotLog.shift();
+    }
+  }
+}
+
+// The tracked objects' outlines on the shown view (rectangles the server projected through the
+// view's exact inverse), only while the monitor's status is fresh.
+function drawOutlines(view) {
+  const b = mv.blindSpot;
+  if (!b || mv.blindSpotAt === null || nowMs() - mv.blindSpotAt > BLIND_SPOT_STALE_MS) return;
+  for (const side of ['left', 'right']) {
+    const s = b[side];
+    if (!s) continue;
+    for (const o of s.objects) {
+      const r = o.boxes[view];
+      if (!r) continue;
+      ctx.lineWidth = Math.max(2, canvas.width / 320);
+      ctx.strokeStyle = s.state === 'alert' ? '#f00' : o.in_blind ? '#fc0' : '#0cf';
+      ctx.strokeRect(r[0], r[1], r[2] - r[0], r[3] - r[1]);
+      ctx.fillStyle = ctx.strokeStyle;
+      ctx.font = `${Math.max(12, canvas.width / 40)}px system-ui`;
+      ctx.fillText(`${o.x_m.toFixed(1)} m`, r[0] + 2, Math.max(12, r[1] - 4));
+    }
+  }
+}
+
 function follow() {
   const es = new EventSource('/api/events');
   es.addEventListener('vehicle', (e) => {
@@ -139,6 +195,11 @@ function follow() {
     mv.vehicleLog.push({ ...mv.vehicle, at: nowMs() });
     if (mv.vehicleLog.length > 200) mv.vehicleLog.shift();
     renderVehicle();
+  });
+  es.addEventListener('blindspot', (e) => {
+    mv.blindSpot = JSON.parse(e.data);
+    mv.blindSpotAt = nowMs();
+    renderBlindSpot();
   });
   es.addEventListener('status', (e) => {
     mv.status = JSON.parse(e.data);
@@ -222,6 +283,7 @@ async function pump() {
     }
     ctx.drawImage(bitmap, 0, 0);
     bitmap.close();
+    drawOutlines(meta.view);
     const t = nowMs();
     mv.lastFrameAt = t;
     setStale(false, '');
@@ -255,6 +317,7 @@ document.addEventListener('keydown', (e) => {
 const fromHash = decodeURIComponent(location.hash.slice(1));
 if (fromHash) mv.view = fromHash;
 setInterval(watchStale, 50);
+setInterval(renderBlindSpot, 250);
 // A closed or reloaded page gives its session back now rather than after the server's idle time.
 addEventListener('pagehide', () => {
   if (mv.session) fetch(`/api/session?session=${mv.session}`, { method: 'DELETE', keepalive: true });

@@ -372,7 +372,11 @@ pub(super) async fn events(
     w.hub.tasks().spawn(async move {
         let _held = held;
         let mut vehicle = hub.vehicle().watch();
+        let mut blind_spot = hub.monitor().watch();
         let mut shutdown = hub.on_shutdown();
+        // The monitor reports after every camera frame; the page redraws its outlines at most
+        // this often (a slow page skips to the newest).
+        let mut last_blind_spot: Option<std::time::Instant> = None;
         let mut tick = tokio::time::interval(STATUS_PERIOD);
         let mut first = true;
         loop {
@@ -382,6 +386,18 @@ pub(super) async fn events(
                     Err(_) => break,
                 },
                 _ = tick.tick() => Event::default().event("status").data(status.get(&hub).as_str()),
+                r = blind_spot.changed(), if !first && hub.monitor().enabled() => match r {
+                    Ok(()) => {
+                        if let Some(t) = last_blind_spot {
+                            let wait = BLIND_SPOT_PERIOD.saturating_sub(t.elapsed());
+                            tokio::time::sleep(wait).await;
+                        }
+                        last_blind_spot = Some(std::time::Instant::now());
+                        let b = blind_spot.borrow_and_update().clone();
+                        Event::default().event("blindspot").data(blind_spot_json(&hub, &b).to_string())
+                    }
+                    Err(_) => break,
+                },
                 _ = shutdown.changed() => break,
                 () = std::future::ready(()), if first => {
                     first = false;
@@ -400,6 +416,39 @@ pub(super) async fn events(
     });
     let stream = tokio_stream::wrappers::ReceiverStream::new(rx);
     no_store(Sse::new(stream).keep_alive(KeepAlive::new().interval(EVENT_KEEP_ALIVE)).into_response())
+}
+
+/// Shortest interval between two `blindspot` events to one page (ms): 20 Hz.
+const BLIND_SPOT_PERIOD: std::time::Duration = std::time::Duration::from_millis(50);
+
+/// The monitor's status for the page: each side's state, reason and objects, each object with
+/// its outline on every view of the unit that sees it (`boxes`: view → `[i0, j0, i1, j1]`).
+fn blind_spot_json(hub: &crate::hub::Hub, b: &proto::BlindSpotStatus) -> serde_json::Value {
+    let side = |s: &Option<proto::BlindSpotSide>| {
+        let Some(s) = s else { return serde_json::Value::Null };
+        let objects: Vec<serde_json::Value> = s
+            .objects
+            .iter()
+            .map(|o| {
+                let boxes: serde_json::Map<String, serde_json::Value> = hub
+                    .monitor()
+                    .outlines(&s.unit, o.x_m, o.y_m)
+                    .into_iter()
+                    .map(|(view, r)| (view, serde_json::json!(r)))
+                    .collect();
+                serde_json::json!({
+                    "id": o.id, "x_m": o.x_m, "y_m": o.y_m, "vx_mps": o.vx_mps,
+                    "ttc_s": if o.has_ttc { serde_json::json!(o.ttc_s) } else { serde_json::Value::Null },
+                    "in_blind": o.in_blind_zone, "closing": o.closing, "boxes": boxes,
+                })
+            })
+            .collect();
+        serde_json::json!({
+            "state": s.state_name, "reason": s.reason, "unit": s.unit, "sequence": s.sequence,
+            "capture_unix_ns": s.capture_unix_ns, "objects": objects,
+        })
+    };
+    serde_json::json!({ "enabled": b.enabled, "left": side(&b.left), "right": side(&b.right) })
 }
 
 fn tri(s: i32) -> &'static str {
