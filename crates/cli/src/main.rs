@@ -50,6 +50,13 @@ enum Command {
         /// Print one JSON object instead of a table.
         #[arg(long)]
         json: bool,
+        /// Draw the blind-spot monitor's zones over what the unit sees into this PNG (a top view,
+        /// forward up, 20 px per metre): the ego outline, each side's blind-spot zone (amber) and
+        /// closing zone (blue), the road cells the unit's camera sees (green), the unit (red);
+        /// prints each zone's coverage. The unit: --config's `[mirror]`, `[camera]` and
+        /// `[mount]` (a serve config works: its other tables are skipped), its `[monitor]`.
+        #[arg(long, value_name = "PNG")]
+        zones: Option<PathBuf>,
     },
     /// Trace one ray (or many, one per stdin line with `-`) through the exact imaging model.
     Trace(trace::TraceArgs),
@@ -111,7 +118,8 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     init_logging();
     let result = match cli.command {
-        Command::Design { config, json } => design::run(config.as_deref(), json),
+        Command::Design { config, json, zones: Some(png) } => design::zones(config.as_deref(), &png, json),
+        Command::Design { config, json, zones: None } => design::run(config.as_deref(), json),
         Command::Trace(args) => trace::run(&args),
         Command::Restore(args) => restore_cmd::run_restore(&args),
         Command::Maps(args) => restore_cmd::run_maps(&args),

@@ -109,13 +109,15 @@ enum TurnArg {
 struct Frame<'a> {
     #[serde(flatten)]
     report: &'a Report,
-    truth: TruthStates,
+    truth: &'a TruthStates,
 }
 
 #[derive(serde::Serialize)]
 struct TruthStates {
     left: &'static str,
     right: &'static str,
+    /// Every vehicle's box at the frame's time (the scene's truth).
+    vehicles: Vec<mirrorview_sim::TruthVehicle>,
 }
 
 pub fn run(a: &MonitorArgs) -> anyhow::Result<()> {
@@ -174,13 +176,17 @@ pub fn run(a: &MonitorArgs) -> anyhow::Result<()> {
         if k % 30 == 0 {
             tracing::debug!(frame = k, of = n, "monitor");
         }
-        frames.push((report, TruthStates { left: truth.left.state, right: truth.right.state }));
+        frames.push((
+            report,
+            TruthStates {
+                left: truth.left.state,
+                right: truth.right.state,
+                vehicles: scene.truth_vehicles(t),
+            },
+        ));
     }
     if a.json {
-        let frames: Vec<Frame<'_>> = frames
-            .iter()
-            .map(|(r, t)| Frame { report: r, truth: TruthStates { left: t.left, right: t.right } })
-            .collect();
+        let frames: Vec<Frame<'_>> = frames.iter().map(|(r, t)| Frame { report: r, truth: t }).collect();
         let out = serde_json::json!({
             "scene": a.scene.display().to_string(),
             "fps": scene.fps,

@@ -357,27 +357,6 @@ pub struct MonitorSection {
     /// The zones (`[monitor.zones]`).
     #[serde(default)]
     pub zones: mirrorview_monitor::ZonesConfig,
-    /// Send the warning on the CAN bus (`[monitor.can_tx]`).
-    #[serde(default)]
-    pub can_tx: Option<CanTxSection>,
-}
-
-/// `[monitor.can_tx]`: the warning as a DBC message sent at a fixed cycle on `[can] source`'s
-/// bus (SocketCAN).
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CanTxSection {
-    /// The message's name in `[can] dbc`.
-    pub message: String,
-    /// Its signal for the left side: 0 clear, 1 occupied, 2 closing, 3 alert, 15 unavailable
-    /// (the DBC's value table should say so; a signal of fewer bits gets the value clipped to
-    /// its range).
-    pub left_signal: String,
-    /// Its signal for the right side.
-    pub right_signal: String,
-    /// The cycle, [10, 1000] ms.
-    #[serde(default = "can_tx_cycle_ms")]
-    pub cycle_ms: u32,
 }
 
 fn monitor_stale_ms() -> u32 {
@@ -385,9 +364,6 @@ fn monitor_stale_ms() -> u32 {
 }
 fn frozen_frames() -> u32 {
     10
-}
-fn can_tx_cycle_ms() -> u32 {
-    100
 }
 
 impl MonitorSection {
@@ -403,9 +379,6 @@ impl MonitorSection {
     fn check(&self) -> Result<()> {
         check_range("monitor.stale_ms", self.stale_ms.into(), 50, 5000, "in [50, 5000] ms")?;
         check_range("monitor.frozen_frames", self.frozen_frames.into(), 2, 1000, "in [2, 1000]")?;
-        if let Some(tx) = &self.can_tx {
-            check_range("monitor.can_tx.cycle_ms", tx.cycle_ms.into(), 10, 1000, "in [10, 1000] ms")?;
-        }
         self.zones.build(&self.ego).map_err(|e| Error::Config {
             field: "monitor".into(),
             value: String::new(),
@@ -759,13 +732,6 @@ impl ServiceConfig {
             Some(m) if m.enabled => {
                 m.check()?;
                 policy.camera_switch = m.switch_view;
-                if m.can_tx.is_some() && can.is_none() {
-                    return Err(Error::Config {
-                        field: "monitor.can_tx".into(),
-                        value: "(set)".into(),
-                        allowed: "absent without [can] (it sends on [can] source's bus, with its dbc)".into(),
-                    });
-                }
                 Some(m.clone())
             }
             _ => None,

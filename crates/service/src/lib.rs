@@ -38,8 +38,8 @@ mod vehicle;
 mod web;
 
 pub use config::{
-    CanTxSection, MonitorSection, Plan, PlannedUnit, ServiceConfig, ServiceSection, TlsFiles, TlsSection,
-    UnitConfig, WebSection,
+    MonitorSection, Plan, PlannedUnit, ServiceConfig, ServiceSection, TlsFiles, TlsSection, UnitConfig,
+    WebSection,
 };
 pub use error::{Error, Result};
 pub use mirrorview_can as can;

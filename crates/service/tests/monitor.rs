@@ -157,7 +157,6 @@ fn bad_monitor_keys_name_the_field() {
         ("stale_ms = 10", "monitor.stale_ms"),
         ("frozen_frames = 1", "monitor.frozen_frames"),
         ("[monitor.zones]\nlateral_m = [3.0, 1.0]", "monitor.zones.lateral_m"),
-        ("[monitor.can_tx]\nmessage = \"X\"\nleft_signal = \"A\"\nright_signal = \"B\"", "monitor.can_tx"),
     ] {
         let cfg = monitored(still, extra);
         let e = cfg.build().unwrap_err().to_string();
