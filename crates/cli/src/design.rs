@@ -136,8 +136,8 @@ pub fn zones(config: Option<&Path>, png: &Path, json: bool) -> anyhow::Result<Ex
         for v in v0.max(0.0) as u32..(v1 as u32).min(h) {
             for u in u0.max(0.0) as u32..(u1 as u32).min(w) {
                 let p = img.get_pixel_mut(u, v);
-                for k in 0..3 {
-                    p.0[k] = (f32::from(p.0[k]) * (1.0 - a) + f32::from(c[k]) * a) as u8;
+                for (v, &ck) in p.0.iter_mut().zip(&c) {
+                    *v = (f32::from(*v) * (1.0 - a) + f32::from(ck) * a) as u8;
                 }
             }
         }
