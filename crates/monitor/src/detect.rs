@@ -144,8 +144,11 @@ pub const MAX_MEAN_DN: f32 = 235.0;
 pub const SATURATED_DN: f32 = 250.0;
 /// More than this fraction of the cells saturated: too bright.
 pub const MAX_SATURATED: f64 = 0.5;
-/// Mean absolute difference between neighbouring cells along x below this: no texture (DN).
-pub const MIN_CONTRAST_DN: f32 = 0.5;
+/// Mean absolute difference between neighbouring cells along x, where the camera resolves the
+/// road, below this: no texture (DN). Measured on the clutter scene: 2.0–2.6 plain, 2.7–3.4
+/// with noise, 1.1–1.4 at exposure gain 0.5, 0.36–0.62 defocused by 1.5 px, 0.19–0.40 by 4 px (a
+/// covered lens or fog: none).
+pub const MIN_CONTRAST_DN: f32 = 0.25;
 /// The best ground shift's median residual above this: no match (DN).
 pub const MAX_MATCH_DN: f32 = 10.0;
 
@@ -276,7 +279,9 @@ impl Detector {
         for j in 0..grid.ny {
             for i in 1..grid.nx {
                 let (a, b) = (j * grid.nx + i - 1, j * grid.nx + i);
-                if grid.valid[a] && grid.valid[b] {
+                // Where the camera resolves the road (a pixel at most two cells): far away a
+                // cell is a fraction of a pixel and neighbours are smooth by construction.
+                if grid.valid[a] && grid.valid[b] && grid.tolerance_cells[b] <= 2 {
                     sum_d += (g[a] - g[b]).abs();
                     n_d += 1;
                 }
