@@ -93,28 +93,20 @@ pub fn zones(config: Option<&Path>, png: &Path, json: bool) -> anyhow::Result<Ex
         Some(p) => {
             let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
             let t: toml::Table = toml::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
-            let mut optics = toml::Table::new();
-            for k in ["mirror", "camera", "mount"] {
-                if let Some(v) = t.get(k) {
-                    optics.insert(k.into(), v.clone());
-                }
-            }
-            let cfg: mirrorview_restore::Config = toml::Value::Table(optics)
+            // The tables' own keys, the rest of a serve config skipped.
+            let pick = |from: &toml::Table, keys: &[&str]| {
+                toml::Value::Table(
+                    keys.iter().filter_map(|k| from.get(*k).map(|v| ((*k).to_owned(), v.clone()))).collect(),
+                )
+            };
+            let cfg: mirrorview_restore::Config = pick(&t, &["mirror", "camera", "mount"])
                 .try_into()
                 .with_context(|| format!("{}: [mirror], [camera], [mount]", p.display()))?;
             // A serve config's [monitor] has service keys too; the monitor's own are these.
             let m = match t.get("monitor").and_then(|m| m.as_table()) {
-                Some(m) => {
-                    let mut own = toml::Table::new();
-                    for k in ["ego", "zones", "frozen_frames"] {
-                        if let Some(v) = m.get(k) {
-                            own.insert(k.into(), v.clone());
-                        }
-                    }
-                    toml::Value::Table(own)
-                        .try_into()
-                        .with_context(|| format!("{}: [monitor]", p.display()))?
-                }
+                Some(m) => pick(m, &["ego", "zones", "frozen_frames"])
+                    .try_into()
+                    .with_context(|| format!("{}: [monitor]", p.display()))?,
                 None => MonitorConfig::default(),
             };
             (cfg.build().with_context(|| format!("config {}", p.display()))?, m)

@@ -160,6 +160,8 @@ pub struct Detector {
     history: History,
     /// The last speed used (m/s) and when.
     last_speed: Option<(f64, f64)>,
+    /// The values a median is taken of (reused: `median_residual` takes `&self`).
+    median_buf: std::cell::RefCell<Vec<f32>>,
     /// When the speed signal last agreed with the ground's full search: (time s, its value,
     /// its median residual then).
     can_verified: Option<(f64, f64, f32)>,
@@ -192,6 +194,7 @@ impl Detector {
             last_speed: None,
             last_ground: None,
             can_verified: None,
+            median_buf: Default::default(),
             prev_mask: Vec::new(),
             scratch: Scratch::default(),
         }
@@ -519,7 +522,9 @@ impl Detector {
             crate::zones::Side::Left => 0..near,
             crate::zones::Side::Right => g.ny - near..g.ny,
         };
-        let mut v = Vec::with_capacity(near * g.nx / 2);
+        // A buffer kept across calls (this runs every frame and ~50 times per full search).
+        let mut v = self.median_buf.borrow_mut();
+        v.clear();
         for j in rows {
             for i in (0..g.nx).step_by(2) {
                 let c = j * g.nx + i;

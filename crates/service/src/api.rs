@@ -193,21 +193,7 @@ impl Mirrorview for Api {
         req_: Request<proto::StreamVehicleStateRequest>,
     ) -> Result<Response<StateStream>, Status> {
         self.admit(&req_)?;
-        let mut shutdown = self.hub.on_shutdown();
-        let mut rx = self.hub.vehicle().watch();
-        let (tx, out) = mpsc::channel(4);
-        self.hub.tasks().spawn(async move {
-            loop {
-                let state = rx.borrow_and_update().clone();
-                if *shutdown.borrow() || tx.send(Ok(state)).await.is_err() {
-                    break;
-                }
-                if !matches!(wake(&mut rx, &mut shutdown, &tx).await, Wake::Changed) {
-                    break;
-                }
-            }
-        });
-        Ok(Response::new(Box::pin(ReceiverStream::new(out))))
+        Ok(Response::new(follow_watch(&self.hub, self.hub.vehicle().watch())))
     }
 
     async fn set_view_override(
@@ -251,21 +237,7 @@ impl Mirrorview for Api {
         req_: Request<proto::StreamBlindSpotRequest>,
     ) -> Result<Response<BlindSpotStream>, Status> {
         self.admit(&req_)?;
-        let mut shutdown = self.hub.on_shutdown();
-        let mut rx = self.hub.monitor().watch();
-        let (tx, out) = mpsc::channel(4);
-        self.hub.tasks().spawn(async move {
-            loop {
-                let state = rx.borrow_and_update().clone();
-                if *shutdown.borrow() || tx.send(Ok(state)).await.is_err() {
-                    break;
-                }
-                if !matches!(wake(&mut rx, &mut shutdown, &tx).await, Wake::Changed) {
-                    break;
-                }
-            }
-        });
-        Ok(Response::new(Box::pin(ReceiverStream::new(out))))
+        Ok(Response::new(follow_watch(&self.hub, self.hub.monitor().watch())))
     }
 
     async fn get_status(
@@ -275,6 +247,29 @@ impl Mirrorview for Api {
         self.admit(&req_)?;
         Ok(Response::new(crate::report::status(&self.hub)))
     }
+}
+
+/// A stream of a `watch` channel's values: the current one at once, then each change
+/// (latest-wins: a slow client skips values, never the newest), until the client goes or the
+/// service shuts down. The task is tracked by the hub.
+fn follow_watch<T: Clone + Send + Sync + 'static>(
+    hub: &Hub,
+    mut rx: tokio::sync::watch::Receiver<T>,
+) -> Pin<Box<dyn Stream<Item = Result<T, Status>> + Send>> {
+    let mut shutdown = hub.on_shutdown();
+    let (tx, out) = mpsc::channel(4);
+    hub.tasks().spawn(async move {
+        loop {
+            let state = rx.borrow_and_update().clone();
+            if *shutdown.borrow() || tx.send(Ok(state)).await.is_err() {
+                break;
+            }
+            if !matches!(wake(&mut rx, &mut shutdown, &tx).await, Wake::Changed) {
+                break;
+            }
+        }
+    });
+    Box::pin(ReceiverStream::new(out))
 }
 
 #[cfg(test)]

@@ -91,7 +91,7 @@ pub(crate) fn assemble(plan: Plan) -> Result<Parts> {
     let default_override = Duration::from_millis(u64::from(s.override_default_ms));
     let monitor = match &plan.monitor {
         Some(m) => crate::monitoring::MonitorHub::new(monitors, Duration::from_millis(u64::from(m.stale_ms))),
-        None => crate::monitoring::MonitorHub::disabled(units.len()),
+        None => crate::monitoring::MonitorHub::disabled(),
     };
     let hub = Hub::new(catalog, units, plan.views, plan.policy, default_override, monitor);
     Ok(Parts { hub, sources, can: plan.can })

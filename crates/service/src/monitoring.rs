@@ -89,8 +89,7 @@ fn side_of(r: &Report, s: Side) -> &SideReport {
 
 impl MonitorHub {
     /// Off: both sides `unavailable`, `disabled`.
-    pub fn disabled(units: usize) -> Self {
-        let _ = units;
+    pub fn disabled() -> Self {
         MonitorHub {
             enabled: false,
             stale: Duration::from_millis(300),
@@ -380,7 +379,7 @@ mod tests {
 
     #[test]
     fn disabled_is_unavailable_on_both_sides() {
-        let h = MonitorHub::disabled(1);
+        let h = MonitorHub::disabled();
         let s = h.status(Instant::now());
         assert!(!s.enabled);
         for side in [s.left, s.right] {
