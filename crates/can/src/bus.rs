@@ -316,7 +316,7 @@ async fn replay(
 /// Whether a network interface is administratively up (`/sys/class/net/IFACE/flags` has
 /// IFF_UP): a socket bound to a down interface opens fine and then just never receives.
 #[cfg(target_os = "linux")]
-fn iface_up(iface: &str) -> std::result::Result<bool, String> {
+pub(crate) fn iface_up(iface: &str) -> std::result::Result<bool, String> {
     let p = format!("/sys/class/net/{iface}/flags");
     let text = std::fs::read_to_string(&p).map_err(|e| format!("no interface {iface} ({e})"))?;
     let flags =

@@ -1,7 +1,7 @@
 //! Vehicle signals for mirrorview's view selection: CAN frames from a SocketCAN interface or a
 //! replayed candump log, decoded with a DBC into turn signals, hazard, reverse (and optionally
 //! speed and the vehicle's blind-spot warnings), and the time-driven policy that turns them into
-//! the view `auto` shows.
+//! the view `auto` shows; and the camera's own blind-spot warning sent back on the bus.
 //!
 //! # Conventions
 //! - **Time**: every frame carries its arrival `Instant`; the policy is asked about an instant
@@ -18,6 +18,7 @@ mod error;
 mod mapping;
 mod policy;
 mod throttle;
+mod transmit;
 
 pub use bus::{BusEvent, BusSource, BusStatus, FrameQueue, QUEUE_FRAMES};
 pub use candump::{parse_frame, parse_line, parse_log, CanMsg, Kind, LogEntry, EFF_FLAG, ERR_FLAG, RTR_FLAG};
@@ -26,3 +27,4 @@ pub use error::{Error, Result};
 pub use mapping::{CanConfig, Fed, Mapping, Observation, SignalMap, Value};
 pub use policy::{decide, Override, PolicyConfig, Reason, Signal, States, Tracker, Tri, Views, VIEW_SIGNALS};
 pub use throttle::Throttle;
+pub use transmit::{run_transmit, TransmitConfig, TransmitStatus, Transmitter, WarnState};

@@ -36,6 +36,9 @@ pub struct CanConfig {
     /// A signal left out is `not mapped` (never unknown, never a `signal_timeout`): without
     /// `hazard`, both lamps on together count as hazard.
     pub signals: BTreeMap<String, SignalMap>,
+    /// The camera's blind-spot warning sent on the bus (`[can.transmit]`, optional).
+    #[serde(default)]
+    pub transmit: Option<crate::transmit::TransmitConfig>,
 }
 
 fn default_hold() -> u32 {
@@ -119,7 +122,7 @@ pub struct Mapping {
     pub ids: Vec<u32>,
 }
 
-fn parse_id(s: &str) -> Option<u32> {
+pub(crate) fn parse_id(s: &str) -> Option<u32> {
     let s = s.trim();
     match s.strip_prefix("0x").or_else(|| s.strip_prefix("0X")) {
         Some(h) => u32::from_str_radix(h, 16).ok(),

@@ -43,6 +43,8 @@ pub(crate) struct Parts {
     /// One per unit, in the hub's order.
     pub sources: Vec<Box<dyn FrameSource>>,
     pub can: Option<(BusSource, Mapping)>,
+    /// The camera's warning sent on the bus.
+    pub can_tx: Option<mirrorview_can::Transmitter>,
 }
 
 /// Builds the maps, opens the sources (each must deliver its camera's size) and makes the hub.
@@ -94,5 +96,5 @@ pub(crate) fn assemble(plan: Plan) -> Result<Parts> {
         None => crate::monitoring::MonitorHub::disabled(),
     };
     let hub = Hub::new(catalog, units, plan.views, plan.policy, default_override, monitor);
-    Ok(Parts { hub, sources, can: plan.can })
+    Ok(Parts { hub, sources, can: plan.can, can_tx: plan.can_tx })
 }

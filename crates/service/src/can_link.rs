@@ -63,6 +63,28 @@ pub(crate) fn start(hub: Arc<Hub>, source: BusSource, mapping: Mapping) {
     });
 }
 
+/// The camera's warning on the bus: every cycle, each side's state as `GetStatus` would report it
+/// at that instant (staleness applied: a side whose camera stopped reporting goes out as
+/// `unavailable`).
+pub(crate) fn start_transmit(hub: Arc<Hub>, tx: mirrorview_can::Transmitter) {
+    use mirrorview_can::WarnState;
+    let status = hub.vehicle().can().transmit.clone();
+    let stop = hub.on_shutdown();
+    let tasks = hub.tasks().clone();
+    let h = hub.clone();
+    let states = move || {
+        let s = h.monitor().status(std::time::Instant::now());
+        crate::monitoring::MonitorHub::states(&s).map(|m| match m {
+            crate::proto::MonitorState::Clear => WarnState::Clear,
+            crate::proto::MonitorState::Occupied => WarnState::Occupied,
+            crate::proto::MonitorState::Closing => WarnState::Closing,
+            crate::proto::MonitorState::Alert => WarnState::Alert,
+            _ => WarnState::Unavailable,
+        })
+    };
+    tasks.spawn(mirrorview_can::run_transmit(tx, states, status, stop));
+}
+
 /// Counts a CAN frame as finished with when dropped (after its observations are in the tracker).
 struct DoneGuard<'a>(&'a CanCounters);
 

@@ -510,6 +510,8 @@ pub struct Plan {
     pub policy: PolicyConfig,
     /// The CAN source and mapping.
     pub can: Option<(BusSource, Mapping)>,
+    /// `[can.transmit]`, resolved: the camera's warning sent on the bus.
+    pub can_tx: Option<mirrorview_can::Transmitter>,
     /// `[service.tls]`, read.
     pub tls: Option<tonic::transport::ServerTlsConfig>,
     /// `[service.web]`'s address.
@@ -736,11 +738,33 @@ impl ServiceConfig {
             }
             _ => None,
         };
+        let can_tx = match (&self.can, &can) {
+            (Some(c), Some((source, mapping))) => match &c.transmit {
+                Some(t) => {
+                    if monitor.is_none() {
+                        return Err(Error::Config {
+                            field: "can.transmit".into(),
+                            value: String::new(),
+                            allowed: "a [monitor] that is enabled: without it both sides would be sent as \
+                                      unavailable forever"
+                                .into(),
+                        });
+                    }
+                    let iface = match source {
+                        BusSource::SocketCan(i) => Some(i.as_str()),
+                        BusSource::Candump { .. } => None,
+                    };
+                    Some(t.resolve(mapping.database(), iface, &mapping.ids)?)
+                }
+                None => None,
+            },
+            _ => None,
+        };
         let (tls, web_tls) = match self.tls()? {
             Some((t, pems)) => (Some(t), Some(pems)),
             None => (None, None),
         };
-        Ok(Plan { units, views, policy, can, tls, web, web_tls, service: s.clone(), monitor })
+        Ok(Plan { units, views, policy, can, can_tx, tls, web, web_tls, service: s.clone(), monitor })
     }
 
     /// Reads `[service.tls]`'s PEM files: tonic's config, and the files (for the web display).

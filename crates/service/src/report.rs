@@ -39,6 +39,7 @@ pub(crate) fn status(h: &Hub) -> proto::Status {
         clients: h.clients().list(),
         can_state: can.state(),
         can_bus: Some(can.proto()),
+        can_transmit: Some(can.transmit_proto()),
         can_decision_latency: Some(can.latency.stats()),
         vehicle: Some(h.vehicle().state()),
         latency: Some(h.latency().stats()),

@@ -28,6 +28,7 @@ pub struct Service {
     vehicle_tx: mpsc::Sender<VehicleInput>,
     vehicle_rx: Option<mpsc::Receiver<VehicleInput>>,
     can: Option<(BusSource, Mapping)>,
+    can_tx: Option<mirrorview_can::Transmitter>,
     limits: Limits,
     rates: Arc<RateLimiter>,
     tls: Option<tonic::transport::ServerTlsConfig>,
@@ -144,6 +145,7 @@ impl Service {
             vehicle_tx,
             vehicle_rx: Some(vehicle_rx),
             can: parts.can,
+            can_tx: parts.can_tx,
             limits,
             rates: Arc::new(RateLimiter::new(limits.max_requests_per_s)),
             tls,
@@ -350,6 +352,9 @@ impl Service {
         drop(failed_tx);
         if let Some((source, mapping)) = self.can.take() {
             crate::can_link::start(self.hub.clone(), source, mapping);
+        }
+        if let Some(tx) = self.can_tx.take() {
+            crate::can_link::start_transmit(self.hub.clone(), tx);
         }
         let tasks = self.hub.tasks().clone();
         // Listening already (the listener is bound): tell systemd, and keep its watchdog fed.

@@ -341,6 +341,8 @@ pub(crate) struct CanCounters {
     pub done: AtomicU64,
     /// CAN frame read → decision (µs).
     pub latency: LatencyWindow,
+    /// The camera's warning sent on the bus (`[can.transmit]`; empty without it).
+    pub transmit: Arc<Mutex<mirrorview_can::TransmitStatus>>,
 }
 
 impl CanCounters {
@@ -357,6 +359,21 @@ impl CanCounters {
             "none".into()
         } else {
             b.state.clone()
+        }
+    }
+
+    /// `[can.transmit]` on the wire.
+    pub fn transmit_proto(&self) -> proto::CanTransmitStatus {
+        let t = lock(&self.transmit);
+        proto::CanTransmitStatus {
+            interface: if t.interface.is_empty() { "none".into() } else { t.interface.clone() },
+            message: t.message.clone(),
+            cycle_ms: t.cycle_ms,
+            state: if t.state.is_empty() { "none".into() } else { t.state.clone() },
+            frames_sent: t.sent,
+            cycles_failed: t.failed,
+            cycles_queue_full: t.queue_full,
+            last_sent_unix_ns: t.last_sent_unix_ns,
         }
     }
 

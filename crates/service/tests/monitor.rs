@@ -163,3 +163,48 @@ fn bad_monitor_keys_name_the_field() {
         assert!(e.contains(field), "{extra}: {e}");
     }
 }
+
+/// `[can.transmit]` is checked when the config is built: the message and signals against the
+/// DBC, the interface (from `[can] source` or its own), and that there is a monitor to report.
+#[test]
+fn can_transmit_is_resolved_against_the_dbc_and_says_what_is_wrong() {
+    let still = "still:/nonexistent.png@10";
+    let dbc = repo("deploy/can/body.dbc");
+    let can = |source: &str, transmit: &str| {
+        format!(
+            "[can]\nsource = {source:?}\ndbc = {dbc:?}\n[can.signals]\nturn_left = {{ message = \"BODY_LIGHTS\", \
+             signal = \"TURN_LAMP_LEFT\", on = [1] }}\n[can.transmit]\nmessage = \"CAMERA_BSM\"\n\
+             left_signal = \"CAM_BSM_LEFT\"\nright_signal = \"CAM_BSM_RIGHT\"\n{transmit}\n"
+        )
+    };
+    let plan =
+        monitored(still, &can("socketcan:vcan0", "counter_signal = \"CAM_BSM_COUNTER\"")).build().unwrap();
+    let tx = plan.can_tx.expect("[can.transmit] resolved");
+    assert_eq!(
+        (tx.interface.as_str(), tx.cycle, tx.message_name()),
+        ("vcan0", Duration::from_millis(100), "CAMERA_BSM")
+    );
+    let plan =
+        monitored(still, &can("candump:x.log", "interface = \"can1\"\ncycle_ms = 50")).build().unwrap();
+    assert_eq!(plan.can_tx.unwrap().interface, "can1");
+    for (source, transmit, want) in [
+        ("candump:x.log", "", "can.transmit.interface"),
+        ("socketcan:vcan0", "cycle_ms = 2000", "can.transmit.cycle_ms: 2000: must be in 10..=1000"),
+        ("socketcan:vcan0", "counter_signal = \"NOPE\"", "can.transmit.counter_signal"),
+        ("socketcan:vcan0", "values = { alert = 8 }", "alert: 8 does not fit CAM_BSM_LEFT (3 bits)"),
+    ] {
+        let e = monitored(still, &can(source, transmit)).build().unwrap_err().to_string();
+        assert!(e.contains(want), "{transmit}: want {want:?} in {e}");
+    }
+    // The service would read its own message back.
+    let own = can("socketcan:vcan0", "").replace(
+        "[can.transmit]",
+        "blind_spot_left = { message = \"CAMERA_BSM\", signal = \"CAM_BSM_LEFT\", on = [1] }\n[can.transmit]",
+    );
+    let e = monitored(still, &own).build().unwrap_err().to_string();
+    assert!(e.contains("would read its own warning"), "{e}");
+    // Without an enabled monitor there is nothing to send.
+    let off = monitored(still, &format!("enabled = false\n{}", can("socketcan:vcan0", "")));
+    let e = off.build().unwrap_err().to_string();
+    assert!(e.contains("can.transmit") && e.contains("[monitor]"), "{e}");
+}
