@@ -1,6 +1,7 @@
-//! `mirrorview monitor`: the blind-spot monitor offline, frame by frame, on a simulated scene —
-//! one JSON object with every frame's per-side state and tracked objects, and the scene's truth
-//! beside it.
+//! `mirrorview monitor`: the blind-spot monitor offline, frame by frame — on a simulated scene
+//! (with the scene's truth beside each frame), or on any frame source through a serve config's
+//! unit (`--config`, `--source`): one JSON object with every frame's per-side state and tracked
+//! objects, or a line per state change.
 
 use std::path::PathBuf;
 
@@ -12,25 +13,41 @@ use mirrorview_sim::SceneConfig;
 #[derive(Args, Debug)]
 pub struct MonitorArgs {
     /// Scene file (deploy/scenes/*.toml): rendered frame by frame at its fps.
-    #[arg(long)]
-    scene: PathBuf,
+    #[arg(long, required_unless_present = "config", conflicts_with_all = ["config", "source"])]
+    scene: Option<PathBuf>,
+    /// A serve config (`mirrorview serve --config`): its unit's optics and mount, its `[monitor]`
+    /// (zones, ego; defaults without it) and its source, frames read as they come (the times are
+    /// the frames' capture instants).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// With `--config`: read this source instead of the unit's (`v4l2:/dev/video0`,
+    /// `dir:FRAMES@30`, `still:IMG@10`, `sim:SCENE[@prerender]`; paths from the current folder).
+    #[arg(long, value_name = "SPEC", requires = "config")]
+    source: Option<String>,
+    /// With `--config`: the unit (by name; default the first).
+    #[arg(long, requires = "config")]
+    unit: Option<String>,
+    /// With `--config`: a constant ego speed (m/s), as a mapped CAN speed signal would give it;
+    /// without it the monitor estimates the speed from the ground.
+    #[arg(long, value_name = "M_PER_S", requires = "config")]
+    speed_mps: Option<f64>,
     /// Print one JSON object `{"frames": [{"t", "left", "right", "truth"}], …}` instead of a line
     /// per state change.
     #[arg(long)]
     json: bool,
-    /// Frames to run (default: the scene's duration × fps).
+    /// Frames to run (default: the scene's duration × fps; with `--config`, 300).
     #[arg(long)]
     frames: Option<u64>,
     /// Where the ego speed comes from: the scene's own (as a mapped CAN speed signal would say),
     /// or none (the monitor estimates it from the ground).
-    #[arg(long, value_enum, default_value_t = SpeedArg::Scene)]
+    #[arg(long, value_enum, default_value_t = SpeedArg::Scene, conflicts_with = "config")]
     speed: SpeedArg,
     /// Hold a turn signal on for the whole run.
     #[arg(long, value_enum)]
     turn: Option<TurnArg>,
     /// Add an effect to the scene's own: `KIND` or `KIND:key=value,key=value` (e.g. `noise`,
     /// `defocus:radius_px=2`, `exposure:gain=0.1`); repeatable.
-    #[arg(long = "add-effect", value_name = "EFFECT")]
+    #[arg(long = "add-effect", value_name = "EFFECT", conflicts_with = "config")]
     add_effect: Vec<String>,
     /// Write each frame's detector pictures into DIR (side_NNNNN.png: the road grid as sampled,
     /// its residual against the ego-motion-compensated earlier frame ×4, the closed mask; x to
@@ -120,11 +137,29 @@ struct TruthStates {
     vehicles: Vec<mirrorview_sim::TruthVehicle>,
 }
 
+/// One line per state change (`--json` off).
+fn print_change(t: f64, report: &Report, truth: Option<(&str, &str)>) {
+    println!(
+        "t={t:.3} s  left {}{}  right {}{}{}",
+        report.left.state.name(),
+        report.left.reason.map(|r| format!(" ({})", r.name())).unwrap_or_default(),
+        report.right.state.name(),
+        report.right.reason.map(|r| format!(" ({})", r.name())).unwrap_or_default(),
+        truth.map(|(l, r)| format!("  (truth: left {l}, right {r})")).unwrap_or_default(),
+    );
+}
+
 pub fn run(a: &MonitorArgs) -> anyhow::Result<()> {
+    let scene_path = match (&a.scene, &a.config) {
+        (Some(s), _) => s,
+        (None, Some(c)) => return run_source(a, c),
+        (None, None) => bail!("give --scene FILE, or --config FILE [--source SPEC]"),
+    };
     let extra = a.add_effect.iter().map(|e| parse_effect(e)).collect::<anyhow::Result<Vec<_>>>()?;
-    let scene = SceneConfig::load_with_effects(&a.scene, &extra)?;
+    let scene = SceneConfig::load_with_effects(scene_path, &extra)?;
     let unit = scene.unit_as_rendered()?;
-    let text = std::fs::read_to_string(&a.scene).with_context(|| format!("reading {}", a.scene.display()))?;
+    let text =
+        std::fs::read_to_string(scene_path).with_context(|| format!("reading {}", scene_path.display()))?;
     // The scene's [monitor] (zones, ego outline), or the defaults.
     let cfg: toml::Table = toml::from_str(&text)?;
     let config: mirrorview_monitor::MonitorConfig = match cfg.get("monitor") {
@@ -141,7 +176,7 @@ pub fn run(a: &MonitorArgs) -> anyhow::Result<()> {
         left_coverage = monitor.coverage(mirrorview_monitor::Side::Left),
         right_coverage = monitor.coverage(mirrorview_monitor::Side::Right),
         "monitoring {}",
-        a.scene.display()
+        scene_path.display()
     );
     let mut frames = Vec::with_capacity(n as usize);
     let mut last_states = None;
@@ -162,15 +197,7 @@ pub fn run(a: &MonitorArgs) -> anyhow::Result<()> {
         let truth = scene.truth_zones(t);
         let states = (report.left.state, report.right.state);
         if !a.json && last_states != Some(states) {
-            println!(
-                "t={t:.3} s  left {}{}  right {}{}  (truth: left {}, right {})",
-                report.left.state.name(),
-                report.left.reason.map(|r| format!(" ({})", r.name())).unwrap_or_default(),
-                report.right.state.name(),
-                report.right.reason.map(|r| format!(" ({})", r.name())).unwrap_or_default(),
-                truth.left.state,
-                truth.right.state,
-            );
+            print_change(t, &report, Some((truth.left.state, truth.right.state)));
             last_states = Some(states);
         }
         if k % 30 == 0 {
@@ -188,8 +215,114 @@ pub fn run(a: &MonitorArgs) -> anyhow::Result<()> {
     if a.json {
         let frames: Vec<Frame<'_>> = frames.iter().map(|(r, t)| Frame { report: r, truth: t }).collect();
         let out = serde_json::json!({
-            "scene": a.scene.display().to_string(),
+            "scene": scene_path.display().to_string(),
             "fps": scene.fps,
+            "zones": monitor.zones(),
+            "coverage": {
+                "left": monitor.coverage(mirrorview_monitor::Side::Left),
+                "right": monitor.coverage(mirrorview_monitor::Side::Right),
+            },
+            "frames": frames,
+        });
+        println!("{}", serde_json::to_string(&out)?);
+    }
+    Ok(())
+}
+
+/// `--config FILE [--source SPEC]`: the unit's monitor on frames as a source delivers them.
+fn run_source(a: &MonitorArgs, config: &std::path::Path) -> anyhow::Result<()> {
+    let cfg = mirrorview_service::ServiceConfig::load(config)?;
+    let plan = cfg.build()?;
+    let names: Vec<&str> = plan.units.iter().map(|u| u.name.as_str()).collect();
+    let unit = match &a.unit {
+        Some(n) => plan
+            .units
+            .iter()
+            .find(|u| &u.name == n)
+            .with_context(|| format!("--unit {n:?}: the config's units are {}", names.join(", ")))?,
+        None => plan.units.first().context("the config has no unit")?,
+    };
+    let spec = match &a.source {
+        Some(s) => mirrorview_capture::SourceSpec::parse(s)?,
+        None => unit.source.clone(),
+    };
+    if let Some(v) = a.speed_mps {
+        if !(v.is_finite() && v.abs() <= 100.0) {
+            bail!("--speed-mps {v}: must be a number in [-100, 100] m/s");
+        }
+    }
+    let n = a.frames.unwrap_or(300);
+    if n == 0 || n > 1_000_000 {
+        bail!("--frames {n}: must be in [1, 1000000]");
+    }
+    let mc = plan.monitor.as_ref().map(|m| m.monitor_config()).unwrap_or_default();
+    let mut monitor = Monitor::new(&unit.restorer, &mc)?;
+    let cam = unit.restorer.rig.camera();
+    let mut source = mirrorview_capture::open(&spec, Some((cam.width(), cam.height())))?;
+    if source.size() != (cam.width(), cam.height()) {
+        bail!(
+            "{}: frames are {}x{}, the unit's camera is {}x{}",
+            source.describe(),
+            source.size().0,
+            source.size().1,
+            cam.width(),
+            cam.height()
+        );
+    }
+    tracing::info!(
+        frames = n,
+        unit = unit.name,
+        left_coverage = monitor.coverage(mirrorview_monitor::Side::Left),
+        right_coverage = monitor.coverage(mirrorview_monitor::Side::Right),
+        "monitoring {}",
+        source.describe()
+    );
+    let vehicle = Vehicle {
+        speed_mps: a.speed_mps,
+        turn_left: a.turn == Some(TurnArg::Left),
+        turn_right: a.turn == Some(TurnArg::Right),
+    };
+    #[derive(serde::Serialize)]
+    struct SourceFrame {
+        #[serde(flatten)]
+        report: Report,
+        sequence: u64,
+    }
+    let mut frames = Vec::new();
+    let (mut first, mut last_states) = (None, None);
+    for k in 0..n {
+        let frame = match source.next_frame() {
+            Ok(f) => f,
+            Err(e) if frames.is_empty() => return Err(e).context("the first frame"),
+            Err(e) => {
+                tracing::warn!("frame {k}: {e}; stopping after {} frames", frames.len());
+                break;
+            }
+        };
+        let t0 = *first.get_or_insert(frame.captured);
+        let t = frame.captured.saturating_duration_since(t0).as_secs_f64();
+        let img = frame.image()?;
+        let format = match img.format {
+            mirrorview_restore::PixelFormat::Rgb8 => Format::Rgb8,
+            mirrorview_restore::PixelFormat::Yuyv => Format::Yuyv,
+            mirrorview_restore::PixelFormat::Gray8 => Format::Gray8,
+        };
+        let fr = FrameRef::with_stride(format, img.width, img.height, img.stride, img.data)?;
+        let report = monitor.process(t, &fr, &vehicle)?;
+        if !a.json && last_states != Some((report.left.state, report.right.state)) {
+            print_change(t, &report, None);
+            last_states = Some((report.left.state, report.right.state));
+        }
+        if k % 30 == 0 {
+            tracing::debug!(frame = k, of = n, "monitor");
+        }
+        frames.push(SourceFrame { report, sequence: frame.sequence });
+    }
+    if a.json {
+        let out = serde_json::json!({
+            "source": source.describe(),
+            "unit": unit.name,
+            "fps": source.fps(),
             "zones": monitor.zones(),
             "coverage": {
                 "left": monitor.coverage(mirrorview_monitor::Side::Left),

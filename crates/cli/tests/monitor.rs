@@ -285,3 +285,73 @@ fn the_frame_must_be_the_cameras_size() {
     let e = m.process(0.0, &f, &Vehicle::default()).unwrap_err().to_string();
     assert!(e.contains("frame.size") && e.contains("640×480"), "{e}");
 }
+
+/// `mirrorview monitor --config FILE --source SPEC`: the monitor on frames a source delivers (here
+/// the hold-left scene through the `sim:` source, prerendered, so frames come at their rate),
+/// through a serve config's unit, read back from its JSON.
+#[test]
+fn the_command_reads_any_frame_source_through_a_configs_unit() {
+    let dir =
+        PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("monitor-source-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let optics = std::fs::read_to_string(
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../deploy/paper-table1.toml"),
+    )
+    .unwrap();
+    let cfg = dir.join("unit.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "{optics}\n[mount]\nposition_m = [2.0, 1.0, 1.0]\nyaw_deg = 180.0\n\n[service]\nsource = \
+             \"still:/nonexistent.png@10\"\n\n[monitor]\n"
+        ),
+    )
+    .unwrap();
+    let bin = env!("CARGO_BIN_EXE_mirrorview");
+    let source = format!("sim:{}@prerender", scene_path("hold-left").display());
+    let out = std::process::Command::new(bin)
+        .args(["monitor", "--config"])
+        .arg(&cfg)
+        .args(["--source", &source, "--frames", "75", "--json"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let frames = v["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 75);
+    assert_eq!((v["unit"].as_str(), v["coverage"]["right"].as_f64()), (Some("main"), Some(0.0)));
+    let mut last_t = -1.0;
+    for (k, f) in frames.iter().enumerate() {
+        assert_eq!(f["sequence"].as_u64(), Some(k as u64), "every frame, in order");
+        let t = f["t"].as_f64().unwrap();
+        assert!(t >= last_t, "frame {k}: t {t} after {last_t}");
+        last_t = t;
+        // The right side is not this unit's: never clear.
+        assert_eq!(f["right"]["state"].as_str(), Some("unavailable"), "frame {k}");
+        // The car holds in the left zone the whole scene (truth): occupied once the monitor has
+        // its first look back (0.2 s; 0.5 s allowed).
+        if t > 0.5 {
+            assert_eq!(f["left"]["state"].as_str(), Some("occupied"), "frame {k} at {t} s");
+            let o = &f["left"]["objects"][0];
+            assert!(o["x_m"].as_f64().is_some() && o["y_m"].as_f64().unwrap() > 0.5, "{o}");
+        }
+    }
+    // Frames come at the source's rate: 74 periods at 30 fps at least (a pacer never runs early).
+    assert!(last_t >= 74.0 / 30.0 - 0.01, "{last_t}");
+    // Errors name what is wrong.
+    for (args, want) in [
+        (vec!["--unit", "nope"], "--unit \"nope\": the config's units are main"),
+        (vec!["--speed-mps", "nan"], "--speed-mps NaN"),
+        (vec!["--frames", "0"], "--frames 0"),
+    ] {
+        let out = std::process::Command::new(bin)
+            .args(["monitor", "--config"])
+            .arg(&cfg)
+            .args(["--source", &source])
+            .args(&args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains(want), "{args:?}: {err}");
+    }
+}
