@@ -208,3 +208,77 @@ fn can_transmit_is_resolved_against_the_dbc_and_says_what_is_wrong() {
     let e = off.build().unwrap_err().to_string();
     assert!(e.contains("can.transmit") && e.contains("[monitor]"), "{e}");
 }
+
+/// Two units, one per side (deploy/two-cameras.toml's layout): the left unit's camera watches the
+/// left zone, the right unit's the right one, each fed its own scene with a car holding in its
+/// zone (hold-left / hold-right, rendered live). Each side is `occupied` on the word of the unit
+/// that sees it (named in `unit`), and a right turn signal makes only the right side an `alert`.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_units_each_watch_their_own_side() {
+    let optics = std::fs::read_to_string(repo("deploy/paper-table1.toml")).unwrap();
+    let right_optics = optics
+        .replace("[mirror]", "[units.mirror]")
+        .replace("[camera]", "[units.camera]")
+        .replace("[[views]]", "[[units.views]]")
+        .replace("name = \"", "name = \"right-");
+    let scene = |s: &str| repo(&format!("deploy/scenes/monitor/{s}.toml")).display().to_string();
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("mirrorview-two-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("two.toml");
+    std::fs::write(
+        &path,
+        format!(
+            "{optics}\n[mount]\nposition_m = [2.0, 1.0, 1.0]\nyaw_deg = 180.0\n\n[service]\nsource = \"sim:{}\"\n\
+             turn_right_view = \"right-blindspot-left\"\n\n[monitor]\n\n[[units]]\nname = \"right\"\nsource = \
+             \"sim:{}\"\n\n{right_optics}\n[units.mount]\nposition_m = [2.0, -1.0, 1.0]\nyaw_deg = 0.0\n",
+            scene("hold-left"),
+            scene("hold-right"),
+        ),
+    )
+    .unwrap();
+    let cfg = ServiceConfig::load(&path).unwrap();
+    let mut r = start_with(&cfg).await;
+    let mut stream = r.client.stream_blind_spot(proto::StreamBlindSpotRequest {}).await.unwrap().into_inner();
+    let both = tokio::time::timeout(PATIENCE, async {
+        while let Some(m) = stream.next().await {
+            let m = m.unwrap();
+            for side in [&m.left, &m.right] {
+                // Both cars are in their zones from the first frame.
+                assert_ne!(state(side), MonitorState::Clear, "{m:?}");
+            }
+            if state(&m.left) == MonitorState::Occupied && state(&m.right) == MonitorState::Occupied {
+                return m;
+            }
+        }
+        panic!("stream ended");
+    })
+    .await
+    .expect("both sides occupied within the patience");
+    assert_eq!(
+        (both.left.as_ref().unwrap().unit.as_str(), both.right.as_ref().unwrap().unit.as_str()),
+        ("main", "right")
+    );
+    let y = |s: &Option<proto::BlindSpotSide>| {
+        s.as_ref().unwrap().objects.iter().find(|o| o.in_blind_zone).map(|o| o.y_m)
+    };
+    // Near sides at ±2.6 m (truth), left positive.
+    let (yl, yr) = (y(&both.left).unwrap(), y(&both.right).unwrap());
+    assert!((yl - 2.6).abs() < 0.2 && (yr + 2.6).abs() < 0.2, "near sides {yl} / {yr} m");
+    r.vehicle
+        .send(VehicleInput { turn_right: true, source: "test".into(), ..Default::default() })
+        .await
+        .unwrap();
+    tokio::time::timeout(PATIENCE, async {
+        while let Some(m) = stream.next().await {
+            let m = m.unwrap();
+            assert_ne!(state(&m.left), MonitorState::Alert, "the left signal is off: {m:?}");
+            if state(&m.right) == MonitorState::Alert {
+                return;
+            }
+        }
+    })
+    .await
+    .expect("right alert with the right turn signal");
+    r.shutdown().await;
+}
