@@ -177,6 +177,19 @@ fn clutter_at_25_mps_and_a_car_two_lanes_away_never_warn() {
 }
 
 #[test]
+fn a_car_half_outside_the_view_is_occupied_and_its_front_is_where_the_view_ends() {
+    // Its front (x = 4.0 m) is beyond what the mirror shows of the lane, its rear in the zone.
+    let r = run("half-outside", 0.0, 60, &[], Opts::default());
+    check_occupancy(&r, Side::Left, State::Occupied);
+    for (t, rep) in &r.frames[10..] {
+        let o = rep.left.objects.iter().find(|o| o.in_blind).expect("the car in the zone");
+        // The front it can see: inside the zone's reach, never ahead of the true front.
+        assert!(o.x_m > 1.5 && o.x_m <= 4.0, "t = {t}: front at {} m", o.x_m);
+        assert!((o.y_m - 2.6).abs() < 0.2 && o.vx_mps.abs() < 1.0, "t = {t}: {o:?}");
+    }
+}
+
+#[test]
 fn standing_still_a_passing_car_is_seen() {
     let r = run("standstill", 2.0, 150, &[], Opts::default());
     check_occupancy(&r, Side::Left, State::Occupied);
