@@ -185,6 +185,27 @@ struct Scratch {
     stack: Vec<usize>,
 }
 
+/// A shift in cells as its whole part and its fraction in [0, 1): one split for a whole row.
+fn split_shift(shift_cells: f64) -> (i64, f32) {
+    let k = shift_cells.floor();
+    (k as i64, (shift_cells - k) as f32)
+}
+
+/// `then` at column `i + shift` of row `j`, linear between its two columns; `None` off the grid
+/// (beyond its last column) or where either column is unseen.
+#[inline]
+fn shifted_at(g: &Grid, then: &[f32], i: usize, j: usize, (k, f): (i64, f32)) -> Option<f32> {
+    let i0 = i as i64 + k;
+    let last = g.nx as i64 - 1;
+    if !(f >= 0.0) || i0 < 0 || i0 > last || (i0 == last && f > 0.0) {
+        return None;
+    }
+    let i0 = i0 as usize;
+    let i1 = (i0 + 1).min(g.nx - 1);
+    let (a, b) = (j * g.nx + i0, j * g.nx + i1);
+    (g.valid[a] && g.valid[b]).then(|| then[a] * (1.0 - f) + then[b] * f)
+}
+
 impl Detector {
     /// A detector on `grid`.
     pub fn new(grid: Grid) -> Detector {
@@ -454,16 +475,7 @@ impl Detector {
     /// `G_then` at `x + shift` for cell `(i, j)`, linear along x; `None` off the grid or unseen.
     #[inline]
     fn shifted(&self, then: &[f32], i: usize, j: usize, shift_cells: f64) -> Option<f32> {
-        let g = &self.grid;
-        let pos = i as f64 + shift_cells;
-        if !(pos >= 0.0) || pos > (g.nx - 1) as f64 {
-            return None;
-        }
-        let i0 = (pos.floor() as usize).min(g.nx - 1);
-        let i1 = (i0 + 1).min(g.nx - 1);
-        let f = (pos - i0 as f64) as f32;
-        let (a, b) = (j * g.nx + i0, j * g.nx + i1);
-        (g.valid[a] && g.valid[b]).then(|| then[a] * (1.0 - f) + then[b] * f)
+        shifted_at(&self.grid, then, i, j, split_shift(shift_cells))
     }
 
     /// Residual per cell at the road shift `shift_m` (NaN where it cannot be computed): per row,
@@ -477,9 +489,10 @@ impl Detector {
         out.clear();
         out.resize(g.nx * g.ny, f32::NAN);
         row.resize(g.nx, f32::NAN);
+        let split = split_shift(sc);
         for j in 0..g.ny {
             for (i, p) in row.iter_mut().enumerate() {
-                *p = self.shifted(then, i, j, sc).unwrap_or(f32::NAN);
+                *p = shifted_at(g, then, i, j, split).unwrap_or(f32::NAN);
             }
             let base = j * g.nx;
             for i in 0..g.nx {

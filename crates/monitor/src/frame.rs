@@ -93,6 +93,16 @@ impl<'a> FrameRef<'a> {
         self.data
     }
 
+    /// Bytes from one row to the next.
+    pub fn stride(&self) -> usize {
+        self.stride
+    }
+
+    /// The pixel layout.
+    pub fn format(&self) -> Format {
+        self.format
+    }
+
     /// Luma at integer pixel `(x, y)`, in DN (0–255).
     #[inline(always)]
     fn luma(&self, x: usize, y: usize) -> f32 {

@@ -6,7 +6,7 @@
 use mirrorview_optics::{Target, Vec3, Warm};
 use mirrorview_restore::Restorer;
 
-use crate::frame::FrameRef;
+use crate::frame::{Format, FrameRef};
 use crate::zones::{Side, Zones};
 
 /// Cell side along x and y (m). 0.1 m resolves a lane line (0.15 m) and keeps the grid of a
@@ -34,6 +34,9 @@ pub struct Grid {
     pub ny: usize,
     /// Per cell, `SUB²` camera pixels `[u, v]` (row-major cells: `j * nx + i`).
     samples: Vec<[f32; 2]>,
+    /// The same as bilinear taps, split once as [`FrameRef::luma_bilinear`] splits them: the
+    /// top-left pixel and the fractions (what every frame's sampling needs).
+    taps: Vec<Tap>,
     /// Whether every sample of a cell lands on the sensor through the mirror.
     pub valid: Vec<bool>,
     /// Cells whose centre lies in the blind-spot zone.
@@ -48,6 +51,16 @@ pub struct Grid {
 
 /// Largest misregistration tolerance (cells).
 pub const MAX_TOLERANCE_CELLS: u8 = 8;
+
+/// A bilinear tap: pixels `(x, y)`, `(x + 1, y)`, `(x, y + 1)`, `(x + 1, y + 1)` weighted by
+/// `fx`, `fy`.
+#[derive(Clone, Copy, Debug, Default)]
+struct Tap {
+    x: u32,
+    y: u32,
+    fx: f32,
+    fy: f32,
+}
 
 impl Grid {
     /// Maps the grid of `side` through the unit `unit` (rig and mount).
@@ -113,7 +126,18 @@ impl Grid {
                 z.closing.contains(x, y)
             })
             .collect();
-        Grid { side, x0_m, y0_m, nx, ny, samples, valid, in_blind, in_closing, tolerance_cells }
+        // Split exactly as `FrameRef::luma_bilinear` does (the same f32 operations), so sampling
+        // through the taps gives its values bit for bit.
+        let (wi, hi) = (cam.width() as usize, cam.height() as usize);
+        let taps = samples
+            .iter()
+            .map(|&[u, v]| {
+                let (x, y) = (u.floor().max(0.0) as usize, v.floor().max(0.0) as usize);
+                let (x, y) = (x.min(wi - 2), y.min(hi - 2));
+                Tap { x: x as u32, y: y as u32, fx: u - x as f32, fy: v - y as f32 }
+            })
+            .collect();
+        Grid { side, x0_m, y0_m, nx, ny, samples, taps, valid, in_blind, in_closing, tolerance_cells }
     }
 
     /// The camera pixels `[u, v]` a cell is the mean of (`SUB²` of them; meaningless for an
@@ -144,16 +168,38 @@ impl Grid {
 
     /// Samples `frame` into `out` (luma, one value per cell; invalid cells 0). The frame must
     /// have the camera's size (the caller checks).
+    ///
+    /// The same values as averaging [`FrameRef::luma_bilinear`] at [`Self::samples`] (tested),
+    /// through the precomputed taps and a loop per pixel format.
     pub fn sample(&self, frame: &FrameRef<'_>, out: &mut Vec<f32>) {
         out.clear();
         out.resize(self.nx * self.ny, 0.0);
+        let (d, stride) = (frame.data(), frame.stride());
+        match frame.format() {
+            Format::Rgb8 => self.sample_with(out, |x, y| {
+                let i = y * stride + 3 * x;
+                0.299 * f32::from(d[i]) + 0.587 * f32::from(d[i + 1]) + 0.114 * f32::from(d[i + 2])
+            }),
+            Format::Yuyv => self.sample_with(out, |x, y| f32::from(d[y * stride + 2 * x])),
+            Format::Gray8 => self.sample_with(out, |x, y| f32::from(d[y * stride + x])),
+        }
+    }
+
+    #[inline(always)]
+    fn sample_with(&self, out: &mut [f32], luma: impl Fn(usize, usize) -> f32) {
         let n = (SUB * SUB) as f32;
         for (c, o) in out.iter_mut().enumerate() {
             if !self.valid[c] {
                 continue;
             }
-            let s = &self.samples[c * SUB * SUB..(c + 1) * SUB * SUB];
-            *o = s.iter().map(|&[u, v]| frame.luma_bilinear(u, v)).sum::<f32>() / n;
+            let mut sum = -0.0f32; // what `Iterator::sum` starts from
+            for t in &self.taps[c * SUB * SUB..(c + 1) * SUB * SUB] {
+                let (x, y) = (t.x as usize, t.y as usize);
+                let top = luma(x, y) * (1.0 - t.fx) + luma(x + 1, y) * t.fx;
+                let bottom = luma(x, y + 1) * (1.0 - t.fx) + luma(x + 1, y + 1) * t.fx;
+                sum += top * (1.0 - t.fy) + bottom * t.fy;
+            }
+            *o = sum / n;
         }
     }
 }
@@ -217,6 +263,41 @@ mod tests {
             }
             assert!(checked > 20_000, "{checked} samples");
             assert!(worst < 2e-5, "real = {real}: worst angle {worst} rad");
+        }
+    }
+
+    /// Sampling through the precomputed taps gives exactly the mean of `luma_bilinear` at the
+    /// cell's samples (the reference, written plainly), for every format and a padded stride.
+    #[test]
+    fn sampling_through_taps_equals_the_plain_bilinear_mean_bit_for_bit() {
+        let zones = ZonesConfig::default().build(&EgoConfig::default()).unwrap();
+        let g = Grid::new(&unit(true), &zones, Side::Left);
+        let (w, h, pad) = (640usize, 480usize, 12usize);
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut byte = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 24) as u8
+        };
+        for (format, bpp) in [(Format::Rgb8, 3), (Format::Yuyv, 2), (Format::Gray8, 1)] {
+            let stride = w * bpp + pad;
+            let data: Vec<u8> = (0..stride * h).map(|_| byte()).collect();
+            let f = FrameRef::with_stride(format, w as u32, h as u32, stride, &data).unwrap();
+            let mut out = Vec::new();
+            g.sample(&f, &mut out);
+            let mut checked = 0;
+            for c in 0..g.nx * g.ny {
+                if !g.valid[c] {
+                    assert_eq!(out[c], 0.0);
+                    continue;
+                }
+                let want = g.samples(c).iter().map(|&[u, v]| f.luma_bilinear(u, v)).sum::<f32>()
+                    / (SUB * SUB) as f32;
+                assert_eq!(out[c].to_bits(), want.to_bits(), "{format:?} cell {c}");
+                checked += 1;
+            }
+            assert!(checked > 5000, "{checked}");
         }
     }
 
