@@ -243,6 +243,38 @@ pub struct Calibration {
     pub n_params: usize,
 }
 
+impl Calibration {
+    /// `Ok` when the result can be used: the adjustment converged and every free parameter's σ
+    /// is finite. Else a named error ([`Error::NotConverged`], [`Error::Undetermined`]): a
+    /// caller that goes on anyway (`calibrate --allow-unconverged`) must say so.
+    pub fn check(&self) -> Result<()> {
+        let sd = self.stddev.to_vec();
+        let bad: Vec<&str> = PARAMS
+            .iter()
+            .enumerate()
+            .filter(|&(p, _)| !self.fixed[p] && !sd[p].is_finite())
+            .map(|(_, n)| *n)
+            .collect();
+        if !bad.is_empty() {
+            return Err(Error::Undetermined {
+                why: format!("σ of {} is not finite (the normal matrix is singular)", bad.join(", ")),
+                params: bad.join(", "),
+            });
+        }
+        if !self.converged {
+            let correlated = if self.correlated.is_empty() {
+                String::new()
+            } else {
+                let pairs: Vec<String> =
+                    self.correlated.iter().map(|(a, b, r)| format!("{a} ~ {b} ({r:+.3})")).collect();
+                format!(" (correlated: {})", pairs.join(", "))
+            };
+            return Err(Error::NotConverged { iterations: self.iterations, rms_px: self.rms_px, correlated });
+        }
+        Ok(())
+    }
+}
+
 fn mul(a: &Rot3, b: &Rot3) -> Rot3 {
     let mut m = [[0.0; 3]; 3];
     for (i, row) in m.iter_mut().enumerate() {
@@ -1213,6 +1245,47 @@ pub mod bench_support {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `Calibration::check`: a result that did not converge, or whose σ is not finite, is refused
+    /// by name — the guard the σ-based assertions of the calibration tests rely on.
+    #[test]
+    fn an_unconverged_or_undetermined_result_is_refused_by_name() {
+        let mut fixed = [false; 13];
+        fixed[5] = true;
+        let good = Calibration {
+            unit: Unit::from_vec(&[497.0, 319.5, 239.5, 0.0, 0.0, 0.0, 0.0, 0.1, 0.2, 0.3, 0.1, 0.2, 0.3]),
+            stddev: Unit::from_vec(&[
+                0.01, 0.02, 0.02, 1e-4, 1e-4, 0.0, 1e-6, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3,
+            ]),
+            fixed,
+            rms_px: 0.05,
+            outline_rms_px: None,
+            outline_rays: 0,
+            images: Vec::new(),
+            boards: Vec::new(),
+            correlated: vec![("cx".into(), "rz".into(), 0.97)],
+            iterations: 12,
+            converged: true,
+            n_residuals: 600,
+            n_params: 84,
+        };
+        good.check().unwrap();
+        let mut stalled = good.clone();
+        stalled.converged = false;
+        let e = stalled.check().unwrap_err().to_string();
+        assert!(e.contains("did not converge after 12 iterations") && e.contains("cx ~ rz (+0.970)"), "{e}");
+        let mut singular = good.clone();
+        singular.stddev.cx = f64::INFINITY;
+        let e = singular.check().unwrap_err().to_string();
+        assert!(e.contains("σ of cx is not finite"), "{e}");
+        singular.stddev.cx = good.stddev.cx;
+        singular.stddev.focal_px = f64::NAN;
+        assert!(singular.check().unwrap_err().to_string().contains("focal_px"));
+        // A held parameter's σ is not looked at.
+        let mut held = good.clone();
+        held.stddev.p1 = f64::INFINITY;
+        held.check().unwrap();
+    }
 
     #[test]
     fn rodrigues_is_a_rotation_and_small_angles_are_linear() {

@@ -63,6 +63,32 @@ pub enum Error {
         /// Rays needed.
         need: usize,
     },
+    /// The adjustment stopped where no step lowered the error while the gradient was not small:
+    /// its estimate is not a minimum and its uncertainties mean nothing.
+    #[error(
+        "the adjustment did not converge after {iterations} iterations (RMS {rms_px:.4} px): the estimate may be \
+         poor; add views (more orientations, nearer boards) or --fix one of each correlated pair{correlated}"
+    )]
+    NotConverged {
+        /// LM iterations.
+        iterations: usize,
+        /// RMS reprojection error where it stopped.
+        rms_px: f64,
+        /// The correlated pairs, as text (empty: none).
+        correlated: String,
+    },
+    /// The normal matrix is singular (or a σ is not finite): some combination of the free
+    /// parameters is not determined by the data.
+    #[error(
+        "the uncertainties cannot be computed: {why}; the data do not determine every free parameter \
+         (add views or --fix one of: {params})"
+    )]
+    Undetermined {
+        /// What is singular or not finite.
+        why: String,
+        /// The free parameters concerned.
+        params: String,
+    },
     /// The initial guess is not a valid unit.
     #[error("the initial guess: {0}")]
     Model(#[from] mirrorview_optics::Error),

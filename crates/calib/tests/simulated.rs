@@ -238,6 +238,8 @@ fn the_adjustment_recovers_the_unit_from_exact_corners() {
             })
             .collect();
         let c = calibrate(&nominal, &board(), &obs, None, fixed).unwrap();
+        // Converged, every σ finite: an infinite σ would pass any `err <= 3σ` below.
+        c.check().unwrap_or_else(|e| panic!("σ {sigma}: {e}"));
         let (got, sd) = (c.unit.to_vec(), c.stddev.to_vec());
         for p in (0..13).filter(|&p| !fixed[p]) {
             let err = (got[p] - truth[p]).abs();
@@ -279,6 +281,7 @@ fn a_calibrated_unit_restores_like_a_nominal_one() {
     fixed[6] = true;
     let out = calibrate_images(&nominal, &board(), &images, fixed, true, &|l| eprintln!("{l}")).unwrap();
     let c = &out.calibration;
+    c.check().unwrap();
     assert!(c.rms_px <= 0.1, "RMS {}", c.rms_px);
     assert!(c.images.len() >= 11, "{} images used", c.images.len());
     let (got, sd, truth) = (c.unit.to_vec(), c.stddev.to_vec(), truth_unit(&d.truth).to_vec());
@@ -493,6 +496,7 @@ fn few_noisy_views_calibrate() {
                 calibrate_images(&nominal, &board(), &images, fixed, outline, &|l| eprintln!("{what}: {l}"))
                     .unwrap_or_else(|e| panic!("{what}: {e}"));
             let c = &out.calibration;
+            c.check().unwrap_or_else(|e| panic!("{what}: {e}"));
             assert_eq!(c.images.len(), v as usize, "{what}: boards lost: {:?}", out.skipped);
             assert!(c.rms_px <= 0.15, "{what}: RMS {}", c.rms_px);
             let (got, sd) = (c.unit.to_vec(), c.stddev.to_vec());

@@ -60,6 +60,10 @@ pub struct CalibrateArgs {
     /// not).
     #[arg(long, hide = true)]
     outline: bool,
+    /// Report and write `--out` even when the adjustment did not converge or a σ is not finite
+    /// (the file's header then says so); without it that is an error (exit 2, nothing written).
+    #[arg(long)]
+    allow_unconverged: bool,
 }
 
 /// The config's optics as the calibration's initial guess, from a config of any command (only
@@ -185,12 +189,26 @@ pub fn run(a: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     } else {
         print_report(cal, &failed);
     }
+    // Not converged or undetermined: a named error, nothing written, unless asked for.
+    let unusable = match cal.check() {
+        Ok(()) => None,
+        Err(e) if a.allow_unconverged => {
+            eprintln!("warning: {e} (--allow-unconverged: going on)");
+            Some(e.to_string())
+        }
+        Err(e) => return Err(e).context("calibration (--allow-unconverged to keep the estimate anyway)"),
+    };
     if a.out.is_some() {
-        let header = format!(
+        let mut header = format!(
             "# calibrated by mirrorview calibrate on {}: {obs_len} images, RMS {:.4} px (mirrorview calibrate --json for the details)\n",
             utc_date(),
             cal.rms_px
         );
+        if let Some(why) = unusable {
+            header += &format!(
+                "# calibrated by mirrorview calibrate, NOT USABLE AS IS (--allow-unconverged): {why}\n"
+            );
+        }
         write_calibrated(a, &text, &cal.unit, header)?;
     }
     Ok(ExitCode::SUCCESS)
@@ -280,6 +298,8 @@ fn report_json(c: &Calibration, failed: &[(String, String)]) -> serde_json::Valu
         "correlated": c.correlated.iter().map(|(a, b, r)| serde_json::json!({"a": a, "b": b, "correlation": r})).collect::<Vec<_>>(),
         "iterations": c.iterations,
         "converged": c.converged,
+        "usable": c.check().is_ok(),
+        "problem": c.check().err().map(|e| e.to_string()),
         "residuals": c.n_residuals,
         "free_params": c.n_params,
         "boards": c.boards.iter().map(|b| serde_json::json!({

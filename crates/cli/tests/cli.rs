@@ -645,6 +645,9 @@ fn calibrate_measures_a_unit_from_simulated_frames() {
     let v: Value = serde_json::from_slice(&run.get_output().stdout).expect("one JSON object");
     let rms = v["rms_px"].as_f64().unwrap();
     assert!(rms > 0.0 && rms < 0.3, "RMS {rms}");
+    // Converged with every σ finite (else it would have exited 1 without --allow-unconverged).
+    assert_eq!((v["converged"].as_bool(), v["usable"].as_bool()), (Some(true), Some(true)), "{v}");
+    assert!(v["problem"].is_null(), "{v}");
     let imgs = v["images"].as_array().unwrap();
     assert_eq!(imgs.len(), 6, "{v}");
     for i in imgs {
