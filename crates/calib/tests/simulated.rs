@@ -67,8 +67,8 @@ fn truth_unit(t: &Truth) -> Unit {
         cy: t.camera.cy,
         k1: t.camera.k1,
         k2: t.camera.k2,
-        p1: 0.0,
-        p2: 0.0,
+        p1: t.camera.p1,
+        p2: t.camera.p2,
         rotation_deg: t.mirror_pose.rotation_deg,
         decenter_mm: t.mirror_pose.decenter_mm,
     }

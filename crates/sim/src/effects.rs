@@ -57,6 +57,26 @@ pub struct EffectConfig {
     /// self_occlusion: body colour.
     #[serde(default)]
     pub color: Option<[u8; 3]>,
+    /// intrinsics: the rendered camera's focal length along x (px), (0, 100000] (default: the
+    /// optics'). With `k1`, `k2`, `p1`, `p2`: the true lens, where the optics file is the guess.
+    #[serde(default)]
+    pub focal_px: Option<f64>,
+    /// intrinsics: the focal length along y (px; default `focal_px`): a sensor whose pixels are
+    /// not square.
+    #[serde(default)]
+    pub fy_px: Option<f64>,
+    /// intrinsics: the principal point (px; default the optics').
+    #[serde(default)]
+    pub cx: Option<f64>,
+    /// intrinsics: see `cx`.
+    #[serde(default)]
+    pub cy: Option<f64>,
+    /// intrinsics: tangential distortion (Brown–Conrady, as `[camera] p1`), [-0.1, 0.1].
+    #[serde(default)]
+    pub p1: Option<f64>,
+    /// intrinsics: see `p1`.
+    #[serde(default)]
+    pub p2: Option<f64>,
 }
 
 /// A validated effect.
@@ -101,6 +121,20 @@ pub enum Effect {
         /// Gamma.
         gamma: f64,
     },
+    /// The rendered camera differs from the optics file's: focal lengths, principal point and
+    /// the full distortion (`None` fields: the optics').
+    Intrinsics {
+        /// Focal length along x (px).
+        fx: Option<f64>,
+        /// Focal length along y (px; `None`: `fx`'s).
+        fy: Option<f64>,
+        /// Principal point (px).
+        cx: Option<f64>,
+        /// Principal point (px).
+        cy: Option<f64>,
+        /// Distortion `[k1, k2, p1, p2]` (as `[camera]`; `None`: the optics').
+        k: [Option<f64>; 4],
+    },
     /// Radial lens distortion of the camera.
     LensDistortion {
         /// k1.
@@ -139,6 +173,7 @@ impl Effect {
             Effect::MotionBlur { .. } => "motion_blur",
             Effect::Exposure { .. } => "exposure",
             Effect::LensDistortion { .. } => "lens_distortion",
+            Effect::Intrinsics { .. } => "intrinsics",
             Effect::Misalignment { .. } => "misalignment",
             Effect::Antialias { .. } => "antialias",
             Effect::ContactShadow { .. } => "contact_shadow",
@@ -148,7 +183,7 @@ impl Effect {
 
 /// Every effect kind, for messages.
 pub const KINDS: &str =
-    "self_occlusion, vignetting, noise, defocus, motion_blur, exposure, lens_distortion, misalignment, antialias, contact_shadow";
+    "self_occlusion, vignetting, noise, defocus, motion_blur, exposure, lens_distortion, intrinsics, misalignment, antialias, contact_shadow";
 
 /// How far a contact shadow reaches beyond a vehicle's footprint (m).
 pub const SHADOW_FADE_M: f64 = 0.3;
@@ -184,6 +219,7 @@ impl EffectConfig {
             "motion_blur" => &["samples", "exposure_s"],
             "exposure" => &["gain", "gamma"],
             "lens_distortion" => &["k1", "k2"],
+            "intrinsics" => &["focal_px", "fy_px", "cx", "cy", "k1", "k2", "p1", "p2"],
             "misalignment" => &["tilt_deg", "rotation_deg", "decenter_mm"],
             "antialias" => &["samples"],
             "contact_shadow" => &["strength"],
@@ -205,6 +241,12 @@ impl EffectConfig {
             ("decenter_mm", self.decenter_mm.is_some()),
             ("body_radius_mm", self.body_radius_mm.is_some()),
             ("color", self.color.is_some()),
+            ("focal_px", self.focal_px.is_some()),
+            ("fy_px", self.fy_px.is_some()),
+            ("cx", self.cx.is_some()),
+            ("cy", self.cy.is_some()),
+            ("p1", self.p1.is_some()),
+            ("p2", self.p2.is_some()),
         ];
         for (name, set) in given {
             if set && !allowed.contains(&name) {
@@ -250,6 +292,24 @@ impl EffectConfig {
                 k1: range("k1", self.k1, -0.05, -1.0, 1.0, false)?,
                 k2: range("k2", self.k2, 0.0, -1.0, 1.0, false)?,
             },
+            "intrinsics" => {
+                let opt =
+                    |name: &str, v: Option<f64>, lo: f64, hi: f64, lo_open: bool| -> Result<Option<f64>> {
+                        v.map(|x| range(name, Some(x), x, lo, hi, lo_open)).transpose()
+                    };
+                Effect::Intrinsics {
+                    fx: opt("focal_px", self.focal_px, 0.0, 100_000.0, true)?,
+                    fy: opt("fy_px", self.fy_px, 0.0, 100_000.0, true)?,
+                    cx: opt("cx", self.cx, -10_000.0, 10_000.0, false)?,
+                    cy: opt("cy", self.cy, -10_000.0, 10_000.0, false)?,
+                    k: [
+                        opt("k1", self.k1, -1.0, 1.0, false)?,
+                        opt("k2", self.k2, -1.0, 1.0, false)?,
+                        opt("p1", self.p1, -0.1, 0.1, false)?,
+                        opt("p2", self.p2, -0.1, 0.1, false)?,
+                    ],
+                }
+            }
             "misalignment" => {
                 let rotation = match (self.tilt_deg, self.rotation_deg) {
                     (Some(_), Some(_)) => return Err(bad(

@@ -29,8 +29,8 @@ pub use effects::{Effect, EffectConfig, KINDS as EFFECT_KINDS};
 pub use error::{Error, Result};
 pub use render::{Image, Report, Stage};
 pub use scene::{
-    BoxConfig, EgoMotion, EgoMotionConfig, Ground, GroundConfig, PoleConfig, Scene, SceneConfig, SkyConfig,
-    TimeConfig, VehicleBox, WallConfig,
+    BoxConfig, EgoMotion, EgoMotionConfig, Ground, GroundConfig, PoleConfig, RenderedCamera, Scene,
+    SceneConfig, SkyConfig, TimeConfig, VehicleBox, WallConfig,
 };
 pub use target::{
     Board, BoardPoseConfig, TargetConfig, Truth, TruthBoard, TruthCamera, TruthFrame, TruthPose, TruthSide,

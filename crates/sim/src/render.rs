@@ -82,11 +82,31 @@ impl Scene {
     pub fn unit_as_rendered(&self) -> Result<mirrorview_restore::Restorer> {
         let mut unit = self.restorer.clone();
         let mut rig = self.posed_rig.unwrap_or(unit.rig);
-        if let Some(Effect::LensDistortion { k1, k2 }) = self.effect("lens_distortion") {
-            let d = mirrorview_optics::Distortion { k1, k2, p1: 0.0, p2: 0.0 };
-            let cam = (*rig.camera())
-                .with_distortion(d)
-                .map_err(|e| crate::Error::Load { what: format!("lens_distortion: {e}") })?;
+        let l = &self.lens;
+        let c = rig.camera();
+        if (l.fx, l.cx, l.cy, l.distortion) != (c.focal_px(), c.cx(), c.cy(), *c.distortion()) || l.fy != l.fx
+        {
+            if l.fy != l.fx {
+                return Err(crate::Error::Load {
+                    what: format!(
+                        "intrinsics: fy_px {} ≠ focal_px {}: the optics' camera has one focal length",
+                        l.fy, l.fx
+                    ),
+                });
+            }
+            let load = |e: mirrorview_optics::Error| crate::Error::Load {
+                what: format!("the rendered camera: {e}"),
+            };
+            let cam = mirrorview_optics::Camera::new(
+                l.fx,
+                l.cx,
+                l.cy,
+                c.width(),
+                c.height(),
+                c.lens_half_fov().map(f64::to_degrees),
+            )
+            .and_then(|cam| cam.with_distortion(l.distortion))
+            .map_err(load)?;
             rig = mirrorview_optics::Rig::new(*rig.mirror(), cam).with_pose(*rig.pose());
         }
         unit.rig = rig;
@@ -98,15 +118,11 @@ impl Scene {
     /// `Err(colour)` when the camera body blocks the ray.
     fn pixel_ray(&self, u: f64, v: f64) -> Option<Result<Ray, [f64; 3]>> {
         let rig = &self.restorer.rig;
-        let cam = rig.camera();
-        let f = cam.focal_px();
-        let (mut x, mut y) = ((u - cam.cx()) / f, (v - cam.cy()) / f);
-        if let Some(Effect::LensDistortion { k1, k2 }) = self.effect("lens_distortion") {
-            // The lens maps undistorted (x_u) to distorted (x_d = x_u·(1 + k1 r² + k2 r⁴)): what
-            // this pixel recorded came from the undistorted ray (the optics' own inverse, Newton's
-            // method to 1e-13; a pixel it cannot invert sees nothing).
-            (x, y) = mirrorview_optics::Distortion { k1, k2, p1: 0.0, p2: 0.0 }.undistort(x, y)?;
-        }
+        // The camera as rendered (the optics', or the `lens_distortion` / `intrinsics` effect's):
+        // the lens maps undistorted (x_u) to distorted (x_d = x_u·(1 + k1 r² + k2 r⁴) + tangential):
+        // what this pixel recorded came from the undistorted ray (the optics' own inverse, Newton's
+        // method to 1e-13; a pixel it cannot invert sees nothing).
+        let (x, y) = self.lens.undistort(u, v)?;
         let d = Vec3::new(x, 1.0, -y);
         let (hit, dir) = match self.effect("misalignment") {
             None => {
@@ -282,7 +298,10 @@ impl Scene {
         for e in &self.effects {
             if matches!(
                 e,
-                Effect::LensDistortion { .. } | Effect::Misalignment { .. } | Effect::SelfOcclusion { .. }
+                Effect::LensDistortion { .. }
+                    | Effect::Intrinsics { .. }
+                    | Effect::Misalignment { .. }
+                    | Effect::SelfOcclusion { .. }
             ) {
                 report.stages.push(Stage { name: e.name(), ms: None, pixels: traced });
             }
@@ -581,4 +600,96 @@ fn box_blur(img: &mut [[f64; 3]], w: usize, h: usize, r: usize) {
             *o = s.map(|v| v / (b - a + 1) as f64);
         }
     });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{EffectConfig, SceneConfig};
+    use mirrorview_optics::{Target, Warm};
+
+    fn scene_with(e: EffectConfig) -> crate::Result<Scene> {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../deploy/scenes/monitor/hold-left.toml");
+        SceneConfig::load_with_effects(&path, &[e])
+    }
+
+    fn real_lens() -> EffectConfig {
+        EffectConfig {
+            kind: "intrinsics".into(),
+            focal_px: Some(497.0 * 1.03),
+            cx: Some(331.5),
+            cy: Some(230.5),
+            k1: Some(-0.08),
+            k2: Some(0.01),
+            p1: Some(2e-4),
+            p2: Some(-1e-4),
+            ..Default::default()
+        }
+    }
+
+    /// A camera that is not the optics file's (focal +3 %, principal point (+12, −9) px, radial and
+    /// tangential distortion): each pixel's rendered ray, taken 5 m out and projected *forward*
+    /// through `unit_as_rendered` (the optics' Newton solver and its distortion model — not the
+    /// renderer's undistortion), lands back on that pixel; through the nominal unit it does not.
+    #[test]
+    fn the_intrinsics_effect_renders_the_camera_the_unit_as_rendered_projects() {
+        let scene = scene_with(real_lens()).unwrap();
+        let unit = scene.unit_as_rendered().unwrap();
+        let t = scene.truth(&[]).camera;
+        assert_eq!((t.focal_px, t.fy_px, t.cx, t.cy), (497.0 * 1.03, 497.0 * 1.03, 331.5, 230.5));
+        assert_eq!((t.k1, t.k2, t.p1, t.p2), (-0.08, 0.01, 2e-4, -1e-4));
+        let m = &unit.mount;
+        let (mut checked, mut worst, mut nominal_off) = (0, 0f64, 0);
+        for v in (8..472).step_by(17) {
+            for u in (8..632).step_by(19) {
+                let (u, v) = (f64::from(u), f64::from(v));
+                let Some(Ok(ray)) = scene.pixel_ray(u, v) else { continue };
+                let p = ray.o + ray.d.normalized().unwrap() * 5.0;
+                let p_mm = m.mirror_from_vehicle.apply(p - m.position_m) * 1e3;
+                let back = unit.rig.solve_target(Target::Point(p_mm), &mut Warm::default()).pixel();
+                let [bu, bv] = back.unwrap_or_else(|| panic!("pixel ({u}, {v}) does not project back"));
+                worst = worst.max((bu - u).hypot(bv - v));
+                checked += 1;
+                let nominal =
+                    scene.restorer.rig.solve_target(Target::Point(p_mm), &mut Warm::default()).pixel();
+                if nominal.is_none_or(|[nu, nv]| (nu - u).hypot(nv - v) > 3.0) {
+                    nominal_off += 1;
+                }
+            }
+        }
+        assert!(checked > 300, "{checked} pixels");
+        // The forward solver's tolerance is 1e-6 px; undistortion's Newton 1e-13.
+        assert!(worst < 1e-5, "worst {worst} px");
+        assert!(nominal_off * 10 > checked * 9, "{nominal_off} of {checked} away from the nominal model");
+    }
+
+    #[test]
+    fn what_the_optics_cannot_hold_is_an_error() {
+        // fy ≠ fx renders, but the optics' camera has one focal length.
+        let mut e = real_lens();
+        e.fy_px = Some(497.0 * 1.035);
+        let scene = scene_with(e).unwrap();
+        assert_eq!(scene.truth(&[]).camera.fy_px, 497.0 * 1.035);
+        let err = scene.unit_as_rendered().unwrap_err().to_string();
+        assert!(err.contains("fy_px") && err.contains("one focal length"), "{err}");
+        // A principal point off the sensor.
+        let mut e = real_lens();
+        e.cx = Some(700.0);
+        assert!(scene_with(e).unwrap_err().to_string().contains("camera.cx"));
+        // Out of range, by name.
+        let mut e = real_lens();
+        e.p1 = Some(0.5);
+        assert!(scene_with(e).unwrap_err().to_string().contains("p1"));
+        // A parameter of another kind.
+        let mut e = real_lens();
+        e.gain = Some(1.0);
+        assert!(scene_with(e).unwrap_err().to_string().contains("gain"));
+        // Two effects setting the lens.
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../deploy/scenes/monitor/hold-left.toml");
+        let radial = EffectConfig { kind: "lens_distortion".into(), k1: Some(-0.05), ..Default::default() };
+        let err = SceneConfig::load_with_effects(&path, &[radial, real_lens()]).unwrap_err().to_string();
+        assert!(err.contains("lens_distortion and intrinsics"), "{err}");
+    }
 }

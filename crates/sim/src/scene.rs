@@ -444,6 +444,8 @@ pub struct Scene {
     /// The rig as rendered when the `misalignment` effect poses the mirror (built once here, not
     /// per pixel).
     pub(crate) posed_rig: Option<mirrorview_optics::Rig>,
+    /// The camera as rendered: the optics' intrinsics with `lens_distortion` / `intrinsics`.
+    pub(crate) lens: RenderedCamera,
     /// The ego's motion.
     pub ego: EgoMotion,
     /// The vehicles, for the truth and their contact shadows.
@@ -719,6 +721,7 @@ impl SceneConfig {
             Effect::Misalignment { pose } => Some(restorer.rig.with_pose(*pose)),
             _ => None,
         });
+        let lens = RenderedCamera::of(&restorer.rig, &effects)?;
         let ego = self.ego.as_ref().map(EgoMotionConfig::build).transpose()?.unwrap_or_default();
         let monitor = self.monitor.unwrap_or_default();
         let zones = monitor.zones.build(&monitor.ego).map_err(|e| Error::Load { what: e.to_string() })?;
@@ -727,6 +730,7 @@ impl SceneConfig {
             vehicles,
             zones,
             posed_rig,
+            lens,
             targets,
             restorer,
             seed: self.seed,
@@ -800,12 +804,9 @@ impl Scene {
     /// boards' poses.
     pub fn truth(&self, frames: &[(u64, String)]) -> crate::target::Truth {
         use crate::target::{Truth, TruthBoard, TruthCamera, TruthFrame, TruthPose};
-        let cam = self.restorer.rig.camera();
-        let (mut k1, mut k2) = (cam.distortion().k1, cam.distortion().k2);
         let mut pose = TruthPose { rotation_deg: [0.0; 3], decenter_mm: [0.0; 3] };
         for e in &self.effects {
             match *e {
-                Effect::LensDistortion { k1: a, k2: b } => (k1, k2) = (a, b),
                 Effect::Misalignment { pose: p } => {
                     let d = p.decenter_mm();
                     pose = TruthPose {
@@ -817,7 +818,20 @@ impl Scene {
             }
         }
         Truth {
-            camera: TruthCamera { focal_px: cam.focal_px(), cx: cam.cx(), cy: cam.cy(), k1, k2 },
+            camera: {
+                let l = &self.lens;
+                let d = l.distortion;
+                TruthCamera {
+                    focal_px: l.fx,
+                    fy_px: l.fy,
+                    cx: l.cx,
+                    cy: l.cy,
+                    k1: d.k1,
+                    k2: d.k2,
+                    p1: d.p1,
+                    p2: d.p2,
+                }
+            },
             mirror_pose: pose,
             frames: frames
                 .iter()
@@ -847,5 +861,79 @@ impl Scene {
                 })
                 .collect(),
         }
+    }
+}
+
+/// The camera a scene renders through: the optics file's, unless `lens_distortion` (radial
+/// k1, k2) or `intrinsics` (any of focal lengths, principal point, k1, k2, p1, p2) says the
+/// real one differs — the optics file is then the calibration's guess, this the truth.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RenderedCamera {
+    /// Focal length along x (px).
+    pub fx: f64,
+    /// Focal length along y (px).
+    pub fy: f64,
+    /// Principal point (px).
+    pub cx: f64,
+    /// Principal point (px).
+    pub cy: f64,
+    /// The lens distortion.
+    pub distortion: mirrorview_optics::Distortion,
+}
+
+impl RenderedCamera {
+    fn of(rig: &mirrorview_optics::Rig, effects: &[Effect]) -> Result<RenderedCamera> {
+        let cam = rig.camera();
+        let mut c = RenderedCamera {
+            fx: cam.focal_px(),
+            fy: cam.focal_px(),
+            cx: cam.cx(),
+            cy: cam.cy(),
+            distortion: *cam.distortion(),
+        };
+        let listed = |n: &str| effects.iter().any(|e| e.name() == n);
+        if listed("lens_distortion") && listed("intrinsics") {
+            return Err(Error::Load {
+                what: "effects: lens_distortion and intrinsics both set the lens; give k1/k2 in intrinsics"
+                    .into(),
+            });
+        }
+        for e in effects {
+            match *e {
+                Effect::LensDistortion { k1, k2 } => {
+                    c.distortion = mirrorview_optics::Distortion { k1, k2, p1: 0.0, p2: 0.0 };
+                }
+                Effect::Intrinsics { fx, fy, cx, cy, k } => {
+                    c.fx = fx.unwrap_or(c.fx);
+                    c.fy = fy.unwrap_or(c.fx);
+                    c.cx = cx.unwrap_or(c.cx);
+                    c.cy = cy.unwrap_or(c.cy);
+                    let d = c.distortion;
+                    let [k1, k2, p1, p2] = [
+                        k[0].unwrap_or(d.k1),
+                        k[1].unwrap_or(d.k2),
+                        k[2].unwrap_or(d.p1),
+                        k[3].unwrap_or(d.p2),
+                    ];
+                    c.distortion = mirrorview_optics::Distortion::new(k1, k2, p1, p2)
+                        .map_err(|e| Error::Load { what: format!("intrinsics: {e}") })?;
+                    // The principal point must lie on the sensor, as the optics require.
+                    mirrorview_optics::Camera::new(c.fx, c.cx, c.cy, cam.width(), cam.height(), None)
+                        .map_err(|e| Error::Load { what: format!("intrinsics: {e}") })?;
+                }
+                _ => {}
+            }
+        }
+        Ok(c)
+    }
+
+    /// The normalized, undistorted image coordinates of pixel `(u, v)` (`None` where the
+    /// distortion cannot be inverted).
+    pub fn undistort(&self, u: f64, v: f64) -> Option<(f64, f64)> {
+        let (x, y) = ((u - self.cx) / self.fx, (v - self.cy) / self.fy);
+        if self.distortion == mirrorview_optics::Distortion::NONE {
+            return Some((x, y));
+        }
+        self.distortion.undistort(x, y)
     }
 }

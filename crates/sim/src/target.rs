@@ -154,8 +154,10 @@ pub struct Truth {
 /// The rendered camera.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct TruthCamera {
-    /// Focal length (px).
+    /// Focal length (px; along x).
     pub focal_px: f64,
+    /// Focal length along y (px; `focal_px` unless the `intrinsics` effect says otherwise).
+    pub fy_px: f64,
     /// Principal point (px).
     pub cx: f64,
     /// Principal point (px).
@@ -164,6 +166,10 @@ pub struct TruthCamera {
     pub k1: f64,
     /// Radial distortion as rendered.
     pub k2: f64,
+    /// Tangential distortion as rendered.
+    pub p1: f64,
+    /// Tangential distortion as rendered.
+    pub p2: f64,
 }
 
 /// The rendered mirror pose.
