@@ -287,14 +287,14 @@ mod tests {
             let mut out = Vec::new();
             g.sample(&f, &mut out);
             let mut checked = 0;
-            for c in 0..g.nx * g.ny {
+            for (c, &got) in out.iter().enumerate() {
                 if !g.valid[c] {
-                    assert_eq!(out[c], 0.0);
+                    assert_eq!(got, 0.0);
                     continue;
                 }
                 let want = g.samples(c).iter().map(|&[u, v]| f.luma_bilinear(u, v)).sum::<f32>()
                     / (SUB * SUB) as f32;
-                assert_eq!(out[c].to_bits(), want.to_bits(), "{format:?} cell {c}");
+                assert_eq!(got.to_bits(), want.to_bits(), "{format:?} cell {c}");
                 checked += 1;
             }
             assert!(checked > 5000, "{checked}");

@@ -77,6 +77,13 @@ pub struct EffectConfig {
     /// intrinsics: see `p1`.
     #[serde(default)]
     pub p2: Option<f64>,
+    /// field_stop: the image circle's centre (px; default the rendered principal point): a real
+    /// lens's field stop is not centred on its optical axis.
+    #[serde(default)]
+    pub center_px: Option<[f64; 2]>,
+    /// field_stop: the width of its soft edge (px), [0, 200] (default 0: sharp).
+    #[serde(default)]
+    pub edge_px: Option<f64>,
 }
 
 /// A validated effect.
@@ -135,6 +142,16 @@ pub enum Effect {
         /// Distortion `[k1, k2, p1, p2]` (as `[camera]`; `None`: the optics').
         k: [Option<f64>; 4],
     },
+    /// The lens's image circle as a field stop: 1 inside `radius_px − edge_px/2` of
+    /// `center_px`, 0 beyond `radius_px + edge_px/2`, a smoothstep between (vignetted).
+    FieldStop {
+        /// Centre (px; `None`: the rendered principal point).
+        center_px: Option<[f64; 2]>,
+        /// Radius at half transmission (px).
+        radius_px: f64,
+        /// Width of the soft edge (px).
+        edge_px: f64,
+    },
     /// Radial lens distortion of the camera.
     LensDistortion {
         /// k1.
@@ -174,6 +191,7 @@ impl Effect {
             Effect::Exposure { .. } => "exposure",
             Effect::LensDistortion { .. } => "lens_distortion",
             Effect::Intrinsics { .. } => "intrinsics",
+            Effect::FieldStop { .. } => "field_stop",
             Effect::Misalignment { .. } => "misalignment",
             Effect::Antialias { .. } => "antialias",
             Effect::ContactShadow { .. } => "contact_shadow",
@@ -183,7 +201,7 @@ impl Effect {
 
 /// Every effect kind, for messages.
 pub const KINDS: &str =
-    "self_occlusion, vignetting, noise, defocus, motion_blur, exposure, lens_distortion, intrinsics, misalignment, antialias, contact_shadow";
+    "self_occlusion, vignetting, noise, defocus, motion_blur, exposure, lens_distortion, intrinsics, field_stop, misalignment, antialias, contact_shadow";
 
 /// How far a contact shadow reaches beyond a vehicle's footprint (m).
 pub const SHADOW_FADE_M: f64 = 0.3;
@@ -220,6 +238,7 @@ impl EffectConfig {
             "exposure" => &["gain", "gamma"],
             "lens_distortion" => &["k1", "k2"],
             "intrinsics" => &["focal_px", "fy_px", "cx", "cy", "k1", "k2", "p1", "p2"],
+            "field_stop" => &["center_px", "radius_px", "edge_px"],
             "misalignment" => &["tilt_deg", "rotation_deg", "decenter_mm"],
             "antialias" => &["samples"],
             "contact_shadow" => &["strength"],
@@ -247,6 +266,8 @@ impl EffectConfig {
             ("cy", self.cy.is_some()),
             ("p1", self.p1.is_some()),
             ("p2", self.p2.is_some()),
+            ("center_px", self.center_px.is_some()),
+            ("edge_px", self.edge_px.is_some()),
         ];
         for (name, set) in given {
             if set && !allowed.contains(&name) {
@@ -308,6 +329,25 @@ impl EffectConfig {
                         opt("p1", self.p1, -0.1, 0.1, false)?,
                         opt("p2", self.p2, -0.1, 0.1, false)?,
                     ],
+                }
+            }
+            "field_stop" => {
+                if let Some(c) = self.center_px {
+                    if !c.iter().all(|v| v.is_finite() && v.abs() <= 10_000.0) {
+                        return Err(bad("center_px", format!("{c:?}"), "finite, within ±10000 px"));
+                    }
+                }
+                let Some(radius) = self.radius_px else {
+                    return Err(bad(
+                        "radius_px",
+                        "(absent)".into(),
+                        "the image circle's radius (px), (0, 10000]",
+                    ));
+                };
+                Effect::FieldStop {
+                    center_px: self.center_px,
+                    radius_px: range("radius_px", Some(radius), radius, 0.0, 10_000.0, true)?,
+                    edge_px: range("edge_px", self.edge_px, 0.0, 0.0, 200.0, false)?,
                 }
             }
             "misalignment" => {

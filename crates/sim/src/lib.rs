@@ -33,6 +33,6 @@ pub use scene::{
     SceneConfig, SkyConfig, TimeConfig, VehicleBox, WallConfig,
 };
 pub use target::{
-    Board, BoardPoseConfig, TargetConfig, Truth, TruthBoard, TruthCamera, TruthFrame, TruthPose, TruthSide,
-    TruthVehicle, TruthZones,
+    Board, BoardPoseConfig, TargetConfig, Truth, TruthBoard, TruthCamera, TruthFieldStop, TruthFrame,
+    TruthPose, TruthSide, TruthVehicle, TruthZones,
 };

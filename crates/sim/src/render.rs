@@ -385,12 +385,23 @@ impl Scene {
                     traced
                 }
                 Effect::Vignetting { strength } => {
-                    let (cx, cy) = (cam.cx(), cam.cy());
-                    let r_max = cam.focal_px() * self.restorer.rig.tan_lens();
+                    let (cx, cy) = (self.lens.cx, self.lens.cy);
+                    let r_max = self.lens.fx * self.restorer.rig.tan_lens();
                     acc.par_chunks_mut(w).enumerate().for_each(|(j, row)| {
                         for (i, px) in row.iter_mut().enumerate() {
                             let r = ((i as f64 - cx).powi(2) + (j as f64 - cy).powi(2)).sqrt() / r_max;
                             let k = (1.0 - strength * r * r).max(0.0);
+                            *px = px.map(|c| c * k);
+                        }
+                    });
+                    traced
+                }
+                Effect::FieldStop { center_px, radius_px, edge_px } => {
+                    let [cx, cy] = center_px.unwrap_or([self.lens.cx, self.lens.cy]);
+                    acc.par_chunks_mut(w).enumerate().for_each(|(j, row)| {
+                        for (i, px) in row.iter_mut().enumerate() {
+                            let r = (i as f64 - cx).hypot(j as f64 - cy);
+                            let k = field_stop_transmission(r, radius_px, edge_px);
                             *px = px.map(|c| c * k);
                         }
                     });
@@ -602,6 +613,16 @@ fn box_blur(img: &mut [[f64; 3]], w: usize, h: usize, r: usize) {
     });
 }
 
+/// A field stop's transmission at `r` px from its centre: 1 inside `radius − edge/2`, 0 beyond
+/// `radius + edge/2`, smoothstep (3s² − 2s³) between; a sharp step at `radius` for `edge` 0.
+pub fn field_stop_transmission(r: f64, radius: f64, edge: f64) -> f64 {
+    if edge <= 0.0 {
+        return if r <= radius { 1.0 } else { 0.0 };
+    }
+    let s = ((radius + edge / 2.0 - r) / edge).clamp(0.0, 1.0);
+    s * s * (3.0 - 2.0 * s)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -691,5 +712,64 @@ mod tests {
         let radial = EffectConfig { kind: "lens_distortion".into(), k1: Some(-0.05), ..Default::default() };
         let err = SceneConfig::load_with_effects(&path, &[radial, real_lens()]).unwrap_err().to_string();
         assert!(err.contains("lens_distortion and intrinsics"), "{err}");
+    }
+
+    /// An off-centre, soft field stop: each pixel is the plain render times the transmission at
+    /// its distance from the stop's centre (written out here: 1 inside r − e/2, 0 beyond r + e/2,
+    /// smoothstep between), to 1 DN (the 8-bit rounding); the truth reports the stop.
+    #[test]
+    fn a_field_stop_cuts_an_off_centre_soft_image_circle() {
+        let (c, radius, edge) = ([331.5, 232.0], 200.0, 12.0);
+        let plain = scene_with(EffectConfig { kind: "contact_shadow".into(), ..Default::default() }).unwrap();
+        let stopped = scene_with(EffectConfig {
+            kind: "field_stop".into(),
+            center_px: Some(c),
+            radius_px: Some(radius),
+            edge_px: Some(edge),
+            ..Default::default()
+        })
+        .unwrap();
+        let fs = stopped.truth(&[]).camera.field_stop.expect("the stop in the truth");
+        assert_eq!((fs.center_px, fs.radius_px, fs.edge_px), (c, radius, edge));
+        assert!(plain.truth(&[]).camera.field_stop.is_none());
+        // The same scene and effects with the stop added last: only the stop differs.
+        let both = SceneConfig::load_with_effects(
+            &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../../deploy/scenes/monitor/hold-left.toml"),
+            &[
+                EffectConfig { kind: "contact_shadow".into(), ..Default::default() },
+                EffectConfig {
+                    kind: "field_stop".into(),
+                    center_px: Some(c),
+                    radius_px: Some(radius),
+                    edge_px: Some(edge),
+                    ..Default::default()
+                },
+            ],
+        )
+        .unwrap();
+        let (a, _) = plain.render(1.0, 30);
+        let (b, _) = both.render(1.0, 30);
+        let (mut inside, mut ramp, mut outside) = (0, 0, 0);
+        for (k, (pa, pb)) in a.rgb.chunks_exact(3).zip(b.rgb.chunks_exact(3)).enumerate() {
+            let (u, v) = ((k % a.width as usize) as f64, (k / a.width as usize) as f64);
+            let r = (u - c[0]).hypot(v - c[1]);
+            let s = ((radius + edge / 2.0 - r) / edge).clamp(0.0, 1.0);
+            let t = s * s * (3.0 - 2.0 * s);
+            for ch in 0..3 {
+                let want = f64::from(pa[ch]) * t;
+                assert!(
+                    (f64::from(pb[ch]) - want).abs() <= 1.0,
+                    "({u}, {v}) r {r:.2}: {} vs {want:.2}",
+                    pb[ch]
+                );
+            }
+            match t {
+                t if t >= 1.0 => inside += 1,
+                t if t <= 0.0 => outside += 1,
+                _ => ramp += 1,
+            }
+        }
+        assert!(inside > 50_000 && ramp > 5_000 && outside > 50_000, "{inside} / {ramp} / {outside}");
     }
 }

@@ -806,22 +806,30 @@ impl Scene {
         use crate::target::{Truth, TruthBoard, TruthCamera, TruthFrame, TruthPose};
         let mut pose = TruthPose { rotation_deg: [0.0; 3], decenter_mm: [0.0; 3] };
         for e in &self.effects {
-            match *e {
-                Effect::Misalignment { pose: p } => {
-                    let d = p.decenter_mm();
-                    pose = TruthPose {
-                        rotation_deg: p.rotation_rad().map(f64::to_degrees),
-                        decenter_mm: [d.x, d.y, d.z],
-                    };
-                }
-                _ => {}
+            if let Effect::Misalignment { pose: p } = *e {
+                let d = p.decenter_mm();
+                pose = TruthPose {
+                    rotation_deg: p.rotation_rad().map(f64::to_degrees),
+                    decenter_mm: [d.x, d.y, d.z],
+                };
             }
         }
         Truth {
             camera: {
                 let l = &self.lens;
                 let d = l.distortion;
+                let field_stop = self.effects.iter().find_map(|e| match *e {
+                    Effect::FieldStop { center_px, radius_px, edge_px } => {
+                        Some(crate::target::TruthFieldStop {
+                            center_px: center_px.unwrap_or([l.cx, l.cy]),
+                            radius_px,
+                            edge_px,
+                        })
+                    }
+                    _ => None,
+                });
                 TruthCamera {
+                    field_stop,
                     focal_px: l.fx,
                     fy_px: l.fy,
                     cx: l.cx,

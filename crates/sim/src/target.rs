@@ -170,6 +170,21 @@ pub struct TruthCamera {
     pub p1: f64,
     /// Tangential distortion as rendered.
     pub p2: f64,
+    /// The `field_stop` effect's image circle as rendered (absent: the lens's own circle, about
+    /// the principal point).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub field_stop: Option<TruthFieldStop>,
+}
+
+/// A rendered field stop.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct TruthFieldStop {
+    /// Centre (px).
+    pub center_px: [f64; 2],
+    /// Radius at half transmission (px).
+    pub radius_px: f64,
+    /// Width of the soft edge (px).
+    pub edge_px: f64,
 }
 
 /// The rendered mirror pose.
