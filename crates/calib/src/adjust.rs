@@ -969,7 +969,7 @@ pub fn calibrate_images(
     } else {
         None
     };
-    let mut prev: Vec<Option<Vec<[f64; 2]>>> = vec![None; images.len()];
+    let mut prev: Vec<Option<Observation>> = vec![None; images.len()];
     let mut last = None;
     for round in 1..=MAX_ROUNDS {
         let pano = crate::detect::Panorama::new(&model);
@@ -1003,15 +1003,23 @@ pub fn calibrate_images(
                             String::new()
                         }
                     ));
+                    for (id, why) in &d.lost {
+                        progress(&format!("round {round}: {}: corner {id} left out: {why}", im.name));
+                    }
                     if let Some(p) = &prev[k] {
-                        for (a, b) in p.iter().zip(&d.corners) {
+                        // The same corners as last round: how far they moved; a corner gained or
+                        // lost is a change.
+                        if p.ids != d.ids {
+                            moved = f64::INFINITY;
+                        }
+                        for (a, b) in p.corners.iter().zip(&d.corners) {
                             moved = moved.max((a[0] - b[0]).hypot(a[1] - b[1]));
                         }
                     } else if round > 1 {
                         moved = f64::INFINITY; // a newly found board
                     }
-                    prev[k] = Some(d.corners.clone());
-                    let o = Observation::new(im.name.clone(), d.corners);
+                    let o = Observation { name: im.name.clone(), corners: d.corners, ids: d.ids };
+                    prev[k] = Some(o.clone());
                     obs.push(if hold { o.subset(&keep) } else { o });
                 }
                 Err(e) if prev[k].is_some() => {
@@ -1023,8 +1031,9 @@ pub fn calibrate_images(
                         images.len(),
                         im.name
                     ));
-                    let kept = prev[k].clone().unwrap_or_default();
-                    obs.push(Observation::new(im.name.clone(), kept));
+                    if let Some(kept) = prev[k].clone() {
+                        obs.push(kept);
+                    }
                 }
                 Err(e) => {
                     progress(&format!(

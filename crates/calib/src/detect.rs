@@ -455,9 +455,16 @@ fn grow(cands: &[Candidate], s: usize) -> Option<Grid> {
 /// What [`detect`] found: the board's corners in camera pixels, in the stated order.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Detection {
-    /// Corner `j·cols + i`, camera pixel (distorted sensor coordinates).
+    /// The corners refined, camera pixels (distorted sensor coordinates): corner `ids[k]`
+    /// (`j·cols + i`) at `k`. A corner whose refinement failed (its window leaves the image or
+    /// crosses the mirror's rim) is left out; a board keeps at least [`MIN_CORNERS_FRACTION`]
+    /// of its corners or is not found.
     pub corners: Vec<[f64; 2]>,
-    /// The same corners in the detection panorama (for drawing), pixels.
+    /// The board index of each entry of `corners`.
+    pub ids: Vec<usize>,
+    /// Why each corner left out was (board index, reason).
+    pub lost: Vec<(usize, String)>,
+    /// Every corner of the board in the detection panorama (board order; for drawing), pixels.
     pub panorama: Vec<[f64; 2]>,
     /// How many corners the model fit placed (`fit_corner`); the others kept the gradient
     /// condition's answer (the fit did not converge or moved too far).
@@ -471,12 +478,14 @@ impl Detection {
     /// at the seam for a unit 0.5° off) while the others are within 0.1 px. The window is
     /// `WINDOW_SQ` squares around the corner; the margin adds a quarter square and 3 panorama
     /// pixels (half a degree, the seam's shift for a 0.5° tilt).
+    /// Positions in `corners` (not board indices).
     pub fn clear_of_seam(&self, pano: &Panorama, board: &Checkerboard) -> Vec<usize> {
         let (cols, rows) = (board.cols as usize, board.rows as usize);
         let seam = pano.seam_row();
         let p = &self.panorama;
-        (0..p.len())
-            .filter(|&k| {
+        (0..self.ids.len())
+            .filter(|&pos| {
+                let k = self.ids[pos];
                 let (i, j) = (k % cols, k / cols);
                 let mut square = 0.0f64;
                 for (di, dj) in [(-1i64, 0i64), (1, 0), (0, -1), (0, 1)] {
@@ -489,6 +498,15 @@ impl Detection {
             })
             .collect()
     }
+}
+
+/// The least fraction of a board's corners a detection keeps (a board cut by the image's edge
+/// or the mirror's rim is used with the corners refined, if at least this many and 8).
+pub const MIN_CORNERS_FRACTION: f64 = 0.5;
+
+/// The fewest corners a detection of `board` keeps.
+pub fn min_corners(board: &Checkerboard) -> usize {
+    ((board.corners() as f64 * MIN_CORNERS_FRACTION).ceil() as usize).max(8).min(board.corners())
 }
 
 /// Finds `board` in the camera image `img` through `pano` (the panorama of `rig`, the model the
@@ -579,12 +597,35 @@ pub fn detect(img: &Gray, rig: &Rig, pano: &Panorama, board: &Checkerboard) -> R
         });
     };
     let pano_pts: Vec<[f64; 2]> = order.iter().map(|&k| arr[k]).collect();
-    let refined = (0..pano_pts.len())
+    let refined: Vec<Result<([f64; 2], bool)>> = (0..pano_pts.len())
         .into_par_iter()
         .map(|k| refine_rectified(img, rig, pano, board, &pano_pts, k))
-        .collect::<Result<Vec<_>>>()?;
-    let fitted = refined.iter().filter(|(_, f)| *f).count();
-    Ok(Detection { corners: refined.into_iter().map(|(p, _)| p).collect(), panorama: pano_pts, fitted })
+        .collect();
+    let (mut corners, mut ids, mut lost, mut fitted) = (Vec::new(), Vec::new(), Vec::new(), 0);
+    for (k, r) in refined.into_iter().enumerate() {
+        match r {
+            Ok((p, f)) => {
+                corners.push(p);
+                ids.push(k);
+                fitted += usize::from(f);
+            }
+            Err(Error::NoBoard { why }) => lost.push((k, why)),
+            Err(e) => lost.push((k, e.to_string())),
+        }
+    }
+    let need = min_corners(board);
+    if corners.len() < need {
+        return Err(Error::NoBoard {
+            why: format!(
+                "{} of {} corners refined, at least {need} needed; {}",
+                corners.len(),
+                pano_pts.len(),
+                lost.first()
+                    .map_or(String::new(), |(_, why)| why.trim_start_matches("no board found: ").to_owned())
+            ),
+        });
+    }
+    Ok(Detection { corners, ids, lost, panorama: pano_pts, fitted })
 }
 
 /// Refines corner `k` in a rectified patch of the camera image (see the module docs, step 4): a

@@ -31,6 +31,6 @@ pub use boundary::{
     circle_radius, circle_rays, detect_boundary, merge as merge_boundaries, model_radius, Boundary,
     RAYS as BOUNDARY_RAYS,
 };
-pub use detect::{detect, Checkerboard, Detection, Gray, Panorama};
+pub use detect::{detect, min_corners, Checkerboard, Detection, Gray, Panorama, MIN_CORNERS_FRACTION};
 pub use error::{Error, Result};
 pub use selfcal::{calibrate_boundary, SelfCalibration, UNDETERMINED_DEG, UNDETERMINED_MM};

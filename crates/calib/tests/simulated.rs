@@ -80,7 +80,11 @@ fn board() -> Checkerboard {
 
 /// Frame `k`'s board corners through the true unit, in the detector's order.
 fn true_corners(d: &Data, k: usize) -> Vec<[f64; 2]> {
-    let b = d.truth.frames[k].boards[0];
+    corners_through(&d.truth.frames[k].boards[0], &d.true_rig).into_iter().map(|c| c.unwrap()).collect()
+}
+
+/// A truth board's corners through `rig` (`None` where one does not reach the sensor).
+fn corners_through(b: &mirrorview_sim::TruthBoard, rig: &Rig) -> Vec<Option<[f64; 2]>> {
     let r = b.rotation_deg.map(f64::to_radians);
     let rot = Rot3::from_yaw_pitch_roll(r[2], r[1], r[0]);
     let board = board();
@@ -88,7 +92,7 @@ fn true_corners(d: &Data, k: usize) -> Vec<[f64; 2]> {
         .map(|c| {
             let [x, y] = board.point(c);
             let p = rot.apply(Vec3::new(x, y, 0.0)) + Vec3::from(b.position_mm);
-            d.true_rig.solve_target(Target::Point(p), &mut Warm::default()).pixel().unwrap()
+            rig.solve_target(Target::Point(p), &mut Warm::default()).pixel()
         })
         .collect()
 }
@@ -138,6 +142,7 @@ fn corners_through_the_units_model_are_within_a_hundredth_of_a_pixel() {
     let mut seam = Vec::new();
     for (k, g) in d.frames.iter().enumerate() {
         let det = detect(g, &d.true_rig, &pano, &board()).unwrap_or_else(|e| panic!("frame {k}: {e}"));
+        assert_eq!(det.ids, (0..28).collect::<Vec<_>>(), "frame {k}: every corner refined");
         assert_eq!(det.fitted, det.corners.len(), "frame {k}: every corner placed by the fit");
         let truth = true_corners(d, k);
         let (rms, max) = errors(&det.corners, &truth);
@@ -172,6 +177,7 @@ fn a_defocused_noisy_board_is_fitted_within_a_tenth_of_a_pixel() {
         let (img, _) = scene.render(k as f64 / scene.fps, k as u64);
         let g = Gray::from_rgb(img.width as usize, img.height as usize, &img.rgb);
         let det = detect(&g, &d.true_rig, &pano, &board()).unwrap_or_else(|e| panic!("frame {k}: {e}"));
+        assert_eq!(det.ids.len(), 28, "frame {k}: lost {:?}", det.lost);
         let (rms, max) = errors(&det.corners, &true_corners(d, k));
         eprintln!("defocused, noisy frame {k}: RMS {rms:.4} px, max {max:.4} px, {} fitted", det.fitted);
         assert!(det.corners.iter().flatten().all(|v| v.is_finite()));
@@ -194,7 +200,9 @@ fn corners_through_the_nominal_model_are_found_in_order() {
     for (k, g) in d.frames.iter().enumerate() {
         match detect(g, &nominal, &pano, &board()) {
             Ok(det) => {
-                let (rms, max) = errors(&det.corners, &true_corners(d, k));
+                let all = true_corners(d, k);
+                let truth: Vec<[f64; 2]> = det.ids.iter().map(|&i| all[i]).collect();
+                let (rms, max) = errors(&det.corners, &truth);
                 eprintln!("frame {k}: RMS {rms:.3} px, max {max:.3} px");
                 assert!(max < 4.0 && rms < 0.5, "frame {k}: RMS {rms:.3} max {max:.3} px");
                 found += 1;
@@ -628,4 +636,46 @@ fn the_outline_alone_measures_what_it_determines() {
 
 fn guess_vec(r: &Rig) -> [f64; 13] {
     Unit::of_rig(r).to_vec()
+}
+
+/// A board the image's edge cuts: frame 14 of the 24-pose scene, rendered for a camera whose focal
+/// length is 2.3 % longer than the optics file's (so the board reaches the frame's edge), keeps
+/// the corners it can refine and names the one it cannot (its refinement window leaves the
+/// image) — one corner no longer drops the whole board. Each kept corner within 0.1 px of the
+/// truth's (the exact-model detection's figure above is 0.01 px; noise-free here).
+#[test]
+fn a_board_cut_by_the_image_edge_keeps_the_corners_it_can_refine() {
+    let path = scene_path("calibration-unit-24");
+    let optics = path.parent().unwrap().join("../hd-720p.toml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let text = text
+        .replace("optics = \"../hd-720p.toml\"", &format!("optics = {:?}", optics.display().to_string()))
+        .replace(
+            "kind = \"lens_distortion\"\nk1 = -0.1\nk2 = 0.0",
+            "kind = \"intrinsics\"\nfocal_px = 1010.0\ncx = 652.0\ncy = 352.0\nk1 = -0.1\nk2 = 0.0",
+        );
+    assert!(text.contains("intrinsics"), "the scene's lens block changed: update this test");
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR"));
+    let file = dir.join(format!("cut-board-{}.toml", std::process::id()));
+    std::fs::write(&file, text).unwrap();
+    let scene = SceneConfig::load(&file).unwrap();
+    let k = 14u64;
+    let (img, _) = scene.render(k as f64 / scene.fps, k);
+    let gray = Gray::from_rgb(img.width as usize, img.height as usize, &img.rgb);
+    let truth = scene.truth(&[(k, "frame".into())]);
+    let rig = truth_unit(&truth).rig(&scene.restorer.rig).unwrap();
+    let pano = Panorama::new(&rig);
+    let det = detect(&gray, &rig, &pano, &board()).unwrap_or_else(|e| panic!("{e}"));
+    eprintln!("kept {} of 28; lost {:?}", det.ids.len(), det.lost);
+    assert!(
+        !det.lost.is_empty() && det.ids.len() >= mirrorview_calib::min_corners(&board()),
+        "{:?}",
+        det.lost
+    );
+    assert!(det.lost.iter().all(|(_, why)| why.contains("window leaves the image")), "{:?}", det.lost);
+    let all = corners_through(&truth.frames[0].boards[0], &rig);
+    let want: Vec<[f64; 2]> =
+        det.ids.iter().map(|&i| all[i].expect("a kept corner is on the sensor")).collect();
+    let (rms, max) = errors(&det.corners, &want);
+    assert!(max < 0.1, "RMS {rms} max {max} px");
 }
