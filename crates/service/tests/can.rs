@@ -126,6 +126,20 @@ async fn real_time_replay_switches_on_the_first_frame_after_the_deciding_can_fra
             .iter()
             .map(|(a, b)| (a.to_string(), b.to_string()))
             .collect();
+    // On a loaded machine the replay's first frame can arrive more than the 1 s time-out after the
+    // start (its timers run late, never early): until a signal is heard `auto` rightly says
+    // `signal_timeout`. That is allowed only before the first frame showing `default`.
+    if runs.first().is_some_and(|r| r.1 == "signal_timeout") {
+        runs.remove(0);
+        let first_default = seen.iter().position(|f| f.reason == "default").expect("a default frame");
+        assert!(
+            seen[first_default..]
+                .iter()
+                .take_while(|f| f.reason != "turn_left")
+                .all(|f| f.reason == "default"),
+            "signal_timeout after the log's first frame was heard"
+        );
+    }
     assert_eq!(runs, want, "{} frames", seen.len());
     // The switch to the left view: decided by the first "left on" frame (2.0 s into the log).
     let left = states.iter().find(|v| v.reason == "turn_left").expect("a turn_left state");
