@@ -179,15 +179,13 @@ impl TransmitConfig {
             }
             Ok(s.clone())
         };
+        if let Some(k) = self.values.keys().find(|k| !WarnState::ALL.iter().any(|w| w.name() == k.as_str())) {
+            return Err(cfg(
+                &format!("values.{k}"),
+                "unknown state; the states are clear, occupied, closing, alert, unavailable".into(),
+            ));
+        }
         let codes = |field: &str, s: &SignalSpec| -> Result<[i64; 5]> {
-            for k in self.values.keys() {
-                if !WarnState::ALL.iter().any(|w| w.name() == k) {
-                    return Err(cfg(
-                        &format!("values.{k}"),
-                        "unknown state; the states are clear, occupied, closing, alert, unavailable".into(),
-                    ));
-                }
-            }
             let mut out = [0i64; 5];
             for (o, w) in out.iter_mut().zip(WarnState::ALL) {
                 let raw = match self.values.get(w.name()) {

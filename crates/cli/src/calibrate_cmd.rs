@@ -285,6 +285,7 @@ fn unit_json(u: &Unit) -> serde_json::Value {
 }
 
 fn report_json(c: &Calibration, failed: &[(String, String)]) -> serde_json::Value {
+    let problem = c.check().err().map(|e| e.to_string());
     let fixed: Vec<&str> =
         mirrorview_calib::PARAMS.iter().zip(c.fixed).filter(|(_, f)| *f).map(|(p, _)| *p).collect();
     serde_json::json!({
@@ -298,8 +299,8 @@ fn report_json(c: &Calibration, failed: &[(String, String)]) -> serde_json::Valu
         "correlated": c.correlated.iter().map(|(a, b, r)| serde_json::json!({"a": a, "b": b, "correlation": r})).collect::<Vec<_>>(),
         "iterations": c.iterations,
         "converged": c.converged,
-        "usable": c.check().is_ok(),
-        "problem": c.check().err().map(|e| e.to_string()),
+        "usable": problem.is_none(),
+        "problem": problem,
         "residuals": c.n_residuals,
         "free_params": c.n_params,
         "boards": c.boards.iter().map(|b| serde_json::json!({

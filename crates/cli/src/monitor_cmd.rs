@@ -137,6 +137,12 @@ struct TruthStates {
     vehicles: Vec<mirrorview_sim::TruthVehicle>,
 }
 
+/// Each side's coverage of its blind-spot zone, for the JSON.
+fn coverage_json(monitor: &Monitor) -> serde_json::Value {
+    use mirrorview_monitor::Side;
+    serde_json::json!({"left": monitor.coverage(Side::Left), "right": monitor.coverage(Side::Right)})
+}
+
 /// One line per state change (`--json` off).
 fn print_change(t: f64, report: &Report, truth: Option<(&str, &str)>) {
     println!(
@@ -218,10 +224,7 @@ pub fn run(a: &MonitorArgs) -> anyhow::Result<()> {
             "scene": scene_path.display().to_string(),
             "fps": scene.fps,
             "zones": monitor.zones(),
-            "coverage": {
-                "left": monitor.coverage(mirrorview_monitor::Side::Left),
-                "right": monitor.coverage(mirrorview_monitor::Side::Right),
-            },
+            "coverage": coverage_json(&monitor),
             "frames": frames,
         });
         println!("{}", serde_json::to_string(&out)?);
@@ -301,13 +304,7 @@ fn run_source(a: &MonitorArgs, config: &std::path::Path) -> anyhow::Result<()> {
         };
         let t0 = *first.get_or_insert(frame.captured);
         let t = frame.captured.saturating_duration_since(t0).as_secs_f64();
-        let img = frame.image()?;
-        let format = match img.format {
-            mirrorview_restore::PixelFormat::Rgb8 => Format::Rgb8,
-            mirrorview_restore::PixelFormat::Yuyv => Format::Yuyv,
-            mirrorview_restore::PixelFormat::Gray8 => Format::Gray8,
-        };
-        let fr = FrameRef::with_stride(format, img.width, img.height, img.stride, img.data)?;
+        let fr = FrameRef::from_image(&frame.image()?)?;
         let report = monitor.process(t, &fr, &vehicle)?;
         if !a.json && last_states != Some((report.left.state, report.right.state)) {
             print_change(t, &report, None);
@@ -324,10 +321,7 @@ fn run_source(a: &MonitorArgs, config: &std::path::Path) -> anyhow::Result<()> {
             "unit": unit.name,
             "fps": source.fps(),
             "zones": monitor.zones(),
-            "coverage": {
-                "left": monitor.coverage(mirrorview_monitor::Side::Left),
-                "right": monitor.coverage(mirrorview_monitor::Side::Right),
-            },
+            "coverage": coverage_json(&monitor),
             "frames": frames,
         });
         println!("{}", serde_json::to_string(&out)?);

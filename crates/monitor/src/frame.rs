@@ -93,6 +93,16 @@ impl<'a> FrameRef<'a> {
         self.data
     }
 
+    /// A restore-side image (a captured frame) as the monitor reads it.
+    pub fn from_image(img: &mirrorview_restore::ImageRef<'a>) -> Result<Self> {
+        let format = match img.format {
+            mirrorview_restore::PixelFormat::Rgb8 => Format::Rgb8,
+            mirrorview_restore::PixelFormat::Yuyv => Format::Yuyv,
+            mirrorview_restore::PixelFormat::Gray8 => Format::Gray8,
+        };
+        Self::with_stride(format, img.width, img.height, img.stride, img.data)
+    }
+
     /// Bytes from one row to the next.
     pub fn stride(&self) -> usize {
         self.stride

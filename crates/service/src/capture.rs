@@ -133,14 +133,8 @@ fn publish_no_signal(
 
 /// Runs the unit's blind-spot monitor on `frame` with the vehicle's signals as of its capture.
 fn monitor_frame(hub: &Hub, unit: usize, frame: &mirrorview_capture::Frame<'_>) {
-    use mirrorview_monitor::{Format, FrameRef};
     let Ok(img) = frame.image() else { return };
-    let format = match img.format {
-        PixelFormat::Rgb8 => Format::Rgb8,
-        PixelFormat::Yuyv => Format::Yuyv,
-        PixelFormat::Gray8 => Format::Gray8,
-    };
-    let fr = match FrameRef::with_stride(format, img.width, img.height, img.stride, img.data) {
+    let fr = match mirrorview_monitor::FrameRef::from_image(&img) {
         Ok(f) => f,
         Err(e) => {
             tracing::debug!("blind-spot monitor: frame {}: {e}", frame.sequence);

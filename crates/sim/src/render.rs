@@ -629,10 +629,15 @@ mod tests {
     use crate::{EffectConfig, SceneConfig};
     use mirrorview_optics::{Target, Warm};
 
-    fn scene_with(e: EffectConfig) -> crate::Result<Scene> {
+    /// deploy/scenes/monitor/hold-left.toml with `effects` added.
+    fn scene_with_all(effects: &[EffectConfig]) -> crate::Result<Scene> {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("../../deploy/scenes/monitor/hold-left.toml");
-        SceneConfig::load_with_effects(&path, &[e])
+        SceneConfig::load_with_effects(&path, effects)
+    }
+
+    fn scene_with(e: EffectConfig) -> crate::Result<Scene> {
+        scene_with_all(&[e])
     }
 
     fn real_lens() -> EffectConfig {
@@ -707,10 +712,8 @@ mod tests {
         e.gain = Some(1.0);
         assert!(scene_with(e).unwrap_err().to_string().contains("gain"));
         // Two effects setting the lens.
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../../deploy/scenes/monitor/hold-left.toml");
         let radial = EffectConfig { kind: "lens_distortion".into(), k1: Some(-0.05), ..Default::default() };
-        let err = SceneConfig::load_with_effects(&path, &[radial, real_lens()]).unwrap_err().to_string();
+        let err = scene_with_all(&[radial, real_lens()]).unwrap_err().to_string();
         assert!(err.contains("lens_distortion and intrinsics"), "{err}");
     }
 
@@ -720,34 +723,20 @@ mod tests {
     #[test]
     fn a_field_stop_cuts_an_off_centre_soft_image_circle() {
         let (c, radius, edge) = ([331.5, 232.0], 200.0, 12.0);
-        let plain = scene_with(EffectConfig { kind: "contact_shadow".into(), ..Default::default() }).unwrap();
-        let stopped = scene_with(EffectConfig {
+        let shadow = || EffectConfig { kind: "contact_shadow".into(), ..Default::default() };
+        let stop = EffectConfig {
             kind: "field_stop".into(),
             center_px: Some(c),
             radius_px: Some(radius),
             edge_px: Some(edge),
             ..Default::default()
-        })
-        .unwrap();
-        let fs = stopped.truth(&[]).camera.field_stop.expect("the stop in the truth");
+        };
+        // The same scene and effects with the stop added last: only the stop differs.
+        let plain = scene_with(shadow()).unwrap();
+        let both = scene_with_all(&[shadow(), stop]).unwrap();
+        let fs = both.truth(&[]).camera.field_stop.expect("the stop in the truth");
         assert_eq!((fs.center_px, fs.radius_px, fs.edge_px), (c, radius, edge));
         assert!(plain.truth(&[]).camera.field_stop.is_none());
-        // The same scene and effects with the stop added last: only the stop differs.
-        let both = SceneConfig::load_with_effects(
-            &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("../../deploy/scenes/monitor/hold-left.toml"),
-            &[
-                EffectConfig { kind: "contact_shadow".into(), ..Default::default() },
-                EffectConfig {
-                    kind: "field_stop".into(),
-                    center_px: Some(c),
-                    radius_px: Some(radius),
-                    edge_px: Some(edge),
-                    ..Default::default()
-                },
-            ],
-        )
-        .unwrap();
         let (a, _) = plain.render(1.0, 30);
         let (b, _) = both.render(1.0, 30);
         let (mut inside, mut ramp, mut outside) = (0, 0, 0);
