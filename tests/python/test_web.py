@@ -396,20 +396,26 @@ def test_the_page_shows_each_sides_blind_spot_state_and_outlines_the_car(browser
         # Never CLEAR on the left while the car is there (it is from the first frame).
         log = tab.eval("window.mirrorview.blindSpotLog.filter(e => e.side === 'left').map(e => e.state)")
         assert "clear" not in log, log
-        # The outline: the server's box for the shown view, drawn in the page's canvas.
-        box = tab.wait_for(
-            "(() => { const b = window.mirrorview.blindSpot; const v = window.mirrorview.last && window.mirrorview.last.view;"
-            " const o = b && b.left && b.left.objects.find(o => o.boxes[v]); return o ? {view: v, box: o.boxes[v]} : null; })()",
-            timeout=30, what="an outline on the shown view")
-        x0, y0, x1, y1 = box["box"]
-        assert 0 <= x0 < x1 and 0 <= y0 < y1, box
-        tab.wait_for(f"window.mirrorview.frames > {tab.eval('window.mirrorview.frames')} + 2", what="a frame drawn with it")
-        img = png_rgb(tab.eval("window.mirrorview.snapshot()")["png"])
+        # The outline: the server's box for the shown view, drawn in the page's canvas — the box
+        # and the pixels from one snapshot (the frame and the outlines drawn on it: a box read
+        # from the status before a later frame is drawn may have moved by then).
+        snap = tab.wait_for(
+            "(() => { const s = window.mirrorview.snapshot();"
+            " return s.outlines.some(o => o.side === 'left') ? s : null; })()",
+            timeout=30, what="a frame drawn with the left car's outline")
+        o = next(o for o in snap["outlines"] if o["side"] == "left")
+        assert o["color"] in ("#ffcc00", "#ff0000", "#fc0", "#f00"), o
+        x0, y0, x1, y1 = o["box"]
+        assert 0 <= x0 < x1 and 0 <= y0 < y1, o
+        img = png_rgb(snap["png"])
         # The outline's top edge, in the warning colour (#fc0, or #f00 for an alert): some of
         # its pixels along the rectangle's top.
         row = img[int(round(y0)) if y0 >= 1 else 1, int(x0):int(x1)]
-        amber = np.sum((row[:, 0] > 200) & (row[:, 1] > 150) & (row[:, 2] < 80))
-        assert amber >= 0.3 * len(row), f"{amber} of {len(row)} pixels of the outline's top edge are amber"
+        if o["color"] in ("#ff0000", "#f00"):
+            warn = np.sum((row[:, 0] > 200) & (row[:, 1] < 80) & (row[:, 2] < 80))
+        else:
+            warn = np.sum((row[:, 0] > 200) & (row[:, 1] > 150) & (row[:, 2] < 80))
+        assert warn >= 0.3 * len(row), f"{warn} of {len(row)} pixels of the outline's top edge are {o['color']}"
         s.proc.kill()
         s.proc.wait(timeout=10)
         tab.wait_for("document.getElementById('bsm-left').textContent.includes('NO DATA')", timeout=10,

@@ -14,9 +14,10 @@ use mirrorview_optics::{
 use rayon::prelude::*;
 
 use crate::boundary::{self, Boundary};
+use crate::covariance;
 use crate::detect::Checkerboard;
 use crate::error::{Error, Result};
-use crate::linalg::{cholesky_solve, spd_inverse, symmetric_eigen};
+use crate::linalg::{cholesky_solve, symmetric_eigen};
 
 /// The unit's parameters, in this order in every vector: `focal_px, cx, cy, k1, k2, p1, p2,
 /// rx, ry, rz` (mirror rotation, degrees), `dx, dy, dz` (mirror decentre, mm).
@@ -210,12 +211,31 @@ pub struct ImageReport {
     pub rms_px: f64,
 }
 
+/// One kind of residual in a calibration.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct ResidualGroup {
+    /// `corners` (2 per corner) or `outline` (1 per ray).
+    pub name: &'static str,
+    /// Residuals.
+    pub residuals: usize,
+    /// Their RMS (px).
+    pub rms_px: f64,
+    /// Their noise level as the fit estimates it (px): `√(WSSR_g / r_g)` with `r_g` the group's
+    /// share of the redundancy; NaN where that share is below 1 (nothing left to measure it).
+    pub sigma_px: f64,
+    /// The group's share of the redundancy `n − k`.
+    pub redundancy: f64,
+}
+
 /// What a calibration found.
 #[derive(Clone, Debug)]
 pub struct Calibration {
     /// The estimate.
     pub unit: Unit,
-    /// One standard deviation of each parameter (0 for a held one), with the `n − k` correction.
+    /// One standard deviation of each parameter (0 for a held one): from the normal matrix at the
+    /// solution with each residual group weighted by its own estimated variance ([`groups`]).
+    ///
+    /// [`groups`]: Calibration::groups
     pub stddev: Unit,
     /// Held parameters.
     pub fixed: [bool; 13],
@@ -232,7 +252,10 @@ pub struct Calibration {
     /// Pairs of free parameters whose estimates are correlated above 0.95 (poorly determined
     /// separately), with the correlation.
     pub correlated: Vec<(String, String, f64)>,
-    /// LM iterations of the final adjustment.
+    /// Each kind of residual (`corners`, then `outline` when it took part): its own noise level,
+    /// estimated in the fit (variance components).
+    pub groups: Vec<ResidualGroup>,
+    /// LM iterations of the final adjustment (all its re-weighted solves).
     pub iterations: usize,
     /// Whether it converged (else it stopped where no step lowered the error, the gradient not
     /// small: the estimate may be poor — more views, or `--fix` one of a correlated pair).
@@ -308,12 +331,14 @@ fn exp_so3(w: [f64; 3]) -> Rot3 {
 /// Projects every corner of one board, its pose given in the *mirror's* frame (the adjustment's
 /// parameterization: the images depend on the boards relative to the mirror far more than on the
 /// camera's place, so a board pose in the camera's frame trades off against the mirror's decentre
-/// and tilt; in the mirror's frame it does not); `None` when one is not seen.
+/// and tilt; in the mirror's frame it does not). The corners were seen, so the model's
+/// visibility limits do not apply to them ([`Rig::solve_target_unbounded`]): `None` only when
+/// one has no solution at all.
 fn project_board(rig: &Rig, board: &Checkerboard, pose: &BoardPose, ids: &[usize]) -> Option<Vec<[f64; 2]>> {
     let unit = rig.pose();
     ids.iter()
         .map(|&k| {
-            rig.solve_target_precise(Target::Point(unit.point_to_nominal(pose.point(board, k)))).pixel()
+            rig.solve_target_unbounded(Target::Point(unit.point_to_nominal(pose.point(board, k)))).pixel()
         })
         .collect()
 }
@@ -379,6 +404,9 @@ struct Problem<'a> {
     /// boards', one per ray, stored as pairs `(r, 0)` so the Huber weights and the pair
     /// bookkeeping stay one), and the rays' centre.
     boundary: Option<OutlineRays<'a>>,
+    /// The outline's residuals are multiplied by this (its weight's square root relative to the
+    /// corners': the ratio of their noise levels, estimated in [`calibrate`]).
+    outline_scale: f64,
     /// Set when the solve stopped without converging (no descent with a gradient that is not
     /// small, or out of iterations).
     stalled: std::sync::atomic::AtomicBool,
@@ -405,7 +433,10 @@ impl Problem<'_> {
             .collect::<Option<_>>()?;
         if let (Some(b), None) = (self.boundary, self.only) {
             blocks.push(
-                boundary::circle_residuals(&rig, b.1, b.0)?.into_iter().flat_map(|r| [r, 0.0]).collect(),
+                boundary::circle_residuals(&rig, b.1, b.0)?
+                    .into_iter()
+                    .flat_map(|r| [r * self.outline_scale, 0.0])
+                    .collect(),
             );
         }
         Some(blocks)
@@ -553,9 +584,13 @@ impl Problem<'_> {
                             s = trial;
                             r = tr;
                             c = tc;
+                            // A tiny decrease is convergence only when the step was not damped
+                            // to nothing: at a large λ the step is small because λ is, and the
+                            // next ones (λ falls) may still descend far.
+                            let damped = lambda > 1.0;
                             lambda = (lambda / 3.0).max(1e-9);
                             improved = true;
-                            if rel < 1e-12 {
+                            if rel < 1e-12 && !damped {
                                 return Ok((s, iters, normal, r));
                             }
                             break;
@@ -721,6 +756,7 @@ fn initial_state(initial: &Rig, board: &Checkerboard, obs: &[Observation]) -> Re
             boards_free: true,
             only: Some(b),
             boundary: None,
+            outline_scale: 1.0,
             stalled: Default::default(),
         };
         let (s, _, _, _) = prob.solve(state.clone()).map_err(|e| match e {
@@ -733,6 +769,29 @@ fn initial_state(initial: &Rig, board: &Checkerboard, obs: &[Observation]) -> Re
         state.boards[b] = s.boards[b];
     }
     Ok(state)
+}
+
+/// The start's stages (see [`calibrate`]): the parameters each frees (of those `free`), and
+/// whether it fits the outline alone (else the corners alone).
+fn start_stages(free: &[Param], outline: bool) -> Vec<(Vec<Param>, bool)> {
+    const INTRINSICS: &[Param] = &[0, 1, 2];
+    const POSE: &[Param] = &[7, 8, 9, 10, 11, 12];
+    let pick = |ps: &[Param]| free.iter().copied().filter(|p| ps.contains(p)).collect::<Vec<Param>>();
+    let with_pose = |ps: &[Param]| pick(&[ps, POSE].concat());
+    let mut stages = if outline {
+        vec![
+            (pick(INTRINSICS), true),
+            (pick(&[0, 3]), false),
+            (with_pose(&[0, 3]), false),
+            (free.to_vec(), false),
+        ]
+    } else {
+        vec![(pick(INTRINSICS), false), (pick(&[0, 1, 2, 3]), false), (with_pose(&[0, 1, 2, 3, 4]), false)]
+    };
+    // The last stage of each is the full set only with the outline (the adjustment after the
+    // stages adds it); a stage that frees nothing is skipped.
+    stages.retain(|(sub, _)| !sub.is_empty() && (outline || sub.len() < free.len()));
+    stages
 }
 
 /// Calibrates the unit from `obs` (each image's board corners) and, when given, the mirror's
@@ -782,11 +841,37 @@ pub fn calibrate(
             },
         });
     }
-    let state = initial_state(initial, board, obs)?;
+    let mut state = initial_state(initial, board, obs)?;
     // The outline's rays on the lens's image circle (see the boundary module).
     let rays =
         boundary.map(|b| (boundary::circle_rays(b), b.centre)).filter(|(r, _)| r.len() >= MIN_OUTLINE_RAYS);
-    let prob = Problem {
+    // From a guess whose lens is percent off (a real unit's focal length 1–3 %, its principal
+    // point 5–20 px) and whose mirror sits up to 1° / 1 mm from the design's, every parameter at
+    // once settled in false minima (3.15 px RMS from a focal 2.35 % and a principal point
+    // 12.5 / 7.5 px off): the principal point and the mirror's pose form one long valley in the
+    // corners' error (a random unit stalled 10 px along it at 0.2 px RMS). So the start runs in
+    // stages, each from the last's estimate ([`start_stages`]): with the outline, the principal
+    // point first from the lens's image circle alone, which has no such valley; then what the
+    // boards determine best; the full set on the corners (the outline through a guess that far
+    // off pulled a unit into a false minimum at 0.53 px); last, below, everything together.
+    for (sub, outline_only) in start_stages(&free, rays.is_some()) {
+        let prob = Problem {
+            base: initial,
+            board,
+            obs: if outline_only { &[] } else { obs },
+            free: sub,
+            boards_free: !outline_only,
+            only: None,
+            boundary: if outline_only { rays.as_ref().map(|(r, c)| (r.as_slice(), *c)) } else { None },
+            outline_scale: 1.0,
+            stalled: Default::default(),
+        };
+        // A stage that does not descend leaves the start as it was: the full adjustment decides.
+        if let Ok((s, ..)) = prob.solve(state.clone()) {
+            state = s;
+        }
+    }
+    let mut prob = Problem {
         base: initial,
         board,
         obs,
@@ -794,40 +879,68 @@ pub fn calibrate(
         boards_free: true,
         only: None,
         boundary: rays.as_ref().map(|(r, c)| (r.as_slice(), *c)),
+        outline_scale: 1.0,
         stalled: Default::default(),
     };
-    let (state, iterations, normal, r_all) = prob.solve(state)?;
-    // The corners' residuals, then the outline's (one per ray, stored as (r, 0) pairs).
     let n_corner = 2 * obs.iter().map(|o| o.corners.len()).sum::<usize>();
+    // Solve, estimate each group's noise (variance components), and while the outline's weight
+    // relative to the corners' is off by more than 10 % in σ, re-weight and solve again from
+    // there (measured: 2–3 solves; the later ones a few iterations each).
+    let mut iterations = 0;
+    let (r_all, est, k) = loop {
+        prob.stalled.store(false, std::sync::atomic::Ordering::Relaxed);
+        let (s, it, _, r_all) = prob.solve(state)?;
+        state = s;
+        iterations += it;
+        let corners_rms = rms(&r_all[..n_corner]);
+        if !(corners_rms <= MAX_FIT_RMS_PX) {
+            return Err(Error::Diverged {
+                why: format!(
+                    "the model does not fit the corners (RMS above {MAX_FIT_RMS_PX} px): the wrong board, or images of another unit?"
+                ),
+                last_rms_px: corners_rms,
+            });
+        }
+        let k = prob.n_params();
+        let n = n_corner + (r_all.len() - n_corner) / 2;
+        if n <= k {
+            return Err(Error::TooFewViews {
+                have: obs.len(),
+                need: obs.len() + 1,
+                params: k,
+                why: format!("{n} equations for {k} unknowns"),
+            });
+        }
+        // The covariance at the solution: the Jacobian there, not the last iteration's.
+        let (j, rows) = prob.jacobian(&state).ok_or_else(|| Error::Diverged {
+            why: "a corner left the mirror while differentiating at the solution".into(),
+            last_rms_px: corners_rms,
+        })?;
+        let w: Vec<f64> = r_all.chunks_exact(2).map(|p| huber_w(p[0], p[1])).collect();
+        let mut groups = vec![covariance::Group { rows: 0..n_corner, n: n_corner }];
+        if rows > n_corner {
+            groups.push(covariance::Group { rows: n_corner..rows, n: (rows - n_corner) / 2 });
+        }
+        let est = covariance::estimate(&j, k, &r_all, &w, &groups);
+        let ratio = match est.groups.as_slice() {
+            [c, o] => o.variance / c.variance,
+            _ => 1.0,
+        };
+        if !ratio.is_finite() || ratio <= 0.0 || (ratio.sqrt() - 1.0).abs() < 0.1 || iterations >= MAX_ITERS {
+            break (r_all, est, k);
+        }
+        prob.outline_scale /= ratio.sqrt();
+    };
+    let scale = prob.outline_scale;
     let (r, r_outline) = r_all.split_at(n_corner);
-    let outline: Vec<f64> = r_outline.iter().step_by(2).copied().collect();
-    if !(rms(r) <= MAX_FIT_RMS_PX) {
-        return Err(Error::Diverged {
-            why: format!(
-                "the model does not fit the corners (RMS above {MAX_FIT_RMS_PX} px): the wrong board, or images of another unit?"
-            ),
-            last_rms_px: rms(r),
-        });
-    }
-    let k = prob.n_params();
+    // The outline's residuals in pixels again.
+    let outline: Vec<f64> = r_outline.iter().step_by(2).map(|v| v / scale).collect();
     let n = r.len() + outline.len();
-    if n <= k {
-        return Err(Error::TooFewViews {
-            have: obs.len(),
-            need: obs.len() + 1,
-            params: k,
-            why: format!("{n} equations for {k} unknowns"),
-        });
-    }
-    let w: Vec<f64> = r_all.chunks_exact(2).map(|p| huber_w(p[0], p[1])).collect();
-    let wssr: f64 = r_all.iter().enumerate().map(|(i, v)| w[i / 2] * v * v).sum();
-    let sigma2 = wssr / (n - k) as f64;
-    let cov = spd_inverse(&normal, k);
     let mut sd = [0.0; 13];
     let mut correlated = Vec::new();
-    if let Some(cov) = &cov {
+    if let Some(cov) = &est.cov {
         for (c, &p) in free.iter().enumerate() {
-            sd[p] = (sigma2 * cov[c * k + c]).max(0.0).sqrt();
+            sd[p] = cov[c * k + c].max(0.0).sqrt();
         }
         for (a, &pa) in free.iter().enumerate() {
             for (b, &pb) in free.iter().enumerate().skip(a + 1) {
@@ -844,6 +957,18 @@ pub fn calibrate(
                 *v = 0.0;
             }
         }
+    }
+    let group_report =
+        |name: &'static str, res: &[f64], c: Option<&covariance::Component>, unit: f64| ResidualGroup {
+            name,
+            residuals: c.map_or(res.len(), |c| c.n),
+            rms_px: (res.iter().map(|v| v * v).sum::<f64>() / res.len().max(1) as f64).sqrt(),
+            sigma_px: c.map_or(f64::NAN, |c| c.variance.sqrt() / unit),
+            redundancy: c.map_or(f64::NAN, |c| c.redundancy),
+        };
+    let mut groups = vec![group_report("corners", r, est.groups.first(), 1.0)];
+    if !outline.is_empty() {
+        groups.push(group_report("outline", &outline, est.groups.get(1), scale));
     }
     let mut images = Vec::new();
     let mut off = 0;
@@ -878,6 +1003,7 @@ pub fn calibrate(
                 .collect()
         },
         correlated,
+        groups,
         iterations,
         converged: !prob.stalled.load(std::sync::atomic::Ordering::Relaxed),
         n_residuals: n,
@@ -1126,6 +1252,7 @@ pub mod bench_support {
                 boards_free: true,
                 only: None,
                 boundary: None,
+                outline_scale: 1.0,
                 stalled: Default::default(),
             }
         }
@@ -1273,6 +1400,7 @@ mod tests {
             images: Vec::new(),
             boards: Vec::new(),
             correlated: vec![("cx".into(), "rz".into(), 0.97)],
+            groups: Vec::new(),
             iterations: 12,
             converged: true,
             n_residuals: 600,

@@ -16,6 +16,7 @@
 
 mod adjust;
 mod boundary;
+mod covariance;
 mod detect;
 mod error;
 mod linalg;
@@ -25,7 +26,7 @@ mod selfcal;
 pub use adjust::bench_support;
 pub use adjust::{
     calibrate, calibrate_images, parse_fixed, BoardPose, Calibration, Image, ImageReport, Observation,
-    Outcome, Param, Unit, HUBER_PX, MAX_FIT_RMS_PX, MAX_ROUNDS, PARAMS, ROUND_TOL_PX,
+    Outcome, Param, ResidualGroup, Unit, HUBER_PX, MAX_FIT_RMS_PX, MAX_ROUNDS, PARAMS, ROUND_TOL_PX,
 };
 pub use boundary::{
     circle_radius, circle_rays, detect_boundary, merge as merge_boundaries, model_radius, Boundary,

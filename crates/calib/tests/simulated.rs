@@ -1,6 +1,8 @@
 //! Calibration on simulated images with known truth: deploy/scenes/calibration-unit.toml renders
 //! a unit whose mirror is tilted [0.5°, 0.3°, 0] and decentred [0.5, 0.2, 0.3] mm behind a lens
-//! with k1 = −0.1, a 7×4 board in 12 poses (6 across the cylinder and the seam, 6 on the bowl),
+//! that is not the optics file's (focal length 2.35 % longer, principal point 12.5 / 7.5 px off,
+//! k1 = −0.1, k2 = 0.02, p1/p2 a few 1e-4: every calibration here starts from the nominal config,
+//! as a real one does), a 7×4 board in 12 poses (6 across the cylinder and the seam, 6 on the bowl),
 //! 8×8 samples per pixel. The truth's corners come from the scene's own board poses through the
 //! unit's forward model, whose agreement with the renderer's backward tracing is checked here
 //! too (a corner's pixel traced back meets its board at the corner).
@@ -20,28 +22,36 @@ fn scene_path(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../deploy/scenes").join(format!("{name}.toml"))
 }
 
-/// The unit scene, its 12 frames (grey) and the truth, rendered once for every test here.
+/// The unit scene and its truth, built once for every test here; its 12 frames (grey) rendered
+/// on first use ([`Data::frames`]: the tests of the adjustment alone need only the truth).
 struct Data {
     scene: Scene,
-    frames: Vec<Gray>,
+    frames: OnceLock<Vec<Gray>>,
     truth: Truth,
     true_rig: Rig,
+}
+
+impl Data {
+    fn frames(&self) -> &[Gray] {
+        self.frames.get_or_init(|| {
+            (0..12u64)
+                .map(|k| {
+                    let (img, _) = self.scene.render(k as f64 / self.scene.fps, k);
+                    Gray::from_rgb(img.width as usize, img.height as usize, &img.rgb)
+                })
+                .collect()
+        })
+    }
 }
 
 fn data() -> &'static Data {
     static DATA: OnceLock<Data> = OnceLock::new();
     DATA.get_or_init(|| {
         let scene = SceneConfig::load(&scene_path("calibration-unit")).unwrap();
-        let frames: Vec<Gray> = (0..12u64)
-            .map(|k| {
-                let (img, _) = scene.render(k as f64 / scene.fps, k);
-                Gray::from_rgb(img.width as usize, img.height as usize, &img.rgb)
-            })
-            .collect();
         let names: Vec<(u64, String)> = (0..12).map(|k| (k, format!("frame {k}"))).collect();
         let truth = scene.truth(&names);
         let true_rig = truth_unit(&truth).rig(&scene.restorer.rig).unwrap();
-        Data { scene, frames, truth, true_rig }
+        Data { scene, frames: OnceLock::new(), truth, true_rig }
     })
 }
 
@@ -140,7 +150,7 @@ fn corners_through_the_units_model_are_within_a_hundredth_of_a_pixel() {
     let pano = Panorama::new(&d.true_rig);
     let mut all = Vec::new();
     let mut seam = Vec::new();
-    for (k, g) in d.frames.iter().enumerate() {
+    for (k, g) in d.frames().iter().enumerate() {
         let det = detect(g, &d.true_rig, &pano, &board()).unwrap_or_else(|e| panic!("frame {k}: {e}"));
         assert_eq!(det.ids, (0..28).collect::<Vec<_>>(), "frame {k}: every corner refined");
         assert_eq!(det.fitted, det.corners.len(), "frame {k}: every corner placed by the fit");
@@ -163,17 +173,18 @@ fn corners_through_the_units_model_are_within_a_hundredth_of_a_pixel() {
 
 /// A blurred, noisy image (the `defocus` effect, radius 1 px, and read noise 2 DN with shot
 /// noise 0.5): the fit's blur is fitted, not assumed, so the corners stay within noise level of
-/// the truth and nothing is NaN. (Frame 1's board, on the cylinder by the image's centre where
-/// its squares are a few pixels across, is no longer found at 1 px: the X-corner candidate stage
-/// misses one of its corners before any refinement — a limit of that stage, left.)
-/// Measured: 0.025–0.028 px RMS, 0.055 px worst, every corner fitted.
+/// the truth and nothing is NaN; within 3× the figures measured 2026-12-24 (0.024 / 0.019 px RMS,
+/// 0.052 px worst, every corner fitted), on the bowl's frames 10 and 11. (Frames 8 and 9 lose
+/// one corner at the X-corner candidate stage before any refinement, and the grid stage still
+/// needs every corner of the board — a limit of that stage, left; the refinement stage keeps a
+/// partial board.)
 #[test]
 fn a_defocused_noisy_board_is_fitted_within_a_tenth_of_a_pixel() {
     let d = data();
     let defocus = EffectConfig { kind: "defocus".into(), radius_px: Some(1.0), ..EffectConfig::default() };
     let scene = scene_with("calibration-unit", [defocus, sensor_noise()]);
     let pano = Panorama::new(&d.true_rig);
-    for k in [8usize, 10] {
+    for k in [10usize, 11] {
         let (img, _) = scene.render(k as f64 / scene.fps, k as u64);
         let g = Gray::from_rgb(img.width as usize, img.height as usize, &img.rgb);
         let det = detect(&g, &d.true_rig, &pano, &board()).unwrap_or_else(|e| panic!("frame {k}: {e}"));
@@ -182,29 +193,32 @@ fn a_defocused_noisy_board_is_fitted_within_a_tenth_of_a_pixel() {
         eprintln!("defocused, noisy frame {k}: RMS {rms:.4} px, max {max:.4} px, {} fitted", det.fitted);
         assert!(det.corners.iter().flatten().all(|v| v.is_finite()));
         assert!(det.fitted * 10 >= det.corners.len() * 9, "frame {k}: only {} fitted", det.fitted);
-        assert!(rms < 0.1 && max < 0.3, "frame {k}: RMS {rms:.4} max {max:.4}");
+        assert!(rms < 0.075 && max < 0.16, "frame {k}: RMS {rms:.4} max {max:.4}");
     }
 }
 
-/// Through the nominal model (the first round, a unit 0.5° off), boards are found in the right
-/// order: every corner within 4 px of its own truth, while the nearest other corner is ≥ 9 px away
-/// in these images (a misordered corner is that far off); RMS below 0.5 px (measured: ≤ 0.24 px,
-/// one corner beside the seam 2.4 px: the model's seam is where the nominal unit's is, which is
-/// why the later rounds detect through the estimate).
+/// Through the nominal model (the first round: the unit's lens 2.35 % longer, its principal
+/// point 12.5 / 7.5 px off, the mirror 0.5° off), boards are found in the right order: every
+/// corner within 4 px of its own truth, while the nearest other corner is ≥ 9 px away in these
+/// images (a misordered corner is that far off); RMS below 1.2 px (measured 2026-12-24: ≤ 0.62
+/// px, the worst corner 3.3 px, beside the seam: the model's seam is where the nominal unit's
+/// is, which is why the later rounds detect through the estimate). Frames 1 and 2 (on the
+/// cylinder by the image's centre, squares a few pixels across) are not found through this
+/// model; the later rounds find them.
 #[test]
 fn corners_through_the_nominal_model_are_found_in_order() {
     let d = data();
     let nominal = d.scene.restorer.rig;
     let pano = Panorama::new(&nominal);
     let mut found = 0;
-    for (k, g) in d.frames.iter().enumerate() {
+    for (k, g) in d.frames().iter().enumerate() {
         match detect(g, &nominal, &pano, &board()) {
             Ok(det) => {
                 let all = true_corners(d, k);
                 let truth: Vec<[f64; 2]> = det.ids.iter().map(|&i| all[i]).collect();
                 let (rms, max) = errors(&det.corners, &truth);
                 eprintln!("frame {k}: RMS {rms:.3} px, max {max:.3} px");
-                assert!(max < 4.0 && rms < 0.5, "frame {k}: RMS {rms:.3} max {max:.3} px");
+                assert!(max < 4.0 && rms < 1.2, "frame {k}: RMS {rms:.3} max {max:.3} px");
                 found += 1;
             }
             Err(e) => eprintln!("frame {k}: {e}"),
@@ -213,85 +227,66 @@ fn corners_through_the_nominal_model_are_found_in_order() {
     assert!(found >= 10, "{found} of 12 found");
 }
 
-/// The adjustment itself, on exact corners (the truth's, no detector): it recovers the unit from
-/// the nominal guess to 1e-6 in every parameter; with Gaussian noise of 0.05 px added (seeded),
-/// each truth lies within 3 of the reported standard deviations.
+/// The adjustment itself, on exact corners (the truth's, no detector): from the nominal config —
+/// the unit's focal length 2.35 % longer, its principal point 12.5 / 7.5 px off, k1 = −0.1,
+/// k2 = 0.02, p1/p2 a few 1e-4, the mirror 0.5° / 0.5 mm off — it recovers every parameter to
+/// 1e-6 (relative for the focal length), the corners to 1e-6 px RMS, converged. (With noise, the
+/// reported σ are tested over many units in `the_reported_uncertainties_cover_the_errors`.)
 #[test]
 fn the_adjustment_recovers_the_unit_from_exact_corners() {
     let d = data();
     let nominal = d.scene.restorer.rig;
     let truth = truth_unit(&d.truth).to_vec();
-    let mut fixed = [false; 13];
-    fixed[5] = true; // p1, p2: the scene has none
-    fixed[6] = true;
-    let mut seed = 0x9e37_79b9_7f4a_7c15u64;
-    let mut gauss = move || {
-        let mut u = || {
-            seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
-            ((seed >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-        };
-        let (a, b) = (u(), u());
-        (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
-    };
-    for sigma in [0.0, 0.05] {
-        let obs: Vec<Observation> = (0..12)
-            .map(|k| {
-                Observation::new(
-                    format!("frame {k}"),
-                    true_corners(d, k)
-                        .iter()
-                        .map(|c| [c[0] + sigma * gauss(), c[1] + sigma * gauss()])
-                        .collect(),
-                )
-            })
-            .collect();
-        let c = calibrate(&nominal, &board(), &obs, None, fixed).unwrap();
-        // Converged, every σ finite: an infinite σ would pass any `err <= 3σ` below.
-        c.check().unwrap_or_else(|e| panic!("σ {sigma}: {e}"));
-        let (got, sd) = (c.unit.to_vec(), c.stddev.to_vec());
-        for p in (0..13).filter(|&p| !fixed[p]) {
-            let err = (got[p] - truth[p]).abs();
-            eprintln!("σ {sigma}: {} {:.6} (truth {}) ± {:.6}", PARAMS[p], got[p], truth[p], sd[p]);
-            if sigma == 0.0 {
-                assert!(err < 1e-6 * truth[p].abs().max(1.0), "{}: {} vs {}", PARAMS[p], got[p], truth[p]);
-            } else {
-                assert!(err <= 3.0 * sd[p], "{}: {} vs {} (σ {})", PARAMS[p], got[p], truth[p], sd[p]);
-            }
-        }
-        if sigma == 0.0 {
-            assert!(c.rms_px < 1e-6, "RMS {}", c.rms_px);
-        }
+    let start = Unit::of_rig(&nominal).to_vec();
+    assert!(
+        (truth[0] / start[0] - 1.0).abs() > 0.02 && (truth[1] - start[1]).abs() > 10.0,
+        "a realistic start"
+    );
+    let fixed = [false; 13];
+    let obs: Vec<Observation> =
+        (0..12).map(|k| Observation::new(format!("frame {k}"), true_corners(d, k))).collect();
+    let c = calibrate(&nominal, &board(), &obs, None, fixed).unwrap();
+    c.check().unwrap();
+    let got = c.unit.to_vec();
+    for p in 0..13 {
+        eprintln!("{} {:.9} (truth {}, start {})", PARAMS[p], got[p], truth[p], start[p]);
+        assert!(
+            (got[p] - truth[p]).abs() < 1e-6 * truth[p].abs().max(1.0),
+            "{}: {} vs {}",
+            PARAMS[p],
+            got[p],
+            truth[p]
+        );
     }
+    assert!(c.rms_px < 1e-6, "RMS {}", c.rms_px);
 }
 
 /// The whole calibration from images (detection in rounds, the lens's image circle, the
-/// adjustment) on the rendered unit, from the nominal config as the guess: RMS ≤ 0.1 px, each
-/// truth but the principal point's within 3 reported standard deviations; rotation within 0.02°, the principal point within
-/// 0.2 px (the issue's figures), decentre within 0.1 mm and focal length within 0.15 % (the issue
-/// asks 0.05 mm and 0.05 %: measured 0.068 mm in dy, 0.077 %), and the lens's radial profile within
-/// 0.5 px over the image circle (k1 and k2 trade off: k1 alone is 0.008 off); and the highway
-/// panorama of the same unit (the highway-blindspot scene on this 720p camera) restored through
-/// the calibrated config within 0.5 dB of the nominal unit's. Measured: RMS 0.054 px, rotation
-/// ≤ 0.008°, principal point ≤ 0.07 px; panorama 31.60 dB vs nominal 31.81 dB (16.78 dB
-/// uncalibrated).
+/// adjustment) on the rendered unit, from the nominal config as the guess (the unit's focal length
+/// 2.35 % longer, its principal point 12.5 / 7.5 px off, k1 −0.1, k2 0.02, p1/p2 a few 1e-4, the
+/// mirror 0.5° / 0.5 mm off; every parameter free): converged, every board used, each truth within
+/// 3 reported σ, and within 3× the errors measured 2026-12-24 (a 3× degradation fails; all inside
+/// the issue's targets — rotation 0.02°, decentre 0.05 mm, focal 0.05 %, principal point 0.2 px,
+/// k1 0.002, RMS 0.1 px): measured RMS 0.0065 px, rotation ≤ 0.0008°, decentre ≤ 0.0092 mm (dy),
+/// focal 0.011 % (2.8 σ), principal point 0.0013 / 0.0057 px, k1 0.00036; and the highway panorama
+/// of the same unit (the highway-blindspot scene on this 720p camera) restored through the
+/// calibrated config within 0.3 dB of the nominal unit's (measured 31.71 dB vs 31.81 dB; 16.01 dB
+/// uncalibrated; the issue's target 0.5 dB).
 #[test]
 fn a_calibrated_unit_restores_like_a_nominal_one() {
     let d = data();
     let nominal = d.scene.restorer.rig;
     let images: Vec<Image> = d
-        .frames
+        .frames()
         .iter()
         .enumerate()
         .map(|(k, g)| Image { name: format!("frame {k}"), gray: g.clone() })
         .collect();
-    let mut fixed = [false; 13];
-    fixed[5] = true;
-    fixed[6] = true;
+    let fixed = [false; 13];
     let out = calibrate_images(&nominal, &board(), &images, fixed, true, &|l| eprintln!("{l}")).unwrap();
     let c = &out.calibration;
     c.check().unwrap();
-    assert!(c.rms_px <= 0.1, "RMS {}", c.rms_px);
-    assert!(c.images.len() >= 11, "{} images used", c.images.len());
+    assert_eq!(c.images.len(), 12, "images used: {:?}", out.skipped);
     let (got, sd, truth) = (c.unit.to_vec(), c.stddev.to_vec(), truth_unit(&d.truth).to_vec());
     for p in (0..13).filter(|&p| !fixed[p]) {
         eprintln!("{} {:.6} (truth {}) ± {:.6}", PARAMS[p], got[p], truth[p], sd[p]);
@@ -303,16 +298,16 @@ fn a_calibrated_unit_restores_like_a_nominal_one() {
     // outline's crossing bias —, k1 0.0018, RMS 0.008 px).
     let err = |p: usize| (got[p] - truth[p]).abs();
     let name = |p: usize| PARAMS[p];
-    assert!(c.rms_px <= 0.1, "RMS {}", c.rms_px);
+    assert!(c.rms_px <= 0.02, "RMS {}", c.rms_px);
     for p in 7..10 {
-        assert!(err(p) <= 0.02, "{} off by {}°", name(p), err(p));
+        assert!(err(p) <= 0.0025, "{} off by {}°", name(p), err(p));
     }
     for p in 10..13 {
-        assert!(err(p) <= 0.05, "{} off by {} mm", name(p), err(p));
+        assert!(err(p) <= 0.028, "{} off by {} mm", name(p), err(p));
     }
-    assert!(err(0) <= 0.0005 * truth[0], "focal off by {} px", err(0));
-    assert!(err(1) <= 0.2 && err(2) <= 0.2, "principal point off by {}, {} px", err(1), err(2));
-    assert!(err(3) <= 0.002, "k1 off by {}", err(3));
+    assert!(err(0) <= 0.00033 * truth[0], "focal off by {} px", err(0));
+    assert!(err(1) <= 0.017 && err(2) <= 0.017, "principal point off by {}, {} px", err(1), err(2));
+    assert!(err(3) <= 0.0011, "k1 off by {}", err(3));
     // The highway, on this camera, rendered as the unit (the truth), restored three ways.
     let hw = scene_path("highway-blindspot");
     let cfg: SceneConfig = toml::from_str(&std::fs::read_to_string(&hw).unwrap()).unwrap();
@@ -328,9 +323,14 @@ fn a_calibrated_unit_restores_like_a_nominal_one() {
             ..EffectConfig::default()
         },
         EffectConfig {
-            kind: "lens_distortion".into(),
-            k1: Some(-0.1),
-            k2: Some(0.0),
+            kind: "intrinsics".into(),
+            focal_px: Some(d.truth.camera.focal_px),
+            cx: Some(d.truth.camera.cx),
+            cy: Some(d.truth.camera.cy),
+            k1: Some(d.truth.camera.k1),
+            k2: Some(d.truth.camera.k2),
+            p1: Some(d.truth.camera.p1),
+            p2: Some(d.truth.camera.p2),
             ..EffectConfig::default()
         },
     ];
@@ -354,7 +354,7 @@ fn a_calibrated_unit_restores_like_a_nominal_one() {
         uncalibrated < base - 5.0,
         "the unit should be far off uncalibrated: {uncalibrated:.2} vs {base:.2}"
     );
-    assert!(after >= base - 0.5, "calibrated {after:.2} dB vs nominal {base:.2} dB");
+    assert!(after >= base - 0.3, "calibrated {after:.2} dB vs nominal {base:.2} dB");
 }
 
 /// Input that is not a calibration: every case a clear error, never a panic.
@@ -366,8 +366,8 @@ fn bad_input_gives_named_errors() {
     let blank = Gray { width: 1280, height: 720, data: vec![128.0; 1280 * 720] };
     let images = vec![
         Image { name: "blank.png".into(), gray: blank },
-        Image { name: "frame 7".into(), gray: d.frames[7].clone() },
-        Image { name: "frame 8".into(), gray: d.frames[8].clone() },
+        Image { name: "frame 7".into(), gray: d.frames()[7].clone() },
+        Image { name: "frame 8".into(), gray: d.frames()[8].clone() },
     ];
     let fixed = [false, false, false, false, false, true, true, false, false, false, false, false, false];
     let err = calibrate_images(&nominal, &board(), &images, fixed, true, &|_| {}).err().unwrap();
@@ -426,7 +426,7 @@ fn the_outline_is_the_units() {
     let d = data();
     let nominal = d.scene.restorer.rig;
     let c = [nominal.camera().cx(), nominal.camera().cy()];
-    let b = mirrorview_calib::detect_boundary(&d.frames[8], c);
+    let b = mirrorview_calib::detect_boundary(&d.frames()[8], c);
     assert!(b.rays.len() > 120, "{} rays", b.rays.len());
     let rms = |rig: &Rig| {
         let r: Vec<f64> = b
@@ -462,27 +462,23 @@ fn the_outline_is_the_units() {
 #[test]
 fn few_noisy_views_calibrate() {
     // The 24-pose scene with read noise 2 DN and shot noise 0.5 (the sweep's noisy case), the
-    // sweep's picks of 3 and 5 views. Through the nominal guess, corners by the seam are biased
-    // by up to 2.7 px: before the first round held them out and held k2, 3 views lost a board in
-    // round 2 ("too few views") and 5 views settled at 0.49 px RMS, then diverged. What holds
-    // now: both calibrate, with the outline (the default) and without, every board kept, the
-    // corners fit to noise level (≤ 0.15 px RMS; measured 0.015–0.017 px).
-    // With the outline, each truth lies within 3 reported stddev (measured, 2026-12-17: at most
-    // 1.2 σ with 3 views, 2.5 σ with 5 — the principal point's cy, which the outline's rays pin
-    // to 0.02 px) and within twice the issue's noise-free targets (measured: rotation ≤ 0.022°,
-    // decentre ≤ 0.020 mm, focal 0.01 %, principal point 0.02 px, k1 0.0021).
-    // Corners only, the unit is near the truth within the loose bounds few views give (measured:
-    // cx 2.3 px off with 3 views — the principal point and the mirror's yaw and decentre are one
-    // valley, docs/calibration.md).
+    // sweep's picks of 3 and 5 views, from the nominal config (the unit's focal length 2.35 %
+    // longer, its principal point 12.5 / 7.5 px off, every parameter free). Through the nominal
+    // guess, corners by the seam are biased by pixels: the first round holds them out and holds
+    // k2. What holds: both calibrate, with the outline (the default) and without, every board
+    // kept, the corners fit to noise level (≤ 0.15 px RMS; measured 0.011–0.012 px), each
+    // truth within 3 reported σ — with the outline and without (measured 2026-12-24: at most
+    // 1.8 σ), and within 3× the largest error measured then, per parameter (the table below; a
+    // 3× degradation fails). Corners only, the principal point is poorly determined (cx 3.3 px
+    // off, σ 2.5 px with 5 views: the principal point and the mirror's yaw and decentre are one
+    // valley, docs/calibration.md) — and the σ says so.
     let scene = scene_with("calibration-unit-24", [sensor_noise()]);
     let n = scene.frame_count();
     assert_eq!(n, 24);
     let names: Vec<(u64, String)> = (0..n).map(|k| (k, format!("frame {k}"))).collect();
     let truth = truth_unit(&scene.truth(&names)).to_vec();
     let nominal = scene.restorer.rig;
-    let mut fixed = [false; 13];
-    fixed[5] = true;
-    fixed[6] = true;
+    let fixed = [false; 13];
     let mut frames: std::collections::HashMap<u64, Gray> = std::collections::HashMap::new();
     for v in [3u64, 5] {
         let images: Vec<Image> = (0..v)
@@ -509,33 +505,38 @@ fn few_noisy_views_calibrate() {
             assert!(c.rms_px <= 0.15, "{what}: RMS {}", c.rms_px);
             let (got, sd) = (c.unit.to_vec(), c.stddev.to_vec());
             // With the outline: twice the issue's noise-free targets; without: what few views give.
+            // 3× the largest error of 3 and 5 views measured 2026-12-24 (in brackets).
             let bound = |p: usize| match (outline, PARAMS[p]) {
-                (true, "focal_px") => 0.001 * truth[p],
-                (true, "cx" | "cy") => 0.4,
-                (true, "k1") => 0.004,
-                (true, "k2") => f64::INFINITY, // k1 and k2 trade off; k1 is the target
-                (true, "rx" | "ry" | "rz") => 0.04,
-                (true, _) => 0.1, // decentre, mm
-                (false, "focal_px") => 0.02 * truth[p],
-                (false, "cx" | "cy") => 40.0,
-                (false, "k1" | "k2") => 0.4,
-                (false, _) => 1.5, // rotation (°), decentre (mm)
+                (true, "focal_px") => 1.2,           // (0.41 px)
+                (true, "cx" | "cy") => 0.4,          // (0.126 px)
+                (true, "k1") => 0.015,               // (0.0050)
+                (true, "k2") => 0.18,                // (0.060)
+                (true, "p1" | "p2") => 0.001,        // (0.00034)
+                (true, "rx" | "ry" | "rz") => 0.07,  // (0.024°)
+                (true, _) => 0.13,                   // decentre (0.044 mm)
+                (false, "focal_px") => 1.5,          // (0.50 px)
+                (false, "cx" | "cy") => 10.0,        // (3.34 px)
+                (false, "k1") => 0.014,              // (0.0046)
+                (false, "k2") => 0.17,               // (0.056)
+                (false, "p1" | "p2") => 0.0013,      // (0.00043)
+                (false, "rx" | "ry" | "rz") => 0.57, // (0.19°)
+                (false, _) => 0.38,                  // decentre (0.126 mm)
             };
+            let mut bad = Vec::new();
             for p in (0..13).filter(|&p| !fixed[p]) {
                 let e = (got[p] - truth[p]).abs();
                 eprintln!("{what}: {} off by {e:.6} ({:.2} σ)", PARAMS[p], e / sd[p]);
-                assert!(e <= bound(p), "{what}: {} = {} (truth {})", PARAMS[p], got[p], truth[p]);
-                if outline {
-                    assert!(
-                        e <= 3.0 * sd[p],
-                        "{what}: {} = {} (truth {}) ± {}",
-                        PARAMS[p],
-                        got[p],
-                        truth[p],
-                        sd[p]
-                    );
+                if e > bound(p) || e > 3.0 * sd[p] {
+                    bad.push(format!("{} = {} (truth {}) ± {}", PARAMS[p], got[p], truth[p], sd[p]));
                 }
             }
+            for g in &c.groups {
+                eprintln!(
+                    "{what}: {} σ {:.4} px, RMS {:.4} px, {} residuals",
+                    g.name, g.sigma_px, g.rms_px, g.residuals
+                );
+            }
+            assert!(bad.is_empty(), "{what}: {}", bad.join("; "));
         }
     }
 }
@@ -556,8 +557,9 @@ fn highway(effects: &[EffectConfig]) -> (Scene, mirrorview_restore::Config, Gray
 #[test]
 fn the_outline_alone_measures_what_it_determines() {
     // One frame of the highway (any scene: only the mirror's edge is used), the calibration
-    // scene's unit: tilt [0.5°, 0.3°, 0], decentre [0.5, 0.2, 0.3] mm, k1 = −0.1. Truth from the
-    // scene; the panorama's PSNR from the renderer's ground truth.
+    // scene's unit: tilt [0.5°, 0.3°, 0], decentre [0.5, 0.2, 0.3] mm, its lens (focal 2.35 %
+    // longer, principal point 12.5 / 7.5 px off, k1 = −0.1, k2, p1, p2). Truth from the scene;
+    // the panorama's PSNR from the renderer's ground truth.
     let d = data();
     let t = truth_unit(&d.truth).to_vec();
     let text = std::fs::read_to_string(scene_path("calibration-unit")).unwrap();
@@ -565,7 +567,7 @@ fn the_outline_alone_measures_what_it_determines() {
     let effects: Vec<EffectConfig> = unit_scene
         .effects
         .iter()
-        .filter(|e| e.kind == "misalignment" || e.kind == "lens_distortion")
+        .filter(|e| e.kind == "misalignment" || e.kind == "intrinsics")
         .cloned()
         .collect();
     let (scene, optics, img) = highway(&effects);
@@ -574,7 +576,7 @@ fn the_outline_alone_measures_what_it_determines() {
     let uncalibrated = scene.chain_accuracy("panorama", 3.0, interp).unwrap().0.psnr_db;
     // A field recalibration knows the lens (k1 from an earlier calibration); a first one does not.
     let mut lens_known = Unit::of_rig(&nominal);
-    lens_known.k1 = t[3];
+    (lens_known.k1, lens_known.k2, lens_known.p1, lens_known.p2) = (t[3], t[4], t[5], t[6]);
     for (what, guess) in [("lens known", lens_known.rig(&nominal).unwrap()), ("nominal guess", nominal)] {
         let s = mirrorview_calib::calibrate_boundary(&guess, &img, &|l| eprintln!("{what}: {l}")).unwrap();
         let (u, sd) = (s.unit.to_vec(), s.stddev.to_vec());
@@ -584,10 +586,13 @@ fn the_outline_alone_measures_what_it_determines() {
             assert!(s.fixed[p] && u[p] == guess_vec(&guess)[p], "{what}: {} held", PARAMS[p]);
         }
         assert!(!s.fixed[1] && !s.fixed[2] && !s.fixed[0], "{what}: focal, cx, cy measured");
-        // Measured: 0.014 / 0.017 px (2026-12-17; 0.02 / 0.04 px before the outline's biases were
-        // removed); the rays' scatter is 0.2 px (this frame is not supersampled).
+        // Measured 2026-12-24: 0.018 / 0.020 px with the lens known; 0.099 / 0.10 px from the
+        // nominal guess, whose lens (no distortion) is not the unit's — its tangential terms
+        // (p1 3e-4, p2 −2e-4) alone move the image circle by ~0.1 px, and the outline holds the
+        // distortion at the guess. The rays' scatter is 0.2 px (this frame is not supersampled).
+        let pp_bound = if what == "lens known" { 0.06 } else { 0.3 };
         assert!(
-            (u[1] - t[1]).abs() < 0.1 && (u[2] - t[2]).abs() < 0.1,
+            (u[1] - t[1]).abs() < pp_bound && (u[2] - t[2]).abs() < pp_bound,
             "{what}: principal point {:?}",
             &u[1..3]
         );
@@ -614,7 +619,7 @@ fn the_outline_alone_measures_what_it_determines() {
                 .collect::<Vec<_>>()
                 .join(", ")
         );
-        // Measured: +8.2 dB (nominal guess), +9.5 dB (lens known); the target calibration: +14.8.
+        // Measured 2026-12-24: +9.3 dB (nominal guess), +10.2 dB (lens known).
         assert!(after > uncalibrated + 7.0, "{what}: {after:.2} dB against {uncalibrated:.2} uncalibrated");
     }
     // The nominal unit (the degenerate pose): nothing moves.
@@ -638,27 +643,14 @@ fn guess_vec(r: &Rig) -> [f64; 13] {
     Unit::of_rig(r).to_vec()
 }
 
-/// A board the image's edge cuts: frame 14 of the 24-pose scene, rendered for a camera whose focal
-/// length is 2.3 % longer than the optics file's (so the board reaches the frame's edge), keeps
+/// A board the image's edge cuts: frame 14 of the 24-pose scene (its lens's focal length 2.35 %
+/// longer than the optics file's puts the board against the frame's edge) keeps
 /// the corners it can refine and names the one it cannot (its refinement window leaves the
 /// image) — one corner no longer drops the whole board. Each kept corner within 0.1 px of the
 /// truth's (the exact-model detection's figure above is 0.01 px; noise-free here).
 #[test]
 fn a_board_cut_by_the_image_edge_keeps_the_corners_it_can_refine() {
-    let path = scene_path("calibration-unit-24");
-    let optics = path.parent().unwrap().join("../hd-720p.toml");
-    let text = std::fs::read_to_string(&path).unwrap();
-    let text = text
-        .replace("optics = \"../hd-720p.toml\"", &format!("optics = {:?}", optics.display().to_string()))
-        .replace(
-            "kind = \"lens_distortion\"\nk1 = -0.1\nk2 = 0.0",
-            "kind = \"intrinsics\"\nfocal_px = 1010.0\ncx = 652.0\ncy = 352.0\nk1 = -0.1\nk2 = 0.0",
-        );
-    assert!(text.contains("intrinsics"), "the scene's lens block changed: update this test");
-    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR"));
-    let file = dir.join(format!("cut-board-{}.toml", std::process::id()));
-    std::fs::write(&file, text).unwrap();
-    let scene = SceneConfig::load(&file).unwrap();
+    let scene = SceneConfig::load(&scene_path("calibration-unit-24")).unwrap();
     let k = 14u64;
     let (img, _) = scene.render(k as f64 / scene.fps, k);
     let gray = Gray::from_rgb(img.width as usize, img.height as usize, &img.rgb);
@@ -678,4 +670,131 @@ fn a_board_cut_by_the_image_edge_keeps_the_corners_it_can_refine() {
         det.ids.iter().map(|&i| all[i].expect("a kept corner is on the sensor")).collect();
     let (rms, max) = errors(&det.corners, &want);
     assert!(max < 0.1, "RMS {rms} max {max} px");
+}
+
+/// A small seeded generator for the random units below (SplitMix64).
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    }
+    /// Uniform in `[-1, 1)`.
+    fn sym(&mut self) -> f64 {
+        2.0 * self.next() - 1.0
+    }
+    /// Standard normal (Box–Muller).
+    fn gauss(&mut self) -> f64 {
+        let (a, b) = (1.0 - self.next(), self.next());
+        (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
+    }
+}
+
+/// A unit as far from the config as real ones are: focal ±3 %, principal point ±15 px, k1 in
+/// −0.15…−0.05, k2 ±0.03, p1/p2 ±5e-4, the mirror's pose ±1° / ±1 mm in each axis.
+fn random_unit(nominal: &Rig, rng: &mut Rng) -> Unit {
+    let c = nominal.camera();
+    Unit {
+        focal_px: c.focal_px() * (1.0 + 0.03 * rng.sym()),
+        cx: c.cx() + 15.0 * rng.sym(),
+        cy: c.cy() + 15.0 * rng.sym(),
+        k1: -0.1 + 0.05 * rng.sym(),
+        k2: 0.03 * rng.sym(),
+        p1: 5e-4 * rng.sym(),
+        p2: 5e-4 * rng.sym(),
+        rotation_deg: [rng.sym(), rng.sym(), rng.sym()],
+        decenter_mm: [rng.sym(), rng.sym(), rng.sym()],
+    }
+}
+
+/// The corners noise and the outline's, in the coverage test (px): the detector's measured
+/// figures are ~0.01 px (corners) and ~0.05 px (outline rays); these are larger so that the
+/// errors are well above the forward model's own precision, and 5× apart, so that one pooled
+/// variance would fail the test.
+const COVERAGE_CORNER_PX: f64 = 0.03;
+const COVERAGE_OUTLINE_PX: f64 = 0.15;
+
+/// Honest uncertainties: 30 random units (seeded; [`random_unit`]), each seen by the 12 boards
+/// of the calibration scene, its corners through its own model with Gaussian noise of
+/// [`COVERAGE_CORNER_PX`] and the lens's image circle measured along the rays that reach the
+/// sensor with [`COVERAGE_OUTLINE_PX`] — every calibration from the nominal config, every
+/// parameter free. The fraction of the 390 parameter errors within 2 reported σ lies in
+/// [0.88, 0.99] (the normal distribution's 0.954; with 390 draws its standard error is 0.011,
+/// so the band is ±6 of them: an estimate 30 % over- or under-confident falls out of it — 2σ
+/// then covers 0.99 / 0.87), each group's estimated noise is within 20 % of the noise put in
+/// (a pooled variance would read the corners ~2× high, the outline ~2.5× low), and every
+/// calibration converges with finite σ. Measured (2026-12-24): see the test's output.
+#[test]
+fn the_reported_uncertainties_cover_the_errors() {
+    let d = data();
+    let nominal = d.scene.restorer.rig;
+    let board = board();
+    let centre = [nominal.camera().cx(), nominal.camera().cy()];
+    let (w, h) = (nominal.camera().width() as f64, nominal.camera().height() as f64);
+    let mut rng = Rng(20_261_224);
+    let (mut within, mut total) = (0usize, 0usize);
+    let mut z2: Vec<f64> = Vec::new();
+    for unit_k in 0..30 {
+        let truth = random_unit(&nominal, &mut rng);
+        let rig = truth.rig(&nominal).unwrap();
+        let obs: Vec<Observation> = (0..12)
+            .map(|k| {
+                let all = corners_through(&d.truth.frames[k].boards[0], &rig);
+                let ids: Vec<usize> = (0..all.len()).filter(|&i| all[i].is_some()).collect();
+                let corners = ids
+                    .iter()
+                    .map(|&i| {
+                        let c = all[i].unwrap();
+                        [c[0] + COVERAGE_CORNER_PX * rng.gauss(), c[1] + COVERAGE_CORNER_PX * rng.gauss()]
+                    })
+                    .collect();
+                Observation { name: format!("unit {unit_k} frame {k}"), corners, ids }
+            })
+            .collect();
+        let rays: Vec<(f64, f64)> = (0..mirrorview_calib::BOUNDARY_RAYS)
+            .filter_map(|i| {
+                let th = std::f64::consts::TAU * i as f64 / mirrorview_calib::BOUNDARY_RAYS as f64;
+                let r = mirrorview_calib::circle_radius(&rig, centre, th, 360.0)?;
+                let (u, v) = (centre[0] + r * th.cos(), centre[1] + r * th.sin());
+                ((0.0..w - 1.0).contains(&u) && (0.0..h - 1.0).contains(&v))
+                    .then(|| (th, r + COVERAGE_OUTLINE_PX * rng.gauss()))
+            })
+            .collect();
+        let outline = mirrorview_calib::Boundary { centre, rays };
+        let c = calibrate(&nominal, &board, &obs, Some(&outline), [false; 13])
+            .unwrap_or_else(|e| panic!("unit {unit_k}: {e}"));
+        c.check().unwrap_or_else(|e| panic!("unit {unit_k}: {e}"));
+        let (got, sd, want) = (c.unit.to_vec(), c.stddev.to_vec(), truth.to_vec());
+        let z: Vec<f64> = (0..13).map(|p| (got[p] - want[p]) / sd[p]).collect();
+        let g: Vec<String> = c
+            .groups
+            .iter()
+            .map(|g| format!("{} σ {:.4} px ({} residuals)", g.name, g.sigma_px, g.residuals))
+            .collect();
+        eprintln!(
+            "unit {unit_k}: {}; z {}",
+            g.join(", "),
+            z.iter().map(|v| format!("{v:+.2}")).collect::<Vec<_>>().join(" ")
+        );
+        assert_eq!(c.groups.len(), 2, "unit {unit_k}: the outline took part");
+        for (grp, put) in c.groups.iter().zip([COVERAGE_CORNER_PX, COVERAGE_OUTLINE_PX]) {
+            assert!(
+                (grp.sigma_px / put - 1.0).abs() < 0.2,
+                "unit {unit_k}: {} σ {} px estimated, {put} px put in",
+                grp.name,
+                grp.sigma_px
+            );
+        }
+        within += z.iter().filter(|v| v.abs() <= 2.0).count();
+        total += z.len();
+        z2.extend(z.iter().map(|v| v * v));
+    }
+    let frac = within as f64 / total as f64;
+    let mean_z2 = z2.iter().sum::<f64>() / z2.len() as f64;
+    eprintln!("{within} of {total} errors within 2σ ({frac:.3}); mean z² {mean_z2:.3} (1 when honest)");
+    assert!((0.88..=0.99).contains(&frac), "{within} of {total} within 2σ ({frac:.3})");
 }

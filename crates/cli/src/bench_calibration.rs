@@ -55,7 +55,7 @@ pub fn run(a: &CalibrationBenchArgs) -> anyhow::Result<ExitCode> {
     let unit_effects: Vec<EffectConfig> = base
         .effects
         .iter()
-        .filter(|e| e.kind == "misalignment" || e.kind == "lens_distortion")
+        .filter(|e| matches!(e.kind.as_str(), "misalignment" | "lens_distortion" | "intrinsics"))
         .cloned()
         .collect();
     let panorama =
@@ -104,8 +104,8 @@ pub fn run(a: &CalibrationBenchArgs) -> anyhow::Result<ExitCode> {
             cy: truth.camera.cy,
             k1: truth.camera.k1,
             k2: truth.camera.k2,
-            p1: 0.0,
-            p2: 0.0,
+            p1: truth.camera.p1,
+            p2: truth.camera.p2,
             rotation_deg: truth.mirror_pose.rotation_deg,
             decenter_mm: truth.mirror_pose.decenter_mm,
         }
@@ -127,9 +127,7 @@ pub fn run(a: &CalibrationBenchArgs) -> anyhow::Result<ExitCode> {
                     Image { name: f.name.clone(), gray: f.gray.clone() }
                 })
                 .collect();
-            let mut fixed = [false; 13];
-            fixed[5] = true;
-            fixed[6] = true;
+            let fixed = [false; 13];
             let t0 = std::time::Instant::now();
             let out = calibrate_images(&scene.restorer.rig, &board, &pick, fixed, outline, &|_| {});
             let secs = t0.elapsed().as_secs_f64();

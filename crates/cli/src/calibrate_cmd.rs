@@ -43,17 +43,17 @@ pub struct CalibrateArgs {
     json: bool,
     /// Hold these parameters at the config's values, comma-separated: focal_px, cx, cy, k1, k2,
     /// p1, p2, rx, ry, rz, dx, dy, dz, or the groups rotation, decenter, distortion, tangential,
-    /// intrinsics. p1 and p2 are held unless --free names them.
+    /// intrinsics. Every parameter is estimated unless named here.
     #[arg(long, default_value = "")]
     fix: String,
-    /// Estimate these too (only p1, p2 / tangential are held by default).
+    /// Estimate these even where a group in --fix names them (`--fix distortion --free k1`).
     #[arg(long, default_value = "")]
     free: String,
     /// Leave out the lens's image circle (where the mirror's image ends at the lens, measured in
     /// every image), which the adjustment otherwise adds from its second round: it pins the
     /// principal point, which the corners alone barely separate from the mirror's yaw and
-    /// decentre (on the simulated sweep: within 0.1 px with it, up to 19 px off without;
-    /// docs/calibration.md). For images where the mirror's edge is not seen cleanly.
+    /// decentre (from the nominal config, 3–5 noisy views: within 0.13 px with it, up to 3.3 px
+    /// off without; docs/calibration.md). For images where the mirror's edge is not seen cleanly.
     #[arg(long, conflicts_with = "outline")]
     no_outline: bool,
     /// The image circle in the adjustment: the default (kept for scripts written when it was
@@ -139,14 +139,15 @@ pub fn run(a: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         }
     }
     let board = Checkerboard::parse(a.target.as_deref().unwrap_or_default())?;
+    // Nothing is held by default: a real lens has some tangential distortion, and holding p1/p2
+    // at 0 against a unit with p1 = 3e-4 put the principal point 11 σ off in a 6-view run.
     let mut fixed = [false; 13];
-    parse_fixed("tangential", &mut fixed)?;
+    parse_fixed(&a.fix, &mut fixed)?;
     let mut freed = [false; 13];
     parse_fixed(&a.free, &mut freed)?;
     for (f, free) in fixed.iter_mut().zip(freed) {
         *f &= !free;
     }
-    parse_fixed(&a.fix, &mut fixed)?;
     let (cam_w, cam_h) = (guess.camera().width(), guess.camera().height());
     let mut images = Vec::new();
     let mut unreadable = Vec::new();
@@ -291,6 +292,7 @@ fn report_json(c: &Calibration, failed: &[(String, String)]) -> serde_json::Valu
     serde_json::json!({
         "rms_px": c.rms_px,
         "outline": {"rays": c.outline_rays, "rms_px": c.outline_rms_px},
+        "groups": c.groups,
         "images": c.images,
         "skipped": failed.iter().map(|(p, e)| serde_json::json!({"path": p, "error": e})).collect::<Vec<_>>(),
         "params": unit_json(&c.unit),
@@ -322,11 +324,24 @@ fn print_report(c: &Calibration, failed: &[(String, String)]) {
     for (p, e) in failed {
         println!("{p:<48}    skipped: {e}");
     }
+    println!(
+        "\n{:<10} {:>9} {:>10} {:>14} {:>11}",
+        "residuals", "count", "RMS (px)", "noise σ (px)", "redundancy"
+    );
+    for g in &c.groups {
+        println!(
+            "{:<10} {:>9} {:>10.4} {:>14.4} {:>11.1}",
+            g.name, g.residuals, g.rms_px, g.sigma_px, g.redundancy
+        );
+    }
     print_params(
         &c.unit,
         &c.stddev,
         &c.fixed,
-        &format!("1 σ, with the n − k correction: n = {}, k = {}", c.n_residuals, c.n_params),
+        &format!(
+            "1 σ, each kind of residual weighted by its own estimated noise: n = {}, k = {}",
+            c.n_residuals, c.n_params
+        ),
     );
     if !c.converged {
         println!("\nwarning: the adjustment stopped without converging (no step lowered the error): the estimate may be poor; add views, or --fix one of each correlated pair");

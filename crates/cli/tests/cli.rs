@@ -636,7 +636,7 @@ fn calibrate_measures_a_unit_from_simulated_frames() {
     let out_toml = dir.join("CALIBRATED.toml");
     let config = repo_file("deploy/hd-720p.toml");
     let run = mirrorview()
-        .args(["calibrate", "--config", &config, "--target", "checkerboard:7x4:30", "--json", "--fix", "k2"])
+        .args(["calibrate", "--config", &config, "--target", "checkerboard:7x4:30", "--json"])
         .args(&images)
         .arg("--out")
         .arg(&out_toml)
@@ -667,13 +667,58 @@ fn calibrate_measures_a_unit_from_simulated_frames() {
             assert_eq!(v[key][k].as_array().map(Vec::len), Some(3), "{key}.{k}");
         }
     }
-    // The lens's image circle is in the adjustment by default.
+    // The lens's image circle is in the adjustment by default, each kind of residual with its
+    // own noise estimate.
     assert!(v["outline"]["rays"].as_u64().unwrap() > 50, "{v}");
-    // k2 held: its value the config's (0) and no spread.
-    assert_eq!((v["params"]["k2"].as_f64(), v["stddev"]["k2"].as_f64()), (Some(0.0), Some(0.0)));
-    assert!(v["fixed"].as_array().unwrap().iter().any(|f| f == "k2"));
-    // The rotation the scene rendered (0.5°, 0.3°) is seen, well beyond its spread's zero.
-    assert!((v["params"]["rotation_deg"][1].as_f64().unwrap() - 0.3).abs() < 0.05, "{v}");
+    let groups: Vec<&str> =
+        v["groups"].as_array().unwrap().iter().map(|g| g["name"].as_str().unwrap()).collect();
+    assert_eq!(groups, ["corners", "outline"], "{v}");
+    // Against the truth `sim` wrote (the unit's lens 2.35 % longer than the config's, its
+    // principal point 12.5 / 7.5 px off, its mirror 0.5° / 0.5 mm off; every parameter free —
+    // the default): each σ finite (`usable`) and each error within 3 of its σ (measured
+    // 2026-12-24: at most 1.85 σ, k2), the principal point within 0.5 px and the focal length
+    // within 0.1 % from these 6 views. (Holding p1/p2 at 0, the old default, put cx 11 σ off.)
+    let truth: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap()).unwrap();
+    let (mut checked, mut worst) = (0, 0.0f64);
+    for (k, t) in [
+        ("focal_px", &truth["camera"]["focal_px"]),
+        ("cx", &truth["camera"]["cx"]),
+        ("cy", &truth["camera"]["cy"]),
+        ("k1", &truth["camera"]["k1"]),
+        ("k2", &truth["camera"]["k2"]),
+        ("p1", &truth["camera"]["p1"]),
+        ("p2", &truth["camera"]["p2"]),
+    ]
+    .into_iter()
+    .chain((0..3).map(|i| (["rx", "ry", "rz"][i], &truth["mirror_pose"]["rotation_deg"][i])))
+    .chain((0..3).map(|i| (["dx", "dy", "dz"][i], &truth["mirror_pose"]["decenter_mm"][i])))
+    {
+        let (got, sd) = match k {
+            "rx" | "ry" | "rz" => {
+                let i = ["rx", "ry", "rz"].iter().position(|n| *n == k).unwrap();
+                (&v["params"]["rotation_deg"][i], &v["stddev"]["rotation_deg"][i])
+            }
+            "dx" | "dy" | "dz" => {
+                let i = ["dx", "dy", "dz"].iter().position(|n| *n == k).unwrap();
+                (&v["params"]["decenter_mm"][i], &v["stddev"]["decenter_mm"][i])
+            }
+            _ => (&v["params"][k], &v["stddev"][k]),
+        };
+        let (got, sd, t) = (got.as_f64().unwrap(), sd.as_f64().unwrap(), t.as_f64().unwrap());
+        eprintln!("{k}: {got} ± {sd} (truth {t}): {:.2} σ", (got - t) / sd);
+        assert!(sd.is_finite() && sd > 0.0, "{k}: σ {sd}");
+        worst = worst.max((got - t).abs() / sd);
+        checked += 1;
+    }
+    assert_eq!(checked, 13);
+    assert!(worst <= 3.0, "a parameter {worst:.2} σ off its truth");
+    let t_cam = &truth["camera"];
+    for k in ["cx", "cy"] {
+        assert!((v["params"][k].as_f64().unwrap() - t_cam[k].as_f64().unwrap()).abs() < 0.5, "{k} in {v}");
+    }
+    let f = v["params"]["focal_px"].as_f64().unwrap() / t_cam["focal_px"].as_f64().unwrap();
+    assert!((f - 1.0).abs() < 0.001, "focal off by {:.4} %", 100.0 * (f - 1.0));
     // The calibrated config: a header, the measured values, every other line kept; it loads.
     let text = std::fs::read_to_string(&out_toml).unwrap();
     assert!(text.starts_with("# calibrated by mirrorview calibrate on 20"), "{text}");
@@ -685,14 +730,26 @@ fn calibrate_measures_a_unit_from_simulated_frames() {
     assert!(d.get("unit").is_some_and(|u| !u.is_null()), "the calibrated unit's figures: {d}");
     // The text report names the parameters and the correlated ones; --no-outline leaves the
     // image circle out.
+    // `--fix rz` holds the mirror's yaw at the config's value (0, as the scene's unit has it).
     let run = mirrorview()
-        .args(["calibrate", "--config", &config, "--target", "checkerboard:7x4:30", "--no-outline"])
+        .args([
+            "calibrate",
+            "--config",
+            &config,
+            "--target",
+            "checkerboard:7x4:30",
+            "--no-outline",
+            "--fix",
+            "rz",
+        ])
         .args(&images[..6])
         .assert()
         .success();
     let report = String::from_utf8_lossy(&run.get_output().stdout).to_string();
+    let rz_line = report.lines().find(|l| l.starts_with("rz ")).unwrap_or_default();
+    assert!(rz_line.contains("held") && rz_line.contains("0.000000"), "{report}");
     for want in
-        ["RMS reprojection error", "focal_px", "stddev", "dz", "n − k", "the mirror's outline: not used"]
+        ["RMS reprojection error", "focal_px", "stddev", "dz", "noise σ", "the mirror's outline: not used"]
     {
         assert!(report.contains(want), "{want:?} in\n{report}");
     }

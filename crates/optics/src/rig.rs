@@ -499,6 +499,19 @@ impl Rig {
         self.solve_posed(target, &mut Warm::default(), PRECISE_TOL_PX)
     }
 
+    /// The forward model without the unit's visibility limits — the mirror's rim and top edge, the
+    /// lens cone, the sensor's edge — on the sections' quadrics (still one section each side of
+    /// the seam), to [`PRECISE_TOL_PX`], cold: the pixel a calibration compares with a corner it
+    /// *saw*. Through an estimate still off the unit, a seen corner may lie just past the
+    /// model's rim or lens cone, where [`Self::solve_target_precise`] has no pixel, and an
+    /// adjustment that has no residual for it must reject the step (a wall in its path to the
+    /// unit). Beyond the limits the quadrics and the lens model continue smoothly, so the
+    /// residual does too. [`Solved::Unseen`] only where neither section's
+    /// quadric has a solution on its side of the seam; the pixel may lie off the sensor.
+    pub fn solve_target_unbounded(&self, target: Target) -> Solved {
+        self.solve_posed_gated(target, &mut Warm::default(), PRECISE_TOL_PX, false)
+    }
+
     /// The nominal solution's section and normalized camera coordinates, on the quadrics without
     /// the sections' bounds (a start near the rim still has one).
     fn nominal_guess(&self, target: Target) -> Option<(Section, [f64; 2])> {
@@ -606,6 +619,13 @@ impl Rig {
     }
 
     fn solve_posed(&self, target: Target, warm: &mut Warm, tol_px: f64) -> Solved {
+        self.solve_posed_gated(target, warm, tol_px, true)
+    }
+
+    /// The posed solve; `gated`: only pixels the unit sees (within the sections' bounds, the
+    /// lens cone and the sensor), else any solution on a section's side of the seam.
+    #[inline(always)]
+    fn solve_posed_gated(&self, target: Target, warm: &mut Warm, tol_px: f64, gated: bool) -> Solved {
         let Some(posed) = PosedTarget::new(self, target) else { return Solved::Unseen };
         let first = match target {
             Target::Direction(d) if d.z < 0.0 => Section::Bowl,
@@ -665,17 +685,23 @@ impl Rig {
                     };
                     warm.prev = Some(WarmPoint { section, guess, sol: x, j });
                     let ray = Vec3::new(x[0], 1.0, -x[1]);
+                    let this_side = match section {
+                        Section::Cylinder => hit_m.z >= 0.0,
+                        Section::Bowl => hit_m.z < 0.0,
+                    };
+                    if !gated {
+                        if this_side {
+                            return self.finish(section, x, false);
+                        }
+                        continue;
+                    }
                     if self.mirror.in_bounds(section, hit_m) && self.in_lens(ray) {
-                        return self.finish(section, x);
+                        return self.finish(section, x, true);
                     }
                     // Out of this section's bounds across the seam (a cylinder point below it,
                     // a bowl point above it): the other section may see it. Past the rim, the
                     // top edge or the lens: nothing does.
-                    let across_seam = match section {
-                        Section::Cylinder => hit_m.z < 0.0,
-                        Section::Bowl => hit_m.z >= 0.0,
-                    };
-                    if !across_seam || !self.in_lens(ray) {
+                    if this_side || !self.in_lens(ray) {
                         return Solved::Unseen;
                     }
                 }
@@ -788,12 +814,12 @@ impl Rig {
     }
 
     /// Normalized undistorted camera coordinates → the sensor pixel (distortion applied), if on
-    /// the sensor.
-    fn finish(&self, section: Section, x: [f64; 2]) -> Solved {
+    /// the sensor (or anywhere, `on_sensor` false).
+    fn finish(&self, section: Section, x: [f64; 2], on_sensor: bool) -> Solved {
         let cam = &self.camera;
         let (xd, yd) = cam.distortion().distort(x[0], x[1]);
         let px = [cam.cx() + cam.focal_px() * xd, cam.cy() + cam.focal_px() * yd];
-        if px[0].is_finite() && px[1].is_finite() && cam.on_sensor(px[0], px[1]) {
+        if px[0].is_finite() && px[1].is_finite() && (!on_sensor || cam.on_sensor(px[0], px[1])) {
             Solved::Pixel(section, px)
         } else {
             Solved::Unseen

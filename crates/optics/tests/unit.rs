@@ -47,14 +47,28 @@ impl PosedMirror {
     fn inside(&self, section: Section, p: Vec3) -> bool {
         let q = self.local(p);
         let hw = self.m.w_mm() / 2.0;
-        q.y > 0.0
+        self.on_side(section, p)
             && match section {
-                Section::Cylinder => q.x.abs() <= hw && q.z >= 0.0 && q.z <= self.m.h1_mm(),
-                Section::Bowl => q.x.hypot(q.z) <= hw && q.z < 0.0 && -q.z <= self.m.h2_mm(),
+                Section::Cylinder => q.x.abs() <= hw && q.z <= self.m.h1_mm(),
+                Section::Bowl => q.x.hypot(q.z) <= hw && -q.z <= self.m.h2_mm(),
             }
     }
-    /// The first crossing of the upper branch along `o + t·dir`, by stepping then bisection.
+    /// On the upper branch's half and the section's side of the seam, the rim and top edge aside.
+    fn on_side(&self, section: Section, p: Vec3) -> bool {
+        let q = self.local(p);
+        q.y > 0.0
+            && match section {
+                Section::Cylinder => q.z >= 0.0,
+                Section::Bowl => q.z < 0.0,
+            }
+    }
+    /// The first crossing of the upper branch along `o + t·dir`, by stepping then bisection,
+    /// within the section's bounds.
     fn hit(&self, section: Section, o: Vec3, dir: Vec3) -> Option<Vec3> {
+        self.crossing(section, o, dir).filter(|&p| self.inside(section, p))
+    }
+    /// ... anywhere on the quadric.
+    fn crossing(&self, section: Section, o: Vec3, dir: Vec3) -> Option<Vec3> {
         let dir = dir.normalized()?;
         // From the pinhole (inside the lower branch, F < 0) the ray enters the region between
         // the branches (F > 0), then crosses the upper branch (F < 0 beyond it): step to the
@@ -82,14 +96,22 @@ impl PosedMirror {
                 hi = mid;
             }
         }
-        let p = o + dir * (0.5 * (lo + hi));
-        self.inside(section, p).then_some(p)
+        Some(o + dir * (0.5 * (lo + hi)))
     }
     /// The world ray of camera ray `dir` from the pinhole: reflection about the gradient of F
     /// (central differences, h = 1e-5 mm: F is quadratic, so they are exact up to rounding).
     fn reflect(&self, section: Section, dir: Vec3) -> Option<(Vec3, Vec3)> {
         let o = Vec3::new(0.0, -self.m.c_mm(), 0.0);
         let p = self.hit(section, o, dir)?;
+        self.reflect_at(section, p, dir)
+    }
+    /// [`Self::reflect`] on the quadric beyond the section's bounds too (its side of the seam).
+    fn reflect_unbounded(&self, section: Section, dir: Vec3) -> Option<(Vec3, Vec3)> {
+        let o = Vec3::new(0.0, -self.m.c_mm(), 0.0);
+        let p = self.crossing(section, o, dir).filter(|&p| self.on_side(section, p))?;
+        self.reflect_at(section, p, dir)
+    }
+    fn reflect_at(&self, section: Section, p: Vec3, dir: Vec3) -> Option<(Vec3, Vec3)> {
         let h = 1e-5;
         let g = Vec3::new(
             self.f(section, p + Vec3::new(h, 0.0, 0.0)) - self.f(section, p - Vec3::new(h, 0.0, 0.0)),
@@ -431,5 +453,76 @@ fn the_precise_solve_is_the_same_pixel_solved_further() {
     assert!(scale > 1.0, "the pixel moves with the pose: {d3:?} px/°");
     for d in [d4, d5] {
         assert!((d[0] - d3[0]).hypot(d[1] - d3[1]) <= 1e-4 * scale, "{d3:?} vs {d:?}");
+    }
+}
+
+/// `solve_target_unbounded` (what a calibration compares seen corners with): where the unit sees
+/// the target, the same pixel as `solve_target_precise` (within 1e-6 px: both stop below
+/// `PRECISE_TOL_PX`, the nominal rig's closed form against Newton's); beyond the rim, the top
+/// edge, the lens cone and the sensor — targets out to ±125° of azimuth and −80…+35° of
+/// elevation — a pixel whose world ray, reflected independently off the unbounded quadric on
+/// its side of the seam, meets the target (within `AGREE_RAD`), never a NaN; and a row of
+/// targets crossing the cylinder's side edge (0.5° apart, ~1.3 px) gives pixels without a step
+/// there: the row's third differences stay below 5e-3 px (measured ≤ 1.1e-3 px: the curve's own
+/// bending; a jump of J px at the edge would show as ~J).
+#[test]
+fn the_unbounded_solve_continues_past_the_units_limits() {
+    let dist = Distortion::new(-0.1, 0.02, 3e-4, -2e-4).unwrap();
+    for (rot, dec) in
+        [([0.0; 3], [0.0; 3]), ([0.8, -0.6, 0.4], [0.7, -0.5, 0.3]), ([5.0, -5.0, 5.0], [5.0, -5.0, 5.0])]
+    {
+        let r = rig(rot, dec, dist);
+        let posed = PosedMirror::new(rot, dec);
+        let mut rng = Rng(17);
+        let (mut same, mut beyond) = (0, 0);
+        for k in 0..1500 {
+            let e = dir_from_lon_lat(rng.range(-2.18, 2.18), rng.range(-1.4, 0.61));
+            let t =
+                if k % 2 == 0 { Target::Direction(e) } else { Target::Point(e * rng.range(200.0, 2000.0)) };
+            let free = r.solve_target_unbounded(t);
+            if let Solved::Pixel(_, p) = free {
+                assert!(p[0].is_finite() && p[1].is_finite(), "{t:?}: {p:?}");
+            }
+            match (r.solve_target_precise(t), free) {
+                (Solved::Pixel(sa, pa), Solved::Pixel(sb, pb)) => {
+                    assert_eq!(sa, sb, "{rot:?} {t:?}");
+                    assert!(
+                        (pa[0] - pb[0]).abs() < 1e-6 && (pa[1] - pb[1]).abs() < 1e-6,
+                        "{t:?}: {pa:?} vs {pb:?}"
+                    );
+                    same += 1;
+                }
+                (Solved::Pixel(..), b) => panic!("{rot:?} {t:?}: seen, but unbounded gives {b:?}"),
+                (_, Solved::Pixel(s, p)) => {
+                    let (hit, w) = posed
+                        .reflect_unbounded(s, ray_of_pixel(&r, p))
+                        .unwrap_or_else(|| panic!("{rot:?} {t:?}: {p:?} meets no quadric on its side"));
+                    let want = match t {
+                        Target::Direction(d) => d,
+                        Target::Point(q) => q - hit,
+                    };
+                    assert!(angle(w, want) <= AGREE_RAD, "{rot:?} {t:?}: {:e} rad", angle(w, want));
+                    beyond += 1;
+                }
+                _ => {}
+            }
+        }
+        eprintln!("{rot:?}: {same} seen (the same pixel), {beyond} past the limits");
+        assert!(same > 300 && beyond > 100, "{rot:?}: {same} seen, {beyond} beyond");
+        // A row across the cylinder's side edge (azimuth 95°…120°, the edge at ~107°).
+        let px: Vec<[f64; 2]> = (0..=50)
+            .map(|i| {
+                let lon = (95.0 + 0.5 * f64::from(i)).to_radians();
+                r.solve_target_unbounded(Target::Direction(dir_from_lon_lat(lon, 0.2))).pixel().unwrap()
+            })
+            .collect();
+        let d2: Vec<f64> = px
+            .windows(3)
+            .map(|w| (w[0][0] - 2.0 * w[1][0] + w[2][0]).hypot(w[0][1] - 2.0 * w[1][1] + w[2][1]))
+            .collect();
+        let d3: Vec<f64> = d2.windows(2).map(|w| (w[1] - w[0]).abs()).collect();
+        let worst = d3.iter().copied().fold(0.0, f64::max);
+        eprintln!("{rot:?}: the row's third differences ≤ {worst:.2e} px");
+        assert!(worst < 5e-3, "{rot:?}: a step of {worst} px along the row");
     }
 }

@@ -170,6 +170,7 @@ function renderBlindSpot() {
 // The tracked objects' outlines on the shown view (rectangles the server projected through the
 // view's exact inverse), only while the monitor's status is fresh.
 function drawOutlines(view) {
+  mv.drawnOutlines = [];
   const b = mv.blindSpot;
   if (!b || mv.blindSpotAt === null || nowMs() - mv.blindSpotAt > BLIND_SPOT_STALE_MS) return;
   for (const side of ['left', 'right']) {
@@ -181,6 +182,7 @@ function drawOutlines(view) {
       ctx.lineWidth = Math.max(2, canvas.width / 320);
       ctx.strokeStyle = s.state === 'alert' ? '#f00' : o.in_blind ? '#fc0' : '#0cf';
       ctx.strokeRect(r[0], r[1], r[2] - r[0], r[3] - r[1]);
+      mv.drawnOutlines.push({ side, box: r, color: ctx.strokeStyle });
       ctx.fillStyle = ctx.strokeStyle;
       ctx.font = `${Math.max(12, canvas.width / 40)}px system-ui`;
       ctx.fillText(`${o.x_m.toFixed(1)} m`, r[0] + 2, Math.max(12, r[1] - 4));
@@ -304,8 +306,9 @@ async function pump() {
   }
 }
 
-// The shown frame as a PNG, with its metadata (tests compare it with a gRPC frame).
-mv.snapshot = () => ({ meta: mv.last, png: canvas.toDataURL('image/png') });
+// The shown frame as a PNG, with its metadata (tests compare it with a gRPC frame) and the
+// outlines drawn on it (side, box, colour: the boxes of the status the frame was drawn with).
+mv.snapshot = () => ({ meta: mv.last, outlines: mv.drawnOutlines || [], png: canvas.toDataURL('image/png') });
 
 document.addEventListener('keydown', (e) => {
   if (e.ctrlKey || e.metaKey || e.altKey) return;

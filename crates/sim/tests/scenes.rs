@@ -325,15 +325,20 @@ fn calibration_boards_render_where_their_truth_says() {
     let s = SceneConfig::load(&path).unwrap();
     let truth = s.truth(&[(1, "f1".into()), (7, "f7".into())]);
     assert_eq!((truth.mirror_pose.rotation_deg, truth.camera.k1), ([0.5, 0.3, 0.0], -0.1));
-    // The unit as rendered, as a rig.
-    let cam = s
-        .restorer
-        .rig
-        .camera()
-        .with_distortion(
-            mirrorview_optics::Distortion::new(truth.camera.k1, truth.camera.k2, 0.0, 0.0).unwrap(),
-        )
-        .unwrap();
+    // The unit as rendered, as a rig: the truth's lens (not the optics file's), the mirror posed.
+    let (tc, nominal) = (&truth.camera, s.restorer.rig.camera());
+    assert!((tc.focal_px / nominal.focal_px() - 1.0).abs() > 0.02, "the unit's lens is not the config's");
+    let cam = mirrorview_optics::Camera::new(
+        tc.focal_px,
+        tc.cx,
+        tc.cy,
+        nominal.width(),
+        nominal.height(),
+        nominal.lens_half_fov().map(f64::to_degrees),
+    )
+    .unwrap()
+    .with_distortion(mirrorview_optics::Distortion::new(tc.k1, tc.k2, tc.p1, tc.p2).unwrap())
+    .unwrap();
     let pose =
         mirrorview_optics::MirrorPose::new(truth.mirror_pose.rotation_deg, truth.mirror_pose.decenter_mm)
             .unwrap();
