@@ -1081,6 +1081,16 @@ pub fn calibrate_images(
     use_outline: bool,
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<Outcome> {
+    // The same image twice adds no information but counts twice: its corners' noise would read
+    // as agreement and shrink every σ. Refused by name (pixel for pixel: a re-saved copy too).
+    for (k, b) in images.iter().enumerate() {
+        if let Some(a) = images[..k].iter().find(|a| a.gray == b.gray) {
+            return Err(Error::BadObservation {
+                name: b.name.clone(),
+                why: format!("the same image as {} (pixel for pixel): a duplicate view is refused", a.name),
+            });
+        }
+    }
     let mut model = *guess;
     // The mirror's outline, the same in every image: measured in each, the median kept.
     let outline = if use_outline {

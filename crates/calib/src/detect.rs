@@ -87,7 +87,7 @@ impl Checkerboard {
 }
 
 /// A grey image (`f32`, 0–255), row-major.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct Gray {
     /// Width.
     pub width: usize,

@@ -376,6 +376,18 @@ fn bad_input_gives_named_errors() {
         other => panic!("{other}"),
     }
     assert!(err.to_string().contains("3 needed"), "{err}");
+    // The same image twice: refused by name, before any detection.
+    let twice = vec![
+        Image { name: "frame 7".into(), gray: d.frames()[7].clone() },
+        Image { name: "frame 8".into(), gray: d.frames()[8].clone() },
+        Image { name: "copy of frame 7".into(), gray: d.frames()[7].clone() },
+    ];
+    let err = calibrate_images(&nominal, &board(), &twice, fixed, true, &|_| {}).err().unwrap();
+    assert!(
+        matches!(&err, Error::BadObservation { name, .. } if name == "copy of frame 7")
+            && err.to_string().contains("the same image as frame 7"),
+        "{err}"
+    );
     // Corners that are not the board's (shuffled): the adjustment says it does not fit.
     let mut obs: Vec<Observation> =
         (0..4).map(|k| Observation::new(format!("f{k}"), true_corners(d, k + 6))).collect();
