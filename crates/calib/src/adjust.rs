@@ -218,9 +218,10 @@ pub struct ResidualGroup {
     pub name: &'static str,
     /// Residuals.
     pub residuals: usize,
-    /// Their RMS (px).
+    /// Their RMS (px), per residual: for the corners per coordinate (the corner RMS of
+    /// [`Calibration::rms_px`], a distance, is √2 of it for round noise).
     pub rms_px: f64,
-    /// Their noise level as the fit estimates it (px): `√(WSSR_g / r_g)` with `r_g` the group's
+    /// Their noise level as the fit estimates it (px, per residual as `rms_px`): `√(WSSR_g / r_g)` with `r_g` the group's
     /// share of the redundancy; NaN where that share is below 1 (nothing left to measure it).
     pub sigma_px: f64,
     /// The group's share of the redundancy `n − k`.
@@ -412,7 +413,23 @@ struct Problem<'a> {
     stalled: std::sync::atomic::AtomicBool,
 }
 
-impl Problem<'_> {
+impl<'a> Problem<'a> {
+    /// The corner adjustment of every image over `free` and the boards' poses, no outline: what
+    /// each use below starts from, changing the fields it needs.
+    fn corners(base: &'a Rig, board: &'a Checkerboard, obs: &'a [Observation], free: Vec<usize>) -> Self {
+        Problem {
+            base,
+            board,
+            obs,
+            free,
+            boards_free: true,
+            only: None,
+            boundary: None,
+            outline_scale: 1.0,
+            stalled: Default::default(),
+        }
+    }
+
     fn images(&self) -> Vec<usize> {
         match self.only {
             Some(b) => vec![b],
@@ -542,8 +559,9 @@ impl Problem<'_> {
     }
 
     /// Levenberg–Marquardt with Huber weights (IRLS): `(JᵀWJ + λ·diag(JᵀWJ)) δ = −JᵀWr`.
-    /// Returns the final state, iterations, the normal matrix at the solution, and residuals.
-    fn solve(&self, mut s: State) -> Result<(State, usize, Vec<f64>, Vec<f64>)> {
+    /// Returns the final state, iterations and residuals (the covariance is the caller's, from
+    /// the Jacobian at that state).
+    fn solve(&self, mut s: State) -> Result<(State, usize, Vec<f64>)> {
         let k = self.n_params();
         let flat = |r: Vec<Vec<f64>>| r.into_iter().flatten().collect::<Vec<f64>>();
         let mut r = flat(self.residuals(&s).ok_or_else(|| Error::Diverged {
@@ -553,7 +571,6 @@ impl Problem<'_> {
         let mut c = cost(&r);
         let mut lambda = 1e-3;
         let mut iters = 0;
-        let mut normal = vec![0.0; k * k];
         for it in 0..MAX_ITERS {
             iters = it + 1;
             let (j, rows) = self.jacobian(&s).ok_or_else(|| Error::Diverged {
@@ -561,8 +578,7 @@ impl Problem<'_> {
                 last_rms_px: rms(&r),
             })?;
             let w: Vec<f64> = r.chunks_exact(2).map(|p| huber_w(p[0], p[1])).collect();
-            let (a, g) = normal_equations(&j, rows, k, &r, &w);
-            normal = a.clone();
+            let (a, g, _) = covariance::weighted_normal(&j, k, &r, &w, &(0..rows));
             let mut improved = false;
             while lambda < 1e12 {
                 let mut m = a.clone();
@@ -591,7 +607,7 @@ impl Problem<'_> {
                             lambda = (lambda / 3.0).max(1e-9);
                             improved = true;
                             if rel < 1e-12 && !damped {
-                                return Ok((s, iters, normal, r));
+                                return Ok((s, iters, r));
                             }
                             break;
                         }
@@ -605,46 +621,20 @@ impl Problem<'_> {
                 // gradient is tiny, else a failure to descend.
                 let gmax = g.iter().fold(0.0f64, |m, v| m.max(v.abs()));
                 if gmax < 1e-6 * c.max(1e-12).sqrt() + 1e-9 {
-                    return Ok((s, iters, normal, r));
+                    return Ok((s, iters, r));
                 }
                 if rms(&r) < 1.0 {
                     // Stuck in a narrow valley (the principal point, the mirror's yaw and its
                     // decentre nearly trade off): the result stands, flagged.
                     self.stalled.store(true, std::sync::atomic::Ordering::Relaxed);
-                    return Ok((s, iters, normal, r));
+                    return Ok((s, iters, r));
                 }
                 return Err(Error::Diverged { why: "no step lowers the error".into(), last_rms_px: rms(&r) });
             }
         }
         self.stalled.store(true, std::sync::atomic::Ordering::Relaxed);
-        Ok((s, iters, normal, r))
+        Ok((s, iters, r))
     }
-}
-
-/// `JᵀWJ` and `JᵀWr` (weights per corner, i.e. per residual pair).
-fn normal_equations(j: &[f64], rows: usize, k: usize, r: &[f64], w: &[f64]) -> (Vec<f64>, Vec<f64>) {
-    let mut a = vec![0.0; k * k];
-    let mut g = vec![0.0; k];
-    for row in 0..rows {
-        let wr = w[row / 2];
-        let jr = &j[row * k..(row + 1) * k];
-        for p in 0..k {
-            let v = wr * jr[p];
-            if v == 0.0 {
-                continue;
-            }
-            g[p] += v * r[row];
-            for q in p..k {
-                a[p * k + q] += v * jr[q];
-            }
-        }
-    }
-    for p in 0..k {
-        for q in 0..p {
-            a[p * k + q] = a[q * k + p];
-        }
-    }
-    (a, g)
 }
 
 /// A board's pose from the rays of its corners through `rig`: a homography from the board plane to
@@ -748,18 +738,8 @@ fn initial_state(initial: &Rig, board: &Checkerboard, obs: &[Observation]) -> Re
     let u0 = Unit::of_rig(initial).to_vec();
     let mut state = State { u: u0, boards };
     for b in 0..obs.len() {
-        let prob = Problem {
-            base: initial,
-            board,
-            obs,
-            free: Vec::new(),
-            boards_free: true,
-            only: Some(b),
-            boundary: None,
-            outline_scale: 1.0,
-            stalled: Default::default(),
-        };
-        let (s, _, _, _) = prob.solve(state.clone()).map_err(|e| match e {
+        let prob = Problem { only: Some(b), ..Problem::corners(initial, board, obs, Vec::new()) };
+        let (s, _, _) = prob.solve(state.clone()).map_err(|e| match e {
             Error::Diverged { why, last_rms_px } => Error::Diverged {
                 why: format!("{}: fitting the board's pose: {why}", obs[b].name),
                 last_rms_px,
@@ -855,16 +835,14 @@ pub fn calibrate(
     // boards determine best; the full set on the corners (the outline through a guess that far
     // off pulled a unit into a false minimum at 0.53 px); last, below, everything together.
     for (sub, outline_only) in start_stages(&free, rays.is_some()) {
-        let prob = Problem {
-            base: initial,
-            board,
-            obs: if outline_only { &[] } else { obs },
-            free: sub,
-            boards_free: !outline_only,
-            only: None,
-            boundary: if outline_only { rays.as_ref().map(|(r, c)| (r.as_slice(), *c)) } else { None },
-            outline_scale: 1.0,
-            stalled: Default::default(),
+        let prob = if outline_only {
+            Problem {
+                boards_free: false,
+                boundary: rays.as_ref().map(|(r, c)| (r.as_slice(), *c)),
+                ..Problem::corners(initial, board, &[], sub)
+            }
+        } else {
+            Problem::corners(initial, board, obs, sub)
         };
         // A stage that does not descend leaves the start as it was: the full adjustment decides.
         if let Ok((s, ..)) = prob.solve(state.clone()) {
@@ -872,15 +850,8 @@ pub fn calibrate(
         }
     }
     let mut prob = Problem {
-        base: initial,
-        board,
-        obs,
-        free: free.clone(),
-        boards_free: true,
-        only: None,
         boundary: rays.as_ref().map(|(r, c)| (r.as_slice(), *c)),
-        outline_scale: 1.0,
-        stalled: Default::default(),
+        ..Problem::corners(initial, board, obs, free.clone())
     };
     let n_corner = 2 * obs.iter().map(|o| o.corners.len()).sum::<usize>();
     // Solve, estimate each group's noise (variance components), and while the outline's weight
@@ -889,7 +860,7 @@ pub fn calibrate(
     let mut iterations = 0;
     let (r_all, est, k) = loop {
         prob.stalled.store(false, std::sync::atomic::Ordering::Relaxed);
-        let (s, it, _, r_all) = prob.solve(state)?;
+        let (s, it, r_all) = prob.solve(state)?;
         state = s;
         iterations += it;
         let corners_rms = rms(&r_all[..n_corner]);
@@ -1254,17 +1225,7 @@ pub mod bench_support {
         }
 
         fn problem(&self) -> Problem<'_> {
-            Problem {
-                base: &self.base,
-                board: &self.board,
-                obs: &self.obs,
-                free: self.free.clone(),
-                boards_free: true,
-                only: None,
-                boundary: None,
-                outline_scale: 1.0,
-                stalled: Default::default(),
-            }
+            Problem::corners(&self.base, &self.board, &self.obs, self.free.clone())
         }
 
         /// Unknowns.
@@ -1382,7 +1343,7 @@ pub mod bench_support {
 
         /// Ours from the same start: the unit, iterations, the RMS (px).
         pub fn solve_own(&self) -> Result<([f64; 13], usize, f64)> {
-            let (s, it, _, r) = self.problem().solve(self.start.clone())?;
+            let (s, it, r) = self.problem().solve(self.start.clone())?;
             Ok((s.u, it, rms(&r)))
         }
     }

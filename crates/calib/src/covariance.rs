@@ -51,10 +51,18 @@ pub struct Estimate {
     pub groups: Vec<Component>,
 }
 
-/// The weighted normal matrix `JᵀWJ` of `rows` (whole pairs) of the row-major Jacobian `j`
-/// (`k` columns), with `w` per pair, and the Huber-weighted sum of squares of `r` there.
-fn group_normal(j: &[f64], k: usize, r: &[f64], w: &[f64], rows: &Range<usize>) -> (Vec<f64>, f64) {
+/// The weighted normal equations of `rows` (whole pairs) of the row-major Jacobian `j` (`k`
+/// columns) with `w` per pair: `JᵀWJ`, `JᵀWr`, and the weighted sum of squares `Σ w r²` there.
+/// The adjustment's step solves them over every row; the variance estimate takes each group's.
+pub fn weighted_normal(
+    j: &[f64],
+    k: usize,
+    r: &[f64],
+    w: &[f64],
+    rows: &Range<usize>,
+) -> (Vec<f64>, Vec<f64>, f64) {
     let mut a = vec![0.0; k * k];
+    let mut g = vec![0.0; k];
     let mut wssr = 0.0;
     for row in rows.clone() {
         let wr = w[row / 2];
@@ -65,6 +73,7 @@ fn group_normal(j: &[f64], k: usize, r: &[f64], w: &[f64], rows: &Range<usize>) 
             if v == 0.0 {
                 continue;
             }
+            g[p] += v * r[row];
             for q in p..k {
                 a[p * k + q] += v * jr[q];
             }
@@ -75,7 +84,7 @@ fn group_normal(j: &[f64], k: usize, r: &[f64], w: &[f64], rows: &Range<usize>) 
             a[p * k + q] = a[q * k + p];
         }
     }
-    (a, wssr)
+    (a, g, wssr)
 }
 
 /// Estimates each group's variance and the parameters' covariance from the Jacobian `j`
@@ -84,18 +93,27 @@ fn group_normal(j: &[f64], k: usize, r: &[f64], w: &[f64], rows: &Range<usize>) 
 /// passes at most; it converges in a few). The estimate of the parameters does not change here:
 /// the caller re-weights and re-solves when the variances moved far from the weights it used.
 pub fn estimate(j: &[f64], k: usize, r: &[f64], w: &[f64], groups: &[Group]) -> Estimate {
-    let parts: Vec<(Vec<f64>, f64)> = groups.iter().map(|g| group_normal(j, k, r, w, &g.rows)).collect();
-    let mut v: Vec<f64> = vec![1.0; groups.len()];
-    let mut comps = Vec::new();
-    let mut cov = None;
-    for _ in 0..50 {
+    let parts: Vec<(Vec<f64>, f64)> = groups
+        .iter()
+        .map(|g| {
+            let (a, _, wssr) = weighted_normal(j, k, r, w, &g.rows);
+            (a, wssr)
+        })
+        .collect();
+    // N = Σ N_g / v_g.
+    let combined = |v: &[f64]| {
         let mut n = vec![0.0; k * k];
-        for ((a, _), vg) in parts.iter().zip(&v) {
+        for ((a, _), vg) in parts.iter().zip(v) {
             for (x, y) in n.iter_mut().zip(a) {
                 *x += y / vg;
             }
         }
-        let Some(inv) = spd_inverse(&n, k) else {
+        n
+    };
+    let mut v: Vec<f64> = vec![1.0; groups.len()];
+    let mut comps = Vec::new();
+    for _ in 0..50 {
+        let Some(inv) = spd_inverse(&combined(&v), k) else {
             return Estimate { cov: None, groups: Vec::new() };
         };
         comps = groups
@@ -114,22 +132,13 @@ pub fn estimate(j: &[f64], k: usize, r: &[f64], w: &[f64], groups: &[Group]) -> 
             comps.iter().zip(&v).map(|(c, vg)| if c.variance > 0.0 { c.variance } else { *vg }).collect();
         let moved = next.iter().zip(&v).map(|(a, b)| ((a - b) / b).abs()).fold(0.0, f64::max);
         v = next;
-        cov = Some(inv);
         if moved < 1e-6 {
             break;
         }
     }
     // The covariance with the final variances.
-    let mut n = vec![0.0; k * k];
-    for ((a, _), vg) in parts.iter().zip(&v) {
-        for (x, y) in n.iter_mut().zip(a) {
-            *x += y / vg;
-        }
-    }
-    if let Some(inv) = spd_inverse(&n, k) {
-        cov = Some(inv);
-    }
-    Estimate { cov: cov.filter(|c| c.iter().all(|x| x.is_finite())), groups: comps }
+    let cov = spd_inverse(&combined(&v), k).filter(|c| c.iter().all(|x| x.is_finite()));
+    Estimate { cov, groups: comps }
 }
 
 #[cfg(test)]

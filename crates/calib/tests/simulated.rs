@@ -516,7 +516,6 @@ fn few_noisy_views_calibrate() {
             assert_eq!(c.images.len(), v as usize, "{what}: boards lost: {:?}", out.skipped);
             assert!(c.rms_px <= 0.15, "{what}: RMS {}", c.rms_px);
             let (got, sd) = (c.unit.to_vec(), c.stddev.to_vec());
-            // With the outline: twice the noise-free targets; without: what few views give.
             // 3× the largest error of 3 and 5 views measured 2026-12-24 (in brackets).
             let bound = |p: usize| match (outline, PARAMS[p]) {
                 (true, "focal_px") => 1.2,           // (0.41 px)
