@@ -751,6 +751,38 @@ fn initial_state(initial: &Rig, board: &Checkerboard, obs: &[Observation]) -> Re
     Ok(state)
 }
 
+/// Boards whose planes differ in direction by less than this (degrees) count as one orientation.
+pub const MIN_ORIENTATION_DEG: f64 = 5.0;
+
+/// The views' boards must lie in at least 3 planes of different direction: a plane's image
+/// constrains the intrinsics by 2 equations through its direction only (Zhang 2000: a board
+/// moved parallel to itself adds none), so with the focal length and the principal point free,
+/// parallel boards leave them undetermined however many there are. Counted greedily: a board is
+/// a new orientation when its normal is [`MIN_ORIENTATION_DEG`] or more from each one kept.
+fn orientations_suffice(boards: &[BoardPose], obs: &[Observation]) -> Result<()> {
+    let normal = |b: &BoardPose| Vec3::new(b.r.m[0][2], b.r.m[1][2], b.r.m[2][2]);
+    let cos_min = MIN_ORIENTATION_DEG.to_radians().cos();
+    let mut kept: Vec<(Vec3, Vec<&str>)> = Vec::new();
+    for (b, o) in boards.iter().zip(obs) {
+        let n = normal(b);
+        match kept.iter_mut().find(|(k, _)| k.dot(n).abs() > cos_min) {
+            Some((_, names)) => names.push(&o.name),
+            None => kept.push((n, vec![&o.name])),
+        }
+    }
+    if kept.len() >= 3 {
+        return Ok(());
+    }
+    let groups: Vec<String> = kept.iter().map(|(_, names)| format!("[{}]", names.join(", "))).collect();
+    Err(Error::Degenerate {
+        why: format!(
+            "the boards lie in {} orientation(s) {} (planes within {MIN_ORIENTATION_DEG}° of each other count as one); the focal length and principal point need 3 or more: add views with the board tilted or turned by {MIN_ORIENTATION_DEG}° or more (or --fix intrinsics)",
+            kept.len(),
+            groups.join(" ")
+        ),
+    })
+}
+
 /// The start's stages (see [`calibrate`]): the parameters each frees (of those `free`), and
 /// whether it fits the outline alone (else the corners alone).
 fn start_stages(free: &[Param], outline: bool) -> Vec<(Vec<Param>, bool)> {
@@ -822,6 +854,9 @@ pub fn calibrate(
         });
     }
     let mut state = initial_state(initial, board, obs)?;
+    if intrinsics_free {
+        orientations_suffice(&state.boards, obs)?;
+    }
     // The outline's rays on the lens's image circle (see the boundary module).
     let rays =
         boundary.map(|b| (boundary::circle_rays(b), b.centre)).filter(|(r, _)| r.len() >= MIN_OUTLINE_RAYS);

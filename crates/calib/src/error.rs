@@ -31,6 +31,12 @@ pub enum Error {
         /// Why that many.
         why: String,
     },
+    /// Views that cannot determine what is free, whatever their number (boards all parallel).
+    #[error("degenerate views: {why}")]
+    Degenerate {
+        /// What is missing and what to add.
+        why: String,
+    },
     /// A `--fix` name that is not a parameter.
     #[error("--fix {name:?}: not a parameter (allowed: {allowed})")]
     BadParam {

@@ -357,6 +357,52 @@ fn a_calibrated_unit_restores_like_a_nominal_one() {
     assert!(after >= base - 0.3, "calibrated {after:.2} dB vs nominal {base:.2} dB");
 }
 
+/// Boards all parallel (one board moved parallel to itself) leave the intrinsics undetermined
+/// however many views there are: named, with what to add, before any adjustment; with one of
+/// the views turned by the scene's own pose (a different orientation) among them, still named
+/// (two orientations); held intrinsics need no orientations.
+#[test]
+fn parallel_boards_are_named_as_degenerate() {
+    let d = data();
+    let nominal = d.scene.restorer.rig;
+    let truth = &d.truth.frames[7].boards[0];
+    let r = truth.rotation_deg.map(f64::to_radians);
+    let rot = Rot3::from_yaw_pitch_roll(r[2], r[1], r[0]);
+    // In the board's plane (its x and y axes) and along its normal, mm.
+    let moved = |dx: f64, dy: f64, dz: f64| {
+        let p = Vec3::from(truth.position_mm) + rot.apply(Vec3::new(dx, dy, dz));
+        mirrorview_sim::TruthBoard { position_mm: [p.x, p.y, p.z], ..*truth }
+    };
+    let observe = |b: &mirrorview_sim::TruthBoard, name: String| {
+        let all = corners_through(b, &d.true_rig);
+        let ids: Vec<usize> = (0..all.len()).filter(|&i| all[i].is_some()).collect();
+        assert!(ids.len() >= 20, "{name}: {} corners seen", ids.len());
+        Observation { name, corners: ids.iter().map(|&i| all[i].unwrap()).collect(), ids }
+    };
+    let parallel: Vec<Observation> = [(0.0, 0.0, 0.0), (15.0, 0.0, 0.0), (0.0, 10.0, 0.0), (0.0, 0.0, 20.0)]
+        .iter()
+        .enumerate()
+        .map(|(k, &(x, y, z))| observe(&moved(x, y, z), format!("parallel {k}")))
+        .collect();
+    let err = calibrate(&nominal, &board(), &parallel, None, [false; 13]).err().unwrap();
+    let msg = err.to_string();
+    assert!(
+        matches!(err, Error::Degenerate { .. })
+            && msg.contains("1 orientation(s) [parallel 0, parallel 1, parallel 2, parallel 3]")
+            && msg.contains("add views with the board tilted or turned"),
+        "{msg}"
+    );
+    let mut two = parallel.clone();
+    two.push(observe(&d.truth.frames[8].boards[0], "frame 8".into()));
+    let msg = calibrate(&nominal, &board(), &two, None, [false; 13]).err().unwrap().to_string();
+    assert!(msg.contains("2 orientation(s)") && msg.contains("[frame 8]"), "{msg}");
+    // With the intrinsics (and the distortion) held, parallel boards place the mirror.
+    let mut held = [false; 13];
+    held[..7].iter_mut().for_each(|h| *h = true);
+    let c = calibrate(&d.true_rig, &board(), &parallel, None, held);
+    assert!(!matches!(c, Err(Error::Degenerate { .. })), "{:?}", c.err());
+}
+
 /// Input that is not a calibration: every case a clear error, never a panic.
 #[test]
 fn bad_input_gives_named_errors() {
