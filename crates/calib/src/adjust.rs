@@ -33,6 +33,31 @@ const K2: Param = 4;
 const STEP: [f64; 13] = [1e-3, 1e-3, 1e-3, 1e-6, 1e-6, 1e-7, 1e-7, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4];
 /// ... and for a board's pose: rotation (rad), translation (mm).
 const BOARD_STEP: [f64; 2] = [1e-6, 1e-4];
+/// A residual that changes by more than this (px, or the outline's scaled units) over one
+/// difference step has jumped, not moved: each step is chosen to move an image point by ~1e-3
+/// px, so this is 50 of them. A corner the mirror's seam runs beside, say, is imaged through the
+/// other section on one side of the step (pixels away); a central difference across that jump
+/// made one Jacobian entry ~1e3 times too large, and the adjustment stalled with a large
+/// gradient that no step followed (measured on random units with an off-centre field stop).
+const JUMP_PX: f64 = 0.05;
+
+/// One residual's derivative from its values a step `h` up, here and a step down: central where
+/// both sides move smoothly, one-sided where one side jumped ([`JUMP_PX`]), 0 where both did (the
+/// residual is not differentiable there; the others carry the step).
+fn derivative(up: f64, here: f64, down: f64, h: f64) -> f64 {
+    match ((up - here).abs() > JUMP_PX, (here - down).abs() > JUMP_PX) {
+        (false, false) => (up - down) / (2.0 * h),
+        (true, false) => (here - down) / h,
+        (false, true) => (up - here) / h,
+        (true, true) => 0.0,
+    }
+}
+
+/// A gradient (in the scaled units of [`Problem::solve`]'s convergence test, px) this small is
+/// the forward model's precision: it solves each corner to [`mirrorview_optics::FORWARD_TOL_PX`]
+/// (1e-6 px), so exact corners leave residuals ~1e-9 px whose slopes are noise.
+const GRADIENT_FLOOR_PX: f64 = 1e-7;
+
 /// Huber loss threshold (px): corners within it count quadratically, beyond it linearly.
 pub const HUBER_PX: f64 = 1.0;
 const MAX_ITERS: usize = 100;
@@ -485,16 +510,19 @@ impl<'a> Problem<'a> {
                 up.u[p] += h;
                 dn.u[p] -= h;
                 let (a, b) = (self.residuals(&up), self.residuals(&dn));
-                let (a, b, span) = match (a, b) {
-                    (Some(a), Some(b)) => (a, b, 2.0 * h),
-                    (Some(a), None) => (a, base.clone(), h),
-                    (None, Some(b)) => (base.clone(), b, h),
+                let (a, b) = match (a, b) {
+                    (Some(a), Some(b)) => (a, b),
+                    (Some(a), None) => (a, base.clone()),
+                    (None, Some(b)) => (base.clone(), b),
                     (None, None) => return None,
                 };
                 Some(
                     a.iter()
                         .zip(&b)
-                        .map(|(a, b)| a.iter().zip(b).map(|(a, b)| (a - b) / span).collect())
+                        .zip(&base)
+                        .map(|((a, b), c)| {
+                            a.iter().zip(b).zip(c).map(|((a, b), c)| derivative(*a, *c, *b, h)).collect()
+                        })
                         .collect(),
                 )
             })
@@ -520,14 +548,20 @@ impl<'a> Problem<'a> {
                             let minus = s.boards[b].moved([-e[0], -e[1], -e[2]], [-e[3], -e[4], -e[5]]);
                             let a = board_residuals(&rig, self.board, &plus, &self.obs[b]);
                             let z = board_residuals(&rig, self.board, &minus, &self.obs[b]);
-                            let here = || board_residuals(&rig, self.board, &s.boards[b], &self.obs[b]);
-                            let (a, z, span) = match (a, z) {
-                                (Some(a), Some(z)) => (a, z, 2.0 * h),
-                                (Some(a), None) => (a, here()?, h),
-                                (None, Some(z)) => (here()?, z, h),
+                            let here = board_residuals(&rig, self.board, &s.boards[b], &self.obs[b])?;
+                            let (a, z) = match (a, z) {
+                                (Some(a), Some(z)) => (a, z),
+                                (Some(a), None) => (a, here.clone()),
+                                (None, Some(z)) => (here.clone(), z),
                                 (None, None) => return None,
                             };
-                            Some(a.iter().zip(&z).map(|(a, z)| (a - z) / span).collect())
+                            Some(
+                                a.iter()
+                                    .zip(&z)
+                                    .zip(&here)
+                                    .map(|((a, z), c)| derivative(*a, *c, *z, h))
+                                    .collect(),
+                            )
                         })
                         .collect()
                 })
@@ -618,9 +652,14 @@ impl<'a> Problem<'a> {
             }
             if !improved {
                 // No step lowers the cost: a minimum (to the model's precision) when the
-                // gradient is tiny, else a failure to descend.
-                let gmax = g.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-                if gmax < 1e-6 * c.max(1e-12).sqrt() + 1e-9 {
+                // gradient is tiny, else a failure to descend. Tiny in each parameter's own
+                // units: `g_i / √A_ii` is the cost's slope along a step that moves the residuals
+                // by 1 (px), so the test does not mix px, degrees and mm; below 1e-6 of the
+                // residuals' norm (measured at converged noise-level fits: 1e-8–1e-7), or below
+                // the forward model's own precision on exact data.
+                let gmax =
+                    (0..k).map(|i| g[i].abs() / a[i * k + i].max(1e-300).sqrt()).fold(0.0f64, f64::max);
+                if gmax < 1e-6 * c.sqrt() + GRADIENT_FLOOR_PX {
                     return Ok((s, iters, r));
                 }
                 if rms(&r) < 1.0 {
@@ -1428,6 +1467,24 @@ mod tests {
         let mut held = good.clone();
         held.stddev.p1 = f64::INFINITY;
         held.check().unwrap();
+    }
+
+    /// The Jacobian's difference: central on a smooth residual (exact for a parabola, where a
+    /// one-sided one is not), one-sided away from a jump on either side, 0 across jumps on both.
+    #[test]
+    fn a_jump_is_not_taken_for_a_slope() {
+        let h = 1e-3;
+        let f = |x: f64| 3.0 * x + 2.0 * x * x;
+        let d = derivative(f(0.5 + h), f(0.5), f(0.5 - h), h);
+        assert!((d - 5.0).abs() < 1e-9, "{d}");
+        // A step of 3 px (a corner imaged through the other section) above, smooth below.
+        let jump = |x: f64| f(x) + if x > 0.5 + 0.5 * h { 3.0 } else { 0.0 };
+        let d = derivative(jump(0.5 + h), jump(0.5), jump(0.5 - h), h);
+        assert!((d - 5.0).abs() < 0.01, "{d}");
+        let d = derivative(f(0.5 + h), f(0.5) + 3.0, f(0.5 - h), h);
+        assert_eq!(d, 0.0);
+        // The same 3 px over the central step: 1500 times the slope.
+        assert!(((jump(0.5 + h) - jump(0.5 - h)) / (2.0 * h)).abs() > 1000.0);
     }
 
     #[test]
