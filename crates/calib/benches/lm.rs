@@ -43,15 +43,8 @@ fn setup() -> (Adjustment, [f64; 13]) {
     ];
     let true_rig = mirrorview_calib::Unit::from_vec(&t).rig(&scene.restorer.rig).unwrap();
     let board = Checkerboard::parse("checkerboard:7x4:30").unwrap();
-    let mut seed = 0x2545_f491_4f6c_dd1du64;
-    let mut gauss = move || {
-        let mut u = || {
-            seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
-            ((seed >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-        };
-        let (a, b) = (u(), u());
-        (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
-    };
+    let mut rng = mirrorview_calib::bench_support::SeededRng(0x2545_f491_4f6c_dd1d);
+    let mut gauss = move || rng.gauss();
     let obs: Vec<Observation> = (0..12)
         .map(|k| {
             let b = truth.frames[k].boards[0];

@@ -41,16 +41,24 @@ const BOARD_STEP: [f64; 2] = [1e-6, 1e-4];
 /// gradient that no step followed (measured on random units with an off-centre field stop).
 const JUMP_PX: f64 = 0.05;
 
-/// One residual's derivative from its values a step `h` up, here and a step down: central where
-/// both sides move smoothly, one-sided where one side jumped ([`JUMP_PX`]), 0 where both did (the
-/// residual is not differentiable there; the others carry the step).
-fn derivative(up: f64, here: f64, down: f64, h: f64) -> f64 {
-    match ((up - here).abs() > JUMP_PX, (here - down).abs() > JUMP_PX) {
-        (false, false) => (up - down) / (2.0 * h),
-        (true, false) => (here - down) / h,
-        (false, true) => (up - here) / h,
-        (true, true) => 0.0,
+/// One residual's derivative from its values a step `h` up, here and a step down (`None`: that
+/// side loses a corner — one right at the lens cone's or the rim's edge): central where both
+/// sides move smoothly, one-sided where one side jumped ([`JUMP_PX`]) or is missing, 0 where
+/// neither side is usable (the residual is not differentiable there; the others carry the step).
+fn derivative(up: Option<f64>, here: f64, down: Option<f64>, h: f64) -> f64 {
+    let up = up.filter(|u| (u - here).abs() <= JUMP_PX);
+    let down = down.filter(|d| (here - d).abs() <= JUMP_PX);
+    match (up, down) {
+        (Some(u), Some(d)) => (u - d) / (2.0 * h),
+        (None, Some(d)) => (here - d) / h,
+        (Some(u), None) => (u - here) / h,
+        (None, None) => 0.0,
     }
+}
+
+/// [`derivative`] of each residual of a block.
+fn differences(up: Option<&[f64]>, here: &[f64], down: Option<&[f64]>, h: f64) -> Vec<f64> {
+    (0..here.len()).map(|i| derivative(up.map(|u| u[i]), here[i], down.map(|d| d[i]), h)).collect()
 }
 
 /// A gradient (in the scaled units of [`Problem::solve`]'s convergence test, px) this small is
@@ -510,18 +518,19 @@ impl<'a> Problem<'a> {
                 up.u[p] += h;
                 dn.u[p] -= h;
                 let (a, b) = (self.residuals(&up), self.residuals(&dn));
-                let (a, b) = match (a, b) {
-                    (Some(a), Some(b)) => (a, b),
-                    (Some(a), None) => (a, base.clone()),
-                    (None, Some(b)) => (base.clone(), b),
-                    (None, None) => return None,
-                };
+                if a.is_none() && b.is_none() {
+                    return None;
+                }
                 Some(
-                    a.iter()
-                        .zip(&b)
-                        .zip(&base)
-                        .map(|((a, b), c)| {
-                            a.iter().zip(b).zip(c).map(|((a, b), c)| derivative(*a, *c, *b, h)).collect()
+                    base.iter()
+                        .enumerate()
+                        .map(|(ii, here)| {
+                            differences(
+                                a.as_ref().map(|a| &a[ii][..]),
+                                here,
+                                b.as_ref().map(|b| &b[ii][..]),
+                                h,
+                            )
                         })
                         .collect(),
                 )
@@ -538,7 +547,8 @@ impl<'a> Problem<'a> {
             let rig = Unit::from_vec(&s.u).rig(self.base).ok()?;
             let blocks: Vec<Option<Vec<Vec<f64>>>> = imgs
                 .par_iter()
-                .map(|&b| {
+                .enumerate()
+                .map(|(ii, &b)| {
                     (0..6)
                         .map(|m| {
                             let h = BOARD_STEP[m / 3];
@@ -548,20 +558,11 @@ impl<'a> Problem<'a> {
                             let minus = s.boards[b].moved([-e[0], -e[1], -e[2]], [-e[3], -e[4], -e[5]]);
                             let a = board_residuals(&rig, self.board, &plus, &self.obs[b]);
                             let z = board_residuals(&rig, self.board, &minus, &self.obs[b]);
-                            let here = board_residuals(&rig, self.board, &s.boards[b], &self.obs[b])?;
-                            let (a, z) = match (a, z) {
-                                (Some(a), Some(z)) => (a, z),
-                                (Some(a), None) => (a, here.clone()),
-                                (None, Some(z)) => (here.clone(), z),
-                                (None, None) => return None,
-                            };
-                            Some(
-                                a.iter()
-                                    .zip(&z)
-                                    .zip(&here)
-                                    .map(|((a, z), c)| derivative(*a, *c, *z, h))
-                                    .collect(),
-                            )
+                            if a.is_none() && z.is_none() {
+                                return None;
+                            }
+                            // This board's residuals here: its block of `base`.
+                            Some(differences(a.as_deref(), &base[ii], z.as_deref(), h))
                         })
                         .collect()
                 })
@@ -1274,6 +1275,30 @@ pub fn calibrate_images(
 pub mod bench_support {
     use super::*;
 
+    /// A seeded generator for the tests' and benchmarks' noise (splitmix64): the same draws on
+    /// every machine, no dependency.
+    pub struct SeededRng(pub u64);
+
+    impl SeededRng {
+        /// Uniform in `[0, 1)`.
+        pub fn uniform(&mut self) -> f64 {
+            self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+            let mut z = self.0;
+            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+            ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+        }
+        /// Uniform in `[-1, 1)`.
+        pub fn sym(&mut self) -> f64 {
+            2.0 * self.uniform() - 1.0
+        }
+        /// Standard normal (Box–Muller).
+        pub fn gauss(&mut self) -> f64 {
+            let (a, b) = (1.0 - self.uniform(), self.uniform());
+            (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
+        }
+    }
+
     /// One adjustment: the unit's free parameters, then 6 per board (a rotation vector applied
     /// on the left of the start's pose, and a translation, mm), from [`Adjustment::start`].
     pub struct Adjustment {
@@ -1475,14 +1500,19 @@ mod tests {
     fn a_jump_is_not_taken_for_a_slope() {
         let h = 1e-3;
         let f = |x: f64| 3.0 * x + 2.0 * x * x;
-        let d = derivative(f(0.5 + h), f(0.5), f(0.5 - h), h);
+        let d = derivative(Some(f(0.5 + h)), f(0.5), Some(f(0.5 - h)), h);
         assert!((d - 5.0).abs() < 1e-9, "{d}");
         // A step of 3 px (a corner imaged through the other section) above, smooth below.
         let jump = |x: f64| f(x) + if x > 0.5 + 0.5 * h { 3.0 } else { 0.0 };
-        let d = derivative(jump(0.5 + h), jump(0.5), jump(0.5 - h), h);
+        let d = derivative(Some(jump(0.5 + h)), jump(0.5), Some(jump(0.5 - h)), h);
         assert!((d - 5.0).abs() < 0.01, "{d}");
-        let d = derivative(f(0.5 + h), f(0.5) + 3.0, f(0.5 - h), h);
+        let d = derivative(Some(f(0.5 + h)), f(0.5) + 3.0, Some(f(0.5 - h)), h);
         assert_eq!(d, 0.0);
+        // A side that loses the corner: the other side's slope, whole (not halved).
+        let d = derivative(Some(f(0.5 + h)), f(0.5), None, h);
+        assert!((d - 5.0).abs() < 0.01, "{d}");
+        let d = derivative(None, f(0.5), Some(f(0.5 - h)), h);
+        assert!((d - 5.0).abs() < 0.01, "{d}");
         // The same 3 px over the central step: 1500 times the slope.
         assert!(((jump(0.5 + h) - jump(0.5 - h)) / (2.0 * h)).abs() > 1000.0);
     }

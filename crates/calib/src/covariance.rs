@@ -153,15 +153,8 @@ mod tests {
     /// normal matrix, computed here in closed form for the line (a 2 × 2 inverse written out).
     #[test]
     fn two_groups_of_a_line_fit_get_their_own_noise() {
-        let mut seed = 12345u64;
-        let mut gauss = move || {
-            let mut u = || {
-                seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
-                ((seed >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-            };
-            let (a, b) = (u(), u());
-            (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
-        };
+        let mut rng = crate::adjust::bench_support::SeededRng(12345);
+        let mut gauss = move || rng.gauss();
         let (sa, sb) = (0.01, 0.1);
         const N: usize = 500;
         let xs: Vec<f64> = (0..N).map(|i| i as f64 / 10.0).collect();

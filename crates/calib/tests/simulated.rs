@@ -730,26 +730,7 @@ fn a_board_cut_by_the_image_edge_keeps_the_corners_it_can_refine() {
 }
 
 /// A small seeded generator for the random units below (SplitMix64).
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-    }
-    /// Uniform in `[-1, 1)`.
-    fn sym(&mut self) -> f64 {
-        2.0 * self.next() - 1.0
-    }
-    /// Standard normal (Box–Muller).
-    fn gauss(&mut self) -> f64 {
-        let (a, b) = (1.0 - self.next(), self.next());
-        (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
-    }
-}
+use mirrorview_calib::bench_support::SeededRng as Rng;
 
 /// A unit as far from the config as real ones are: focal ±3 %, principal point ±15 px, k1 in
 /// −0.15…−0.05, k2 ±0.03, p1/p2 ±5e-4, the mirror's pose ±1° / ±1 mm in each axis.
