@@ -92,6 +92,8 @@ def parse_candump(path):
     """[(t s since the epoch, left, right, counter)] of CAMERA_BSM, decoded by cantools."""
     out = []
     for line in open(path):
+        if not line.endswith("\n"):
+            continue  # still being written
         parts = line.split()
         if len(parts) < 3 or "#" not in parts[2]:
             continue
@@ -184,17 +186,24 @@ def test_the_warning_follows_the_monitor_and_the_turn_signal_at_its_cycle(run):
     st = wait_for("down reported",
                   lambda: (s := stub.GetStatus(pb2.GetStatusRequest()).can_transmit).state.startswith("down") and s,
                   secs=10)
-    time.sleep(1.0)
+    # Missed cycles counted while it is down (about 10 a second; waited for, not assumed).
+    wait_for("missed cycles counted",
+             lambda: stub.GetStatus(pb2.GetStatusRequest()).can_transmit.cycles_failed >= 5, secs=30)
     if run["dump"].poll() is None:
         run["dump"].send_signal(signal.SIGINT)
     run["dump"].wait(timeout=10)
     after_path = run["dump_path"].with_name("candump-after.log")
     subprocess.run(["ip", "link", "set", "vcan0", "up"], check=True)
-    after = subprocess.Popen(["candump", "-L", f"vcan0,{MSG.frame_id:03X}:7FF"], stdout=open(after_path, "w"))
+    # Line-buffered, so the test can count what candump has seen rather than guess how long it
+    # takes to start under TCG (a fixed count of the sender's frames once left candump 14).
+    after = subprocess.Popen(["stdbuf", "-oL", "candump", "-L", f"vcan0,{MSG.frame_id:03X}:7FF"],
+                             stdout=open(after_path, "w"))
     st = wait_for("sending again",
                   lambda: (s := stub.GetStatus(pb2.GetStatusRequest()).can_transmit).state == "sending"
                   and s.frames_sent > status.frames_sent + 20 and s, secs=30)
-    assert st.cycles_failed >= 5, st  # about 10 cycles in the second it was down
+    wait_for("candump sees 20 frames after the interface came back",
+             lambda: len(parse_candump(after_path)) >= 20, secs=60)
+    assert st.cycles_failed >= 5, st
 
     # Stopped: nothing more goes out.
     run["proc"].terminate()
@@ -206,7 +215,7 @@ def test_the_warning_follows_the_monitor_and_the_turn_signal_at_its_cycle(run):
 
     before_down = parse_candump(run["dump_path"])
     up_again = parse_candump(after_path)
-    assert len(up_again) >= 15, f"{len(up_again)} frames after the interface came back"
+    assert len(up_again) >= 20, f"{len(up_again)} frames after the interface came back"
     assert all(t <= t_stopped + 0.05 for t, *_ in up_again), "frames after the service stopped"
     frames = before_down + up_again
     published = list(run["published"])
