@@ -9,7 +9,8 @@
 //! ~1e-4 relative — it only sets how fast LM converges, not where: the residual itself is exact.
 
 use mirrorview_optics::{
-    Camera, CameraConfig, Distortion, MirrorConfig, MirrorPose, PoseConfig, Rig, Rot3, Target, Vec3,
+    Camera, CameraConfig, Distortion, MirrorConfig, MirrorPose, PoseConfig, Rig, Rot3, Section, Solved,
+    Target, Vec3,
 };
 use rayon::prelude::*;
 
@@ -28,6 +29,10 @@ pub const PARAMS: [&str; 13] =
 pub type Param = usize;
 /// `k2`'s index.
 const K2: Param = 4;
+/// The mirror's rotation about its y axis (the bowl's axis of revolution).
+const RY: Param = 8;
+/// The mirror's decentre along its z axis (the cylinder's axis).
+const DZ: Param = 12;
 
 /// Central-difference steps per parameter (each moves an image point by ~1e-3 px).
 const STEP: [f64; 13] = [1e-3, 1e-3, 1e-3, 1e-6, 1e-6, 1e-7, 1e-7, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4];
@@ -823,6 +828,60 @@ fn orientations_suffice(boards: &[BoardPose], obs: &[Observation]) -> Result<()>
     })
 }
 
+/// Corners a section must show for it to count as seen (fewer, all beside the seam, may belong
+/// to either section within the start's error).
+pub const MIN_SECTION_CORNERS: usize = 4;
+
+/// Each section breaks a symmetry of the other: the cylinder is unchanged by a shift along its
+/// axis (the mirror frame's z: the decentre `dz`), the bowl by a turn about its axis of
+/// revolution (the frame's y: the rotation `ry`), and the boards' free poses take up what is
+/// left (both measured on the unit scene's boards with 0.05 px of noise: the cylinder's alone
+/// gave σ(dz) 1e5 mm, the bowl's alone a singular normal matrix until ry was held). So with
+/// that parameter free, corners through only one section are degenerate: named, with what to
+/// add. Sections as the start (`rig`, boards in its mirror frame) images the corners.
+fn sections_suffice(
+    rig: &Rig,
+    board: &Checkerboard,
+    boards: &[BoardPose],
+    obs: &[Observation],
+    free: &[Param],
+) -> Result<()> {
+    let unit = rig.pose();
+    let (mut cylinder, mut bowl) = (0, 0);
+    for (b, o) in boards.iter().zip(obs) {
+        for &k in &o.ids {
+            match rig.solve_target_unbounded(Target::Point(unit.point_to_nominal(b.point(board, k)))) {
+                Solved::Pixel(Section::Cylinder, _) => cylinder += 1,
+                Solved::Pixel(Section::Bowl, _) => bowl += 1,
+                _ => {}
+            }
+        }
+    }
+    let (seen, missing, param, symmetry) = if cylinder < MIN_SECTION_CORNERS && free.contains(&RY) {
+        (
+            "the bowl (the mirror's lower part)",
+            "the cylinder (the upper part)",
+            RY,
+            "a turn of the mirror about the bowl's axis",
+        )
+    } else if bowl < MIN_SECTION_CORNERS && free.contains(&DZ) {
+        (
+            "the cylinder (the mirror's upper part)",
+            "the bowl (the lower part)",
+            DZ,
+            "a shift of the mirror along the cylinder's axis",
+        )
+    } else {
+        return Ok(());
+    };
+    Err(Error::Degenerate {
+        why: format!(
+            "the corners are seen through {seen} only ({cylinder} through the cylinder, {bowl} through the bowl; {MIN_SECTION_CORNERS} or more count as seen): {symmetry} leaves that section as it is, so {} is undetermined; add views whose board shows in {missing} (or --fix {})",
+            PARAMS[param], PARAMS[param]
+        ),
+    })
+}
+
 /// The start's stages (see [`calibrate`]): the parameters each frees (of those `free`), and
 /// whether it fits the outline alone (else the corners alone).
 fn start_stages(free: &[Param], outline: bool) -> Vec<(Vec<Param>, bool)> {
@@ -897,6 +956,7 @@ pub fn calibrate(
     if intrinsics_free {
         orientations_suffice(&state.boards, obs)?;
     }
+    sections_suffice(initial, board, &state.boards, obs, &free)?;
     // The outline's rays on the lens's image circle (see the boundary module).
     let rays =
         boundary.map(|b| (boundary::circle_rays(b), b.centre)).filter(|(r, _)| r.len() >= MIN_OUTLINE_RAYS);

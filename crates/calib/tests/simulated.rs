@@ -396,9 +396,12 @@ fn parallel_boards_are_named_as_degenerate() {
     two.push(observe(&d.truth.frames[8].boards[0], "frame 8".into()));
     let msg = calibrate(&nominal, &board(), &two, None, [false; 13]).err().unwrap().to_string();
     assert!(msg.contains("2 orientation(s)") && msg.contains("[frame 8]"), "{msg}");
-    // With the intrinsics (and the distortion) held, parallel boards place the mirror.
+    // With the intrinsics (and the distortion) held, parallel boards place the mirror (frame
+    // 7's board is seen through the bowl only, which leaves ry undetermined: held too, see
+    // boards_through_one_section_are_named_as_degenerate).
     let mut held = [false; 13];
     held[..7].iter_mut().for_each(|h| *h = true);
+    held[8] = true;
     let c = calibrate(&d.true_rig, &board(), &parallel, None, held);
     assert!(!matches!(c, Err(Error::Degenerate { .. })), "{:?}", c.err());
 }
@@ -441,7 +444,10 @@ fn bad_input_gives_named_errors() {
         o.corners.reverse();
         o.corners.swap(0, 13);
     }
-    let err = calibrate(&nominal, &board(), &obs, None, fixed).err().unwrap();
+    // (Frames 6–9 are seen through the bowl only: ry held, else that is named first.)
+    let mut ry_held = fixed;
+    ry_held[8] = true;
+    let err = calibrate(&nominal, &board(), &obs, None, ry_held).err().unwrap();
     assert!(matches!(err, Error::Diverged { .. }), "{err}");
     assert!(err.to_string().contains("RMS"), "{err}");
     // Observations whose corners and board indices disagree: named, before any adjustment.
@@ -835,4 +841,106 @@ fn the_reported_uncertainties_cover_the_errors() {
     let mean_z2 = z2.iter().sum::<f64>() / z2.len() as f64;
     eprintln!("{within} of {total} errors within 2σ ({frac:.3}); mean z² {mean_z2:.3} (1 when honest)");
     assert!((0.88..=0.99).contains(&frac), "{within} of {total} within 2σ ({frac:.3})");
+}
+
+/// Corners through one section leave one of the mirror's pose parameters undetermined: the
+/// cylinder is unchanged by a shift along its axis (dz), the bowl by a turn about its axis of
+/// revolution (ry). Shown first from the forward model itself (independent of the adjustment):
+/// the unit with its mirror shifted 1 mm along z images the cylinder's corners at the same pixels
+/// (within 1e-6 px, the solver's precision; corners that the shifted seam moves to the other
+/// section aside) and the bowl's elsewhere, and with the mirror turned 1° about y the reverse. Then the adjustment names each case, before adjusting, with what to
+/// add; with that parameter held, the same views are accepted.
+#[test]
+fn boards_through_one_section_are_named_as_degenerate() {
+    use mirrorview_optics::{MirrorPose, Section, Solved};
+    let d = data();
+    let bd = board();
+    let unit = Rig::new(*d.true_rig.mirror(), *d.true_rig.camera());
+    let moved =
+        |rotation: [f64; 3], decenter: [f64; 3]| unit.with_pose(MirrorPose::new(rotation, decenter).unwrap());
+    // Every corner of every frame: (frame, corner, section, pixel) through `rig`.
+    let image = |rig: &Rig| -> Vec<(usize, usize, Section, [f64; 2])> {
+        let mut out = Vec::new();
+        for (k, f) in d.truth.frames.iter().enumerate() {
+            let b = &f.boards[0];
+            let r = b.rotation_deg.map(f64::to_radians);
+            let rot = Rot3::from_yaw_pitch_roll(r[2], r[1], r[0]);
+            for c in 0..bd.corners() {
+                let [x, y] = bd.point(c);
+                let p = rot.apply(Vec3::new(x, y, 0.0)) + Vec3::from(b.position_mm);
+                if let Solved::Pixel(s, px) = rig.solve_target_unbounded(Target::Point(p)) {
+                    out.push((k, c, s, px));
+                }
+            }
+        }
+        out
+    };
+    let at_rest = image(&unit);
+    let shift = |other: &[(usize, usize, Section, [f64; 2])], section: Section| -> f64 {
+        at_rest
+            .iter()
+            .filter(|a| a.2 == section)
+            .filter_map(|a| other.iter().find(|b| (b.0, b.1, b.2) == (a.0, a.1, a.2)))
+            .map(|b| {
+                let a = at_rest.iter().find(|a| (a.0, a.1) == (b.0, b.1)).unwrap();
+                (a.3[0] - b.3[0]).hypot(a.3[1] - b.3[1])
+            })
+            .fold(0.0, f64::max)
+    };
+    let dz = image(&moved([0.0; 3], [0.0, 0.0, 1.0]));
+    let ry = image(&moved([0.0, 1.0, 0.0], [0.0; 3]));
+    let (dz_cyl, dz_bowl, ry_cyl, ry_bowl) = (
+        shift(&dz, Section::Cylinder),
+        shift(&dz, Section::Bowl),
+        shift(&ry, Section::Cylinder),
+        shift(&ry, Section::Bowl),
+    );
+    eprintln!("dz 1 mm: cylinder {dz_cyl:.2e} px, bowl {dz_bowl:.2e} px; ry 1°: cylinder {ry_cyl:.2e} px, bowl {ry_bowl:.2e} px");
+    assert!(
+        dz_cyl < 1e-6 && dz_bowl > 1.0 && ry_bowl < 1e-6 && ry_cyl > 1.0,
+        "{dz_cyl} {dz_bowl} {ry_cyl} {ry_bowl}"
+    );
+
+    // The true unit's corners, 0.05 px of noise, of one section only (boards with 15 or more).
+    let through = |want: Section| -> Vec<Observation> {
+        let mut rng = mirrorview_calib::bench_support::SeededRng(7);
+        let mut out = Vec::new();
+        for k in 0..d.truth.frames.len() {
+            let mine: Vec<_> = image(&d.true_rig).into_iter().filter(|a| a.0 == k && a.2 == want).collect();
+            if mine.len() >= 15 {
+                let corners =
+                    mine.iter().map(|a| [a.3[0] + 0.05 * rng.gauss(), a.3[1] + 0.05 * rng.gauss()]).collect();
+                out.push(Observation {
+                    name: format!("frame {k}"),
+                    ids: mine.iter().map(|a| a.1).collect(),
+                    corners,
+                });
+            }
+        }
+        out
+    };
+    let nominal = d.scene.restorer.rig;
+    for (section, param, other) in [(Section::Bowl, "ry", "cylinder"), (Section::Cylinder, "dz", "bowl")] {
+        let obs = through(section);
+        assert!(obs.len() >= 6, "{section:?}: {} boards", obs.len());
+        // Everything free, and the mirror's pose alone (the lens held): named.
+        let mut lens_held = [false; 13];
+        lens_held[..7].iter_mut().for_each(|h| *h = true);
+        for (what, fixed) in [("all free", [false; 13]), ("lens held", lens_held)] {
+            let err = calibrate(&nominal, &bd, &obs, None, fixed).err().unwrap();
+            let msg = err.to_string();
+            assert!(
+                matches!(err, Error::Degenerate { .. })
+                    && msg.contains(&format!("so {param} is undetermined"))
+                    && msg.contains(&format!("add views whose board shows in the {other}")),
+                "{section:?}, {what}: {msg}"
+            );
+        }
+        // That parameter held too: the pose is determined (converged, every σ finite).
+        let mut held = lens_held;
+        held[PARAMS.iter().position(|p| *p == param).unwrap()] = true;
+        let c = calibrate(&d.true_rig, &bd, &obs, None, held)
+            .unwrap_or_else(|e| panic!("{section:?}, {param} held: {e}"));
+        c.check().unwrap_or_else(|e| panic!("{section:?}, {param} held: {e}"));
+    }
 }
