@@ -27,8 +27,10 @@ use crate::detect::Gray;
 
 /// Rays around the centre.
 pub const RAYS: usize = 180;
-/// A crossing must rise this much above the outside (grey levels).
-const MIN_CONTRAST: f64 = 25.0;
+/// A crossing must rise this fraction of the image's own range of grey ([`Gray::spread`])
+/// above the outside: 25 grey levels on the simulated unit's frames, which spread over 211 (it
+/// was a fixed 25).
+pub const OUTLINE_CONTRAST: f64 = 0.12;
 
 /// The outline as measured: per ray, its angle (radians, image axes: 0 = +u, π/2 = +v) and the
 /// radius (px) from `centre` where the mirror's image ends.
@@ -172,6 +174,7 @@ pub fn circle_residuals(rig: &Rig, centre: [f64; 2], rays: &[(f64, f64)]) -> Opt
 /// sensor first, or with no clear crossing, are left out.
 pub fn detect_boundary(img: &Gray, centre: [f64; 2]) -> Boundary {
     let (w, h) = (img.width as f64, img.height as f64);
+    let min_contrast = OUTLINE_CONTRAST * img.spread();
     let mut rays = Vec::new();
     for k in 0..RAYS {
         let th = k as f64 * std::f64::consts::TAU / RAYS as f64;
@@ -198,7 +201,7 @@ pub fn detect_boundary(img: &Gray, centre: [f64; 2]) -> Boundary {
         let mut found = None;
         while r > 0.25 * r_max {
             match at(r) {
-                Some(v) if v > out0 + MIN_CONTRAST => {
+                Some(v) if v > out0 + min_contrast => {
                     found = Some(r);
                     break;
                 }
@@ -219,7 +222,7 @@ pub fn detect_boundary(img: &Gray, centre: [f64; 2]) -> Boundary {
         else {
             continue;
         };
-        if inside - outside < MIN_CONTRAST {
+        if !(inside - outside >= min_contrast) {
             continue;
         }
         let level = 0.5 * (inside + outside);

@@ -107,6 +107,22 @@ impl Gray {
         Gray { width, height, data }
     }
 
+    /// The image's own range of grey: its 99th percentile less its 1st (over at most 2¹⁶
+    /// evenly spaced pixels), so a few hot or dead pixels do not set it. The detectors'
+    /// contrast thresholds are fractions of it ([`X_CONTRAST`], the outline's): an image
+    /// exposed darker, or with a smaller gain, is detected as the same image brighter.
+    pub fn spread(&self) -> f64 {
+        let step = (self.data.len() >> 16).max(1);
+        let mut v: Vec<f32> = self.data.iter().step_by(step).copied().filter(|v| v.is_finite()).collect();
+        if v.is_empty() {
+            return 0.0;
+        }
+        let n = v.len() - 1;
+        let hi = *v.select_nth_unstable_by(n * 99 / 100, f32::total_cmp).1;
+        let lo = *v.select_nth_unstable_by(n / 100, f32::total_cmp).1;
+        f64::from(hi - lo)
+    }
+
     #[inline]
     fn at(&self, x: usize, y: usize) -> f32 {
         self.data[y * self.width + x]
@@ -240,9 +256,20 @@ struct Candidate {
     score: f32,
 }
 
+/// An X-corner's ring must span this fraction of the panorama's own range of grey
+/// ([`Gray::spread`]) from its darkest to its lightest sample: 29 grey levels on the simulated
+/// unit's frames, whose panoramas spread over 235 (it was a fixed 30, which found no corner at
+/// all in a frame exposed 12 times darker).
+pub const X_CONTRAST: f64 = 0.125;
+
+/// The least range of grey ([`Gray::spread`]) an image must show for a board to be looked for:
+/// below it the contrast thresholds, fractions of the range, would take noise for corners.
+pub const MIN_SPREAD: f64 = 8.0;
+
 /// Saddle points of the smoothed panorama that look like a checkerboard's X.
 fn candidates(pano: &Gray) -> Vec<Candidate> {
     let s = blur(pano, 1.5);
+    let min_contrast = X_CONTRAST * pano.spread();
     let (w, h) = (s.width, s.height);
     let mut resp = vec![0.0f32; w * h];
     resp.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
@@ -283,7 +310,7 @@ fn candidates(pano: &Gray) -> Vec<Candidate> {
                     }
                 }
             }
-            if !is_max || !is_x_corner(&s, x as f64, y as f64, RING) {
+            if !is_max || !is_x_corner(&s, x as f64, y as f64, RING, min_contrast) {
                 continue;
             }
             // Sub-pixel: the peak of a parabola through the response in each direction.
@@ -304,8 +331,8 @@ fn candidates(pano: &Gray) -> Vec<Candidate> {
 }
 
 /// A circle of radius `r` around `(x, y)` crosses between dark and light exactly four times,
-/// with contrast.
-fn is_x_corner(s: &Gray, x: f64, y: f64, r: f64) -> bool {
+/// spanning `min_contrast` or more.
+fn is_x_corner(s: &Gray, x: f64, y: f64, r: f64, min_contrast: f64) -> bool {
     const N: usize = 32;
     let vals: Vec<f64> = (0..N)
         .filter_map(|k| {
@@ -317,7 +344,7 @@ fn is_x_corner(s: &Gray, x: f64, y: f64, r: f64) -> bool {
         return false;
     }
     let (lo, hi) = vals.iter().fold((f64::MAX, f64::MIN), |(lo, hi), &v| (lo.min(v), hi.max(v)));
-    if hi - lo < 30.0 {
+    if !(hi - lo >= min_contrast) {
         return false;
     }
     let mid = 0.5 * (lo + hi);
@@ -469,6 +496,9 @@ pub struct Detection {
     /// How many corners the model fit placed (`fit_corner`); the others kept the gradient
     /// condition's answer (the fit did not converge or moved too far).
     pub fitted: usize,
+    /// Board indices of the corners the grid stage did not find but predicted from their
+    /// neighbours (up to [`max_holes`]); each was then refined like the others, or lost.
+    pub predicted: Vec<usize>,
 }
 
 impl Detection {
@@ -512,10 +542,18 @@ pub fn min_corners(board: &Checkerboard) -> usize {
 /// Finds `board` in the camera image `img` through `pano` (the panorama of `rig`, the model the
 /// image is resampled through).
 pub fn detect(img: &Gray, rig: &Rig, pano: &Panorama, board: &Checkerboard) -> Result<Detection> {
+    let spread = img.spread();
+    if !(spread >= MIN_SPREAD) {
+        return Err(Error::NoBoard {
+            why: format!(
+                "the image spreads over {spread:.1} grey levels (its 1st to 99th percentile, of 255; {MIN_SPREAD} or more needed): under- or overexposed, or the lens covered?"
+            ),
+        });
+    }
     let p = pano.resample(img);
     let cands = candidates(&p);
     let want = (board.cols as usize, board.rows as usize);
-    if cands.len() < board.corners() {
+    if cands.len() + max_holes(board) < board.corners() {
         return Err(Error::NoBoard {
             why: format!(
                 "{} checkerboard corners seen, a {}x{} board has {}",
@@ -548,28 +586,38 @@ pub fn detect(img: &Gray, rig: &Rig, pano: &Panorama, board: &Checkerboard) -> R
             }
         }
         // The board's window of the grid: every placement of a cols×rows (or rows×cols) window
-        // whose corners are all there and whose squares' colours are the board's (a grid grown
-        // past the board, onto X-like crossings at the mirror's rim, keeps its board part).
+        // whose squares' colours are the board's (a grid grown past the board, onto X-like
+        // crossings at the mirror's rim, keeps its board part) — first those whose corners are
+        // all there, then those missing up to `max_holes` (a corner the candidate stage lost to
+        // blur or noise), each hole predicted from its neighbours in the grid (the refinement
+        // then finds the corner there, or reports it lost).
+        let max_holes = max_holes(board);
         let mut hit = None;
-        for (wa, wb) in [want, (want.1, want.0)] {
-            if wa > na || wb > nb {
-                continue;
-            }
-            for ob in 0..=nb - wb {
-                for oa in 0..=na - wa {
-                    let mut arr = Vec::with_capacity(wa * wb);
-                    for b in 0..wb {
-                        for a in 0..wa {
-                            if let Some(&q) = grid.pts.get(&(amin + (oa + a) as i32, bmin + (ob + b) as i32))
-                            {
-                                arr.push(q);
-                            }
+        'holes: for holes in 0..=max_holes {
+            for (wa, wb) in [want, (want.1, want.0)] {
+                if wa > na || wb > nb {
+                    continue;
+                }
+                for ob in 0..=nb - wb {
+                    for oa in 0..=na - wa {
+                        let at = |a: i32, b: i32| {
+                            grid.pts.get(&(amin + oa as i32 + a, bmin + ob as i32 + b)).copied()
+                        };
+                        let missing = (0..wb as i32)
+                            .flat_map(|b| (0..wa as i32).map(move |a| (a, b)))
+                            .filter(|&(a, b)| at(a, b).is_none())
+                            .count();
+                        if missing != holes {
+                            continue;
                         }
-                    }
-                    if arr.len() == wa * wb {
+                        let Some(arr) = fill_window(wa, wb, &at) else { continue };
                         if let Ok(order) = order_corners(&p, board, wa, wb, &arr) {
-                            hit = Some((order, arr));
-                            break;
+                            let found: Vec<bool> = (0..wb as i32)
+                                .flat_map(|b| (0..wa as i32).map(move |a| (a, b)))
+                                .map(|(a, b)| at(a, b).is_some())
+                                .collect();
+                            hit = Some((order, arr, found));
+                            break 'holes;
                         }
                     }
                 }
@@ -583,7 +631,7 @@ pub fn detect(img: &Gray, rig: &Rig, pano: &Panorama, board: &Checkerboard) -> R
             best = Some((na.min(grid.pts.len()), nb.min(grid.pts.len())));
         }
     }
-    let Some((order, arr)) = found else {
+    let Some((order, arr, seen)) = found else {
         let (a, b) = best.unwrap_or((0, 0));
         return Err(Error::NoBoard {
             why: if a * b > 0 {
@@ -597,6 +645,7 @@ pub fn detect(img: &Gray, rig: &Rig, pano: &Panorama, board: &Checkerboard) -> R
         });
     };
     let pano_pts: Vec<[f64; 2]> = order.iter().map(|&k| arr[k]).collect();
+    let predicted: Vec<usize> = (0..order.len()).filter(|&i| !seen[order[i]]).collect();
     let refined: Vec<Result<([f64; 2], bool)>> = (0..pano_pts.len())
         .into_par_iter()
         .map(|k| refine_rectified(img, rig, pano, board, &pano_pts, k))
@@ -625,7 +674,64 @@ pub fn detect(img: &Gray, rig: &Rig, pano: &Panorama, board: &Checkerboard) -> R
             ),
         });
     }
-    Ok(Detection { corners, ids, lost, panorama: pano_pts, fitted })
+    Ok(Detection { corners, ids, lost, panorama: pano_pts, fitted, predicted })
+}
+
+/// Corners a board's window of the grid may miss and still be taken, predicted from their
+/// neighbours: a tenth of the board's, at least 1 (2 of a 7×4 board's 28).
+pub fn max_holes(board: &Checkerboard) -> usize {
+    (board.corners() / 10).max(1)
+}
+
+/// The `wa × wb` window's corners in order (`b·wa + a`), `at(a, b)` giving the grid's where it
+/// has one; each missing corner predicted from neighbours that are known (or predicted before
+/// it): the middle of the two beside it on a line, else the parallelogram of three around it,
+/// else two in a row continued. `None` when a hole has none of these.
+fn fill_window(wa: usize, wb: usize, at: &dyn Fn(i32, i32) -> Option<[f64; 2]>) -> Option<Vec<[f64; 2]>> {
+    let idx = |a: i32, b: i32| (b as usize) * wa + a as usize;
+    let inside = |a: i32, b: i32| a >= 0 && b >= 0 && (a as usize) < wa && (b as usize) < wb;
+    let mut arr: Vec<Option<[f64; 2]>> =
+        (0..wb as i32).flat_map(|b| (0..wa as i32).map(move |a| (a, b))).map(|(a, b)| at(a, b)).collect();
+    // A neighbour of the window's corner (a, b) from the grid, or the window's own prediction.
+    let get = |arr: &[Option<[f64; 2]>], a: i32, b: i32| if inside(a, b) { arr[idx(a, b)] } else { at(a, b) };
+    loop {
+        let holes: Vec<(i32, i32)> = (0..wb as i32)
+            .flat_map(|b| (0..wa as i32).map(move |a| (a, b)))
+            .filter(|&(a, b)| arr[idx(a, b)].is_none())
+            .collect();
+        if holes.is_empty() {
+            return arr.into_iter().collect();
+        }
+        let mut filled = false;
+        for (a, b) in holes {
+            let g = |da: i32, db: i32| get(&arr, a + da, b + db);
+            let line = [((1, 0), (-1, 0)), ((0, 1), (0, -1))]
+                .iter()
+                .find_map(|&(u, v)| Some(mid(g(u.0, u.1)?, g(v.0, v.1)?)));
+            let para = || {
+                [(1, 1), (1, -1), (-1, 1), (-1, -1)]
+                    .iter()
+                    .find_map(|&(da, db)| Some(sub(add(g(da, 0)?, g(0, db)?), g(da, db)?)))
+            };
+            let row = || {
+                [(1, 0), (-1, 0), (0, 1), (0, -1)].iter().find_map(|&(da, db)| {
+                    let (p1, p2) = (g(da, db)?, g(2 * da, 2 * db)?);
+                    Some(sub(add(p1, p1), p2))
+                })
+            };
+            if let Some(q) = line.or_else(para).or_else(row) {
+                arr[idx(a, b)] = Some(q);
+                filled = true;
+            }
+        }
+        if !filled {
+            return None;
+        }
+    }
+}
+
+fn mid(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
+    [0.5 * (a[0] + b[0]), 0.5 * (a[1] + b[1])]
 }
 
 /// Refines corner `k` in a rectified patch of the camera image (see the module docs, step 4): a

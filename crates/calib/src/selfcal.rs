@@ -52,7 +52,47 @@ pub struct SelfCalibration {
     pub circle_rays: usize,
     /// Simplex iterations of the pose fit (all passes).
     pub iterations: usize,
+    /// Whether the simplex searches that set the result (the image circle's, the last pose
+    /// pass's) stopped on their tolerance rather than their iteration limit.
+    pub converged: bool,
 }
+
+impl SelfCalibration {
+    /// `Ok` when the result can be used: its searches converged and every determined
+    /// parameter's σ is finite. Else the named error ([`Error::NotConverged`],
+    /// [`Error::Undetermined`]), as [`crate::Calibration::check`].
+    pub fn check(&self) -> Result<()> {
+        let sd = self.stddev.to_vec();
+        let bad: Vec<&str> = PARAMS
+            .iter()
+            .enumerate()
+            .filter(|&(p, _)| !self.fixed[p] && !sd[p].is_finite())
+            .map(|(_, n)| *n)
+            .collect();
+        if !bad.is_empty() {
+            return Err(Error::Undetermined {
+                why: format!(
+                    "σ of {} is not finite (the outline's normal matrix is singular)",
+                    bad.join(", ")
+                ),
+                params: bad.join(", "),
+            });
+        }
+        if !self.converged {
+            return Err(Error::NotConverged {
+                iterations: self.iterations,
+                rms_px: self.rms_px,
+                correlated: " (a simplex search ran out of iterations)".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// The image circle's simplex search stops after this many iterations (3 parameters).
+const CIRCLE_MAX_ITERS: usize = 400;
+/// Each pose pass's (up to 6 parameters).
+const POSE_MAX_ITERS: usize = 1500;
 
 /// Indices into [`PARAMS`].
 const FOCAL: usize = 0;
@@ -75,6 +115,7 @@ pub fn calibrate_boundary(
     progress(&format!("the outline: {} rays, {} on the lens's image circle", b.rays.len(), circle.len()));
     let base = Unit::of_rig(guess).to_vec();
     let mut fixed = [true; 13];
+    let mut converged = true;
     // Stage 1: the principal point and the focal length from the circle's rays.
     let mut v = base;
     if circle.len() >= crate::adjust::MIN_OUTLINE_RAYS {
@@ -88,7 +129,9 @@ pub fn calibrate_boundary(
                 Err(_) => f64::INFINITY,
             }
         };
-        let (x, _, it) = nelder_mead(&cost, &[base[FOCAL], base[CX], base[CY]], &[2.0, 1.0, 1.0], 1e-6, 400);
+        let (x, _, it, done) =
+            nelder_mead(&cost, &[base[FOCAL], base[CX], base[CY]], &[2.0, 1.0, 1.0], 1e-6, CIRCLE_MAX_ITERS);
+        converged &= done;
         (v[FOCAL], v[CX], v[CY]) = (x[0], x[1], x[2]);
         fixed[FOCAL] = false;
         fixed[CX] = false;
@@ -119,6 +162,8 @@ pub fn calibrate_boundary(
     }
     let mut free: Vec<usize> = POSE.to_vec();
     let mut iterations = 0;
+    // The last pass's (an earlier one's parameters are searched again).
+    let mut pose_converged;
     let mut sd = [0.0; 13];
     loop {
         let start: Vec<f64> = free.iter().map(|&p| v[p]).collect();
@@ -134,14 +179,15 @@ pub fn calibrate_boundary(
                 Err(_) => f64::INFINITY,
             }
         };
-        let (x, _, it) = nelder_mead(&cost, &start, &scale, 1e-7, 1500);
+        let (x, _, it, done) = nelder_mead(&cost, &start, &scale, 1e-7, POSE_MAX_ITERS);
         iterations += it;
+        pose_converged = done;
         let mut u = v;
         for (k, &p) in free.iter().enumerate() {
             u[p] = x[k];
         }
         // Sensitivity at the solution.
-        let (sds, rms) = spread(guess, &b, &u, &free)?;
+        let (sds, rms) = spread(guess, &u, &free, &|r| Some(outline_residuals(r, &b)))?;
         progress(&format!(
             "the pose from the outline: {} free, RMS {rms:.4} px, {it} iterations; stddev {}",
             free.len(),
@@ -179,8 +225,11 @@ pub fn calibrate_boundary(
     let r = Unit::from_vec(&v).rig(guess)?;
     let res = outline_residuals(&r, &b);
     let rms_px = (res.iter().map(|e| e * e).sum::<f64>() / res.len().max(1) as f64).sqrt();
+    // The intrinsics' σ from the rays that determined them, the image circle's (the rest of
+    // the outline — the rim — did not take part in their fit).
     if !fixed[FOCAL] {
-        let (s, _) = spread(guess, &b, &v, &[FOCAL, CX, CY])?;
+        let on_circle = |r: &Rig| boundary::circle_residuals(r, b.centre, &circle);
+        let (s, _) = spread(guess, &v, &[FOCAL, CX, CY], &on_circle)?;
         (sd[FOCAL], sd[CX], sd[CY]) = (s[0], s[1], s[2]);
     }
     Ok(SelfCalibration {
@@ -191,6 +240,7 @@ pub fn calibrate_boundary(
         rays: b.rays.len(),
         circle_rays: circle.len(),
         iterations,
+        converged: converged && pose_converged,
     })
 }
 
@@ -220,22 +270,29 @@ fn huber_cost(res: Option<&[f64]>, n: usize) -> f64 {
         .sum()
 }
 
-/// Standard deviations of `free` at `u` (Gauss–Newton covariance of the outline's residuals by
-/// central differences, σ² with n − k), and the residuals' RMS.
-fn spread(guess: &Rig, b: &Boundary, u: &[f64; 13], free: &[usize]) -> Result<(Vec<f64>, f64)> {
-    let r0 = outline_residuals(&Unit::from_vec(u).rig(guess)?, b);
-    let n = r0.len();
+/// Standard deviations of `free` at `u` (Gauss–Newton covariance of `residuals` by central
+/// differences, σ² with n − k), and the residuals' RMS; infinite σ where a residual has no
+/// model (the estimate is off the rays it was fitted to).
+fn spread(
+    guess: &Rig,
+    u: &[f64; 13],
+    free: &[usize],
+    residuals: &dyn Fn(&Rig) -> Option<Vec<f64>>,
+) -> Result<(Vec<f64>, f64)> {
+    let at = |w: &[f64; 13]| -> Result<Option<Vec<f64>>> { Ok(residuals(&Unit::from_vec(w).rig(guess)?)) };
     let k = free.len();
+    let Some(r0) = at(u)? else { return Ok((vec![f64::INFINITY; k], f64::NAN)) };
+    let n = r0.len();
     let mut cols = Vec::with_capacity(k);
     for &p in free {
         // 0.05 px for the intrinsics, 0.005° / 0.005 mm for the pose.
         let h = if matches!(p, FOCAL | CX | CY) { 0.05 } else { 0.005 };
-        let eval = |d: f64| -> Result<Vec<f64>> {
+        let eval = |d: f64| -> Result<Option<Vec<f64>>> {
             let mut w = *u;
             w[p] += d;
-            Ok(outline_residuals(&Unit::from_vec(&w).rig(guess)?, b))
+            at(&w)
         };
-        let (a, m) = (eval(h)?, eval(-h)?);
+        let (Some(a), Some(m)) = (eval(h)?, eval(-h)?) else { return Ok((vec![f64::INFINITY; k], f64::NAN)) };
         cols.push(a.iter().zip(&m).map(|(x, y)| (x - y) / (2.0 * h)).collect::<Vec<f64>>());
     }
     let mut jtj = vec![0.0; k * k];
@@ -256,14 +313,14 @@ fn spread(guess: &Rig, b: &Boundary, u: &[f64; 13], free: &[usize]) -> Result<(V
 
 /// Nelder–Mead on `f` from `x0` with initial steps `scale`: stops when the simplex's cost spread
 /// is below `ftol` (relative to the best, plus 1e-12) or after `max_iter`. Returns the best point,
-/// its cost and the iterations.
+/// its cost, the iterations and whether it stopped on `ftol` (else it ran out of iterations).
 fn nelder_mead(
     f: &dyn Fn(&[f64]) -> f64,
     x0: &[f64],
     scale: &[f64],
     ftol: f64,
     max_iter: usize,
-) -> (Vec<f64>, f64, usize) {
+) -> (Vec<f64>, f64, usize, bool) {
     let n = x0.len();
     let mut pts: Vec<Vec<f64>> = vec![x0.to_vec()];
     for i in 0..n {
@@ -273,6 +330,7 @@ fn nelder_mead(
     }
     let mut vals: Vec<f64> = pts.iter().map(|p| f(p)).collect();
     let mut it = 0;
+    let mut done = false;
     while it < max_iter {
         it += 1;
         let mut idx: Vec<usize> = (0..=n).collect();
@@ -280,6 +338,7 @@ fn nelder_mead(
         pts = idx.iter().map(|&i| pts[i].clone()).collect();
         vals = idx.iter().map(|&i| vals[i]).collect();
         if (vals[n] - vals[0]).abs() <= ftol * vals[0].abs() + 1e-12 {
+            done = true;
             break;
         }
         let centroid: Vec<f64> =
@@ -320,5 +379,49 @@ fn nelder_mead(
         }
     }
     let best = (0..=n).min_by(|&a, &b| vals[a].total_cmp(&vals[b])).unwrap_or(0);
-    (pts[best].clone(), vals[best], it)
+    (pts[best].clone(), vals[best], it, done)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Rosenbrock's valley from (−1.2, 1): far too few iterations are said to have run out;
+    /// enough reach (1, 1) and say they stopped on the tolerance.
+    #[test]
+    fn a_search_that_runs_out_says_so() {
+        let f = |x: &[f64]| (1.0 - x[0]).powi(2) + 100.0 * (x[1] - x[0] * x[0]).powi(2);
+        let (_, _, it, done) = nelder_mead(&f, &[-1.2, 1.0], &[0.1, 0.1], 1e-12, 10);
+        assert!(!done && it == 10);
+        let (x, _, it, done) = nelder_mead(&f, &[-1.2, 1.0], &[0.1, 0.1], 1e-12, 5000);
+        assert!(done && it < 5000, "{it}");
+        assert!((x[0] - 1.0).abs() < 1e-3 && (x[1] - 1.0).abs() < 1e-3, "{x:?}");
+    }
+
+    /// A result whose search ran out, or with a σ that is not finite, is refused by name.
+    #[test]
+    fn an_unconverged_or_undetermined_outline_fit_is_refused() {
+        let unit = Unit::of_rig(&Rig::paper_table1());
+        let mut fixed = [true; 13];
+        fixed[..3].iter_mut().for_each(|f| *f = false);
+        let mut sd = [0.0; 13];
+        sd[..3].copy_from_slice(&[0.1, 0.02, 0.02]);
+        let good = SelfCalibration {
+            unit,
+            stddev: Unit::from_vec(&sd),
+            fixed,
+            rms_px: 0.05,
+            rays: 170,
+            circle_rays: 80,
+            iterations: 200,
+            converged: true,
+        };
+        assert!(good.check().is_ok());
+        let ran_out = SelfCalibration { converged: false, ..good.clone() };
+        assert!(matches!(ran_out.check(), Err(Error::NotConverged { .. })), "{:?}", ran_out.check());
+        sd[2] = f64::INFINITY;
+        let singular = SelfCalibration { stddev: Unit::from_vec(&sd), ..good.clone() };
+        let e = singular.check().err().unwrap();
+        assert!(matches!(e, Error::Undetermined { .. }) && e.to_string().contains("cy"), "{e}");
+    }
 }

@@ -173,24 +173,32 @@ fn corners_through_the_units_model_are_within_a_hundredth_of_a_pixel() {
 
 /// A blurred, noisy image (the `defocus` effect, radius 1 px, and read noise 2 DN with shot
 /// noise 0.5): the fit's blur is fitted, not assumed, so the corners stay within noise level of
-/// the truth and nothing is NaN; within 3× the figures measured 2026-12-24 (0.024 / 0.019 px RMS,
-/// 0.052 px worst, every corner fitted), on the bowl's frames 10 and 11. (Frames 8 and 9 lose
-/// one corner at the X-corner candidate stage before any refinement, and the grid stage still
-/// needs every corner of the board — a limit of that stage, left; the refinement stage keeps a
-/// partial board.)
+/// the truth and nothing is NaN; within 3× the figures measured 2026-12-24 (0.019–0.033 px RMS,
+/// 0.073 px worst, every corner fitted), on the bowl's frames 8–11. Frames 8 and 9 lose one
+/// corner each at the X-corner candidate stage; the grid stage predicts it from its neighbours
+/// (up to `max_holes`, 2 of 28) and the refinement finds it (before, those boards were not found).
 #[test]
 fn a_defocused_noisy_board_is_fitted_within_a_tenth_of_a_pixel() {
     let d = data();
     let defocus = EffectConfig { kind: "defocus".into(), radius_px: Some(1.0), ..EffectConfig::default() };
     let scene = scene_with("calibration-unit", [defocus, sensor_noise()]);
     let pano = Panorama::new(&d.true_rig);
-    for k in [10usize, 11] {
+    for k in [8usize, 9, 10, 11] {
         let (img, _) = scene.render(k as f64 / scene.fps, k as u64);
         let g = Gray::from_rgb(img.width as usize, img.height as usize, &img.rgb);
         let det = detect(&g, &d.true_rig, &pano, &board()).unwrap_or_else(|e| panic!("frame {k}: {e}"));
+        let all = true_corners(d, k);
+        let truth: Vec<[f64; 2]> = det.ids.iter().map(|&i| all[i]).collect();
+        let (rms, max) = errors(&det.corners, &truth);
+        eprintln!(
+            "defocused, noisy frame {k}: RMS {rms:.4} px, max {max:.4} px, {} fitted, predicted {:?}",
+            det.fitted, det.predicted
+        );
         assert_eq!(det.ids.len(), 28, "frame {k}: lost {:?}", det.lost);
-        let (rms, max) = errors(&det.corners, &true_corners(d, k));
-        eprintln!("defocused, noisy frame {k}: RMS {rms:.4} px, max {max:.4} px, {} fitted", det.fitted);
+        // Frames 8 and 9 lose one corner each at the candidate stage: predicted by the grid
+        // stage from its neighbours, then refined like the rest (within the same bounds).
+        let lost_early = usize::from(k == 8 || k == 9);
+        assert_eq!(det.predicted.len(), lost_early, "frame {k}: predicted {:?}", det.predicted);
         assert!(det.corners.iter().flatten().all(|v| v.is_finite()));
         assert!(det.fitted * 10 >= det.corners.len() * 9, "frame {k}: only {} fitted", det.fitted);
         assert!(rms < 0.075 && max < 0.16, "frame {k}: RMS {rms:.4} max {max:.4}");
@@ -477,6 +485,58 @@ fn bad_input_gives_named_errors() {
     }
 }
 
+/// A frame exposed 12 times darker with a black level of 12 (grey `0.08·v + 12`: it spreads over
+/// 19 grey levels, below the fixed thresholds of 30 and 25 the detectors had — measured with them:
+/// 0 corners and 0 outline rays in frame 2) is the same frame to both detectors, whose contrast
+/// thresholds are fractions of the image's own range: the same corners in the same order, and
+/// the same outline rays, each within 1e-6 px (measured ≤ 5e-8 and ≤ 3e-7 px: the grey values
+/// round in f32). A frame spreading over 5 grey levels is refused by name.
+#[test]
+fn a_dim_frame_is_detected_as_the_bright_one() {
+    let d = data();
+    let nominal = d.scene.restorer.rig;
+    let pano = Panorama::new(&d.true_rig);
+    for k in [2, 8] {
+        let bright = &d.frames()[k];
+        let dim = Gray { data: bright.data.iter().map(|v| 0.08 * v + 12.0).collect(), ..bright.clone() };
+        assert!(dim.spread() < 25.0, "frame {k}: spreads over {}", dim.spread());
+        let a = detect(bright, &d.true_rig, &pano, &board()).unwrap();
+        let b = detect(&dim, &d.true_rig, &pano, &board()).unwrap_or_else(|e| panic!("frame {k}, dim: {e}"));
+        assert_eq!(a.ids, b.ids, "frame {k}");
+        let worst = a
+            .corners
+            .iter()
+            .zip(&b.corners)
+            .map(|(p, q)| (p[0] - q[0]).hypot(p[1] - q[1]))
+            .fold(0.0, f64::max);
+        let c = [nominal.camera().cx(), nominal.camera().cy()];
+        let (oa, ob) =
+            (mirrorview_calib::detect_boundary(bright, c), mirrorview_calib::detect_boundary(&dim, c));
+        assert_eq!(oa.rays.len(), ob.rays.len(), "frame {k}: outline rays");
+        let worst_ray = oa
+            .rays
+            .iter()
+            .zip(&ob.rays)
+            .map(|(p, q)| {
+                assert_eq!(p.0, q.0);
+                (p.1 - q.1).abs()
+            })
+            .fold(0.0, f64::max);
+        eprintln!(
+            "frame {k}: {} corners, worst {worst:.1e} px; {} outline rays, worst {worst_ray:.1e} px",
+            a.ids.len(),
+            oa.rays.len()
+        );
+        assert!(worst < 1e-6 && worst_ray < 1e-6, "frame {k}: corners {worst} px, outline {worst_ray} px");
+    }
+    // Darker still (5 grey levels): below MIN_SPREAD, named rather than searched for corners in
+    // the noise.
+    let flat =
+        Gray { data: d.frames()[2].data.iter().map(|v| 0.02 * v + 12.0).collect(), ..d.frames()[2].clone() };
+    let msg = detect(&flat, &d.true_rig, &pano, &board()).err().unwrap().to_string();
+    assert!(msg.contains("grey levels") && msg.contains("8 or more needed"), "{msg}");
+}
+
 /// The mirror's outline measured in a frame agrees with the unit's own model (within 0.1 px RMS;
 /// measured 0.053 px over 175 rays on the 8×8-sampled edge, 2026-12-17 — 0.17 px before the
 /// renderer integrated the outline's outer pixels too) and not with the nominal one (9.8 px: the
@@ -642,6 +702,8 @@ fn the_outline_alone_measures_what_it_determines() {
     (lens_known.k1, lens_known.k2, lens_known.p1, lens_known.p2) = (t[3], t[4], t[5], t[6]);
     for (what, guess) in [("lens known", lens_known.rig(&nominal).unwrap()), ("nominal guess", nominal)] {
         let s = mirrorview_calib::calibrate_boundary(&guess, &img, &|l| eprintln!("{what}: {l}")).unwrap();
+        assert!(s.converged, "{what}: {s:?}");
+        s.check().unwrap_or_else(|e| panic!("{what}: {e}"));
         let (u, sd) = (s.unit.to_vec(), s.stddev.to_vec());
         assert!(u.iter().chain(&sd).all(|v| v.is_finite()), "{what}: {s:?}");
         // The distortion is never the outline's; the principal point always is.
@@ -689,6 +751,7 @@ fn the_outline_alone_measures_what_it_determines() {
     let (scene, _, img) = highway(&[]);
     let s = mirrorview_calib::calibrate_boundary(&scene.restorer.rig, &img, &|l| eprintln!("nominal: {l}"))
         .unwrap();
+    s.check().unwrap_or_else(|e| panic!("nominal unit: {e}"));
     let u = s.unit.to_vec();
     for p in 7..13 {
         // 0.05° and 0.05 mm.

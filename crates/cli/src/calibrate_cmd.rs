@@ -120,13 +120,30 @@ pub fn run(a: &CalibrateArgs) -> anyhow::Result<ExitCode> {
             } else {
                 print_boundary_report(&sc, &name);
             }
+            // As for a target: not converged or undetermined is a named error, unless asked for.
+            let unusable = match sc.check() {
+                Ok(()) => None,
+                Err(e) if a.allow_unconverged => {
+                    eprintln!("warning: {e} (--allow-unconverged: going on)");
+                    Some(e.to_string())
+                }
+                Err(e) => {
+                    return Err(e)
+                        .context("self-calibration (--allow-unconverged to keep the estimate anyway)")
+                }
+            };
             if a.out.is_some() {
-                let header = format!(
+                let mut header = format!(
                     "# calibrated by mirrorview calibrate --boundary on {}: the mirror's outline in 1 image, RMS {:.4} px; held: {}\n",
                     utc_date(),
                     sc.rms_px,
                     held_names(&sc.fixed).join(", ")
                 );
+                if let Some(why) = unusable {
+                    header += &format!(
+                        "# calibrated by mirrorview calibrate --boundary, NOT USABLE AS IS (--allow-unconverged): {why}\n"
+                    );
+                }
                 write_calibrated(a, &text, &sc.unit, header)?;
             }
             return Ok(ExitCode::SUCCESS);
@@ -250,6 +267,9 @@ fn boundary_json(c: &SelfCalibration, path: &str) -> serde_json::Value {
         "stddev": unit_json(&c.stddev),
         "fixed": held_names(&c.fixed),
         "iterations": c.iterations,
+        "converged": c.converged,
+        "usable": c.check().is_ok(),
+        "problem": c.check().err().map(|e| e.to_string()),
     })
 }
 

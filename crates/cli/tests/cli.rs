@@ -802,6 +802,7 @@ fn calibrate_boundary_measures_the_outline_of_one_frame() {
         .success();
     let v: Value = serde_json::from_slice(&run.get_output().stdout).expect("one JSON object");
     assert!(v["rms_px"].as_f64().unwrap() < 0.5, "{v}");
+    assert!(v["converged"] == true && v["usable"] == true && v["problem"].is_null(), "{v}");
     assert_eq!(v["images"][0]["corners"], 0);
     for key in ["params", "stddev"] {
         for k in ["focal_px", "cx", "cy", "k1", "k2"] {
