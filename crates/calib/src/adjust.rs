@@ -8,10 +8,7 @@
 //! quadratically; the steps below move a pixel by ~1e-3 px), so the Jacobian is accurate to
 //! ~1e-4 relative — it only sets how fast LM converges, not where: the residual itself is exact.
 
-use mirrorview_optics::{
-    Camera, CameraConfig, Distortion, MirrorConfig, MirrorPose, PoseConfig, Rig, Rot3, Section, Solved,
-    Target, Vec3,
-};
+use mirrorview_optics::{Rig, Rot3, Section, Solved, Target, Vec3};
 use rayon::prelude::*;
 
 use crate::boundary::{self, Boundary};
@@ -19,20 +16,8 @@ use crate::covariance;
 use crate::detect::Checkerboard;
 use crate::error::{Error, Result};
 use crate::linalg::{cholesky_solve, symmetric_eigen};
-
-/// The unit's parameters, in this order in every vector: `focal_px, cx, cy, k1, k2, p1, p2,
-/// rx, ry, rz` (mirror rotation, degrees), `dx, dy, dz` (mirror decentre, mm).
-pub const PARAMS: [&str; 13] =
-    ["focal_px", "cx", "cy", "k1", "k2", "p1", "p2", "rx", "ry", "rz", "dx", "dy", "dz"];
-
-/// A parameter's index in [`PARAMS`].
-pub type Param = usize;
-/// `k2`'s index.
-const K2: Param = 4;
-/// The mirror's rotation about its y axis (the bowl's axis of revolution).
-const RY: Param = 8;
-/// The mirror's decentre along its z axis (the cylinder's axis).
-const DZ: Param = 12;
+use crate::unit::param::{self, DZ, K2, RY};
+use crate::unit::{Param, Unit, PARAMS};
 
 /// Central-difference steps per parameter (each moves an image point by ~1e-3 px).
 const STEP: [f64; 13] = [1e-3, 1e-3, 1e-3, 1e-6, 1e-6, 1e-7, 1e-7, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4];
@@ -77,110 +62,6 @@ const MAX_ITERS: usize = 100;
 /// An adjustment that ends with a larger RMS reprojection error did not find the unit (detected
 /// corners are good to ~0.1 px; a wrong board size or order leaves pixels).
 pub const MAX_FIT_RMS_PX: f64 = 2.0;
-
-/// The parameters a calibration estimates (see [`PARAMS`] for the vector order).
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
-pub struct Unit {
-    /// Focal length (px).
-    pub focal_px: f64,
-    /// Principal point (px).
-    pub cx: f64,
-    /// Principal point (px).
-    pub cy: f64,
-    /// Radial distortion.
-    pub k1: f64,
-    /// Radial distortion.
-    pub k2: f64,
-    /// Tangential distortion.
-    pub p1: f64,
-    /// Tangential distortion.
-    pub p2: f64,
-    /// Mirror rotation `[rx, ry, rz]` (degrees).
-    pub rotation_deg: [f64; 3],
-    /// Mirror decentre `[dx, dy, dz]` (mm).
-    pub decenter_mm: [f64; 3],
-}
-
-impl Unit {
-    /// The unit `rig` models.
-    pub fn of_rig(rig: &Rig) -> Unit {
-        let (c, d, p) = (rig.camera(), rig.camera().distortion(), rig.pose());
-        let r = p.rotation_rad();
-        let t = p.decenter_mm();
-        Unit {
-            focal_px: c.focal_px(),
-            cx: c.cx(),
-            cy: c.cy(),
-            k1: d.k1,
-            k2: d.k2,
-            p1: d.p1,
-            p2: d.p2,
-            rotation_deg: r.map(f64::to_degrees),
-            decenter_mm: [t.x, t.y, t.z],
-        }
-    }
-
-    /// As a vector in [`PARAMS`] order.
-    pub fn to_vec(&self) -> [f64; 13] {
-        let (r, d) = (self.rotation_deg, self.decenter_mm);
-        [
-            self.focal_px,
-            self.cx,
-            self.cy,
-            self.k1,
-            self.k2,
-            self.p1,
-            self.p2,
-            r[0],
-            r[1],
-            r[2],
-            d[0],
-            d[1],
-            d[2],
-        ]
-    }
-
-    /// From a vector in [`PARAMS`] order.
-    pub fn from_vec(v: &[f64; 13]) -> Unit {
-        Unit {
-            focal_px: v[0],
-            cx: v[1],
-            cy: v[2],
-            k1: v[3],
-            k2: v[4],
-            p1: v[5],
-            p2: v[6],
-            rotation_deg: [v[7], v[8], v[9]],
-            decenter_mm: [v[10], v[11], v[12]],
-        }
-    }
-
-    /// Writes this unit into the config tables it comes from: `[camera]`'s intrinsics and
-    /// distortion, `[mirror.pose]`.
-    pub fn set_in(&self, mirror: &mut MirrorConfig, camera: &mut CameraConfig) {
-        (camera.focal_px, camera.cx, camera.cy) = (self.focal_px, self.cx, self.cy);
-        (camera.k1, camera.k2, camera.p1, camera.p2) = (self.k1, self.k2, self.p1, self.p2);
-        mirror.pose = Some(PoseConfig { rotation_deg: self.rotation_deg, decenter_mm: self.decenter_mm });
-    }
-
-    /// The rig of this unit: `base`'s mirror, sensor size and lens cone with these parameters
-    /// (validated: a pose beyond ±5°/±5 mm or a folding lens is an error).
-    pub fn rig(&self, base: &Rig) -> Result<Rig> {
-        let c = base.camera();
-        let cam = Camera::new(
-            self.focal_px,
-            self.cx,
-            self.cy,
-            c.width(),
-            c.height(),
-            c.lens_half_fov().map(f64::to_degrees),
-        )?;
-        let d = Distortion::new(self.k1, self.k2, self.p1, self.p2)?;
-        let cam = if d.is_none() { cam } else { cam.with_distortion(d)? };
-        let pose = MirrorPose::new(self.rotation_deg, self.decenter_mm)?;
-        Ok(Rig::new(*base.mirror(), cam).with_pose(pose))
-    }
-}
 
 /// One image's detected board: corners by their index in the board's order (`j·cols + i`).
 #[derive(Clone, Debug)]
@@ -885,19 +766,23 @@ fn sections_suffice(
 /// The start's stages (see [`calibrate`]): the parameters each frees (of those `free`), and
 /// whether it fits the outline alone (else the corners alone).
 fn start_stages(free: &[Param], outline: bool) -> Vec<(Vec<Param>, bool)> {
-    const INTRINSICS: &[Param] = &[0, 1, 2];
-    const POSE: &[Param] = &[7, 8, 9, 10, 11, 12];
+    use param::{CX, CY, FOCAL, INTRINSICS, K1};
+    let pose = [param::ROTATION, param::DECENTER].concat();
     let pick = |ps: &[Param]| free.iter().copied().filter(|p| ps.contains(p)).collect::<Vec<Param>>();
-    let with_pose = |ps: &[Param]| pick(&[ps, POSE].concat());
+    let with_pose = |ps: &[Param]| pick(&[ps, &pose].concat());
     let mut stages = if outline {
         vec![
-            (pick(INTRINSICS), true),
-            (pick(&[0, 3]), false),
-            (with_pose(&[0, 3]), false),
+            (pick(&INTRINSICS), true),
+            (pick(&[FOCAL, K1]), false),
+            (with_pose(&[FOCAL, K1]), false),
             (free.to_vec(), false),
         ]
     } else {
-        vec![(pick(INTRINSICS), false), (pick(&[0, 1, 2, 3]), false), (with_pose(&[0, 1, 2, 3, 4]), false)]
+        vec![
+            (pick(&INTRINSICS), false),
+            (pick(&[FOCAL, CX, CY, K1]), false),
+            (with_pose(&[FOCAL, CX, CY, K1, K2]), false),
+        ]
     };
     // The last stage of each is the full set only with the outline (the adjustment after the
     // stages adds it); a stage that frees nothing is skipped.
@@ -938,7 +823,7 @@ pub fn calibrate(
     }
     let free: Vec<usize> = (0..13).filter(|&p| !fixed[p]).collect();
     let per_view = 2 * board.corners() - 6;
-    let intrinsics_free = free.iter().any(|&p| p < 3);
+    let intrinsics_free = free.iter().any(|p| param::INTRINSICS.contains(p));
     let need = if intrinsics_free { 3 } else { 1 }.max(free.len().div_ceil(per_view.max(1)));
     if obs.len() < need {
         return Err(Error::TooFewViews {
@@ -1115,36 +1000,6 @@ pub fn calibrate(
         n_residuals: n,
         n_params: k,
     })
-}
-
-/// Parses `--fix` names (comma-separated [`PARAMS`], or `rotation`, `decenter`, `distortion`,
-/// `tangential`, `intrinsics`) into flags.
-pub fn parse_fixed(list: &str, fixed: &mut [bool; 13]) -> Result<()> {
-    for name in list.split(',').map(str::trim).filter(|s| !s.is_empty()) {
-        let idx: &[usize] = match name {
-            "rotation" | "rotation_deg" => &[7, 8, 9],
-            "decenter" | "decenter_mm" => &[10, 11, 12],
-            "distortion" => &[3, 4, 5, 6],
-            "tangential" => &[5, 6],
-            "intrinsics" => &[0, 1, 2],
-            other => match PARAMS.iter().position(|p| *p == other) {
-                Some(i) => std::slice::from_ref(&[0usize, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12][i]),
-                None => {
-                    return Err(Error::BadParam {
-                        name: other.to_owned(),
-                        allowed: format!(
-                            "{}, rotation, decenter, distortion, tangential, intrinsics",
-                            PARAMS.join(", ")
-                        ),
-                    })
-                }
-            },
-        };
-        for &i in idx {
-            fixed[i] = true;
-        }
-    }
-    Ok(())
 }
 
 /// One image to calibrate from.
@@ -1517,7 +1372,7 @@ mod tests {
     #[test]
     fn an_unconverged_or_undetermined_result_is_refused_by_name() {
         let mut fixed = [false; 13];
-        fixed[5] = true;
+        fixed[param::P1] = true;
         let good = Calibration {
             unit: Unit::from_vec(&[497.0, 319.5, 239.5, 0.0, 0.0, 0.0, 0.0, 0.1, 0.2, 0.3, 0.1, 0.2, 0.3]),
             stddev: Unit::from_vec(&[
@@ -1607,14 +1462,5 @@ mod tests {
         for (a, b) in g.iter().zip(h) {
             assert!((a / g[8] - b).abs() < 1e-9, "{g:?}");
         }
-    }
-
-    #[test]
-    fn fix_names_are_checked() {
-        let mut f = [false; 13];
-        parse_fixed("k2,rotation", &mut f).unwrap();
-        assert!(f[4] && f[7] && f[8] && f[9] && !f[3]);
-        let e = parse_fixed("k3", &mut f).unwrap_err().to_string();
-        assert!(e.contains("k3") && e.contains("focal_px"), "{e}");
     }
 }

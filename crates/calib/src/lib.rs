@@ -21,12 +21,13 @@ mod detect;
 mod error;
 mod linalg;
 mod selfcal;
+mod unit;
 
 #[doc(hidden)]
 pub use adjust::bench_support;
 pub use adjust::{
-    calibrate, calibrate_images, parse_fixed, BoardPose, Calibration, Image, ImageReport, Observation,
-    Outcome, Param, ResidualGroup, Unit, HUBER_PX, MAX_FIT_RMS_PX, MAX_ROUNDS, PARAMS, ROUND_TOL_PX,
+    calibrate, calibrate_images, BoardPose, Calibration, Image, ImageReport, Observation, Outcome,
+    ResidualGroup, HUBER_PX, MAX_FIT_RMS_PX, MAX_ROUNDS, ROUND_TOL_PX,
 };
 pub use boundary::{
     circle_radius, circle_rays, detect_boundary, merge as merge_boundaries, model_radius, Boundary,
@@ -35,3 +36,4 @@ pub use boundary::{
 pub use detect::{detect, min_corners, Checkerboard, Detection, Gray, Panorama, MIN_CORNERS_FRACTION};
 pub use error::{Error, Result};
 pub use selfcal::{calibrate_boundary, SelfCalibration, UNDETERMINED_DEG, UNDETERMINED_MM};
+pub use unit::{param, parse_fixed, Param, Unit, PARAMS};

@@ -18,11 +18,12 @@
 
 use mirrorview_optics::Rig;
 
-use crate::adjust::{Unit, PARAMS};
 use crate::boundary::{self, Boundary};
 use crate::detect::Gray;
 use crate::error::{Error, Result};
 use crate::linalg::spd_inverse;
+use crate::unit::param::{self, CX, CY, DX, DY, DZ, FOCAL, RX, RY, RZ};
+use crate::unit::{Param, Unit, PARAMS};
 
 /// A pose rotation whose standard deviation would exceed this (degrees) is not determined by the
 /// outline: held at the guess.
@@ -94,11 +95,8 @@ const CIRCLE_MAX_ITERS: usize = 400;
 /// Each pose pass's (up to 6 parameters).
 const POSE_MAX_ITERS: usize = 1500;
 
-/// Indices into [`PARAMS`].
-const FOCAL: usize = 0;
-const CX: usize = 1;
-const CY: usize = 2;
-const POSE: [usize; 6] = [7, 8, 9, 10, 11, 12];
+/// The mirror's pose, the part of the unit the outline's second stage fits.
+const POSE: [Param; 6] = [RX, RY, RZ, DX, DY, DZ];
 
 /// Measures the unit from the outline of `img`, starting from `guess`.
 pub fn calibrate_boundary(
@@ -200,7 +198,9 @@ pub fn calibrate_boundary(
         let worst = free
             .iter()
             .zip(&sds)
-            .map(|(&p, &s)| (p, s / if p < 10 { UNDETERMINED_DEG } else { UNDETERMINED_MM }))
+            .map(|(&p, &s)| {
+                (p, s / if param::ROTATION.contains(&p) { UNDETERMINED_DEG } else { UNDETERMINED_MM })
+            })
             .filter(|&(_, r)| !(r <= 1.0))
             .max_by(|a, b| a.1.total_cmp(&b.1));
         match worst {

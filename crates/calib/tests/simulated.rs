@@ -409,7 +409,7 @@ fn parallel_boards_are_named_as_degenerate() {
     // boards_through_one_section_are_named_as_degenerate).
     let mut held = [false; 13];
     held[..7].iter_mut().for_each(|h| *h = true);
-    held[8] = true;
+    held[mirrorview_calib::param::RY] = true;
     let c = calibrate(&d.true_rig, &board(), &parallel, None, held);
     assert!(!matches!(c, Err(Error::Degenerate { .. })), "{:?}", c.err());
 }
@@ -454,7 +454,7 @@ fn bad_input_gives_named_errors() {
     }
     // (Frames 6–9 are seen through the bowl only: ry held, else that is named first.)
     let mut ry_held = fixed;
-    ry_held[8] = true;
+    ry_held[mirrorview_calib::param::RY] = true;
     let err = calibrate(&nominal, &board(), &obs, None, ry_held).err().unwrap();
     assert!(matches!(err, Error::Diverged { .. }), "{err}");
     assert!(err.to_string().contains("RMS"), "{err}");

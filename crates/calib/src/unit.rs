@@ -1,0 +1,220 @@
+//! The unit a calibration estimates: its 13 parameters (names, order, indices by name), the
+//! [`Unit`] itself — to and from a [`Rig`], a vector and the config's sections — and `--fix`'s
+//! names.
+
+use mirrorview_optics::{Camera, CameraConfig, Distortion, MirrorConfig, MirrorPose, PoseConfig, Rig};
+
+use crate::error::{Error, Result};
+
+/// The unit's parameters, in this order in every vector: `focal_px, cx, cy, k1, k2, p1, p2,
+/// rx, ry, rz` (mirror rotation, degrees), `dx, dy, dz` (mirror decentre, mm).
+pub const PARAMS: [&str; 13] =
+    ["focal_px", "cx", "cy", "k1", "k2", "p1", "p2", "rx", "ry", "rz", "dx", "dy", "dz"];
+
+/// A parameter's index in [`PARAMS`].
+pub type Param = usize;
+/// Each parameter's index, by name (the order of [`PARAMS`]).
+pub mod param {
+    use super::Param;
+    /// Focal length (px).
+    pub const FOCAL: Param = 0;
+    /// Principal point, u (px).
+    pub const CX: Param = 1;
+    /// Principal point, v (px).
+    pub const CY: Param = 2;
+    /// Radial distortion, r².
+    pub const K1: Param = 3;
+    /// Radial distortion, r⁴.
+    pub const K2: Param = 4;
+    /// Tangential distortion.
+    pub const P1: Param = 5;
+    /// Tangential distortion.
+    pub const P2: Param = 6;
+    /// The mirror's rotation about its x axis (degrees).
+    pub const RX: Param = 7;
+    /// The mirror's rotation about its y axis, the bowl's axis of revolution (degrees).
+    pub const RY: Param = 8;
+    /// The mirror's rotation about its z axis, the cylinder's (degrees).
+    pub const RZ: Param = 9;
+    /// The mirror's decentre along x (mm).
+    pub const DX: Param = 10;
+    /// The mirror's decentre along y, the camera's axis (mm).
+    pub const DY: Param = 11;
+    /// The mirror's decentre along z, the cylinder's axis (mm).
+    pub const DZ: Param = 12;
+    /// The lens: focal length and principal point.
+    pub const INTRINSICS: [Param; 3] = [FOCAL, CX, CY];
+    /// The lens distortion.
+    pub const DISTORTION: [Param; 4] = [K1, K2, P1, P2];
+    /// The mirror's rotation.
+    pub const ROTATION: [Param; 3] = [RX, RY, RZ];
+    /// The mirror's decentre.
+    pub const DECENTER: [Param; 3] = [DX, DY, DZ];
+}
+
+/// The parameters a calibration estimates (see [`PARAMS`] for the vector order).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct Unit {
+    /// Focal length (px).
+    pub focal_px: f64,
+    /// Principal point (px).
+    pub cx: f64,
+    /// Principal point (px).
+    pub cy: f64,
+    /// Radial distortion.
+    pub k1: f64,
+    /// Radial distortion.
+    pub k2: f64,
+    /// Tangential distortion.
+    pub p1: f64,
+    /// Tangential distortion.
+    pub p2: f64,
+    /// Mirror rotation `[rx, ry, rz]` (degrees).
+    pub rotation_deg: [f64; 3],
+    /// Mirror decentre `[dx, dy, dz]` (mm).
+    pub decenter_mm: [f64; 3],
+}
+
+impl Unit {
+    /// The unit `rig` models.
+    pub fn of_rig(rig: &Rig) -> Unit {
+        let (c, d, p) = (rig.camera(), rig.camera().distortion(), rig.pose());
+        let r = p.rotation_rad();
+        let t = p.decenter_mm();
+        Unit {
+            focal_px: c.focal_px(),
+            cx: c.cx(),
+            cy: c.cy(),
+            k1: d.k1,
+            k2: d.k2,
+            p1: d.p1,
+            p2: d.p2,
+            rotation_deg: r.map(f64::to_degrees),
+            decenter_mm: [t.x, t.y, t.z],
+        }
+    }
+
+    /// As a vector in [`PARAMS`] order.
+    pub fn to_vec(&self) -> [f64; 13] {
+        let (r, d) = (self.rotation_deg, self.decenter_mm);
+        [
+            self.focal_px,
+            self.cx,
+            self.cy,
+            self.k1,
+            self.k2,
+            self.p1,
+            self.p2,
+            r[0],
+            r[1],
+            r[2],
+            d[0],
+            d[1],
+            d[2],
+        ]
+    }
+
+    /// From a vector in [`PARAMS`] order.
+    pub fn from_vec(v: &[f64; 13]) -> Unit {
+        Unit {
+            focal_px: v[0],
+            cx: v[1],
+            cy: v[2],
+            k1: v[3],
+            k2: v[4],
+            p1: v[5],
+            p2: v[6],
+            rotation_deg: [v[7], v[8], v[9]],
+            decenter_mm: [v[10], v[11], v[12]],
+        }
+    }
+
+    /// Writes this unit into the config tables it comes from: `[camera]`'s intrinsics and
+    /// distortion, `[mirror.pose]`.
+    pub fn set_in(&self, mirror: &mut MirrorConfig, camera: &mut CameraConfig) {
+        (camera.focal_px, camera.cx, camera.cy) = (self.focal_px, self.cx, self.cy);
+        (camera.k1, camera.k2, camera.p1, camera.p2) = (self.k1, self.k2, self.p1, self.p2);
+        mirror.pose = Some(PoseConfig { rotation_deg: self.rotation_deg, decenter_mm: self.decenter_mm });
+    }
+
+    /// The rig of this unit: `base`'s mirror, sensor size and lens cone with these parameters
+    /// (validated: a pose beyond ±5°/±5 mm or a folding lens is an error).
+    pub fn rig(&self, base: &Rig) -> Result<Rig> {
+        let c = base.camera();
+        let cam = Camera::new(
+            self.focal_px,
+            self.cx,
+            self.cy,
+            c.width(),
+            c.height(),
+            c.lens_half_fov().map(f64::to_degrees),
+        )?;
+        let d = Distortion::new(self.k1, self.k2, self.p1, self.p2)?;
+        let cam = if d.is_none() { cam } else { cam.with_distortion(d)? };
+        let pose = MirrorPose::new(self.rotation_deg, self.decenter_mm)?;
+        Ok(Rig::new(*base.mirror(), cam).with_pose(pose))
+    }
+}
+
+/// Parses `--fix` names (comma-separated [`PARAMS`], or `rotation`, `decenter`, `distortion`,
+/// `tangential`, `intrinsics`) into flags.
+pub fn parse_fixed(list: &str, fixed: &mut [bool; 13]) -> Result<()> {
+    for name in list.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+        let one;
+        let idx: &[Param] = match name {
+            "rotation" | "rotation_deg" => &param::ROTATION,
+            "decenter" | "decenter_mm" => &param::DECENTER,
+            "distortion" => &param::DISTORTION,
+            "tangential" => &[param::P1, param::P2],
+            "intrinsics" => &param::INTRINSICS,
+            other => match PARAMS.iter().position(|p| *p == other) {
+                Some(i) => {
+                    one = [i];
+                    &one
+                }
+                None => {
+                    return Err(Error::BadParam {
+                        name: other.to_owned(),
+                        allowed: format!(
+                            "{}, rotation, decenter, distortion, tangential, intrinsics",
+                            PARAMS.join(", ")
+                        ),
+                    })
+                }
+            },
+        };
+        for &i in idx {
+            fixed[i] = true;
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fix_names_are_checked() {
+        let mut f = [false; 13];
+        parse_fixed("k2,rotation", &mut f).unwrap();
+        assert!(f[4] && f[7] && f[8] && f[9] && !f[3]);
+        let e = parse_fixed("k3", &mut f).unwrap_err().to_string();
+        assert!(e.contains("k3") && e.contains("focal_px"), "{e}");
+        // Every name is its own index, and each group its members.
+        for (i, name) in PARAMS.iter().enumerate() {
+            let mut g = [false; 13];
+            parse_fixed(name, &mut g).unwrap();
+            assert_eq!(g.iter().filter(|x| **x).count(), 1);
+            assert!(g[i], "{name}");
+        }
+        let mut g = [false; 13];
+        parse_fixed("intrinsics,decenter", &mut g).unwrap();
+        let set: Vec<usize> = (0..13).filter(|&i| g[i]).collect();
+        assert_eq!(set, [0, 1, 2, 10, 11, 12]);
+        assert_eq!(
+            [param::FOCAL, param::CX, param::K2, param::RY, param::DZ].map(|p| PARAMS[p]),
+            ["focal_px", "cx", "k2", "ry", "dz"]
+        );
+    }
+}
