@@ -2,8 +2,8 @@
 //! nalgebra) on the same problem: the corner adjustment `calibrate` runs on 12 views of the
 //! simulated unit (deploy/scenes/calibration-unit.toml: the truth's corners through the true
 //! unit plus 0.05 px Gaussian noise, no rendering), 11 unit parameters and 72 board parameters
-//! from the same start, the same residuals (Huber-weighted, as our IRLS solves them) and the same
-//! finite-difference Jacobian. `cargo bench -p mirrorview-calib --bench lm`; prints one JSON line
+//! from the same start (`calibrate`'s staged one), the same residuals (Huber-weighted, as our IRLS
+//! solves them) and the adjustment's own finite-difference Jacobian. `cargo bench -p mirrorview-calib --bench lm`; prints one JSON line
 //! per solver (time, iterations, residual and Jacobian evaluations, RMS, the unit's error
 //! against the truth) before criterion's timings.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // benches: a failed setup is the report

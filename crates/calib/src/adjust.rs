@@ -251,6 +251,27 @@ fn exp_so3(w: [f64; 3]) -> Rot3 {
     Rot3 { m }
 }
 
+/// SO(3)'s left Jacobian at `v`: `exp(v + δ) = exp(J_l(v)·δ)·exp(v)` to first order in `δ`;
+/// `J_l = I + (1 − cos θ)/θ²·[v]× + (θ − sin θ)/θ³·[v]×²`.
+fn left_jacobian(v: [f64; 3]) -> [[f64; 3]; 3] {
+    let th = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    let (a, b) = if th < 1e-5 {
+        (0.5 - th * th / 24.0, 1.0 / 6.0 - th * th / 120.0)
+    } else {
+        ((1.0 - th.cos()) / (th * th), (th - th.sin()) / (th * th * th))
+    };
+    let [x, y, z] = v;
+    let k = [[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]];
+    let mut m = [[0.0; 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            let kk: f64 = (0..3).map(|l| k[i][l] * k[l][j]).sum();
+            m[i][j] = f64::from(u8::from(i == j)) + a * k[i][j] + b * kk;
+        }
+    }
+    m
+}
+
 /// Projects every corner of one board, its pose given in the *mirror's* frame (the adjustment's
 /// parameterization: the images depend on the boards relative to the mirror far more than on the
 /// camera's place, so a board pose in the camera's frame trades off against the mirror's decentre
@@ -1002,15 +1023,22 @@ pub mod bench_support {
 
     impl Adjustment {
         /// The adjustment `calibrate` runs (corners only), from its start (the boards' poses
-        /// fitted with the unit held at `initial`).
+        /// fitted with the unit held at `initial`, then the staged start's corner stages).
         pub fn new(
             initial: &Rig,
             board: &Checkerboard,
             obs: &[Observation],
             fixed: [bool; 13],
         ) -> Result<Self> {
-            let start = initial_state(initial, board, obs)?;
-            let free = (0..13).filter(|&p| !fixed[p]).collect();
+            let mut start = initial_state(initial, board, obs)?;
+            let free: Vec<Param> = (0..13).filter(|&p| !fixed[p]).collect();
+            // The staged start `calibrate` runs without the outline (from a guess percent off,
+            // the full set at once stalls in a false minimum: ours at 3.25 px RMS here).
+            for (sub, _) in start_stages(&free, false) {
+                if let Ok((s, ..)) = Problem::corners(initial, board, obs, sub).solve(start.clone()) {
+                    start = s;
+                }
+            }
             Ok(Adjustment { base: *initial, board: *board, obs: obs.to_vec(), free, start })
         }
 
@@ -1067,60 +1095,25 @@ pub mod bench_support {
             )
         }
 
-        /// The Jacobian of [`Self::residuals`] at `x` (row-major; the weights held), by central
-        /// differences as ours: the unit's columns over every board, each board's columns over
-        /// its own corners only.
+        /// The Jacobian of [`Self::residuals`] at `x` (row-major; the weights held): the
+        /// adjustment's own ([`Problem::jacobian`]: central differences, one-sided where a step
+        /// loses a corner or a residual jumps). Its board columns perturb the current pose
+        /// (`exp(δ)·R`); here a board's rotation is `exp(v)·R₀` with `v` in `x`, and
+        /// `exp(v + δ) = exp(J_l(v)·δ)·exp(v)` to first order, so those columns are the
+        /// adjustment's times SO(3)'s left Jacobian at `v` (translations add alike).
         pub fn jacobian(&self, x: &[f64]) -> Option<Vec<f64>> {
             let r = self.raw_residuals(x)?;
-            let rows = r.len();
+            let (mut j, rows) = self.problem().jacobian(&self.state(x))?;
             let k = self.n_params();
-            let mut j = vec![0.0; rows * k];
-            // In parallel over the columns, as ours.
-            let unit_cols: Vec<Option<Vec<f64>>> = (0..self.free.len())
-                .into_par_iter()
-                .map(|c| {
-                    let h = STEP[self.free[c]];
-                    let (mut up, mut dn) = (x.to_vec(), x.to_vec());
-                    up[c] += h;
-                    dn[c] -= h;
-                    let (a, b) = (self.raw_residuals(&up)?, self.raw_residuals(&dn)?);
-                    Some(a.iter().zip(&b).map(|(a, b)| (a - b) / (2.0 * h)).collect())
-                })
-                .collect();
-            for (c, col) in unit_cols.into_iter().enumerate() {
-                for (row, v) in col?.into_iter().enumerate() {
-                    j[row * k + c] = v;
-                }
-            }
-            let rig = Unit::from_vec(&self.state(x).u).rig(&self.base).ok()?;
-            let board_cols: Vec<Option<Vec<Vec<f64>>>> = (0..self.obs.len())
-                .into_par_iter()
-                .map(|b| {
-                    let o = self.free.len() + 6 * b;
-                    (0..6)
-                        .map(|m| {
-                            let h = BOARD_STEP[m / 3];
-                            let pose = |d: f64| {
-                                let mut v = [x[o], x[o + 1], x[o + 2], x[o + 3], x[o + 4], x[o + 5]];
-                                v[m] += d;
-                                self.start.boards[b].moved([v[0], v[1], v[2]], [v[3], v[4], v[5]])
-                            };
-                            let a = board_residuals(&rig, &self.board, &pose(h), &self.obs[b])?;
-                            let z = board_residuals(&rig, &self.board, &pose(-h), &self.obs[b])?;
-                            Some(a.iter().zip(&z).map(|(a, z)| (a - z) / (2.0 * h)).collect())
-                        })
-                        .collect()
-                })
-                .collect();
-            let mut first_row = 0;
-            for (b, cols) in board_cols.into_iter().enumerate() {
+            for b in 0..self.obs.len() {
                 let o = self.free.len() + 6 * b;
-                for (m, col) in cols?.into_iter().enumerate() {
-                    for (i, v) in col.into_iter().enumerate() {
-                        j[(first_row + i) * k + o + m] = v;
+                let jl = left_jacobian([x[o], x[o + 1], x[o + 2]]);
+                for row in j.chunks_exact_mut(k).take(rows) {
+                    let local = [row[o], row[o + 1], row[o + 2]];
+                    for c in 0..3 {
+                        row[o + c] = (0..3).map(|l| local[l] * jl[l][c]).sum();
                     }
                 }
-                first_row += 2 * self.obs[b].corners.len();
             }
             for (row, pair) in r.chunks_exact(2).enumerate() {
                 let w = huber_w(pair[0], pair[1]).sqrt();
@@ -1221,5 +1214,29 @@ mod tests {
         // A quarter turn about z takes x to y.
         let q = exp_so3([0.0, 0.0, std::f64::consts::FRAC_PI_2]).apply(Vec3::new(1.0, 0.0, 0.0));
         assert!((q - Vec3::new(0.0, 1.0, 0.0)).length() < 1e-15);
+    }
+
+    /// `exp(v + δ)` against `exp(J_l(v)·δ)·exp(v)` for a small `δ`: equal to second order
+    /// (measured at |δ| = 1e-6: ~1e-13), while without `J_l` they differ at first order.
+    #[test]
+    fn the_left_jacobian_carries_a_step_through_exp() {
+        for v in [[0.0, 0.0, 0.0], [0.05, -0.02, 0.03], [0.8, 0.3, -0.5]] {
+            let d = [1e-6, -2e-6, 0.5e-6];
+            let jl = left_jacobian(v);
+            let jd: Vec<f64> = (0..3).map(|i| (0..3).map(|l| jl[i][l] * d[l]).sum()).collect();
+            let direct = exp_so3([v[0] + d[0], v[1] + d[1], v[2] + d[2]]);
+            let via = mul(&exp_so3([jd[0], jd[1], jd[2]]), &exp_so3(v));
+            let naive = mul(&exp_so3(d), &exp_so3(v));
+            let diff = |a: &Rot3, b: &Rot3| {
+                (0..3)
+                    .flat_map(|i| (0..3).map(move |j| (i, j)))
+                    .map(|(i, j)| (a.m[i][j] - b.m[i][j]).abs())
+                    .fold(0.0, f64::max)
+            };
+            assert!(diff(&direct, &via) < 1e-11, "{v:?}: {}", diff(&direct, &via));
+            if v[0] != 0.0 {
+                assert!(diff(&direct, &naive) > 1e-8, "{v:?}: {}", diff(&direct, &naive));
+            }
+        }
     }
 }
