@@ -194,19 +194,7 @@ impl Calibration {
     /// is finite. Else a named error ([`Error::NotConverged`], [`Error::Undetermined`]): a
     /// caller that goes on anyway (`calibrate --allow-unconverged`) must say so.
     pub fn check(&self) -> Result<()> {
-        let sd = self.stddev.to_vec();
-        let bad: Vec<&str> = PARAMS
-            .iter()
-            .enumerate()
-            .filter(|&(p, _)| !self.fixed[p] && !sd[p].is_finite())
-            .map(|(_, n)| *n)
-            .collect();
-        if !bad.is_empty() {
-            return Err(Error::Undetermined {
-                why: format!("σ of {} is not finite (the normal matrix is singular)", bad.join(", ")),
-                params: bad.join(", "),
-            });
-        }
+        crate::unit::undetermined(&self.fixed, &self.stddev, "the normal matrix")?;
         if !self.converged {
             let correlated = if self.correlated.is_empty() {
                 String::new()
@@ -239,6 +227,12 @@ fn exp_so3(w: [f64; 3]) -> Rot3 {
     } else {
         (th.sin() / th, (1.0 - th.cos()) / (th * th))
     };
+    Rot3 { m: skew_series(w, a, b) }
+}
+
+/// `I + a·[w]× + b·[w]×²`: Rodrigues' form ([`exp_so3`]) and SO(3)'s left Jacobian
+/// ([`left_jacobian`]) with their own `a`, `b`.
+fn skew_series(w: [f64; 3], a: f64, b: f64) -> [[f64; 3]; 3] {
     let [x, y, z] = w;
     let k = [[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]];
     let mut m = [[0.0; 3]; 3];
@@ -248,7 +242,7 @@ fn exp_so3(w: [f64; 3]) -> Rot3 {
             m[i][j] = f64::from(u8::from(i == j)) + a * k[i][j] + b * kk;
         }
     }
-    Rot3 { m }
+    m
 }
 
 /// SO(3)'s left Jacobian at `v`: `exp(v + δ) = exp(J_l(v)·δ)·exp(v)` to first order in `δ`;
@@ -260,16 +254,7 @@ fn left_jacobian(v: [f64; 3]) -> [[f64; 3]; 3] {
     } else {
         ((1.0 - th.cos()) / (th * th), (th - th.sin()) / (th * th * th))
     };
-    let [x, y, z] = v;
-    let k = [[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]];
-    let mut m = [[0.0; 3]; 3];
-    for i in 0..3 {
-        for j in 0..3 {
-            let kk: f64 = (0..3).map(|l| k[i][l] * k[l][j]).sum();
-            m[i][j] = f64::from(u8::from(i == j)) + a * k[i][j] + b * kk;
-        }
-    }
-    m
+    skew_series(v, a, b)
 }
 
 /// Projects every corner of one board, its pose given in the *mirror's* frame (the adjustment's

@@ -603,20 +603,17 @@ pub fn detect(img: &Gray, rig: &Rig, pano: &Panorama, board: &Checkerboard) -> R
                         let at = |a: i32, b: i32| {
                             grid.pts.get(&(amin + oa as i32 + a, bmin + ob as i32 + b)).copied()
                         };
-                        let missing = (0..wb as i32)
+                        // Which of the window's corners (`b·wa + a`) the grid has.
+                        let seen: Vec<bool> = (0..wb as i32)
                             .flat_map(|b| (0..wa as i32).map(move |a| (a, b)))
-                            .filter(|&(a, b)| at(a, b).is_none())
-                            .count();
-                        if missing != holes {
+                            .map(|(a, b)| at(a, b).is_some())
+                            .collect();
+                        if seen.iter().filter(|s| !**s).count() != holes {
                             continue;
                         }
                         let Some(arr) = fill_window(wa, wb, &at) else { continue };
                         if let Ok(order) = order_corners(&p, board, wa, wb, &arr) {
-                            let found: Vec<bool> = (0..wb as i32)
-                                .flat_map(|b| (0..wa as i32).map(move |a| (a, b)))
-                                .map(|(a, b)| at(a, b).is_some())
-                                .collect();
-                            hit = Some((order, arr, found));
+                            hit = Some((order, arr, seen));
                             break 'holes;
                         }
                     }

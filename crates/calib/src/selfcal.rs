@@ -63,22 +63,7 @@ impl SelfCalibration {
     /// parameter's σ is finite. Else the named error ([`Error::NotConverged`],
     /// [`Error::Undetermined`]), as [`crate::Calibration::check`].
     pub fn check(&self) -> Result<()> {
-        let sd = self.stddev.to_vec();
-        let bad: Vec<&str> = PARAMS
-            .iter()
-            .enumerate()
-            .filter(|&(p, _)| !self.fixed[p] && !sd[p].is_finite())
-            .map(|(_, n)| *n)
-            .collect();
-        if !bad.is_empty() {
-            return Err(Error::Undetermined {
-                why: format!(
-                    "σ of {} is not finite (the outline's normal matrix is singular)",
-                    bad.join(", ")
-                ),
-                params: bad.join(", "),
-            });
-        }
+        crate::unit::undetermined(&self.fixed, &self.stddev, "the outline's normal matrix")?;
         if !self.converged {
             return Err(Error::NotConverged {
                 iterations: self.iterations,

@@ -156,6 +156,26 @@ impl Unit {
     }
 }
 
+/// `Err(Undetermined)` naming each free parameter (not `fixed`) whose σ in `stddev` is not
+/// finite — the half of a result's `check` that does not depend on how it was solved; `matrix`
+/// says whose normal matrix is singular.
+pub(crate) fn undetermined(fixed: &[bool; 13], stddev: &Unit, matrix: &str) -> Result<()> {
+    let sd = stddev.to_vec();
+    let bad: Vec<&str> = PARAMS
+        .iter()
+        .enumerate()
+        .filter(|&(p, _)| !fixed[p] && !sd[p].is_finite())
+        .map(|(_, n)| *n)
+        .collect();
+    if bad.is_empty() {
+        return Ok(());
+    }
+    Err(Error::Undetermined {
+        why: format!("σ of {} is not finite ({matrix} is singular)", bad.join(", ")),
+        params: bad.join(", "),
+    })
+}
+
 /// Parses `--fix` names (comma-separated [`PARAMS`], or `rotation`, `decenter`, `distortion`,
 /// `tangential`, `intrinsics`) into flags.
 pub fn parse_fixed(list: &str, fixed: &mut [bool; 13]) -> Result<()> {

@@ -120,18 +120,7 @@ pub fn run(a: &CalibrateArgs) -> anyhow::Result<ExitCode> {
             } else {
                 print_boundary_report(&sc, &name);
             }
-            // As for a target: not converged or undetermined is a named error, unless asked for.
-            let unusable = match sc.check() {
-                Ok(()) => None,
-                Err(e) if a.allow_unconverged => {
-                    eprintln!("warning: {e} (--allow-unconverged: going on)");
-                    Some(e.to_string())
-                }
-                Err(e) => {
-                    return Err(e)
-                        .context("self-calibration (--allow-unconverged to keep the estimate anyway)")
-                }
-            };
+            let unusable = unusable(a, sc.check(), "self-calibration")?;
             if a.out.is_some() {
                 let mut header = format!(
                     "# calibrated by mirrorview calibrate --boundary on {}: the mirror's outline in 1 image, RMS {:.4} px; held: {}\n",
@@ -207,15 +196,7 @@ pub fn run(a: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     } else {
         print_report(cal, &failed);
     }
-    // Not converged or undetermined: a named error, nothing written, unless asked for.
-    let unusable = match cal.check() {
-        Ok(()) => None,
-        Err(e) if a.allow_unconverged => {
-            eprintln!("warning: {e} (--allow-unconverged: going on)");
-            Some(e.to_string())
-        }
-        Err(e) => return Err(e).context("calibration (--allow-unconverged to keep the estimate anyway)"),
-    };
+    let unusable = unusable(a, cal.check(), "calibration")?;
     if a.out.is_some() {
         let mut header = format!(
             "# calibrated by mirrorview calibrate on {}: {obs_len} images, RMS {:.4} px (mirrorview calibrate --json for the details)\n",
@@ -230,6 +211,23 @@ pub fn run(a: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         write_calibrated(a, &text, &cal.unit, header)?;
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// A result's `check`: not converged or undetermined is a named error (exit 2, nothing
+/// written), unless `--allow-unconverged`, which warns and returns why (for `--out`'s header).
+fn unusable(
+    a: &CalibrateArgs,
+    check: mirrorview_calib::Result<()>,
+    what: &str,
+) -> anyhow::Result<Option<String>> {
+    match check {
+        Ok(()) => Ok(None),
+        Err(e) if a.allow_unconverged => {
+            eprintln!("warning: {e} (--allow-unconverged: going on)");
+            Ok(Some(e.to_string()))
+        }
+        Err(e) => Err(e).context(format!("{what} (--allow-unconverged to keep the estimate anyway)")),
+    }
 }
 
 /// Writes `--out`: the config `text` with `unit` and `header`, checked to load first.
@@ -259,6 +257,7 @@ fn held_names(fixed: &[bool; 13]) -> Vec<&'static str> {
 }
 
 fn boundary_json(c: &SelfCalibration, path: &str) -> serde_json::Value {
+    let problem = c.check().err().map(|e| e.to_string());
     serde_json::json!({
         "rms_px": c.rms_px,
         "images": [{"path": path, "corners": 0, "rms_px": c.rms_px}],
@@ -268,8 +267,8 @@ fn boundary_json(c: &SelfCalibration, path: &str) -> serde_json::Value {
         "fixed": held_names(&c.fixed),
         "iterations": c.iterations,
         "converged": c.converged,
-        "usable": c.check().is_ok(),
-        "problem": c.check().err().map(|e| e.to_string()),
+        "usable": problem.is_none(),
+        "problem": problem,
     })
 }
 
