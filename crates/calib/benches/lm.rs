@@ -15,13 +15,13 @@ use std::time::Instant;
 use criterion::{criterion_group, criterion_main, Criterion};
 use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
 use mirrorview_calib::bench_support::Adjustment;
-use mirrorview_calib::{Checkerboard, Observation, PARAMS};
+use mirrorview_calib::{param, Checkerboard, Observation, DEFAULT_FIXED, NPARAMS, PARAMS};
 use mirrorview_optics::{Rot3, Target, Vec3, Warm};
 use mirrorview_sim::SceneConfig;
 use nalgebra::{storage::Owned, DMatrix, DVector, Dyn};
 
 /// The adjustment and the truth's unit vector.
-fn setup() -> (Adjustment, [f64; 13]) {
+fn setup() -> (Adjustment, [f64; NPARAMS]) {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../deploy/scenes/calibration-unit.toml");
     let scene = SceneConfig::load(&path).unwrap();
     let names: Vec<(u64, String)> = (0..12).map(|k| (k, format!("frame {k}"))).collect();
@@ -40,6 +40,7 @@ fn setup() -> (Adjustment, [f64; 13]) {
         truth.mirror_pose.decenter_mm[0],
         truth.mirror_pose.decenter_mm[1],
         truth.mirror_pose.decenter_mm[2],
+        truth.camera.fy_px / truth.camera.focal_px,
     ];
     let true_rig = mirrorview_calib::Unit::from_vec(&t).rig(&scene.restorer.rig).unwrap();
     let board = Checkerboard::parse("checkerboard:7x4:30").unwrap();
@@ -61,9 +62,9 @@ fn setup() -> (Adjustment, [f64; 13]) {
             Observation::new(format!("frame {k}"), corners)
         })
         .collect();
-    let mut fixed = [false; 13];
-    fixed[5] = true;
-    fixed[6] = true;
+    let mut fixed = DEFAULT_FIXED;
+    fixed[param::P1] = true;
+    fixed[param::P2] = true;
     (Adjustment::new(&scene.restorer.rig, &board, &obs, fixed).unwrap(), t)
 }
 
@@ -111,9 +112,11 @@ fn rms(r: &[f64]) -> f64 {
     (r.iter().map(|v| v * v).sum::<f64>() / (r.len() / 2) as f64).sqrt()
 }
 
-fn errors(u: &[f64; 13], t: &[f64; 13]) -> serde_json::Value {
-    let m: serde_json::Map<String, serde_json::Value> =
-        (0..13).filter(|&p| p != 5 && p != 6).map(|p| (PARAMS[p].to_owned(), (u[p] - t[p]).into())).collect();
+fn errors(u: &[f64; NPARAMS], t: &[f64; NPARAMS]) -> serde_json::Value {
+    let m: serde_json::Map<String, serde_json::Value> = (0..NPARAMS)
+        .filter(|&p| ![param::P1, param::P2, param::ASPECT].contains(&p))
+        .map(|p| (PARAMS[p].to_owned(), (u[p] - t[p]).into()))
+        .collect();
     m.into()
 }
 

@@ -17,13 +17,14 @@ use crate::detect::Checkerboard;
 use crate::error::{Error, Result};
 use crate::linalg::{cholesky_solve, symmetric_eigen};
 use crate::unit::param::{self, DZ, K2, RY};
-use crate::unit::{Param, Unit, PARAMS};
+use crate::unit::{Param, Unit, NPARAMS, PARAMS};
 
 mod start;
 use start::{initial_state, orientations_suffice, sections_suffice, start_stages};
 
 /// Central-difference steps per parameter (each moves an image point by ~1e-3 px).
-const STEP: [f64; 13] = [1e-3, 1e-3, 1e-3, 1e-6, 1e-6, 1e-7, 1e-7, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4];
+const STEP: [f64; NPARAMS] =
+    [1e-3, 1e-3, 1e-3, 1e-6, 1e-6, 1e-7, 1e-7, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-6];
 /// ... and for a board's pose: rotation (rad), translation (mm).
 const BOARD_STEP: [f64; 2] = [1e-6, 1e-4];
 /// A residual that changes by more than this (px, or the outline's scaled units) over one
@@ -161,7 +162,7 @@ pub struct Calibration {
     /// [`groups`]: Calibration::groups
     pub stddev: Unit,
     /// Held parameters.
-    pub fixed: [bool; 13],
+    pub fixed: [bool; NPARAMS],
     /// RMS reprojection error over all corners (px).
     pub rms_px: f64,
     /// RMS of the mirror's outline, measured − modelled (px), when it took part.
@@ -312,7 +313,7 @@ fn rms(r: &[f64]) -> f64 {
 /// The adjustment's state: the unit's vector and the boards' poses.
 #[derive(Clone)]
 struct State {
-    u: [f64; 13],
+    u: [f64; NPARAMS],
     boards: Vec<BoardPose>,
 }
 
@@ -580,7 +581,7 @@ pub fn calibrate(
     board: &Checkerboard,
     obs: &[Observation],
     boundary: Option<&Boundary>,
-    fixed: [bool; 13],
+    fixed: [bool; NPARAMS],
 ) -> Result<Calibration> {
     for o in obs {
         let n = board.corners();
@@ -603,7 +604,7 @@ pub fn calibrate(
             return Err(Error::BadObservation { name: o.name.clone(), why });
         }
     }
-    let free: Vec<usize> = (0..13).filter(|&p| !fixed[p]).collect();
+    let free: Vec<usize> = (0..NPARAMS).filter(|&p| !fixed[p]).collect();
     let per_view = 2 * board.corners() - 6;
     let intrinsics_free = free.iter().any(|p| param::INTRINSICS.contains(p));
     let need = if intrinsics_free { 3 } else { 1 }.max(free.len().div_ceil(per_view.max(1)));
@@ -709,7 +710,7 @@ pub fn calibrate(
     // The outline's residuals in pixels again.
     let outline: Vec<f64> = r_outline.iter().step_by(2).map(|v| v / scale).collect();
     let n = r.len() + outline.len();
-    let mut sd = [0.0; 13];
+    let mut sd = [0.0; NPARAMS];
     let mut correlated = Vec::new();
     if let Some(cov) = &est.cov {
         for (c, &p) in free.iter().enumerate() {
@@ -724,7 +725,7 @@ pub fn calibrate(
             }
         }
     } else {
-        sd = [f64::INFINITY; 13];
+        sd = [f64::INFINITY; NPARAMS];
         for (p, v) in sd.iter_mut().enumerate() {
             if fixed[p] {
                 *v = 0.0;
@@ -820,7 +821,7 @@ pub fn calibrate_images(
     guess: &Rig,
     board: &Checkerboard,
     images: &[Image],
-    fixed: [bool; 13],
+    fixed: [bool; NPARAMS],
     use_outline: bool,
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<Outcome> {
@@ -1013,10 +1014,10 @@ pub mod bench_support {
             initial: &Rig,
             board: &Checkerboard,
             obs: &[Observation],
-            fixed: [bool; 13],
+            fixed: [bool; NPARAMS],
         ) -> Result<Self> {
             let mut start = initial_state(initial, board, obs)?;
-            let free: Vec<Param> = (0..13).filter(|&p| !fixed[p]).collect();
+            let free: Vec<Param> = (0..NPARAMS).filter(|&p| !fixed[p]).collect();
             // The staged start `calibrate` runs without the outline (from a guess percent off,
             // the full set at once stalls in a false minimum: ours at 3.25 px RMS here).
             for (sub, _) in start_stages(&free, false) {
@@ -1057,7 +1058,7 @@ pub mod bench_support {
         }
 
         /// The unit at `x`, in [`PARAMS`] order.
-        pub fn unit_at(&self, x: &[f64]) -> [f64; 13] {
+        pub fn unit_at(&self, x: &[f64]) -> [f64; NPARAMS] {
             self.state(x).u
         }
 
@@ -1110,7 +1111,7 @@ pub mod bench_support {
         }
 
         /// Ours from the same start: the unit, iterations, the RMS (px).
-        pub fn solve_own(&self) -> Result<([f64; 13], usize, f64)> {
+        pub fn solve_own(&self) -> Result<([f64; NPARAMS], usize, f64)> {
             let (s, it, r) = self.problem().solve(self.start.clone())?;
             Ok((s.u, it, rms(&r)))
         }
@@ -1125,12 +1126,14 @@ mod tests {
     /// by name — the guard the σ-based assertions of the calibration tests rely on.
     #[test]
     fn an_unconverged_or_undetermined_result_is_refused_by_name() {
-        let mut fixed = [false; 13];
+        let mut fixed = [false; NPARAMS];
         fixed[param::P1] = true;
         let good = Calibration {
-            unit: Unit::from_vec(&[497.0, 319.5, 239.5, 0.0, 0.0, 0.0, 0.0, 0.1, 0.2, 0.3, 0.1, 0.2, 0.3]),
+            unit: Unit::from_vec(&[
+                497.0, 319.5, 239.5, 0.0, 0.0, 0.0, 0.0, 0.1, 0.2, 0.3, 0.1, 0.2, 0.3, 1.0,
+            ]),
             stddev: Unit::from_vec(&[
-                0.01, 0.02, 0.02, 1e-4, 1e-4, 0.0, 1e-6, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3,
+                0.01, 0.02, 0.02, 1e-4, 1e-4, 0.0, 1e-6, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-7,
             ]),
             fixed,
             rms_px: 0.05,

@@ -36,4 +36,4 @@ pub use boundary::{
 pub use detect::{detect, min_corners, Checkerboard, Detection, Gray, Panorama, MIN_CORNERS_FRACTION};
 pub use error::{Error, Result};
 pub use selfcal::{calibrate_boundary, SelfCalibration, UNDETERMINED_DEG, UNDETERMINED_MM};
-pub use unit::{param, parse_fixed, Param, Unit, PARAMS};
+pub use unit::{param, parse_fixed, Param, Unit, DEFAULT_FIXED, NPARAMS, PARAMS};

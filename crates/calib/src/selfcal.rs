@@ -23,7 +23,7 @@ use crate::detect::Gray;
 use crate::error::{Error, Result};
 use crate::linalg::spd_inverse;
 use crate::unit::param::{self, CX, CY, DX, DY, DZ, FOCAL, RX, RY, RZ};
-use crate::unit::{Param, Unit, PARAMS};
+use crate::unit::{Param, Unit, NPARAMS, PARAMS};
 
 /// A pose rotation whose standard deviation would exceed this (degrees) is not determined by the
 /// outline: held at the guess.
@@ -44,7 +44,7 @@ pub struct SelfCalibration {
     pub stddev: Unit,
     /// Parameters held at the guess (not determined by the outline, or never estimated by it:
     /// the distortion).
-    pub fixed: [bool; 13],
+    pub fixed: [bool; NPARAMS],
     /// RMS of the outline's residuals (px).
     pub rms_px: f64,
     /// Rays of the outline used (measured, and with a modelled outline near the measured one).
@@ -97,7 +97,7 @@ pub fn calibrate_boundary(
     let circle = boundary::circle_rays(&b);
     progress(&format!("the outline: {} rays, {} on the lens's image circle", b.rays.len(), circle.len()));
     let base = Unit::of_rig(guess).to_vec();
-    let mut fixed = [true; 13];
+    let mut fixed = [true; NPARAMS];
     let mut converged = true;
     // Stage 1: the principal point and the focal length from the circle's rays.
     let mut v = base;
@@ -147,7 +147,7 @@ pub fn calibrate_boundary(
     let mut iterations = 0;
     // The last pass's (an earlier one's parameters are searched again).
     let mut pose_converged;
-    let mut sd = [0.0; 13];
+    let mut sd = [0.0; NPARAMS];
     loop {
         let start: Vec<f64> = free.iter().map(|&p| v[p]).collect();
         // First steps: 0.2° and 0.2 mm.
@@ -260,11 +260,12 @@ fn huber_cost(res: Option<&[f64]>, n: usize) -> f64 {
 /// model (the estimate is off the rays it was fitted to).
 fn spread(
     guess: &Rig,
-    u: &[f64; 13],
+    u: &[f64; NPARAMS],
     free: &[usize],
     residuals: &dyn Fn(&Rig) -> Option<Vec<f64>>,
 ) -> Result<(Vec<f64>, f64)> {
-    let at = |w: &[f64; 13]| -> Result<Option<Vec<f64>>> { Ok(residuals(&Unit::from_vec(w).rig(guess)?)) };
+    let at =
+        |w: &[f64; NPARAMS]| -> Result<Option<Vec<f64>>> { Ok(residuals(&Unit::from_vec(w).rig(guess)?)) };
     let k = free.len();
     let Some(r0) = at(u)? else { return Ok((vec![f64::INFINITY; k], f64::NAN)) };
     let n = r0.len();
@@ -387,9 +388,9 @@ mod tests {
     #[test]
     fn an_unconverged_or_undetermined_outline_fit_is_refused() {
         let unit = Unit::of_rig(&Rig::paper_table1());
-        let mut fixed = [true; 13];
+        let mut fixed = [true; NPARAMS];
         fixed[..3].iter_mut().for_each(|f| *f = false);
-        let mut sd = [0.0; 13];
+        let mut sd = [0.0; NPARAMS];
         sd[..3].copy_from_slice(&[0.1, 0.02, 0.02]);
         let good = SelfCalibration {
             unit,

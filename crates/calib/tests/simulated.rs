@@ -11,9 +11,11 @@
 use std::path::PathBuf;
 use std::sync::OnceLock;
 
+// A small seeded generator for the random units and noise here (SplitMix64).
+use mirrorview_calib::bench_support::SeededRng as Rng;
 use mirrorview_calib::{
     calibrate, calibrate_images, detect, Checkerboard, Error, Gray, Image, Observation, Panorama, Unit,
-    PARAMS,
+    DEFAULT_FIXED, NPARAMS, PARAMS,
 };
 use mirrorview_optics::{Rig, Rot3, Target, Vec3, Warm};
 use mirrorview_sim::{EffectConfig, Scene, SceneConfig, Truth};
@@ -81,7 +83,18 @@ fn truth_unit(t: &Truth) -> Unit {
         p2: t.camera.p2,
         rotation_deg: t.mirror_pose.rotation_deg,
         decenter_mm: t.mirror_pose.decenter_mm,
+        aspect: t.camera.fy_px / t.camera.focal_px,
     }
+}
+
+/// One machine-readable line of a measurement for scripts/calibration-report (which runs these
+/// tests with `--nocapture` and reads the lines that start with `REPORT`).
+fn report(what: &str, v: serde_json::Value) {
+    eprintln!("REPORT {what} {v}");
+}
+
+fn held_names(fixed: &[bool; NPARAMS]) -> Vec<&'static str> {
+    (0..NPARAMS).filter(|&p| fixed[p]).map(|p| PARAMS[p]).collect()
 }
 
 fn board() -> Checkerboard {
@@ -250,13 +263,13 @@ fn the_adjustment_recovers_the_unit_from_exact_corners() {
         (truth[0] / start[0] - 1.0).abs() > 0.02 && (truth[1] - start[1]).abs() > 10.0,
         "a realistic start"
     );
-    let fixed = [false; 13];
+    let fixed = DEFAULT_FIXED;
     let obs: Vec<Observation> =
         (0..12).map(|k| Observation::new(format!("frame {k}"), true_corners(d, k))).collect();
     let c = calibrate(&nominal, &board(), &obs, None, fixed).unwrap();
     c.check().unwrap();
     let got = c.unit.to_vec();
-    for p in 0..13 {
+    for p in 0..NPARAMS {
         eprintln!("{} {:.9} (truth {}, start {})", PARAMS[p], got[p], truth[p], start[p]);
         assert!(
             (got[p] - truth[p]).abs() < 1e-6 * truth[p].abs().max(1.0),
@@ -267,6 +280,69 @@ fn the_adjustment_recovers_the_unit_from_exact_corners() {
         );
     }
     assert!(c.rms_px < 1e-6, "RMS {}", c.rms_px);
+}
+
+/// Non-square pixels: the scene's unit with pixels 0.3 % taller than wide (fy = 1.003 fx), its
+/// 12 boards' corners through that unit's model with 0.03 px of Gaussian noise, calibrated from
+/// the nominal config. With the aspect freed (`--free aspect`) it is measured within 3 reported σ
+/// and every other parameter too, with the noise estimated as put in (measured: aspect 1.00322
+/// ± 0.00022, z +1.0; corner σ 0.0306 px). Held at 1 (the default, square pixels) the fit
+/// cannot reach the noise and the lens absorbs the rest wrongly (measured: corner σ 0.036 px,
+/// focal 4.6 σ and p1 5.4 σ from the truth): the aspect is a parameter the corners see.
+#[test]
+fn non_square_pixels_are_measured_when_the_aspect_is_freed() {
+    let d = data();
+    let nominal = d.scene.restorer.rig;
+    let mut truth = truth_unit(&d.truth);
+    truth.aspect = 1.003;
+    let rig = truth.rig(&nominal).unwrap();
+    assert_eq!(rig.camera().fy_px(), 1.003 * truth.focal_px);
+    let mut rng = Rng(31);
+    let noise = 0.03;
+    let obs: Vec<Observation> = (0..12)
+        .map(|k| {
+            let all = corners_through(&d.truth.frames[k].boards[0], &rig);
+            let ids: Vec<usize> = (0..all.len()).filter(|&i| all[i].is_some()).collect();
+            let corners = ids
+                .iter()
+                .map(|&i| {
+                    let c = all[i].unwrap();
+                    [c[0] + noise * rng.gauss(), c[1] + noise * rng.gauss()]
+                })
+                .collect();
+            Observation { name: format!("frame {k}"), corners, ids }
+        })
+        .collect();
+    let mut free = DEFAULT_FIXED;
+    free[mirrorview_calib::param::ASPECT] = false;
+    let c = calibrate(&nominal, &board(), &obs, None, free).unwrap();
+    c.check().unwrap();
+    let (got, sd, want) = (c.unit.to_vec(), c.stddev.to_vec(), truth.to_vec());
+    for p in 0..NPARAMS {
+        let z = (got[p] - want[p]) / sd[p];
+        eprintln!(
+            "aspect free: {} {:.7} (truth {:.7}, σ {:.2e}, z {z:+.2})",
+            PARAMS[p], got[p], want[p], sd[p]
+        );
+        assert!(z.abs() <= 3.0, "{}: {} vs {} (σ {})", PARAMS[p], got[p], want[p], sd[p]);
+    }
+    // The corners' noise as the fit estimates it (per coordinate): with ~1200 residuals its
+    // relative standard error is ~2 %, so within 10 % of what was put in.
+    let sigma = c.groups[0].sigma_px;
+    eprintln!("aspect free: RMS {:.4} px, corner σ {sigma:.4} px", c.rms_px);
+    assert!((sigma / noise - 1.0).abs() < 0.1, "corner σ {sigma} px, {noise} put in");
+    let held = calibrate(&nominal, &board(), &obs, None, DEFAULT_FIXED).unwrap();
+    let sigma = held.groups[0].sigma_px;
+    let (got, sd) = (held.unit.to_vec(), held.stddev.to_vec());
+    let z: Vec<f64> = (0..NPARAMS).filter(|&p| !held.fixed[p]).map(|p| (got[p] - want[p]) / sd[p]).collect();
+    let worst = z.iter().fold(0f64, |m, v| m.max(v.abs()));
+    eprintln!(
+        "aspect held at 1: RMS {:.4} px, corner σ {sigma:.4} px, z {}",
+        held.rms_px,
+        z.iter().map(|v| format!("{v:+.1}")).collect::<Vec<_>>().join(" ")
+    );
+    // Measured: σ 18 % above the noise (its standard error ~2 %), focal 4.6 σ and p1 5.4 σ off.
+    assert!(sigma > 1.1 * noise && worst > 3.0, "held: corner σ {sigma} px, worst z {worst}");
 }
 
 /// The whole calibration from images (detection in rounds, the lens's image circle, the
@@ -290,13 +366,13 @@ fn a_calibrated_unit_restores_like_a_nominal_one() {
         .enumerate()
         .map(|(k, g)| Image { name: format!("frame {k}"), gray: g.clone() })
         .collect();
-    let fixed = [false; 13];
+    let fixed = DEFAULT_FIXED;
     let out = calibrate_images(&nominal, &board(), &images, fixed, true, &|l| eprintln!("{l}")).unwrap();
     let c = &out.calibration;
     c.check().unwrap();
     assert_eq!(c.images.len(), 12, "images used: {:?}", out.skipped);
     let (got, sd, truth) = (c.unit.to_vec(), c.stddev.to_vec(), truth_unit(&d.truth).to_vec());
-    for p in (0..13).filter(|&p| !fixed[p]) {
+    for p in (0..NPARAMS).filter(|&p| !fixed[p]) {
         eprintln!("{} {:.6} (truth {}) ± {:.6}", PARAMS[p], got[p], truth[p], sd[p]);
         let e = (got[p] - truth[p]).abs();
         assert!(e <= 3.0 * sd[p], "{}: {} vs {} ± {}", PARAMS[p], got[p], truth[p], sd[p]);
@@ -392,7 +468,7 @@ fn parallel_boards_are_named_as_degenerate() {
         .enumerate()
         .map(|(k, &(x, y, z))| observe(&moved(x, y, z), format!("parallel {k}")))
         .collect();
-    let err = calibrate(&nominal, &board(), &parallel, None, [false; 13]).err().unwrap();
+    let err = calibrate(&nominal, &board(), &parallel, None, DEFAULT_FIXED).err().unwrap();
     let msg = err.to_string();
     assert!(
         matches!(err, Error::Degenerate { .. })
@@ -402,12 +478,12 @@ fn parallel_boards_are_named_as_degenerate() {
     );
     let mut two = parallel.clone();
     two.push(observe(&d.truth.frames[8].boards[0], "frame 8".into()));
-    let msg = calibrate(&nominal, &board(), &two, None, [false; 13]).err().unwrap().to_string();
+    let msg = calibrate(&nominal, &board(), &two, None, DEFAULT_FIXED).err().unwrap().to_string();
     assert!(msg.contains("2 orientation(s)") && msg.contains("[frame 8]"), "{msg}");
     // With the intrinsics (and the distortion) held, parallel boards place the mirror (frame
     // 7's board is seen through the bowl only, which leaves ry undetermined: held too, see
     // boards_through_one_section_are_named_as_degenerate).
-    let mut held = [false; 13];
+    let mut held = DEFAULT_FIXED;
     held[..7].iter_mut().for_each(|h| *h = true);
     held[mirrorview_calib::param::RY] = true;
     let c = calibrate(&d.true_rig, &board(), &parallel, None, held);
@@ -426,7 +502,9 @@ fn bad_input_gives_named_errors() {
         Image { name: "frame 7".into(), gray: d.frames()[7].clone() },
         Image { name: "frame 8".into(), gray: d.frames()[8].clone() },
     ];
-    let fixed = [false, false, false, false, false, true, true, false, false, false, false, false, false];
+    let mut fixed = DEFAULT_FIXED;
+    fixed[mirrorview_calib::param::P1] = true;
+    fixed[mirrorview_calib::param::P2] = true;
     let err = calibrate_images(&nominal, &board(), &images, fixed, true, &|_| {}).err().unwrap();
     match &err {
         Error::TooFewViews { have: 2, need: 3, .. } => {}
@@ -602,7 +680,7 @@ fn few_noisy_views_calibrate() {
     let names: Vec<(u64, String)> = (0..n).map(|k| (k, format!("frame {k}"))).collect();
     let truth = truth_unit(&scene.truth(&names)).to_vec();
     let nominal = scene.restorer.rig;
-    let fixed = [false; 13];
+    let fixed = DEFAULT_FIXED;
     let mut frames: std::collections::HashMap<u64, Gray> = std::collections::HashMap::new();
     for v in [3u64, 5] {
         let images: Vec<Image> = (0..v)
@@ -646,7 +724,7 @@ fn few_noisy_views_calibrate() {
                 (false, _) => 0.38,                  // decentre (0.126 mm)
             };
             let mut bad = Vec::new();
-            for p in (0..13).filter(|&p| !fixed[p]) {
+            for p in (0..NPARAMS).filter(|&p| !fixed[p]) {
                 let e = (got[p] - truth[p]).abs();
                 eprintln!("{what}: {} off by {e:.6} ({:.2} σ)", PARAMS[p], e / sd[p]);
                 if e > bound(p) || e > 3.0 * sd[p] {
@@ -737,12 +815,23 @@ fn the_outline_alone_measures_what_it_determines() {
             .psnr_db;
         eprintln!(
             "{what}: panorama uncalibrated {uncalibrated:.2} dB, from the outline {after:.2} dB; held {:?}; {}",
-            (0..13).filter(|&p| s.fixed[p]).map(|p| PARAMS[p]).collect::<Vec<_>>(),
-            (0..13)
+            held_names(&s.fixed),
+            (0..NPARAMS)
                 .filter(|&p| !s.fixed[p])
                 .map(|p| format!("{} {:.4} (truth {})", PARAMS[p], u[p], t[p]))
                 .collect::<Vec<_>>()
                 .join(", ")
+        );
+        report(
+            "boundary",
+            serde_json::json!({
+                "guess": what, "pp_err_px": [u[1] - t[1], u[2] - t[2]], "focal_err": u[0] / t[0] - 1.0,
+                "held": held_names(&s.fixed),
+                "determined": (7..13).filter(|&p| !s.fixed[p])
+                    .map(|p| serde_json::json!({"param": PARAMS[p], "value": u[p], "truth": t[p]}))
+                    .collect::<Vec<_>>(),
+                "panorama_db": after, "uncalibrated_db": uncalibrated,
+            }),
         );
         // Measured 2026-12-24: +9.3 dB (nominal guess), +10.2 dB (lens known).
         assert!(after > uncalibrated + 7.0, "{what}: {after:.2} dB against {uncalibrated:.2} uncalibrated");
@@ -753,6 +842,17 @@ fn the_outline_alone_measures_what_it_determines() {
         .unwrap();
     s.check().unwrap_or_else(|e| panic!("nominal unit: {e}"));
     let u = s.unit.to_vec();
+    let c = scene.restorer.rig.camera();
+    report(
+        "boundary",
+        serde_json::json!({
+            "guess": "the nominal unit", "pp_err_px": [u[1] - c.cx(), u[2] - c.cy()],
+            "focal_err": u[0] / c.focal_px() - 1.0, "held": held_names(&s.fixed),
+            "determined": (7..13).filter(|&p| !s.fixed[p])
+                .map(|p| serde_json::json!({"param": PARAMS[p], "value": u[p], "truth": 0.0}))
+                .collect::<Vec<_>>(),
+        }),
+    );
     for p in 7..13 {
         // 0.05° and 0.05 mm.
         assert!(u[p].abs() < 0.05, "nominal unit: {} = {}", PARAMS[p], u[p]);
@@ -765,7 +865,7 @@ fn the_outline_alone_measures_what_it_determines() {
     }
 }
 
-fn guess_vec(r: &Rig) -> [f64; 13] {
+fn guess_vec(r: &Rig) -> [f64; NPARAMS] {
     Unit::of_rig(r).to_vec()
 }
 
@@ -798,9 +898,6 @@ fn a_board_cut_by_the_image_edge_keeps_the_corners_it_can_refine() {
     assert!(max < 0.1, "RMS {rms} max {max} px");
 }
 
-/// A small seeded generator for the random units below (SplitMix64).
-use mirrorview_calib::bench_support::SeededRng as Rng;
-
 /// A unit as far from the config as real ones are: focal ±3 %, principal point ±15 px, k1 in
 /// −0.15…−0.05, k2 ±0.03, p1/p2 ±5e-4, the mirror's pose ±1° / ±1 mm in each axis.
 fn random_unit(nominal: &Rig, rng: &mut Rng) -> Unit {
@@ -815,6 +912,7 @@ fn random_unit(nominal: &Rig, rng: &mut Rng) -> Unit {
         p2: 5e-4 * rng.sym(),
         rotation_deg: [rng.sym(), rng.sym(), rng.sym()],
         decenter_mm: [rng.sym(), rng.sym(), rng.sym()],
+        aspect: 1.0,
     }
 }
 
@@ -845,6 +943,7 @@ fn the_reported_uncertainties_cover_the_errors() {
     let mut rng = Rng(20_261_224);
     let (mut within, mut total) = (0usize, 0usize);
     let mut z2: Vec<f64> = Vec::new();
+    let mut sigmas: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
     for unit_k in 0..30 {
         let truth = random_unit(&nominal, &mut rng);
         let rig = truth.rig(&nominal).unwrap();
@@ -872,11 +971,11 @@ fn the_reported_uncertainties_cover_the_errors() {
             })
             .collect();
         let outline = mirrorview_calib::Boundary { centre, rays };
-        let c = calibrate(&nominal, &board, &obs, Some(&outline), [false; 13])
+        let c = calibrate(&nominal, &board, &obs, Some(&outline), DEFAULT_FIXED)
             .unwrap_or_else(|e| panic!("unit {unit_k}: {e}"));
         c.check().unwrap_or_else(|e| panic!("unit {unit_k}: {e}"));
         let (got, sd, want) = (c.unit.to_vec(), c.stddev.to_vec(), truth.to_vec());
-        let z: Vec<f64> = (0..13).map(|p| (got[p] - want[p]) / sd[p]).collect();
+        let z: Vec<f64> = (0..NPARAMS).filter(|&p| !c.fixed[p]).map(|p| (got[p] - want[p]) / sd[p]).collect();
         let g: Vec<String> = c
             .groups
             .iter()
@@ -888,6 +987,9 @@ fn the_reported_uncertainties_cover_the_errors() {
             z.iter().map(|v| format!("{v:+.2}")).collect::<Vec<_>>().join(" ")
         );
         assert_eq!(c.groups.len(), 2, "unit {unit_k}: the outline took part");
+        for (k, grp) in c.groups.iter().enumerate() {
+            sigmas[k].push(grp.sigma_px);
+        }
         for (grp, put) in c.groups.iter().zip([COVERAGE_CORNER_PX, COVERAGE_OUTLINE_PX]) {
             assert!(
                 (grp.sigma_px / put - 1.0).abs() < 0.2,
@@ -903,6 +1005,16 @@ fn the_reported_uncertainties_cover_the_errors() {
     let frac = within as f64 / total as f64;
     let mean_z2 = z2.iter().sum::<f64>() / z2.len() as f64;
     eprintln!("{within} of {total} errors within 2σ ({frac:.3}); mean z² {mean_z2:.3} (1 when honest)");
+    let range =
+        |v: &[f64]| [v.iter().copied().fold(f64::INFINITY, f64::min), v.iter().copied().fold(0.0, f64::max)];
+    report(
+        "coverage",
+        serde_json::json!({
+            "units": 30, "within_2sd": within, "errors": total, "fraction": frac, "mean_z2": mean_z2,
+            "corner_noise_px": COVERAGE_CORNER_PX, "outline_noise_px": COVERAGE_OUTLINE_PX,
+            "corner_sigma_px": range(&sigmas[0]), "outline_sigma_px": range(&sigmas[1]),
+        }),
+    );
     assert!((0.88..=0.99).contains(&frac), "{within} of {total} within 2σ ({frac:.3})");
 }
 
@@ -987,9 +1099,9 @@ fn boards_through_one_section_are_named_as_degenerate() {
         let obs = through(section);
         assert!(obs.len() >= 6, "{section:?}: {} boards", obs.len());
         // Everything free, and the mirror's pose alone (the lens held): named.
-        let mut lens_held = [false; 13];
+        let mut lens_held = DEFAULT_FIXED;
         lens_held[..7].iter_mut().for_each(|h| *h = true);
-        for (what, fixed) in [("all free", [false; 13]), ("lens held", lens_held)] {
+        for (what, fixed) in [("all free", DEFAULT_FIXED), ("lens held", lens_held)] {
             let err = calibrate(&nominal, &bd, &obs, None, fixed).err().unwrap();
             let msg = err.to_string();
             assert!(

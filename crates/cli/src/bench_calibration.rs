@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::Args;
-use mirrorview_calib::{calibrate_images, Checkerboard, Gray, Image, Unit, PARAMS};
+use mirrorview_calib::{calibrate_images, Checkerboard, Gray, Image, Unit, DEFAULT_FIXED, NPARAMS, PARAMS};
 use mirrorview_restore::Interp;
 use mirrorview_sim::{EffectConfig, SceneConfig};
 
@@ -108,6 +108,7 @@ pub fn run(a: &CalibrationBenchArgs) -> anyhow::Result<ExitCode> {
             p2: truth.camera.p2,
             rotation_deg: truth.mirror_pose.rotation_deg,
             decenter_mm: truth.mirror_pose.decenter_mm,
+            aspect: truth.camera.fy_px / truth.camera.focal_px,
         }
         .to_vec();
         let modes: &[bool] = match a.outline.as_str() {
@@ -127,7 +128,7 @@ pub fn run(a: &CalibrationBenchArgs) -> anyhow::Result<ExitCode> {
                     Image { name: f.name.clone(), gray: f.gray.clone() }
                 })
                 .collect();
-            let fixed = [false; 13];
+            let fixed = DEFAULT_FIXED;
             let t0 = std::time::Instant::now();
             let out = calibrate_images(&scene.restorer.rig, &board, &pick, fixed, outline, &|_| {});
             let secs = t0.elapsed().as_secs_f64();
@@ -137,8 +138,10 @@ pub fn run(a: &CalibrationBenchArgs) -> anyhow::Result<ExitCode> {
                     let (got, sd) = (c.unit.to_vec(), c.stddev.to_vec());
                     let mut err = serde_json::Map::new();
                     let mut sds = serde_json::Map::new();
+                    let mut truth = serde_json::Map::new();
                     let mut within = true;
-                    for p in (0..13).filter(|&p| !fixed[p]) {
+                    for p in (0..NPARAMS).filter(|&p| !fixed[p]) {
+                        truth.insert(PARAMS[p].into(), t[p].into());
                         err.insert(PARAMS[p].into(), (got[p] - t[p]).into());
                         sds.insert(PARAMS[p].into(), sd[p].into());
                         within &= (got[p] - t[p]).abs() <= 3.0 * sd[p];
@@ -147,7 +150,7 @@ pub fn run(a: &CalibrationBenchArgs) -> anyhow::Result<ExitCode> {
                     c.unit.set_in(&mut r.mirror, &mut r.camera);
                     let db = panorama(&unit_effects, Some(&r))?;
                     serde_json::json!({"views": v, "outline": outline, "outline_rms_px": c.outline_rms_px, "noise_read_dn": read, "images_used": c.images.len(),
-                        "rms_px": c.rms_px, "time_s": secs, "rounds": o.rounds, "error": err, "stddev": sds,
+                        "rms_px": c.rms_px, "time_s": secs, "rounds": o.rounds, "converged": c.converged, "truth": truth, "error": err, "stddev": sds,
                         "truth_within_3_sd": within, "panorama_db": db, "panorama_loss_db": nominal_db - db})
                 }
                 Err(e) => {

@@ -9,7 +9,7 @@ use anyhow::Context;
 use clap::Args;
 use mirrorview_calib::{
     calibrate_boundary, calibrate_images, parse_fixed, Calibration, Checkerboard, Gray, Image,
-    SelfCalibration, Unit,
+    SelfCalibration, Unit, NPARAMS,
 };
 use mirrorview_optics::{CameraConfig, MirrorConfig, OpticsConfig, Rig};
 
@@ -42,11 +42,14 @@ pub struct CalibrateArgs {
     #[arg(long)]
     json: bool,
     /// Hold these parameters at the config's values, comma-separated: focal_px, cx, cy, k1, k2,
-    /// p1, p2, rx, ry, rz, dx, dy, dz, or the groups rotation, decenter, distortion, tangential,
-    /// intrinsics. Every parameter is estimated unless named here.
+    /// p1, p2, rx, ry, rz, dx, dy, dz, aspect, or the groups rotation, decenter, distortion,
+    /// tangential, intrinsics (focal_px, cx, cy, aspect). Every parameter but the pixel aspect
+    /// is estimated unless named here.
     #[arg(long, default_value = "")]
     fix: String,
-    /// Estimate these even where a group in --fix names them (`--fix distortion --free k1`).
+    /// Estimate these even where --fix names them or they are held by default
+    /// (`--fix distortion --free k1`; `--free aspect` measures fy_px / focal_px for a sensor
+    /// whose pixels are not square, written as `fy_px`).
     #[arg(long, default_value = "")]
     free: String,
     /// Leave out the lens's image circle (where the mirror's image ends at the lens, measured in
@@ -145,11 +148,12 @@ pub fn run(a: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         }
     }
     let board = Checkerboard::parse(a.target.as_deref().unwrap_or_default())?;
-    // Nothing is held by default: a real lens has some tangential distortion, and holding p1/p2
-    // at 0 against a unit with p1 = 3e-4 put the principal point 11 σ off in a 6-view run.
-    let mut fixed = [false; 13];
+    // Only the pixel aspect is held by default (square pixels, the config's fy_px if it has
+    // one): a real lens has some tangential distortion, and holding p1/p2 at 0 against a unit
+    // with p1 = 3e-4 put the principal point 11 σ off in a 6-view run.
+    let mut fixed = mirrorview_calib::DEFAULT_FIXED;
     parse_fixed(&a.fix, &mut fixed)?;
-    let mut freed = [false; 13];
+    let mut freed = [false; NPARAMS];
     parse_fixed(&a.free, &mut freed)?;
     for (f, free) in fixed.iter_mut().zip(freed) {
         *f &= !free;
@@ -252,7 +256,7 @@ fn write_calibrated(a: &CalibrateArgs, text: &str, unit: &Unit, header: String) 
     Ok(())
 }
 
-fn held_names(fixed: &[bool; 13]) -> Vec<&'static str> {
+fn held_names(fixed: &[bool; NPARAMS]) -> Vec<&'static str> {
     mirrorview_calib::PARAMS.iter().zip(fixed).filter(|(_, f)| **f).map(|(p, _)| *p).collect()
 }
 
@@ -284,10 +288,10 @@ fn print_boundary_report(c: &SelfCalibration, path: &str) {
     );
 }
 
-fn print_params(u: &Unit, s: &Unit, fixed: &[bool; 13], what: &str) {
+fn print_params(u: &Unit, s: &Unit, fixed: &[bool; NPARAMS], what: &str) {
     let (u, s) = (u.to_vec(), s.to_vec());
     println!("\n{:<10} {:>14} {:>12}   ({what})", "parameter", "value", "stddev");
-    let units = ["px", "px", "px", "", "", "", "", "°", "°", "°", "mm", "mm", "mm"];
+    let units = ["px", "px", "px", "", "", "", "", "°", "°", "°", "mm", "mm", "mm", "(fy/fx)"];
     for (k, name) in mirrorview_calib::PARAMS.iter().enumerate() {
         if fixed[k] {
             println!("{name:<10} {:>14.6} {:>12}   {}", u[k], "held", units[k]);
@@ -300,7 +304,7 @@ fn print_params(u: &Unit, s: &Unit, fixed: &[bool; 13], what: &str) {
 fn unit_json(u: &Unit) -> serde_json::Value {
     serde_json::json!({
         "focal_px": u.focal_px, "cx": u.cx, "cy": u.cy, "k1": u.k1, "k2": u.k2, "p1": u.p1, "p2": u.p2,
-        "rotation_deg": u.rotation_deg, "decenter_mm": u.decenter_mm,
+        "rotation_deg": u.rotation_deg, "decenter_mm": u.decenter_mm, "aspect": u.aspect,
     })
 }
 
@@ -390,6 +394,11 @@ fn calibrated_toml(text: &str, u: &Unit) -> anyhow::Result<String> {
     cam["focal_px"] = value(u.focal_px);
     cam["cx"] = value(u.cx);
     cam["cy"] = value(u.cy);
+    if u.aspect == 1.0 {
+        cam.remove("fy_px");
+    } else {
+        cam["fy_px"] = value(u.fy_px());
+    }
     for (key, v) in [("k1", u.k1), ("k2", u.k2), ("p1", u.p1), ("p2", u.p2)] {
         if v == 0.0 {
             cam.remove(key);
@@ -424,6 +433,23 @@ fn utc_date() -> String {
 
 #[cfg(test)]
 mod tests {
+    /// The written config carries `fy_px` only for non-square pixels, drops a stale one, keeps
+    /// the rest, and loads as the unit written.
+    #[test]
+    fn the_written_config_has_fy_px_only_for_non_square_pixels() {
+        let text = include_str!("../../../deploy/paper-table1.toml");
+        let mut u = mirrorview_calib::Unit::of_rig(&mirrorview_optics::Rig::paper_table1());
+        u.aspect = 1.001;
+        let tall = super::calibrated_toml(text, &u).unwrap();
+        let cfg: mirrorview_restore::Config = toml::from_str(&tall).unwrap();
+        assert_eq!(cfg.camera.fy_px, Some(u.fy_px()));
+        assert_eq!(cfg.camera.build().unwrap().aspect(), u.fy_px() / u.focal_px);
+        u.aspect = 1.0;
+        let square = super::calibrated_toml(&tall, &u).unwrap();
+        assert!(!square.contains("fy_px"), "{square}");
+        assert_eq!(toml::from_str::<mirrorview_restore::Config>(&square).unwrap().camera.fy_px, None);
+    }
+
     #[test]
     fn the_date_is_plausible() {
         let d = super::utc_date();

@@ -673,6 +673,9 @@ fn calibrate_measures_a_unit_from_simulated_frames() {
     let groups: Vec<&str> =
         v["groups"].as_array().unwrap().iter().map(|g| g["name"].as_str().unwrap()).collect();
     assert_eq!(groups, ["corners", "outline"], "{v}");
+    // The pixel aspect is held by default at the config's (square pixels).
+    assert_eq!(v["fixed"], serde_json::json!(["aspect"]), "{v}");
+    assert_eq!((v["params"]["aspect"].as_f64(), v["stddev"]["aspect"].as_f64()), (Some(1.0), Some(0.0)));
     // Against the truth `sim` wrote (the unit's lens 2.35 % longer than the config's, its
     // principal point 12.5 / 7.5 px off, its mirror 0.5° / 0.5 mm off; every parameter free —
     // the default): each σ finite (`usable`) and each error within 3 of its σ (measured
@@ -725,6 +728,7 @@ fn calibrate_measures_a_unit_from_simulated_frames() {
     assert!(text.contains("[mirror.pose]") && text.contains("rotation_deg = [") && text.contains("k1 = "));
     assert!(text.contains("[[views]]") && text.contains("name = \"blindspot-left\""), "views kept");
     assert!(text.contains("# semi-axis across the mirror"), "comments kept");
+    assert!(!text.contains("fy_px"), "square pixels write no fy_px: {text}");
     let design = mirrorview().args(["design", "--json", "--config"]).arg(&out_toml).assert().success();
     let d: Value = serde_json::from_slice(&design.get_output().stdout).unwrap();
     assert!(d.get("unit").is_some_and(|u| !u.is_null()), "the calibrated unit's figures: {d}");
@@ -748,6 +752,8 @@ fn calibrate_measures_a_unit_from_simulated_frames() {
     let report = String::from_utf8_lossy(&run.get_output().stdout).to_string();
     let rz_line = report.lines().find(|l| l.starts_with("rz ")).unwrap_or_default();
     assert!(rz_line.contains("held") && rz_line.contains("0.000000"), "{report}");
+    let aspect_line = report.lines().find(|l| l.starts_with("aspect ")).unwrap_or_default();
+    assert!(aspect_line.contains("held") && aspect_line.contains("1.000000"), "{report}");
     for want in
         ["RMS reprojection error", "focal_px", "stddev", "dz", "noise σ", "the mirror's outline: not used"]
     {

@@ -2,7 +2,9 @@
 //!
 //! Pixel `(u, v)`: u to the right (+x), v down (−z), pixel centres at integer coordinates (OpenCV's
 //! convention), so the sensor covers `[−0.5, width − 0.5] × [−0.5, height − 0.5]`. The camera ray
-//! of a pixel is `d = ((u − cx)/focal_px, 1, −(v − cy)/focal_px)` in the mirror frame.
+//! of a pixel is `d = ((u − cx)/focal_px, 1, −(v − cy)/fy_px)` in the mirror frame, where `fy_px`
+//! (the focal length along the sensor's columns) is `focal_px` unless the camera's pixels are not
+//! square ([`Camera::with_fy`]). No skew: the sensor's rows and columns are perpendicular.
 
 use crate::distortion::Distortion;
 use crate::error::{Error, Result};
@@ -15,6 +17,8 @@ pub const MAX_SENSOR_PX: u32 = 16384;
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Camera {
     focal_px: f64,
+    /// Focal length along v (px): `focal_px` for square pixels.
+    fy_px: f64,
     cx: f64,
     cy: f64,
     width: u32,
@@ -76,6 +80,7 @@ impl Camera {
         }
         Ok(Camera {
             focal_px,
+            fy_px: focal_px,
             cx,
             cy,
             width,
@@ -88,12 +93,42 @@ impl Camera {
     /// This camera with lens `distortion`, rejected when it folds the image over the sensor
     /// ([`Distortion::check_no_fold`] on the sensor's normalized extent).
     pub fn with_distortion(mut self, distortion: Distortion) -> Result<Self> {
-        let f = self.focal_px;
-        let x = [(-0.5 - self.cx) / f, (f64::from(self.width) - 0.5 - self.cx) / f];
-        let y = [(-0.5 - self.cy) / f, (f64::from(self.height) - 0.5 - self.cy) / f];
+        let (fx, fy) = (self.focal_px, self.fy_px);
+        let x = [(-0.5 - self.cx) / fx, (f64::from(self.width) - 0.5 - self.cx) / fx];
+        let y = [(-0.5 - self.cy) / fy, (f64::from(self.height) - 0.5 - self.cy) / fy];
         distortion.check_no_fold(x, y)?;
         self.distortion = distortion;
         Ok(self)
+    }
+
+    /// Allowed `fy_px / focal_px`: pixels no more than twice as tall as wide or the reverse
+    /// (real sensors are within a fraction of a percent of square).
+    pub const ASPECT_RANGE: [f64; 2] = [0.5, 2.0];
+
+    /// This camera with focal length `fy_px` along v (non-square pixels; `focal_px` stays the
+    /// focal length along u). `fy_px / focal_px` in [`Self::ASPECT_RANGE`]; the lens
+    /// distortion, if any, is checked again for folding over the sensor's new normalized extent.
+    pub fn with_fy(mut self, fy_px: f64) -> Result<Self> {
+        let [lo, hi] = Self::ASPECT_RANGE;
+        let aspect = fy_px / self.focal_px;
+        if !(fy_px.is_finite() && (lo..=hi).contains(&aspect)) {
+            return Err(Error::OutOfRange {
+                field: "camera.fy_px",
+                value: fy_px,
+                allowed: format!(
+                    "finite, with fy_px / focal_px in [{lo}, {hi}] (here [{}, {}] px)",
+                    lo * self.focal_px,
+                    hi * self.focal_px
+                ),
+            });
+        }
+        self.fy_px = fy_px;
+        let d = self.distortion;
+        if d.is_none() {
+            Ok(self)
+        } else {
+            self.with_distortion(d)
+        }
     }
 
     /// The lens distortion.
@@ -102,15 +137,14 @@ impl Camera {
     }
 
     /// The camera ray of pixel `(u, v)` with the lens distortion undone:
-    /// `(x_u, 1, −y_u)` where `(x_u, y_u)` undistorts `((u − cx)/f, (v − cy)/f)`. The same as
+    /// `(x_u, 1, −y_u)` where `(x_u, y_u)` undistorts `((u − cx)/fx, (v − cy)/fy)`. The same as
     /// [`Self::ray_from_pixel`] without distortion; `None` where undistortion does not converge.
     #[inline]
     pub fn undistorted_ray(&self, u: f64, v: f64) -> Option<Vec3> {
         if self.distortion.is_none() {
             return Some(self.ray_from_pixel(u, v));
         }
-        let inv_f = 1.0 / self.focal_px;
-        let (x, y) = self.distortion.undistort((u - self.cx) * inv_f, (v - self.cy) * inv_f)?;
+        let (x, y) = self.distortion.undistort((u - self.cx) / self.focal_px, (v - self.cy) / self.fy_px)?;
         Some(Vec3::new(x, 1.0, -y))
     }
 
@@ -119,6 +153,7 @@ impl Camera {
     pub fn paper_table1() -> Self {
         Camera {
             focal_px: 497.0,
+            fy_px: 497.0,
             cx: 319.5,
             cy: 239.5,
             width: 640,
@@ -128,9 +163,17 @@ impl Camera {
         }
     }
 
-    /// Focal length in pixels.
+    /// Focal length in pixels (along u; along v too unless [`Self::with_fy`] made it differ).
     pub fn focal_px(&self) -> f64 {
         self.focal_px
+    }
+    /// Focal length along v (px): [`Self::focal_px`] for square pixels.
+    pub fn fy_px(&self) -> f64 {
+        self.fy_px
+    }
+    /// The pixel aspect `fy_px / focal_px` (1 for square pixels).
+    pub fn aspect(&self) -> f64 {
+        self.fy_px / self.focal_px
     }
     /// Principal point, column (px).
     pub fn cx(&self) -> f64 {
@@ -153,15 +196,16 @@ impl Camera {
         self.lens_half_fov
     }
 
-    /// Pinhole camera ray of pixel `(u, v)`: `((u − cx)/focal_px, 1, −(v − cy)/focal_px)`, mirror
+    /// Pinhole camera ray of pixel `(u, v)`: `((u − cx)/focal_px, 1, −(v − cy)/fy_px)`, mirror
     /// frame (no distortion: [`Self::undistorted_ray`] undoes the lens's).
     #[inline]
     pub fn ray_from_pixel(&self, u: f64, v: f64) -> Vec3 {
-        let inv_f = 1.0 / self.focal_px;
-        Vec3::new((u - self.cx) * inv_f, 1.0, -(v - self.cy) * inv_f)
+        // One reciprocal each (for square pixels the same one): the closed forms' arithmetic.
+        let (inv_fx, inv_fy) = (1.0 / self.focal_px, 1.0 / self.fy_px);
+        Vec3::new((u - self.cx) * inv_fx, 1.0, -(v - self.cy) * inv_fy)
     }
 
-    /// Pixel of the camera ray `d` (from `F'`): `u = cx + f·d_x/d_y`, `v = cy − f·d_z/d_y`, with
+    /// Pixel of the camera ray `d` (from `F'`): `u = cx + fx·d_x/d_y`, `v = cy − fy·d_z/d_y`, with
     /// the lens distortion applied to `(d_x/d_y, −d_z/d_y)` when there is one. `None` for
     /// `d_y ≤ 0` (behind the camera). The pixel may lie outside the sensor.
     #[inline(always)]
@@ -170,11 +214,11 @@ impl Camera {
             return None;
         }
         let px = if self.distortion.is_none() {
-            let s = self.focal_px / d.y;
-            [self.cx + s * d.x, self.cy - s * d.z]
+            let (sx, sy) = (self.focal_px / d.y, self.fy_px / d.y);
+            [self.cx + sx * d.x, self.cy - sy * d.z]
         } else {
             let (x, y) = self.distortion.distort(d.x / d.y, -d.z / d.y);
-            [self.cx + self.focal_px * x, self.cy + self.focal_px * y]
+            [self.cx + self.focal_px * x, self.cy + self.fy_px * y]
         };
         (px[0].is_finite() && px[1].is_finite()).then_some(px)
     }

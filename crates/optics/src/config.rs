@@ -47,8 +47,11 @@ fn is_zero(v: &f64) -> bool {
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CameraConfig {
-    /// Focal length in pixels.
+    /// Focal length in pixels (along u, and along v unless `fy_px` is given).
     pub focal_px: f64,
+    /// Focal length along v (px) for a sensor whose pixels are not square; absent = `focal_px`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fy_px: Option<f64>,
     /// Principal point column.
     pub cx: f64,
     /// Principal point row.
@@ -96,6 +99,10 @@ impl CameraConfig {
     pub fn build(&self) -> Result<Camera> {
         let cam =
             Camera::new(self.focal_px, self.cx, self.cy, self.width, self.height, self.lens_half_fov_deg)?;
+        let cam = match self.fy_px {
+            Some(fy) => cam.with_fy(fy)?,
+            None => cam,
+        };
         let d = Distortion::new(self.k1, self.k2, self.p1, self.p2)?;
         if d.is_none() {
             Ok(cam)
@@ -126,6 +133,7 @@ impl OpticsConfig {
             },
             camera: CameraConfig {
                 focal_px: 497.0,
+                fy_px: None,
                 cx: 319.5,
                 cy: 239.5,
                 width: 640,

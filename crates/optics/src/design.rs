@@ -29,9 +29,9 @@ pub struct DesignFigures {
     pub c_mm: f64,
     /// y of the rim at the seam (mm).
     pub y_rim_mm: f64,
-    /// Radius of the rim's image circle, `focal_px·tan α` (px).
+    /// Radius of the rim's image circle, `focal_px·tan α` (px; along v it is `fy_px·tan α`).
     pub image_circle_radius_px: f64,
-    /// Radius of the lens circle in use (px).
+    /// Radius of the lens circle in use (px, along u; along v × `fy_px / focal_px`).
     pub lens_circle_radius_px: f64,
     /// `true` when the lens circle fits on the sensor.
     pub lens_circle_on_sensor: bool,
@@ -100,9 +100,11 @@ impl Rig {
 
         let f = cam.focal_px();
         let lens_r = f * self.tan_lens();
-        let on_sensor = cam.on_sensor(cam.cx() - lens_r, cam.cy() - lens_r)
-            && cam.on_sensor(cam.cx() + lens_r, cam.cy() + lens_r);
-        let (cylinder, bowl) = self.footprints(lens_r);
+        // Non-square pixels make the circle an ellipse: its half-height is lens_r · fy/fx.
+        let lens_rv = lens_r * cam.aspect();
+        let on_sensor = cam.on_sensor(cam.cx() - lens_r, cam.cy() - lens_rv)
+            && cam.on_sensor(cam.cx() + lens_r, cam.cy() + lens_rv);
+        let (cylinder, bowl) = self.footprints(lens_r, lens_rv);
         DesignFigures {
             lens_fov_deg: 2.0 * alpha.to_degrees(),
             lens_in_use_fov_deg: 2.0 * lens.to_degrees(),
@@ -133,14 +135,14 @@ impl Rig {
         }
     }
 
-    fn footprints(&self, lens_r: f64) -> (Footprint, Footprint) {
+    fn footprints(&self, lens_r: f64, lens_rv: f64) -> (Footprint, Footprint) {
         let cam = self.camera();
         let clamp = |x: f64, n: u32| x.clamp(0.0, f64::from(n - 1)) as u32;
         let (u0, u1) =
             (clamp((cam.cx() - lens_r).floor(), cam.width()), clamp((cam.cx() + lens_r).ceil(), cam.width()));
         let (v0, v1) = (
-            clamp((cam.cy() - lens_r).floor(), cam.height()),
-            clamp((cam.cy() + lens_r).ceil(), cam.height()),
+            clamp((cam.cy() - lens_rv).floor(), cam.height()),
+            clamp((cam.cy() + lens_rv).ceil(), cam.height()),
         );
         let mut acc = [Acc::default(), Acc::default()];
         for v in v0..=v1 {

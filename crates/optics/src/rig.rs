@@ -737,7 +737,8 @@ impl Rig {
         j0: Option<[[f64; 2]; 2]>,
         tol_px: f64,
     ) -> Option<Result<([f64; 2], [[f64; 2]; 2], Vec3), ()>> {
-        let tol = tol_px / self.camera.focal_px();
+        // The tolerance in normalized coordinates along the longer focal length (the stricter).
+        let tol = tol_px / self.camera.focal_px().max(self.camera.fy_px());
         let Some((mut r, mut hit_m, mut scale2)) = self.residual(target, section, x) else {
             return Some(Err(()));
         };
@@ -840,7 +841,7 @@ impl Rig {
     fn finish(&self, section: Section, x: [f64; 2], on_sensor: bool) -> Solved {
         let cam = &self.camera;
         let (xd, yd) = cam.distortion().distort(x[0], x[1]);
-        let px = [cam.cx() + cam.focal_px() * xd, cam.cy() + cam.focal_px() * yd];
+        let px = [cam.cx() + cam.focal_px() * xd, cam.cy() + cam.fy_px() * yd];
         if px[0].is_finite() && px[1].is_finite() && (!on_sensor || cam.on_sensor(px[0], px[1])) {
             Solved::Pixel(section, px)
         } else {

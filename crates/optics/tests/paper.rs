@@ -93,6 +93,9 @@ fn every_invalid_camera_field_is_named() {
         ("camera.cy", CameraConfig { cy: f64::INFINITY, ..ok }),
         ("camera.lens_half_fov_deg", CameraConfig { lens_half_fov_deg: Some(90.0), ..ok }),
         ("camera.lens_half_fov_deg", CameraConfig { lens_half_fov_deg: Some(0.0), ..ok }),
+        ("camera.fy_px", CameraConfig { fy_px: Some(0.0), ..ok }),
+        ("camera.fy_px", CameraConfig { fy_px: Some(497.0 * 2.01), ..ok }),
+        ("camera.fy_px", CameraConfig { fy_px: Some(f64::NAN), ..ok }),
     ];
     for (field, cfg) in cases {
         let err = cfg.build().expect_err(field);
@@ -100,6 +103,39 @@ fn every_invalid_camera_field_is_named() {
         assert_eq!(field_of(err), field, "{msg}");
         assert!(msg.starts_with(field) && msg.contains("must be"), "{msg}");
     }
+}
+
+/// `fy_px`: absent is square pixels (and stays absent when written back); given, a pixel's ray
+/// divides v by it — `(u − cx)/fx, 1, −(v − cy)/fy` by hand — and the ray's pixel inverts that; a
+/// distortion that does not fold over the square sensor may fold over the taller one's extent.
+#[test]
+fn fy_px_is_the_focal_length_along_v() {
+    let ok = OpticsConfig::paper_table1().camera;
+    assert_eq!(ok.build().unwrap().fy_px(), 497.0);
+    assert!(!toml::to_string(&ok).unwrap().contains("fy_px"));
+    let text = "focal_px = 497.0\nfy_px = 499.0\ncx = 319.5\ncy = 239.5\nwidth = 640\nheight = 480\n";
+    let cfg: CameraConfig = toml::from_str(text).unwrap();
+    let cam = cfg.build().unwrap();
+    assert_eq!((cam.focal_px(), cam.fy_px(), cam.aspect()), (497.0, 499.0, 499.0 / 497.0));
+    assert_eq!(toml::from_str::<CameraConfig>(&toml::to_string(&cfg).unwrap()).unwrap(), cfg);
+    let (u, v) = (101.25, 402.5);
+    let d = cam.ray_from_pixel(u, v);
+    assert_eq!((d.x, d.y, d.z), ((u - 319.5) / 497.0, 1.0, -(v - 239.5) / 499.0));
+    let [bu, bv] = cam.pixel_from_ray(d * 3.0).unwrap();
+    assert!((bu - u).abs() < 1e-12 && (bv - v).abs() < 1e-12, "{bu} {bv}");
+    // The same through a distorted lens.
+    let dist = mirrorview_optics::Distortion::new(-0.1, 0.02, 5e-4, -3e-4).unwrap();
+    let cam = cam.with_distortion(dist).unwrap();
+    let d = cam.undistorted_ray(u, v).unwrap();
+    let [bu, bv] = cam.pixel_from_ray(d).unwrap();
+    assert!((bu - u).abs() < 1e-9 && (bv - v).abs() < 1e-9, "{bu} {bv}");
+    // With k1 < 0 the distorted radius r(1 + k1 r²) peaks at (2/3)/√(−3 k1): for k1 = −0.15 at
+    // 0.99 — beyond the square sensor's corner ((320² + 240²)^½ / 497 = 0.80), short of the
+    // corner of one imaged with fy = fx / 2 ((0.644² + 0.966²)^½ = 1.16).
+    let mild = mirrorview_optics::Distortion::new(-0.15, 0.0, 0.0, 0.0).unwrap();
+    let square = OpticsConfig::paper_table1().camera.build().unwrap().with_distortion(mild).unwrap();
+    let err = square.with_fy(497.0 / 2.0).unwrap_err().to_string();
+    assert!(err.contains("fold"), "{err}");
 }
 
 #[test]

@@ -16,8 +16,14 @@ use mirrorview_optics::{
 };
 
 fn rig(rot_deg: [f64; 3], dec_mm: [f64; 3], dist: Distortion) -> Rig {
+    rig_with_aspect(rot_deg, dec_mm, dist, 1.0)
+}
+
+/// [`rig`] with pixels `aspect` times as tall as wide (`fy_px = aspect · focal_px`).
+fn rig_with_aspect(rot_deg: [f64; 3], dec_mm: [f64; 3], dist: Distortion, aspect: f64) -> Rig {
     let base = Rig::paper_table1();
-    let cam = base.camera().with_distortion(dist).unwrap();
+    let c = base.camera();
+    let cam = c.with_fy(c.focal_px() * aspect).unwrap().with_distortion(dist).unwrap();
     Rig::new(*base.mirror(), cam).with_pose(MirrorPose::new(rot_deg, dec_mm).unwrap())
 }
 
@@ -134,7 +140,7 @@ fn angle(a: Vec3, b: Vec3) -> f64 {
 fn ray_of_pixel(r: &Rig, px: [f64; 2]) -> Vec3 {
     let c = r.camera();
     let d = c.distortion();
-    let (xd, yd) = ((px[0] - c.cx()) / c.focal_px(), (px[1] - c.cy()) / c.focal_px());
+    let (xd, yd) = ((px[0] - c.cx()) / c.focal_px(), (px[1] - c.cy()) / c.fy_px());
     let (mut x, mut y) = (xd, yd);
     for _ in 0..200 {
         let r2 = x * x + y * y;
@@ -158,7 +164,10 @@ fn directions(n: usize, seed: u64) -> Vec<Vec3> {
 const AGREE_RAD: f64 = 1e-8;
 
 fn check_unit(rot: [f64; 3], dec: [f64; 3], dist: Distortion, n: usize) -> (usize, usize) {
-    let r = rig(rot, dec, dist);
+    check_rig(&rig(rot, dec, dist), rot, dec, dist, n)
+}
+
+fn check_rig(r: &Rig, rot: [f64; 3], dec: [f64; 3], dist: Distortion, n: usize) -> (usize, usize) {
     let posed = PosedMirror::new(rot, dec);
     let (mut solved, mut not_converged) = (0, 0);
     for e in directions(n, 7) {
@@ -166,7 +175,7 @@ fn check_unit(rot: [f64; 3], dec: [f64; 3], dist: Distortion, n: usize) -> (usiz
             Solved::Pixel(section, px) => {
                 assert!(px[0].is_finite() && px[1].is_finite());
                 let (_, w) = posed
-                    .reflect(section, ray_of_pixel(&r, px))
+                    .reflect(section, ray_of_pixel(r, px))
                     .unwrap_or_else(|| panic!("{rot:?} {dec:?}: pixel {px:?} for {e:?} sees no mirror"));
                 let a = angle(w, e);
                 assert!(a <= AGREE_RAD, "{rot:?} {dec:?} {dist:?}: {e:?} → {px:?} is {a:e} rad off");
@@ -195,6 +204,40 @@ fn posed_units_agree_with_the_independent_reflection() {
         assert_eq!(nc, 0, "{rot:?} {dec:?}: {nc} targets did not converge");
         assert!(solved > 1000, "{rot:?} {dec:?}: only {solved} of 2000 seen");
     }
+}
+
+/// Non-square pixels (`fy_px ≠ focal_px`): the forward solve against the independent reflection
+/// (whose pixel → ray divides v by `fy_px` itself), a realistic aspect and the accepted range's
+/// two ends (`Camera::ASPECT_RANGE`) — every pixel verified, none a NaN; a pixel's row moves by
+/// the aspect about the principal point where the lens has no distortion.
+#[test]
+fn a_camera_with_non_square_pixels_agrees_with_the_independent_reflection() {
+    let d = Distortion::new(-0.1, 0.02, 0.0005, -0.0003).unwrap();
+    let (rot, dec) = ([0.5, 0.3, 0.2], [0.5, 0.2, 0.3]);
+    for aspect in [1.004, 0.5, 2.0] {
+        let r = rig_with_aspect(rot, dec, d, aspect);
+        let (solved, nc) = check_rig(&r, rot, dec, d, 2000);
+        assert_eq!(nc, 0, "aspect {aspect}: {nc} targets did not converge");
+        // Pixels twice as tall put part of the view off the sensor; half as tall, a smaller image.
+        assert!(solved > 400, "aspect {aspect}: only {solved} of 2000 seen");
+    }
+    let square = rig(rot, dec, Distortion::NONE);
+    let tall = rig_with_aspect(rot, dec, Distortion::NONE, 1.004);
+    let cy = square.camera().cy();
+    let mut compared = 0;
+    for e in directions(300, 11) {
+        let (Solved::Pixel(_, a), Solved::Pixel(_, b)) = (
+            square.solve_target(Target::Direction(e), &mut Warm::default()),
+            tall.solve_target(Target::Direction(e), &mut Warm::default()),
+        ) else {
+            continue;
+        };
+        // The forward tolerance is 1e-6 px on each side.
+        assert!((b[0] - a[0]).abs() < 4e-6, "{e:?}: u {} vs {}", b[0], a[0]);
+        assert!((b[1] - (cy + (a[1] - cy) * 1.004)).abs() < 4e-6, "{e:?}: v {} vs {}", b[1], a[1]);
+        compared += 1;
+    }
+    assert!(compared > 100, "{compared}");
 }
 
 #[test]

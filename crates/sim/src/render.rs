@@ -84,16 +84,9 @@ impl Scene {
         let mut rig = self.posed_rig.unwrap_or(unit.rig);
         let l = &self.lens;
         let c = rig.camera();
-        if (l.fx, l.cx, l.cy, l.distortion) != (c.focal_px(), c.cx(), c.cy(), *c.distortion()) || l.fy != l.fx
+        if (l.fx, l.fy, l.cx, l.cy, l.distortion)
+            != (c.focal_px(), c.fy_px(), c.cx(), c.cy(), *c.distortion())
         {
-            if l.fy != l.fx {
-                return Err(crate::Error::Load {
-                    what: format!(
-                        "intrinsics: fy_px {} ≠ focal_px {}: the optics' camera has one focal length",
-                        l.fy, l.fx
-                    ),
-                });
-            }
             let load = |e: mirrorview_optics::Error| crate::Error::Load {
                 what: format!("the rendered camera: {e}"),
             };
@@ -105,6 +98,7 @@ impl Scene {
                 c.height(),
                 c.lens_half_fov().map(f64::to_degrees),
             )
+            .and_then(|cam| cam.with_fy(l.fy))
             .and_then(|cam| cam.with_distortion(l.distortion))
             .map_err(load)?;
             rig = mirrorview_optics::Rig::new(*rig.mirror(), cam).with_pose(*rig.pose());
@@ -654,16 +648,19 @@ mod tests {
         }
     }
 
-    /// A camera that is not the optics file's (focal +3 %, principal point (+12, −9) px, radial and
-    /// tangential distortion): each pixel's rendered ray, taken 5 m out and projected *forward*
+    /// A camera that is not the optics file's (focal +3 %, pixels 0.4 % taller than wide, principal
+    /// point (+12, −9) px, radial and tangential distortion): each pixel's rendered ray, taken 5 m out and projected *forward*
     /// through `unit_as_rendered` (the optics' Newton solver and its distortion model — not the
     /// renderer's undistortion), lands back on that pixel; through the nominal unit it does not.
     #[test]
     fn the_intrinsics_effect_renders_the_camera_the_unit_as_rendered_projects() {
-        let scene = scene_with(real_lens()).unwrap();
+        let mut lens = real_lens();
+        lens.fy_px = Some(497.0 * 1.03 * 1.004);
+        let scene = scene_with(lens).unwrap();
         let unit = scene.unit_as_rendered().unwrap();
         let t = scene.truth(&[]).camera;
-        assert_eq!((t.focal_px, t.fy_px, t.cx, t.cy), (497.0 * 1.03, 497.0 * 1.03, 331.5, 230.5));
+        assert_eq!((t.focal_px, t.fy_px, t.cx, t.cy), (497.0 * 1.03, 497.0 * 1.03 * 1.004, 331.5, 230.5));
+        assert_eq!(unit.rig.camera().fy_px(), t.fy_px);
         assert_eq!((t.k1, t.k2, t.p1, t.p2), (-0.08, 0.01, 2e-4, -1e-4));
         let m = &unit.mount;
         let (mut checked, mut worst, mut nominal_off) = (0, 0f64, 0);
@@ -692,13 +689,14 @@ mod tests {
 
     #[test]
     fn what_the_optics_cannot_hold_is_an_error() {
-        // fy ≠ fx renders, but the optics' camera has one focal length.
+        // Unless given, fy follows fx (square pixels); pixels three times as tall as wide are
+        // refused by name with the allowed range.
+        let scene = scene_with(real_lens()).unwrap();
+        assert_eq!(scene.truth(&[]).camera.fy_px, 497.0 * 1.03);
         let mut e = real_lens();
-        e.fy_px = Some(497.0 * 1.035);
-        let scene = scene_with(e).unwrap();
-        assert_eq!(scene.truth(&[]).camera.fy_px, 497.0 * 1.035);
-        let err = scene.unit_as_rendered().unwrap_err().to_string();
-        assert!(err.contains("fy_px") && err.contains("one focal length"), "{err}");
+        e.fy_px = Some(497.0 * 1.03 * 3.0);
+        let err = scene_with(e).unwrap_err().to_string();
+        assert!(err.contains("camera.fy_px") && err.contains("[0.5, 2]"), "{err}");
         // A principal point off the sensor.
         let mut e = real_lens();
         e.cx = Some(700.0);

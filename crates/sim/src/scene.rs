@@ -894,7 +894,7 @@ impl RenderedCamera {
         let cam = rig.camera();
         let mut c = RenderedCamera {
             fx: cam.focal_px(),
-            fy: cam.focal_px(),
+            fy: cam.fy_px(),
             cx: cam.cx(),
             cy: cam.cy(),
             distortion: *cam.distortion(),
@@ -913,7 +913,8 @@ impl RenderedCamera {
                 }
                 Effect::Intrinsics { fx, fy, cx, cy, k } => {
                     c.fx = fx.unwrap_or(c.fx);
-                    c.fy = fy.unwrap_or(c.fx);
+                    // Unless given, fy keeps the optics' pixel aspect.
+                    c.fy = fy.unwrap_or(c.fx * cam.aspect());
                     c.cx = cx.unwrap_or(c.cx);
                     c.cy = cy.unwrap_or(c.cy);
                     let d = c.distortion;
@@ -925,8 +926,10 @@ impl RenderedCamera {
                     ];
                     c.distortion = mirrorview_optics::Distortion::new(k1, k2, p1, p2)
                         .map_err(|e| Error::Load { what: format!("intrinsics: {e}") })?;
-                    // The principal point must lie on the sensor, as the optics require.
+                    // The principal point must lie on the sensor and fy/fx in range, as the optics
+                    // require.
                     mirrorview_optics::Camera::new(c.fx, c.cx, c.cy, cam.width(), cam.height(), None)
+                        .and_then(|cam| cam.with_fy(c.fy))
                         .map_err(|e| Error::Load { what: format!("intrinsics: {e}") })?;
                 }
                 _ => {}
