@@ -357,9 +357,12 @@ fn is_x_corner(s: &Gray, x: f64, y: f64, r: f64, min_contrast: f64) -> bool {
     changes == 4
 }
 
-/// A grid of panorama points indexed `(a, b)`, grown from a seed.
+/// A grid of panorama points indexed `(a, b)`, grown from a seed. Ordered maps and sets here:
+/// the growth visits the known points in their order, and which candidate a prediction takes
+/// can depend on it — with a hash map's per-process order the same image gave different grids
+/// from run to run (a 10-view calibration diverged in one run of four).
 struct Grid {
-    pts: std::collections::HashMap<(i32, i32), [f64; 2]>,
+    pts: std::collections::BTreeMap<(i32, i32), [f64; 2]>,
 }
 
 fn sub(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
@@ -379,7 +382,7 @@ fn nearest(
     cands: &[Candidate],
     p: [f64; 2],
     radius: f64,
-    used: &std::collections::HashSet<usize>,
+    used: &std::collections::BTreeSet<usize>,
 ) -> Option<usize> {
     let mut best = None;
     let mut best_d = radius;
@@ -423,8 +426,8 @@ fn grow(cands: &[Candidate], s: usize) -> Option<Grid> {
             return None;
         }
     }
-    let mut pts = std::collections::HashMap::new();
-    let mut used = std::collections::HashSet::new();
+    let mut pts = std::collections::BTreeMap::new();
+    let mut used = std::collections::BTreeSet::new();
     pts.insert((0, 0), p0);
     used.insert(s);
     for (idx, k) in [((1, 0), 0), ((-1, 0), opp1), ((0, 1), rest[0]), ((0, -1), rest[1])] {
@@ -569,7 +572,7 @@ pub fn detect(img: &Gray, rig: &Rig, pano: &Panorama, board: &Checkerboard) -> R
     order.sort_by(|&a, &b| cands[b].score.total_cmp(&cands[a].score));
     let mut best: Option<(usize, usize)> = None;
     let mut found = None;
-    let mut tried = std::collections::HashSet::new();
+    let mut tried = std::collections::BTreeSet::new();
     for &s in order.iter().take(40) {
         if tried.contains(&s) {
             continue;

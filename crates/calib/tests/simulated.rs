@@ -97,6 +97,25 @@ fn held_names(fixed: &[bool; NPARAMS]) -> Vec<&'static str> {
     (0..NPARAMS).filter(|&p| fixed[p]).map(|p| PARAMS[p]).collect()
 }
 
+/// The 12 boards of the unit scene seen by `rig`: every corner it images, through its model,
+/// with Gaussian noise of `noise` px per coordinate; views named `"{name} {k}"`.
+fn noisy_views(d: &Data, rig: &Rig, noise: f64, rng: &mut Rng, name: &str) -> Vec<Observation> {
+    (0..12)
+        .map(|k| {
+            let all = corners_through(&d.truth.frames[k].boards[0], rig);
+            let ids: Vec<usize> = (0..all.len()).filter(|&i| all[i].is_some()).collect();
+            let corners = ids
+                .iter()
+                .map(|&i| {
+                    let c = all[i].unwrap();
+                    [c[0] + noise * rng.gauss(), c[1] + noise * rng.gauss()]
+                })
+                .collect();
+            Observation { name: format!("{name} {k}"), corners, ids }
+        })
+        .collect()
+}
+
 fn board() -> Checkerboard {
     Checkerboard::parse("checkerboard:7x4:30").unwrap()
 }
@@ -246,6 +265,14 @@ fn corners_through_the_nominal_model_are_found_in_order() {
         }
     }
     assert!(found >= 10, "{found} of 12 found");
+    // The same image gives the same detection every time (the grid once grew in a hash map's
+    // order, different for every map: one run in four of a 9-view calibration found another
+    // grid and diverged). Each call here builds its maps anew.
+    for k in [0, 6] {
+        let runs: Vec<_> = (0..3).map(|_| detect(&d.frames()[k], &nominal, &pano, &board()).ok()).collect();
+        let first = runs[0].as_ref().map(|r| (&r.ids, &r.corners));
+        assert!(runs.iter().all(|r| r.as_ref().map(|r| (&r.ids, &r.corners)) == first), "frame {k}");
+    }
 }
 
 /// The adjustment itself, on exact corners (the truth's, no detector): from the nominal config —
@@ -299,20 +326,7 @@ fn non_square_pixels_are_measured_when_the_aspect_is_freed() {
     assert_eq!(rig.camera().fy_px(), 1.003 * truth.focal_px);
     let mut rng = Rng(31);
     let noise = 0.03;
-    let obs: Vec<Observation> = (0..12)
-        .map(|k| {
-            let all = corners_through(&d.truth.frames[k].boards[0], &rig);
-            let ids: Vec<usize> = (0..all.len()).filter(|&i| all[i].is_some()).collect();
-            let corners = ids
-                .iter()
-                .map(|&i| {
-                    let c = all[i].unwrap();
-                    [c[0] + noise * rng.gauss(), c[1] + noise * rng.gauss()]
-                })
-                .collect();
-            Observation { name: format!("frame {k}"), corners, ids }
-        })
-        .collect();
+    let obs = noisy_views(d, &rig, noise, &mut rng, "frame");
     let mut free = DEFAULT_FIXED;
     free[mirrorview_calib::param::ASPECT] = false;
     let c = calibrate(&nominal, &board(), &obs, None, free).unwrap();
@@ -947,20 +961,7 @@ fn the_reported_uncertainties_cover_the_errors() {
     for unit_k in 0..30 {
         let truth = random_unit(&nominal, &mut rng);
         let rig = truth.rig(&nominal).unwrap();
-        let obs: Vec<Observation> = (0..12)
-            .map(|k| {
-                let all = corners_through(&d.truth.frames[k].boards[0], &rig);
-                let ids: Vec<usize> = (0..all.len()).filter(|&i| all[i].is_some()).collect();
-                let corners = ids
-                    .iter()
-                    .map(|&i| {
-                        let c = all[i].unwrap();
-                        [c[0] + COVERAGE_CORNER_PX * rng.gauss(), c[1] + COVERAGE_CORNER_PX * rng.gauss()]
-                    })
-                    .collect();
-                Observation { name: format!("unit {unit_k} frame {k}"), corners, ids }
-            })
-            .collect();
+        let obs = noisy_views(d, &rig, COVERAGE_CORNER_PX, &mut rng, &format!("unit {unit_k} frame"));
         let rays: Vec<(f64, f64)> = (0..mirrorview_calib::BOUNDARY_RAYS)
             .filter_map(|i| {
                 let th = std::f64::consts::TAU * i as f64 / mirrorview_calib::BOUNDARY_RAYS as f64;

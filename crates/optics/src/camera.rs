@@ -144,7 +144,9 @@ impl Camera {
         if self.distortion.is_none() {
             return Some(self.ray_from_pixel(u, v));
         }
-        let (x, y) = self.distortion.undistort((u - self.cx) / self.focal_px, (v - self.cy) / self.fy_px)?;
+        // Reciprocals, as before fy_px existed: square pixels give the same bits.
+        let (inv_fx, inv_fy) = (1.0 / self.focal_px, 1.0 / self.fy_px);
+        let (x, y) = self.distortion.undistort((u - self.cx) * inv_fx, (v - self.cy) * inv_fy)?;
         Some(Vec3::new(x, 1.0, -y))
     }
 
