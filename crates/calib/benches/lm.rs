@@ -15,7 +15,7 @@ use std::time::Instant;
 use criterion::{criterion_group, criterion_main, Criterion};
 use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
 use mirrorview_calib::bench_support::Adjustment;
-use mirrorview_calib::{param, Checkerboard, Observation, DEFAULT_FIXED, NPARAMS, PARAMS};
+use mirrorview_calib::{Checkerboard, Observation, Param, DEFAULT_FIXED, NPARAMS};
 use mirrorview_optics::{Rot3, Target, Vec3, Warm};
 use mirrorview_sim::SceneConfig;
 use nalgebra::{storage::Owned, DMatrix, DVector, Dyn};
@@ -63,8 +63,8 @@ fn setup() -> (Adjustment, [f64; NPARAMS]) {
         })
         .collect();
     let mut fixed = DEFAULT_FIXED;
-    fixed[param::P1] = true;
-    fixed[param::P2] = true;
+    fixed[Param::P1] = true;
+    fixed[Param::P2] = true;
     (Adjustment::new(&scene.restorer.rig, &board, &obs, fixed).unwrap(), t)
 }
 
@@ -113,9 +113,10 @@ fn rms(r: &[f64]) -> f64 {
 }
 
 fn errors(u: &[f64; NPARAMS], t: &[f64; NPARAMS]) -> serde_json::Value {
-    let m: serde_json::Map<String, serde_json::Value> = (0..NPARAMS)
-        .filter(|&p| ![param::P1, param::P2, param::ASPECT].contains(&p))
-        .map(|p| (PARAMS[p].to_owned(), (u[p] - t[p]).into()))
+    let m: serde_json::Map<String, serde_json::Value> = Param::ALL
+        .into_iter()
+        .filter(|&p| ![Param::P1, Param::P2, Param::Aspect].contains(&p))
+        .map(|p| (p.name().to_owned(), (u[p] - t[p]).into()))
         .collect();
     m.into()
 }

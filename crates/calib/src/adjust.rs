@@ -13,12 +13,11 @@ use crate::covariance;
 use crate::detect::Checkerboard;
 use crate::error::{Error, Result};
 use crate::linalg::symmetric_eigen;
-use crate::unit::param::{self, DZ, K2, RY};
-use crate::unit::{Param, Unit, NPARAMS, PARAMS};
+use crate::unit::{Param, Unit, NPARAMS};
 
 mod solver;
 mod start;
-use solver::{exp_so3, huber_w, left_jacobian, mul, rms, Problem, State, MAX_ITERS};
+use solver::{exp_so3, huber_w, left_jacobian, mul, rms, Edge, Problem, State, MAX_ITERS};
 use start::{initial_state, orientations_suffice, sections_suffice, start_stages};
 
 /// Huber loss threshold (px): corners within it count quadratically, beyond it linearly.
@@ -129,6 +128,9 @@ pub struct Calibration {
     pub outline_rms_px: Option<f64>,
     /// Rays of the outline that took part.
     pub outline_rays: usize,
+    /// The edge the outline's rays lie on when it took part: `"circle"` (the lens's image
+    /// circle) or `"rim"` (the mirror's rim, for a lens that shows no circle).
+    pub outline_edge: Option<&'static str>,
     /// Per image.
     pub images: Vec<ImageReport>,
     /// Each board's pose, in image order.
@@ -171,7 +173,8 @@ impl Calibration {
 }
 
 /// Calibrates the unit from `obs` (each image's board corners) and, when given, the mirror's
-/// outline (only its rays on the lens's image circle take part), starting from `initial` (the
+/// outline (its rays on the lens's image circle take part, or for a lens that shows no circle
+/// those on the mirror's rim; see `RIM_TOL_PX`), starting from `initial` (the
 /// config's unit, used as the initial guess), holding the parameters flagged in `fixed`.
 pub fn calibrate(
     initial: &Rig,
@@ -201,9 +204,9 @@ pub fn calibrate(
             return Err(Error::BadObservation { name: o.name.clone(), why });
         }
     }
-    let free: Vec<usize> = (0..NPARAMS).filter(|&p| !fixed[p]).collect();
+    let free = Param::free(&fixed);
     let per_view = 2 * board.corners() - 6;
-    let intrinsics_free = free.iter().any(|p| param::INTRINSICS.contains(p));
+    let intrinsics_free = free.iter().any(|p| Param::INTRINSICS.contains(p));
     let need = if intrinsics_free { 3 } else { 1 }.max(free.len().div_ceil(per_view.max(1)));
     if obs.len() < need {
         return Err(Error::TooFewViews {
@@ -222,9 +225,10 @@ pub fn calibrate(
         orientations_suffice(&state.boards, obs)?;
     }
     sections_suffice(initial, board, &state.boards, obs, &free)?;
-    // The outline's rays on the lens's image circle (see the boundary module).
-    let rays =
-        boundary.map(|b| (boundary::circle_rays(b), b.centre)).filter(|(r, _)| r.len() >= MIN_OUTLINE_RAYS);
+    // The outline's rays: on the lens's image circle (see the boundary module) where the guess
+    // has its lens there; else, for a unit whose lens shows no circle, on the mirror's rim (see
+    // the rim module).
+    let rays = boundary.and_then(|b| outline_rays(initial, b).map(|(r, e)| (r, b.centre, e)));
     // From a guess whose lens is percent off (a real unit's focal length 1–3 %, its principal
     // point 5–20 px) and whose mirror sits up to 1° / 1 mm from the design's, every parameter at
     // once settled in false minima (3.15 px RMS from a focal 2.35 % and a principal point
@@ -234,11 +238,12 @@ pub fn calibrate(
     // point first from the lens's image circle alone, which has no such valley; then what the
     // boards determine best; the full set on the corners (the outline through a guess that far
     // off pulled a unit into a false minimum at 0.53 px); last, below, everything together.
-    for (sub, outline_only) in start_stages(&free, rays.is_some()) {
+    let circle = rays.as_ref().is_some_and(|r| r.2 == Edge::Circle);
+    for (sub, outline_only) in start_stages(&free, circle) {
         let prob = if outline_only {
             Problem {
                 boards_free: false,
-                boundary: rays.as_ref().map(|(r, c)| (r.as_slice(), *c)),
+                boundary: rays.as_ref().map(|(r, c, e)| (r.as_slice(), *c, *e)),
                 ..Problem::corners(initial, board, &[], sub)
             }
         } else {
@@ -250,7 +255,7 @@ pub fn calibrate(
         }
     }
     let mut prob = Problem {
-        boundary: rays.as_ref().map(|(r, c)| (r.as_slice(), *c)),
+        boundary: rays.as_ref().map(|(r, c, e)| (r.as_slice(), *c, *e)),
         ..Problem::corners(initial, board, obs, free.clone())
     };
     let n_corner = 2 * obs.iter().map(|o| o.corners.len()).sum::<usize>();
@@ -317,7 +322,7 @@ pub fn calibrate(
             for (b, &pb) in free.iter().enumerate().skip(a + 1) {
                 let rho = cov[a * k + b] / (cov[a * k + a] * cov[b * k + b]).sqrt();
                 if rho.abs() > 0.95 {
-                    correlated.push((PARAMS[pa].to_owned(), PARAMS[pb].to_owned(), rho));
+                    correlated.push((pa.name().to_owned(), pb.name().to_owned(), rho));
                 }
             }
         }
@@ -360,6 +365,7 @@ pub fn calibrate(
         outline_rms_px: (!outline.is_empty())
             .then(|| (outline.iter().map(|v| v * v).sum::<f64>() / outline.len() as f64).sqrt()),
         outline_rays: outline.len(),
+        outline_edge: rays.as_ref().filter(|_| !outline.is_empty()).map(|r| r.2.name()),
         images,
         boards: {
             // Back in the camera's nominal frame, through the estimated mirror pose.
@@ -409,6 +415,27 @@ pub struct Outcome {
 pub const MAX_ROUNDS: usize = 4;
 /// ... stopping when no corner moves more than this between rounds (px).
 pub const ROUND_TOL_PX: f64 = 0.002;
+/// A measured ray is the rim's when it lies within this of the guess's rim (px): the rim of a
+/// guess percent off (a principal point 15 px, a pose 1° / 1 mm from the unit's) lies up to
+/// ~30 px from the unit's; a ray farther off is not the rim (a reflection's edge, the housing).
+pub const RIM_TOL_PX: f64 = 40.0;
+
+/// The outline's rays that take part, and the edge they lie on: the lens's image circle's
+/// ([`boundary::circle_rays`], those the guess's lens circle lies near — within the 40 px its
+/// bisection searches), or where those are too few, the rim's ([`crate::rim::rim_rays`]);
+/// `None` when neither has [`MIN_OUTLINE_RAYS`].
+fn outline_rays(initial: &Rig, b: &Boundary) -> Option<(Vec<(f64, f64)>, Edge)> {
+    let circle: Vec<(f64, f64)> = boundary::circle_rays(b)
+        .into_iter()
+        .filter(|&(th, r)| boundary::circle_radius(initial, b.centre, th, r).is_some())
+        .collect();
+    if circle.len() >= MIN_OUTLINE_RAYS {
+        return Some((circle, Edge::Circle));
+    }
+    let rim = crate::rim::rim_rays(initial, b.centre, &b.rays, RIM_TOL_PX);
+    (rim.len() >= MIN_OUTLINE_RAYS).then_some((rim, Edge::Rim))
+}
+
 /// The outline takes part when at least this many rays showed it (of [`boundary::RAYS`]).
 pub const MIN_OUTLINE_RAYS: usize = 30;
 
@@ -525,7 +552,7 @@ pub fn calibrate_images(
             }
         }
         // (Round 2 always adjusts when round 1 held k2 for the user.)
-        if round > 1 && moved <= ROUND_TOL_PX && (round > 2 || fixed[K2]) {
+        if round > 1 && moved <= ROUND_TOL_PX && (round > 2 || fixed[Param::K2]) {
             // The detections did not change: the last adjustment stands.
             let calibration: Calibration = last
                 .take()
@@ -540,7 +567,7 @@ pub fn calibrate_images(
         // views: 0.49 px RMS, then divergence; with k2 held first, 0.096 px).
         let mut held = fixed;
         if round == 1 {
-            held[K2] = true;
+            held[Param::K2] = true;
         }
         let cal = calibrate(&model, board, &obs, outline.as_ref().filter(|_| round > 1), held)?;
         let since = match round {
@@ -600,7 +627,7 @@ pub mod bench_support {
         base: Rig,
         board: Checkerboard,
         obs: Vec<Observation>,
-        free: Vec<usize>,
+        free: Vec<Param>,
         start: State,
     }
 
@@ -614,7 +641,7 @@ pub mod bench_support {
             fixed: [bool; NPARAMS],
         ) -> Result<Self> {
             let mut start = initial_state(initial, board, obs)?;
-            let free: Vec<Param> = (0..NPARAMS).filter(|&p| !fixed[p]).collect();
+            let free = Param::free(&fixed);
             // The staged start `calibrate` runs without the outline (from a guess percent off,
             // the full set at once stalls in a false minimum: ours at 3.25 px RMS here).
             for (sub, _) in start_stages(&free, false) {
@@ -724,7 +751,7 @@ mod tests {
     #[test]
     fn an_unconverged_or_undetermined_result_is_refused_by_name() {
         let mut fixed = [false; NPARAMS];
-        fixed[param::P1] = true;
+        fixed[Param::P1] = true;
         let good = Calibration {
             unit: Unit::from_vec(&[
                 497.0, 319.5, 239.5, 0.0, 0.0, 0.0, 0.0, 0.1, 0.2, 0.3, 0.1, 0.2, 0.3, 1.0,
@@ -736,6 +763,7 @@ mod tests {
             rms_px: 0.05,
             outline_rms_px: None,
             outline_rays: 0,
+            outline_edge: None,
             images: Vec::new(),
             boards: Vec::new(),
             correlated: vec![("cx".into(), "rz".into(), 0.97)],

@@ -18,8 +18,10 @@
 //! segments (the bowl's edge, the cylinder's sides and top) with kinks between them, which a
 //! Levenberg–Marquardt step does not survive. Labelling rays rim or circle through the current
 //! estimate failed too (a few pixels off, it mislabels the rays near the crossing), hence the
-//! model-free circle fit. The self-calibration from the outline alone (`--boundary`,
-//! [`crate::calibrate_boundary`]) uses every ray, with a derivative-free fit.
+//! model-free circle fit. A unit whose lens shows no image circle has only the rim: its rays are
+//! modelled in the closed form of [`crate::rim_residuals`] (smooth, no kinks but the top corners', which
+//! are kept away from) and take part instead. The self-calibration from the outline alone
+//! (`--boundary`, [`crate::calibrate_boundary`]) uses every ray, with a derivative-free fit.
 
 use mirrorview_optics::Rig;
 

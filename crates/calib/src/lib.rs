@@ -20,6 +20,7 @@ mod covariance;
 mod detect;
 mod error;
 mod linalg;
+mod rim;
 mod selfcal;
 mod unit;
 
@@ -35,5 +36,6 @@ pub use boundary::{
 };
 pub use detect::{detect, min_corners, Checkerboard, Detection, Gray, Panorama, MIN_CORNERS_FRACTION};
 pub use error::{Error, Result};
+pub use rim::{rim_radius, rim_rays, rim_residuals};
 pub use selfcal::{calibrate_boundary, SelfCalibration, UNDETERMINED_DEG, UNDETERMINED_MM};
-pub use unit::{param, parse_fixed, Param, Unit, DEFAULT_FIXED, NPARAMS, PARAMS};
+pub use unit::{parse_fixed, Param, Unit, DEFAULT_FIXED, NPARAMS, PARAMS};

@@ -22,8 +22,7 @@ use crate::boundary::{self, Boundary};
 use crate::detect::Gray;
 use crate::error::{Error, Result};
 use crate::linalg::spd_inverse;
-use crate::unit::param::{self, CX, CY, DX, DY, DZ, FOCAL, RX, RY, RZ};
-use crate::unit::{Param, Unit, NPARAMS, PARAMS};
+use crate::unit::{Param, Unit, NPARAMS};
 
 /// A pose rotation whose standard deviation would exceed this (degrees) is not determined by the
 /// outline: held at the guess.
@@ -80,9 +79,6 @@ const CIRCLE_MAX_ITERS: usize = 400;
 /// Each pose pass's (up to 6 parameters).
 const POSE_MAX_ITERS: usize = 1500;
 
-/// The mirror's pose, the part of the unit the outline's second stage fits.
-const POSE: [Param; 6] = [RX, RY, RZ, DX, DY, DZ];
-
 /// Measures the unit from the outline of `img`, starting from `guess`.
 pub fn calibrate_boundary(
     guess: &Rig,
@@ -104,7 +100,7 @@ pub fn calibrate_boundary(
     if circle.len() >= crate::adjust::MIN_OUTLINE_RAYS {
         let cost = |x: &[f64]| -> f64 {
             let mut u = base;
-            (u[FOCAL], u[CX], u[CY]) = (x[0], x[1], x[2]);
+            (u[Param::Focal], u[Param::Cx], u[Param::Cy]) = (x[0], x[1], x[2]);
             match Unit::from_vec(&u).rig(guess) {
                 Ok(r) => {
                     huber_cost(boundary::circle_residuals(&r, b.centre, &circle).as_deref(), circle.len())
@@ -112,16 +108,23 @@ pub fn calibrate_boundary(
                 Err(_) => f64::INFINITY,
             }
         };
-        let (x, _, it, done) =
-            nelder_mead(&cost, &[base[FOCAL], base[CX], base[CY]], &[2.0, 1.0, 1.0], 1e-6, CIRCLE_MAX_ITERS);
+        let (x, _, it, done) = nelder_mead(
+            &cost,
+            &[base[Param::Focal], base[Param::Cx], base[Param::Cy]],
+            &[2.0, 1.0, 1.0],
+            1e-6,
+            CIRCLE_MAX_ITERS,
+        );
         converged &= done;
-        (v[FOCAL], v[CX], v[CY]) = (x[0], x[1], x[2]);
-        fixed[FOCAL] = false;
-        fixed[CX] = false;
-        fixed[CY] = false;
+        (v[Param::Focal], v[Param::Cx], v[Param::Cy]) = (x[0], x[1], x[2]);
+        fixed[Param::Focal] = false;
+        fixed[Param::Cx] = false;
+        fixed[Param::Cy] = false;
         progress(&format!(
             "the image circle: centre ({:.3}, {:.3}) px, focal {:.3} px ({it} iterations)",
-            v[CX], v[CY], v[FOCAL]
+            v[Param::Cx],
+            v[Param::Cy],
+            v[Param::Focal]
         ));
     } else {
         progress("the image circle: too few of its rays seen; the principal point and focal length held");
@@ -143,7 +146,7 @@ pub fn calibrate_boundary(
     if b.rays.len() < crate::adjust::MIN_OUTLINE_RAYS {
         return Err(Error::NoOutline { rays: b.rays.len(), need: crate::adjust::MIN_OUTLINE_RAYS });
     }
-    let mut free: Vec<usize> = POSE.to_vec();
+    let mut free: Vec<Param> = Param::POSE.to_vec();
     let mut iterations = 0;
     // The last pass's (an earlier one's parameters are searched again).
     let mut pose_converged;
@@ -174,23 +177,19 @@ pub fn calibrate_boundary(
         progress(&format!(
             "the pose from the outline: {} free, RMS {rms:.4} px, {it} iterations; stddev {}",
             free.len(),
-            free.iter()
-                .zip(&sds)
-                .map(|(&p, s)| format!("{} {s:.3}", PARAMS[p]))
-                .collect::<Vec<_>>()
-                .join(", ")
+            free.iter().zip(&sds).map(|(&p, s)| format!("{p} {s:.3}")).collect::<Vec<_>>().join(", ")
         ));
         let worst = free
             .iter()
             .zip(&sds)
             .map(|(&p, &s)| {
-                (p, s / if param::ROTATION.contains(&p) { UNDETERMINED_DEG } else { UNDETERMINED_MM })
+                (p, s / if Param::ROTATION.contains(&p) { UNDETERMINED_DEG } else { UNDETERMINED_MM })
             })
             .filter(|&(_, r)| !(r <= 1.0))
             .max_by(|a, b| a.1.total_cmp(&b.1));
         match worst {
             Some((p, _)) => {
-                progress(&format!("{}: not determined by the outline; held at the guess", PARAMS[p]));
+                progress(&format!("{p}: not determined by the outline; held at the guess"));
                 free.retain(|&q| q != p);
                 if free.is_empty() {
                     v = u;
@@ -212,10 +211,10 @@ pub fn calibrate_boundary(
     let rms_px = (res.iter().map(|e| e * e).sum::<f64>() / res.len().max(1) as f64).sqrt();
     // The intrinsics' σ from the rays that determined them, the image circle's (the rest of
     // the outline — the rim — did not take part in their fit).
-    if !fixed[FOCAL] {
+    if !fixed[Param::Focal] {
         let on_circle = |r: &Rig| boundary::circle_residuals(r, b.centre, &circle);
-        let (s, _) = spread(guess, &v, &[FOCAL, CX, CY], &on_circle)?;
-        (sd[FOCAL], sd[CX], sd[CY]) = (s[0], s[1], s[2]);
+        let (s, _) = spread(guess, &v, &[Param::Focal, Param::Cx, Param::Cy], &on_circle)?;
+        (sd[Param::Focal], sd[Param::Cx], sd[Param::Cy]) = (s[0], s[1], s[2]);
     }
     Ok(SelfCalibration {
         unit: Unit::from_vec(&v),
@@ -261,7 +260,7 @@ fn huber_cost(res: Option<&[f64]>, n: usize) -> f64 {
 fn spread(
     guess: &Rig,
     u: &[f64; NPARAMS],
-    free: &[usize],
+    free: &[Param],
     residuals: &dyn Fn(&Rig) -> Option<Vec<f64>>,
 ) -> Result<(Vec<f64>, f64)> {
     let at =
@@ -272,7 +271,7 @@ fn spread(
     let mut cols = Vec::with_capacity(k);
     for &p in free {
         // 0.05 px for the intrinsics, 0.005° / 0.005 mm for the pose.
-        let h = if matches!(p, FOCAL | CX | CY) { 0.05 } else { 0.005 };
+        let h = if matches!(p, Param::Focal | Param::Cx | Param::Cy) { 0.05 } else { 0.005 };
         let eval = |d: f64| -> Result<Option<Vec<f64>>> {
             let mut w = *u;
             w[p] += d;
@@ -405,7 +404,7 @@ mod tests {
         assert!(good.check().is_ok());
         let ran_out = SelfCalibration { converged: false, ..good.clone() };
         assert!(matches!(ran_out.check(), Err(Error::NotConverged { .. })), "{:?}", ran_out.check());
-        sd[2] = f64::INFINITY;
+        sd[Param::Cy] = f64::INFINITY;
         let singular = SelfCalibration { stddev: Unit::from_vec(&sd), ..good.clone() };
         let e = singular.check().err().unwrap();
         assert!(matches!(e, Error::Undetermined { .. }) && e.to_string().contains("cy"), "{e}");

@@ -1,4 +1,4 @@
-//! The unit a calibration estimates: its 14 parameters (names, order, indices by name), the
+//! The unit a calibration estimates: its 14 parameters (the [`Param`] enum: names, order, groups), the
 //! [`Unit`] itself — to and from a [`Rig`], a vector and the config's sections — and `--fix`'s
 //! names.
 
@@ -20,51 +20,112 @@ pub const PARAMS: [&str; NPARAMS] =
 /// it — `--free aspect` — for a sensor known to have non-square pixels or to measure them).
 pub const DEFAULT_FIXED: [bool; NPARAMS] = {
     let mut f = [false; NPARAMS];
-    f[param::ASPECT] = true;
+    f[Param::Aspect as usize] = true;
     f
 };
 
-/// A parameter's index in [`PARAMS`].
-pub type Param = usize;
-/// Each parameter's index, by name (the order of [`PARAMS`]).
-pub mod param {
-    use super::Param;
+/// One of the unit's parameters; its discriminant is its index in every vector ([`PARAMS`]
+/// order), and a `[T; NPARAMS]` is indexed by it directly (`fixed[Param::Aspect]`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Param {
     /// Focal length (px).
-    pub const FOCAL: Param = 0;
+    Focal = 0,
     /// Principal point, u (px).
-    pub const CX: Param = 1;
+    Cx,
     /// Principal point, v (px).
-    pub const CY: Param = 2;
+    Cy,
     /// Radial distortion, r².
-    pub const K1: Param = 3;
+    K1,
     /// Radial distortion, r⁴.
-    pub const K2: Param = 4;
+    K2,
     /// Tangential distortion.
-    pub const P1: Param = 5;
+    P1,
     /// Tangential distortion.
-    pub const P2: Param = 6;
+    P2,
     /// The mirror's rotation about its x axis (degrees).
-    pub const RX: Param = 7;
+    Rx,
     /// The mirror's rotation about its y axis, the bowl's axis of revolution (degrees).
-    pub const RY: Param = 8;
+    Ry,
     /// The mirror's rotation about its z axis, the cylinder's (degrees).
-    pub const RZ: Param = 9;
+    Rz,
     /// The mirror's decentre along x (mm).
-    pub const DX: Param = 10;
+    Dx,
     /// The mirror's decentre along y, the camera's axis (mm).
-    pub const DY: Param = 11;
+    Dy,
     /// The mirror's decentre along z, the cylinder's axis (mm).
-    pub const DZ: Param = 12;
+    Dz,
     /// The pixel aspect `fy_px / focal_px`.
-    pub const ASPECT: Param = 13;
+    Aspect,
+}
+
+impl Param {
+    /// Every parameter, in vector order (`ALL[i].index() == i`).
+    pub const ALL: [Param; NPARAMS] = {
+        use Param::*;
+        [Focal, Cx, Cy, K1, K2, P1, P2, Rx, Ry, Rz, Dx, Dy, Dz, Aspect]
+    };
     /// The lens: focal length, principal point and pixel aspect.
-    pub const INTRINSICS: [Param; 4] = [FOCAL, CX, CY, ASPECT];
+    pub const INTRINSICS: [Param; 4] = [Param::Focal, Param::Cx, Param::Cy, Param::Aspect];
     /// The lens distortion.
-    pub const DISTORTION: [Param; 4] = [K1, K2, P1, P2];
+    pub const DISTORTION: [Param; 4] = [Param::K1, Param::K2, Param::P1, Param::P2];
     /// The mirror's rotation.
-    pub const ROTATION: [Param; 3] = [RX, RY, RZ];
+    pub const ROTATION: [Param; 3] = [Param::Rx, Param::Ry, Param::Rz];
     /// The mirror's decentre.
-    pub const DECENTER: [Param; 3] = [DX, DY, DZ];
+    pub const DECENTER: [Param; 3] = [Param::Dx, Param::Dy, Param::Dz];
+    /// The mirror's pose: its rotation, then its decentre.
+    pub const POSE: [Param; 6] = [Param::Rx, Param::Ry, Param::Rz, Param::Dx, Param::Dy, Param::Dz];
+
+    /// Its index in every vector of the unit's parameters.
+    pub const fn index(self) -> usize {
+        self as usize
+    }
+
+    /// Its name in [`PARAMS`] (as `--fix`, the JSON and the reports spell it).
+    pub const fn name(self) -> &'static str {
+        PARAMS[self as usize]
+    }
+
+    /// Its unit as the reports print it: px, ° (the rotation), mm (the decentre), nothing for
+    /// the distortion's coefficients, "(fy/fx)" for the aspect.
+    pub const fn unit(self) -> &'static str {
+        use Param::*;
+        match self {
+            Focal | Cx | Cy => "px",
+            K1 | K2 | P1 | P2 => "",
+            Rx | Ry | Rz => "°",
+            Dx | Dy | Dz => "mm",
+            Aspect => "(fy/fx)",
+        }
+    }
+
+    /// The parameter called `name` in [`PARAMS`].
+    pub fn from_name(name: &str) -> Option<Param> {
+        Param::ALL.into_iter().find(|p| p.name() == name)
+    }
+
+    /// The parameters `fixed` does not hold, in vector order.
+    pub fn free(fixed: &[bool; NPARAMS]) -> Vec<Param> {
+        Param::ALL.into_iter().filter(|&p| !fixed[p]).collect()
+    }
+}
+
+impl std::fmt::Display for Param {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl<T> std::ops::Index<Param> for [T; NPARAMS] {
+    type Output = T;
+    fn index(&self, p: Param) -> &T {
+        &self[p as usize]
+    }
+}
+
+impl<T> std::ops::IndexMut<Param> for [T; NPARAMS] {
+    fn index_mut(&mut self, p: Param) -> &mut T {
+        &mut self[p as usize]
+    }
 }
 
 /// The parameters a calibration estimates (see [`PARAMS`] for the vector order).
@@ -115,37 +176,38 @@ impl Unit {
     /// As a vector in [`PARAMS`] order.
     pub fn to_vec(&self) -> [f64; NPARAMS] {
         let (r, d) = (self.rotation_deg, self.decenter_mm);
-        [
-            self.focal_px,
-            self.cx,
-            self.cy,
-            self.k1,
-            self.k2,
-            self.p1,
-            self.p2,
-            r[0],
-            r[1],
-            r[2],
-            d[0],
-            d[1],
-            d[2],
-            self.aspect,
-        ]
+        Param::ALL.map(|p| match p {
+            Param::Focal => self.focal_px,
+            Param::Cx => self.cx,
+            Param::Cy => self.cy,
+            Param::K1 => self.k1,
+            Param::K2 => self.k2,
+            Param::P1 => self.p1,
+            Param::P2 => self.p2,
+            Param::Rx => r[0],
+            Param::Ry => r[1],
+            Param::Rz => r[2],
+            Param::Dx => d[0],
+            Param::Dy => d[1],
+            Param::Dz => d[2],
+            Param::Aspect => self.aspect,
+        })
     }
 
     /// From a vector in [`PARAMS`] order.
     pub fn from_vec(v: &[f64; NPARAMS]) -> Unit {
+        use Param::*;
         Unit {
-            focal_px: v[0],
-            cx: v[1],
-            cy: v[2],
-            k1: v[3],
-            k2: v[4],
-            p1: v[5],
-            p2: v[6],
-            rotation_deg: [v[7], v[8], v[9]],
-            decenter_mm: [v[10], v[11], v[12]],
-            aspect: v[13],
+            focal_px: v[Focal],
+            cx: v[Cx],
+            cy: v[Cy],
+            k1: v[K1],
+            k2: v[K2],
+            p1: v[P1],
+            p2: v[P2],
+            rotation_deg: [v[Rx], v[Ry], v[Rz]],
+            decenter_mm: [v[Dx], v[Dy], v[Dz]],
+            aspect: v[Aspect],
         }
     }
 
@@ -189,12 +251,8 @@ impl Unit {
 /// says whose normal matrix is singular.
 pub(crate) fn undetermined(fixed: &[bool; NPARAMS], stddev: &Unit, matrix: &str) -> Result<()> {
     let sd = stddev.to_vec();
-    let bad: Vec<&str> = PARAMS
-        .iter()
-        .enumerate()
-        .filter(|&(p, _)| !fixed[p] && !sd[p].is_finite())
-        .map(|(_, n)| *n)
-        .collect();
+    let bad: Vec<&str> =
+        Param::free(fixed).into_iter().filter(|&p| !sd[p].is_finite()).map(Param::name).collect();
     if bad.is_empty() {
         return Ok(());
     }
@@ -210,14 +268,14 @@ pub fn parse_fixed(list: &str, fixed: &mut [bool; NPARAMS]) -> Result<()> {
     for name in list.split(',').map(str::trim).filter(|s| !s.is_empty()) {
         let one;
         let idx: &[Param] = match name {
-            "rotation" | "rotation_deg" => &param::ROTATION,
-            "decenter" | "decenter_mm" => &param::DECENTER,
-            "distortion" => &param::DISTORTION,
-            "tangential" => &[param::P1, param::P2],
-            "intrinsics" => &param::INTRINSICS,
-            other => match PARAMS.iter().position(|p| *p == other) {
-                Some(i) => {
-                    one = [i];
+            "rotation" | "rotation_deg" => &Param::ROTATION,
+            "decenter" | "decenter_mm" => &Param::DECENTER,
+            "distortion" => &Param::DISTORTION,
+            "tangential" => &[Param::P1, Param::P2],
+            "intrinsics" => &Param::INTRINSICS,
+            other => match Param::from_name(other) {
+                Some(p) => {
+                    one = [p];
                     &one
                 }
                 None => {
@@ -231,13 +289,12 @@ pub fn parse_fixed(list: &str, fixed: &mut [bool; NPARAMS]) -> Result<()> {
                 }
             },
         };
-        for &i in idx {
-            fixed[i] = true;
+        for &p in idx {
+            fixed[p] = true;
         }
     }
     Ok(())
 }
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -281,16 +338,23 @@ mod tests {
         parse_fixed("intrinsics,decenter", &mut g).unwrap();
         let set: Vec<usize> = (0..NPARAMS).filter(|&i| g[i]).collect();
         assert_eq!(set, [0, 1, 2, 10, 11, 12, 13]);
+        // The enum's order is the vectors' order, and its names PARAMS'.
+        for (i, p) in Param::ALL.into_iter().enumerate() {
+            assert_eq!((p.index(), p.name(), Param::from_name(PARAMS[i])), (i, PARAMS[i], Some(p)));
+        }
+        assert_eq!(Param::from_name("k3"), None);
         assert_eq!(
-            [param::FOCAL, param::CX, param::K2, param::RY, param::DZ, param::ASPECT].map(|p| PARAMS[p]),
+            [Param::Focal, Param::Cx, Param::K2, Param::Ry, Param::Dz, Param::Aspect].map(Param::name),
             ["focal_px", "cx", "k2", "ry", "dz", "aspect"]
         );
+        let v: [usize; NPARAMS] = std::array::from_fn(|i| 100 + i);
+        assert_eq!((v[Param::Focal], v[Param::Rx], v[Param::Aspect]), (100, 107, 113));
         // Held by default: the aspect alone; "aspect" frees it (as --free does).
         let mut h = DEFAULT_FIXED;
         let mut freed = [false; NPARAMS];
         parse_fixed("aspect", &mut freed).unwrap();
         h.iter_mut().zip(freed).for_each(|(h, f)| *h &= !f);
         assert!(!h.contains(&true));
-        assert_eq!((0..NPARAMS).filter(|&i| DEFAULT_FIXED[i]).collect::<Vec<_>>(), [param::ASPECT]);
+        assert_eq!(Param::ALL.into_iter().filter(|&p| DEFAULT_FIXED[p]).collect::<Vec<_>>(), [Param::Aspect]);
     }
 }

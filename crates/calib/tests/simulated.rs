@@ -14,8 +14,8 @@ use std::sync::OnceLock;
 // A small seeded generator for the random units and noise here (SplitMix64).
 use mirrorview_calib::bench_support::SeededRng as Rng;
 use mirrorview_calib::{
-    calibrate, calibrate_images, detect, Checkerboard, Error, Gray, Image, Observation, Panorama, Unit,
-    DEFAULT_FIXED, NPARAMS, PARAMS,
+    calibrate, calibrate_images, detect, Checkerboard, Error, Gray, Image, Observation, Panorama, Param,
+    Unit, DEFAULT_FIXED, NPARAMS,
 };
 use mirrorview_optics::{Rig, Rot3, Target, Vec3, Warm};
 use mirrorview_sim::{EffectConfig, Scene, SceneConfig, Truth};
@@ -35,15 +35,18 @@ struct Data {
 
 impl Data {
     fn frames(&self) -> &[Gray] {
-        self.frames.get_or_init(|| {
-            (0..12u64)
-                .map(|k| {
-                    let (img, _) = self.scene.render(k as f64 / self.scene.fps, k);
-                    Gray::from_rgb(img.width as usize, img.height as usize, &img.rgb)
-                })
-                .collect()
-        })
+        self.frames.get_or_init(|| rendered(&self.scene, 12))
     }
+}
+
+/// The first `n` frames of `scene`, grey.
+fn rendered(scene: &Scene, n: u64) -> Vec<Gray> {
+    (0..n)
+        .map(|k| {
+            let (img, _) = scene.render(k as f64 / scene.fps, k);
+            Gray::from_rgb(img.width as usize, img.height as usize, &img.rgb)
+        })
+        .collect()
 }
 
 fn data() -> &'static Data {
@@ -94,7 +97,7 @@ fn report(what: &str, v: serde_json::Value) {
 }
 
 fn held_names(fixed: &[bool; NPARAMS]) -> Vec<&'static str> {
-    (0..NPARAMS).filter(|&p| fixed[p]).map(|p| PARAMS[p]).collect()
+    Param::ALL.into_iter().filter(|&p| fixed[p]).map(Param::name).collect()
 }
 
 /// The 12 boards of the unit scene seen by `rig`: every corner it images, through its model,
@@ -287,7 +290,8 @@ fn the_adjustment_recovers_the_unit_from_exact_corners() {
     let truth = truth_unit(&d.truth).to_vec();
     let start = Unit::of_rig(&nominal).to_vec();
     assert!(
-        (truth[0] / start[0] - 1.0).abs() > 0.02 && (truth[1] - start[1]).abs() > 10.0,
+        (truth[Param::Focal] / start[Param::Focal] - 1.0).abs() > 0.02
+            && (truth[Param::Cx] - start[Param::Cx]).abs() > 10.0,
         "a realistic start"
     );
     let fixed = DEFAULT_FIXED;
@@ -296,12 +300,12 @@ fn the_adjustment_recovers_the_unit_from_exact_corners() {
     let c = calibrate(&nominal, &board(), &obs, None, fixed).unwrap();
     c.check().unwrap();
     let got = c.unit.to_vec();
-    for p in 0..NPARAMS {
-        eprintln!("{} {:.9} (truth {}, start {})", PARAMS[p], got[p], truth[p], start[p]);
+    for p in Param::ALL {
+        eprintln!("{} {:.9} (truth {}, start {})", p.name(), got[p], truth[p], start[p]);
         assert!(
             (got[p] - truth[p]).abs() < 1e-6 * truth[p].abs().max(1.0),
             "{}: {} vs {}",
-            PARAMS[p],
+            p.name(),
             got[p],
             truth[p]
         );
@@ -328,17 +332,20 @@ fn non_square_pixels_are_measured_when_the_aspect_is_freed() {
     let noise = 0.03;
     let obs = noisy_views(d, &rig, noise, &mut rng, "frame");
     let mut free = DEFAULT_FIXED;
-    free[mirrorview_calib::param::ASPECT] = false;
+    free[Param::Aspect] = false;
     let c = calibrate(&nominal, &board(), &obs, None, free).unwrap();
     c.check().unwrap();
     let (got, sd, want) = (c.unit.to_vec(), c.stddev.to_vec(), truth.to_vec());
-    for p in 0..NPARAMS {
+    for p in Param::ALL {
         let z = (got[p] - want[p]) / sd[p];
         eprintln!(
             "aspect free: {} {:.7} (truth {:.7}, σ {:.2e}, z {z:+.2})",
-            PARAMS[p], got[p], want[p], sd[p]
+            p.name(),
+            got[p],
+            want[p],
+            sd[p]
         );
-        assert!(z.abs() <= 3.0, "{}: {} vs {} (σ {})", PARAMS[p], got[p], want[p], sd[p]);
+        assert!(z.abs() <= 3.0, "{}: {} vs {} (σ {})", p.name(), got[p], want[p], sd[p]);
     }
     // The corners' noise as the fit estimates it (per coordinate): with ~1200 residuals its
     // relative standard error is ~2 %, so within 10 % of what was put in.
@@ -348,7 +355,7 @@ fn non_square_pixels_are_measured_when_the_aspect_is_freed() {
     let held = calibrate(&nominal, &board(), &obs, None, DEFAULT_FIXED).unwrap();
     let sigma = held.groups[0].sigma_px;
     let (got, sd) = (held.unit.to_vec(), held.stddev.to_vec());
-    let z: Vec<f64> = (0..NPARAMS).filter(|&p| !held.fixed[p]).map(|p| (got[p] - want[p]) / sd[p]).collect();
+    let z: Vec<f64> = Param::free(&held.fixed).into_iter().map(|p| (got[p] - want[p]) / sd[p]).collect();
     let worst = z.iter().fold(0f64, |m, v| m.max(v.abs()));
     eprintln!(
         "aspect held at 1: RMS {:.4} px, corner σ {sigma:.4} px, z {}",
@@ -386,26 +393,30 @@ fn a_calibrated_unit_restores_like_a_nominal_one() {
     c.check().unwrap();
     assert_eq!(c.images.len(), 12, "images used: {:?}", out.skipped);
     let (got, sd, truth) = (c.unit.to_vec(), c.stddev.to_vec(), truth_unit(&d.truth).to_vec());
-    for p in (0..NPARAMS).filter(|&p| !fixed[p]) {
-        eprintln!("{} {:.6} (truth {}) ± {:.6}", PARAMS[p], got[p], truth[p], sd[p]);
+    for p in Param::free(&fixed) {
+        eprintln!("{} {:.6} (truth {}) ± {:.6}", p.name(), got[p], truth[p], sd[p]);
         let e = (got[p] - truth[p]).abs();
-        assert!(e <= 3.0 * sd[p], "{}: {} vs {} ± {}", PARAMS[p], got[p], truth[p], sd[p]);
+        assert!(e <= 3.0 * sd[p], "{}: {} vs {} ± {}", p.name(), got[p], truth[p], sd[p]);
     }
     // The accuracy targets for noise-free views (measured 2026-12-17: rotation ≤ 0.003°,
     // decentre ≤ 0.0045 mm, focal 0.020 %, principal point 0.002 / 0.062 px — cy is the
     // outline's crossing bias —, k1 0.0018, RMS 0.008 px).
-    let err = |p: usize| (got[p] - truth[p]).abs();
-    let name = |p: usize| PARAMS[p];
+    let err = |p: Param| (got[p] - truth[p]).abs();
     assert!(c.rms_px <= 0.02, "RMS {}", c.rms_px);
-    for p in 7..10 {
-        assert!(err(p) <= 0.0025, "{} off by {}°", name(p), err(p));
+    for p in Param::ROTATION {
+        assert!(err(p) <= 0.0025, "{} off by {}°", p.name(), err(p));
     }
-    for p in 10..13 {
-        assert!(err(p) <= 0.028, "{} off by {} mm", name(p), err(p));
+    for p in Param::DECENTER {
+        assert!(err(p) <= 0.028, "{} off by {} mm", p.name(), err(p));
     }
-    assert!(err(0) <= 0.00033 * truth[0], "focal off by {} px", err(0));
-    assert!(err(1) <= 0.017 && err(2) <= 0.017, "principal point off by {}, {} px", err(1), err(2));
-    assert!(err(3) <= 0.0011, "k1 off by {}", err(3));
+    assert!(err(Param::Focal) <= 0.00033 * truth[Param::Focal], "focal off by {} px", err(Param::Focal));
+    assert!(
+        err(Param::Cx) <= 0.017 && err(Param::Cy) <= 0.017,
+        "principal point off by {}, {} px",
+        err(Param::Cx),
+        err(Param::Cy)
+    );
+    assert!(err(Param::K1) <= 0.0011, "k1 off by {}", err(Param::K1));
     // The highway, on this camera, rendered as the unit (the truth), restored three ways.
     let hw = scene_path("highway-blindspot");
     let cfg: SceneConfig = toml::from_str(&std::fs::read_to_string(&hw).unwrap()).unwrap();
@@ -499,7 +510,7 @@ fn parallel_boards_are_named_as_degenerate() {
     // boards_through_one_section_are_named_as_degenerate).
     let mut held = DEFAULT_FIXED;
     held[..7].iter_mut().for_each(|h| *h = true);
-    held[mirrorview_calib::param::RY] = true;
+    held[Param::Ry] = true;
     let c = calibrate(&d.true_rig, &board(), &parallel, None, held);
     assert!(!matches!(c, Err(Error::Degenerate { .. })), "{:?}", c.err());
 }
@@ -517,8 +528,8 @@ fn bad_input_gives_named_errors() {
         Image { name: "frame 8".into(), gray: d.frames()[8].clone() },
     ];
     let mut fixed = DEFAULT_FIXED;
-    fixed[mirrorview_calib::param::P1] = true;
-    fixed[mirrorview_calib::param::P2] = true;
+    fixed[Param::P1] = true;
+    fixed[Param::P2] = true;
     let err = calibrate_images(&nominal, &board(), &images, fixed, true, &|_| {}).err().unwrap();
     match &err {
         Error::TooFewViews { have: 2, need: 3, .. } => {}
@@ -546,7 +557,7 @@ fn bad_input_gives_named_errors() {
     }
     // (Frames 6–9 are seen through the bowl only: ry held, else that is named first.)
     let mut ry_held = fixed;
-    ry_held[mirrorview_calib::param::RY] = true;
+    ry_held[Param::Ry] = true;
     let err = calibrate(&nominal, &board(), &obs, None, ry_held).err().unwrap();
     assert!(matches!(err, Error::Diverged { .. }), "{err}");
     assert!(err.to_string().contains("RMS"), "{err}");
@@ -721,7 +732,7 @@ fn few_noisy_views_calibrate() {
             assert!(c.rms_px <= 0.15, "{what}: RMS {}", c.rms_px);
             let (got, sd) = (c.unit.to_vec(), c.stddev.to_vec());
             // 3× the largest error of 3 and 5 views measured 2026-12-24 (in brackets).
-            let bound = |p: usize| match (outline, PARAMS[p]) {
+            let bound = |p: Param| match (outline, p.name()) {
                 (true, "focal_px") => 1.2,           // (0.41 px)
                 (true, "cx" | "cy") => 0.4,          // (0.126 px)
                 (true, "k1") => 0.015,               // (0.0050)
@@ -738,11 +749,11 @@ fn few_noisy_views_calibrate() {
                 (false, _) => 0.38,                  // decentre (0.126 mm)
             };
             let mut bad = Vec::new();
-            for p in (0..NPARAMS).filter(|&p| !fixed[p]) {
+            for p in Param::free(&fixed) {
                 let e = (got[p] - truth[p]).abs();
-                eprintln!("{what}: {} off by {e:.6} ({:.2} σ)", PARAMS[p], e / sd[p]);
+                eprintln!("{what}: {} off by {e:.6} ({:.2} σ)", p.name(), e / sd[p]);
                 if e > bound(p) || e > 3.0 * sd[p] {
-                    bad.push(format!("{} = {} (truth {}) ± {}", PARAMS[p], got[p], truth[p], sd[p]));
+                    bad.push(format!("{} = {} (truth {}) ± {}", p.name(), got[p], truth[p], sd[p]));
                 }
             }
             for g in &c.groups {
@@ -791,7 +802,8 @@ fn the_outline_alone_measures_what_it_determines() {
     let uncalibrated = scene.chain_accuracy("panorama", 3.0, interp).unwrap().0.psnr_db;
     // A field recalibration knows the lens (k1 from an earlier calibration); a first one does not.
     let mut lens_known = Unit::of_rig(&nominal);
-    (lens_known.k1, lens_known.k2, lens_known.p1, lens_known.p2) = (t[3], t[4], t[5], t[6]);
+    (lens_known.k1, lens_known.k2, lens_known.p1, lens_known.p2) =
+        (t[Param::K1], t[Param::K2], t[Param::P1], t[Param::P2]);
     for (what, guess) in [("lens known", lens_known.rig(&nominal).unwrap()), ("nominal guess", nominal)] {
         let s = mirrorview_calib::calibrate_boundary(&guess, &img, &|l| eprintln!("{what}: {l}")).unwrap();
         assert!(s.converged, "{what}: {s:?}");
@@ -799,27 +811,39 @@ fn the_outline_alone_measures_what_it_determines() {
         let (u, sd) = (s.unit.to_vec(), s.stddev.to_vec());
         assert!(u.iter().chain(&sd).all(|v| v.is_finite()), "{what}: {s:?}");
         // The distortion is never the outline's; the principal point always is.
-        for p in 3..=6 {
-            assert!(s.fixed[p] && u[p] == guess_vec(&guess)[p], "{what}: {} held", PARAMS[p]);
+        for p in Param::DISTORTION {
+            assert!(s.fixed[p] && u[p] == guess_vec(&guess)[p], "{what}: {} held", p.name());
         }
-        assert!(!s.fixed[1] && !s.fixed[2] && !s.fixed[0], "{what}: focal, cx, cy measured");
+        assert!(
+            !s.fixed[Param::Cx] && !s.fixed[Param::Cy] && !s.fixed[Param::Focal],
+            "{what}: focal, cx, cy measured"
+        );
         // Measured 2026-12-24: 0.018 / 0.020 px with the lens known; 0.099 / 0.10 px from the
         // nominal guess, whose lens (no distortion) is not the unit's — its tangential terms
         // (p1 3e-4, p2 −2e-4) alone move the image circle by ~0.1 px, and the outline holds the
         // distortion at the guess. The rays' scatter is 0.2 px (this frame is not supersampled).
         let pp_bound = if what == "lens known" { 0.06 } else { 0.3 };
         assert!(
-            (u[1] - t[1]).abs() < pp_bound && (u[2] - t[2]).abs() < pp_bound,
+            (u[Param::Cx] - t[Param::Cx]).abs() < pp_bound && (u[Param::Cy] - t[Param::Cy]).abs() < pp_bound,
             "{what}: principal point {:?}",
-            &u[1..3]
+            [u[Param::Cx], u[Param::Cy]]
         );
         assert!(s.rms_px < 0.5, "{what}: outline RMS {}", s.rms_px);
         if what == "lens known" {
             // The circle's radius is the focal length for a known distortion: measured 0.015 %.
-            assert!((u[0] / t[0] - 1.0).abs() < 0.0005, "{what}: focal {} (truth {})", u[0], t[0]);
+            assert!(
+                (u[Param::Focal] / t[Param::Focal] - 1.0).abs() < 0.0005,
+                "{what}: focal {} (truth {})",
+                u[Param::Focal],
+                t[Param::Focal]
+            );
         }
         // dy (along the camera's axis) is determined by the outline: measured 0.03–0.04 mm off.
-        assert!(!s.fixed[11] && (u[11] - t[11]).abs() < 0.06, "{what}: dy {}", u[11]);
+        assert!(
+            !s.fixed[Param::Dy] && (u[Param::Dy] - t[Param::Dy]).abs() < 0.06,
+            "{what}: dy {}",
+            u[Param::Dy]
+        );
         let mut calibrated = optics.clone();
         s.unit.set_in(&mut calibrated.mirror, &mut calibrated.camera);
         let after = scene
@@ -830,19 +854,19 @@ fn the_outline_alone_measures_what_it_determines() {
         eprintln!(
             "{what}: panorama uncalibrated {uncalibrated:.2} dB, from the outline {after:.2} dB; held {:?}; {}",
             held_names(&s.fixed),
-            (0..NPARAMS)
-                .filter(|&p| !s.fixed[p])
-                .map(|p| format!("{} {:.4} (truth {})", PARAMS[p], u[p], t[p]))
+            Param::free(&s.fixed)
+                .into_iter()
+                .map(|p| format!("{} {:.4} (truth {})", p.name(), u[p], t[p]))
                 .collect::<Vec<_>>()
                 .join(", ")
         );
         report(
             "boundary",
             serde_json::json!({
-                "guess": what, "pp_err_px": [u[1] - t[1], u[2] - t[2]], "focal_err": u[0] / t[0] - 1.0,
+                "guess": what, "pp_err_px": [u[Param::Cx] - t[Param::Cx], u[Param::Cy] - t[Param::Cy]], "focal_err": u[Param::Focal] / t[Param::Focal] - 1.0,
                 "held": held_names(&s.fixed),
-                "determined": (7..13).filter(|&p| !s.fixed[p])
-                    .map(|p| serde_json::json!({"param": PARAMS[p], "value": u[p], "truth": t[p]}))
+                "determined": Param::POSE.into_iter().filter(|&p| !s.fixed[p])
+                    .map(|p| serde_json::json!({"param": p.name(), "value": u[p], "truth": t[p]}))
                     .collect::<Vec<_>>(),
                 "panorama_db": after, "uncalibrated_db": uncalibrated,
             }),
@@ -860,16 +884,16 @@ fn the_outline_alone_measures_what_it_determines() {
     report(
         "boundary",
         serde_json::json!({
-            "guess": "the nominal unit", "pp_err_px": [u[1] - c.cx(), u[2] - c.cy()],
-            "focal_err": u[0] / c.focal_px() - 1.0, "held": held_names(&s.fixed),
-            "determined": (7..13).filter(|&p| !s.fixed[p])
-                .map(|p| serde_json::json!({"param": PARAMS[p], "value": u[p], "truth": 0.0}))
+            "guess": "the nominal unit", "pp_err_px": [u[Param::Cx] - c.cx(), u[Param::Cy] - c.cy()],
+            "focal_err": u[Param::Focal] / c.focal_px() - 1.0, "held": held_names(&s.fixed),
+            "determined": Param::POSE.into_iter().filter(|&p| !s.fixed[p])
+                .map(|p| serde_json::json!({"param": p.name(), "value": u[p], "truth": 0.0}))
                 .collect::<Vec<_>>(),
         }),
     );
-    for p in 7..13 {
+    for p in Param::POSE {
         // 0.05° and 0.05 mm.
-        assert!(u[p].abs() < 0.05, "nominal unit: {} = {}", PARAMS[p], u[p]);
+        assert!(u[p].abs() < 0.05, "nominal unit: {} = {}", p.name(), u[p]);
     }
     // No outline in the image: a named error.
     let grey = Gray::from_rgb(1280, 720, &vec![128u8; 1280 * 720 * 3]);
@@ -976,7 +1000,7 @@ fn the_reported_uncertainties_cover_the_errors() {
             .unwrap_or_else(|e| panic!("unit {unit_k}: {e}"));
         c.check().unwrap_or_else(|e| panic!("unit {unit_k}: {e}"));
         let (got, sd, want) = (c.unit.to_vec(), c.stddev.to_vec(), truth.to_vec());
-        let z: Vec<f64> = (0..NPARAMS).filter(|&p| !c.fixed[p]).map(|p| (got[p] - want[p]) / sd[p]).collect();
+        let z: Vec<f64> = Param::free(&c.fixed).into_iter().map(|p| (got[p] - want[p]) / sd[p]).collect();
         let g: Vec<String> = c
             .groups
             .iter()
@@ -1114,9 +1138,114 @@ fn boards_through_one_section_are_named_as_degenerate() {
         }
         // That parameter held too: the pose is determined (converged, every σ finite).
         let mut held = lens_held;
-        held[PARAMS.iter().position(|p| *p == param).unwrap()] = true;
+        held[Param::from_name(param).unwrap()] = true;
         let c = calibrate(&d.true_rig, &bd, &obs, None, held)
             .unwrap_or_else(|e| panic!("{section:?}, {param} held: {e}"));
         c.check().unwrap_or_else(|e| panic!("{section:?}, {param} held: {e}"));
     }
+}
+
+/// A unit whose lens is wider than the mirror (26° half-angle against the mirror's 20°): no
+/// image circle inside the frame, the mirror's rim against the black housing the only outline
+/// (the sim's default sensor noise, 12 views, from the nominal config as in the tests above).
+/// The rim, projected through the unit's model, takes the circle's part: the outline's rays are
+/// the rim's, and the principal point, which the corners alone cannot separate from the mirror's
+/// yaw and decentre, is measured.
+#[test]
+fn a_unit_whose_lens_shows_no_image_circle_is_calibrated_from_its_rim() {
+    let path = scene_path("calibration-unit");
+    let mut cfg: SceneConfig = toml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let mut optics: mirrorview_restore::Config =
+        toml::from_str(&std::fs::read_to_string(path.parent().unwrap().join(&cfg.optics)).unwrap()).unwrap();
+    optics.camera.lens_half_fov_deg = Some(26.0);
+    cfg.effects.push(EffectConfig { kind: "noise".into(), ..EffectConfig::default() });
+    let scene = cfg.build(optics).unwrap();
+    let names: Vec<(u64, String)> = (0..12).map(|k| (k, format!("frame {k}"))).collect();
+    let truth = truth_unit(&scene.truth(&names)).to_vec();
+    let images: Vec<Image> = rendered(&scene, 12)
+        .into_iter()
+        .enumerate()
+        .map(|(k, gray)| Image { name: format!("frame {k}"), gray })
+        .collect();
+    let nominal = scene.restorer.rig;
+    let fixed = DEFAULT_FIXED;
+    let mut runs = Vec::new();
+    for outline in [true, false] {
+        let what = if outline { "rim" } else { "corners only" };
+        let out =
+            calibrate_images(&nominal, &board(), &images, fixed, outline, &|l| eprintln!("{what}: {l}"))
+                .unwrap_or_else(|e| panic!("{what}: {e}"));
+        let c = out.calibration;
+        c.check().unwrap_or_else(|e| panic!("{what}: {e}"));
+        assert_eq!(c.images.len(), 12, "{what}: boards lost: {:?}", out.skipped);
+        let (got, sd) = (c.unit.to_vec(), c.stddev.to_vec());
+        for p in Param::free(&fixed) {
+            let e = got[p] - truth[p];
+            eprintln!("{what}: {} off by {e:+.6} ± {:.6} ({:+.2} σ)", p.name(), sd[p], e / sd[p]);
+            assert!(
+                e.abs() <= 3.0 * sd[p],
+                "{what}: {} = {} (truth {}) ± {}",
+                p.name(),
+                got[p],
+                truth[p],
+                sd[p]
+            );
+        }
+        report(
+            "rim",
+            serde_json::json!({
+                "outline": outline, "edge": c.outline_edge, "rays": c.outline_rays,
+                "outline_rms_px": c.outline_rms_px, "rms_px": c.rms_px,
+                "errors": Param::free(&fixed).into_iter()
+                    .map(|p| serde_json::json!({"param": p.name(), "error": got[p] - truth[p], "sd": sd[p]}))
+                    .collect::<Vec<_>>(),
+            }),
+        );
+        runs.push((c, got, sd));
+    }
+    let ((rim, got, sd), (corners, got0, sd0)) = (&runs[0], &runs[1]);
+    assert_eq!(rim.outline_edge, Some("rim"));
+    assert_eq!(corners.outline_edge, None);
+    let err = |v: &[f64; NPARAMS], p: Param| (v[p] - truth[p]).abs();
+    // Measured 2026-12-25 (the rim; in brackets): 132 of the outline's 136 rays on the rim
+    // (the rest near the lens's edge), their RMS 0.063 px, the corners' 0.013 px.
+    assert!(rim.outline_rays >= 120, "{} rim rays", rim.outline_rays);
+    assert!(rim.outline_rms_px.unwrap() <= 0.19 && rim.rms_px <= 0.04, "{rim:?}");
+    // 3× the errors measured: focal (0.205 px), cx (0.195 px), cy (0.564 px), k1 (0.00065),
+    // rotation (rx 0.0375°), decentre (dz 0.018 mm).
+    assert!(err(got, Param::Focal) <= 0.62, "focal off by {}", err(got, Param::Focal));
+    assert!(
+        err(got, Param::Cx) <= 0.6 && err(got, Param::Cy) <= 1.7,
+        "{:?}",
+        [got[Param::Cx], got[Param::Cy]]
+    );
+    assert!(err(got, Param::K1) <= 0.002, "k1 off by {}", err(got, Param::K1));
+    assert!(
+        Param::ROTATION.iter().all(|&p| err(got, p) <= 0.11),
+        "{:?}",
+        &got[Param::Rx.index()..=Param::Rz.index()]
+    );
+    assert!(
+        Param::DECENTER.iter().all(|&p| err(got, p) <= 0.055),
+        "{:?}",
+        &got[Param::Dx.index()..=Param::Dz.index()]
+    );
+    // What the rim adds: corners alone leave cx, rz and dx in one valley (measured: 2.32 px,
+    // 0.122°, 0.091 mm off; with the rim 0.195 px, 0.008°, 0.008 mm — 12–15× closer), and
+    // σ(cx) halves (1.20 → 0.54 px).
+    for p in [Param::Cx, Param::Rz, Param::Dx] {
+        assert!(
+            err(got, p) * 4.0 <= err(got0, p),
+            "{}: rim {} vs corners only {}",
+            p.name(),
+            err(got, p),
+            err(got0, p)
+        );
+    }
+    assert!(
+        sd[Param::Cx] <= 0.6 * sd0[Param::Cx],
+        "σ(cx): rim {} vs corners only {}",
+        sd[Param::Cx],
+        sd0[Param::Cx]
+    );
 }

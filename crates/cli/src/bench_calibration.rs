@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::Args;
-use mirrorview_calib::{calibrate_images, Checkerboard, Gray, Image, Unit, DEFAULT_FIXED, NPARAMS, PARAMS};
+use mirrorview_calib::{calibrate_images, Checkerboard, Gray, Image, Param, Unit, DEFAULT_FIXED};
 use mirrorview_restore::Interp;
 use mirrorview_sim::{EffectConfig, SceneConfig};
 
@@ -140,10 +140,10 @@ pub fn run(a: &CalibrationBenchArgs) -> anyhow::Result<ExitCode> {
                     let mut sds = serde_json::Map::new();
                     let mut truth = serde_json::Map::new();
                     let mut within = true;
-                    for p in (0..NPARAMS).filter(|&p| !fixed[p]) {
-                        truth.insert(PARAMS[p].into(), t[p].into());
-                        err.insert(PARAMS[p].into(), (got[p] - t[p]).into());
-                        sds.insert(PARAMS[p].into(), sd[p].into());
+                    for p in Param::free(&fixed) {
+                        truth.insert(p.name().into(), t[p].into());
+                        err.insert(p.name().into(), (got[p] - t[p]).into());
+                        sds.insert(p.name().into(), sd[p].into());
                         within &= (got[p] - t[p]).abs() <= 3.0 * sd[p];
                     }
                     let mut r = optics.clone();

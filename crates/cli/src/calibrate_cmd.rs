@@ -8,7 +8,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::Args;
 use mirrorview_calib::{
-    calibrate_boundary, calibrate_images, parse_fixed, Calibration, Checkerboard, Gray, Image,
+    calibrate_boundary, calibrate_images, parse_fixed, Calibration, Checkerboard, Gray, Image, Param,
     SelfCalibration, Unit, NPARAMS,
 };
 use mirrorview_optics::{CameraConfig, MirrorConfig, OpticsConfig, Rig};
@@ -56,7 +56,9 @@ pub struct CalibrateArgs {
     /// every image), which the adjustment otherwise adds from its second round: it pins the
     /// principal point, which the corners alone barely separate from the mirror's yaw and
     /// decentre (from the nominal config, 3–5 noisy views: within 0.13 px with it, up to 3.3 px
-    /// off without; docs/calibration.md). For images where the mirror's edge is not seen cleanly.
+    /// off without; docs/calibration.md). A lens that shows no image circle leaves the mirror's
+    /// rim as the outline, used the same way. For images where the mirror's edge is not seen
+    /// cleanly.
     #[arg(long, conflicts_with = "outline")]
     no_outline: bool,
     /// The image circle in the adjustment: the default (kept for scripts written when it was
@@ -257,7 +259,7 @@ fn write_calibrated(a: &CalibrateArgs, text: &str, unit: &Unit, header: String) 
 }
 
 fn held_names(fixed: &[bool; NPARAMS]) -> Vec<&'static str> {
-    mirrorview_calib::PARAMS.iter().zip(fixed).filter(|(_, f)| **f).map(|(p, _)| *p).collect()
+    Param::ALL.into_iter().filter(|&p| fixed[p]).map(Param::name).collect()
 }
 
 fn boundary_json(c: &SelfCalibration, path: &str) -> serde_json::Value {
@@ -291,12 +293,12 @@ fn print_boundary_report(c: &SelfCalibration, path: &str) {
 fn print_params(u: &Unit, s: &Unit, fixed: &[bool; NPARAMS], what: &str) {
     let (u, s) = (u.to_vec(), s.to_vec());
     println!("\n{:<10} {:>14} {:>12}   ({what})", "parameter", "value", "stddev");
-    let units = ["px", "px", "px", "", "", "", "", "°", "°", "°", "mm", "mm", "mm", "(fy/fx)"];
-    for (k, name) in mirrorview_calib::PARAMS.iter().enumerate() {
-        if fixed[k] {
-            println!("{name:<10} {:>14.6} {:>12}   {}", u[k], "held", units[k]);
+    for p in Param::ALL {
+        let (name, unit) = (p.name(), p.unit());
+        if fixed[p] {
+            println!("{name:<10} {:>14.6} {:>12}   {unit}", u[p], "held");
         } else {
-            println!("{name:<10} {:>14.6} {:>12.6}   {}", u[k], s[k], units[k]);
+            println!("{name:<10} {:>14.6} {:>12.6}   {unit}", u[p], s[p]);
         }
     }
 }
@@ -310,11 +312,10 @@ fn unit_json(u: &Unit) -> serde_json::Value {
 
 fn report_json(c: &Calibration, failed: &[(String, String)]) -> serde_json::Value {
     let problem = c.check().err().map(|e| e.to_string());
-    let fixed: Vec<&str> =
-        mirrorview_calib::PARAMS.iter().zip(c.fixed).filter(|(_, f)| *f).map(|(p, _)| *p).collect();
+    let fixed = held_names(&c.fixed);
     serde_json::json!({
         "rms_px": c.rms_px,
-        "outline": {"rays": c.outline_rays, "rms_px": c.outline_rms_px},
+        "outline": {"rays": c.outline_rays, "rms_px": c.outline_rms_px, "edge": c.outline_edge},
         "groups": c.groups,
         "images": c.images,
         "skipped": failed.iter().map(|(p, e)| serde_json::json!({"path": p, "error": e})).collect::<Vec<_>>(),
@@ -337,7 +338,11 @@ fn print_report(c: &Calibration, failed: &[(String, String)]) {
     let corners: usize = c.images.iter().map(|i| i.corners).sum();
     println!("RMS reprojection error: {:.4} px over {corners} corners", c.rms_px);
     match c.outline_rms_px {
-        Some(r) => println!("the mirror's outline: {} rays, RMS {r:.4} px", c.outline_rays),
+        Some(r) => println!(
+            "the mirror's outline: {} rays on the {}, RMS {r:.4} px",
+            c.outline_rays,
+            if c.outline_edge == Some("rim") { "mirror's rim" } else { "lens's image circle" }
+        ),
         None => println!("the mirror's outline: not used"),
     }
     println!("{:<48} {:>7} {:>9}", "image", "corners", "RMS (px)");

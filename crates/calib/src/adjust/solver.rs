@@ -18,11 +18,18 @@ use crate::covariance;
 use crate::detect::Checkerboard;
 use crate::error::{Error, Result};
 use crate::linalg::cholesky_solve;
-use crate::unit::{Unit, NPARAMS};
+use crate::unit::{Param, Unit, NPARAMS};
 
-/// Central-difference steps per parameter (each moves an image point by ~1e-3 px).
-pub(super) const STEP: [f64; NPARAMS] =
-    [1e-3, 1e-3, 1e-3, 1e-6, 1e-6, 1e-7, 1e-7, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-6];
+/// A parameter's central-difference step (each moves an image point by ~1e-3 px).
+pub(super) const fn step(p: Param) -> f64 {
+    use Param::*;
+    match p {
+        Focal | Cx | Cy => 1e-3,
+        K1 | K2 | Aspect => 1e-6,
+        P1 | P2 => 1e-7,
+        Rx | Ry | Rz | Dx | Dy | Dz => 1e-4,
+    }
+}
 /// ... and for a board's pose: rotation (rad), translation (mm).
 pub(super) const BOARD_STEP: [f64; 2] = [1e-6, 1e-4];
 /// A residual that changes by more than this (px, or the outline's scaled units) over one
@@ -177,15 +184,34 @@ pub(super) struct State {
     pub(super) boards: Vec<BoardPose>,
 }
 
-/// The outline's rays `(angle, radius)` on the lens's image circle, and their centre.
-pub(super) type OutlineRays<'a> = (&'a [(f64, f64)], [f64; 2]);
+/// Which edge an outline's rays measure.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum Edge {
+    /// The lens's image circle (the field stop): [`boundary::circle_residuals`].
+    Circle,
+    /// The mirror's rim, where no image circle ends the image: [`crate::rim::rim_residuals`].
+    Rim,
+}
+
+impl Edge {
+    /// As the reports name it.
+    pub(super) fn name(self) -> &'static str {
+        match self {
+            Edge::Circle => "circle",
+            Edge::Rim => "rim",
+        }
+    }
+}
+
+/// The outline's rays `(angle, radius)`, their centre, and the edge they lie on.
+pub(super) type OutlineRays<'a> = (&'a [(f64, f64)], [f64; 2], Edge);
 
 pub(super) struct Problem<'a> {
     pub(super) base: &'a Rig,
     pub(super) board: &'a Checkerboard,
     pub(super) obs: &'a [Observation],
     /// Free unit parameters (indices into PARAMS).
-    pub(super) free: Vec<usize>,
+    pub(super) free: Vec<Param>,
     /// Whether the boards' poses are free.
     pub(super) boards_free: bool,
     /// Only these boards take part (the initialization fits one at a time).
@@ -209,7 +235,7 @@ impl<'a> Problem<'a> {
         base: &'a Rig,
         board: &'a Checkerboard,
         obs: &'a [Observation],
-        free: Vec<usize>,
+        free: Vec<Param>,
     ) -> Self {
         Problem {
             base,
@@ -244,10 +270,13 @@ impl<'a> Problem<'a> {
             .collect::<Option<_>>()?;
         if let (Some(b), None) = (self.boundary, self.only) {
             blocks.push(
-                boundary::circle_residuals(&rig, b.1, b.0)?
-                    .into_iter()
-                    .flat_map(|r| [r * self.outline_scale, 0.0])
-                    .collect(),
+                match b.2 {
+                    Edge::Circle => boundary::circle_residuals(&rig, b.1, b.0)?,
+                    Edge::Rim => crate::rim::rim_residuals(&rig, b.1, b.0)?,
+                }
+                .into_iter()
+                .flat_map(|r| [r * self.outline_scale, 0.0])
+                .collect(),
             );
         }
         Some(blocks)
@@ -274,7 +303,7 @@ impl<'a> Problem<'a> {
             .free
             .par_iter()
             .map(|&p| {
-                let h = STEP[p];
+                let h = step(p);
                 let (mut up, mut dn) = (s.clone(), s.clone());
                 up.u[p] += h;
                 dn.u[p] -= h;

@@ -179,18 +179,18 @@ pub(super) fn sections_suffice(
             }
         }
     }
-    let (seen, missing, param, symmetry) = if cylinder < MIN_SECTION_CORNERS && free.contains(&RY) {
+    let (seen, missing, param, symmetry) = if cylinder < MIN_SECTION_CORNERS && free.contains(&Param::Ry) {
         (
             "the bowl (the mirror's lower part)",
             "the cylinder (the upper part)",
-            RY,
+            Param::Ry,
             "a turn of the mirror about the bowl's axis",
         )
-    } else if bowl < MIN_SECTION_CORNERS && free.contains(&DZ) {
+    } else if bowl < MIN_SECTION_CORNERS && free.contains(&Param::Dz) {
         (
             "the cylinder (the mirror's upper part)",
             "the bowl (the lower part)",
-            DZ,
+            Param::Dz,
             "a shift of the mirror along the cylinder's axis",
         )
     } else {
@@ -198,8 +198,7 @@ pub(super) fn sections_suffice(
     };
     Err(Error::Degenerate {
         why: format!(
-            "the corners are seen through {seen} only ({cylinder} through the cylinder, {bowl} through the bowl; {MIN_SECTION_CORNERS} or more count as seen): {symmetry} leaves that section as it is, so {} is undetermined; add views whose board shows in {missing} (or --fix {})",
-            PARAMS[param], PARAMS[param]
+            "the corners are seen through {seen} only ({cylinder} through the cylinder, {bowl} through the bowl; {MIN_SECTION_CORNERS} or more count as seen): {symmetry} leaves that section as it is, so {param} is undetermined; add views whose board shows in {missing} (or --fix {param})"
         ),
     })
 }
@@ -207,22 +206,21 @@ pub(super) fn sections_suffice(
 /// The start's stages (see [`calibrate`]): the parameters each frees (of those `free`), and
 /// whether it fits the outline alone (else the corners alone).
 pub(super) fn start_stages(free: &[Param], outline: bool) -> Vec<(Vec<Param>, bool)> {
-    use param::{CX, CY, FOCAL, INTRINSICS, K1};
-    let pose = [param::ROTATION, param::DECENTER].concat();
+    let pose = Param::POSE.to_vec();
     let pick = |ps: &[Param]| free.iter().copied().filter(|p| ps.contains(p)).collect::<Vec<Param>>();
     let with_pose = |ps: &[Param]| pick(&[ps, &pose].concat());
     let mut stages = if outline {
         vec![
-            (pick(&INTRINSICS), true),
-            (pick(&[FOCAL, K1]), false),
-            (with_pose(&[FOCAL, K1]), false),
+            (pick(&Param::INTRINSICS), true),
+            (pick(&[Param::Focal, Param::K1]), false),
+            (with_pose(&[Param::Focal, Param::K1]), false),
             (free.to_vec(), false),
         ]
     } else {
         vec![
-            (pick(&INTRINSICS), false),
-            (pick(&[FOCAL, CX, CY, K1]), false),
-            (with_pose(&[FOCAL, CX, CY, K1, K2]), false),
+            (pick(&Param::INTRINSICS), false),
+            (pick(&[Param::Focal, Param::Cx, Param::Cy, Param::K1]), false),
+            (with_pose(&[Param::Focal, Param::Cx, Param::Cy, Param::K1, Param::K2]), false),
         ]
     };
     // The last stage of each is the full set only with the outline (the adjustment after the
