@@ -131,6 +131,10 @@ pub struct Calibration {
     /// The edge the outline's rays lie on when it took part: `"circle"` (the lens's image
     /// circle) or `"rim"` (the mirror's rim, for a lens that shows no circle).
     pub outline_edge: Option<&'static str>,
+    /// Why the measured outline was left out, when [`calibrate_images`] found that it does not
+    /// fit the unit's model (the adjustment with it diverged where the corners alone did not):
+    /// the result is then the corners' alone.
+    pub outline_refused: Option<String>,
     /// Per image.
     pub images: Vec<ImageReport>,
     /// Each board's pose, in image order.
@@ -366,6 +370,7 @@ pub fn calibrate(
             .then(|| (outline.iter().map(|v| v * v).sum::<f64>() / outline.len() as f64).sqrt()),
         outline_rays: outline.len(),
         outline_edge: rays.as_ref().filter(|_| !outline.is_empty()).map(|r| r.2.name()),
+        outline_refused: None,
         images,
         boards: {
             // Back in the camera's nominal frame, through the estimated mirror pose.
@@ -461,7 +466,7 @@ pub fn calibrate_images(
     }
     let mut model = *guess;
     // The mirror's outline, the same in every image: measured in each, the median kept.
-    let outline = if use_outline {
+    let mut outline = if use_outline {
         let c = [guess.camera().cx(), guess.camera().cy()];
         let all: Vec<Boundary> = images.iter().map(|im| boundary::detect_boundary(&im.gray, c)).collect();
         let merged = boundary::merge(&all).filter(|b| b.rays.len() >= MIN_OUTLINE_RAYS);
@@ -475,6 +480,7 @@ pub fn calibrate_images(
     };
     let mut prev: Vec<Option<Observation>> = vec![None; images.len()];
     let mut last = None;
+    let mut refused: Option<String> = None;
     for round in 1..=MAX_ROUNDS {
         let pano = crate::detect::Panorama::new(&model);
         let found: Vec<Result<crate::detect::Detection>> =
@@ -569,7 +575,23 @@ pub fn calibrate_images(
         if round == 1 {
             held[Param::K2] = true;
         }
-        let cal = calibrate(&model, board, &obs, outline.as_ref().filter(|_| round > 1), held)?;
+        let mut cal = match calibrate(&model, board, &obs, outline.as_ref().filter(|_| round > 1), held) {
+            // The corners alone converged in round 1; with the outline the adjustment finds no
+            // descent: the measured outline is not the model's (a field stop inside the lens's
+            // circle or off its centre — not modelled —, a housing that hides the rim). Left
+            // out, and said so, rather than no result.
+            Err(e @ Error::Diverged { .. }) if round > 1 && outline.is_some() => {
+                let why = format!(
+                    "the mirror's outline does not fit the unit's model ({e}); left out, the corners alone calibrate (a field stop inside the lens's image circle or off its centre is not modelled: docs/calibration.md)"
+                );
+                progress(&format!("round {round}: {why}"));
+                outline = None;
+                refused = Some(why);
+                calibrate(&model, board, &obs, None, held)?
+            }
+            r => r?,
+        };
+        cal.outline_refused.clone_from(&refused);
         let since = match round {
             1 => String::new(),
             _ if moved.is_infinite() => "; a board newly found this round".to_owned(),
@@ -764,6 +786,7 @@ mod tests {
             outline_rms_px: None,
             outline_rays: 0,
             outline_edge: None,
+            outline_refused: None,
             images: Vec::new(),
             boards: Vec::new(),
             correlated: vec![("cx".into(), "rz".into(), 0.97)],

@@ -1197,7 +1197,7 @@ fn a_unit_whose_lens_shows_no_image_circle_is_calibrated_from_its_rim() {
                 "outline": outline, "edge": c.outline_edge, "rays": c.outline_rays,
                 "outline_rms_px": c.outline_rms_px, "rms_px": c.rms_px,
                 "errors": Param::free(&fixed).into_iter()
-                    .map(|p| serde_json::json!({"param": p.name(), "error": got[p] - truth[p], "sd": sd[p]}))
+                    .map(|p| serde_json::json!({"param": p.name(), "error": got[p] - truth[p], "sd": sd[p], "truth": truth[p]}))
                     .collect::<Vec<_>>(),
             }),
         );
@@ -1248,4 +1248,49 @@ fn a_unit_whose_lens_shows_no_image_circle_is_calibrated_from_its_rim() {
         sd[Param::Cx],
         sd0[Param::Cx]
     );
+}
+
+/// A field stop inside the lens's image circle and off its centre (radius 355 px against the
+/// lens's 364, centre 3 px right of and 2 px above the principal point): the outline is not the
+/// model's lens circle, and with it the adjustment finds no descent (measured: RMS 3.8 px). It is
+/// left out, said so in the result, and the corners alone calibrate — no result biased by it, and
+/// no failure where a calibration exists (12 views with the sim's sensor noise).
+#[test]
+fn an_outline_the_model_does_not_have_is_left_out_by_name() {
+    let stop = EffectConfig {
+        kind: "field_stop".into(),
+        center_px: Some([655.0, 350.0]),
+        radius_px: Some(355.0),
+        edge_px: Some(3.0),
+        ..EffectConfig::default()
+    };
+    // With the sim's sensor noise (noise-free, the corners alone put the focal length 3.4σ off:
+    // their detector error, correlated over a board, is not in their σ — docs/calibration.md).
+    let noise = EffectConfig { kind: "noise".into(), ..EffectConfig::default() };
+    let scene = scene_with("calibration-unit", [stop, noise]);
+    let names: Vec<(u64, String)> = (0..12).map(|k| (k, format!("frame {k}"))).collect();
+    let truth = truth_unit(&scene.truth(&names)).to_vec();
+    let images: Vec<Image> = rendered(&scene, 12)
+        .into_iter()
+        .enumerate()
+        .map(|(k, gray)| Image { name: format!("frame {k}"), gray })
+        .collect();
+    let lines = std::sync::Mutex::new(Vec::new());
+    let out = calibrate_images(&scene.restorer.rig, &board(), &images, DEFAULT_FIXED, true, &|l| {
+        eprintln!("{l}");
+        lines.lock().unwrap().push(l.to_owned());
+    })
+    .unwrap();
+    let c = &out.calibration;
+    c.check().unwrap();
+    let why = c.outline_refused.as_deref().expect("the outline refused");
+    assert!(why.contains("does not fit the unit's model") && why.contains("field stop"), "{why}");
+    assert!(lines.lock().unwrap().iter().any(|l| l.contains(why)), "said in the progress");
+    assert_eq!((c.outline_edge, c.outline_rays, c.groups.len()), (None, 0, 1), "corners only");
+    let (got, sd) = (c.unit.to_vec(), c.stddev.to_vec());
+    for p in Param::free(&DEFAULT_FIXED) {
+        let e = got[p] - truth[p];
+        eprintln!("{} off by {e:+.6} ± {:.6}", p.name(), sd[p]);
+        assert!(e.abs() <= 3.0 * sd[p], "{} = {} (truth {}) ± {}", p.name(), got[p], truth[p], sd[p]);
+    }
 }

@@ -315,7 +315,7 @@ fn report_json(c: &Calibration, failed: &[(String, String)]) -> serde_json::Valu
     let fixed = held_names(&c.fixed);
     serde_json::json!({
         "rms_px": c.rms_px,
-        "outline": {"rays": c.outline_rays, "rms_px": c.outline_rms_px, "edge": c.outline_edge},
+        "outline": {"rays": c.outline_rays, "rms_px": c.outline_rms_px, "edge": c.outline_edge, "refused": c.outline_refused},
         "groups": c.groups,
         "images": c.images,
         "skipped": failed.iter().map(|(p, e)| serde_json::json!({"path": p, "error": e})).collect::<Vec<_>>(),
@@ -343,7 +343,10 @@ fn print_report(c: &Calibration, failed: &[(String, String)]) {
             c.outline_rays,
             if c.outline_edge == Some("rim") { "mirror's rim" } else { "lens's image circle" }
         ),
-        None => println!("the mirror's outline: not used"),
+        None => match &c.outline_refused {
+            Some(why) => println!("the mirror's outline: not used — {why}"),
+            None => println!("the mirror's outline: not used"),
+        },
     }
     println!("{:<48} {:>7} {:>9}", "image", "corners", "RMS (px)");
     for i in &c.images {
