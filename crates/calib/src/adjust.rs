@@ -110,6 +110,21 @@ pub struct ResidualGroup {
     pub redundancy: f64,
 }
 
+/// The field stop as the adjustment estimated it (see [`boundary::Stop`]).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct StopEstimate {
+    /// Its centre's offset from the principal point (px, image axes).
+    pub offset_px: [f64; 2],
+    /// Their σ (px).
+    pub offset_sd_px: [f64; 2],
+    /// Its radius's difference from the lens circle's (px).
+    pub radius_px: f64,
+    /// Its σ (px).
+    pub radius_sd_px: f64,
+    /// The prior it was estimated under, 1σ (px): centre, radius.
+    pub prior_sd_px: [f64; 2],
+}
+
 /// What a calibration found.
 #[derive(Clone, Debug)]
 pub struct Calibration {
@@ -135,6 +150,9 @@ pub struct Calibration {
     /// fit the unit's model (the adjustment with it diverged where the corners alone did not):
     /// the result is then the corners' alone.
     pub outline_refused: Option<String>,
+    /// The field stop, when the outline's [`Boundary::stop`] prior freed it: its offset and
+    /// radius relative to the lens circle, each with its σ.
+    pub stop: Option<StopEstimate>,
     /// Per image.
     pub images: Vec<ImageReport>,
     /// Each board's pose, in image order.
@@ -260,9 +278,22 @@ pub fn calibrate(
     }
     let mut prob = Problem {
         boundary: rays.as_ref().map(|(r, c, e)| (r.as_slice(), *c, *e)),
+        stop: boundary.and_then(|b| b.stop),
         ..Problem::corners(initial, board, obs, free.clone())
     };
+    let stop_prior = prob.stop_free();
+    if let Some(p) = boundary.and_then(|b| b.stop) {
+        for (name, v) in [("centre", p.centre_sd_px), ("radius", p.radius_sd_px)] {
+            if !(v > 0.0 && v.is_finite()) {
+                return Err(Error::BadObservation {
+                    name: "the field stop's prior".into(),
+                    why: format!("its {name}'s σ is {v} px: a positive number of pixels"),
+                });
+            }
+        }
+    }
     let n_corner = 2 * obs.iter().map(|o| o.corners.len()).sum::<usize>();
+    let n_outline = 2 * rays.as_ref().map_or(0, |r| r.0.len());
     // Solve, estimate each group's noise (variance components), and while the outline's weight
     // relative to the corners' is off by more than 10 % in σ, re-weight and solve again from
     // there (measured: 2–3 solves; the later ones a few iterations each).
@@ -297,27 +328,57 @@ pub fn calibrate(
             last_rms_px: corners_rms,
         })?;
         let w: Vec<f64> = r_all.chunks_exact(2).map(|p| huber_w(p[0], p[1])).collect();
-        let mut groups = vec![covariance::Group { rows: 0..n_corner, n: n_corner }];
-        if rows > n_corner {
-            groups.push(covariance::Group { rows: n_corner..rows, n: (rows - n_corner) / 2 });
+        let mut groups = vec![covariance::Group { rows: 0..n_corner, n: n_corner, known: None }];
+        let end = if prob.boundary.is_some() { n_corner + n_outline } else { n_corner };
+        if end > n_corner {
+            groups.push(covariance::Group { rows: n_corner..end, n: n_outline / 2, known: None });
+        }
+        if rows > end {
+            // The stop's prior: three residuals in units of the prior's σ, times prior_scale.
+            let v = prob.prior_scale * prob.prior_scale;
+            groups.push(covariance::Group { rows: end..rows, n: 3, known: Some(v) });
         }
         let est = covariance::estimate(&j, k, &r_all, &w, &groups);
         let ratio = match est.groups.as_slice() {
-            [c, o] => o.variance / c.variance,
+            [c, o, ..] => o.variance / c.variance,
             _ => 1.0,
         };
-        if !ratio.is_finite() || ratio <= 0.0 || (ratio.sqrt() - 1.0).abs() < 0.1 || iterations >= MAX_ITERS {
+        let mut again = ratio.is_finite() && ratio > 0.0 && (ratio.sqrt() - 1.0).abs() >= 0.1;
+        if again {
+            prob.outline_scale /= ratio.sqrt();
+        }
+        // The prior weighs as its σ says only at the corners' own noise level.
+        if let (Some(_), Some(c)) = (stop_prior, est.groups.first()) {
+            let want = c.variance.sqrt();
+            if want.is_finite() && want > 0.0 && (prob.prior_scale / want - 1.0).abs() >= 0.1 {
+                prob.prior_scale = want;
+                again = true;
+            }
+        }
+        if !again || iterations >= MAX_ITERS {
             break (r_all, est, k);
         }
-        prob.outline_scale /= ratio.sqrt();
     };
     let scale = prob.outline_scale;
-    let (r, r_outline) = r_all.split_at(n_corner);
+    let (r, rest) = r_all.split_at(n_corner);
+    let r_outline = if prob.boundary.is_some() { &rest[..n_outline] } else { &rest[..0] };
     // The outline's residuals in pixels again.
     let outline: Vec<f64> = r_outline.iter().step_by(2).map(|v| v / scale).collect();
     let n = r.len() + outline.len();
     let mut sd = [0.0; NPARAMS];
     let mut correlated = Vec::new();
+    let stop = stop_prior.map(|p| {
+        let f = free.len();
+        let sd =
+            |i: usize| est.cov.as_ref().map_or(f64::INFINITY, |c| c[(f + i) * k + f + i].max(0.0).sqrt());
+        StopEstimate {
+            offset_px: state.stop.offset_px,
+            offset_sd_px: [sd(0), sd(1)],
+            radius_px: state.stop.radius_px,
+            radius_sd_px: sd(2),
+            prior_sd_px: [p.centre_sd_px, p.radius_sd_px],
+        }
+    });
     if let Some(cov) = &est.cov {
         for (c, &p) in free.iter().enumerate() {
             sd[p] = cov[c * k + c].max(0.0).sqrt();
@@ -371,6 +432,7 @@ pub fn calibrate(
         outline_rays: outline.len(),
         outline_edge: rays.as_ref().filter(|_| !outline.is_empty()).map(|r| r.2.name()),
         outline_refused: None,
+        stop,
         images,
         boards: {
             // Back in the camera's nominal frame, through the estimated mirror pose.
@@ -445,13 +507,15 @@ fn outline_rays(initial: &Rig, b: &Boundary) -> Option<(Vec<(f64, f64)>, Edge)> 
 pub const MIN_OUTLINE_RAYS: usize = 30;
 
 /// Detects `board` in every image and calibrates, in rounds (see [`MAX_ROUNDS`]); `progress`
-/// hears one line per image and round.
+/// hears one line per image and round. With `use_outline` the mirror's outline takes part, and
+/// `stop` is what is known of the field stop its circle's rays measure ([`Boundary::stop`]).
 pub fn calibrate_images(
     guess: &Rig,
     board: &Checkerboard,
     images: &[Image],
     fixed: [bool; NPARAMS],
     use_outline: bool,
+    stop: Option<boundary::StopPrior>,
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<Outcome> {
     // The same image twice adds no information but counts twice: its corners' noise would read
@@ -469,7 +533,9 @@ pub fn calibrate_images(
     let mut outline = if use_outline {
         let c = [guess.camera().cx(), guess.camera().cy()];
         let all: Vec<Boundary> = images.iter().map(|im| boundary::detect_boundary(&im.gray, c)).collect();
-        let merged = boundary::merge(&all).filter(|b| b.rays.len() >= MIN_OUTLINE_RAYS);
+        let merged = boundary::merge(&all)
+            .filter(|b| b.rays.len() >= MIN_OUTLINE_RAYS)
+            .map(|b| Boundary { stop, ..b });
         progress(&match &merged {
             Some(b) => format!("the mirror's outline: {} rays", b.rays.len()),
             None => "the mirror's outline: not seen in enough of the images; corners only".to_owned(),
@@ -787,6 +853,7 @@ mod tests {
             outline_rays: 0,
             outline_edge: None,
             outline_refused: None,
+            stop: None,
             images: Vec::new(),
             boards: Vec::new(),
             correlated: vec![("cx".into(), "rz".into(), 0.97)],

@@ -42,6 +42,32 @@ pub struct Boundary {
     pub centre: [f64; 2],
     /// `(angle, radius)` of each ray that showed a crossing.
     pub rays: Vec<(f64, f64)>,
+    /// What is known of the field stop whose edge the circle's rays measure: `None`, it is the
+    /// lens's image circle itself (centred on the principal point, of radius `focal·tan` of the
+    /// lens's half-angle — the model's own circle, exactly); `Some`, a stop offset from it and of
+    /// another size, both estimated in the adjustment under this prior.
+    pub stop: Option<StopPrior>,
+}
+
+/// A prior on the field stop, 1σ (px): its centre's offset from the principal point along each
+/// image axis, and its radius's difference from the lens circle's.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StopPrior {
+    /// The centre's offset, each axis (px, > 0).
+    pub centre_sd_px: f64,
+    /// The radius's difference (px, > 0).
+    pub radius_sd_px: f64,
+}
+
+/// A field stop relative to the model's lens circle: the circle enlarged about the principal
+/// point by `radius_px` (a scale of `1 + radius_px / r0`, `r0` the rays' mean radius), then
+/// moved by `offset_px`. Zero is the lens circle itself.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Stop {
+    /// The centre's offset from the principal point (px, image axes).
+    pub offset_px: [f64; 2],
+    /// The radius's difference from the lens circle's (px).
+    pub radius_px: f64,
 }
 
 /// The rays of the outline that lie on the lens's image circle: a circle fitted to the outline's
@@ -172,6 +198,41 @@ pub fn circle_residuals(rig: &Rig, centre: [f64; 2], rays: &[(f64, f64)]) -> Opt
     rays.iter().map(|&(th, r)| circle_radius(rig, centre, th, r).map(|m| r - m)).collect()
 }
 
+/// One ray's radius of the field stop `stop` (see [`Stop`]; `r0` its scale's reference radius)
+/// along the ray at `th` from `centre`, near `hint`: a point is inside the stop where the point it
+/// comes from on the lens circle's side (moved back, scaled back about the principal point) is
+/// inside the lens cone. The zero stop is [`circle_radius`], bit for bit.
+pub fn stop_radius(rig: &Rig, centre: [f64; 2], th: f64, hint: f64, stop: &Stop, r0: f64) -> Option<f64> {
+    if *stop == Stop::default() {
+        return circle_radius(rig, centre, th, hint);
+    }
+    let (c, s) = (th.cos(), th.sin());
+    let pp = [rig.camera().cx(), rig.camera().cy()];
+    let k = r0 / (r0 + stop.radius_px);
+    if !(k > 0.0 && k.is_finite()) {
+        return None;
+    }
+    bisect_outer(
+        |r| {
+            let u = pp[0] + (centre[0] + r * c - pp[0] - stop.offset_px[0]) * k;
+            let v = pp[1] + (centre[1] + r * s - pp[1] - stop.offset_px[1]) * k;
+            rig.camera().undistorted_ray(u, v).is_some_and(|d| rig.in_lens(d))
+        },
+        hint,
+    )
+}
+
+/// The scale's reference radius of [`stop_radius`] for `rays`: their mean radius.
+pub fn stop_reference(rays: &[(f64, f64)]) -> f64 {
+    rays.iter().map(|r| r.1).sum::<f64>() / rays.len().max(1) as f64
+}
+
+/// Residuals `measured − model` (px) of the circle's rays on the field stop `stop`.
+pub fn stop_residuals(rig: &Rig, centre: [f64; 2], rays: &[(f64, f64)], stop: &Stop) -> Option<Vec<f64>> {
+    let r0 = stop_reference(rays);
+    rays.iter().map(|&(th, r)| stop_radius(rig, centre, th, r, stop, r0).map(|m| r - m)).collect()
+}
+
 /// Measures the outline of `img` along [`RAYS`] rays from `centre`; rays whose end leaves the
 /// sensor first, or with no clear crossing, are left out.
 pub fn detect_boundary(img: &Gray, centre: [f64; 2]) -> Boundary {
@@ -247,7 +308,7 @@ pub fn detect_boundary(img: &Gray, centre: [f64; 2]) -> Boundary {
             rays.push((th, rc));
         }
     }
-    Boundary { centre, rays }
+    Boundary { centre, rays, stop: None }
 }
 
 /// The median outline of several images of one unit (ray by ray, the rays all had).
@@ -266,7 +327,7 @@ pub fn merge(all: &[Boundary]) -> Option<Boundary> {
         let m = rs.len() / 2;
         rays.push((th, if rs.len() % 2 == 1 { rs[m] } else { 0.5 * (rs[m - 1] + rs[m]) }));
     }
-    Some(Boundary { centre: first.centre, rays })
+    Some(Boundary { centre: first.centre, rays, stop: first.stop })
 }
 
 /// Whether pixel `(u, v)` sees the mirror through the unit (inside the lens cone, on the mirror).
@@ -279,4 +340,60 @@ fn visible(rig: &Rig, u: f64, v: f64) -> bool {
 pub fn model_radius(rig: &Rig, centre: [f64; 2], th: f64, hint: f64) -> Option<f64> {
     let (c, s) = (th.cos(), th.sin());
     bisect_outer(|r| visible(rig, centre[0] + r * c, centre[1] + r * s), hint)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mirrorview_optics::{Camera, Mirror};
+
+    /// A 720p camera without distortion and a 20° lens: its image circle is the circle of
+    /// radius `f·tan 20°` about the principal point, so a stop's edge along a ray has a closed
+    /// form — the ray's crossing of the circle of centre `pp + offset` and radius `R + dr`.
+    fn plain() -> (Rig, f64) {
+        let cam = Camera::new(1010.0, 652.0, 352.0, 1280, 720, Some(20.0)).unwrap();
+        (Rig::new(Mirror::paper_table1(), cam), 1010.0 * 20f64.to_radians().tan())
+    }
+
+    /// The stop's radius by bisection on the lens cone agrees with the closed form (the ray's
+    /// crossing of the moved, enlarged circle: a quadratic) within 1e-6 px on 72 rays for
+    /// offsets up to 12 px and radii ±8 px; the zero stop is the lens circle's own radius bit for
+    /// bit; a stop shrunk to nothing (radius ≤ −r0) has no edge, and says so (`None`, no NaN).
+    #[test]
+    fn a_field_stop_is_the_lens_circle_moved_and_scaled() {
+        let (rig, big_r) = plain();
+        let centre = [640.0, 360.0];
+        let r0 = big_r;
+        for (o, dr) in [
+            ([0.0, 0.0], 0.0),
+            ([3.0, -2.0], 0.0),
+            ([-12.0, 7.5], 0.0),
+            ([0.0, 0.0], -8.0),
+            ([5.0, 5.0], 8.0),
+        ] {
+            let stop = Stop { offset_px: o, radius_px: dr };
+            let mut worst = 0.0f64;
+            for k in 0..72 {
+                let th = f64::from(k) * std::f64::consts::TAU / 72.0;
+                let e = [th.cos(), th.sin()];
+                let w = [centre[0] - 652.0 - o[0], centre[1] - 352.0 - o[1]];
+                let b = w[0] * e[0] + w[1] * e[1];
+                let want = -b + (b * b - (w[0] * w[0] + w[1] * w[1] - (big_r + dr).powi(2))).sqrt();
+                let got = stop_radius(&rig, centre, th, want + 3.0, &stop, r0).unwrap();
+                worst = worst.max((got - want).abs());
+                if stop == Stop::default() {
+                    let circle = circle_radius(&rig, centre, th, want + 3.0).unwrap();
+                    assert_eq!(got.to_bits(), circle.to_bits(), "the zero stop is the lens circle");
+                }
+            }
+            assert!(worst <= 1e-6, "offset {o:?}, radius {dr:+}: {worst:e} px from the closed form");
+        }
+        let gone = Stop { offset_px: [0.0; 2], radius_px: -r0 };
+        assert_eq!(stop_radius(&rig, centre, 0.3, 300.0, &gone, r0), None);
+        let rays = [(0.0, 360.0), (1.0, 370.0)];
+        assert_eq!(stop_reference(&rays), 365.0);
+        assert!(stop_residuals(&rig, centre, &[], &Stop { offset_px: [1.0, 0.0], radius_px: 0.0 })
+            .unwrap()
+            .is_empty());
+    }
 }

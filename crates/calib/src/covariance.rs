@@ -23,6 +23,8 @@ pub struct Group {
     pub rows: Range<usize>,
     /// Residuals it holds.
     pub n: usize,
+    /// A variance known beforehand (a prior's, in its scaled units): kept, not estimated.
+    pub known: Option<f64>,
 }
 
 /// What the estimate found for one group, in the residuals' own (possibly scaled) units.
@@ -110,7 +112,7 @@ pub fn estimate(j: &[f64], k: usize, r: &[f64], w: &[f64], groups: &[Group]) -> 
         }
         n
     };
-    let mut v: Vec<f64> = vec![1.0; groups.len()];
+    let mut v: Vec<f64> = groups.iter().map(|g| g.known.unwrap_or(1.0)).collect();
     let mut comps = Vec::new();
     for _ in 0..50 {
         let Some(inv) = spd_inverse(&combined(&v), k) else {
@@ -124,7 +126,11 @@ pub fn estimate(j: &[f64], k: usize, r: &[f64], w: &[f64], groups: &[Group]) -> 
                 // tr(N⁻¹ N_g) / v_g: both symmetric, so Σ_pq inv[p][q]·a[p][q].
                 let tr: f64 = inv.iter().zip(a).map(|(x, y)| x * y).sum::<f64>() / vg;
                 let redundancy = g.n as f64 - tr;
-                let variance = if redundancy >= MIN_REDUNDANCY { wssr / redundancy } else { f64::NAN };
+                let variance = match g.known {
+                    Some(known) => known,
+                    None if redundancy >= MIN_REDUNDANCY => wssr / redundancy,
+                    None => f64::NAN,
+                };
                 Component { n: g.n, redundancy, wssr: *wssr, variance }
             })
             .collect();
@@ -170,7 +176,7 @@ mod tests {
         }
         // Least-squares fit weighted 1/σ² with the true σ, so r is the fit's residual.
         let w = vec![1.0; r.len().div_ceil(2)];
-        let groups = [Group { rows: 0..N, n: N }, Group { rows: N..2 * N, n: N }];
+        let groups = [Group { rows: 0..N, n: N, known: None }, Group { rows: N..2 * N, n: N, known: None }];
         // Project r onto the orthogonal complement of the weighted fit: r − J (JᵀWJ)⁻¹ JᵀW r.
         let wt: Vec<f64> =
             (0..2 * N).map(|i| if i < N { 1.0 / (sa * sa) } else { 1.0 / (sb * sb) }).collect();
@@ -217,7 +223,7 @@ mod tests {
     fn a_singular_normal_matrix_gives_no_covariance() {
         let j: Vec<f64> = (0..20).flat_map(|i| [f64::from(i), f64::from(i)]).collect();
         let r = vec![0.01; 20];
-        let e = estimate(&j, 2, &r, &[1.0; 10], &[Group { rows: 0..20, n: 20 }]);
+        let e = estimate(&j, 2, &r, &[1.0; 10], &[Group { rows: 0..20, n: 20, known: None }]);
         assert!(e.cov.is_none());
     }
 }

@@ -28,11 +28,11 @@ mod unit;
 pub use adjust::bench_support;
 pub use adjust::{
     calibrate, calibrate_images, BoardPose, Calibration, Image, ImageReport, Observation, Outcome,
-    ResidualGroup, HUBER_PX, MAX_FIT_RMS_PX, MAX_ROUNDS, ROUND_TOL_PX,
+    ResidualGroup, StopEstimate, HUBER_PX, MAX_FIT_RMS_PX, MAX_ROUNDS, ROUND_TOL_PX,
 };
 pub use boundary::{
-    circle_radius, circle_rays, detect_boundary, merge as merge_boundaries, model_radius, Boundary,
-    RAYS as BOUNDARY_RAYS,
+    circle_radius, circle_rays, detect_boundary, merge as merge_boundaries, model_radius, stop_radius,
+    stop_reference, Boundary, Stop, StopPrior, RAYS as BOUNDARY_RAYS,
 };
 pub use detect::{detect, min_corners, Checkerboard, Detection, Gray, Panorama, MIN_CORNERS_FRACTION};
 pub use error::{Error, Result};

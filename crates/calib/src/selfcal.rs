@@ -141,7 +141,7 @@ pub fn calibrate_boundary(
             .copied()
             .filter(|&(th, rad)| boundary::model_radius(&r, b.centre, th, rad).is_some())
             .collect();
-        Boundary { centre: b.centre, rays }
+        Boundary { centre: b.centre, rays, stop: b.stop }
     };
     if b.rays.len() < crate::adjust::MIN_OUTLINE_RAYS {
         return Err(Error::NoOutline { rays: b.rays.len(), need: crate::adjust::MIN_OUTLINE_RAYS });

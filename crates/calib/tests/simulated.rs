@@ -388,7 +388,8 @@ fn a_calibrated_unit_restores_like_a_nominal_one() {
         .map(|(k, g)| Image { name: format!("frame {k}"), gray: g.clone() })
         .collect();
     let fixed = DEFAULT_FIXED;
-    let out = calibrate_images(&nominal, &board(), &images, fixed, true, &|l| eprintln!("{l}")).unwrap();
+    let out =
+        calibrate_images(&nominal, &board(), &images, fixed, true, None, &|l| eprintln!("{l}")).unwrap();
     let c = &out.calibration;
     c.check().unwrap();
     assert_eq!(c.images.len(), 12, "images used: {:?}", out.skipped);
@@ -530,7 +531,7 @@ fn bad_input_gives_named_errors() {
     let mut fixed = DEFAULT_FIXED;
     fixed[Param::P1] = true;
     fixed[Param::P2] = true;
-    let err = calibrate_images(&nominal, &board(), &images, fixed, true, &|_| {}).err().unwrap();
+    let err = calibrate_images(&nominal, &board(), &images, fixed, true, None, &|_| {}).err().unwrap();
     match &err {
         Error::TooFewViews { have: 2, need: 3, .. } => {}
         other => panic!("{other}"),
@@ -542,7 +543,7 @@ fn bad_input_gives_named_errors() {
         Image { name: "frame 8".into(), gray: d.frames()[8].clone() },
         Image { name: "copy of frame 7".into(), gray: d.frames()[7].clone() },
     ];
-    let err = calibrate_images(&nominal, &board(), &twice, fixed, true, &|_| {}).err().unwrap();
+    let err = calibrate_images(&nominal, &board(), &twice, fixed, true, None, &|_| {}).err().unwrap();
     assert!(
         matches!(&err, Error::BadObservation { name, .. } if name == "copy of frame 7")
             && err.to_string().contains("the same image as frame 7"),
@@ -723,9 +724,10 @@ fn few_noisy_views_calibrate() {
             .collect();
         for outline in [true, false] {
             let what = format!("{v} views, outline {}", if outline { "on" } else { "off" });
-            let out =
-                calibrate_images(&nominal, &board(), &images, fixed, outline, &|l| eprintln!("{what}: {l}"))
-                    .unwrap_or_else(|e| panic!("{what}: {e}"));
+            let out = calibrate_images(&nominal, &board(), &images, fixed, outline, None, &|l| {
+                eprintln!("{what}: {l}")
+            })
+            .unwrap_or_else(|e| panic!("{what}: {e}"));
             let c = &out.calibration;
             c.check().unwrap_or_else(|e| panic!("{what}: {e}"));
             assert_eq!(c.images.len(), v as usize, "{what}: boards lost: {:?}", out.skipped);
@@ -995,7 +997,7 @@ fn the_reported_uncertainties_cover_the_errors() {
                     .then(|| (th, r + COVERAGE_OUTLINE_PX * rng.gauss()))
             })
             .collect();
-        let outline = mirrorview_calib::Boundary { centre, rays };
+        let outline = mirrorview_calib::Boundary { centre, rays, stop: None };
         let c = calibrate(&nominal, &board, &obs, Some(&outline), DEFAULT_FIXED)
             .unwrap_or_else(|e| panic!("unit {unit_k}: {e}"));
         c.check().unwrap_or_else(|e| panic!("unit {unit_k}: {e}"));
@@ -1172,9 +1174,10 @@ fn a_unit_whose_lens_shows_no_image_circle_is_calibrated_from_its_rim() {
     let mut runs = Vec::new();
     for outline in [true, false] {
         let what = if outline { "rim" } else { "corners only" };
-        let out =
-            calibrate_images(&nominal, &board(), &images, fixed, outline, &|l| eprintln!("{what}: {l}"))
-                .unwrap_or_else(|e| panic!("{what}: {e}"));
+        let out = calibrate_images(&nominal, &board(), &images, fixed, outline, None, &|l| {
+            eprintln!("{what}: {l}")
+        })
+        .unwrap_or_else(|e| panic!("{what}: {e}"));
         let c = out.calibration;
         c.check().unwrap_or_else(|e| panic!("{what}: {e}"));
         assert_eq!(c.images.len(), 12, "{what}: boards lost: {:?}", out.skipped);
@@ -1250,17 +1253,13 @@ fn a_unit_whose_lens_shows_no_image_circle_is_calibrated_from_its_rim() {
     );
 }
 
-/// A field stop inside the lens's image circle and off its centre (radius 355 px against the
-/// lens's 364, centre 3 px right of and 2 px above the principal point): the outline is not the
-/// model's lens circle, and with it the adjustment finds no descent (measured: RMS 3.8 px). It is
-/// left out, said so in the result, and the corners alone calibrate — no result biased by it, and
-/// no failure where a calibration exists (12 views with the sim's sensor noise).
-#[test]
-fn an_outline_the_model_does_not_have_is_left_out_by_name() {
+/// 12 views with the sim's sensor noise of the unit behind a field stop of `radius` px centred
+/// at `centre` (a 3 px soft edge): the images and the truth.
+fn stopped_views(centre: [f64; 2], radius: f64) -> (Vec<Image>, Unit) {
     let stop = EffectConfig {
         kind: "field_stop".into(),
-        center_px: Some([655.0, 350.0]),
-        radius_px: Some(355.0),
+        center_px: Some(centre),
+        radius_px: Some(radius),
         edge_px: Some(3.0),
         ..EffectConfig::default()
     };
@@ -1269,28 +1268,108 @@ fn an_outline_the_model_does_not_have_is_left_out_by_name() {
     let noise = EffectConfig { kind: "noise".into(), ..EffectConfig::default() };
     let scene = scene_with("calibration-unit", [stop, noise]);
     let names: Vec<(u64, String)> = (0..12).map(|k| (k, format!("frame {k}"))).collect();
-    let truth = truth_unit(&scene.truth(&names)).to_vec();
-    let images: Vec<Image> = rendered(&scene, 12)
+    let truth = truth_unit(&scene.truth(&names));
+    let images = rendered(&scene, 12)
         .into_iter()
         .enumerate()
         .map(|(k, gray)| Image { name: format!("frame {k}"), gray })
         .collect();
+    (images, truth)
+}
+
+/// The field stop of the tests below: radius 355 px against the lens circle's 363.7 (the true
+/// focal length times tan α, through the true distortion), centre 3 px right of and 2 px above
+/// the true principal point (652, 352), so that the whole stop lies inside the lens circle.
+const STOP_CENTRE: [f64; 2] = [655.0, 350.0];
+const STOP_RADIUS: f64 = 355.0;
+
+/// A field stop inside the lens's image circle and off its centre, with the outline taken as
+/// the lens circle itself (no prior given): the outline is not the model's, and with it the
+/// adjustment finds no descent (measured: RMS 3.8 px). It is left out, said so in the result,
+/// and the corners alone calibrate — no result biased by it, and no failure where a
+/// calibration exists.
+#[test]
+fn an_outline_the_model_does_not_have_is_left_out_by_name() {
+    let (images, truth) = stopped_views(STOP_CENTRE, STOP_RADIUS);
+    let truth = truth.to_vec();
     let lines = std::sync::Mutex::new(Vec::new());
-    let out = calibrate_images(&scene.restorer.rig, &board(), &images, DEFAULT_FIXED, true, &|l| {
-        eprintln!("{l}");
-        lines.lock().unwrap().push(l.to_owned());
-    })
-    .unwrap();
+    let out =
+        calibrate_images(&data().scene.restorer.rig, &board(), &images, DEFAULT_FIXED, true, None, &|l| {
+            eprintln!("{l}");
+            lines.lock().unwrap().push(l.to_owned());
+        })
+        .unwrap();
     let c = &out.calibration;
     c.check().unwrap();
     let why = c.outline_refused.as_deref().expect("the outline refused");
     assert!(why.contains("does not fit the unit's model") && why.contains("field stop"), "{why}");
     assert!(lines.lock().unwrap().iter().any(|l| l.contains(why)), "said in the progress");
     assert_eq!((c.outline_edge, c.outline_rays, c.groups.len()), (None, 0, 1), "corners only");
+    assert!(c.stop.is_none());
     let (got, sd) = (c.unit.to_vec(), c.stddev.to_vec());
     for p in Param::free(&DEFAULT_FIXED) {
         let e = got[p] - truth[p];
         eprintln!("{} off by {e:+.6} ± {:.6}", p.name(), sd[p]);
         assert!(e.abs() <= 3.0 * sd[p], "{} = {} (truth {}) ± {}", p.name(), got[p], truth[p], sd[p]);
     }
+}
+
+/// The same stop with what is known of it given as a prior (centre within 3 px of the principal
+/// point, radius within 10 px of the lens circle's, 1σ): its offset and radius are estimated with
+/// the unit, the outline takes part, every truth lies within 3σ — the stop's own offset and
+/// radius too, against the scene's stop and the true lens circle's radius computed through the
+/// true unit. The prior is wide against what the corners say of the principal point (σ 1.2 /
+/// 0.35 px), so the stop's offset is measured as the corners place the principal point and the
+/// result is that of the corners alone (measured: cx 2.41 ± 1.12 px against 2.32 ± 1.20), now
+/// with the outline's radius and centre fitted (0.022 px RMS) instead of left out.
+#[test]
+fn a_field_stop_off_the_principal_point_is_estimated_under_its_prior() {
+    let (images, truth) = stopped_views(STOP_CENTRE, STOP_RADIUS);
+    let prior = mirrorview_calib::StopPrior { centre_sd_px: 3.0, radius_sd_px: 10.0 };
+    let nominal = data().scene.restorer.rig;
+    let out = calibrate_images(&nominal, &board(), &images, DEFAULT_FIXED, true, Some(prior), &|l| {
+        eprintln!("{l}")
+    })
+    .unwrap();
+    let c = &out.calibration;
+    c.check().unwrap();
+    assert_eq!((c.outline_refused.as_deref(), c.outline_edge), (None, Some("circle")));
+    assert!(c.outline_rays >= 100, "{} rays on the stop", c.outline_rays);
+    let stop = c.stop.expect("the stop estimated");
+    // The truth's stop relative to the true lens circle: its centre from the true principal
+    // point; its radius from the true circle's mean radius about that point (the lens cone
+    // through the true unit's distortion, bisected on 72 rays — the model's own circle).
+    let true_rig = truth.rig(&nominal).unwrap();
+    let pp = [truth.cx, truth.cy];
+    let lens_r = (0..72)
+        .map(|k| {
+            let th = f64::from(k) * std::f64::consts::TAU / 72.0;
+            mirrorview_calib::circle_radius(&true_rig, pp, th, 360.0).unwrap()
+        })
+        .sum::<f64>()
+        / 72.0;
+    let want = [STOP_CENTRE[0] - pp[0], STOP_CENTRE[1] - pp[1], STOP_RADIUS - lens_r];
+    let got = [stop.offset_px[0], stop.offset_px[1], stop.radius_px];
+    let sds = [stop.offset_sd_px[0], stop.offset_sd_px[1], stop.radius_sd_px];
+    eprintln!("lens circle {lens_r:.3} px; stop {got:?} ± {sds:?}, truth {want:?}");
+    for i in 0..3 {
+        assert!((got[i] - want[i]).abs() <= 3.0 * sds[i], "stop[{i}] {} vs {} ± {}", got[i], want[i], sds[i]);
+        assert!(sds[i] > 0.0 && sds[i].is_finite());
+    }
+    let (u, sd, t) = (c.unit.to_vec(), c.stddev.to_vec(), truth.to_vec());
+    for p in Param::free(&DEFAULT_FIXED) {
+        let e = u[p] - t[p];
+        eprintln!("{} off by {e:+.6} ± {:.6} ({:.1} σ)", p.name(), sd[p], e.abs() / sd[p]);
+        assert!(e.abs() <= 3.0 * sd[p], "{} = {} (truth {}) ± {}", p.name(), u[p], t[p], sd[p]);
+    }
+    report(
+        "stop",
+        serde_json::json!({
+            "rays": c.outline_rays, "outline_rms_px": c.outline_rms_px,
+            "stop": got, "stop_sd": sds, "stop_truth": want,
+            "errors": Param::free(&DEFAULT_FIXED).into_iter()
+                .map(|p| serde_json::json!({"param": p.name(), "error": u[p] - t[p], "sd": sd[p], "truth": t[p]}))
+                .collect::<Vec<_>>(),
+        }),
+    );
 }

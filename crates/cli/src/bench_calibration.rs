@@ -130,7 +130,7 @@ pub fn run(a: &CalibrationBenchArgs) -> anyhow::Result<ExitCode> {
                 .collect();
             let fixed = DEFAULT_FIXED;
             let t0 = std::time::Instant::now();
-            let out = calibrate_images(&scene.restorer.rig, &board, &pick, fixed, outline, &|_| {});
+            let out = calibrate_images(&scene.restorer.rig, &board, &pick, fixed, outline, None, &|_| {});
             let secs = t0.elapsed().as_secs_f64();
             let row = match out {
                 Ok(o) => {

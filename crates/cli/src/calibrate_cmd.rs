@@ -65,10 +65,31 @@ pub struct CalibrateArgs {
     /// not).
     #[arg(long, hide = true)]
     outline: bool,
+    /// The lens's field stop is not taken to be its image circle: `CENTRE_PX,RADIUS_PX` is the
+    /// prior, 1σ in pixels, on the stop's centre offset from the principal point (each axis)
+    /// and on its radius's difference from focal·tan of the lens's half-angle; both are then
+    /// estimated with the unit (reported as the outline's `stop`). Without it the image circle
+    /// is the model's own, centred on the principal point: a stop off the centre then biases it
+    /// (docs/calibration.md, "The field stop").
+    #[arg(long, value_name = "CENTRE_PX,RADIUS_PX", value_parser = parse_stop_prior, conflicts_with = "no_outline")]
+    stop_prior: Option<mirrorview_calib::StopPrior>,
     /// Report and write `--out` even when the adjustment did not converge or a σ is not finite
     /// (the file's header then says so); without it that is an error (exit 2, nothing written).
     #[arg(long)]
     allow_unconverged: bool,
+}
+
+/// `--stop-prior CENTRE_PX,RADIUS_PX`: two positive numbers of pixels.
+fn parse_stop_prior(s: &str) -> Result<mirrorview_calib::StopPrior, String> {
+    let v: Vec<&str> = s.split(',').map(str::trim).collect();
+    let [c, r] = v.as_slice() else {
+        return Err(format!("{s:?}: two numbers CENTRE_PX,RADIUS_PX (e.g. 3,4)"));
+    };
+    let num = |name: &str, t: &str| match t.parse::<f64>() {
+        Ok(x) if x > 0.0 && x <= 1000.0 => Ok(x),
+        _ => Err(format!("{name} {t:?}: a number of pixels in (0, 1000]")),
+    };
+    Ok(mirrorview_calib::StopPrior { centre_sd_px: num("CENTRE_PX", c)?, radius_sd_px: num("RADIUS_PX", r)? })
 }
 
 /// The config's optics as the calibration's initial guess, from a config of any command (only
@@ -185,8 +206,10 @@ pub fn run(a: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         }
     }
     let t0 = std::time::Instant::now();
-    let out = calibrate_images(&guess, &board, &images, fixed, !a.no_outline, &|line| eprintln!("{line}"))
-        .context("calibration")?;
+    let out = calibrate_images(&guess, &board, &images, fixed, !a.no_outline, a.stop_prior, &|line| {
+        eprintln!("{line}")
+    })
+    .context("calibration")?;
     eprintln!(
         "calibrated in {:.1} s, {} round(s) of detection and adjustment (corners moved ≤ {:.4} px in the last)",
         t0.elapsed().as_secs_f64(),
@@ -315,7 +338,7 @@ fn report_json(c: &Calibration, failed: &[(String, String)]) -> serde_json::Valu
     let fixed = held_names(&c.fixed);
     serde_json::json!({
         "rms_px": c.rms_px,
-        "outline": {"rays": c.outline_rays, "rms_px": c.outline_rms_px, "edge": c.outline_edge, "refused": c.outline_refused},
+        "outline": {"rays": c.outline_rays, "rms_px": c.outline_rms_px, "edge": c.outline_edge, "refused": c.outline_refused, "stop": c.stop},
         "groups": c.groups,
         "images": c.images,
         "skipped": failed.iter().map(|(p, e)| serde_json::json!({"path": p, "error": e})).collect::<Vec<_>>(),
@@ -347,6 +370,13 @@ fn print_report(c: &Calibration, failed: &[(String, String)]) {
             Some(why) => println!("the mirror's outline: not used — {why}"),
             None => println!("the mirror's outline: not used"),
         },
+    }
+    if let Some(s) = &c.stop {
+        println!(
+            "the field stop: centre {:+.3} ± {:.3}, {:+.3} ± {:.3} px from the principal point, radius {:+.3} ± {:.3} px from the lens circle's (prior σ {} / {} px)",
+            s.offset_px[0], s.offset_sd_px[0], s.offset_px[1], s.offset_sd_px[1], s.radius_px, s.radius_sd_px,
+            s.prior_sd_px[0], s.prior_sd_px[1]
+        );
     }
     println!("{:<48} {:>7} {:>9}", "image", "corners", "RMS (px)");
     for i in &c.images {

@@ -773,6 +773,18 @@ fn calibrate_measures_a_unit_from_simulated_frames() {
     fail(&["--target", "checkerboard:8x4:30", &images[3]], "must be odd");
     fail(&["--target", "checkerboard:7x4:30", "--fix", "k9", &images[3]], "not a parameter");
     fail(&["--target", "checkerboard:7x4:30", &images[6], &images[7]], "too few views");
+    fail(
+        &["--target", "checkerboard:7x4:30", "--stop-prior", "0,4", &images[3]],
+        "CENTRE_PX \"0\": a number of pixels in (0, 1000]",
+    );
+    fail(
+        &["--target", "checkerboard:7x4:30", "--stop-prior", "3", &images[3]],
+        "two numbers CENTRE_PX,RADIUS_PX",
+    );
+    fail(
+        &["--target", "checkerboard:7x4:30", "--stop-prior", "3,4", "--no-outline", &images[3]],
+        "cannot be used with",
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -182,7 +182,12 @@ pub(super) fn rms(r: &[f64]) -> f64 {
 pub(super) struct State {
     pub(super) u: [f64; NPARAMS],
     pub(super) boards: Vec<BoardPose>,
+    /// The field stop relative to the lens circle (zero unless [`Problem::stop`] frees it).
+    pub(super) stop: boundary::Stop,
 }
+
+/// The difference step of the field stop's offset and radius (px).
+const STOP_STEP_PX: f64 = 1e-3;
 
 /// Which edge an outline's rays measure.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -223,6 +228,13 @@ pub(super) struct Problem<'a> {
     /// The outline's residuals are multiplied by this (its weight's square root relative to the
     /// corners': the ratio of their noise levels, estimated in [`calibrate`]).
     pub(super) outline_scale: f64,
+    /// The field stop's prior: when given (and the outline's rays are the circle's), its offset
+    /// and radius are three more unknowns (after the unit's, before the boards'), each with a
+    /// prior residual `value / σ` (a block after the outline's, two pairs).
+    pub(super) stop: Option<boundary::StopPrior>,
+    /// The prior's residuals are multiplied by this: the corners' σ (px), so that in the
+    /// solve's one weight they count as the prior says (set in [`super::calibrate`]).
+    pub(super) prior_scale: f64,
     /// Set when the solve stopped without converging (no descent with a gradient that is not
     /// small, or out of iterations).
     pub(super) stalled: std::sync::atomic::AtomicBool,
@@ -246,6 +258,8 @@ impl<'a> Problem<'a> {
             only: None,
             boundary: None,
             outline_scale: 1.0,
+            stop: None,
+            prior_scale: 0.01,
             stalled: Default::default(),
         }
     }
@@ -257,8 +271,25 @@ impl<'a> Problem<'a> {
         }
     }
 
+    /// The field stop's prior, when its offset and radius are unknowns of this problem.
+    pub(super) fn stop_free(&self) -> Option<boundary::StopPrior> {
+        match (self.boundary, self.only) {
+            (Some((_, _, Edge::Circle)), None) => self.stop,
+            _ => None,
+        }
+    }
+
+    /// The unknowns of the field stop (0 or 3), after the unit's.
+    fn n_stop(&self) -> usize {
+        if self.stop_free().is_some() {
+            3
+        } else {
+            0
+        }
+    }
+
     pub(super) fn n_params(&self) -> usize {
-        self.free.len() + if self.boards_free { 6 * self.images().len() } else { 0 }
+        self.free.len() + self.n_stop() + if self.boards_free { 6 * self.images().len() } else { 0 }
     }
 
     pub(super) fn residuals(&self, s: &State) -> Option<Vec<Vec<f64>>> {
@@ -268,16 +299,34 @@ impl<'a> Problem<'a> {
             .par_iter()
             .map(|&b| board_residuals(&rig, self.board, &s.boards[b], &self.obs[b]))
             .collect::<Option<_>>()?;
+        blocks.extend(self.outline_blocks(&rig, s)?);
+        Some(blocks)
+    }
+
+    /// The blocks after the boards': the outline's rays (when it takes part), then the field
+    /// stop's prior (when it is free).
+    fn outline_blocks(&self, rig: &Rig, s: &State) -> Option<Vec<Vec<f64>>> {
+        let mut blocks = Vec::new();
         if let (Some(b), None) = (self.boundary, self.only) {
+            let stop = if self.stop_free().is_some() { s.stop } else { boundary::Stop::default() };
             blocks.push(
                 match b.2 {
-                    Edge::Circle => boundary::circle_residuals(&rig, b.1, b.0)?,
-                    Edge::Rim => crate::rim::rim_residuals(&rig, b.1, b.0)?,
+                    Edge::Circle => boundary::stop_residuals(rig, b.1, b.0, &stop)?,
+                    Edge::Rim => crate::rim::rim_residuals(rig, b.1, b.0)?,
                 }
                 .into_iter()
                 .flat_map(|r| [r * self.outline_scale, 0.0])
                 .collect(),
             );
+        }
+        if let Some(p) = self.stop_free() {
+            let k = self.prior_scale;
+            blocks.push(vec![
+                k * s.stop.offset_px[0] / p.centre_sd_px,
+                k * s.stop.offset_px[1] / p.centre_sd_px,
+                k * s.stop.radius_px / p.radius_sd_px,
+                0.0,
+            ]);
         }
         Some(blocks)
     }
@@ -333,6 +382,37 @@ impl<'a> Problem<'a> {
                 }
             }
         }
+        if self.stop_free().is_some() {
+            // The stop moves the outline's rays and its prior only: the blocks after the boards'.
+            let rig = Unit::from_vec(&s.u).rig(self.base).ok()?;
+            let first = imgs.len();
+            for m in 0..3 {
+                let moved = |h: f64| {
+                    let mut t = s.clone();
+                    match m {
+                        0 | 1 => t.stop.offset_px[m] += h,
+                        _ => t.stop.radius_px += h,
+                    }
+                    self.outline_blocks(&rig, &t)
+                };
+                let (a, z) = (moved(STOP_STEP_PX), moved(-STOP_STEP_PX));
+                if a.is_none() && z.is_none() {
+                    return None;
+                }
+                let c = self.free.len() + m;
+                for (bi, here) in base[first..].iter().enumerate() {
+                    let col = differences(
+                        a.as_ref().map(|a| &a[bi][..]),
+                        here,
+                        z.as_ref().map(|z| &z[bi][..]),
+                        STOP_STEP_PX,
+                    );
+                    for (row, v) in col.iter().enumerate() {
+                        j[(offsets[first + bi] + row) * k + c] = *v;
+                    }
+                }
+            }
+        }
         if self.boards_free {
             let rig = Unit::from_vec(&s.u).rig(self.base).ok()?;
             let blocks: Vec<Option<Vec<Vec<f64>>>> = imgs
@@ -359,7 +439,7 @@ impl<'a> Problem<'a> {
                 .collect();
             for (ii, blk) in blocks.into_iter().enumerate() {
                 for (m, col) in blk?.iter().enumerate() {
-                    let c = self.free.len() + 6 * ii + m;
+                    let c = self.free.len() + self.n_stop() + 6 * ii + m;
                     for (row, v) in col.iter().enumerate() {
                         j[(offsets[ii] + row) * k + c] = *v;
                     }
@@ -374,9 +454,15 @@ impl<'a> Problem<'a> {
         for (c, &p) in self.free.iter().enumerate() {
             n.u[p] += d[c];
         }
+        let f = self.free.len();
+        if self.n_stop() == 3 {
+            n.stop.offset_px[0] += d[f];
+            n.stop.offset_px[1] += d[f + 1];
+            n.stop.radius_px += d[f + 2];
+        }
         if self.boards_free {
             for (ii, b) in self.images().into_iter().enumerate() {
-                let o = self.free.len() + 6 * ii;
+                let o = f + self.n_stop() + 6 * ii;
                 n.boards[b] = s.boards[b].moved([d[o], d[o + 1], d[o + 2]], [d[o + 3], d[o + 4], d[o + 5]]);
             }
         }

@@ -103,7 +103,7 @@ pub(super) fn initial_state(initial: &Rig, board: &Checkerboard, obs: &[Observat
     };
     let boards: Vec<BoardPose> = boards.iter().map(to_mirror).collect();
     let u0 = Unit::of_rig(initial).to_vec();
-    let mut state = State { u: u0, boards };
+    let mut state = State { u: u0, boards, stop: Default::default() };
     for b in 0..obs.len() {
         let prob = Problem { only: Some(b), ..Problem::corners(initial, board, obs, Vec::new()) };
         let (s, _, _) = prob.solve(state.clone()).map_err(|e| match e {
