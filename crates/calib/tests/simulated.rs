@@ -1253,9 +1253,15 @@ fn a_unit_whose_lens_shows_no_image_circle_is_calibrated_from_its_rim() {
     );
 }
 
-/// 12 views with the sim's sensor noise of the unit behind a field stop of `radius` px centred
-/// at `centre` (a 3 px soft edge): the images and the truth.
-fn stopped_views(centre: [f64; 2], radius: f64) -> (Vec<Image>, Unit) {
+/// 12 views with the sim's sensor noise of the unit behind the field stop [`STOP_CENTRE`],
+/// [`STOP_RADIUS`] (a 3 px soft edge): the images and the truth, rendered once for the tests
+/// that use them.
+fn stopped_views() -> &'static (Vec<Image>, Unit) {
+    static VIEWS: OnceLock<(Vec<Image>, Unit)> = OnceLock::new();
+    VIEWS.get_or_init(|| stopped_views_of(STOP_CENTRE, STOP_RADIUS))
+}
+
+fn stopped_views_of(centre: [f64; 2], radius: f64) -> (Vec<Image>, Unit) {
     let stop = EffectConfig {
         kind: "field_stop".into(),
         center_px: Some(centre),
@@ -1290,11 +1296,11 @@ const STOP_RADIUS: f64 = 355.0;
 /// calibration exists.
 #[test]
 fn an_outline_the_model_does_not_have_is_left_out_by_name() {
-    let (images, truth) = stopped_views(STOP_CENTRE, STOP_RADIUS);
+    let (images, truth) = stopped_views();
     let truth = truth.to_vec();
     let lines = std::sync::Mutex::new(Vec::new());
     let out =
-        calibrate_images(&data().scene.restorer.rig, &board(), &images, DEFAULT_FIXED, true, None, &|l| {
+        calibrate_images(&data().scene.restorer.rig, &board(), images, DEFAULT_FIXED, true, None, &|l| {
             eprintln!("{l}");
             lines.lock().unwrap().push(l.to_owned());
         })
@@ -1324,13 +1330,12 @@ fn an_outline_the_model_does_not_have_is_left_out_by_name() {
 /// with the outline's radius and centre fitted (0.022 px RMS) instead of left out.
 #[test]
 fn a_field_stop_off_the_principal_point_is_estimated_under_its_prior() {
-    let (images, truth) = stopped_views(STOP_CENTRE, STOP_RADIUS);
+    let (images, truth) = stopped_views();
     let prior = mirrorview_calib::StopPrior { centre_sd_px: 3.0, radius_sd_px: 10.0 };
     let nominal = data().scene.restorer.rig;
-    let out = calibrate_images(&nominal, &board(), &images, DEFAULT_FIXED, true, Some(prior), &|l| {
-        eprintln!("{l}")
-    })
-    .unwrap();
+    let out =
+        calibrate_images(&nominal, &board(), images, DEFAULT_FIXED, true, Some(prior), &|l| eprintln!("{l}"))
+            .unwrap();
     let c = &out.calibration;
     c.check().unwrap();
     assert_eq!((c.outline_refused.as_deref(), c.outline_edge), (None, Some("circle")));
