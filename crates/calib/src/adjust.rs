@@ -276,13 +276,8 @@ pub fn calibrate(
             state = s;
         }
     }
-    let mut prob = Problem {
-        boundary: rays.as_ref().map(|(r, c, e)| (r.as_slice(), *c, *e)),
-        stop: boundary.and_then(|b| b.stop),
-        ..Problem::corners(initial, board, obs, free.clone())
-    };
-    let stop_prior = prob.stop_free();
-    if let Some(p) = boundary.and_then(|b| b.stop) {
+    let given_stop = boundary.and_then(|b| b.stop);
+    if let Some(p) = given_stop {
         for (name, v) in [("centre", p.centre_sd_px), ("radius", p.radius_sd_px)] {
             if !(v > 0.0 && v.is_finite()) {
                 return Err(Error::BadObservation {
@@ -292,6 +287,12 @@ pub fn calibrate(
             }
         }
     }
+    let mut prob = Problem {
+        boundary: rays.as_ref().map(|(r, c, e)| (r.as_slice(), *c, *e)),
+        stop: given_stop,
+        ..Problem::corners(initial, board, obs, free.clone())
+    };
+    let stop_prior = prob.stop_free();
     let n_corner = 2 * obs.iter().map(|o| o.corners.len()).sum::<usize>();
     let n_outline = 2 * rays.as_ref().map_or(0, |r| r.0.len());
     // Solve, estimate each group's noise (variance components), and while the outline's weight
@@ -329,7 +330,7 @@ pub fn calibrate(
         })?;
         let w: Vec<f64> = r_all.chunks_exact(2).map(|p| huber_w(p[0], p[1])).collect();
         let mut groups = vec![covariance::Group { rows: 0..n_corner, n: n_corner, known: None }];
-        let end = if prob.boundary.is_some() { n_corner + n_outline } else { n_corner };
+        let end = n_corner + n_outline;
         if end > n_corner {
             groups.push(covariance::Group { rows: n_corner..end, n: n_outline / 2, known: None });
         }
@@ -361,7 +362,7 @@ pub fn calibrate(
     };
     let scale = prob.outline_scale;
     let (r, rest) = r_all.split_at(n_corner);
-    let r_outline = if prob.boundary.is_some() { &rest[..n_outline] } else { &rest[..0] };
+    let r_outline = &rest[..n_outline];
     // The outline's residuals in pixels again.
     let outline: Vec<f64> = r_outline.iter().step_by(2).map(|v| v / scale).collect();
     let n = r.len() + outline.len();
@@ -644,11 +645,16 @@ pub fn calibrate_images(
         let mut cal = match calibrate(&model, board, &obs, outline.as_ref().filter(|_| round > 1), held) {
             // The corners alone converged in round 1; with the outline the adjustment finds no
             // descent: the measured outline is not the model's (a field stop inside the lens's
-            // circle or off its centre — not modelled —, a housing that hides the rim). Left
-            // out, and said so, rather than no result.
+            // circle or off its centre taken as the circle itself, a housing that hides the
+            // rim). Left out, and said so, rather than no result.
             Err(e @ Error::Diverged { .. }) if round > 1 && outline.is_some() => {
+                let hint = if stop.is_some() {
+                    "not even as a field stop under the prior given"
+                } else {
+                    "a field stop inside the lens's image circle or off its centre: --stop-prior models one"
+                };
                 let why = format!(
-                    "the mirror's outline does not fit the unit's model ({e}); left out, the corners alone calibrate (a field stop inside the lens's image circle or off its centre is not modelled: docs/calibration.md)"
+                    "the mirror's outline does not fit the unit's model ({e}); left out, the corners alone calibrate ({hint}; docs/calibration.md)"
                 );
                 progress(&format!("round {round}: {why}"));
                 outline = None;

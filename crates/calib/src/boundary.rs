@@ -156,10 +156,23 @@ fn fit_circle(pts: impl Iterator<Item = [f64; 2]>) -> Option<([f64; 2], f64)> {
 /// One ray's radius of the lens's image circle along the ray at `th` from `centre`, near `hint`
 /// (bisection on the lens cone of the undistorted camera ray, 1e-9 px).
 pub fn circle_radius(rig: &Rig, centre: [f64; 2], th: f64, hint: f64) -> Option<f64> {
+    lens_edge(rig, centre, th, hint, |u, v| (u, v))
+}
+
+/// The outermost point along the ray at `th` from `centre`, near `hint`, whose pixel mapped by
+/// `to_lens` lies inside the lens cone.
+fn lens_edge(
+    rig: &Rig,
+    centre: [f64; 2],
+    th: f64,
+    hint: f64,
+    to_lens: impl Fn(f64, f64) -> (f64, f64),
+) -> Option<f64> {
     let (c, s) = (th.cos(), th.sin());
     bisect_outer(
         |r| {
-            rig.camera().undistorted_ray(centre[0] + r * c, centre[1] + r * s).is_some_and(|d| rig.in_lens(d))
+            let (u, v) = to_lens(centre[0] + r * c, centre[1] + r * s);
+            rig.camera().undistorted_ray(u, v).is_some_and(|d| rig.in_lens(d))
         },
         hint,
     )
@@ -206,20 +219,14 @@ pub fn stop_radius(rig: &Rig, centre: [f64; 2], th: f64, hint: f64, stop: &Stop,
     if *stop == Stop::default() {
         return circle_radius(rig, centre, th, hint);
     }
-    let (c, s) = (th.cos(), th.sin());
     let pp = [rig.camera().cx(), rig.camera().cy()];
     let k = r0 / (r0 + stop.radius_px);
     if !(k > 0.0 && k.is_finite()) {
         return None;
     }
-    bisect_outer(
-        |r| {
-            let u = pp[0] + (centre[0] + r * c - pp[0] - stop.offset_px[0]) * k;
-            let v = pp[1] + (centre[1] + r * s - pp[1] - stop.offset_px[1]) * k;
-            rig.camera().undistorted_ray(u, v).is_some_and(|d| rig.in_lens(d))
-        },
-        hint,
-    )
+    lens_edge(rig, centre, th, hint, |u, v| {
+        (pp[0] + (u - pp[0] - stop.offset_px[0]) * k, pp[1] + (v - pp[1] - stop.offset_px[1]) * k)
+    })
 }
 
 /// The scale's reference radius of [`stop_radius`] for `rays`: their mean radius.

@@ -95,75 +95,109 @@ struct Crossing {
     in_lens: bool,
 }
 
-/// Where a ray from `centre` at angle `th` (image axes) crosses the projected rim (the outermost
-/// crossing, should the rim fold under a strong distortion).
-fn crossing(rig: &Rig, centre: [f64; 2], th: f64) -> Option<Crossing> {
-    let (c, s) = (th.cos(), th.sin());
-    let pix = |piece: Piece, t: f64| rig.camera().pixel_from_ray(camera_ray(rig, point(rig, piece, t)));
-    // The ray's side of the point, cross(q − centre, e), and its distance along the ray.
-    let side = |q: [f64; 2]| (q[0] - centre[0]) * s - (q[1] - centre[1]) * c;
-    let along = |q: [f64; 2]| (q[0] - centre[0]) * c + (q[1] - centre[1]) * s;
-    let all = pieces(rig);
-    let mut best: Option<(f64, Piece, f64)> = None;
-    for &(piece, _) in &all {
-        let mut prev: Option<(f64, f64)> = None;
-        for i in 0..=SAMPLES {
-            let t = i as f64 / SAMPLES as f64;
-            let f = side(pix(piece, t)?);
-            if let Some((t0, f0)) = prev {
-                if (f0 <= 0.0) != (f <= 0.0) {
-                    let (mut lo, mut hi) = (t0, t);
-                    for _ in 0..60 {
-                        let mid = 0.5 * (lo + hi);
-                        if (side(pix(piece, mid)?) <= 0.0) == (f0 <= 0.0) {
-                            lo = mid;
-                        } else {
-                            hi = mid;
+/// The rim of a unit projected into its image: the pieces, and each piece's pixels at the
+/// `SAMPLES + 1` sample points of the sign-change search, computed once for all the rays of one
+/// evaluation (`None` when a sample has no pixel: then no ray crosses the rim).
+struct Projected<'a> {
+    rig: &'a Rig,
+    pieces: Vec<(Piece, bool)>,
+    pixels: Option<Vec<Vec<[f64; 2]>>>,
+}
+
+impl<'a> Projected<'a> {
+    fn new(rig: &'a Rig) -> Self {
+        let pieces = pieces(rig);
+        let pixels = pieces
+            .iter()
+            .map(|&(piece, _)| (0..=SAMPLES).map(|i| pixel(rig, piece, i as f64 / SAMPLES as f64)).collect())
+            .collect();
+        Projected { rig, pieces, pixels }
+    }
+
+    /// Where a ray from `centre` at angle `th` (image axes) crosses the projected rim (the
+    /// outermost crossing, should the rim fold under a strong distortion).
+    fn crossing(&self, centre: [f64; 2], th: f64) -> Option<Crossing> {
+        let rig = self.rig;
+        let (c, s) = (th.cos(), th.sin());
+        // The ray's side of the point, cross(q − centre, e), and its distance along the ray.
+        let side = |q: [f64; 2]| (q[0] - centre[0]) * s - (q[1] - centre[1]) * c;
+        let along = |q: [f64; 2]| (q[0] - centre[0]) * c + (q[1] - centre[1]) * s;
+        let pixels = self.pixels.as_ref()?;
+        let mut best: Option<(f64, Piece, f64)> = None;
+        for (&(piece, _), samples) in self.pieces.iter().zip(pixels) {
+            let mut prev: Option<(f64, f64)> = None;
+            for (i, &q) in samples.iter().enumerate() {
+                let t = i as f64 / SAMPLES as f64;
+                let f = side(q);
+                if let Some((t0, f0)) = prev {
+                    if (f0 <= 0.0) != (f <= 0.0) {
+                        let (mut lo, mut hi) = (t0, t);
+                        for _ in 0..60 {
+                            let mid = 0.5 * (lo + hi);
+                            if (side(pixel(rig, piece, mid)?) <= 0.0) == (f0 <= 0.0) {
+                                lo = mid;
+                            } else {
+                                hi = mid;
+                            }
+                        }
+                        let tm = 0.5 * (lo + hi);
+                        let r = along(pixel(rig, piece, tm)?);
+                        if r > 0.0 && best.is_none_or(|(b, ..)| r > b) {
+                            best = Some((r, piece, tm));
                         }
                     }
-                    let tm = 0.5 * (lo + hi);
-                    let r = along(pix(piece, tm)?);
-                    if r > 0.0 && best.is_none_or(|(b, ..)| r > b) {
-                        best = Some((r, piece, tm));
-                    }
                 }
+                prev = Some((t, f));
             }
-            prev = Some((t, f));
         }
+        let (r, piece, t) = best?;
+        let q = [centre[0] + r * c, centre[1] + r * s];
+        // A kink is where a piece that ends in one ends: its last sample (t = 1).
+        let kink_px = self
+            .pieces
+            .iter()
+            .zip(pixels)
+            .filter(|((_, k), _)| *k)
+            .filter_map(|(_, samples)| samples.last())
+            .map(|k| (k[0] - q[0]).hypot(k[1] - q[1]))
+            .fold(f64::INFINITY, f64::min);
+        let d = camera_ray(rig, point(rig, piece, t));
+        let in_lens = d.y > 0.0 && d.x.hypot(d.z) <= rig.tan_lens() * (1.0 - LENS_MARGIN) * d.y;
+        Some(Crossing { r, kink_px, in_lens })
     }
-    let (r, piece, t) = best?;
-    let q = [centre[0] + r * c, centre[1] + r * s];
-    let kink_px = all
-        .iter()
-        .filter(|(_, k)| *k)
-        .filter_map(|&(p, _)| pix(p, 1.0))
-        .map(|k| (k[0] - q[0]).hypot(k[1] - q[1]))
-        .fold(f64::INFINITY, f64::min);
-    let d = camera_ray(rig, point(rig, piece, t));
-    let in_lens = d.y > 0.0 && d.x.hypot(d.z) <= rig.tan_lens() * (1.0 - LENS_MARGIN) * d.y;
-    Some(Crossing { r, kink_px, in_lens })
+}
+
+/// The pixel of the rim's point of `piece` at `t`.
+fn pixel(rig: &Rig, piece: Piece, t: f64) -> Option<[f64; 2]> {
+    rig.camera().pixel_from_ray(camera_ray(rig, point(rig, piece, t)))
 }
 
 /// The radius (px) at which a ray from `centre` at angle `th` (image axes) crosses the projected
 /// rim, when that crossing is a rim ray: `None` when it crosses no piece, within
 /// [`CORNER_MARGIN_PX`] of a kink, or where the rim point is not clearly inside the lens cone.
 pub fn rim_radius(rig: &Rig, centre: [f64; 2], th: f64) -> Option<f64> {
-    crossing(rig, centre, th).filter(|x| x.in_lens && x.kink_px >= CORNER_MARGIN_PX).map(|x| x.r)
+    rim_radius_on(&Projected::new(rig), centre, th)
+}
+
+fn rim_radius_on(rim: &Projected, centre: [f64; 2], th: f64) -> Option<f64> {
+    rim.crossing(centre, th).filter(|x| x.in_lens && x.kink_px >= CORNER_MARGIN_PX).map(|x| x.r)
 }
 
 /// Residuals `measured − model` (px) of rim rays (chosen by [`rim_rays`]): the crossing of
 /// each ray with the projected rim, wherever it now lies (a ray chosen away from a kink is not
 /// dropped when a difference step moves the rim); `None` when a ray crosses no piece.
 pub fn rim_residuals(rig: &Rig, centre: [f64; 2], rays: &[(f64, f64)]) -> Option<Vec<f64>> {
-    rays.iter().map(|&(th, r)| crossing(rig, centre, th).map(|x| r - x.r)).collect()
+    let rim = Projected::new(rig);
+    rays.iter().map(|&(th, r)| rim.crossing(centre, th).map(|x| r - x.r)).collect()
 }
 
 /// The rays of a measured outline that are the rim's by `guess`: a rim ray there
 /// ([`rim_radius`]) whose measured radius lies within `tol_px` of the guess's.
 pub fn rim_rays(guess: &Rig, centre: [f64; 2], rays: &[(f64, f64)], tol_px: f64) -> Vec<(f64, f64)> {
+    let rim = Projected::new(guess);
     rays.iter()
         .copied()
-        .filter(|&(th, r)| rim_radius(guess, centre, th).is_some_and(|m| (r - m).abs() <= tol_px))
+        .filter(|&(th, r)| rim_radius_on(&rim, centre, th).is_some_and(|m| (r - m).abs() <= tol_px))
         .collect()
 }
 

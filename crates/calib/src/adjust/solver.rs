@@ -192,7 +192,7 @@ const STOP_STEP_PX: f64 = 1e-3;
 /// Which edge an outline's rays measure.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(super) enum Edge {
-    /// The lens's image circle (the field stop): [`boundary::circle_residuals`].
+    /// The lens's image circle, or a field stop under a prior: [`boundary::stop_residuals`].
     Circle,
     /// The mirror's rim, where no image circle ends the image: [`crate::rim::rim_residuals`].
     Rim,
