@@ -153,6 +153,9 @@ pub struct Calibration {
     /// The field stop, when the outline's [`Boundary::stop`] prior freed it: its offset and
     /// radius relative to the lens circle, each with its σ.
     pub stop: Option<StopEstimate>,
+    /// Without a stop prior, the test of the circle's rays against a field stop ([`StopTest`]):
+    /// when it finds one, [`Calibration::stop`] is estimated under [`DETECT_STOP_PRIOR`].
+    pub stop_test: Option<StopTest>,
     /// Per image.
     pub images: Vec<ImageReport>,
     /// Each board's pose, in image order.
@@ -197,7 +200,10 @@ impl Calibration {
 /// Calibrates the unit from `obs` (each image's board corners) and, when given, the mirror's
 /// outline (its rays on the lens's image circle take part, or for a lens that shows no circle
 /// those on the mirror's rim; see `RIM_TOL_PX`), starting from `initial` (the
-/// config's unit, used as the initial guess), holding the parameters flagged in `fixed`.
+/// config's unit, used as the initial guess), holding the parameters flagged in `fixed`. The
+/// circle's rays measure a field stop under the outline's [`Boundary::stop`] prior when it has
+/// one; without, the circle is tested against a field stop ([`StopTest`]) and the stop estimated
+/// where it is found.
 pub fn calibrate(
     initial: &Rig,
     board: &Checkerboard,
@@ -292,74 +298,61 @@ pub fn calibrate(
         stop: given_stop,
         ..Problem::corners(initial, board, obs, free.clone())
     };
-    let stop_prior = prob.stop_free();
     let n_corner = 2 * obs.iter().map(|o| o.corners.len()).sum::<usize>();
     let n_outline = 2 * rays.as_ref().map_or(0, |r| r.0.len());
-    // Solve, estimate each group's noise (variance components), and while the outline's weight
-    // relative to the corners' is off by more than 10 % in σ, re-weight and solve again from
-    // there (measured: 2–3 solves; the later ones a few iterations each).
-    let mut iterations = 0;
-    let (r_all, est, k) = loop {
-        prob.stalled.store(false, std::sync::atomic::Ordering::Relaxed);
-        let (s, it, r_all) = prob.solve(state)?;
-        state = s;
-        iterations += it;
-        let corners_rms = rms(&r_all[..n_corner]);
-        if !(corners_rms <= MAX_FIT_RMS_PX) {
-            return Err(Error::Diverged {
-                why: format!(
-                    "the model does not fit the corners (RMS above {MAX_FIT_RMS_PX} px): the wrong board, or images of another unit?"
-                ),
-                last_rms_px: corners_rms,
-            });
-        }
-        let k = prob.n_params();
-        let n = n_corner + (r_all.len() - n_corner) / 2;
-        if n <= k {
-            return Err(Error::TooFewViews {
-                have: obs.len(),
-                need: obs.len() + 1,
-                params: k,
-                why: format!("{n} equations for {k} unknowns"),
-            });
-        }
-        // The covariance at the solution: the Jacobian there, not the last iteration's.
-        let (j, rows) = prob.jacobian(&state).ok_or_else(|| Error::Diverged {
-            why: "a corner left the mirror while differentiating at the solution".into(),
-            last_rms_px: corners_rms,
-        })?;
-        let w: Vec<f64> = r_all.chunks_exact(2).map(|p| huber_w(p[0], p[1])).collect();
-        let mut groups = vec![covariance::Group { rows: 0..n_corner, n: n_corner, known: None }];
-        let end = n_corner + n_outline;
-        if end > n_corner {
-            groups.push(covariance::Group { rows: n_corner..end, n: n_outline / 2, known: None });
-        }
-        if rows > end {
-            // The stop's prior: three residuals in units of the prior's σ, times prior_scale.
-            let v = prob.prior_scale * prob.prior_scale;
-            groups.push(covariance::Group { rows: end..rows, n: 3, known: Some(v) });
-        }
-        let est = covariance::estimate(&j, k, &r_all, &w, &groups);
-        let ratio = match est.groups.as_slice() {
-            [c, o, ..] => o.variance / c.variance,
-            _ => 1.0,
-        };
-        let mut again = ratio.is_finite() && ratio > 0.0 && (ratio.sqrt() - 1.0).abs() >= 0.1;
-        if again {
-            prob.outline_scale /= ratio.sqrt();
-        }
-        // The prior weighs as its σ says only at the corners' own noise level.
-        if let (Some(_), Some(c)) = (stop_prior, est.groups.first()) {
-            let want = c.variance.sqrt();
-            if want.is_finite() && want > 0.0 && (prob.prior_scale / want - 1.0).abs() >= 0.1 {
-                prob.prior_scale = want;
-                again = true;
-            }
-        }
-        if !again || iterations >= MAX_ITERS {
-            break (r_all, est, k);
-        }
+    // No stop given and the circle's rays taking part: is the measured circle the lens circle
+    // about the principal point, or a field stop moved or scaled from it? Nested models, one
+    // test: the same rays fitted again with the stop's offset and radius free under a prior wide
+    // against anything the corners say ([`DETECT_STOP_PRIOR`]); the drop in the weighted sum of
+    // squares, in each group's noise as the freer fit estimates it, is χ² with 3 degrees of
+    // freedom where the circle is centred (measured over 30 random units: mean 3.49). Above
+    // [`STOP_TEST_CHI2`] the stop is taken as found and the freer fit stands: its principal
+    // point the corners', not one that a circle which is not the lens's pulled aside. Where the
+    // circle as the lens's does not converge at all, the freer fit is tried from the same start.
+    let testable = given_stop.is_none() && circle && n_outline > 0;
+    let free_stop = |scale: f64| Problem {
+        boundary: rays.as_ref().map(|(r, c, e)| (r.as_slice(), *c, *e)),
+        stop: Some(DETECT_STOP_PRIOR),
+        outline_scale: scale,
+        ..Problem::corners(initial, board, obs, free.clone())
     };
+    let converged = |p: &Problem<'_>| !p.stalled.load(std::sync::atomic::Ordering::Relaxed);
+    let (mut fit, mut stop_test) =
+        match weighted_fit(&mut prob, state.clone(), obs.len(), n_corner, n_outline) {
+            Ok(f) => (f, None),
+            Err(e @ Error::Diverged { .. }) if testable => {
+                let mut alt = free_stop(prob.outline_scale);
+                match weighted_fit(&mut alt, state, obs.len(), n_corner, n_outline) {
+                    Ok(f) if converged(&alt) => {
+                        prob = alt;
+                        (f, Some(StopTest { statistic: None, threshold: STOP_TEST_CHI2, found: true }))
+                    }
+                    _ => return Err(e),
+                }
+            }
+            Err(e) => return Err(e),
+        };
+    if testable && stop_test.is_none() {
+        let mut alt = free_stop(prob.outline_scale);
+        let tried = weighted_fit(&mut alt, fit.state.clone(), obs.len(), n_corner, n_outline);
+        stop_test = Some(match tried {
+            Ok(f1) if converged(&alt) => {
+                let statistic =
+                    stop_statistic(&fit, prob.outline_scale, &f1, alt.outline_scale, n_corner, n_outline);
+                let found = statistic > STOP_TEST_CHI2;
+                if found {
+                    prob = alt;
+                    fit = f1;
+                }
+                StopTest { statistic: Some(statistic), threshold: STOP_TEST_CHI2, found }
+            }
+            // The freer fit did not converge from the centred one's solution (it has no reason
+            // not to): the test is not made, and the result says so.
+            _ => StopTest { statistic: None, threshold: STOP_TEST_CHI2, found: false },
+        });
+    }
+    let stop_prior = prob.stop_free();
+    let Fit { state, iterations, r_all, est, k } = fit;
     let scale = prob.outline_scale;
     let (r, rest) = r_all.split_at(n_corner);
     let r_outline = &rest[..n_outline];
@@ -434,6 +427,7 @@ pub fn calibrate(
         outline_edge: rays.as_ref().filter(|_| !outline.is_empty()).map(|r| r.2.name()),
         outline_refused: None,
         stop,
+        stop_test,
         images,
         boards: {
             // Back in the camera's nominal frame, through the estimated mirror pose.
@@ -454,6 +448,144 @@ pub fn calibrate(
         n_residuals: n,
         n_params: k,
     })
+}
+
+/// One weighted adjustment's end: the state, iterations, residuals (scaled as solved), the
+/// variance components and covariance, the unknowns.
+struct Fit {
+    state: State,
+    iterations: usize,
+    r_all: Vec<f64>,
+    est: covariance::Estimate,
+    k: usize,
+}
+
+/// Solves `prob` from `state`, estimates each group's noise (variance components), and while the
+/// outline's weight relative to the corners' is off by more than 10 % in σ, re-weights and
+/// solves again from there (measured: 2–3 solves; the later ones a few iterations each). The
+/// first `n_corner` residuals are the corners', the next `n_outline` the outline's.
+fn weighted_fit(
+    prob: &mut Problem<'_>,
+    mut state: State,
+    views: usize,
+    n_corner: usize,
+    n_outline: usize,
+) -> Result<Fit> {
+    let stop_prior = prob.stop_free();
+    let mut iterations = 0;
+    loop {
+        prob.stalled.store(false, std::sync::atomic::Ordering::Relaxed);
+        let (s, it, r_all) = prob.solve(state)?;
+        state = s;
+        iterations += it;
+        let corners_rms = rms(&r_all[..n_corner]);
+        if !(corners_rms <= MAX_FIT_RMS_PX) {
+            return Err(Error::Diverged {
+                why: format!(
+                    "the model does not fit the corners (RMS above {MAX_FIT_RMS_PX} px): the wrong board, or images of another unit?"
+                ),
+                last_rms_px: corners_rms,
+            });
+        }
+        let k = prob.n_params();
+        let n = n_corner + (r_all.len() - n_corner) / 2;
+        if n <= k {
+            return Err(Error::TooFewViews {
+                have: views,
+                need: views + 1,
+                params: k,
+                why: format!("{n} equations for {k} unknowns"),
+            });
+        }
+        // The covariance at the solution: the Jacobian there, not the last iteration's.
+        let (j, rows) = prob.jacobian(&state).ok_or_else(|| Error::Diverged {
+            why: "a corner left the mirror while differentiating at the solution".into(),
+            last_rms_px: corners_rms,
+        })?;
+        let w: Vec<f64> = r_all.chunks_exact(2).map(|p| huber_w(p[0], p[1])).collect();
+        let mut groups = vec![covariance::Group { rows: 0..n_corner, n: n_corner, known: None }];
+        let end = n_corner + n_outline;
+        if end > n_corner {
+            groups.push(covariance::Group { rows: n_corner..end, n: n_outline / 2, known: None });
+        }
+        if rows > end {
+            // The stop's prior: three residuals in units of the prior's σ, times prior_scale.
+            let v = prob.prior_scale * prob.prior_scale;
+            groups.push(covariance::Group { rows: end..rows, n: 3, known: Some(v) });
+        }
+        let est = covariance::estimate(&j, k, &r_all, &w, &groups);
+        let ratio = match est.groups.as_slice() {
+            [c, o, ..] => o.variance / c.variance,
+            _ => 1.0,
+        };
+        let mut again = ratio.is_finite() && ratio > 0.0 && (ratio.sqrt() - 1.0).abs() >= 0.1;
+        if again {
+            prob.outline_scale /= ratio.sqrt();
+        }
+        // The prior weighs as its σ says only at the corners' own noise level.
+        if let (Some(_), Some(c)) = (stop_prior, est.groups.first()) {
+            let want = c.variance.sqrt();
+            if want.is_finite() && want > 0.0 && (prob.prior_scale / want - 1.0).abs() >= 0.1 {
+                prob.prior_scale = want;
+                again = true;
+            }
+        }
+        if !again || iterations >= MAX_ITERS {
+            return Ok(Fit { state, iterations, r_all, est, k });
+        }
+    }
+}
+
+/// The test of a centred circle against a free field stop ([`calibrate`]): the drop from `centred`
+/// to `free` in the corners' and the outline's sums of squares, each in pixels and in units of
+/// its noise variance as the freer fit estimated it (the outline's residuals are stored scaled by
+/// each fit's own weight). The prior's own residuals are not counted: they are what the freer fit
+/// pays for the stop, not a misfit of the data.
+fn stop_statistic(
+    centred: &Fit,
+    centred_scale: f64,
+    free: &Fit,
+    free_scale: f64,
+    n_corner: usize,
+    n_outline: usize,
+) -> f64 {
+    let ssq = |r: &[f64], scale: f64| r.iter().map(|v| (v / scale) * (v / scale)).sum::<f64>();
+    let (Some(c), Some(o)) = (free.est.groups.first(), free.est.groups.get(1)) else {
+        return f64::NAN;
+    };
+    let var_c = c.variance;
+    let var_o = o.variance / (free_scale * free_scale);
+    let corners = ssq(&centred.r_all[..n_corner], 1.0) - ssq(&free.r_all[..n_corner], 1.0);
+    let end = n_corner + n_outline;
+    let outline =
+        ssq(&centred.r_all[n_corner..end], centred_scale) - ssq(&free.r_all[n_corner..end], free_scale);
+    corners / var_c + outline / var_o
+}
+
+/// The prior a found field stop is estimated under (1σ, px): wide against what the corners say
+/// of the principal point (σ ~1 px from 12 views), so that the stop's offset is the circle's
+/// centre less the corners' principal point, pulled by the prior by (σ_pp / 20)² of it (0.4 %).
+pub const DETECT_STOP_PRIOR: boundary::StopPrior =
+    boundary::StopPrior { centre_sd_px: 20.0, radius_sd_px: 20.0 };
+
+/// The 99th percentile of χ² with 3 degrees of freedom: a centred circle is taken for a field
+/// stop in 1 calibration of 100 (which costs precision, not truth: the principal point is then
+/// the corners').
+pub const STOP_TEST_CHI2: f64 = 11.345;
+
+/// The test of the measured circle against a field stop moved or scaled from the lens circle,
+/// made when no stop prior is given and the circle's rays take part ([`calibrate`]).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct StopTest {
+    /// The drop in the weighted sum of squares when the stop's offset and radius are freed (χ²
+    /// with 3 degrees of freedom for a centred circle). `None` with `found`: the circle as the
+    /// lens's did not converge at all, the freer fit did; `None` without: the freer fit did not
+    /// converge, the test was not made.
+    pub statistic: Option<f64>,
+    /// Above this the stop is found ([`STOP_TEST_CHI2`]).
+    pub threshold: f64,
+    /// Whether it was: then [`Calibration::stop`] holds it, estimated under [`DETECT_STOP_PRIOR`].
+    pub found: bool,
 }
 
 /// One image to calibrate from.
@@ -644,14 +776,14 @@ pub fn calibrate_images(
         }
         let mut cal = match calibrate(&model, board, &obs, outline.as_ref().filter(|_| round > 1), held) {
             // The corners alone converged in round 1; with the outline the adjustment finds no
-            // descent: the measured outline is not the model's (a field stop inside the lens's
-            // circle or off its centre taken as the circle itself, a housing that hides the
+            // descent, even with a field stop freed (`calibrate`'s test): the measured outline is
+            // not the model's (a stop that contradicts the prior given, a housing that hides the
             // rim). Left out, and said so, rather than no result.
             Err(e @ Error::Diverged { .. }) if round > 1 && outline.is_some() => {
                 let hint = if stop.is_some() {
                     "not even as a field stop under the prior given"
                 } else {
-                    "a field stop inside the lens's image circle or off its centre: --stop-prior models one"
+                    "not even as a field stop freed from the lens circle: a housing that hides the rim, or a stop that crosses the lens circle?"
                 };
                 let why = format!(
                     "the mirror's outline does not fit the unit's model ({e}); left out, the corners alone calibrate ({hint}; docs/calibration.md)"
@@ -860,6 +992,7 @@ mod tests {
             outline_edge: None,
             outline_refused: None,
             stop: None,
+            stop_test: None,
             images: Vec::new(),
             boards: Vec::new(),
             correlated: vec![("cx".into(), "rz".into(), 0.97)],

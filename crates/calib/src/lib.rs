@@ -28,7 +28,8 @@ mod unit;
 pub use adjust::bench_support;
 pub use adjust::{
     calibrate, calibrate_images, BoardPose, Calibration, Image, ImageReport, Observation, Outcome,
-    ResidualGroup, StopEstimate, HUBER_PX, MAX_FIT_RMS_PX, MAX_ROUNDS, ROUND_TOL_PX,
+    ResidualGroup, StopEstimate, StopTest, DETECT_STOP_PRIOR, HUBER_PX, MAX_FIT_RMS_PX, MAX_ROUNDS,
+    ROUND_TOL_PX, STOP_TEST_CHI2,
 };
 pub use boundary::{
     circle_radius, circle_rays, detect_boundary, merge as merge_boundaries, model_radius, stop_radius,

@@ -732,6 +732,7 @@ fn few_noisy_views_calibrate() {
             c.check().unwrap_or_else(|e| panic!("{what}: {e}"));
             assert_eq!(c.images.len(), v as usize, "{what}: boards lost: {:?}", out.skipped);
             assert!(c.rms_px <= 0.15, "{what}: RMS {}", c.rms_px);
+            eprintln!("{what}: stop test {:?}", c.stop_test);
             let (got, sd) = (c.unit.to_vec(), c.stddev.to_vec());
             // 3× the largest error of 3 and 5 views measured 2026-12-24 (in brackets).
             let bound = |p: Param| match (outline, p.name()) {
@@ -984,6 +985,8 @@ fn the_reported_uncertainties_cover_the_errors() {
     let (mut within, mut total) = (0usize, 0usize);
     let mut z2: Vec<f64> = Vec::new();
     let mut sigmas: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
+    let mut stops_found = 0;
+    let mut statistics = Vec::new();
     for unit_k in 0..30 {
         let truth = random_unit(&nominal, &mut rng);
         let rig = truth.rig(&nominal).unwrap();
@@ -1014,6 +1017,12 @@ fn the_reported_uncertainties_cover_the_errors() {
             z.iter().map(|v| format!("{v:+.2}")).collect::<Vec<_>>().join(" ")
         );
         assert_eq!(c.groups.len(), 2, "unit {unit_k}: the outline took part");
+        // The circle is the model's own: the stop test's statistic is χ² with 3 degrees of
+        // freedom, found (wrongly) at 1 % each.
+        let t = c.stop_test.unwrap_or_else(|| panic!("unit {unit_k}: the stop not tested"));
+        let x = t.statistic.unwrap_or_else(|| panic!("unit {unit_k}: the test not made: {t:?}"));
+        statistics.push(x);
+        stops_found += usize::from(t.found);
         for (k, grp) in c.groups.iter().enumerate() {
             sigmas[k].push(grp.sigma_px);
         }
@@ -1032,6 +1041,8 @@ fn the_reported_uncertainties_cover_the_errors() {
     let frac = within as f64 / total as f64;
     let mean_z2 = z2.iter().sum::<f64>() / z2.len() as f64;
     eprintln!("{within} of {total} errors within 2σ ({frac:.3}); mean z² {mean_z2:.3} (1 when honest)");
+    let mean_t = statistics.iter().sum::<f64>() / statistics.len() as f64;
+    eprintln!("stop test: found in {stops_found} of 30 units; mean statistic {mean_t:.3} (3 for χ²₃)");
     let range =
         |v: &[f64]| [v.iter().copied().fold(f64::INFINITY, f64::min), v.iter().copied().fold(0.0, f64::max)];
     report(
@@ -1040,9 +1051,15 @@ fn the_reported_uncertainties_cover_the_errors() {
             "units": 30, "within_2sd": within, "errors": total, "fraction": frac, "mean_z2": mean_z2,
             "corner_noise_px": COVERAGE_CORNER_PX, "outline_noise_px": COVERAGE_OUTLINE_PX,
             "corner_sigma_px": range(&sigmas[0]), "outline_sigma_px": range(&sigmas[1]),
+            "stops_found": stops_found, "stop_statistic_mean": mean_t,
         }),
     );
     assert!((0.88..=0.99).contains(&frac), "{within} of {total} within 2σ ({frac:.3})");
+    // Found in 4 or more of 30 at 1 % each: probability 3e-4. The statistic's mean is 3 for χ²
+    // with 3 degrees of freedom; over 30 units its standard error is √(6/30) = 0.45, so a mean
+    // outside [1.5, 4.5] (3.3 standard errors) says it is not that distribution.
+    assert!(stops_found <= 3, "a centred circle taken for a field stop in {stops_found} of 30 units");
+    assert!((1.5..=4.5).contains(&mean_t), "the stop test's mean statistic {mean_t} (3 for χ²₃)");
 }
 
 /// Corners through one section leave one of the mirror's pose parameters undetermined: the
@@ -1289,29 +1306,37 @@ fn stopped_views_of(centre: [f64; 2], radius: f64) -> (Vec<Image>, Unit) {
 const STOP_CENTRE: [f64; 2] = [655.0, 350.0];
 const STOP_RADIUS: f64 = 355.0;
 
-/// A field stop inside the lens's image circle and off its centre, with the outline taken as
-/// the lens circle itself (no prior given): the outline is not the model's, and with it the
-/// adjustment finds no descent (measured: RMS 3.8 px). It is left out, said so in the result,
-/// and the corners alone calibrate — no result biased by it, and no failure where a
-/// calibration exists.
+/// A field stop inside the lens's image circle and off its centre, with a prior that says it is
+/// the lens circle within 0.05 px: the outline is not the model's even as a stop under that
+/// prior, and with it the adjustment finds no descent. It is left out, said so in the result,
+/// and the corners alone calibrate — no result biased by it, and no failure where a calibration
+/// exists.
 #[test]
 fn an_outline_the_model_does_not_have_is_left_out_by_name() {
     let (images, truth) = stopped_views();
     let truth = truth.to_vec();
     let lines = std::sync::Mutex::new(Vec::new());
-    let out =
-        calibrate_images(&data().scene.restorer.rig, &board(), images, DEFAULT_FIXED, true, None, &|l| {
+    let tight = mirrorview_calib::StopPrior { centre_sd_px: 0.05, radius_sd_px: 0.05 };
+    let out = calibrate_images(
+        &data().scene.restorer.rig,
+        &board(),
+        images,
+        DEFAULT_FIXED,
+        true,
+        Some(tight),
+        &|l| {
             eprintln!("{l}");
             lines.lock().unwrap().push(l.to_owned());
-        })
-        .unwrap();
+        },
+    )
+    .unwrap();
     let c = &out.calibration;
     c.check().unwrap();
     let why = c.outline_refused.as_deref().expect("the outline refused");
-    assert!(why.contains("does not fit the unit's model") && why.contains("field stop"), "{why}");
+    assert!(why.contains("does not fit the unit's model") && why.contains("under the prior given"), "{why}");
     assert!(lines.lock().unwrap().iter().any(|l| l.contains(why)), "said in the progress");
     assert_eq!((c.outline_edge, c.outline_rays, c.groups.len()), (None, 0, 1), "corners only");
-    assert!(c.stop.is_none());
+    assert!(c.stop.is_none() && c.stop_test.is_none());
     let (got, sd) = (c.unit.to_vec(), c.stddev.to_vec());
     for p in Param::free(&DEFAULT_FIXED) {
         let e = got[p] - truth[p];
@@ -1340,27 +1365,7 @@ fn a_field_stop_off_the_principal_point_is_estimated_under_its_prior() {
     c.check().unwrap();
     assert_eq!((c.outline_refused.as_deref(), c.outline_edge), (None, Some("circle")));
     assert!(c.outline_rays >= 100, "{} rays on the stop", c.outline_rays);
-    let stop = c.stop.expect("the stop estimated");
-    // The truth's stop relative to the true lens circle: its centre from the true principal
-    // point; its radius from the true circle's mean radius about that point (the lens cone
-    // through the true unit's distortion, bisected on 72 rays — the model's own circle).
-    let true_rig = truth.rig(&nominal).unwrap();
-    let pp = [truth.cx, truth.cy];
-    let lens_r = (0..72)
-        .map(|k| {
-            let th = f64::from(k) * std::f64::consts::TAU / 72.0;
-            mirrorview_calib::circle_radius(&true_rig, pp, th, 360.0).unwrap()
-        })
-        .sum::<f64>()
-        / 72.0;
-    let want = [STOP_CENTRE[0] - pp[0], STOP_CENTRE[1] - pp[1], STOP_RADIUS - lens_r];
-    let got = [stop.offset_px[0], stop.offset_px[1], stop.radius_px];
-    let sds = [stop.offset_sd_px[0], stop.offset_sd_px[1], stop.radius_sd_px];
-    eprintln!("lens circle {lens_r:.3} px; stop {got:?} ± {sds:?}, truth {want:?}");
-    for i in 0..3 {
-        assert!((got[i] - want[i]).abs() <= 3.0 * sds[i], "stop[{i}] {} vs {} ± {}", got[i], want[i], sds[i]);
-        assert!(sds[i] > 0.0 && sds[i].is_finite());
-    }
+    let (got, sds, want) = stop_within_3_sd(c, truth, &nominal, STOP_CENTRE, STOP_RADIUS);
     let (u, sd, t) = (c.unit.to_vec(), c.stddev.to_vec(), truth.to_vec());
     for p in Param::free(&DEFAULT_FIXED) {
         let e = u[p] - t[p];
@@ -1377,4 +1382,90 @@ fn a_field_stop_off_the_principal_point_is_estimated_under_its_prior() {
                 .collect::<Vec<_>>(),
         }),
     );
+}
+
+/// The stop `c` estimated against the truth's, relative to the true lens circle: its centre from
+/// the true principal point; its radius from the true circle's mean radius about that point (the
+/// lens cone through the true unit's distortion, bisected on 72 rays — the model's own circle).
+/// Each within 3 of its σ, the σ finite; returns (estimate, σ, truth).
+fn stop_within_3_sd(
+    c: &mirrorview_calib::Calibration,
+    truth: &Unit,
+    nominal: &Rig,
+    centre: [f64; 2],
+    radius: f64,
+) -> ([f64; 3], [f64; 3], [f64; 3]) {
+    let stop = c.stop.expect("the stop estimated");
+    let true_rig = truth.rig(nominal).unwrap();
+    let pp = [truth.cx, truth.cy];
+    let lens_r = (0..72)
+        .map(|k| {
+            let th = f64::from(k) * std::f64::consts::TAU / 72.0;
+            mirrorview_calib::circle_radius(&true_rig, pp, th, 360.0).unwrap()
+        })
+        .sum::<f64>()
+        / 72.0;
+    let want = [centre[0] - pp[0], centre[1] - pp[1], radius - lens_r];
+    let got = [stop.offset_px[0], stop.offset_px[1], stop.radius_px];
+    let sds = [stop.offset_sd_px[0], stop.offset_sd_px[1], stop.radius_sd_px];
+    eprintln!("lens circle {lens_r:.3} px; stop {got:?} ± {sds:?}, truth {want:?}");
+    for i in 0..3 {
+        assert!(sds[i] > 0.0 && sds[i].is_finite(), "stop[{i}] σ {}", sds[i]);
+        assert!((got[i] - want[i]).abs() <= 3.0 * sds[i], "stop[{i}] {} vs {} ± {}", got[i], want[i], sds[i]);
+    }
+    (got, sds, want)
+}
+
+/// A field stop at the lens circle's own radius (364 px against 363.7), its centre 3 px right of
+/// and 2 px above the principal point, calibrated without a prior: the circle, taken as the
+/// lens's, converges (measured: 46 rays at 0.70 px RMS) and would put cx 0.70 ± 0.18 px off
+/// (3.9σ). The test of the circle against a free stop finds it (χ² far above the 11.3 of 3
+/// degrees of freedom at 1 %), the stop is estimated under the wide prior, and every truth lies
+/// within 3σ — the stop's offset and radius too.
+#[test]
+fn a_field_stop_near_the_lens_circle_is_found_without_a_prior() {
+    const CENTRE: [f64; 2] = [655.0, 350.0];
+    const RADIUS: f64 = 359.0;
+    let (images, truth) = stopped_views_of(CENTRE, RADIUS);
+    let nominal = data().scene.restorer.rig;
+    let out = calibrate_images(&nominal, &board(), &images, DEFAULT_FIXED, true, None, &|l| eprintln!("{l}"))
+        .unwrap();
+    let c = &out.calibration;
+    c.check().unwrap();
+    assert_eq!((c.outline_refused.as_deref(), c.outline_edge), (None, Some("circle")));
+    let t = c.stop_test.expect("the stop tested");
+    eprintln!("stop test: {t:?}");
+    assert!(t.found && t.statistic.is_some_and(|x| x > t.threshold), "{t:?}");
+    assert_eq!(c.stop.map(|s| s.prior_sd_px), Some([20.0, 20.0]), "under the wide prior");
+    stop_within_3_sd(c, &truth, &nominal, CENTRE, RADIUS);
+    let (u, sd, tr) = (c.unit.to_vec(), c.stddev.to_vec(), truth.to_vec());
+    for p in Param::free(&DEFAULT_FIXED) {
+        let e = u[p] - tr[p];
+        eprintln!("{} off by {e:+.6} ± {:.6} ({:.1} σ)", p.name(), sd[p], e.abs() / sd[p]);
+        assert!(e.abs() <= 3.0 * sd[p], "{} = {} (truth {}) ± {}", p.name(), u[p], tr[p], sd[p]);
+    }
+}
+
+/// The stop of the tests above (355 px, 8.7 px inside the lens circle, 3.6 px off its centre)
+/// without a prior: the circle as the lens's finds no descent (measured: RMS 3.8 px); the fit
+/// with the stop freed under the wide prior, tried from the same start, converges: the stop is
+/// found, estimated, and every truth lies within 3σ — the stop's too.
+#[test]
+fn a_field_stop_the_lens_circle_cannot_fit_is_found_without_a_prior() {
+    let (images, truth) = stopped_views();
+    let nominal = data().scene.restorer.rig;
+    let out = calibrate_images(&nominal, &board(), images, DEFAULT_FIXED, true, None, &|l| eprintln!("{l}"))
+        .unwrap();
+    let c = &out.calibration;
+    c.check().unwrap();
+    assert_eq!((c.outline_refused.as_deref(), c.outline_edge), (None, Some("circle")));
+    let t = c.stop_test.expect("the stop tested");
+    assert_eq!((t.statistic, t.found), (None, true), "{t:?}");
+    stop_within_3_sd(c, truth, &nominal, STOP_CENTRE, STOP_RADIUS);
+    let (u, sd, tr) = (c.unit.to_vec(), c.stddev.to_vec(), truth.to_vec());
+    for p in Param::free(&DEFAULT_FIXED) {
+        let e = u[p] - tr[p];
+        eprintln!("{} off by {e:+.6} ± {:.6} ({:.1} σ)", p.name(), sd[p], e.abs() / sd[p]);
+        assert!(e.abs() <= 3.0 * sd[p], "{} = {} (truth {}) ± {}", p.name(), u[p], tr[p], sd[p]);
+    }
 }

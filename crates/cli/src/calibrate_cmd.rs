@@ -338,7 +338,7 @@ fn report_json(c: &Calibration, failed: &[(String, String)]) -> serde_json::Valu
     let fixed = held_names(&c.fixed);
     serde_json::json!({
         "rms_px": c.rms_px,
-        "outline": {"rays": c.outline_rays, "rms_px": c.outline_rms_px, "edge": c.outline_edge, "refused": c.outline_refused, "stop": c.stop},
+        "outline": {"rays": c.outline_rays, "rms_px": c.outline_rms_px, "edge": c.outline_edge, "refused": c.outline_refused, "stop": c.stop, "stop_test": c.stop_test},
         "groups": c.groups,
         "images": c.images,
         "skipped": failed.iter().map(|(p, e)| serde_json::json!({"path": p, "error": e})).collect::<Vec<_>>(),
@@ -370,6 +370,24 @@ fn print_report(c: &Calibration, failed: &[(String, String)]) {
             Some(why) => println!("the mirror's outline: not used — {why}"),
             None => println!("the mirror's outline: not used"),
         },
+    }
+    if let Some(t) = &c.stop_test {
+        match (t.statistic, t.found) {
+            (Some(x), true) => println!(
+                "the field stop test: χ² {x:.1} > {:.2} (3 degrees of freedom): the circle is not the lens's about the principal point; the stop is estimated",
+                t.threshold
+            ),
+            (Some(x), false) => println!(
+                "the field stop test: χ² {x:.2} ≤ {:.2} (3 degrees of freedom): the circle is the lens's, centred on the principal point",
+                t.threshold
+            ),
+            (None, true) => println!(
+                "the field stop test: the circle as the lens's does not fit at all; as a field stop it does, and the stop is estimated"
+            ),
+            (None, false) => println!(
+                "the field stop test: not made (the fit with the stop freed did not converge); the circle is taken as the lens's"
+            ),
+        }
     }
     if let Some(s) = &c.stop {
         println!(

@@ -673,6 +673,12 @@ fn calibrate_measures_a_unit_from_simulated_frames() {
     let groups: Vec<&str> =
         v["groups"].as_array().unwrap().iter().map(|g| g["name"].as_str().unwrap()).collect();
     assert_eq!(groups, ["corners", "outline"], "{v}");
+    // The sim's lens circle is centred on the principal point: the test against a field stop
+    // keeps it (χ² with 3 degrees of freedom below its 1 % point), and no stop is estimated.
+    let t = &v["outline"]["stop_test"];
+    assert_eq!(t["found"].as_bool(), Some(false), "{v}");
+    assert!(t["statistic"].as_f64().unwrap() <= t["threshold"].as_f64().unwrap(), "{v}");
+    assert!(v["outline"]["stop"].is_null(), "{v}");
     // The pixel aspect is held by default at the config's (square pixels).
     assert_eq!(v["fixed"], serde_json::json!(["aspect"]), "{v}");
     assert_eq!((v["params"]["aspect"].as_f64(), v["stddev"]["aspect"].as_f64()), (Some(1.0), Some(0.0)));
