@@ -151,7 +151,7 @@ pub fn run(a: &CalibrationBenchArgs) -> anyhow::Result<ExitCode> {
                     let db = panorama(&unit_effects, Some(&r))?;
                     serde_json::json!({"views": v, "outline": outline, "outline_rms_px": c.outline_rms_px, "noise_read_dn": read, "images_used": c.images.len(),
                         "rms_px": c.rms_px, "time_s": secs, "rounds": o.rounds, "converged": c.converged, "truth": truth, "error": err, "stddev": sds,
-                        "truth_within_3_sd": within, "panorama_db": db, "panorama_loss_db": nominal_db - db})
+                        "truth_within_3_sd": within, "stop_test": c.stop_test, "panorama_db": db, "panorama_loss_db": nominal_db - db})
                 }
                 Err(e) => {
                     serde_json::json!({"views": v, "outline": outline, "noise_read_dn": read, "time_s": secs, "failed": e.to_string()})
