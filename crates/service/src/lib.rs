@@ -21,6 +21,7 @@ mod config;
 mod encode;
 mod error;
 mod follow;
+pub mod h264;
 mod hub;
 mod limits;
 mod monitoring;
