@@ -11,6 +11,8 @@ mod bench_capture;
 mod bench_monitor;
 mod bench_pipeline;
 mod bench_soak;
+#[cfg(feature = "sim")]
+mod bench_video;
 mod calibrate_cmd;
 mod can_cmd;
 mod config;

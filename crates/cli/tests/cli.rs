@@ -851,3 +851,41 @@ fn calibrate_boundary_measures_the_outline_of_one_frame() {
     mirrorview().args(["calibrate", "--config", &config]).assert().failure();
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `bench video`: one JSON line for JPEG and one per H.264 bitrate, on the same frames. On the
+/// noise-free highway scene (measured 2026-12-25, 90 frames: JPEG quality 80 at 14.5 Mbit/s and
+/// 46.4 dB; H.264 at a 1 Mbit/s target 0.40 Mbit/s at 43.7 dB) H.264 takes a fraction of JPEG's
+/// bitrate: here, over 4 frames with an IDR every 2, at most half (IDRs cost most), and each
+/// codec's decoded pictures above 30 dB PSNR against the planes encoded. Bad settings are refused
+/// by name.
+#[test]
+fn bench_video_measures_h264_against_jpeg_on_the_same_frames() {
+    let out = mirrorview()
+        .current_dir(repo_file(""))
+        .args(["bench", "video", "--frames", "4", "--bitrates", "1000", "--keyframe-interval", "2"])
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let lines = json_lines(&out);
+    assert_eq!(lines.len(), 2, "{lines:?}");
+    let (jpeg, h264) = (&lines[0], &lines[1]);
+    assert_eq!((jpeg["codec"].as_str(), h264["codec"].as_str()), (Some("jpeg"), Some("h264")));
+    assert_eq!(jpeg["common"], h264["common"], "the same frames");
+    for v in [jpeg, h264] {
+        assert!(v["psnr_y_db"].as_f64().is_some_and(|d| d > 30.0), "{v}");
+        assert!(v["encode_ms_p50"].as_f64().is_some_and(|t| t > 0.0), "{v}");
+    }
+    let ratio = h264["jpeg_bitrate_ratio"].as_f64().unwrap();
+    assert!(ratio >= 2.0, "H.264 {} Mbit/s against JPEG's {}", h264["mbit_s"], jpeg["mbit_s"]);
+    let err = mirrorview()
+        .current_dir(repo_file(""))
+        .args(["bench", "video", "--frames", "1"])
+        .assert()
+        .failure()
+        .get_output()
+        .stderr
+        .clone();
+    assert!(String::from_utf8_lossy(&err).contains("--frames 1: allowed 2..=3600"));
+}

@@ -6,7 +6,7 @@
 //! crate bundles; profile Baseline (no B-frames: a frame is sent as soon as it is encoded).
 //!
 //! Not yet wired into the streams: this module is the encoder and its contract, tested below, and
-//! `mirrorview bench h264` measures it.
+//! `mirrorview bench video` measures it.
 
 use bytes::Bytes;
 use openh264::encoder::{

@@ -1,0 +1,171 @@
+//! `mirrorview bench video`: H.264 (OpenH264, `mirrorview_service::h264`) against JPEG
+//! (libjpeg-turbo) on the same work — the same restored view of a scene's frames, handed to both
+//! as the same YUV 4:2:0 planes, each encoded on this thread — with each codec's bitrate at the
+//! scene's frame rate, its encode time per frame, and the PSNR of the decoded Y plane against the
+//! planes encoded. JSON lines, one per codec setting.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Context;
+use clap::Args;
+use mirrorview_restore::{remap_rgb, yuv420_from_rgb, Interp, MapRef, Yuv420Layout};
+use mirrorview_service::h264::{H264Config, H264};
+use mirrorview_sim::{EffectConfig, SceneConfig};
+use serde_json::json;
+
+#[derive(Args, Debug)]
+pub struct VideoBenchArgs {
+    /// The scene, rendered frame by frame through its own optics.
+    #[arg(long, default_value = "deploy/scenes/highway-blindspot-720p.toml")]
+    pub scene: PathBuf,
+    /// The view restored and encoded.
+    #[arg(long, default_value = "panorama")]
+    pub view: String,
+    /// Frames (from the scene's start, at its frame rate; 2..=3600).
+    #[arg(long, default_value_t = 90)]
+    pub frames: u64,
+    /// H.264 target bitrates (kbit/s), comma-separated.
+    #[arg(long, default_value = "1000,2000,4000")]
+    pub bitrates: String,
+    /// JPEG quality (1..=100).
+    #[arg(long, default_value_t = 80)]
+    pub quality: u32,
+    /// H.264's IDR interval (frames).
+    #[arg(long, default_value_t = 30)]
+    pub keyframe_interval: u32,
+    /// Render with the sim's sensor noise (the `noise` effect at its defaults), as a camera
+    /// delivers: noise is what costs a video codec most.
+    #[arg(long)]
+    pub noise: bool,
+}
+
+fn percentile(v: &[f64], p: f64) -> f64 {
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * p).round() as usize]
+}
+
+/// PSNR (dB) of `got` (rows of `stride` bytes) against `want` (rows of `w`), over `w × h`.
+fn psnr(got: &[u8], stride: usize, want: &[u8], w: usize, h: usize) -> f64 {
+    let mut se = 0.0f64;
+    for y in 0..h {
+        for (a, b) in got[y * stride..y * stride + w].iter().zip(&want[y * w..(y + 1) * w]) {
+            let d = f64::from(*a) - f64::from(*b);
+            se += d * d;
+        }
+    }
+    if se == 0.0 {
+        return f64::INFINITY;
+    }
+    10.0 * (255.0f64 * 255.0 / (se / (w * h) as f64)).log10()
+}
+
+pub fn run(a: &VideoBenchArgs) -> anyhow::Result<()> {
+    if !(2..=3600).contains(&a.frames) {
+        anyhow::bail!("--frames {}: allowed 2..=3600", a.frames);
+    }
+    if !(1..=100).contains(&a.quality) {
+        anyhow::bail!("--quality {}: allowed 1..=100", a.quality);
+    }
+    let bitrates: Vec<u32> = a
+        .bitrates
+        .split(',')
+        .map(|s| {
+            s.trim().parse::<u32>().with_context(|| format!("--bitrates: {s:?} is not a number of kbit/s"))
+        })
+        .collect::<anyhow::Result<_>>()?;
+    let extra: Vec<EffectConfig> =
+        if a.noise { vec![EffectConfig { kind: "noise".into(), ..EffectConfig::default() }] } else { vec![] };
+    let scene = SceneConfig::load_with_effects(&a.scene, &extra)?;
+    let b = scene.restorer.builder(&a.view)?;
+    let g = b.geometry();
+    let map = b.fixed_map();
+    let (w, h) = (g.width as usize, g.height as usize);
+    let layout = Yuv420Layout { width: g.width, height: g.height };
+    eprintln!(
+        "bench video: rendering {} frames of {} ({}), view {} {w}×{h}…",
+        a.frames,
+        a.scene.display(),
+        if a.noise { "with sensor noise" } else { "noise-free" },
+        a.view
+    );
+    let t0 = Instant::now();
+    let mut planes: Vec<Vec<u8>> = Vec::new();
+    for k in 0..a.frames {
+        let cam = scene.render(k as f64 / scene.fps, k).0;
+        let rgb = remap_rgb(&cam.rgb, cam.width, cam.height, MapRef::Fixed(&map), Interp::Bilinear, [0; 3])?;
+        let mut p = vec![0u8; layout.len()];
+        yuv420_from_rgb(&rgb, g.width, g.height, &mut p)?;
+        planes.push(p);
+    }
+    eprintln!(
+        "bench video: rendered and restored in {:.1} s; encoding on this thread",
+        t0.elapsed().as_secs_f64()
+    );
+    let seconds = a.frames as f64 / scene.fps;
+    let common = json!({"scene": a.scene.display().to_string(), "view": a.view, "size": format!("{w}x{h}"),
+        "frames": a.frames, "fps": scene.fps, "noise": a.noise});
+
+    // JPEG from the planes (the service's planes route), decoded back to planes.
+    let mut c = turbojpeg::Compressor::new()?;
+    c.set_quality(a.quality as i32)?;
+    c.set_subsamp(turbojpeg::Subsamp::Sub2x2)?;
+    let (mut times, mut bytes, mut db) = (Vec::new(), 0usize, Vec::new());
+    for p in &planes {
+        let img = turbojpeg::YuvImage {
+            pixels: &p[..],
+            width: w,
+            align: 1,
+            height: h,
+            subsamp: turbojpeg::Subsamp::Sub2x2,
+        };
+        let t = Instant::now();
+        let jpeg = c.compress_yuv_to_vec(img)?;
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+        bytes += jpeg.len();
+        let back = turbojpeg::decompress_to_yuv(&jpeg)?;
+        // The Y plane first, its rows padded to the image's alignment.
+        db.push(psnr(&back.pixels, w.next_multiple_of(back.align.max(1)), p, w, h));
+    }
+    let jpeg_mbit = bytes as f64 * 8.0 / seconds / 1e6;
+    println!(
+        "{}",
+        json!({"codec": "jpeg", "encoder": "libjpeg-turbo (turbojpeg crate)", "quality": a.quality, "subsampling": "4:2:0",
+            "mbit_s": jpeg_mbit, "bytes_per_frame": bytes as f64 / a.frames as f64,
+            "encode_ms_p50": percentile(&times, 0.5), "encode_ms_p99": percentile(&times, 0.99),
+            "psnr_y_db": db.iter().sum::<f64>() / db.len() as f64, "common": common})
+    );
+
+    for kbps in bitrates {
+        let cfg =
+            H264Config { bitrate_kbps: kbps, fps: scene.fps as f32, keyframe_interval: a.keyframe_interval };
+        let mut enc = H264::new(g.width, g.height, &cfg).map_err(anyhow::Error::msg)?;
+        let mut dec = openh264::decoder::Decoder::new()?;
+        let (mut times, mut bytes, mut db, mut idr_bytes) = (Vec::new(), 0usize, Vec::new(), Vec::new());
+        for p in &planes {
+            let t = Instant::now();
+            let out = enc.encode_yuv420(p).map_err(anyhow::Error::msg)?;
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+            bytes += out.data.len();
+            if out.keyframe {
+                idr_bytes.push(out.data.len() as f64);
+            }
+            let pic = dec.decode(&out.data)?.context("an access unit that decodes to no picture")?;
+            use openh264::formats::YUVSource;
+            db.push(psnr(pic.y(), pic.strides().0, p, w, h));
+        }
+        let mbit = bytes as f64 * 8.0 / seconds / 1e6;
+        println!(
+            "{}",
+            json!({"codec": "h264", "encoder": "OpenH264 (openh264 crate, built from source), Baseline, 1 thread",
+                "target_kbps": kbps, "keyframe_interval": a.keyframe_interval,
+                "mbit_s": mbit, "bytes_per_frame": bytes as f64 / a.frames as f64,
+                "idr_bytes_mean": idr_bytes.iter().sum::<f64>() / idr_bytes.len().max(1) as f64,
+                "encode_ms_p50": percentile(&times, 0.5), "encode_ms_p99": percentile(&times, 0.99),
+                "psnr_y_db": db.iter().sum::<f64>() / db.len() as f64,
+                "jpeg_bitrate_ratio": jpeg_mbit / mbit, "common": common})
+        );
+    }
+    Ok(())
+}
