@@ -2,7 +2,8 @@
 //! (libjpeg-turbo) on the same work — the same restored view of a scene's frames, handed to both
 //! as the same YUV 4:2:0 planes, each encoded on this thread — with each codec's bitrate at the
 //! scene's frame rate, its encode time per frame, and the PSNR of the decoded Y plane against the
-//! planes encoded. JSON lines, one per codec setting.
+//! planes encoded (and, with `--noise`, against the same frames rendered without the noise).
+//! JSON lines, one per codec setting.
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -10,7 +11,7 @@ use std::time::Instant;
 use anyhow::Context;
 use clap::Args;
 use mirrorview_restore::{remap_rgb, yuv420_from_rgb, Interp, MapRef, Yuv420Layout};
-use mirrorview_service::h264::{H264Config, H264};
+use mirrorview_service::h264::{Effort, H264Config, H264};
 use mirrorview_sim::{EffectConfig, SceneConfig};
 use serde_json::json;
 
@@ -34,6 +35,10 @@ pub struct VideoBenchArgs {
     /// H.264's IDR interval (frames).
     #[arg(long, default_value_t = 30)]
     pub keyframe_interval: u32,
+    /// H.264 encoder efforts (OpenH264's complexity: low, medium, high), comma-separated; each
+    /// bitrate runs at each.
+    #[arg(long, default_value = "medium")]
+    pub effort: String,
     /// Render with the sim's sensor noise (the `noise` effect at its defaults), as a camera
     /// delivers: noise is what costs a video codec most.
     #[arg(long)]
@@ -75,6 +80,11 @@ pub fn run(a: &VideoBenchArgs) -> anyhow::Result<()> {
             s.trim().parse::<u32>().with_context(|| format!("--bitrates: {s:?} is not a number of kbit/s"))
         })
         .collect::<anyhow::Result<_>>()?;
+    let efforts: Vec<Effort> = a
+        .effort
+        .split(',')
+        .map(|s| Effort::parse(s.trim()).map_err(|e| anyhow::anyhow!("--effort: {e}")))
+        .collect::<anyhow::Result<_>>()?;
     let extra: Vec<EffectConfig> =
         if a.noise { vec![EffectConfig { kind: "noise".into(), ..EffectConfig::default() }] } else { vec![] };
     let scene = SceneConfig::load_with_effects(&a.scene, &extra)?;
@@ -91,14 +101,25 @@ pub fn run(a: &VideoBenchArgs) -> anyhow::Result<()> {
         a.view
     );
     let t0 = Instant::now();
-    let mut planes: Vec<Vec<u8>> = Vec::new();
-    for k in 0..a.frames {
+    let restore = |scene: &mirrorview_sim::Scene, k: u64| -> anyhow::Result<Vec<u8>> {
         let cam = scene.render(k as f64 / scene.fps, k).0;
         let rgb = remap_rgb(&cam.rgb, cam.width, cam.height, MapRef::Fixed(&map), Interp::Bilinear, [0; 3])?;
         let mut p = vec![0u8; layout.len()];
         yuv420_from_rgb(&rgb, g.width, g.height, &mut p)?;
-        planes.push(p);
-    }
+        Ok(p)
+    };
+    let planes: Vec<Vec<u8>> = (0..a.frames).map(|k| restore(&scene, k)).collect::<anyhow::Result<_>>()?;
+    // With noise, the same frames without it: the scene itself, which a codec that smooths the
+    // noise away is closer to than to the noisy planes it was given.
+    let clean: Option<Vec<Vec<u8>>> = if a.noise {
+        let quiet = SceneConfig::load(&a.scene)?;
+        Some((0..a.frames).map(|k| restore(&quiet, k)).collect::<anyhow::Result<_>>()?)
+    } else {
+        None
+    };
+    let clean_db =
+        |got: &[u8], stride: usize, k: usize| clean.as_ref().map(|c| psnr(got, stride, &c[k], w, h));
+    let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
     eprintln!(
         "bench video: rendered and restored in {:.1} s; encoding on this thread",
         t0.elapsed().as_secs_f64()
@@ -111,8 +132,8 @@ pub fn run(a: &VideoBenchArgs) -> anyhow::Result<()> {
     let mut c = turbojpeg::Compressor::new()?;
     c.set_quality(a.quality as i32)?;
     c.set_subsamp(turbojpeg::Subsamp::Sub2x2)?;
-    let (mut times, mut bytes, mut db) = (Vec::new(), 0usize, Vec::new());
-    for p in &planes {
+    let (mut times, mut bytes, mut db, mut db_clean) = (Vec::new(), 0usize, Vec::new(), Vec::new());
+    for (k, p) in planes.iter().enumerate() {
         let img = turbojpeg::YuvImage {
             pixels: &p[..],
             width: w,
@@ -126,7 +147,9 @@ pub fn run(a: &VideoBenchArgs) -> anyhow::Result<()> {
         bytes += jpeg.len();
         let back = turbojpeg::decompress_to_yuv(&jpeg)?;
         // The Y plane first, its rows padded to the image's alignment.
-        db.push(psnr(&back.pixels, w.next_multiple_of(back.align.max(1)), p, w, h));
+        let stride = w.next_multiple_of(back.align.max(1));
+        db.push(psnr(&back.pixels, stride, p, w, h));
+        db_clean.extend(clean_db(&back.pixels, stride, k));
     }
     let jpeg_mbit = bytes as f64 * 8.0 / seconds / 1e6;
     println!(
@@ -134,16 +157,21 @@ pub fn run(a: &VideoBenchArgs) -> anyhow::Result<()> {
         json!({"codec": "jpeg", "encoder": "libjpeg-turbo (turbojpeg crate)", "quality": a.quality, "subsampling": "4:2:0",
             "mbit_s": jpeg_mbit, "bytes_per_frame": bytes as f64 / a.frames as f64,
             "encode_ms_p50": percentile(&times, 0.5), "encode_ms_p99": percentile(&times, 0.99),
-            "psnr_y_db": db.iter().sum::<f64>() / db.len() as f64, "common": common})
+            "psnr_y_db": mean(&db), "psnr_y_noise_free_db": mean(&db_clean), "common": common})
     );
 
-    for kbps in bitrates {
-        let cfg =
-            H264Config { bitrate_kbps: kbps, fps: scene.fps as f32, keyframe_interval: a.keyframe_interval };
+    for (kbps, effort) in bitrates.iter().flat_map(|&b| efforts.iter().map(move |&e| (b, e))) {
+        let cfg = H264Config {
+            bitrate_kbps: kbps,
+            fps: scene.fps as f32,
+            keyframe_interval: a.keyframe_interval,
+            effort,
+        };
         let mut enc = H264::new(g.width, g.height, &cfg).map_err(anyhow::Error::msg)?;
         let mut dec = openh264::decoder::Decoder::new()?;
-        let (mut times, mut bytes, mut db, mut idr_bytes) = (Vec::new(), 0usize, Vec::new(), Vec::new());
-        for p in &planes {
+        let (mut times, mut bytes, mut db, mut db_clean, mut idr_bytes) =
+            (Vec::new(), 0usize, Vec::new(), Vec::new(), Vec::new());
+        for (k, p) in planes.iter().enumerate() {
             let t = Instant::now();
             let out = enc.encode_yuv420(p).map_err(anyhow::Error::msg)?;
             times.push(t.elapsed().as_secs_f64() * 1e3);
@@ -154,16 +182,17 @@ pub fn run(a: &VideoBenchArgs) -> anyhow::Result<()> {
             let pic = dec.decode(&out.data)?.context("an access unit that decodes to no picture")?;
             use openh264::formats::YUVSource;
             db.push(psnr(pic.y(), pic.strides().0, p, w, h));
+            db_clean.extend(clean_db(pic.y(), pic.strides().0, k));
         }
         let mbit = bytes as f64 * 8.0 / seconds / 1e6;
         println!(
             "{}",
             json!({"codec": "h264", "encoder": "OpenH264 (openh264 crate, built from source), Baseline, 1 thread",
-                "target_kbps": kbps, "keyframe_interval": a.keyframe_interval,
+                "target_kbps": kbps, "effort": effort.name(), "keyframe_interval": a.keyframe_interval,
                 "mbit_s": mbit, "bytes_per_frame": bytes as f64 / a.frames as f64,
                 "idr_bytes_mean": idr_bytes.iter().sum::<f64>() / idr_bytes.len().max(1) as f64,
                 "encode_ms_p50": percentile(&times, 0.5), "encode_ms_p99": percentile(&times, 0.99),
-                "psnr_y_db": db.iter().sum::<f64>() / db.len() as f64,
+                "psnr_y_db": mean(&db), "psnr_y_noise_free_db": mean(&db_clean),
                 "jpeg_bitrate_ratio": jpeg_mbit / mbit, "common": common})
         );
     }

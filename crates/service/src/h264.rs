@@ -26,6 +26,41 @@ pub struct H264Config {
     /// An IDR at least every this many frames (1..=3600): where a client that lost frames
     /// resumes at the latest.
     pub keyframe_interval: u32,
+    /// How hard the encoder searches (OpenH264's complexity): time per frame against bits.
+    pub effort: Effort,
+}
+
+/// OpenH264's complexity setting: `low` spends the least time per frame, `high` the fewest bits.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Effort {
+    /// Fastest.
+    Low,
+    /// OpenH264's default.
+    #[default]
+    Medium,
+    /// Fewest bits.
+    High,
+}
+
+impl Effort {
+    /// `low`, `medium` or `high`.
+    pub fn parse(s: &str) -> Result<Effort, String> {
+        match s {
+            "low" => Ok(Effort::Low),
+            "medium" => Ok(Effort::Medium),
+            "high" => Ok(Effort::High),
+            _ => Err(format!("effort {s:?}: allowed low, medium, high")),
+        }
+    }
+
+    /// The name [`Effort::parse`] reads.
+    pub fn name(self) -> &'static str {
+        match self {
+            Effort::Low => "low",
+            Effort::Medium => "medium",
+            Effort::High => "high",
+        }
+    }
 }
 
 impl H264Config {
@@ -82,7 +117,11 @@ impl H264 {
             .usage_type(UsageType::CameraVideoRealTime)
             .rate_control_mode(RateControlMode::Bitrate)
             .profile(Profile::Baseline)
-            .complexity(Complexity::Medium)
+            .complexity(match config.effort {
+                Effort::Low => Complexity::Low,
+                Effort::Medium => Complexity::Medium,
+                Effort::High => Complexity::High,
+            })
             // Every frame is sent: a skipped frame would leave a client's picture older than
             // the capture it was announced for.
             .skip_frames(false)
@@ -186,7 +225,7 @@ mod tests {
     const H: u32 = 240;
 
     fn config(interval: u32) -> H264Config {
-        H264Config { bitrate_kbps: 2000, fps: 30.0, keyframe_interval: interval }
+        H264Config { bitrate_kbps: 2000, fps: 30.0, keyframe_interval: interval, effort: Effort::Medium }
     }
 
     /// A moving test picture as YUV 4:2:0 planes: a gradient and a bright square that moves
@@ -301,6 +340,14 @@ mod tests {
         assert!(e.contains("100 bytes") && e.contains("115200 expected"), "{e}");
         let e = enc.encode_rgb(&[0; 100]).err().unwrap();
         assert!(e.contains("230400 expected"), "{e}");
+    }
+
+    #[test]
+    fn efforts_are_read_by_name() {
+        for e in [Effort::Low, Effort::Medium, Effort::High] {
+            assert_eq!(Effort::parse(e.name()), Ok(e));
+        }
+        assert_eq!(Effort::parse("max").unwrap_err(), "effort \"max\": allowed low, medium, high");
     }
 
     #[test]
