@@ -24,7 +24,9 @@ pub struct MonitorBenchArgs {
     passes: u32,
 }
 
-fn percentile(v: &mut [f64], p: f64) -> f64 {
+/// The `p` quantile of `v` (sorted in place), the nearest rank: `bench monitor`'s and `bench
+/// video`'s.
+pub(crate) fn percentile(v: &mut [f64], p: f64) -> f64 {
     v.sort_by(f64::total_cmp);
     v[((v.len() - 1) as f64 * p).round() as usize]
 }

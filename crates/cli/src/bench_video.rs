@@ -10,10 +10,13 @@ use std::time::Instant;
 
 use anyhow::Context;
 use clap::Args;
+use mirrorview_restore::accuracy::psnr_plane;
 use mirrorview_restore::{remap_rgb, yuv420_from_rgb, Interp, MapRef, Yuv420Layout};
 use mirrorview_service::h264::{Effort, H264Config, H264};
 use mirrorview_sim::{EffectConfig, SceneConfig};
 use serde_json::json;
+
+use crate::bench_monitor::percentile;
 
 #[derive(Args, Debug)]
 pub struct VideoBenchArgs {
@@ -43,27 +46,6 @@ pub struct VideoBenchArgs {
     /// delivers: noise is what costs a video codec most.
     #[arg(long)]
     pub noise: bool,
-}
-
-fn percentile(v: &[f64], p: f64) -> f64 {
-    let mut v = v.to_vec();
-    v.sort_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * p).round() as usize]
-}
-
-/// PSNR (dB) of `got` (rows of `stride` bytes) against `want` (rows of `w`), over `w × h`.
-fn psnr(got: &[u8], stride: usize, want: &[u8], w: usize, h: usize) -> f64 {
-    let mut se = 0.0f64;
-    for y in 0..h {
-        for (a, b) in got[y * stride..y * stride + w].iter().zip(&want[y * w..(y + 1) * w]) {
-            let d = f64::from(*a) - f64::from(*b);
-            se += d * d;
-        }
-    }
-    if se == 0.0 {
-        return f64::INFINITY;
-    }
-    10.0 * (255.0f64 * 255.0 / (se / (w * h) as f64)).log10()
 }
 
 pub fn run(a: &VideoBenchArgs) -> anyhow::Result<()> {
@@ -118,7 +100,7 @@ pub fn run(a: &VideoBenchArgs) -> anyhow::Result<()> {
         None
     };
     let clean_db =
-        |got: &[u8], stride: usize, k: usize| clean.as_ref().map(|c| psnr(got, stride, &c[k], w, h));
+        |got: &[u8], stride: usize, k: usize| clean.as_ref().map(|c| psnr_plane(got, stride, &c[k], w, h));
     let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
     eprintln!(
         "bench video: rendered and restored in {:.1} s; encoding on this thread",
@@ -148,7 +130,7 @@ pub fn run(a: &VideoBenchArgs) -> anyhow::Result<()> {
         let back = turbojpeg::decompress_to_yuv(&jpeg)?;
         // The Y plane first, its rows padded to the image's alignment.
         let stride = w.next_multiple_of(back.align.max(1));
-        db.push(psnr(&back.pixels, stride, p, w, h));
+        db.push(psnr_plane(&back.pixels, stride, p, w, h));
         db_clean.extend(clean_db(&back.pixels, stride, k));
     }
     let jpeg_mbit = bytes as f64 * 8.0 / seconds / 1e6;
@@ -156,7 +138,7 @@ pub fn run(a: &VideoBenchArgs) -> anyhow::Result<()> {
         "{}",
         json!({"codec": "jpeg", "encoder": "libjpeg-turbo (turbojpeg crate)", "quality": a.quality, "subsampling": "4:2:0",
             "mbit_s": jpeg_mbit, "bytes_per_frame": bytes as f64 / a.frames as f64,
-            "encode_ms_p50": percentile(&times, 0.5), "encode_ms_p99": percentile(&times, 0.99),
+            "encode_ms_p50": percentile(&mut times, 0.5), "encode_ms_p99": percentile(&mut times, 0.99),
             "psnr_y_db": mean(&db), "psnr_y_noise_free_db": mean(&db_clean), "common": common})
     );
 
@@ -181,7 +163,7 @@ pub fn run(a: &VideoBenchArgs) -> anyhow::Result<()> {
             }
             let pic = dec.decode(&out.data)?.context("an access unit that decodes to no picture")?;
             use openh264::formats::YUVSource;
-            db.push(psnr(pic.y(), pic.strides().0, p, w, h));
+            db.push(psnr_plane(pic.y(), pic.strides().0, p, w, h));
             db_clean.extend(clean_db(pic.y(), pic.strides().0, k));
         }
         let mbit = bytes as f64 * 8.0 / seconds / 1e6;
@@ -191,7 +173,7 @@ pub fn run(a: &VideoBenchArgs) -> anyhow::Result<()> {
                 "target_kbps": kbps, "effort": effort.name(), "keyframe_interval": a.keyframe_interval,
                 "mbit_s": mbit, "bytes_per_frame": bytes as f64 / a.frames as f64,
                 "idr_bytes_mean": idr_bytes.iter().sum::<f64>() / idr_bytes.len().max(1) as f64,
-                "encode_ms_p50": percentile(&times, 0.5), "encode_ms_p99": percentile(&times, 0.99),
+                "encode_ms_p50": percentile(&mut times, 0.5), "encode_ms_p99": percentile(&mut times, 0.99),
                 "psnr_y_db": mean(&db), "psnr_y_noise_free_db": mean(&db_clean),
                 "jpeg_bitrate_ratio": jpeg_mbit / mbit, "common": common})
         );

@@ -134,6 +134,24 @@ pub fn psnr_rgb(a: &[u8], b: &[u8], mask: &[bool]) -> f64 {
     10.0 * (255.0 * 255.0 / (se / n as f64)).log10()
 }
 
+/// PSNR (dB) of the `width × height` plane `got` (rows `got_stride` bytes apart: a decoder's
+/// padded rows) against `want` (rows packed); `inf` when equal. The video benchmark's measure on
+/// Y planes.
+pub fn psnr_plane(got: &[u8], got_stride: usize, want: &[u8], width: usize, height: usize) -> f64 {
+    let mut se = 0f64;
+    for y in 0..height {
+        let row = &got[y * got_stride..y * got_stride + width];
+        for (a, b) in row.iter().zip(&want[y * width..(y + 1) * width]) {
+            let d = f64::from(*a) - f64::from(*b);
+            se += d * d;
+        }
+    }
+    if se == 0.0 {
+        return f64::INFINITY;
+    }
+    10.0 * (255.0 * 255.0 / (se / (width * height) as f64)).log10()
+}
+
 /// Mean SSIM (Wang et al. 2004) of `a` against `b` (RGB8, `width` wide) on luma, over 7×7 box
 /// windows whose 49 pixels are all set in `mask`; `None` when no window qualifies. Constants
 /// `C1 = (0.01·255)²`, `C2 = (0.03·255)²`.
@@ -215,5 +233,17 @@ mod tests {
         let p = psnr_rgb(&a, &b, &[true, true]);
         assert!((p - 10.0 * (255.0f64 * 255.0 * 6.0).log10()).abs() < 1e-9);
         assert_eq!(psnr_rgb(&a, &b, &[false, true]), f64::INFINITY);
+    }
+
+    /// A 2×2 plane read from rows 3 bytes apart (the padding byte ignored): equal → inf; one
+    /// sample off by 1 → 10·log10(255²·4).
+    #[test]
+    fn psnr_of_a_plane_skips_the_row_padding() {
+        let want = [10u8, 20, 30, 40];
+        let got = [10u8, 20, 99, 30, 40, 99];
+        assert_eq!(psnr_plane(&got, 3, &want, 2, 2), f64::INFINITY);
+        let got = [11u8, 20, 0, 30, 40, 0];
+        let p = psnr_plane(&got, 3, &want, 2, 2);
+        assert!((p - 10.0 * (255.0f64 * 255.0 * 4.0).log10()).abs() < 1e-9, "{p}");
     }
 }

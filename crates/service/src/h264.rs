@@ -245,16 +245,13 @@ mod tests {
     /// The Y plane's PSNR of a decoded picture against the source (dB).
     fn psnr_y(decoded: &openh264::decoder::DecodedYUV<'_>, src: &[u8]) -> f64 {
         use openh264::formats::YUVSource;
-        let (w, h) = (W as usize, H as usize);
-        let stride = decoded.strides().0;
-        let mut se = 0.0;
-        for y in 0..h {
-            for x in 0..w {
-                let d = f64::from(decoded.y()[y * stride + x]) - f64::from(src[y * w + x]);
-                se += d * d;
-            }
-        }
-        10.0 * (255.0f64 * 255.0 / (se / (w * h) as f64)).log10()
+        mirrorview_restore::accuracy::psnr_plane(
+            decoded.y(),
+            decoded.strides().0,
+            src,
+            W as usize,
+            H as usize,
+        )
     }
 
     /// The first frame is an IDR preceded by its SPS and PPS (NAL types 7, 8, 5); the frames
