@@ -780,10 +780,18 @@ pub fn calibrate_images(
             // not the model's (a stop that contradicts the prior given, a housing that hides the
             // rim). Left out, and said so, rather than no result.
             Err(e @ Error::Diverged { .. }) if round > 1 && outline.is_some() => {
-                let hint = if stop.is_some() {
+                // What was tried: the rim's rays have no stop model; the circle's were fitted as
+                // a stop under the prior given, or freed by the test.
+                let rim = outline
+                    .as_ref()
+                    .and_then(|b| outline_rays(&model, b))
+                    .is_some_and(|(_, e)| e == Edge::Rim);
+                let hint = if rim {
+                    "as the mirror's rim: a housing that hides it, or a reflection's edge?"
+                } else if stop.is_some() {
                     "not even as a field stop under the prior given"
                 } else {
-                    "not even as a field stop freed from the lens circle: a housing that hides the rim, or a stop that crosses the lens circle?"
+                    "not even as a field stop freed from the lens circle: a stop that crosses the lens circle?"
                 };
                 let why = format!(
                     "the mirror's outline does not fit the unit's model ({e}); left out, the corners alone calibrate ({hint}; docs/calibration.md)"
