@@ -48,10 +48,12 @@ pub struct ViewArgs {
     /// Frames to save, then exit.
     #[arg(long, default_value_t = 30)]
     frames: u64,
-    /// Output directory (frame_00000.jpg, ...).
+    /// Output: a directory (frame_00000.jpg, ... for jpeg; .png for rgb8), or with `--encoding
+    /// h264` a file: the access units one after another, a raw H.264 Annex B stream starting at
+    /// an IDR, which ffmpeg, ffprobe and players read (`ffplay FILE.h264`).
     #[arg(long)]
     out: PathBuf,
-    /// jpeg or rgb8 (saved as .png).
+    /// jpeg, rgb8 (saved as .png) or h264 (the server's [service.h264] rate; see --out).
     #[arg(long, default_value = "jpeg")]
     encoding: String,
     /// JPEG quality, 1..=100 (0: the server's default).
@@ -177,12 +179,32 @@ pub fn view(a: &ViewArgs) -> anyhow::Result<ExitCode> {
     let encoding = match a.encoding.as_str() {
         "jpeg" => Encoding::Jpeg,
         "rgb8" => Encoding::Rgb8,
-        other => bail!("--encoding {other:?}: must be jpeg or rgb8"),
+        "h264" => Encoding::H264,
+        other => bail!("--encoding {other:?}: must be jpeg, rgb8 or h264"),
     };
     if a.quality > 100 {
         bail!("--quality {}: must be in [1, 100], or 0 for the server's default", a.quality);
     }
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    if encoding == Encoding::H264 && a.quality != 0 {
+        bail!("--quality {}: only for jpeg (an H.264 stream's rate is the server's [service.h264] bitrate_kbps)", a.quality);
+    }
+    // H.264: one file, each access unit appended as it arrives (a stopped client leaves a
+    // stream that plays up to its last frame).
+    let mut h264_out = if encoding == Encoding::H264 {
+        if a.out.is_dir() {
+            bail!(
+                "--out {}: a directory; with --encoding h264 it names the stream's file (e.g. view.h264)",
+                a.out.display()
+            );
+        }
+        if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        Some(std::fs::File::create(&a.out).with_context(|| format!("creating {}", a.out.display()))?)
+    } else {
+        std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+        None
+    };
     runtime()?.block_on(async {
         // A small HTTP/2 window keeps at most a few frames in flight, so a slow display skips to
         // the latest frame instead of draining a backlog.
@@ -216,7 +238,14 @@ pub fn view(a: &ViewArgs) -> anyhow::Result<ExitCode> {
             };
             let now = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
             let latency_ms = now.saturating_sub(f.capture_unix_ns) as f64 / 1e6;
-            let path = if f.encoding == Encoding::Rgb8 as i32 {
+            let path = if let Some(file) = &mut h264_out {
+                use std::io::Write;
+                if k == 0 && !f.keyframe {
+                    bail!("the server's first H.264 frame is not an IDR (a stream must start at one)");
+                }
+                file.write_all(&f.data).with_context(|| format!("writing {}", a.out.display()))?;
+                a.out.clone()
+            } else if f.encoding == Encoding::Rgb8 as i32 {
                 let p = a.out.join(format!("frame_{k:05}.png"));
                 crate::image_io::write(&p, f.width, f.height, 3, &f.data)?;
                 p
@@ -226,7 +255,7 @@ pub fn view(a: &ViewArgs) -> anyhow::Result<ExitCode> {
                 p
             };
             println!(
-                "frame {k} seq={} view={} reason={} signal={} {}x{} bytes={} missed={} latency_ms={latency_ms:.2} server_latency_ms={:.2} -> {}",
+                "frame {k} seq={} view={} reason={} signal={} {}x{} bytes={} keyframe={} missed={} latency_ms={latency_ms:.2} server_latency_ms={:.2} -> {}",
                 f.sequence,
                 f.view,
                 f.reason,
@@ -234,6 +263,7 @@ pub fn view(a: &ViewArgs) -> anyhow::Result<ExitCode> {
                 f.width,
                 f.height,
                 f.data.len(),
+                f.keyframe,
                 f.missed,
                 f.server_latency_us as f64 / 1e3,
                 path.display()

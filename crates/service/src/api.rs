@@ -78,10 +78,26 @@ impl Api {
                 return Err(Error::BadArgument {
                     field: "encoding",
                     value: encoding.to_string(),
-                    allowed: "ENCODING_JPEG (1) or ENCODING_RGB8 (2)".into(),
+                    allowed: "ENCODING_JPEG (1), ENCODING_RGB8 (2) or ENCODING_H264 (3)".into(),
                 })
             }
         };
+        if encoding == proto::Encoding::H264 {
+            if jpeg_quality != 0 {
+                return Err(Error::BadArgument {
+                    field: "jpeg_quality",
+                    value: jpeg_quality.to_string(),
+                    allowed: "0 with ENCODING_H264 (its rate is the server's [service.h264] bitrate_kbps)"
+                        .into(),
+                });
+            }
+            self.check_h264_size(view)?;
+            return Ok(Key {
+                view: view.into(),
+                encoding,
+                quality: self.hub.catalog().h264().config.bitrate_kbps,
+            });
+        }
         if jpeg_quality > 100 {
             return Err(Error::BadArgument {
                 field: "jpeg_quality",
@@ -95,6 +111,25 @@ impl Api {
             _ => jpeg_quality,
         };
         Ok(Key { view: view.into(), encoding, quality })
+    }
+
+    /// Every view `view` may show (all of them for `auto`) has a size H.264 4:2:0 can take
+    /// (even, 16..=4096 px).
+    fn check_h264_size(&self, view: &str) -> Result<()> {
+        for v in self.hub.catalog().view_info() {
+            if view != "auto" && v.name != view {
+                continue;
+            }
+            let ok = |n: u32| (16..=4096).contains(&n) && n % 2 == 0;
+            if !ok(v.width) || !ok(v.height) {
+                return Err(Error::BadArgument {
+                    field: "encoding",
+                    value: format!("ENCODING_H264 of view {:?} ({}x{})", v.name, v.width, v.height),
+                    allowed: "ENCODING_JPEG or ENCODING_RGB8 for a view whose width or height is odd or outside 16..=4096 px (H.264 4:2:0 needs an even size)".into(),
+                });
+            }
+        }
+        Ok(())
     }
 }
 
@@ -162,6 +197,14 @@ impl Mirrorview for Api {
     ) -> Result<Response<proto::Frame>, Status> {
         self.admit(&req)?;
         let r = req.into_inner();
+        if r.encoding == proto::Encoding::H264 as i32 {
+            return Err(Error::BadArgument {
+                field: "encoding",
+                value: "ENCODING_H264".into(),
+                allowed: "ENCODING_JPEG or ENCODING_RGB8 for a snapshot (one H.264 frame decodes only with those before it; stream it with StreamFrames)".into(),
+            }
+            .into());
+        }
         let key = self.key(&r.view, r.encoding, r.jpeg_quality)?;
         // Dropped on every way out, the client's deadline cancelling this future included.
         let mut sub = self.hub.streams().subscribe(&key);

@@ -89,7 +89,11 @@ pub(crate) fn assemble(plan: Plan) -> Result<Parts> {
         sources.push(source);
     }
     let s = &plan.service;
-    let catalog = Catalog::new(view_info, maps, s.fill, s.jpeg_quality, s.jpeg_from_planes);
+    let h264 = crate::hub::H264Settings {
+        config: s.h264.encoder_config()?,
+        min_idr_interval: Duration::from_millis(u64::from(s.h264.min_idr_interval_ms)),
+    };
+    let catalog = Catalog::new(view_info, maps, s.fill, s.jpeg_quality, s.jpeg_from_planes, h264);
     let default_override = Duration::from_millis(u64::from(s.override_default_ms));
     let monitor = match &plan.monitor {
         Some(m) => crate::monitoring::MonitorHub::new(monitors, Duration::from_millis(u64::from(m.stale_ms))),

@@ -136,6 +136,94 @@ pub struct ServiceSection {
     /// `[service.tls] client_ca`, may; others get PERMISSION_DENIED naming this key.
     #[serde(default)]
     pub allow_remote_override: bool,
+    /// The encoder of `ENCODING_H264` streams (docs/video.md); its defaults when absent.
+    #[serde(default)]
+    pub h264: H264Section,
+}
+
+/// `[service.h264]`: the H.264 streams' encoder. One encoder per (view or `auto`) watched in
+/// H.264, shared by all its clients.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct H264Section {
+    /// Target bitrate (kbit/s, 50..=50000). On the simulated highway with sensor noise, 1000
+    /// was 3.5 dB closer to the noise-free scene than JPEG at quality 80 (26.7 Mbit/s);
+    /// more than 2000 bought nothing (docs/video.md).
+    #[serde(default = "h264_bitrate")]
+    pub bitrate_kbps: u32,
+    /// The frame rate the rate control budgets for (fps, (0, 120]): the camera's.
+    #[serde(default = "h264_fps")]
+    pub fps: f32,
+    /// An IDR at least every this many frames (1..=3600): the latest a client that missed frames
+    /// resumes, if no IDR is asked for.
+    #[serde(default = "h264_interval")]
+    pub keyframe_interval: u32,
+    /// OpenH264's search effort: `low`, `medium` (the default) or `high`.
+    #[serde(default = "h264_effort")]
+    pub effort: String,
+    /// Shortest time between two IDRs asked for by clients (ms, 0..=10000): many clients
+    /// joining at once cost one IDR; a client waits at most this long (plus a frame) for its
+    /// first picture.
+    #[serde(default = "h264_min_idr")]
+    pub min_idr_interval_ms: u32,
+}
+
+impl Default for H264Section {
+    fn default() -> Self {
+        H264Section {
+            bitrate_kbps: h264_bitrate(),
+            fps: h264_fps(),
+            keyframe_interval: h264_interval(),
+            effort: h264_effort(),
+            min_idr_interval_ms: h264_min_idr(),
+        }
+    }
+}
+
+fn h264_bitrate() -> u32 {
+    1000
+}
+fn h264_fps() -> f32 {
+    30.0
+}
+fn h264_interval() -> u32 {
+    60
+}
+fn h264_effort() -> String {
+    "medium".into()
+}
+fn h264_min_idr() -> u32 {
+    250
+}
+
+impl H264Section {
+    /// The encoder's settings; an error names the `service.h264.` key and its range.
+    pub fn encoder_config(&self) -> Result<crate::h264::H264Config> {
+        let effort = crate::h264::Effort::parse(&self.effort).map_err(|_| Error::Config {
+            field: "service.h264.effort".into(),
+            value: format!("{:?}", self.effort),
+            allowed: "\"low\", \"medium\" or \"high\"".into(),
+        })?;
+        let c = crate::h264::H264Config {
+            bitrate_kbps: self.bitrate_kbps,
+            fps: self.fps,
+            keyframe_interval: self.keyframe_interval,
+            effort,
+        };
+        c.check().map_err(|e| Error::Config {
+            field: format!("service.h264.{}", e.field),
+            value: e.value,
+            allowed: format!("in {}", e.allowed),
+        })?;
+        check_range(
+            "service.h264.min_idr_interval_ms",
+            self.min_idr_interval_ms.into(),
+            0,
+            10_000,
+            "in [0, 10000] ms",
+        )?;
+        Ok(c)
+    }
 }
 
 /// `[service.web]`: the browser display, under the same rules and limits as gRPC.
@@ -612,6 +700,7 @@ impl ServiceConfig {
     pub fn build(&self) -> Result<Plan> {
         let s = &self.service;
         check_range("service.jpeg_quality", s.jpeg_quality.into(), 1, 100, "in [1, 100]")?;
+        s.h264.encoder_config()?;
         check_range(
             "service.max_message_bytes",
             s.max_message_bytes as u64,

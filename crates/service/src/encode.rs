@@ -85,9 +85,11 @@ pub(crate) fn frame_of(
         width: w,
         height: h,
         encoding: key.encoding as i32,
-        jpeg_quality: if key.encoding == proto::Encoding::Rgb8 { 0 } else { key.quality },
+        jpeg_quality: if key.encoding == proto::Encoding::Jpeg { key.quality } else { 0 },
         data,
         signal: signal as i32,
+        // Each JPEG or RGB8 frame stands alone; an H.264 caller says which are IDRs.
+        keyframe: key.encoding != proto::Encoding::H264,
         ..Default::default()
     }
 }
@@ -100,11 +102,8 @@ pub(crate) struct NoSignalFrames {
 }
 
 impl NoSignalFrames {
-    pub fn get(&mut self, view: &str, signal: proto::Signal, key: &Key, w: u32, h: u32) -> Option<Bytes> {
-        let id = (view.to_owned(), signal as i32, key.encoding, key.quality);
-        if let Some(b) = self.encoded.get(&id) {
-            return Some(b.clone());
-        }
+    /// The no-signal picture of `view` (`w`×`h`) for `signal`, RGB8 (rendered once).
+    pub fn rgb(&mut self, view: &str, signal: proto::Signal, w: u32, h: u32) -> &[u8] {
         let why = match signal {
             proto::Signal::NoCamera => "NO CAMERA",
             proto::Signal::Lost => "CAMERA LOST",
@@ -112,12 +111,20 @@ impl NoSignalFrames {
             proto::Signal::Frozen => "FROZEN IMAGE",
             _ => "",
         };
-        let rgb = self
-            .rgb
-            .entry((view.to_owned(), signal as i32))
-            .or_insert_with(|| crate::nosignal::render(w, h, why));
+        self.rgb.entry((view.to_owned(), signal as i32)).or_insert_with(|| crate::nosignal::render(w, h, why))
+    }
+
+    /// The no-signal frame of `view` for `signal` in `key`'s encoding, JPEG or RGB8 (encoded
+    /// once; H.264 goes through the key's own encoder instead).
+    pub fn get(&mut self, view: &str, signal: proto::Signal, key: &Key, w: u32, h: u32) -> Option<Bytes> {
+        let id = (view.to_owned(), signal as i32, key.encoding, key.quality);
+        if let Some(b) = self.encoded.get(&id) {
+            return Some(b.clone());
+        }
+        let rgb = self.rgb(view, signal, w, h);
         let data = match key.encoding {
             proto::Encoding::Rgb8 => Bytes::copy_from_slice(rgb),
+            proto::Encoding::H264 => return None,
             _ => encode_jpeg(rgb, w, h, key.quality).ok()?,
         };
         self.encoded.insert(id, data.clone());

@@ -3,6 +3,14 @@
 //! (counted as `missed`) and the server never queues them — what the transport and the client
 //! buffer beyond that slot is theirs (docs/web.md measures it; the web display pulls instead);
 //! the per-stream fps cap applies; the client is registered while its stream is open.
+//!
+//! An H.264 stream cannot skip frames: a P-frame after a gap refers to a picture the client
+//! never got. So an H.264 follower sends nothing until an IDR — from its first frame, and again
+//! after any frame it missed (a slow client) — and asks the key's encoder for one (the encoder
+//! honours such requests at most once per `[service.h264] min_idr_interval_ms`, so clients
+//! joining together cost one IDR). The frames it waits through count as missed. The per-stream
+//! fps cap does not apply to H.264 (a skipped frame would break the stream; the encoder's
+//! bitrate is what bounds its bandwidth).
 
 use std::sync::Arc;
 
@@ -56,6 +64,10 @@ pub(crate) fn spawn<T: Send + 'static>(
     make: impl Fn(proto::Frame) -> Item<T> + Send + 'static,
 ) {
     let mut sub = hub.streams().subscribe(&key);
+    let h264 = key.encoding == proto::Encoding::H264;
+    if h264 {
+        hub.streams().want_idr(&key);
+    }
     let mut shutdown = hub.on_shutdown();
     let tasks = hub.tasks().clone();
     tasks.spawn(async move {
@@ -64,6 +76,8 @@ pub(crate) fn spawn<T: Send + 'static>(
         let mut missed = 0u64;
         let mut sent = 0u64;
         let mut gate = FrameGate::new(&limits);
+        // H.264: the client has every access unit since an IDR (it can decode what comes next).
+        let mut in_sync = false;
         // The client went away while the stream was open (not a shutdown of ours).
         let mut gone = false;
         loop {
@@ -80,11 +94,20 @@ pub(crate) fn spawn<T: Send + 'static>(
             }
             let Some(p) = rx.borrow_and_update().clone() else { continue };
             if let Some(l) = last {
-                missed += p.index.saturating_sub(l + 1);
+                let gap = p.index.saturating_sub(l + 1);
+                missed += gap;
+                in_sync &= gap == 0;
             }
             last = Some(p.index);
-            // The per-client frame-rate cap: frames inside the gap are skipped (missed).
-            if !gate.pass() {
+            if h264 {
+                in_sync |= p.frame.keyframe;
+                if !in_sync {
+                    missed += 1;
+                    hub.streams().want_idr(&key);
+                    continue;
+                }
+            } else if !gate.pass() {
+                // The per-client frame-rate cap: frames inside the gap are skipped (missed).
                 missed += 1;
                 continue;
             }
@@ -94,9 +117,14 @@ pub(crate) fn spawn<T: Send + 'static>(
                 Item::Send(t) => (t, false),
                 Item::Last(t) => (t, true),
             };
-            if tx.send(item).await.is_err() {
-                gone = true;
-                break;
+            // A client that does not read keeps this send waiting; the shutdown does not wait
+            // for it.
+            tokio::select! {
+                r = tx.send(item) => if r.is_err() {
+                    gone = true;
+                    break;
+                },
+                _ = shutdown.changed() => break,
             }
             if end {
                 break;

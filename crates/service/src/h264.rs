@@ -63,17 +63,46 @@ impl Effort {
     }
 }
 
+/// A setting out of its range: the field, the value and what is allowed.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RangeError {
+    /// The field's name (`bitrate_kbps`, …).
+    pub field: &'static str,
+    /// The value given.
+    pub value: String,
+    /// What is allowed, with the unit.
+    pub allowed: &'static str,
+}
+
+impl std::fmt::Display for RangeError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} = {}: allowed {}", self.field, self.value, self.allowed)
+    }
+}
+
 impl H264Config {
     /// Checks each field against its range; the error names the field and the range.
-    pub fn check(&self) -> Result<(), String> {
+    pub fn check(&self) -> Result<(), RangeError> {
         if !(50..=50_000).contains(&self.bitrate_kbps) {
-            return Err(format!("bitrate_kbps = {}: allowed 50..=50000 (kbit/s)", self.bitrate_kbps));
+            return Err(RangeError {
+                field: "bitrate_kbps",
+                value: self.bitrate_kbps.to_string(),
+                allowed: "50..=50000 (kbit/s)",
+            });
         }
         if !(self.fps > 0.0 && self.fps <= 120.0) {
-            return Err(format!("fps = {}: allowed (0, 120] (frames per second)", self.fps));
+            return Err(RangeError {
+                field: "fps",
+                value: self.fps.to_string(),
+                allowed: "(0, 120] (frames per second)",
+            });
         }
         if !(1..=3600).contains(&self.keyframe_interval) {
-            return Err(format!("keyframe_interval = {}: allowed 1..=3600 (frames)", self.keyframe_interval));
+            return Err(RangeError {
+                field: "keyframe_interval",
+                value: self.keyframe_interval.to_string(),
+                allowed: "1..=3600 (frames)",
+            });
         }
         Ok(())
     }
@@ -105,7 +134,7 @@ pub struct H264 {
 impl H264 {
     /// An encoder for `width` × `height` frames (each even, 16..=4096).
     pub fn new(width: u32, height: u32, config: &H264Config) -> Result<H264, String> {
-        config.check()?;
+        config.check().map_err(|e| e.to_string())?;
         for (name, v) in [("width", width), ("height", height)] {
             if !(16..=4096).contains(&v) || v % 2 != 0 {
                 return Err(format!("{name} = {v}: an H.264 4:2:0 frame needs an even size in 16..=4096 px"));

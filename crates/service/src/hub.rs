@@ -57,6 +57,16 @@ pub(crate) struct Catalog {
     default_quality: u32,
     /// Compress JPEG from YUV 4:2:0 planes restored directly (`[service] jpeg_from_planes`).
     jpeg_from_planes: bool,
+    /// The H.264 streams' encoder settings (`[service.h264]`).
+    h264: H264Settings,
+}
+
+/// `[service.h264]` as the capture loops use it.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct H264Settings {
+    pub config: crate::h264::H264Config,
+    /// Shortest time between two IDRs that clients ask for.
+    pub min_idr_interval: Duration,
 }
 
 impl Catalog {
@@ -66,8 +76,14 @@ impl Catalog {
         fill: [u8; 3],
         default_quality: u32,
         jpeg_from_planes: bool,
+        h264: H264Settings,
     ) -> Self {
-        Catalog { view_info, maps, fill, default_quality, jpeg_from_planes }
+        Catalog { view_info, maps, fill, default_quality, jpeg_from_planes, h264 }
+    }
+
+    /// The H.264 encoder's settings.
+    pub fn h264(&self) -> &H264Settings {
+        &self.h264
     }
 
     /// Whether JPEG-only views (of a width that is a multiple of 16) are restored into YUV 4:2:0

@@ -39,8 +39,8 @@ mod vehicle;
 mod web;
 
 pub use config::{
-    MonitorSection, Plan, PlannedUnit, ServiceConfig, ServiceSection, TlsFiles, TlsSection, UnitConfig,
-    WebSection,
+    H264Section, MonitorSection, Plan, PlannedUnit, ServiceConfig, ServiceSection, TlsFiles, TlsSection,
+    UnitConfig, WebSection,
 };
 pub use error::{Error, Result};
 pub use mirrorview_can as can;

@@ -13,12 +13,20 @@ pub(crate) fn status(h: &Hub) -> proto::Status {
         .streams()
         .channels()
         .into_iter()
-        .map(|c| proto::StreamStatus {
-            view: c.key.view,
-            encoding: c.key.encoding as i32,
-            jpeg_quality: c.key.quality,
-            subscribers: c.subscribers as u32,
-            frames_published: c.published,
+        .map(|c| {
+            let h264 = c.key.encoding == proto::Encoding::H264;
+            proto::StreamStatus {
+                view: c.key.view,
+                encoding: c.key.encoding as i32,
+                jpeg_quality: if h264 { 0 } else { c.key.quality },
+                subscribers: c.subscribers as u32,
+                frames_published: c.published,
+                bitrate_kbps: if h264 { c.key.quality } else { 0 },
+                keyframes: c.keyframes,
+                encode: h264.then_some(c.encode),
+                encodes_late: c.encodes_late,
+                idr_requests: c.idr_requests,
+            }
         })
         .collect();
     // The deprecated top-level fields are the first unit's, still filled for v1 clients.

@@ -419,7 +419,7 @@ impl Service {
             // End the streams so the graceful shutdown does not wait on them.
             hub.shut_down();
         };
-        let result = builder
+        let serve = builder
             .add_service(health)
             .add_service(reflection)
             .add_service(api)
@@ -427,8 +427,29 @@ impl Service {
             .serve_with_incoming_shutdown(
                 tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true)),
                 shutdown,
-            )
-            .await;
+            );
+        // The graceful shutdown waits for every open stream to end, and a stream's end waits
+        // behind the frames buffered for its client: a client that stopped reading would hold
+        // the service up for ever. After DRAIN_GRACE its connection is closed instead.
+        let mut down = self.hub.on_shutdown();
+        let drained = async move {
+            while !*down.borrow_and_update() {
+                if down.changed().await.is_err() {
+                    break;
+                }
+            }
+            tokio::time::sleep(DRAIN_GRACE).await;
+        };
+        let result = tokio::select! {
+            r = serve => r,
+            () = drained => {
+                tracing::warn!(
+                    "connections still open {} s after the shutdown (a client that stopped reading?); closing them",
+                    DRAIN_GRACE.as_secs()
+                );
+                Ok(())
+            }
+        };
         // However tonic returned: every task and thread is told to stop.
         self.hub.shut_down();
         let joined =
@@ -450,6 +471,9 @@ impl Service {
 
 /// How long `serve` waits for its tasks after the shutdown.
 const TASKS_GRACE: Duration = Duration::from_secs(3);
+
+/// How long the graceful shutdown waits for open connections before closing them.
+const DRAIN_GRACE: Duration = Duration::from_secs(5);
 
 /// The capture threads and their stop flag; dropped without [`CaptureThreads::stop_and_join`]
 /// (an early return), it stops and joins them itself.

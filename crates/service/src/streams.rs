@@ -10,6 +10,10 @@
 //! (epoch, index), so an index that a client kept from an earlier channel of the same key (the
 //! channel was dropped and made again, or the service restarted) is recognised as not this
 //! channel's ([`Token`]) instead of being compared with this channel's count.
+//!
+//! An H.264 channel also carries what its encoder needs from its subscribers and what GetStatus
+//! reports of it: whether a subscriber waits for an IDR (joined, or missed frames), the IDRs
+//! published, and the encode times.
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -17,9 +21,11 @@ use std::sync::{Arc, Mutex};
 use tokio::sync::watch;
 
 use crate::proto;
+use crate::stats::LatencyWindow;
 use crate::sync::lock;
 
-/// A published stream: a view name or `auto`, an encoding and a JPEG quality.
+/// A published stream: a view name or `auto`, an encoding and a JPEG quality (for H.264: the
+/// encoder's bitrate, kbit/s).
 #[derive(Clone, Debug, PartialEq, Eq, Hash)]
 pub(crate) struct Key {
     pub view: String,
@@ -76,6 +82,16 @@ struct Channel {
     subscribers: usize,
     epoch: u64,
     index: u64,
+    /// A subscriber waits for an IDR (H.264).
+    idr_wanted: bool,
+    /// IDRs asked for (H.264).
+    idr_requests: u64,
+    /// Key frames published (H.264).
+    keyframes: u64,
+    /// Encode times (H.264).
+    encode: Arc<LatencyWindow>,
+    /// Encodes longer than the camera's frame period (H.264).
+    encodes_late: u64,
 }
 
 /// The channels of every key someone watches.
@@ -126,11 +142,15 @@ impl std::fmt::Debug for Subscription {
 }
 
 /// One key's channel as `GetStatus` reports it.
-#[derive(Clone, Debug)]
+#[derive(Clone)]
 pub(crate) struct ChannelInfo {
     pub key: Key,
     pub subscribers: usize,
     pub published: u64,
+    pub keyframes: u64,
+    pub idr_requests: u64,
+    pub encode: proto::LatencyStats,
+    pub encodes_late: u64,
 }
 
 /// A channel's epoch: 64 bits from the OS's random source, so that two channels of one key
@@ -150,6 +170,11 @@ impl Streams {
             subscribers: 0,
             epoch: new_epoch(),
             index: 0,
+            idr_wanted: false,
+            idr_requests: 0,
+            keyframes: 0,
+            encode: Arc::default(),
+            encodes_late: 0,
         });
         c.subscribers += 1;
         Subscription { streams: self.clone(), key: key.clone(), rx: c.tx.subscribe(), epoch: c.epoch }
@@ -159,7 +184,15 @@ impl Streams {
     pub fn channels(&self) -> Vec<ChannelInfo> {
         let mut v: Vec<ChannelInfo> = lock(&self.channels)
             .iter()
-            .map(|(k, c)| ChannelInfo { key: k.clone(), subscribers: c.subscribers, published: c.index })
+            .map(|(k, c)| ChannelInfo {
+                key: k.clone(),
+                subscribers: c.subscribers,
+                published: c.index,
+                keyframes: c.keyframes,
+                idr_requests: c.idr_requests,
+                encode: c.encode.stats(),
+                encodes_late: c.encodes_late,
+            })
             .collect();
         v.sort_by(|a, b| {
             (&a.key.view, a.key.encoding as i32, a.key.quality).cmp(&(
@@ -193,13 +226,53 @@ impl Streams {
         lock(&self.channels).len()
     }
 
-    /// Publishes `frame` on `key`'s channel (if someone still watches it), replacing the last.
-    pub fn publish(&self, key: &Key, mut frame: proto::Frame) {
+    /// Publishes `frame` on `key`'s channel (if someone still watches it), replacing the last;
+    /// the publication's (epoch, index), `None` when nobody watches the key any more.
+    pub fn publish(&self, key: &Key, mut frame: proto::Frame) -> Option<(u64, u64)> {
         let mut ch = lock(&self.channels);
-        if let Some(c) = ch.get_mut(key) {
-            c.index += 1;
-            frame.missed = 0;
-            c.tx.send_replace(Some(Arc::new(Published { epoch: c.epoch, index: c.index, frame })));
+        let c = ch.get_mut(key)?;
+        c.index += 1;
+        if frame.keyframe && key.encoding == proto::Encoding::H264 {
+            c.keyframes += 1;
         }
+        frame.missed = 0;
+        c.tx.send_replace(Some(Arc::new(Published { epoch: c.epoch, index: c.index, frame })));
+        Some((c.epoch, c.index))
+    }
+
+    /// The (epoch, index) of `key`'s last publication (`index` 0: none yet); `None` without a
+    /// channel. An encoder that made the last publication continues the stream; otherwise
+    /// (another unit's thread published on an `auto` key, or the channel is new) it starts at
+    /// an IDR.
+    pub fn last(&self, key: &Key) -> Option<(u64, u64)> {
+        lock(&self.channels).get(key).map(|c| (c.epoch, c.index))
+    }
+
+    /// A subscriber of `key` waits for an IDR (it joined, or missed frames).
+    pub fn want_idr(&self, key: &Key) {
+        if let Some(c) = lock(&self.channels).get_mut(key) {
+            if !c.idr_wanted {
+                c.idr_wanted = true;
+                c.idr_requests += 1;
+            }
+        }
+    }
+
+    /// Whether a subscriber of `key` waits for an IDR; clears the request (the encoder is about
+    /// to make one).
+    pub fn take_idr_request(&self, key: &Key) -> bool {
+        lock(&self.channels).get_mut(key).is_some_and(|c| std::mem::take(&mut c.idr_wanted))
+    }
+
+    /// Records one encode of `key` (µs); `late`: it took longer than the camera's frame period.
+    pub fn record_encode(&self, key: &Key, us: u64, late: bool) {
+        let w = match lock(&self.channels).get_mut(key) {
+            Some(c) => {
+                c.encodes_late += u64::from(late);
+                c.encode.clone()
+            }
+            None => return,
+        };
+        w.record(us);
     }
 }
