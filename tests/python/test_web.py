@@ -147,7 +147,10 @@ def test_the_page_shows_the_live_view_and_follows_the_drive(live, browser, tmp_p
     tab.close()
 
 
-def test_the_shown_frame_is_the_grpc_frame_of_the_same_capture(live, browser):
+@pytest.mark.parametrize("query,encoding", [("", "h264"), ("?encoding=jpeg", "jpeg")])
+def test_the_shown_frame_is_the_grpc_frame_of_the_same_capture(live, browser, query, encoding):
+    """The picture the page shows (H.264 through WebCodecs, its default here, and JPEG when
+    asked for) is the gRPC RGB8 frame of the same capture."""
     pb2, pb2_grpc = STUBS
     stub = pb2_grpc.MirrorviewStub(grpc.insecure_channel(f"127.0.0.1:{live.grpc_port}",
                                                          options=[("grpc.max_receive_message_length", 64 << 20)]))
@@ -163,8 +166,10 @@ def test_the_shown_frame_is_the_grpc_frame_of_the_same_capture(live, browser):
     t = threading.Thread(target=collect, daemon=True)
     t.start()
     tab = browser.new_tab()
-    tab.navigate(live.url + "#panorama")
+    tab.navigate(live.url + query + "#panorama")
     tab.wait_for("window.mirrorview && window.mirrorview.frames > 5 && window.mirrorview.last.view === 'panorama'")
+    assert tab.eval("window.mirrorview.encoding") == encoding
+    assert tab.eval("window.mirrorview.last.encoding") == encoding
     matched = []
     for _ in range(5):
         snap = tab.eval("window.mirrorview.snapshot()")
@@ -177,10 +182,37 @@ def test_the_shown_frame_is_the_grpc_frame_of_the_same_capture(live, browser):
         time.sleep(0.2)
     stop.set()
     tab.close()
-    print("page vs gRPC RGB8 of the same capture, PSNR dB:", [round(p, 1) for p in matched])
-    # JPEG at the server's default quality 80 of this content: ~35 dB; a different frame (the
-    # scene moves) or a wrong view scores far lower.
+    print(f"page ({encoding}) vs gRPC RGB8 of the same capture, PSNR dB:", [round(p, 1) for p in matched])
+    # Measured on this content (2026-12-25): JPEG at the server's default quality 80, 42.2 dB;
+    # H.264 at the default 1 Mbit/s, 41.6 dB; a different frame (the scene moves) or a wrong
+    # view scores far lower.
     assert min(matched) >= 30.0, matched
+
+
+def test_the_page_decodes_h264_and_falls_back_to_jpeg_without_webcodecs(live, browser):
+    """Headless Chromium decodes the H.264 stream with WebCodecs: the codec string read from
+    the stream's SPS is Constrained Baseline (avc1.42C0..), no decoder error, every frame shown
+    an H.264 one, and the page says which it shows. A browser without VideoDecoder (removed
+    before the page's script runs) gets JPEG and the page says why."""
+    tab = browser.new_tab()
+    tab.navigate(live.url + "#panorama")
+    tab.wait_for("window.mirrorview && window.mirrorview.frames > 30")
+    mv = tab.eval("({e: mirrorview.encoding, c: mirrorview.codec, err: mirrorview.decodeErrors,"
+                  " last: mirrorview.last, text: document.getElementById('codec').textContent})")
+    assert mv["e"] == "h264" and mv["err"] == 0, mv
+    assert mv["c"].startswith("avc1.42c0") or mv["c"].startswith("avc1.42e0"), mv
+    assert mv["last"]["encoding"] == "h264" and mv["text"].startswith("H.264 1000 kbit/s"), mv
+    tab.close()
+    tab = browser.new_tab()
+    tab.call("Page.enable")
+    tab.call("Page.addScriptToEvaluateOnNewDocument", source="delete window.VideoDecoder;")
+    tab.navigate(live.url + "#panorama")
+    tab.wait_for("window.mirrorview && window.mirrorview.frames > 5")
+    mv = tab.eval("({e: mirrorview.encoding, why: mirrorview.fallback, last: mirrorview.last.encoding,"
+                  " text: document.getElementById('codec').textContent})")
+    assert mv["e"] == "jpeg" and mv["last"] == "jpeg" and "VideoDecoder" in mv["why"], mv
+    assert mv["text"].startswith("JPEG (this browser has no WebCodecs"), mv
+    tab.close()
 
 
 def test_a_second_tab_and_a_grpc_client_stream_at_full_rate(live, browser, tmp_path):

@@ -1,5 +1,7 @@
 // The mirrorview web display: pulls the newest frame of the chosen view, one request per frame
-// shown (a slow tab asks less often and skips frames), and follows the vehicle state and the
+// shown (a slow tab asks less often and skips frames), as H.264 decoded by WebCodecs where the
+// browser has it (`?encoding=jpeg` asks for JPEG; without VideoDecoder, or where it cannot
+// decode H.264, the page falls back to JPEG and says why), and follows the vehicle state and the
 // units' status as Server-Sent Events. The image is marked STALE, in text over it, whenever no
 // new frame has come for `stale_ms` (the server's setting), and the mark goes only with a new
 // frame: a frozen image is never shown as live. `window.mirrorview` holds what it showed, for
@@ -27,6 +29,11 @@ const mv = (window.mirrorview = {
   blindSpotAt: null, // when it came (ms since the epoch)
   blindSpotLog: [], // each change of a side's shown state: {side, state, at}
   shownBlindSpot: { left: '', right: '' }, // what the page shows per side now
+  encoding: '', // 'h264' or 'jpeg', once chosen
+  codec: '', // the H.264 stream's codec string (avc1.PPCCLL, from its SPS)
+  fallback: '', // why the page shows JPEG ('' when it shows H.264)
+  decodeErrors: 0, // H.264 decoder errors (the page then starts again at an IDR)
+  h264BitrateKbps: 0,
 });
 // The monitor's states are shown as such only while they keep coming (the service sends one
 // per camera frame); after this long without one the page says it has none.
@@ -63,6 +70,7 @@ async function loadViews() {
         const j = await r.json();
         mv.views = j.views;
         if (j.stale_ms) mv.staleMs = j.stale_ms;
+        mv.h264BitrateKbps = j.h264_bitrate_kbps || 0;
         break;
       }
       showError(await r.text());
@@ -87,6 +95,96 @@ async function loadViews() {
     b.setAttribute('aria-pressed', String(name === mv.view));
     b.addEventListener('click', () => setView(name));
     nav.append(b);
+  });
+}
+
+// H.264 where the browser decodes it: WebCodecs' VideoDecoder (Chromium has it on localhost and
+// HTTPS pages) and support for Constrained Baseline; JPEG otherwise, or when asked for.
+async function chooseEncoding() {
+  const asked = new URLSearchParams(location.search).get('encoding');
+  if (asked === 'jpeg') return useJpeg('JPEG asked for (?encoding=jpeg)');
+  if (typeof VideoDecoder === 'undefined') {
+    return useJpeg('this browser has no WebCodecs VideoDecoder here (it needs localhost or HTTPS)');
+  }
+  try {
+    const s = await VideoDecoder.isConfigSupported({ codec: 'avc1.42E01F', optimizeForLatency: true });
+    if (!s.supported) return useJpeg('this browser cannot decode H.264');
+  } catch (e) {
+    return useJpeg('VideoDecoder: ' + e);
+  }
+  mv.encoding = 'h264';
+  mv.fallback = '';
+  renderCodec();
+}
+
+function useJpeg(why) {
+  mv.encoding = 'jpeg';
+  mv.fallback = why;
+  after = '';
+  renderCodec();
+}
+
+function renderCodec() {
+  $('codec').textContent =
+    mv.encoding === 'h264'
+      ? `H.264 ${mv.h264BitrateKbps} kbit/s${mv.codec ? ' (' + mv.codec + ')' : ''}`
+      : `JPEG (${mv.fallback})`;
+}
+
+// One VideoDecoder for the page's H.264 stream, made again on an IDR whose codec or size is new
+// (an `auto` switch to a view of another size) or after an error.
+const h264 = { decoder: null, codec: '', size: '', pending: null };
+
+// The codec string of an IDR's SPS: avc1.PPCCLL (profile, constraint flags, level).
+function codecOf(data) {
+  const hex = (b) => b.toString(16).padStart(2, '0');
+  for (let i = 0; i + 6 < data.length; i++) {
+    if (data[i] === 0 && data[i + 1] === 0 && data[i + 2] === 1 && (data[i + 3] & 0x1f) === 7) {
+      return 'avc1.' + hex(data[i + 4]) + hex(data[i + 5]) + hex(data[i + 6]);
+    }
+  }
+  return '';
+}
+
+// Decodes one access unit; resolves with its picture (a VideoFrame: the caller closes it).
+function decodeH264(meta, data) {
+  return new Promise((resolve, reject) => {
+    if (meta.keyframe) {
+      const codec = codecOf(data);
+      const size = `${meta.width}x${meta.height}`;
+      if (!h264.decoder || h264.decoder.state === 'closed' || codec !== h264.codec || size !== h264.size) {
+        if (h264.decoder && h264.decoder.state !== 'closed') h264.decoder.close();
+        h264.decoder = new VideoDecoder({
+          output: (frame) => {
+            const p = h264.pending;
+            h264.pending = null;
+            if (p) p.resolve(frame);
+            else frame.close();
+          },
+          error: (e) => {
+            mv.decodeErrors += 1;
+            h264.decoder = null;
+            const p = h264.pending;
+            h264.pending = null;
+            if (p) p.reject(e);
+          },
+        });
+        // No `description`: the stream is Annex B, its SPS and PPS in band before each IDR.
+        h264.decoder.configure({ codec, codedWidth: meta.width, codedHeight: meta.height, optimizeForLatency: true });
+        h264.codec = codec;
+        h264.size = size;
+        mv.codec = codec;
+        renderCodec();
+      }
+    }
+    if (!h264.decoder || h264.decoder.state !== 'configured') {
+      reject(new Error('no decoder: waiting for an IDR'));
+      return;
+    }
+    h264.pending = { resolve, reject };
+    h264.decoder.decode(
+      new EncodedVideoChunk({ type: meta.keyframe ? 'key' : 'delta', timestamp: meta.capture_unix_ns / 1000, data }),
+    );
   });
 }
 
@@ -257,7 +355,8 @@ async function pump() {
     const view = mv.view;
     let r;
     try {
-      r = await fetch(`/api/frame?session=${mv.session}&view=${encodeURIComponent(view)}&after=${encodeURIComponent(after)}`, { cache: 'no-store' });
+      const enc = mv.encoding === 'h264' ? '&encoding=h264' : '';
+      r = await fetch(`/api/frame?session=${mv.session}&view=${encodeURIComponent(view)}&after=${encodeURIComponent(after)}${enc}`, { cache: 'no-store' });
     } catch (e) {
       showError('the server does not answer: ' + e);
       await sleep(500);
@@ -269,22 +368,38 @@ async function pump() {
       continue;
     }
     if (!r.ok) {
-      showError(`${r.status}: ${await r.text()}`);
+      const why = `${r.status}: ${await r.text()}`;
+      if (mv.encoding === 'h264' && r.status === 400) {
+        useJpeg(`the server refused H.264 for this view: ${why}`);
+        continue;
+      }
+      showError(why);
       await sleep(1000);
       continue;
     }
     const meta = JSON.parse(r.headers.get('X-Mirrorview-Frame'));
-    const bitmap = await createImageBitmap(await r.blob());
+    let picture;
+    if (meta.encoding === 'h264') {
+      try {
+        picture = await decodeH264(meta, new Uint8Array(await r.arrayBuffer()));
+      } catch (e) {
+        showError('H.264: ' + e.message + '; starting again at an IDR');
+        after = '';
+        continue;
+      }
+    } else {
+      picture = await createImageBitmap(await r.blob());
+    }
     if (view !== mv.view) {
-      bitmap.close();
+      picture.close();
       continue; // the view changed while this frame was on its way
     }
-    if (canvas.width !== bitmap.width || canvas.height !== bitmap.height) {
-      canvas.width = bitmap.width;
-      canvas.height = bitmap.height;
+    if (canvas.width !== meta.width || canvas.height !== meta.height) {
+      canvas.width = meta.width;
+      canvas.height = meta.height;
     }
-    ctx.drawImage(bitmap, 0, 0);
-    bitmap.close();
+    ctx.drawImage(picture, 0, 0, meta.width, meta.height);
+    picture.close();
     drawOutlines(meta.view);
     const t = nowMs();
     mv.lastFrameAt = t;
@@ -301,7 +416,7 @@ async function pump() {
     mv.shownMs.push(t);
     mv.latencies.push(t - meta.capture_unix_ns / 1e6);
     if (mv.latencies.length > 600) mv.latencies.shift();
-    if (mv.error.startsWith('the server') || /^\d{3}:/.test(mv.error)) showError('');
+    if (mv.error.startsWith('the server') || mv.error.startsWith('H.264') || /^\d{3}:/.test(mv.error)) showError('');
     renderFrameFacts();
   }
 }
@@ -325,7 +440,9 @@ setInterval(renderBlindSpot, 250);
 addEventListener('pagehide', () => {
   if (mv.session) fetch(`/api/session?session=${mv.session}`, { method: 'DELETE', keepalive: true });
 });
-loadViews().then(() => {
-  follow();
-  pump();
-});
+loadViews()
+  .then(chooseEncoding)
+  .then(() => {
+    follow();
+    pump();
+  });

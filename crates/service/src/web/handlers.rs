@@ -16,7 +16,7 @@ use axum::response::{IntoResponse, Response};
 use super::sessions::{LeaseError, SessionId, SESSION_IDLE};
 use super::Web;
 use crate::proto;
-use crate::streams::{Key, Token};
+use crate::streams::{Key, Published, Token};
 
 /// The page, its script and style (no CDN, nothing fetched from elsewhere).
 const INDEX_HTML: &str = include_str!("../../web/index.html");
@@ -166,6 +166,7 @@ pub(super) async fn views(
         "default_view": w.hub.vehicle().views().default,
         "stale_ms": w.stale_ms,
         "qualities": w.qualities.as_slice(),
+        "h264_bitrate_kbps": w.hub.catalog().h264().config.bitrate_kbps,
     });
     json(StatusCode::OK, &body)
 }
@@ -227,6 +228,10 @@ pub(super) struct FrameQuery {
     /// JPEG quality: one of `service.web.qualities` (0 or absent: the server's default).
     #[serde(default)]
     quality: u32,
+    /// `jpeg` (absent: the same) or `h264`: one access unit per response (Annex B), the first
+    /// an IDR, then each the successor of `after` or, where the page missed one, the next IDR.
+    #[serde(default)]
+    encoding: String,
 }
 
 /// The frame's metadata as the page reads it (`X-Mirrorview-Frame`).
@@ -247,6 +252,8 @@ fn frame_meta(f: &proto::Frame, token: Token) -> serde_json::Value {
         "missed": f.missed,
         "width": f.width,
         "height": f.height,
+        "encoding": if f.encoding == proto::Encoding::H264 as i32 { "h264" } else { "jpeg" },
+        "keyframe": f.keyframe,
     })
 }
 
@@ -268,8 +275,38 @@ pub(super) async fn frame(
             format!("no view named {:?} (configured: {}; or \"auto\")", q.view, w.hub.catalog().names()),
         );
     }
-    let quality = if q.quality == 0 { w.hub.catalog().default_quality() } else { q.quality };
-    if !w.qualities.contains(&quality) {
+    let h264 = match q.encoding.as_str() {
+        "" | "jpeg" => false,
+        "h264" => true,
+        other => {
+            return text(StatusCode::BAD_REQUEST, format!("encoding = {other:?}: must be \"jpeg\" or \"h264\""))
+        }
+    };
+    if h264 {
+        if q.quality != 0 {
+            return text(
+                StatusCode::BAD_REQUEST,
+                format!("quality = {}: only for JPEG (an H.264 stream's rate is [service.h264] bitrate_kbps)", q.quality),
+            );
+        }
+        let ok = |n: u32| (16..=4096).contains(&n) && n % 2 == 0;
+        if let Some(v) = w.hub.catalog().view_info().iter().find(|v| {
+            (q.view == "auto" || v.name == q.view) && !(ok(v.width) && ok(v.height))
+        }) {
+            return text(
+                StatusCode::BAD_REQUEST,
+                format!("encoding = \"h264\": view {:?} is {}x{}; H.264 4:2:0 needs an even size in 16..=4096 px (ask for JPEG)", v.name, v.width, v.height),
+            );
+        }
+    }
+    let quality = if h264 {
+        w.hub.catalog().h264().config.bitrate_kbps
+    } else if q.quality == 0 {
+        w.hub.catalog().default_quality()
+    } else {
+        q.quality
+    };
+    if !h264 && !w.qualities.contains(&quality) {
         return text(
             StatusCode::BAD_REQUEST,
             format!(
@@ -297,18 +334,32 @@ pub(super) async fn frame(
             return text(StatusCode::CONFLICT, "session: another frame request of this session is in progress".into())
         }
     };
-    let key = Key { view: q.view.clone(), encoding: proto::Encoding::Jpeg, quality };
+    let encoding = if h264 { proto::Encoding::H264 } else { proto::Encoding::Jpeg };
+    let key = Key { view: q.view.clone(), encoding, quality };
     s.seen = Instant::now();
     let sub = s.follow(&key);
     // The page's `after` counts only if this channel issued it: after a restart, or with the
     // channel made again, the page's old index means nothing here — it gets the newest frame.
     let after = Token::parse(&q.after).filter(|t| sub.issued(*t));
+    // H.264: what the page can decode — the access unit right after its last, or an IDR.
+    let decodable = |p: &Published| p.frame.keyframe || after.is_some_and(|a| p.index == a.index + 1);
     let mut shutdown = w.hub.on_shutdown();
     let deadline = tokio::time::Instant::now() + FRAME_WAIT;
+    let mut asked = false;
     let published = loop {
         let newest = sub.rx().borrow_and_update().clone();
         if let Some(p) = newest.filter(|p| after.is_none_or(|a| p.index > a.index)) {
-            break Some(p);
+            if !h264 || decodable(&p) {
+                break Some(p);
+            }
+            // It missed one (or has none yet): the next IDR, asked for once per request.
+            if !asked {
+                w.hub.streams().want_idr(&key);
+                asked = true;
+            }
+        } else if h264 && after.is_none() && !asked {
+            w.hub.streams().want_idr(&key);
+            asked = true;
         }
         let changed = tokio::select! {
             r = sub.rx().changed() => r.is_ok(),
@@ -322,16 +373,20 @@ pub(super) async fn frame(
     let Some(p) = published else {
         return no_store(StatusCode::NO_CONTENT.into_response());
     };
-    // The per-stream fps cap: a page asking faster waits for its turn, then gets the newest.
-    while !s.gate.pass() {
-        tokio::time::sleep(Duration::from_millis(2)).await;
-    }
-    let p = s
-        .sub
-        .as_mut()
-        .and_then(|sub| sub.rx().borrow().clone())
-        .filter(|n| n.epoch == p.epoch && n.index > p.index)
-        .unwrap_or(p);
+    // The per-stream fps cap: a page asking faster waits for its turn, then gets the newest
+    // (not for H.264: a skipped access unit would break the page's stream).
+    let p = if h264 {
+        p
+    } else {
+        while !s.gate.pass() {
+            tokio::time::sleep(Duration::from_millis(2)).await;
+        }
+        s.sub
+            .as_mut()
+            .and_then(|sub| sub.rx().borrow().clone())
+            .filter(|n| n.epoch == p.epoch && n.index > p.index)
+            .unwrap_or(p)
+    };
     if let Some(l) = s.last.filter(|l| l.epoch == p.epoch) {
         s.missed += p.index.saturating_sub(l.index + 1);
     }
@@ -344,7 +399,7 @@ pub(super) async fn frame(
     drop(s);
     let mut r = Response::new(Body::from(f.data));
     let h = r.headers_mut();
-    h.insert(header::CONTENT_TYPE, HeaderValue::from_static("image/jpeg"));
+    h.insert(header::CONTENT_TYPE, HeaderValue::from_static(if h264 { "video/h264" } else { "image/jpeg" }));
     if let Ok(v) = HeaderValue::from_str(&meta) {
         h.insert("x-mirrorview-frame", v);
     }
