@@ -113,23 +113,16 @@ impl Api {
         Ok(Key { view: view.into(), encoding, quality })
     }
 
-    /// Every view `view` may show (all of them for `auto`) has a size H.264 4:2:0 can take
-    /// (even, 16..=4096 px).
+    /// Every view `view` may show (all of them for `auto`) has a size H.264 4:2:0 can take.
     fn check_h264_size(&self, view: &str) -> Result<()> {
-        for v in self.hub.catalog().view_info() {
-            if view != "auto" && v.name != view {
-                continue;
-            }
-            let ok = |n: u32| (16..=4096).contains(&n) && n % 2 == 0;
-            if !ok(v.width) || !ok(v.height) {
-                return Err(Error::BadArgument {
-                    field: "encoding",
-                    value: format!("ENCODING_H264 of view {:?} ({}x{})", v.name, v.width, v.height),
-                    allowed: "ENCODING_JPEG or ENCODING_RGB8 for a view whose width or height is odd or outside 16..=4096 px (H.264 4:2:0 needs an even size)".into(),
-                });
-            }
+        match self.hub.catalog().h264_unfit(view) {
+            None => Ok(()),
+            Some(v) => Err(Error::BadArgument {
+                field: "encoding",
+                value: format!("ENCODING_H264 of view {:?} ({}x{})", v.name, v.width, v.height),
+                allowed: "ENCODING_JPEG or ENCODING_RGB8 for a view whose width or height is odd or outside 16..=4096 px (H.264 4:2:0 needs an even size)".into(),
+            }),
         }
-        Ok(())
     }
 }
 

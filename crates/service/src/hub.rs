@@ -86,6 +86,13 @@ impl Catalog {
         &self.h264
     }
 
+    /// The first view that `view` may show (every view for `auto`) whose size H.264 4:2:0
+    /// cannot take (an even width and height in 16..=4096 px), if any.
+    pub fn h264_unfit(&self, view: &str) -> Option<&proto::ViewInfo> {
+        let ok = |n: u32| (16..=4096).contains(&n) && n % 2 == 0;
+        self.view_info.iter().find(|v| (view == "auto" || v.name == view) && !(ok(v.width) && ok(v.height)))
+    }
+
     /// Whether JPEG-only views (of a width that is a multiple of 16) are restored into YUV 4:2:0
     /// planes and compressed from them.
     pub fn jpeg_from_planes(&self) -> bool {

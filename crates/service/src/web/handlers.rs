@@ -279,20 +279,23 @@ pub(super) async fn frame(
         "" | "jpeg" => false,
         "h264" => true,
         other => {
-            return text(StatusCode::BAD_REQUEST, format!("encoding = {other:?}: must be \"jpeg\" or \"h264\""))
+            return text(
+                StatusCode::BAD_REQUEST,
+                format!("encoding = {other:?}: must be \"jpeg\" or \"h264\""),
+            )
         }
     };
     if h264 {
         if q.quality != 0 {
             return text(
                 StatusCode::BAD_REQUEST,
-                format!("quality = {}: only for JPEG (an H.264 stream's rate is [service.h264] bitrate_kbps)", q.quality),
+                format!(
+                    "quality = {}: only for JPEG (an H.264 stream's rate is [service.h264] bitrate_kbps)",
+                    q.quality
+                ),
             );
         }
-        let ok = |n: u32| (16..=4096).contains(&n) && n % 2 == 0;
-        if let Some(v) = w.hub.catalog().view_info().iter().find(|v| {
-            (q.view == "auto" || v.name == q.view) && !(ok(v.width) && ok(v.height))
-        }) {
+        if let Some(v) = w.hub.catalog().h264_unfit(&q.view) {
             return text(
                 StatusCode::BAD_REQUEST,
                 format!("encoding = \"h264\": view {:?} is {}x{}; H.264 4:2:0 needs an even size in 16..=4096 px (ask for JPEG)", v.name, v.width, v.height),
