@@ -46,7 +46,7 @@ pub enum BenchCmd {
     Monitor(crate::bench_monitor::MonitorBenchArgs),
     /// H.264 (OpenH264) against JPEG on the same restored view of a scene's frames: bitrate,
     /// encode time per frame on one core, PSNR of the decoded Y plane. JSON lines.
-    #[cfg(feature = "sim")]
+    #[cfg(all(feature = "sim", feature = "h264"))]
     Video(crate::bench_video::VideoBenchArgs),
 }
 
@@ -164,7 +164,7 @@ pub fn run(cmd: &BenchCmd) -> anyhow::Result<ExitCode> {
         BenchCmd::Calibration(a) => crate::bench_calibration::run(a),
         #[cfg(feature = "sim")]
         BenchCmd::Monitor(a) => crate::bench_monitor::run(a).map(|()| ExitCode::SUCCESS),
-        #[cfg(feature = "sim")]
+        #[cfg(all(feature = "sim", feature = "h264"))]
         BenchCmd::Video(a) => crate::bench_video::run(a).map(|()| ExitCode::SUCCESS),
     }
 }

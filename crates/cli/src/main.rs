@@ -11,7 +11,7 @@ mod bench_capture;
 mod bench_monitor;
 mod bench_pipeline;
 mod bench_soak;
-#[cfg(feature = "sim")]
+#[cfg(all(feature = "sim", feature = "h264"))]
 mod bench_video;
 mod calibrate_cmd;
 mod can_cmd;

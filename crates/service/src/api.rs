@@ -83,6 +83,13 @@ impl Api {
             }
         };
         if encoding == proto::Encoding::H264 {
+            if !crate::h264::AVAILABLE {
+                return Err(Error::BadArgument {
+                    field: "encoding",
+                    value: "ENCODING_H264".into(),
+                    allowed: format!("ENCODING_JPEG or ENCODING_RGB8: {}", crate::h264::UNAVAILABLE),
+                });
+            }
             if jpeg_quality != 0 {
                 return Err(Error::BadArgument {
                     field: "jpeg_quality",

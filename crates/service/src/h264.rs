@@ -5,15 +5,19 @@
 //! client). The encoder is OpenH264 (Cisco's, BSD-2-Clause), built from the source the `openh264`
 //! crate bundles; profile Baseline (no B-frames: a frame is sent as soon as it is encoded).
 //!
-//! Not yet wired into the streams: this module is the encoder and its contract, tested below, and
-//! `mirrorview bench video` measures it.
+//! The capture loop keeps one encoder per H.264 key (crates/service/src/capture.rs); `mirrorview
+//! bench video` measures it. Built without the `h264` feature, the settings and [`nal_types`]
+//! remain and [`H264::new`] says that this build has no encoder.
 
 use bytes::Bytes;
+#[cfg(feature = "h264")]
 use openh264::encoder::{
     BitRate, Complexity, Encoder, EncoderConfig, FrameRate, FrameType, IntraFramePeriod, Profile,
     RateControlMode, UsageType, VuiConfig,
 };
+#[cfg(feature = "h264")]
 use openh264::formats::YUVSlices;
+#[cfg(feature = "h264")]
 use openh264::OpenH264API;
 
 /// What an encoder is asked for.
@@ -118,7 +122,43 @@ pub struct Encoded {
     pub keyframe: bool,
 }
 
+/// Whether this build has the H.264 encoder (the `h264` feature).
+pub const AVAILABLE: bool = cfg!(feature = "h264");
+
+/// What a request for H.264 is told by a build without the encoder.
+pub const UNAVAILABLE: &str =
+    "this build has no H.264 encoder (built without the `h264` feature); ask for JPEG";
+
+/// An H.264 encoder for frames of one size (a build without the `h264` feature has none:
+/// [`H264::new`] says so).
+#[cfg(not(feature = "h264"))]
+pub struct H264(std::convert::Infallible);
+
+#[cfg(not(feature = "h264"))]
+impl H264 {
+    /// Always an error naming the missing feature.
+    pub fn new(_width: u32, _height: u32, _config: &H264Config) -> Result<H264, String> {
+        Err(UNAVAILABLE.into())
+    }
+
+    /// Never called: no encoder exists.
+    pub fn request_idr(&mut self) {
+        match self.0 {}
+    }
+
+    /// Never called: no encoder exists.
+    pub fn encode_yuv420(&mut self, _planes: &[u8]) -> Result<Encoded, String> {
+        match self.0 {}
+    }
+
+    /// Never called: no encoder exists.
+    pub fn encode_rgb(&mut self, _rgb: &[u8]) -> Result<Encoded, String> {
+        match self.0 {}
+    }
+}
+
 /// An H.264 encoder for frames of one size.
+#[cfg(feature = "h264")]
 pub struct H264 {
     enc: Encoder,
     width: usize,
@@ -131,6 +171,7 @@ pub struct H264 {
     planes: Vec<u8>,
 }
 
+#[cfg(feature = "h264")]
 impl H264 {
     /// An encoder for `width` × `height` frames (each even, 16..=4096).
     pub fn new(width: u32, height: u32, config: &H264Config) -> Result<H264, String> {
@@ -246,7 +287,7 @@ pub fn nal_types(annex_b: &[u8]) -> Vec<u8> {
     types
 }
 
-#[cfg(test)]
+#[cfg(all(test, feature = "h264"))]
 mod tests {
     use super::*;
 

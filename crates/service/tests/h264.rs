@@ -4,6 +4,7 @@
 //! to a view of another size starts a new stream, the no-signal picture comes in the same
 //! stream, and what the encoder does is in GetStatus. Counted from the frames themselves
 //! (sequence numbers, `missed`, capture times), never from the wall clock.
+#![cfg(feature = "h264")]
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the report
 
 mod common;

@@ -103,6 +103,7 @@ async function loadViews() {
 async function chooseEncoding() {
   const asked = new URLSearchParams(location.search).get('encoding');
   if (asked === 'jpeg') return useJpeg('JPEG asked for (?encoding=jpeg)');
+  if (!mv.h264BitrateKbps) return useJpeg('this server was built without H.264');
   if (typeof VideoDecoder === 'undefined') {
     return useJpeg('this browser has no WebCodecs VideoDecoder here (it needs localhost or HTTPS)');
   }

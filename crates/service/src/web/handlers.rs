@@ -166,7 +166,8 @@ pub(super) async fn views(
         "default_view": w.hub.vehicle().views().default,
         "stale_ms": w.stale_ms,
         "qualities": w.qualities.as_slice(),
-        "h264_bitrate_kbps": w.hub.catalog().h264().config.bitrate_kbps,
+        // 0: this build has no H.264 encoder (the page shows JPEG).
+        "h264_bitrate_kbps": if crate::h264::AVAILABLE { w.hub.catalog().h264().config.bitrate_kbps } else { 0 },
     });
     json(StatusCode::OK, &body)
 }
@@ -286,6 +287,12 @@ pub(super) async fn frame(
         }
     };
     if h264 {
+        if !crate::h264::AVAILABLE {
+            return text(
+                StatusCode::BAD_REQUEST,
+                format!("encoding = \"h264\": {}", crate::h264::UNAVAILABLE),
+            );
+        }
         if q.quality != 0 {
             return text(
                 StatusCode::BAD_REQUEST,
