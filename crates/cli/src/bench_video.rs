@@ -1,8 +1,9 @@
 //! `mirrorview bench video`: H.264 (OpenH264, `mirrorview_service::h264`) against JPEG
 //! (libjpeg-turbo) on the same work — the same restored view of a scene's frames, handed to both
 //! as the same YUV 4:2:0 planes, each encoded on this thread — with each codec's bitrate at the
-//! scene's frame rate, its encode time per frame, and the PSNR of the decoded Y plane against the
-//! planes encoded (and, with `--noise`, against the same frames rendered without the noise).
+//! scene's frame rate, its encode time per frame, and the PSNR and SSIM of the decoded Y plane
+//! against the planes encoded (and, with `--noise`, against the same frames rendered without the
+//! noise).
 //! JSON lines, one per codec setting.
 
 use std::path::PathBuf;
@@ -10,7 +11,7 @@ use std::time::Instant;
 
 use anyhow::Context;
 use clap::Args;
-use mirrorview_restore::accuracy::psnr_plane;
+use mirrorview_restore::accuracy::{psnr_plane, ssim_plane};
 use mirrorview_restore::{remap_rgb, yuv420_from_rgb, Interp, MapRef, Yuv420Layout};
 use mirrorview_service::h264::{Effort, H264Config, H264};
 use mirrorview_sim::{EffectConfig, SceneConfig};
@@ -101,6 +102,9 @@ pub fn run(a: &VideoBenchArgs) -> anyhow::Result<()> {
     };
     let clean_db =
         |got: &[u8], stride: usize, k: usize| clean.as_ref().map(|c| psnr_plane(got, stride, &c[k], w, h));
+    let clean_ssim = |got: &[u8], stride: usize, k: usize| {
+        clean.as_ref().and_then(|c| ssim_plane(got, stride, &c[k], w, h))
+    };
     let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
     eprintln!(
         "bench video: rendered and restored in {:.1} s; encoding on this thread",
@@ -115,6 +119,7 @@ pub fn run(a: &VideoBenchArgs) -> anyhow::Result<()> {
     c.set_quality(a.quality as i32)?;
     c.set_subsamp(turbojpeg::Subsamp::Sub2x2)?;
     let (mut times, mut bytes, mut db, mut db_clean) = (Vec::new(), 0usize, Vec::new(), Vec::new());
+    let (mut ss, mut ss_clean) = (Vec::new(), Vec::new());
     for (k, p) in planes.iter().enumerate() {
         let img = turbojpeg::YuvImage {
             pixels: &p[..],
@@ -132,6 +137,8 @@ pub fn run(a: &VideoBenchArgs) -> anyhow::Result<()> {
         let stride = w.next_multiple_of(back.align.max(1));
         db.push(psnr_plane(&back.pixels, stride, p, w, h));
         db_clean.extend(clean_db(&back.pixels, stride, k));
+        ss.extend(ssim_plane(&back.pixels, stride, p, w, h));
+        ss_clean.extend(clean_ssim(&back.pixels, stride, k));
     }
     let jpeg_mbit = bytes as f64 * 8.0 / seconds / 1e6;
     println!(
@@ -139,7 +146,8 @@ pub fn run(a: &VideoBenchArgs) -> anyhow::Result<()> {
         json!({"codec": "jpeg", "encoder": "libjpeg-turbo (turbojpeg crate)", "quality": a.quality, "subsampling": "4:2:0",
             "mbit_s": jpeg_mbit, "bytes_per_frame": bytes as f64 / a.frames as f64,
             "encode_ms_p50": percentile(&mut times, 0.5), "encode_ms_p99": percentile(&mut times, 0.99),
-            "psnr_y_db": mean(&db), "psnr_y_noise_free_db": mean(&db_clean), "common": common})
+            "psnr_y_db": mean(&db), "psnr_y_noise_free_db": mean(&db_clean),
+            "ssim_y": mean(&ss), "ssim_y_noise_free": mean(&ss_clean), "common": common})
     );
 
     for (kbps, effort) in bitrates.iter().flat_map(|&b| efforts.iter().map(move |&e| (b, e))) {
@@ -153,6 +161,7 @@ pub fn run(a: &VideoBenchArgs) -> anyhow::Result<()> {
         let mut dec = openh264::decoder::Decoder::new()?;
         let (mut times, mut bytes, mut db, mut db_clean, mut idr_bytes) =
             (Vec::new(), 0usize, Vec::new(), Vec::new(), Vec::new());
+        let (mut ss, mut ss_clean) = (Vec::new(), Vec::new());
         for (k, p) in planes.iter().enumerate() {
             let t = Instant::now();
             let out = enc.encode_yuv420(p).map_err(anyhow::Error::msg)?;
@@ -165,6 +174,8 @@ pub fn run(a: &VideoBenchArgs) -> anyhow::Result<()> {
             use openh264::formats::YUVSource;
             db.push(psnr_plane(pic.y(), pic.strides().0, p, w, h));
             db_clean.extend(clean_db(pic.y(), pic.strides().0, k));
+            ss.extend(ssim_plane(pic.y(), pic.strides().0, p, w, h));
+            ss_clean.extend(clean_ssim(pic.y(), pic.strides().0, k));
         }
         let mbit = bytes as f64 * 8.0 / seconds / 1e6;
         println!(
@@ -175,6 +186,7 @@ pub fn run(a: &VideoBenchArgs) -> anyhow::Result<()> {
                 "idr_bytes_mean": idr_bytes.iter().sum::<f64>() / idr_bytes.len().max(1) as f64,
                 "encode_ms_p50": percentile(&mut times, 0.5), "encode_ms_p99": percentile(&mut times, 0.99),
                 "psnr_y_db": mean(&db), "psnr_y_noise_free_db": mean(&db_clean),
+                "ssim_y": mean(&ss), "ssim_y_noise_free": mean(&ss_clean),
                 "jpeg_bitrate_ratio": jpeg_mbit / mbit, "common": common})
         );
     }

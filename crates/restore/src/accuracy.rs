@@ -156,14 +156,29 @@ pub fn psnr_plane(got: &[u8], got_stride: usize, want: &[u8], width: usize, heig
 /// windows whose 49 pixels are all set in `mask`; `None` when no window qualifies. Constants
 /// `C1 = (0.01·255)²`, `C2 = (0.03·255)²`.
 pub fn ssim_rgb(a: &[u8], b: &[u8], width: usize, mask: &[bool]) -> Option<f64> {
-    const R: usize = 3;
-    let height = mask.len() / width;
     let luma = |img: &[u8]| -> Vec<f64> {
         img.chunks_exact(3)
             .map(|p| 0.299 * f64::from(p[0]) + 0.587 * f64::from(p[1]) + 0.114 * f64::from(p[2]))
             .collect()
     };
-    let (la, lb) = (luma(a), luma(b));
+    ssim_luma(&luma(a), &luma(b), width, mask)
+}
+
+/// Mean SSIM of the plane `got` (rows `got_stride` bytes apart) against `want` (rows packed),
+/// `width` × `height`, over every 7×7 box window, as [`ssim_rgb`] computes it on luma: for a
+/// decoded video's Y plane against the Y plane encoded.
+pub fn ssim_plane(got: &[u8], got_stride: usize, want: &[u8], width: usize, height: usize) -> Option<f64> {
+    let la: Vec<f64> = (0..height)
+        .flat_map(|y| got[y * got_stride..y * got_stride + width].iter().map(|&v| f64::from(v)))
+        .collect();
+    let lb: Vec<f64> = want[..width * height].iter().map(|&v| f64::from(v)).collect();
+    ssim_luma(&la, &lb, width, &vec![true; width * height])
+}
+
+/// Mean SSIM of two luma planes (rows packed, `width` wide) over the 7×7 windows inside `mask`.
+fn ssim_luma(la: &[f64], lb: &[f64], width: usize, mask: &[bool]) -> Option<f64> {
+    const R: usize = 3;
+    let height = mask.len() / width;
     let (c1, c2) = ((0.01f64 * 255.0).powi(2), (0.03f64 * 255.0).powi(2));
     let (sum, n) = (R..height.saturating_sub(R))
         .into_par_iter()
@@ -202,6 +217,25 @@ pub fn ssim_rgb(a: &[u8], b: &[u8], width: usize, mask: &[bool]) -> Option<f64> 
 mod tests {
     use super::*;
     use crate::kernel::cubic_weights;
+
+    /// The plane's SSIM is the RGB one's on a gray picture (R = G = B = Y, so luma is Y up to
+    /// rounding of the coefficients, which sum to 1), row padding skipped; identical planes give
+    /// 1; a shifted copy less.
+    #[test]
+    fn plane_ssim_is_the_rgb_ssim_of_gray() {
+        let (w, h) = (40usize, 30usize);
+        let a: Vec<u8> = (0..w * h).map(|k| ((k * 7 + k / w * 13) % 251) as u8).collect();
+        let b: Vec<u8> = a.iter().map(|&v| v.saturating_add(9) / 2 + 40).collect();
+        let gray = |p: &[u8]| p.iter().flat_map(|&v| [v, v, v]).collect::<Vec<u8>>();
+        let want = ssim_rgb(&gray(&a), &gray(&b), w, &vec![true; w * h]).unwrap();
+        let stride = w + 5;
+        let padded: Vec<u8> =
+            (0..h).flat_map(|y| a[y * w..(y + 1) * w].iter().copied().chain([0; 5])).collect();
+        let got = ssim_plane(&padded, stride, &b, w, h).unwrap();
+        assert!((got - want).abs() < 1e-9, "{got} vs {want}");
+        assert!(got < 0.99);
+        assert!((ssim_plane(&a, w, &a, w, h).unwrap() - 1.0).abs() < 1e-12);
+    }
 
     #[test]
     fn f64_weights_match_f32_weights() {

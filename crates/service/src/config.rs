@@ -158,7 +158,9 @@ pub struct H264Section {
     /// resumes, if no IDR is asked for.
     #[serde(default = "h264_interval")]
     pub keyframe_interval: u32,
-    /// OpenH264's search effort: `low`, `medium` (the default) or `high`.
+    /// OpenH264's search effort: `low` (the default), `medium` or `high`. On the 720p highway
+    /// with sensor noise at 1000 kbit/s, `low` matched `medium` within 0.05 dB (PSNR and SSIM
+    /// against the scene) and encoded no slower (`scripts/video-report`, docs/video.md).
     #[serde(default = "h264_effort")]
     pub effort: String,
     /// Shortest time between two IDRs asked for by clients (ms, 0..=10000): many clients
@@ -190,7 +192,7 @@ fn h264_interval() -> u32 {
     60
 }
 fn h264_effort() -> String {
-    "medium".into()
+    "low".into()
 }
 fn h264_min_idr() -> u32 {
     250
