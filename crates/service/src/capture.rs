@@ -139,6 +139,9 @@ struct ViewJob<'a> {
 /// Restores `job`'s view from `c` into its buffer and encodes it for each of its keys,
 /// publishing each as soon as it is ready.
 fn restore_and_publish(hub: &Hub, c: &Captured, job: &mut ViewJob) {
+    // JPEG and RGB8 first: an H.264 encode (the slower, ~5 ms at 720p against JPEG's ~2.5)
+    // does not hold back the view's other keys.
+    job.keys.sort_by_key(|k| k.encoding == proto::Encoding::H264);
     let (unit, frame, name, buf) = (c.unit, c.frame, job.name, &mut job.buf);
     let Some(map) = hub.catalog().map(name) else { return };
     let (w, h) = (map.geometry().width, map.geometry().height);
