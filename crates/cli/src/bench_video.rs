@@ -47,6 +47,11 @@ pub struct VideoBenchArgs {
     /// delivers: noise is what costs a video codec most.
     #[arg(long)]
     pub noise: bool,
+    /// Also write the planes every codec was given to DIR/planes.yuv (raw I420, the frames one
+    /// after another; with `--noise` the noise-free ones to DIR/planes-noise-free.yuv), so that
+    /// another encoder can be measured on the same input (`scripts/video-encoders`).
+    #[arg(long)]
+    pub dump_planes: Option<PathBuf>,
 }
 
 pub fn run(a: &VideoBenchArgs) -> anyhow::Result<()> {
@@ -100,6 +105,17 @@ pub fn run(a: &VideoBenchArgs) -> anyhow::Result<()> {
     } else {
         None
     };
+    if let Some(dir) = &a.dump_planes {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        let write = |name: &str, frames: &[Vec<u8>]| -> anyhow::Result<()> {
+            let p = dir.join(name);
+            std::fs::write(&p, frames.concat()).with_context(|| format!("writing {}", p.display()))
+        };
+        write("planes.yuv", &planes)?;
+        if let Some(c) = &clean {
+            write("planes-noise-free.yuv", c)?;
+        }
+    }
     let clean_db =
         |got: &[u8], stride: usize, k: usize| clean.as_ref().map(|c| psnr_plane(got, stride, &c[k], w, h));
     let clean_ssim = |got: &[u8], stride: usize, k: usize| {

@@ -29,7 +29,8 @@ struct Captured<'a, 'f> {
     img: &'a mirrorview_restore::ImageRef<'f>,
     /// Why `auto` shows what it shows for this frame.
     reason: &'a str,
-    /// The camera's frame period (µs; 0 while unknown): an encode longer than it is late.
+    /// The camera's frame period (µs; 0 while unknown: from its nominal rate, else the measured
+    /// one): an encode longer than it is late.
     period_us: u64,
 }
 
@@ -321,6 +322,10 @@ pub(crate) fn run(
         // The source's description changes as a camera connects; read it while not running.
         let desc = (lock(&u.capture).state() != CaptureState::Running).then(|| source.describe());
         u.capture_loops.fetch_add(1, Ordering::Relaxed);
+        // The camera's own rate (what it delivers when nothing holds the loop back): an encode
+        // longer than its period cannot keep up. (The measured rate would not do: a slow encode
+        // slows the loop, the camera's frames then drop, and the period measured grows with it.)
+        let nominal_fps = source.fps();
         let result = source.next_frame();
         // A fault: say so in the status and show clients the no-signal frame, never a stale one.
         let fault = match &result {
@@ -446,7 +451,7 @@ pub(crate) fn run(
                 j.encoders.push((key.clone(), encoders.remove(key).unwrap_or_default()));
             }
         }
-        let fps = *lock(&u.capture_fps);
+        let fps = if nominal_fps > 0.0 { nominal_fps } else { *lock(&u.capture_fps) };
         let period_us = if fps > 0.0 { (1e6 / fps) as u64 } else { 0 };
         let captured = Captured { unit: u, frame: &frame, img: &img, reason, period_us };
         // On the service's pool (`[service] restore_threads`).

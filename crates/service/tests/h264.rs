@@ -342,6 +342,35 @@ async fn the_no_signal_picture_comes_in_the_same_stream() {
     s.shutdown().await;
 }
 
+/// An encoder that cannot keep up with the camera is reported: every encode longer than the
+/// camera's frame period counts in `encodes_late`. The camera here delivers at 1000 fps (a 1-ms
+/// period); the count must match the encode times the same status reports: at least half the
+/// encodes when the median is over 1 ms, none when even the longest is under it — and some are
+/// over it: the stream's first frame is an IDR (measured 10 ms in the test build, P-frames 1.6 ms
+/// p50; an IDR of 640×360 under 1 ms would take an encoder an order of magnitude faster).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn encodes_longer_than_the_frame_period_are_counted_late() {
+    let mut s = start_with(&config(1000, "", "")).await;
+    let mut st = s.client.stream_frames(h264_req("panorama")).await.unwrap().into_inner();
+    for _ in 0..20 {
+        st.message().await.unwrap().unwrap();
+    }
+    let status = s.client.get_status(proto::GetStatusRequest {}).await.unwrap().into_inner();
+    drop(st);
+    let ss = stream_status(&status, "panorama");
+    let enc = ss.encode.unwrap();
+    assert!(enc.samples >= 20 && enc.samples < 1000, "{enc:?}");
+    assert!(ss.encodes_late <= enc.samples, "{ss:?}");
+    if enc.max_us <= 1000 {
+        assert_eq!(ss.encodes_late, 0, "{ss:?}");
+    }
+    if enc.p50_us > 1000 {
+        assert!(2 * ss.encodes_late >= enc.samples, "{ss:?}");
+    }
+    assert!(ss.encodes_late > 0, "no encode took over 1 ms: {ss:?}");
+    s.shutdown().await;
+}
+
 /// What H.264 cannot do is refused by name: a JPEG quality with it, a snapshot in it.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn h264_requests_it_cannot_serve_are_refused_by_name() {
