@@ -18,8 +18,10 @@ after frames the client missed, resumes it at the next IDR, so every access unit
 """
 
 import argparse
+import atexit
 import importlib
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -35,6 +37,8 @@ def load_stubs():
     from grpc_tools import protoc
 
     out = tempfile.mkdtemp(prefix="mirrorview-stubs-")
+    # Imported once, the modules no longer need their files: the folder goes when Python exits.
+    atexit.register(shutil.rmtree, out, True)
     rc = protoc.main([
         "grpc_tools.protoc", f"-I{PROTO_DIR}", f"--python_out={out}", f"--grpc_python_out={out}",
         os.path.join(PROTO_DIR, "mirrorview", "v1", "mirrorview.proto"),
