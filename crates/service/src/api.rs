@@ -83,11 +83,11 @@ impl Api {
             }
         };
         if encoding == proto::Encoding::H264 {
-            if !crate::h264::AVAILABLE {
+            if let Some(why) = self.hub.catalog().h264_refusal(view) {
                 return Err(Error::BadArgument {
                     field: "encoding",
                     value: "ENCODING_H264".into(),
-                    allowed: format!("ENCODING_JPEG or ENCODING_RGB8: {}", crate::h264::UNAVAILABLE),
+                    allowed: format!("ENCODING_JPEG or ENCODING_RGB8 here: {why}"),
                 });
             }
             if jpeg_quality != 0 {
@@ -98,7 +98,6 @@ impl Api {
                         .into(),
                 });
             }
-            self.check_h264_size(view)?;
             return Ok(Key {
                 view: view.into(),
                 encoding,
@@ -118,18 +117,6 @@ impl Api {
             _ => jpeg_quality,
         };
         Ok(Key { view: view.into(), encoding, quality })
-    }
-
-    /// Every view `view` may show (all of them for `auto`) has a size H.264 4:2:0 can take.
-    fn check_h264_size(&self, view: &str) -> Result<()> {
-        match self.hub.catalog().h264_unfit(view) {
-            None => Ok(()),
-            Some(v) => Err(Error::BadArgument {
-                field: "encoding",
-                value: format!("ENCODING_H264 of view {:?} ({}x{})", v.name, v.width, v.height),
-                allowed: "ENCODING_JPEG or ENCODING_RGB8 for a view whose width or height is odd or outside 16..=4096 px (H.264 4:2:0 needs an even size)".into(),
-            }),
-        }
     }
 }
 

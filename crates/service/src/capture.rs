@@ -89,13 +89,15 @@ fn encoder_for<'a>(
     if broken || asked {
         e.enc.request_idr();
     }
-    e.view = name.to_owned();
+    if e.view != name {
+        e.view = name.to_owned();
+    }
     Some(e)
 }
 
-/// Encodes one frame of `key` (planes, or RGB8) with its encoder: the access unit, whether it is
-/// an IDR, and the encode time (µs); records the time on the key's channel (`late` when longer
-/// than the camera's frame period `period_us`, 0 while unknown).
+/// Encodes one frame of `key` (planes, or RGB8) with its encoder: the access unit (and whether it
+/// is an IDR), and the encode time (µs) when it was late — longer than the camera's frame period
+/// `period_us` (0 while unknown); records the time on the key's channel.
 fn encode_h264(
     hub: &Hub,
     slot: &mut Option<EncoderSlot>,
@@ -104,7 +106,7 @@ fn encode_h264(
     size: (u32, u32),
     pixels: (&[u8], bool),
     period_us: u64,
-) -> Option<(Encoded, u64)> {
+) -> Option<(Encoded, Option<u64>)> {
     let e = encoder_for(hub, slot, key, name, size)?;
     let t = Instant::now();
     let (buf, planes) = pixels;
@@ -112,11 +114,12 @@ fn encode_h264(
     let us = t.elapsed().as_micros() as u64;
     match out {
         Ok(out) => {
-            hub.streams().record_encode(key, us, period_us > 0 && us > period_us);
+            let late = period_us > 0 && us > period_us;
+            hub.streams().record_encode(key, us, late);
             if out.keyframe {
                 e.last_idr = Some(Instant::now());
             }
-            Some((out, us))
+            Some((out, late.then_some(us)))
         }
         Err(err) => {
             tracing::error!("H.264 encoding of {name} for {}: {err}", key.view);
@@ -180,14 +183,12 @@ fn restore_and_publish(hub: &Hub, c: &Captured, job: &mut ViewJob) {
                         let Some((_, slot)) = job.encoders.iter_mut().find(|(k, _)| k == *key) else {
                             continue;
                         };
-                        let Some((out, us)) =
+                        let Some((out, late)) =
                             encode_h264(hub, slot, key, name, (w, h), (buf, planes), c.period_us)
                         else {
                             continue;
                         };
-                        if c.period_us > 0 && us > c.period_us {
-                            job.late_us = Some(job.late_us.unwrap_or(0).max(us));
-                        }
+                        job.late_us = job.late_us.max(late);
                         keyframe = out.keyframe;
                         out.data
                     }

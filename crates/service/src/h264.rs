@@ -122,12 +122,22 @@ pub struct Encoded {
     pub keyframe: bool,
 }
 
+/// Whether a `width` × `height` frame can be encoded: 4:2:0 needs an even size, OpenH264 one in
+/// 16..=4096 px. The error names the side and the rule.
+pub fn check_size(width: u32, height: u32) -> Result<(), String> {
+    for (name, v) in [("width", width), ("height", height)] {
+        if !(16..=4096).contains(&v) || v % 2 != 0 {
+            return Err(format!("{name} = {v}: an H.264 4:2:0 frame needs an even size in 16..=4096 px"));
+        }
+    }
+    Ok(())
+}
+
 /// Whether this build has the H.264 encoder (the `h264` feature).
 pub const AVAILABLE: bool = cfg!(feature = "h264");
 
 /// What a request for H.264 is told by a build without the encoder.
-pub const UNAVAILABLE: &str =
-    "this build has no H.264 encoder (built without the `h264` feature); ask for JPEG";
+pub const UNAVAILABLE: &str = "this build has no H.264 encoder (built without the `h264` feature)";
 
 /// An H.264 encoder for frames of one size (a build without the `h264` feature has none:
 /// [`H264::new`] says so).
@@ -176,11 +186,7 @@ impl H264 {
     /// An encoder for `width` × `height` frames (each even, 16..=4096).
     pub fn new(width: u32, height: u32, config: &H264Config) -> Result<H264, String> {
         config.check().map_err(|e| e.to_string())?;
-        for (name, v) in [("width", width), ("height", height)] {
-            if !(16..=4096).contains(&v) || v % 2 != 0 {
-                return Err(format!("{name} = {v}: an H.264 4:2:0 frame needs an even size in 16..=4096 px"));
-            }
-        }
+        check_size(width, height)?;
         let cfg = EncoderConfig::new()
             .bitrate(BitRate::from_bps(config.bitrate_kbps * 1000))
             .max_frame_rate(FrameRate::from_hz(config.fps))

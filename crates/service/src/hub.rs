@@ -86,11 +86,18 @@ impl Catalog {
         &self.h264
     }
 
-    /// The first view that `view` may show (every view for `auto`) whose size H.264 4:2:0
-    /// cannot take (an even width and height in 16..=4096 px), if any.
-    pub fn h264_unfit(&self, view: &str) -> Option<&proto::ViewInfo> {
-        let ok = |n: u32| (16..=4096).contains(&n) && n % 2 == 0;
-        self.view_info.iter().find(|v| (view == "auto" || v.name == view) && !(ok(v.width) && ok(v.height)))
+    /// Why `view` (every view it may show: all of them for `auto`) cannot be streamed as
+    /// H.264, if it cannot: a build without the encoder, or a view of a size it cannot take.
+    /// gRPC and the page refuse with this reason.
+    pub fn h264_refusal(&self, view: &str) -> Option<String> {
+        if !crate::h264::AVAILABLE {
+            return Some(crate::h264::UNAVAILABLE.into());
+        }
+        self.view_info.iter().filter(|v| view == "auto" || v.name == view).find_map(|v| {
+            crate::h264::check_size(v.width, v.height)
+                .err()
+                .map(|e| format!("view {:?} is {}x{} ({e})", v.name, v.width, v.height))
+        })
     }
 
     /// Whether JPEG-only views (of a width that is a multiple of 16) are restored into YUV 4:2:0

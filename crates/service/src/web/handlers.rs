@@ -287,11 +287,8 @@ pub(super) async fn frame(
         }
     };
     if h264 {
-        if !crate::h264::AVAILABLE {
-            return text(
-                StatusCode::BAD_REQUEST,
-                format!("encoding = \"h264\": {}", crate::h264::UNAVAILABLE),
-            );
+        if let Some(why) = w.hub.catalog().h264_refusal(&q.view) {
+            return text(StatusCode::BAD_REQUEST, format!("encoding = \"h264\": {why}; ask for JPEG"));
         }
         if q.quality != 0 {
             return text(
@@ -300,12 +297,6 @@ pub(super) async fn frame(
                     "quality = {}: only for JPEG (an H.264 stream's rate is [service.h264] bitrate_kbps)",
                     q.quality
                 ),
-            );
-        }
-        if let Some(v) = w.hub.catalog().h264_unfit(&q.view) {
-            return text(
-                StatusCode::BAD_REQUEST,
-                format!("encoding = \"h264\": view {:?} is {}x{}; H.264 4:2:0 needs an even size in 16..=4096 px (ask for JPEG)", v.name, v.width, v.height),
             );
         }
     }
